@@ -1,0 +1,1 @@
+"""Backbones: hand patch (RGB uint8) -> feature vector."""

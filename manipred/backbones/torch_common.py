@@ -1,0 +1,198 @@
+"""Shared code for the torch backbones: device/precision handling, preprocessing, batched forward, weights.
+
+Every torch backbone is a :class:`TorchBackbone`: it owns an ``nn.Module`` in eval mode, in channels_last
+layout, on ``device``, and maps N×S×S×3 uint8 RGB patches to N×D float32 features in batches of
+``batch_size`` under ``torch.inference_mode()``.
+
+Precision (``precision``):
+
+* ``"fp32"``: plain float32.
+* ``"bf16"``: the model's parameters and buffers are cast to bfloat16 and the input is fed as bfloat16
+  (outputs are returned as float32). On this project's Xeon (AMX) that was 3.2× (EfficientNet-Lite0) and
+  5.9× (VGG16) faster than fp32 and ~1.3-1.4× faster than ``torch.autocast`` (see
+  ``benchmarks/backbone_precision.md``), which is why casting, not autocast, is the bf16 path.
+* ``"bf16-autocast"``: fp32 model run under ``torch.autocast(device, dtype=torch.bfloat16)`` (convs/linears
+  in bf16, norms in fp32): slower than ``"bf16"``, kept for comparison.
+"""
+from __future__ import annotations
+
+from contextlib import nullcontext
+from pathlib import Path
+from typing import Any, Callable, Sequence
+
+import numpy as np
+import torch
+from torch import nn
+
+from manipred.backbones.base import Backbone
+from manipred.errors import ConfigError
+
+PRECISIONS = ("fp32", "bf16", "bf16-autocast")
+
+IMAGENET_MEAN = (0.485, 0.456, 0.406)
+IMAGENET_STD = (0.229, 0.224, 0.225)
+HALF_MEAN = (0.5, 0.5, 0.5)   # TF-ported weights (EfficientNet-Lite): x / 127.5 - 1
+HALF_STD = (0.5, 0.5, 0.5)
+
+
+def check_precision(precision: str) -> str:
+    if precision not in PRECISIONS:
+        raise ConfigError(f"precision must be one of {', '.join(PRECISIONS)}, got {precision!r}")
+    return precision
+
+
+def resolve_device(device: str) -> torch.device:
+    """``"cpu"`` (default) or ``"cuda"`` / ``"cuda:N"``; a CUDA device that is not available is a ConfigError."""
+    try:
+        dev = torch.device(device)
+    except (RuntimeError, TypeError) as e:
+        raise ConfigError(f"device {device!r} is not a torch device ({e})") from None
+    if dev.type == "cuda" and not torch.cuda.is_available():
+        raise ConfigError(f"device {device!r} asked for, but torch sees no CUDA device; use device: cpu")
+    if dev.type not in ("cpu", "cuda"):
+        raise ConfigError(f"device must be 'cpu' or 'cuda[:N]', got {device!r}")
+    return dev
+
+
+def check_batch_size(batch_size: int) -> int:
+    if not isinstance(batch_size, int) or isinstance(batch_size, bool) or batch_size < 1:
+        raise ConfigError(f"batch_size must be a positive integer, got {batch_size!r}")
+    return batch_size
+
+
+def resize_patches(images: Sequence[np.ndarray] | np.ndarray, size: int,
+                   interpolation: int | None = None) -> np.ndarray:
+    """Resize (squash, no crop) each H×W×3 uint8 image to size×size; returns N×size×size×3 uint8.
+
+    Bilinear by default (cv2.INTER_LINEAR): with EfficientNet-Lite0's shipped weights this is what
+    reproduces chelsea → 285 (p 0.79) and coffee → 967 (p 0.92); see the efficientnet_lite module."""
+    import cv2
+
+    interp = cv2.INTER_LINEAR if interpolation is None else interpolation
+    out = []
+    for im in images:
+        im = np.asarray(im)
+        if im.shape[:2] != (size, size):
+            im = cv2.resize(im, (size, size), interpolation=interp)
+        out.append(im)
+    return np.stack(out) if out else np.zeros((0, size, size, 3), np.uint8)
+
+
+def check_patches(patches: np.ndarray, size: int, name: str) -> np.ndarray:
+    """Validate N×S×S×3 uint8 (a single S×S×3 patch is accepted as N=1)."""
+    patches = np.asarray(patches)
+    if patches.ndim == 3:
+        patches = patches[None]
+    if patches.dtype != np.uint8:
+        raise ValueError(f"backbone {name!r}: patches must be uint8 RGB, got dtype {patches.dtype}")
+    if patches.ndim != 4 or patches.shape[1:] != (size, size, 3):
+        raise ValueError(f"backbone {name!r}: patches must be N×{size}×{size}×3, got shape {patches.shape}")
+    return patches
+
+
+def file_identity(path: Path, label: str | None = None) -> str:
+    """Cheap weights identity for cache keys: ``<label or file name>:<size in bytes>``."""
+    return f"{label or path.name}:{path.stat().st_size}"
+
+
+def load_state_dict_file(path: str | Path) -> dict[str, torch.Tensor]:
+    """Load a local ``.pth``/``.pt``/``.bin`` (torch) or ``.safetensors`` state dict; unwraps
+    ``{"state_dict": ...}`` / ``{"model": ...}`` checkpoints. Never touches the network."""
+    path = Path(path)
+    if not path.is_file():
+        raise ConfigError(f"weights file {str(path)!r} does not exist")
+    try:
+        if path.suffix == ".safetensors":
+            from safetensors.torch import load_file
+            sd = load_file(str(path), device="cpu")
+        else:
+            sd = torch.load(str(path), map_location="cpu", weights_only=True)
+    except Exception as e:  # noqa: BLE001 - any unreadable file is a config problem for the user
+        raise ConfigError(f"weights file {str(path)!r} cannot be read as a state dict: {type(e).__name__}: {e}") from None
+    for k in ("state_dict", "model", "state_dict_ema"):
+        if isinstance(sd, dict) and k in sd and isinstance(sd[k], dict):
+            sd = sd[k]
+            break
+    if not isinstance(sd, dict) or not all(isinstance(v, torch.Tensor) for v in sd.values()):
+        raise ConfigError(f"weights file {str(path)!r} is not a state dict (name -> tensor)")
+    return {k.removeprefix("module."): v for k, v in sd.items()}
+
+
+def seeded_init(build: Callable[[], nn.Module], seed: int) -> nn.Module:
+    """Build a randomly initialised module reproducibly from ``seed`` without touching the global RNG."""
+    with torch.random.fork_rng(devices=[]):
+        torch.manual_seed(seed)
+        return build()
+
+
+class TorchBackbone(Backbone):
+    """Base for torch backbones. Subclasses build ``model`` and may override :meth:`_forward`
+    (default: ``model(x)``) to pick the feature layer."""
+
+    def __init__(self, model: nn.Module, *, name: str, input_size: int, feature_dim: int,
+                 mean: Sequence[float], std: Sequence[float], weights: str,
+                 precision: str = "fp32", batch_size: int = 32, device: str = "cpu") -> None:
+        super().__init__()
+        self.name = name
+        self.input_size = int(input_size)
+        self.feature_dim = int(feature_dim)
+        self.precision = check_precision(precision)
+        self.batch_size = check_batch_size(batch_size)
+        self.device = resolve_device(device)
+        self.weights = weights
+        self.mean = tuple(float(m) for m in mean)
+        self.std = tuple(float(s) for s in std)
+        self._param_dtype = torch.bfloat16 if self.precision == "bf16" else torch.float32
+        model = model.eval().requires_grad_(False)
+        self.model = model.to(device=self.device, dtype=self._param_dtype, memory_format=torch.channels_last)
+        # per-channel affine folded into one multiply-add on the uint8 input: (x/255 - mean) / std
+        scale = torch.tensor([1.0 / (255.0 * s) for s in self.std], dtype=torch.float32)
+        shift = torch.tensor([-m / s for m, s in zip(self.mean, self.std)], dtype=torch.float32)
+        self._scale = scale.view(1, 3, 1, 1).to(self.device)
+        self._shift = shift.view(1, 3, 1, 1).to(self.device)
+
+    # -- hooks -------------------------------------------------------------------------------------------
+    def _forward(self, x: torch.Tensor) -> torch.Tensor:
+        return self.model(x)
+
+    # -- public ------------------------------------------------------------------------------------------
+    def preprocess(self, patches: np.ndarray) -> torch.Tensor:
+        """uint8 N×S×S×3 RGB -> normalised N×3×S×S tensor (channels_last, model dtype, on device)."""
+        x = torch.from_numpy(np.ascontiguousarray(patches)).to(self.device, non_blocking=True)
+        x = x.permute(0, 3, 1, 2).float()          # NHWC memory viewed as NCHW = channels_last already
+        x = x * self._scale + self._shift
+        return x.to(dtype=self._param_dtype).contiguous(memory_format=torch.channels_last)
+
+    def _autocast(self):
+        if self.precision == "bf16-autocast":
+            return torch.autocast(self.device.type, dtype=torch.bfloat16)
+        return nullcontext()
+
+    def run(self, patches: np.ndarray, forward: Callable[[torch.Tensor], torch.Tensor] | None = None) -> np.ndarray:
+        """Batched forward of ``forward`` (default the feature forward) over ``patches``; float32 numpy out.
+        Does not touch ``forwards``."""
+        patches = check_patches(patches, self.input_size, self.name)
+        fwd = forward or self._forward
+        outs = []
+        with torch.inference_mode(), self._autocast():
+            for i in range(0, len(patches), self.batch_size):
+                y = fwd(self.preprocess(patches[i:i + self.batch_size]))
+                outs.append(y.float().reshape(y.shape[0], -1).cpu().numpy())
+        if not outs:
+            return np.zeros((0, self.feature_dim), np.float32)
+        return np.ascontiguousarray(np.concatenate(outs), dtype=np.float32)
+
+    def __call__(self, patches: np.ndarray) -> np.ndarray:
+        feats = self.run(patches)
+        self.forwards += len(feats)
+        return feats
+
+    def cache_key(self) -> dict[str, Any]:
+        return {"name": self.name, "weights": self.weights, "precision": self.precision,
+                "input_size": self.input_size, "feature_dim": self.feature_dim,
+                "mean": list(self.mean), "std": list(self.std)}
+
+    def __repr__(self) -> str:
+        return (f"{type(self).__name__}(name={self.name!r}, weights={self.weights!r}, precision={self.precision!r}, "
+                f"input_size={self.input_size}, feature_dim={self.feature_dim}, device={str(self.device)!r})")
+

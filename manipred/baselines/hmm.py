@@ -1,0 +1,177 @@
+"""GMM-HMM baseline: PCA-128 -> one ``hmmlearn.hmm.GMMHMM`` per class (5 hidden states, Gaussian mixtures).
+
+Paper: "For the HMM model, we used the mixture of Gaussian assumption and we chose the number of hidden
+states as five." with a PCA step to 128 dimensions before it.
+
+Fit: the shared PCA step (``manipred.baselines.base``), then for every class c with training sequences a
+``GMMHMM(n_components=n_states, n_mix, covariance_type, n_iter, tol, min_covar, random_state)`` fitted by EM
+on that class's training sequences (ergodic topology, hmmlearn's k-means initialisation; fixed
+``random_state`` -> deterministic). Classes without training sequences have no model and get probability 0.
+
+Whole-sequence decision: the class of maximum log-likelihood ``log p(x_1..T | c)`` (= ``GMMHMM.score``).
+
+Per-frame causal posterior: the forward algorithm gives, in ONE pass per sequence for all classes at once,
+the prefix log-likelihoods L[t, c] = log p(x_1..t | c) for every t (log-space forward recursion on the
+emission log-densities from ``GMMHMM._compute_log_likelihood``; L[t] = logsumexp of the forward lattice
+at t). The output is a softmax over the allowed classes with a uniform class prior:
+
+* ``normalize="none"`` (default): p_t(c) ∝ exp(L[t, c] / temperature) -- the plain Bayes posterior for
+  ``temperature=1`` (default). With 128-d features it saturates to nearly one-hot after a few frames.
+* ``normalize="length"``: p_t(c) ∝ exp(L[t, c] / ((t + 1) · temperature)) -- per-frame average
+  log-likelihood, softer probabilities; same argmax as "none" at every frame.
+
+Both options leave the argmax unchanged, so the whole-sequence decision is always the maximum likelihood.
+``fit(..., allowed=...)`` masks are validated; the models are per class, so the restriction only matters
+at prediction time.
+"""
+from __future__ import annotations
+
+import logging
+
+import numpy as np
+from hmmlearn.hmm import GMMHMM
+
+from manipred.baselines.base import (STATE_VERSION, PCAStep, SequenceBaseline, check_positive_int,
+                                     estimator_from_state, estimator_state, restricted_softmax)
+from manipred.errors import ConfigError
+from manipred.registry import register
+
+_COV = ("diag", "spherical", "full", "tied")
+_NORM = ("none", "length")
+
+
+def _logsumexp(a: np.ndarray, axis: int) -> np.ndarray:
+    m = a.max(axis=axis, keepdims=True)
+    m = np.where(np.isfinite(m), m, 0.0)
+    with np.errstate(divide="ignore", under="ignore"):
+        return np.log(np.exp(a - m).sum(axis=axis)) + np.squeeze(m, axis=axis)
+
+
+def forward_prefix_loglik(log_start: np.ndarray, log_trans: np.ndarray, log_b: np.ndarray) -> np.ndarray:
+    """Prefix log-likelihoods of K HMMs in one forward pass.
+
+    log_start K×S, log_trans K×S×S (row = from-state), log_b T×K×S emission log-densities.
+    Returns T×K with [t, k] = log p(x_1..t | model k).
+    """
+    T = log_b.shape[0]
+    out = np.empty((T, log_b.shape[1]))
+    alpha = log_start + log_b[0]  # K×S
+    out[0] = _logsumexp(alpha, axis=1)
+    for t in range(1, T):
+        alpha = _logsumexp(alpha[:, :, None] + log_trans, axis=1) + log_b[t]
+        out[t] = _logsumexp(alpha, axis=1)
+    return out
+
+
+@register("baseline", "hmm")
+class HMMBaseline(SequenceBaseline):
+    """One 5-state GMM-HMM per class on PCA-128 features; per-frame forward-algorithm class posterior."""
+
+    name = "hmm"
+
+    def __init__(self, n_states: int = 5, n_mix: int = 2, covariance_type: str = "diag", n_iter: int = 20,
+                 tol: float = 1e-2, min_covar: float = 1e-3, normalize: str = "none", temperature: float = 1.0,
+                 pca_components: int = 128, pca_max_frames: int | None = 20000, random_state: int = 0):
+        super().__init__()
+        lab = self.name
+        self.n_states = check_positive_int(lab, "n_states", n_states)
+        self.n_mix = check_positive_int(lab, "n_mix", n_mix)
+        self.n_iter = check_positive_int(lab, "n_iter", n_iter)
+        self.pca_components = check_positive_int(lab, "pca_components", pca_components)
+        self.pca_max_frames = None if pca_max_frames is None else check_positive_int(lab, "pca_max_frames",
+                                                                                     pca_max_frames)
+        if covariance_type not in _COV:
+            raise ConfigError(f"baseline 'hmm': covariance_type must be one of {_COV}, got {covariance_type!r}")
+        if normalize not in _NORM:
+            raise ConfigError(f"baseline 'hmm': normalize must be one of {_NORM}, got {normalize!r}")
+        if not float(temperature) > 0:
+            raise ConfigError(f"baseline 'hmm': temperature must be > 0, got {temperature!r}")
+        if not float(min_covar) > 0:
+            raise ConfigError(f"baseline 'hmm': min_covar must be > 0, got {min_covar!r}")
+        self.covariance_type = covariance_type
+        self.tol = float(tol)
+        self.min_covar = float(min_covar)
+        self.normalize = normalize
+        self.temperature = float(temperature)
+        self.random_state = int(random_state)
+        self.pca_: PCAStep | None = None
+        self.models_: dict[int, GMMHMM] = {}
+
+    def get_params(self) -> dict:
+        return {k: getattr(self, k) for k in (
+            "n_states", "n_mix", "covariance_type", "n_iter", "tol", "min_covar", "normalize", "temperature",
+            "pca_components", "pca_max_frames", "random_state")}
+
+    def _new_model(self) -> GMMHMM:
+        return GMMHMM(n_components=self.n_states, n_mix=self.n_mix, covariance_type=self.covariance_type,
+                      n_iter=self.n_iter, tol=self.tol, min_covar=self.min_covar, random_state=self.random_state)
+
+    # ---------------------------------------------------------------- fit
+    def fit(self, sequences, targets, n_classes, allowed=None) -> "HMMBaseline":
+        self.feature_dim_ = None
+        seqs, y, n_classes = self._check_fit_inputs(sequences, targets, n_classes, allowed)
+        pca = PCAStep(self.pca_components, self.pca_max_frames, self.random_state).fit(seqs)
+        Z = [pca.transform(s) for s in seqs]
+        models = {}
+        hmm_log = logging.getLogger("hmmlearn")
+        level = hmm_log.level
+        hmm_log.setLevel(logging.ERROR)  # "not converging" chatter from EM
+        try:
+            for c in np.unique(y):
+                Zc = [Z[i] for i in np.flatnonzero(y == c)]
+                m = self._new_model()
+                m.fit(np.concatenate(Zc), lengths=[len(z) for z in Zc])
+                models[int(c)] = m
+        finally:
+            hmm_log.setLevel(level)
+        self.pca_, self.models_ = pca, models
+        self.n_classes_ = n_classes
+        self.feature_dim_ = seqs[0].shape[1]
+        return self
+
+    # ---------------------------------------------------------------- predict
+    def features(self, seq: np.ndarray) -> np.ndarray:
+        """The PCA features the HMMs see (T×k)."""
+        self._check_fitted()
+        return self.pca_.transform(self._as_seq(seq))
+
+    def prefix_loglik(self, seq: np.ndarray) -> np.ndarray:
+        """T×C: [t, c] = log p(x_1..t | class c) (-inf for classes without a model), one forward pass."""
+        Z = self.features(seq)
+        T = len(Z)
+        out = np.full((T, self.n_classes_), -np.inf)
+        if not self.models_:
+            return out
+        cls = sorted(self.models_)
+        ms = [self.models_[c] for c in cls]
+        with np.errstate(divide="ignore"):
+            log_start = np.log(np.stack([m.startprob_ for m in ms]))
+            log_trans = np.log(np.stack([m.transmat_ for m in ms]))
+        log_b = np.stack([m._compute_log_likelihood(Z) for m in ms], axis=1)  # T×K×S
+        out[:, cls] = forward_prefix_loglik(log_start, log_trans, log_b)
+        return out
+
+    def predict_frames(self, seq, allowed=None) -> np.ndarray:
+        self._check_fitted()
+        mask = self._as_mask(allowed, self.n_classes_)
+        L = self.prefix_loglik(seq)
+        div = self.temperature
+        if self.normalize == "length":
+            div = div * np.arange(1, len(L) + 1, dtype=np.float64)[:, None]
+        return restricted_softmax(L / div, mask)
+
+    # ---------------------------------------------------------------- state
+    def state_dict(self) -> dict:
+        self._check_fitted()
+        return {"baseline": self.name, "version": STATE_VERSION, "params": self.get_params(),
+                "n_classes": self.n_classes_, "feature_dim": self.feature_dim_, "pca": self.pca_.state_dict(),
+                "models": {str(c): estimator_state(m, skip=("monitor_",)) for c, m in self.models_.items()}}
+
+    def load_state_dict(self, d: dict) -> None:
+        if d.get("baseline") != self.name:
+            raise ValueError(f"state is for baseline {d.get('baseline')!r}, not {self.name!r}")
+        self.__init__(**d["params"])
+        self.pca_ = PCAStep.from_state_dict(d["pca"])
+        self.models_ = {int(c): estimator_from_state(GMMHMM, s) for c, s in d["models"].items()}
+        self.n_classes_ = int(d["n_classes"])
+        self.feature_dim_ = int(d["feature_dim"])

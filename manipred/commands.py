@@ -1,0 +1,86 @@
+"""Non-Lightning subcommands (list, validate ROOT, synth, extract). Each parses with jsonargparse, like
+LightningCLI does, so options and ``--config`` files behave the same everywhere."""
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+
+from jsonargparse import ActionConfigFile, ArgumentParser
+
+from manipred import registry
+
+
+def _parser(prog: str, description: str) -> ArgumentParser:
+    return ArgumentParser(prog=f"manipred {prog}", description=description, exit_on_error=True)
+
+
+def list_components(argv: list[str]) -> int:
+    p = _parser("list", "List registered components with a one-line description each.")
+    p.add_argument("kind", nargs="?", default=None, help=f"one of {', '.join(registry.KINDS)} (default: all)")
+    p.add_argument("--pattern", default="*", help="glob on the names, e.g. 'timm*'")
+    a = p.parse_args(argv)
+    kinds = [a.kind] if a.kind else registry.kinds()
+    for kind in kinds:
+        names = registry.names(kind, a.pattern)
+        print(f"{kind}:")
+        for n in names:
+            print(f"  {n:<20} {registry.describe(kind, n)}")
+        if not names:
+            print("  (none)")
+    return 0
+
+
+def validate_dataset(argv: list[str]) -> int:
+    from manipred.data.manifest import Problems, load_dataset
+
+    p = _parser("validate", "Check a dataset folder (dataset.json, manifest.csv and every file it names).")
+    p.add_argument("root", help="dataset root folder")
+    a = p.parse_args(argv)
+    problems = Problems()
+    ds = load_dataset(a.root, problems=problems)
+    if problems.items:
+        for msg in problems.items:
+            print(msg, file=sys.stderr)
+        print(f"{a.root}: {len(problems.items)} problem(s) found", file=sys.stderr)
+        return 1
+    print(f"{a.root}: OK — {len(ds.records)} sequences, {len(ds.class_names)} classes, "
+          f"{len({r.subject for r in ds.records})} subjects")
+    return 0
+
+
+def synth(argv: list[str]) -> int:
+    from manipred.data import synth as gen
+
+    p = _parser("synth", "Generate a procedural synthetic dataset (SynthMAD/SynthHAF) in the manipred layout.")
+    p.add_argument("--preset", default="quickstart", help=f"one of {', '.join(gen.PRESETS)}")
+    p.add_argument("--out", required=True, help="output dataset root")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--preview", default=None, help="also write a contact sheet PNG here")
+    p.add_argument("--set", type=dict, default={}, help="preset overrides, e.g. --set '{reps: 2, width: 160}'")
+    a = p.parse_args(argv)
+    root = gen.generate(a.preset, a.out, seed=a.seed, **a.set)
+    print(f"wrote {root}")
+    if a.preview:
+        print(f"wrote {gen.preview(root, a.preview)}")
+    return 0
+
+
+def extract(argv: list[str]) -> int:
+    from manipred.data.datamodule import SequenceDataModule
+
+    p = _parser("extract", "Track, crop and cache backbone features for the dataset of a config's data section.")
+    p.add_argument("--config", action=ActionConfigFile)
+    p.add_class_arguments(SequenceDataModule, "data")
+    for other in ("trainer", "model", "eval", "ckpt_path", "optimizer", "lr_scheduler"):
+        p.add_argument(f"--{other}", type=object, default=None, help="(ignored here)")
+    p.add_argument("--seed_everything", type=object, default=None, help="(ignored here)")
+    p.add_argument("--plugins", type=list[str], default=[], help="plugin files or folders")
+    a = p.parse_args(argv)
+    dm = SequenceDataModule(**a.data)
+    dm.prepare_data()
+    folder = Path(next(iter(dm.feature_paths.values()))).parent
+    print(f"{len(dm.feature_paths)} feature sequences in {folder}")
+    return 0
+
+
+COMMANDS = {"list": list_components, "synth": synth, "extract": extract}

@@ -1,0 +1,19 @@
+"""Imports every built-in module that registers components (the registry loads this once, lazily)."""
+import importlib
+
+MODULES = (
+    "manipred.tracking.boxes",
+    "manipred.tracking.camshift",
+    "manipred.backbones.hog",
+    "manipred.backbones.efficientnet_lite",
+    "manipred.backbones.vgg",
+    "manipred.backbones.timm_backbone",
+    "manipred.models.encoders",
+    "manipred.models.heads",
+    "manipred.baselines.svm",
+    "manipred.baselines.hmm",
+    "manipred.data.datasets",
+)
+
+for _m in MODULES:
+    importlib.import_module(_m)

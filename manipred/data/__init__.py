@@ -1,0 +1,1 @@
+"""Data layer: dataset layout and validation, video, glove, feature cache, splits, DataModule."""

@@ -1,0 +1,152 @@
+"""Feature cache: tracker + crop + backbone run once per sequence, stored as T×D ``.npy`` under a content key.
+
+The key hashes the dataset's content (manifest, dataset.json, each video's size and head/tail bytes), the
+tracker's and backbone's ``cache_key()`` and the crop settings: changing any of them makes a new key.
+Each sequence is written atomically, so an interrupted extraction resumes at the sequence in flight.
+Decoding/tracking/cropping run in DataLoader workers (``num_workers``) while the backbone runs here.
+"""
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+import sys
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+import numpy as np
+
+from manipred import registry
+from manipred.data.manifest import Dataset, SequenceRecord, read_boxes
+from manipred.errors import DataError
+from manipred.io import save_npy, write_json
+
+
+@dataclass(frozen=True)
+class CropConfig:
+    """Patch geometry: a square of ``side`` source pixels (the paper: 224 on 640×480), or, when ``side`` is
+    None, ``scale`` × the larger box side; resized to the backbone's input size."""
+
+    side: int | None = None
+    scale: float = 1.6
+
+
+def _file_digest(path: Path, chunk: int = 1 << 20) -> str:
+    h = hashlib.sha1()
+    if path.is_dir():
+        for p in sorted(path.iterdir()):
+            h.update(f"{p.name}:{p.stat().st_size};".encode())
+        return h.hexdigest()
+    size = path.stat().st_size
+    h.update(str(size).encode())
+    with open(path, "rb") as f:
+        h.update(f.read(chunk))
+        if size > 2 * chunk:
+            f.seek(-chunk, os.SEEK_END)
+            h.update(f.read(chunk))
+    return h.hexdigest()
+
+
+def dataset_fingerprint(ds: Dataset) -> str:
+    h = hashlib.sha1()
+    for name in ("dataset.json", "manifest.csv"):
+        h.update((ds.root / name).read_bytes())
+    for r in ds.records:
+        if r.video is not None:
+            h.update(_file_digest(r.video).encode())
+        if r.boxes is not None:
+            h.update(_file_digest(r.boxes).encode())
+    return h.hexdigest()
+
+
+def feature_key(ds: Dataset, tracker, backbone, crop: CropConfig, dtype: str) -> str:
+    blob = json.dumps({"dataset": dataset_fingerprint(ds), "tracker": tracker.cache_key(),
+                       "backbone": backbone.cache_key(), "crop": asdict(crop), "dtype": dtype},
+                      sort_keys=True, default=str)
+    return hashlib.sha1(blob.encode()).hexdigest()[:16]
+
+
+class _PatchSequences:
+    """Map-style dataset: sequence i -> (i, patches T×S×S×3 uint8, boxes T×4). Runs in DataLoader workers."""
+
+    def __init__(self, records: list[SequenceRecord], tracker_spec, crop: CropConfig, size: int) -> None:
+        self.records, self.tracker_spec, self.crop, self.size = records, tracker_spec, crop, size
+        self._tracker = None
+
+    def __len__(self) -> int:
+        return len(self.records)
+
+    def __getitem__(self, i: int):
+        from manipred.data.video import iter_frames
+        from manipred.tracking.crop import crop_patch, crop_side
+
+        rec = self.records[i]
+        if self._tracker is None:
+            self._tracker = registry.build("tracker", self.tracker_spec)
+        tracker = self._tracker
+        tracker.reset()
+        hints = read_boxes(rec) if rec.boxes is not None else None
+        patches, boxes = [], []
+        t = -1
+        for t, frame in enumerate(iter_frames(rec.video, fps=rec.fps)):
+            if t >= rec.n_frames:
+                break
+            box = tracker.step(frame, None if hints is None else hints[t])
+            side = crop_side(box, self.crop.side, self.crop.scale)
+            patches.append(crop_patch(frame, box, side, self.size))
+            boxes.append(box)
+        if t + 1 < rec.n_frames:
+            raise DataError(f"{rec.video}: truncated at frame {t + 1} of {rec.n_frames} (manifest row {rec.row})")
+        return i, np.stack(patches), np.asarray(boxes, dtype=np.float32)
+
+
+def extract(ds: Dataset, tracker_spec, backbone_spec, crop: CropConfig = CropConfig(),
+            cache_dir: str | Path = ".cache/manipred", dtype: str = "float32", num_workers: int = 0,
+            progress: bool | None = None) -> tuple[Path, dict[str, Path]]:
+    """Features for every sequence of ``ds`` (from the manifest's own ``features`` column when present).
+    Returns (cache folder, {seq_id: .npy path}). A warm cache runs no backbone forward."""
+    import torch
+
+    if all(r.features is not None for r in ds.records):
+        return ds.root, {r.seq_id: r.features for r in ds.records}
+    missing_video = [r for r in ds.records if r.video is None and r.features is None]
+    if missing_video:
+        r = missing_video[0]
+        raise DataError(f"{ds.root / 'manifest.csv'} row {r.row}: no video and no features for {r.seq_id!r}")
+    if dtype not in ("float32", "float16"):
+        raise DataError(f"feature cache dtype {dtype!r}: expected float32 or float16")
+    tracker = registry.build("tracker", tracker_spec)
+    backbone = registry.build("backbone", backbone_spec)
+    key = feature_key(ds, tracker, backbone, crop, dtype)
+    folder = Path(cache_dir) / key
+    paths = {r.seq_id: (r.features or folder / f"{_safe(r.seq_id)}.npy") for r in ds.records}
+    todo = [r for r in ds.records if r.features is None and not paths[r.seq_id].is_file()]
+    try:
+        folder.mkdir(parents=True, exist_ok=True)
+        write_json(folder / "key.json", {"dataset": str(ds.root), "tracker": tracker.cache_key(),
+                                         "backbone": backbone.cache_key(), "crop": asdict(crop), "dtype": dtype})
+    except OSError as e:
+        raise DataError(f"{folder}: cannot write the feature cache ({e.strerror})") from None
+    if not todo:
+        return folder, paths
+    loader = torch.utils.data.DataLoader(
+        _PatchSequences(todo, tracker_spec, crop, backbone.input_size), batch_size=None, shuffle=False,
+        num_workers=num_workers, persistent_workers=False)
+    from tqdm import tqdm
+
+    show = sys.stderr.isatty() if progress is None else progress
+    for i, patches, _boxes in tqdm(loader, total=len(todo), desc=f"extract {backbone.name}", disable=not show,
+                                   unit="seq"):
+        rec = todo[int(i)]
+        feats = np.asarray(backbone(np.asarray(patches)), dtype=np.float32)
+        if not np.isfinite(feats).all():
+            raise DataError(f"backbone {backbone.name!r} produced NaN/inf features for {rec.seq_id!r}")
+        try:
+            save_npy(paths[rec.seq_id], feats.astype(dtype))
+        except OSError as e:
+            raise DataError(f"{paths[rec.seq_id]}: cannot write features ({e.strerror})") from None
+    return folder, paths
+
+
+def _safe(seq_id: str) -> str:
+    return "".join(c if c.isalnum() or c in "-_." else "_" for c in seq_id)

@@ -1,0 +1,205 @@
+"""``SequenceDataModule``: dataset -> (cached) feature sequences -> one fold's padded batches with masks."""
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import lightning as L
+import numpy as np
+import torch
+
+from manipred import registry
+from manipred.data import splits
+from manipred.data.cache import CropConfig, extract
+from manipred.data.manifest import Dataset, read_forces
+from manipred.errors import ConfigError, DataError
+
+
+@dataclass
+class Dims:
+    """What a model needs to know about the data to build itself."""
+
+    input_dim: int
+    class_names: list[str]
+    n_forces: int
+    fingers: list[str]
+
+    @property
+    def n_classes(self) -> int:
+        return len(self.class_names)
+
+
+class _Sequences(torch.utils.data.Dataset):
+    def __init__(self, items: list[dict]) -> None:
+        self.items = items
+
+    def __len__(self) -> int:
+        return len(self.items)
+
+    def __getitem__(self, i: int) -> dict:
+        return self.items[i]
+
+
+def collate(items: list[dict]) -> dict[str, Any]:
+    """Pad to the longest sequence; ``mask`` marks valid frames (padding sits after each sequence's end)."""
+    B, T = len(items), max(it["features"].shape[0] for it in items)
+    D = items[0]["features"].shape[1]
+    M = items[0]["forces"].shape[1]
+    feats = torch.zeros(B, T, D)
+    forces = torch.zeros(B, T, M)
+    mask = torch.zeros(B, T, dtype=torch.bool)
+    for b, it in enumerate(items):
+        n = it["features"].shape[0]
+        feats[b, :n] = torch.from_numpy(np.asarray(it["features"], dtype=np.float32))
+        forces[b, :n] = torch.from_numpy(it["forces"].astype(np.float32))
+        mask[b, :n] = True
+    return {"features": feats, "mask": mask, "lengths": mask.sum(1),
+            "target": torch.tensor([it["target"] for it in items]),
+            "class_mask": torch.stack([torch.from_numpy(it["class_mask"]) for it in items]),
+            "forces": forces, "has_forces": torch.tensor([it["has_forces"] for it in items]),
+            "meta": [it["meta"] for it in items]}
+
+
+class SequenceDataModule(L.LightningDataModule):
+    """Feature sequences of one fold, batched with padding and masks.
+
+    Args:
+        dataset: a registered dataset (``synth``, ``manifest``) as name or ``{name: ..., **args}``.
+        tracker / backbone: registered names or specs; used only when the manifest has no ``features``.
+        crop: patch geometry around the tracked hand (see ``CropConfig``).
+        split: 'loso' (the paper), 'predefined' (manifest split column) or 'kfold'.
+        fold: which fold of ``split`` to train/test (index, or a subject name for loso); default the last.
+        label_space: 'object' restricts each sequence to its object's actions (the paper's 5-way per
+            object, one model for all objects), 'all' classifies among every class.
+        objects: keep only these objects (e.g. [cup] for one per-object model).
+        force_norm: forces are divided by a scale and clipped to [0,1]: 'dataset' (max per finger over the
+            training sequences), 'subject' (per subject and finger) or 'sequence' (per sequence and finger).
+        batch_size: sequences per batch (the paper: 10).
+    """
+
+    def __init__(self, dataset: str | dict = "synth", tracker: str | dict = "camshift", backbone: str | dict = "hog",
+                 crop: dict | None = None, split: str = "loso", fold: int | str = -1, k: int = 5,
+                 label_space: str = "object", objects: list[str] | None = None, force_norm: str = "dataset",
+                 batch_size: int = 10, num_workers: int = 0, cache_dir: str = ".cache/manipred",
+                 cache_dtype: str = "float32", seed: int = 0) -> None:
+        super().__init__()
+        if label_space not in ("object", "all"):
+            raise ConfigError(f"data.label_space {label_space!r}: expected 'object' or 'all'")
+        if force_norm not in ("dataset", "subject", "sequence"):
+            raise ConfigError(f"data.force_norm {force_norm!r}: expected 'dataset', 'subject' or 'sequence'")
+        if batch_size < 1:
+            raise ConfigError(f"data.batch_size {batch_size}: expected >= 1")
+        for kind, spec in (("dataset", dataset), ("tracker", tracker), ("backbone", backbone)):
+            registry.split_spec(kind, spec)  # unknown names fail now, with suggestions
+        self.dataset_spec, self.tracker_spec, self.backbone_spec = dataset, tracker, backbone
+        self.crop = CropConfig(**(crop or {}))
+        self.split, self.fold, self.k, self.seed = split, fold, k, seed
+        self.label_space, self.objects, self.force_norm = label_space, objects, force_norm
+        self.batch_size, self.num_workers = batch_size, num_workers
+        self.cache_dir, self.cache_dtype = cache_dir, cache_dtype
+        self.ds: Dataset | None = None
+        self.dims: Dims | None = None
+        self.feature_paths: dict[str, Path] = {}
+        self.train_items: list[dict] = []
+        self.test_items: list[dict] = []
+        self.fold_name = ""
+
+    # -- data preparation (runs once) -------------------------------------------------------------
+    def load(self) -> Dataset:
+        if self.ds is None:
+            ds = registry.build("dataset", self.dataset_spec)
+            if self.objects:
+                unknown = [o for o in self.objects if o not in ds.info["actions"]]
+                if unknown:
+                    raise ConfigError(f"data.objects {unknown} not in the dataset's objects ({', '.join(ds.objects)})")
+                ds.info = {**ds.info, "actions": {o: ds.info["actions"][o] for o in self.objects}}
+                ds.records = [r for r in ds.records if r.object in self.objects]
+            if not ds.records:
+                raise DataError(f"{ds.root}: no sequences left after selecting objects {self.objects}")
+            self.ds = ds
+        return self.ds
+
+    def prepare_data(self) -> None:
+        ds = self.load()
+        _, self.feature_paths = extract(ds, self.tracker_spec, self.backbone_spec, self.crop, self.cache_dir,
+                                        self.cache_dtype, self.num_workers)
+
+    def all_folds(self) -> list[splits.Fold]:
+        return splits.folds(self.load().records, self.split, self.k, self.seed)
+
+    def setup(self, stage: str | None = None) -> None:
+        if self.dims is not None:
+            return
+        if not self.feature_paths:
+            self.prepare_data()
+        ds = self.load()
+        fold = splits.select_fold(self.all_folds(), self.fold)
+        self.fold_name = fold.name
+        names = ds.class_names
+        finfo = ds.force_info
+        fingers = list(finfo.get("fingers") or ["ring", "middle", "pointer", "thumb"])
+        items, dim = [], None
+        for rec in ds.records:
+            feats = np.load(self.feature_paths[rec.seq_id], mmap_mode="r")
+            if feats.ndim != 2 or feats.shape[0] != rec.n_frames:
+                raise DataError(f"{self.feature_paths[rec.seq_id]}: shape {feats.shape}, expected "
+                                f"(n_frames={rec.n_frames}, D)")
+            if dim is None:
+                dim = feats.shape[1]
+            elif feats.shape[1] != dim:
+                raise DataError(f"{self.feature_paths[rec.seq_id]}: feature dimension {feats.shape[1]}, "
+                                f"other sequences have {dim}")
+            forces = read_forces(rec, ds.info) if rec.forces is not None else None
+            class_mask = np.array([n.split("/", 1)[0] == rec.object for n in names]) \
+                if self.label_space == "object" else np.ones(len(names), bool)
+            items.append({"features": feats, "raw_forces": forces, "target": names.index(rec.label),
+                          "class_mask": class_mask, "has_forces": forces is not None,
+                          "meta": {"seq_id": rec.seq_id, "subject": rec.subject, "object": rec.object,
+                                   "action": rec.action, "touch_frame": rec.touch_frame}})
+        self._normalise_forces(items, fold.train, len(fingers))
+        self.train_items = [items[i] for i in fold.train]
+        self.test_items = [items[i] for i in fold.test]
+        if not self.train_items or not self.test_items:
+            raise DataError(f"fold {fold.name}: empty {'training' if not self.train_items else 'test'} set")
+        self.dims = Dims(int(dim), names, len(fingers), fingers)
+
+    def _normalise_forces(self, items: list[dict], train_idx, m: int) -> None:
+        """Scale newtons to [0,1] as the paper; scales come from training sequences only ('dataset')."""
+        def scale_of(group):
+            vals = [it["raw_forces"] for it in group if it["raw_forces"] is not None]
+            return np.max(np.concatenate(vals), axis=0) if vals else np.ones(m)
+
+        if self.force_norm == "dataset":
+            s = scale_of([items[i] for i in train_idx])
+            scales = [s] * len(items)
+        elif self.force_norm == "subject":
+            by_subj = {}
+            for it in items:
+                by_subj.setdefault(it["meta"]["subject"], []).append(it)
+            per = {k: scale_of(v) for k, v in by_subj.items()}
+            scales = [per[it["meta"]["subject"]] for it in items]
+        else:
+            scales = [scale_of([it]) for it in items]
+        for it, s in zip(items, scales):
+            f = it.pop("raw_forces")
+            T = it["features"].shape[0]
+            it["forces"] = np.clip(f / np.maximum(s, 1e-9), 0, 1) if f is not None else np.zeros((T, m))
+
+    # -- loaders ----------------------------------------------------------------------------------
+    def _loader(self, items: list[dict], shuffle: bool) -> torch.utils.data.DataLoader:
+        g = torch.Generator().manual_seed(self.seed)
+        return torch.utils.data.DataLoader(_Sequences(items), batch_size=self.batch_size, shuffle=shuffle,
+                                           collate_fn=collate, generator=g)
+
+    def train_dataloader(self):
+        return self._loader(self.train_items, shuffle=True)
+
+    def test_dataloader(self):
+        return self._loader(self.test_items, shuffle=False)
+
+    def predict_dataloader(self):
+        return self._loader(self.test_items, shuffle=False)
+
+    def sequences(self, which: str = "train") -> list[dict]:
+        return self.train_items if which == "train" else self.test_items

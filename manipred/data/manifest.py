@@ -1,0 +1,339 @@
+"""The on-disk dataset layout (schema 1) and its validation.
+
+root/dataset.json   {"schema": 1, "name": ..., "actions": {object: [action, ...]},
+                     "forces": {"unit": "newton" | "volt", "fingers": [...], "rate_hz": null | Hz,
+                                "glove": {"v_in": 5.0, "c1": ..., "c2": ..., "mains_hz": 50}}}
+root/manifest.csv   one row per sequence (columns in ``COLUMNS``; paths relative to root)
+"""
+from __future__ import annotations
+
+import csv
+import json
+import math
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from manipred.contract import FINGERS
+from manipred.errors import DataError
+
+SCHEMA = 1
+REQUIRED = ("seq_id", "subject", "object", "action", "n_frames", "touch_frame")
+OPTIONAL = ("video", "features", "fps", "forces", "boxes", "split", "force_offset")
+COLUMNS = REQUIRED + OPTIONAL
+
+
+@dataclass
+class SequenceRecord:
+    seq_id: str
+    subject: str
+    object: str
+    action: str
+    n_frames: int
+    touch_frame: int
+    video: Path | None = None
+    features: Path | None = None
+    fps: float = 30.0
+    forces: Path | None = None
+    boxes: Path | None = None
+    split: str = ""
+    force_offset: float = 0.0
+    row: int = 0  # 1-based data row in manifest.csv, for error messages
+
+    @property
+    def label(self) -> str:
+        """Class name ``object/action`` (unique over the whole dataset)."""
+        return f"{self.object}/{self.action}"
+
+
+@dataclass
+class Dataset:
+    root: Path
+    info: dict
+    records: list[SequenceRecord] = field(default_factory=list)
+
+    @property
+    def class_names(self) -> list[str]:
+        """All ``object/action`` classes in the declared order."""
+        return [f"{o}/{a}" for o, acts in self.info["actions"].items() for a in acts]
+
+    @property
+    def objects(self) -> list[str]:
+        return list(self.info["actions"])
+
+    @property
+    def force_info(self) -> dict:
+        return dict(self.info.get("forces") or {})
+
+
+class Problems:
+    """Collects every problem found, each a one-line message naming file, row and field."""
+
+    def __init__(self) -> None:
+        self.items: list[str] = []
+
+    def add(self, msg: str) -> None:
+        self.items.append(msg)
+
+    def raise_if_any(self) -> None:
+        if self.items:
+            more = f" (and {len(self.items) - 1} more problems; run 'manipred validate ROOT' to list them)" \
+                if len(self.items) > 1 else ""
+            raise DataError(self.items[0] + more)
+
+
+def read_info(root: Path, problems: Problems) -> dict | None:
+    path = root / "dataset.json"
+    if not path.is_file():
+        problems.add(f"{path}: missing (every dataset root needs dataset.json declaring its actions)")
+        return None
+    try:
+        info = json.loads(path.read_text())
+    except (json.JSONDecodeError, UnicodeDecodeError) as e:
+        problems.add(f"{path}: not valid JSON ({e})")
+        return None
+    if info.get("schema") != SCHEMA:
+        problems.add(f"{path}: field 'schema' is {info.get('schema')!r}, expected {SCHEMA}")
+    acts = info.get("actions")
+    if not isinstance(acts, dict) or not acts or not all(isinstance(v, list) and v for v in acts.values()):
+        problems.add(f"{path}: field 'actions' must map each object to a non-empty list of actions")
+        return None
+    forces = info.get("forces") or {}
+    unit = forces.get("unit", "newton")
+    if unit not in ("newton", "volt"):
+        problems.add(f"{path}: field 'forces.unit' is {unit!r}, expected 'newton' or 'volt'")
+    if unit == "volt":
+        glove = forces.get("glove") or {}
+        for k in ("v_in", "c1", "c2"):
+            if not isinstance(glove.get(k), (int, float)):
+                problems.add(f"{path}: field 'forces.glove.{k}' must be a number when forces.unit is 'volt'")
+    return info
+
+
+def _num(value: str, kind: type, where: str, problems: Problems) -> float | int | None:
+    try:
+        v = kind(value)
+    except (TypeError, ValueError):
+        problems.add(f"{where}: {value!r} is not {'an integer' if kind is int else 'a number'}")
+        return None
+    if isinstance(v, float) and not math.isfinite(v):
+        problems.add(f"{where}: {value!r} is not finite")
+        return None
+    return v
+
+
+def load_dataset(root: str | Path, check_files: bool = True, problems: Problems | None = None) -> Dataset:
+    """Read and validate a dataset root. Raises ``DataError`` naming the first problem unless a
+    ``problems`` collector is passed (then every problem is recorded and a best-effort Dataset returned)."""
+    root = Path(root)
+    own = problems is None
+    problems = problems or Problems()
+    if not root.is_dir():
+        problems.add(f"{root}: dataset root is not a directory")
+        if own:
+            problems.raise_if_any()
+        return Dataset(root, {"actions": {}})
+    info = read_info(root, problems)
+    records = read_manifest(root, info, problems, check_files)
+    if own:
+        problems.raise_if_any()
+    return Dataset(root, info or {"actions": {}}, records)
+
+
+def read_manifest(root: Path, info: dict | None, problems: Problems, check_files: bool) -> list[SequenceRecord]:
+    path = root / "manifest.csv"
+    if not path.is_file():
+        problems.add(f"{path}: missing")
+        return []
+    with open(path, newline="") as f:
+        reader = csv.DictReader(f)
+        header = reader.fieldnames or []
+        missing = [c for c in REQUIRED if c not in header]
+        unknown = [c for c in header if c not in COLUMNS]
+        if missing:
+            problems.add(f"{path}: missing column(s) {', '.join(missing)} (required: {', '.join(REQUIRED)})")
+        if unknown:
+            problems.add(f"{path}: unknown column(s) {', '.join(unknown)} (known: {', '.join(COLUMNS)})")
+        if missing:
+            return []
+        if "video" not in header and "features" not in header:
+            problems.add(f"{path}: needs a 'video' or a 'features' column")
+            return []
+        rows = list(reader)
+    if not rows:
+        problems.add(f"{path}: empty dataset (no rows)")
+        return []
+    declared = info["actions"] if info else None
+    seen: dict[str, int] = {}
+    records = []
+    for i, row in enumerate(rows, start=1):
+        where = f"{path} row {i}"
+        rec = _parse_row(root, row, i, where, declared, problems)
+        if rec is None:
+            continue
+        if rec.seq_id in seen:
+            problems.add(f"{where} field seq_id: duplicate {rec.seq_id!r} (first at row {seen[rec.seq_id]})")
+            continue
+        seen[rec.seq_id] = i
+        if check_files:
+            _check_files(rec, where, info, problems)
+        records.append(rec)
+    return records
+
+
+def _parse_row(root: Path, row: dict, i: int, where: str, declared: dict | None,
+               problems: Problems) -> SequenceRecord | None:
+    n_before = len(problems.items)
+    vals = {k: (row.get(k) or "").strip() for k in COLUMNS}
+    for k in ("seq_id", "subject", "object", "action"):
+        if not vals[k]:
+            problems.add(f"{where} field {k}: empty")
+    n = _num(vals["n_frames"], int, f"{where} field n_frames", problems)
+    touch = _num(vals["touch_frame"], int, f"{where} field touch_frame", problems)
+    fps = _num(vals["fps"], float, f"{where} field fps", problems) if vals["fps"] else 30.0
+    offset = _num(vals["force_offset"], float, f"{where} field force_offset", problems) if vals["force_offset"] else 0.0
+    if n is not None and n <= 0:
+        problems.add(f"{where} field n_frames: {n} (must be > 0)")
+    if n is not None and touch is not None and not (0 <= touch < n):
+        problems.add(f"{where} field touch_frame: {touch} outside [0, n_frames={n})")
+    if fps is not None and fps <= 0:
+        problems.add(f"{where} field fps: {fps} (must be > 0)")
+    if declared is not None and vals["object"] and vals["action"]:
+        if vals["object"] not in declared:
+            problems.add(f"{where} field object: {vals['object']!r} not in the declared objects "
+                         f"({', '.join(declared)}) of dataset.json")
+        elif vals["action"] not in declared[vals["object"]]:
+            problems.add(f"{where} field action: {vals['action']!r} not among {vals['object']}'s declared actions "
+                         f"({', '.join(declared[vals['object']])})")
+    if not vals["video"] and not vals["features"]:
+        problems.add(f"{where}: needs a video or a features path")
+    if len(problems.items) > n_before:
+        return None
+    p = lambda k: (root / vals[k]) if vals[k] else None  # noqa: E731
+    return SequenceRecord(seq_id=vals["seq_id"], subject=vals["subject"], object=vals["object"],
+                          action=vals["action"], n_frames=n, touch_frame=touch, video=p("video"),
+                          features=p("features"), fps=fps, forces=p("forces"), boxes=p("boxes"),
+                          split=vals["split"], force_offset=offset, row=i)
+
+
+def _check_files(rec: SequenceRecord, where: str, info: dict | None, problems: Problems) -> None:
+    for k in ("video", "features", "forces", "boxes"):
+        path = getattr(rec, k)
+        if path is not None and not path.exists():
+            problems.add(f"{where} field {k}: file {path} does not exist")
+            setattr(rec, k, None)
+    if rec.features is not None:
+        try:
+            arr = np.load(rec.features, mmap_mode="r")
+        except (ValueError, OSError) as e:
+            problems.add(f"{rec.features}: not a readable .npy ({e})")
+        else:
+            if arr.ndim != 2 or arr.shape[0] != rec.n_frames:
+                problems.add(f"{rec.features}: shape {arr.shape}, expected (n_frames={rec.n_frames}, D)")
+            elif not np.isfinite(np.asarray(arr)).all():
+                problems.add(f"{rec.features}: contains NaN or inf")
+    if rec.forces is not None:
+        try:
+            read_forces(rec, info or {})
+        except DataError as e:
+            problems.add(str(e))
+    if rec.boxes is not None:
+        try:
+            read_boxes(rec)
+        except DataError as e:
+            problems.add(str(e))
+
+
+def _read_table(path: Path) -> tuple[list[str], np.ndarray]:
+    try:
+        with open(path, newline="") as f:
+            rows = list(csv.reader(f))
+    except (OSError, UnicodeDecodeError) as e:
+        raise DataError(f"{path}: cannot read ({e})") from None
+    if not rows:
+        raise DataError(f"{path}: empty file")
+    header = [h.strip() for h in rows[0]]
+    try:
+        data = np.array([[float(x) for x in r] for r in rows[1:] if r], dtype=np.float64)
+    except ValueError as e:
+        raise DataError(f"{path}: non-numeric value ({e})") from None
+    if data.size == 0:
+        raise DataError(f"{path}: no data rows")
+    if data.ndim != 2 or data.shape[1] != len(header):
+        raise DataError(f"{path}: every row needs {len(header)} values ({', '.join(header)})")
+    return header, data
+
+
+def read_forces(rec: SequenceRecord, info: dict) -> np.ndarray:
+    """Forces in newtons, one row per video frame (n_frames × 4, order ``FINGERS``).
+
+    A ``time`` column (seconds, sensor clock) marks a log at the sensor's own rate: it is notch-filtered at
+    that rate, then resampled onto frame times ``force_offset + i / fps``. Without it rows are frames.
+    """
+    from manipred.data import glove
+
+    header, data = _read_table(rec.forces)
+    missing = [c for c in FINGERS if c not in header]
+    if missing:
+        raise DataError(f"{rec.forces}: missing column(s) {', '.join(missing)} (expected {', '.join(FINGERS)}"
+                        f"[, time])")
+    values = data[:, [header.index(c) for c in FINGERS]]
+    if not np.isfinite(values).all():
+        r = int(np.argwhere(~np.isfinite(values))[0, 0]) + 2
+        raise DataError(f"{rec.forces} line {r}: NaN or inf force value")
+    finfo = info.get("forces") or {}
+    times = data[:, header.index("time")] if "time" in header else None
+    if times is not None and np.any(np.diff(times) <= 0):
+        raise DataError(f"{rec.forces}: column time must be strictly increasing")
+    if times is None and values.shape[0] != rec.n_frames:
+        raise DataError(f"{rec.forces}: {values.shape[0]} force rows but n_frames={rec.n_frames} "
+                        f"(add a 'time' column for a log at the sensor's own rate)")
+    rate = (1.0 / np.median(np.diff(times))) if times is not None else rec.fps
+    if finfo.get("unit", "newton") == "volt":
+        g = finfo["glove"]
+        if np.any(values < 0):
+            r = int(np.argwhere(values < 0)[0, 0]) + 2
+            raise DataError(f"{rec.forces} line {r}: negative voltage (expected 0 <= Vout < Vin={g['v_in']})")
+        values = glove.notch(values, rate, float(g.get("mains_hz", 50.0)))
+        try:
+            values = glove.volts_to_newtons(np.clip(values, 0.0, None), g["v_in"], g["c1"], g["c2"])
+        except ValueError as e:
+            raise DataError(f"{rec.forces}: {e}") from None
+    elif np.any(values < 0):
+        r = int(np.argwhere(values < 0)[0, 0]) + 2
+        raise DataError(f"{rec.forces} line {r}: negative force (expected newtons >= 0)")
+    if times is not None:
+        values = glove.resample_to_frames(times, values, rec.n_frames, rec.fps, rec.force_offset)
+    return values
+
+
+def read_boxes(rec: SequenceRecord) -> np.ndarray:
+    """Hand boxes ``x0, y0, x1, y1`` in pixels, one row per frame."""
+    header, data = _read_table(rec.boxes)
+    cols = ["x0", "y0", "x1", "y1"]
+    if header[:4] != cols:
+        raise DataError(f"{rec.boxes}: header {header}, expected x0,y0,x1,y1")
+    if data.shape[0] != rec.n_frames:
+        raise DataError(f"{rec.boxes}: {data.shape[0]} box rows but n_frames={rec.n_frames}")
+    if not np.isfinite(data).all():
+        raise DataError(f"{rec.boxes}: NaN or inf box coordinate")
+    return data[:, :4]
+
+
+def write_dataset(root: str | Path, info: dict, rows: list[dict]) -> None:
+    """Write dataset.json and manifest.csv atomically (used by ``synth`` and tests)."""
+    import io as _io
+
+    from manipred.io import write_json, write_text
+
+    root = Path(root)
+    info = {"schema": SCHEMA, **info}
+    write_json(root / "dataset.json", info)
+    cols = [c for c in COLUMNS if any(c in r for r in rows)]
+    buf = _io.StringIO()
+    w = csv.DictWriter(buf, fieldnames=cols, lineterminator="\n")
+    w.writeheader()
+    for r in rows:
+        w.writerow({c: r.get(c, "") for c in cols})
+    write_text(root / "manifest.csv", buf.getvalue())

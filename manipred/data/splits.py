@@ -1,0 +1,57 @@
+"""Train/test splits over sequences: leave-one-subject-out (the paper), predefined (split column), stratified k-fold."""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from manipred.data.manifest import SequenceRecord
+from manipred.errors import ConfigError
+
+
+@dataclass(frozen=True)
+class Fold:
+    name: str
+    train: tuple[int, ...]
+    test: tuple[int, ...]
+
+
+def folds(records: list[SequenceRecord], scheme: str = "loso", k: int = 5, seed: int = 0) -> list[Fold]:
+    """Every fold of ``scheme``: 'loso' (one fold per subject, sorted), 'predefined' (rows whose split is
+    'test' form the test set, 'train' the training set), or 'kfold' (stratified by class)."""
+    idx = np.arange(len(records))
+    if scheme == "loso":
+        subjects = sorted({r.subject for r in records})
+        if len(subjects) < 2:
+            raise ConfigError(f"split 'loso' needs at least 2 subjects, the dataset has {len(subjects)}")
+        return [Fold(f"subject={s}", tuple(int(i) for i in idx if records[i].subject != s),
+                     tuple(int(i) for i in idx if records[i].subject == s)) for s in subjects]
+    if scheme == "predefined":
+        bad = sorted({r.split for r in records} - {"train", "test", "val", ""})
+        if bad:
+            raise ConfigError(f"split 'predefined': manifest split values {bad}, expected train/test/val")
+        train = tuple(int(i) for i in idx if records[i].split == "train")
+        test = tuple(int(i) for i in idx if records[i].split == "test")
+        if not train or not test:
+            raise ConfigError("split 'predefined' needs rows with split=train and split=test in the manifest")
+        return [Fold("predefined", train, test)]
+    if scheme == "kfold":
+        from sklearn.model_selection import StratifiedKFold
+
+        labels = [r.label for r in records]
+        skf = StratifiedKFold(n_splits=k, shuffle=True, random_state=seed)
+        return [Fold(f"kfold={i}", tuple(int(x) for x in tr), tuple(int(x) for x in te))
+                for i, (tr, te) in enumerate(skf.split(idx, labels))]
+    raise ConfigError(f"unknown split scheme {scheme!r} (expected loso, predefined or kfold)")
+
+
+def select_fold(all_folds: list[Fold], fold: int | str) -> Fold:
+    """A fold by index (negative counts from the end) or by name/subject (e.g. 's4' or 'subject=s4')."""
+    if isinstance(fold, int):
+        if not -len(all_folds) <= fold < len(all_folds):
+            raise ConfigError(f"fold {fold} out of range: there are {len(all_folds)} folds")
+        return all_folds[fold]
+    for f in all_folds:
+        if f.name == fold or f.name.split("=", 1)[-1] == str(fold):
+            return f
+    raise ConfigError(f"unknown fold {fold!r} (folds: {', '.join(f.name for f in all_folds)})")

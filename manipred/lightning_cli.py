@@ -1,0 +1,79 @@
+"""LightningCLI for fit/validate/test/predict; after fit it tests on the held-out fold and writes results."""
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+
+from lightning.pytorch.cli import LightningCLI
+
+from manipred.data.datamodule import SequenceDataModule
+
+
+class ManipredCLI(LightningCLI):
+    def add_arguments_to_parser(self, parser) -> None:
+        parser.add_argument("--plugins", type=list[str], default=[],
+                            help="plugin .py files or folders to load (also read before parsing)")
+        parser.add_argument("--eval", type=dict, default={},
+                            help="evaluator settings (manipred.evaluation.metrics.EvalConfig fields)")
+        parser.set_defaults({"model": {"class_path": "manipred.models.module.ManipulationModule"}})
+
+    def _run_dir(self) -> Path:
+        return Path(self.trainer.default_root_dir)
+
+    def _config_text(self) -> str | None:
+        try:
+            return self.parser.dump(self.config, skip_none=False)
+        except Exception:  # the config dump is a convenience for the report, never a reason to fail
+            return None
+
+    def _eval_settings(self) -> dict:
+        cfg = self.config.get(self.subcommand, self.config) if self.subcommand else self.config
+        return dict(cfg.get("eval") or {})
+
+    def _write(self, stage: str) -> None:
+        from manipred.results import write_results
+
+        metrics = write_results(self.model.test_predictions, self._run_dir(), self._eval_settings(),
+                                title=f"manipred {stage}: {self._run_dir().name}", config_text=self._config_text())
+        print(summary_line(metrics, self._run_dir()))
+
+    def after_fit(self) -> None:
+        if self.trainer.interrupted:
+            return
+        run = self._run_dir()
+        self.trainer.save_checkpoint(run / "model.ckpt")
+        self.trainer.test(self.model, datamodule=self.datamodule, verbose=False)
+        self._write("fit")
+
+    def after_test(self) -> None:
+        self._write("test")
+
+    def after_predict(self) -> None:
+        from manipred.contract import save_predictions
+
+        path = self._run_dir() / "predictions.npz"
+        save_predictions(self.model.test_predictions, path)
+        print(f"wrote {len(self.model.test_predictions)} sequence predictions to {path}")
+
+
+def summary_line(metrics: dict, run_dir: Path) -> str:
+    parts = [f"{k}={metrics[k]:.3f}" for k in ("acc_frame", "acc_video", "force_mae") if isinstance(metrics.get(k), float)]
+    chance = metrics.get("chance")
+    if isinstance(chance, float):
+        parts.append(f"(chance {chance:.3f})")
+    return f"{' '.join(parts)} -> {run_dir / 'metrics.json'}"
+
+
+def run_lightning(args: list[str]) -> int:
+    ManipredCLI(
+        datamodule_class=SequenceDataModule,
+        subclass_mode_model=True,
+        seed_everything_default=0,
+        save_config_kwargs={"overwrite": True},
+        trainer_defaults={"default_root_dir": "runs/default", "enable_model_summary": False,
+                          "log_every_n_steps": 1, "num_sanity_val_steps": 0,
+                          "enable_progress_bar": sys.stderr.isatty(), "deterministic": True},
+        args=args,
+        auto_configure_optimizers=False,
+    )
+    return 0

@@ -1,0 +1,124 @@
+"""``ManipulationModule``: the Lightning wrapper (losses, optimiser, metrics, checkpoints) around ``ManipulationNet``.
+
+The network is built in ``setup`` from the DataModule's ``dims`` (feature size, classes, fingers); the dims
+are stored in the checkpoint so ``load_from_checkpoint`` rebuilds it without data.
+"""
+from __future__ import annotations
+
+from typing import Any
+
+import lightning as L
+import torch
+import torchmetrics
+from lightning.pytorch.cli import OptimizerCallable
+
+from manipred import registry
+from manipred.errors import ConfigError
+from manipred.models.network import ManipulationNet
+from manipred.models.outputs import batch_predictions
+
+
+class PredictsSequences:
+    """Mixin: collect ``SequencePrediction`` objects during test/predict (the one output contract)."""
+
+    def on_test_epoch_start(self) -> None:
+        self.test_predictions = []
+
+    def on_predict_epoch_start(self) -> None:
+        self.test_predictions = []
+
+    def _dims_from_trainer(self):
+        dm = getattr(self.trainer, "datamodule", None) if self._trainer is not None else None
+        if dm is None or getattr(dm, "dims", None) is None:
+            raise ConfigError("the model needs a manipred DataModule (data: ...) to know its input size and classes")
+        return dm.dims
+
+
+class ManipulationModule(PredictsSequences, L.LightningModule):
+    """Projection -> causal encoder -> per-frame heads, trained with the weighted sum of head losses.
+
+    Args:
+        encoder: registered encoder name or spec, e.g. ``{name: lstm, hidden: 64, proj: 64}``.
+        heads: head name -> spec; ``action`` (softmax, NLL every frame) and/or ``force`` (MSE), each with a
+            ``weight`` (multi-task loss weights).
+        optimizer: the optimiser (default Adam, an adaptive-learning-rate method as the paper).
+    """
+
+    def __init__(self, encoder: str | dict = "lstm", heads: dict[str, Any] | None = None,
+                 optimizer: OptimizerCallable = torch.optim.Adam) -> None:
+        super().__init__()
+        heads = heads if heads is not None else {"action": "action"}
+        if not heads:
+            raise ConfigError("model.heads is empty: give at least one head (action and/or force)")
+        registry.split_spec("encoder", encoder)
+        for spec in heads.values():
+            registry.split_spec("head", spec)
+        self.save_hyperparameters(ignore=["optimizer"])
+        self.encoder_spec, self.heads_spec, self.optimizer_fn = encoder, heads, optimizer
+        self.net: ManipulationNet | None = None
+        self.dims = None
+        self.test_predictions = []
+
+    # -- building ---------------------------------------------------------------------------------
+    def build(self, dims) -> None:
+        self.dims = dims
+        self.net = ManipulationNet(dims.input_dim, dims.n_classes, dims.n_forces, self.encoder_spec, self.heads_spec)
+        self.train_acc = torchmetrics.classification.MulticlassAccuracy(dims.n_classes, average="micro")
+
+    def setup(self, stage: str) -> None:
+        if self.net is None:
+            self.build(self._dims_from_trainer())
+        elif self._trainer is not None and getattr(self.trainer, "datamodule", None) is not None:
+            have = self.trainer.datamodule.dims
+            if have is not None and (have.input_dim, have.class_names) != (self.dims.input_dim, self.dims.class_names):
+                raise ConfigError(f"checkpoint expects {self.dims.input_dim}-d features and classes "
+                                  f"{self.dims.class_names[:3]}..., the data gives {have.input_dim}-d and "
+                                  f"{have.class_names[:3]}... (a checkpoint from another config?)")
+
+    def on_save_checkpoint(self, checkpoint: dict) -> None:
+        checkpoint["manipred_dims"] = vars(self.dims)
+
+    def on_load_checkpoint(self, checkpoint: dict) -> None:
+        from manipred.data.datamodule import Dims
+
+        if "manipred_dims" not in checkpoint:
+            raise ConfigError("checkpoint has no manipred_dims: not a manipred model checkpoint")
+        d = Dims(**checkpoint["manipred_dims"])
+        if self.net is None or (self.dims.input_dim, self.dims.class_names) != (d.input_dim, d.class_names):
+            self.build(d)
+
+    # -- training ---------------------------------------------------------------------------------
+    def forward(self, batch: dict) -> dict[str, torch.Tensor]:
+        return self.net(batch["features"], batch["class_mask"], batch["lengths"])
+
+    def training_step(self, batch: dict, batch_idx: int) -> torch.Tensor:
+        out = self(batch)
+        losses = {name: head.loss(out[name], batch) for name, head in self.net.heads.items()}
+        loss = sum(self.net.heads[n].weight * l for n, l in losses.items())
+        bs = batch["features"].shape[0]
+        for n, l in losses.items():
+            self.log(f"train/loss_{n}", l, batch_size=bs)
+        self.log("train/loss", loss, prog_bar=True, batch_size=bs)
+        if "action" in out:
+            m = batch["mask"]
+            preds = out["action"].argmax(-1)[m]
+            self.train_acc(preds, batch["target"][:, None].expand(m.shape)[m])
+            self.log("train/acc_frame", self.train_acc, on_step=False, on_epoch=True, prog_bar=True, batch_size=bs)
+        return loss
+
+    def configure_optimizers(self):
+        return self.optimizer_fn(self.parameters())
+
+    # -- inference (the per-frame output contract) --------------------------------------------------
+    def predict_batch(self, batch: dict):
+        out = self(batch)
+        probs = torch.softmax(out["action"].float(), -1) if "action" in out else None
+        return batch_predictions(batch, probs, out.get("force"), self.dims.class_names)
+
+    def test_step(self, batch: dict, batch_idx: int) -> None:
+        self.test_predictions.extend(self.predict_batch(batch))
+
+    def predict_step(self, batch: dict, batch_idx: int):
+        preds = self.predict_batch(batch)
+        self.test_predictions.extend(preds)
+        return preds

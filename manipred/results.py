@@ -1,0 +1,29 @@
+"""Write a run's results: predictions.npz, metrics.json, report.md and plots/ (all atomically)."""
+from __future__ import annotations
+
+from pathlib import Path
+
+from manipred.contract import SequencePrediction, save_predictions
+from manipred.errors import ManipredError
+from manipred.io import write_json, write_text
+
+
+def write_results(preds: list[SequencePrediction], run_dir: str | Path, eval_settings: dict | None = None,
+                  title: str = "manipred run", config_text: str | None = None) -> dict:
+    from manipred.evaluation.metrics import EvalConfig, evaluate
+    from manipred.evaluation.plots import plot_all
+    from manipred.evaluation.report import render_report
+
+    if not preds:
+        raise ManipredError("no test predictions to evaluate (empty test fold?)")
+    run_dir = Path(run_dir)
+    try:
+        cfg = EvalConfig(**(eval_settings or {}))
+    except TypeError as e:
+        raise ManipredError(f"eval settings: {e}") from None
+    metrics = evaluate(preds, cfg)
+    save_predictions(preds, run_dir / "predictions.npz")
+    write_json(run_dir / "metrics.json", metrics)
+    plot_all(preds, metrics, run_dir / "plots")
+    write_text(run_dir / "report.md", render_report(metrics, title, config_text))
+    return metrics

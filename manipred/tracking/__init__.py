@@ -1,0 +1,1 @@
+"""Hand trackers (frame -> hand box) and the patch crop around the box."""
