@@ -81,14 +81,26 @@ def main(argv: list[str] | None = None) -> int:
     debug = _pop_flag(argv, "--debug") or os.environ.get("MANIPRED_DEBUG") == "1"
     try:
         return _dispatch(argv)
-    except ManipredError as e:
-        if debug:
+    except Exception as e:  # noqa: BLE001 - user errors may arrive wrapped by jsonargparse/Lightning
+        user = _user_error(e)
+        if user is None or debug:
             raise
-        print(f"manipred: error: {e}", file=sys.stderr)
+        print(f"manipred: error: {user}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:
         print("manipred: interrupted", file=sys.stderr)
         return 130
+
+
+def _user_error(e: BaseException) -> ManipredError | None:
+    """The ManipredError behind ``e`` (itself, or its cause/context chain), if any."""
+    seen = set()
+    while e is not None and id(e) not in seen:
+        if isinstance(e, ManipredError):
+            return e
+        seen.add(id(e))
+        e = e.__cause__ or e.__context__
+    return None
 
 
 def _dispatch(argv: list[str]) -> int:

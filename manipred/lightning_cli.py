@@ -64,7 +64,30 @@ def summary_line(metrics: dict, run_dir: Path) -> str:
     return f"{' '.join(parts)} -> {run_dir / 'metrics.json'}"
 
 
+def _quiet_lightning() -> None:
+    """Keep the console to what a user acts on: no tips, no upstream deprecation chatter."""
+    import logging
+    import warnings
+
+    for name in ("lightning.pytorch.utilities.rank_zero", "lightning.fabric.utilities.rank_zero",
+                 "lightning.pytorch.accelerators.cuda", "lightning.pytorch.trainer.connectors.logger_connector"):
+        logging.getLogger(name).setLevel(logging.WARNING)
+    for pattern in (".*tensorboardX.*", ".*LeafSpec.*", ".*weights_only.*", ".*litlogger.*", ".*litmodels.*",
+                    ".*does not have many workers.*", ".*GPU available.*", ".*TPU available.*"):
+        warnings.filterwarnings("ignore", message=pattern)
+
+
 def run_lightning(args: list[str]) -> int:
+    _quiet_lightning()
+    argv, sys.argv = sys.argv, [sys.argv[0] if sys.argv else "manipred", *args]
+    try:
+        _cli()
+    finally:
+        sys.argv = argv
+    return 0
+
+
+def _cli() -> None:
     ManipredCLI(
         datamodule_class=SequenceDataModule,
         subclass_mode_model=True,
@@ -73,7 +96,5 @@ def run_lightning(args: list[str]) -> int:
         trainer_defaults={"default_root_dir": "runs/default", "enable_model_summary": False,
                           "log_every_n_steps": 1, "num_sanity_val_steps": 0,
                           "enable_progress_bar": sys.stderr.isatty(), "deterministic": True},
-        args=args,
         auto_configure_optimizers=False,
     )
-    return 0

@@ -226,7 +226,7 @@ def estimator_from_state(cls: type, d: dict) -> Any:
         raise ValueError(f"state holds a {d.get('class')!r}, expected {want!r}")
     est = cls(**d["params"])
     for k, v in d["attrs"].items():
-        setattr(est, k, v.copy() if isinstance(v, np.ndarray) else v)
+        setattr(est, k, v.copy(order="K") if isinstance(v, np.ndarray) else v)
     return est
 
 

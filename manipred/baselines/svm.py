@@ -16,7 +16,12 @@ Window feature (``window_feature``):
   concatenated -> n·k values (keeps temporal order; bigger and slower).
 
 The window features are standardised (``StandardScaler`` fitted on the training windows), then
-classified by ``SVC(kernel, C, gamma, probability, break_ties=True, decision_function_shape="ovr")``.
+classified by ``SVC(kernel, C, gamma, break_ties=True, decision_function_shape="ovr")``.
+(``SVC(probability=True)`` is deprecated in scikit-learn 1.9, so it is not used.) With ``calibrate=True``
+the SVC is wrapped in ``CalibratedClassifierCV(method="sigmoid", ensemble=False)`` whose folds are split
+by *sequence* (``StratifiedGroupKFold``, up to 3 folds; windows of one sequence never straddle a fold);
+its final SVC (fitted on all windows) and its per-class sigmoids (a, b) are kept, and probabilities are
+computed from them exactly as ``CalibratedClassifierCV.predict_proba`` does.
 
 Training windows: from every training sequence (length T), the windows ending at T-1, T-1-s, T-1-2s, ...
 (s = ``stride``), labelled with the sequence's class. With ``partial_windows=True`` (default) windows
@@ -29,8 +34,9 @@ Per-frame causal output at frame t (``predict_frames``), computed for every fram
   at W-1, W, ..., t (stride 1); all of them use frames <= t only.
 * each window votes for ``argmax`` of its ovr decision function over the allowed classes (unrestricted,
   this is exactly ``SVC.predict``, because ``break_ties=True``), and has a probability vector m over the
-  allowed classes: ``predict_proba`` renormalised over the allowed classes (``probability=True``), or a
-  softmax of the allowed decision values (``probability=False``).
+  allowed classes: by default (``calibrate=False``) a softmax of the allowed ovr decision values (these
+  are roughly one-vs-one vote counts, so one extra vote = a factor e); with ``calibrate=True`` the
+  calibrated probabilities renormalised over the allowed classes.
 * ``voting="majority"`` (default, the paper's rule): p_t(c) = (votes_c + mean_m_c) / (n + 1), n = windows
   in the set. The mean probability acts as one extra, fractional vote: argmax p_t is the majority vote,
   ties broken by the mean SVM probability, and p_t sums to 1. ``voting="soft"``: p_t = mean m.
@@ -67,7 +73,7 @@ class SVMBaseline(SequenceBaseline):
 
     def __init__(self, window: int = 36, stride: int = 4, window_feature: str = "meanstd",
                  concat_frames: int = 6, kernel: str = "rbf", C: float = 1.0, gamma: str | float = "scale",
-                 probability: bool = True, voting: str = "majority", partial_windows: bool = True,
+                 calibrate: bool = False, voting: str = "majority", partial_windows: bool = True,
                  pca_components: int = 128, pca_max_frames: int | None = 20000, cache_size: float = 500.0,
                  random_state: int = 0):
         super().__init__()
@@ -92,7 +98,7 @@ class SVMBaseline(SequenceBaseline):
         self.kernel = kernel
         self.C = float(C)
         self.gamma = gamma if isinstance(gamma, str) else float(gamma)
-        self.probability = bool(probability)
+        self.calibrate = bool(calibrate)
         self.voting = voting
         self.partial_windows = bool(partial_windows)
         self.cache_size = float(cache_size)
@@ -100,10 +106,12 @@ class SVMBaseline(SequenceBaseline):
         self.pca_: PCAStep | None = None
         self.scaler_: StandardScaler | None = None
         self.svc_: SVC | None = None
+        self.sigmoid_a_: np.ndarray | None = None  # calibrate=True: per decision column
+        self.sigmoid_b_: np.ndarray | None = None
 
     def get_params(self) -> dict:
         return {k: getattr(self, k) for k in (
-            "window", "stride", "window_feature", "concat_frames", "kernel", "C", "gamma", "probability",
+            "window", "stride", "window_feature", "concat_frames", "kernel", "C", "gamma", "calibrate",
             "voting", "partial_windows", "pca_components", "pca_max_frames", "cache_size", "random_state")}
 
     # ---------------------------------------------------------------- features
@@ -150,16 +158,47 @@ class SVMBaseline(SequenceBaseline):
             labels.append(np.full(len(ends), c))
         X = np.concatenate(feats)
         Y = np.concatenate(labels)
+        groups = np.concatenate([np.full(len(f), i) for i, f in enumerate(feats)])
         scaler = StandardScaler().fit(X)
-        svc = SVC(kernel=self.kernel, C=self.C, gamma=self.gamma, probability=self.probability,
-                  break_ties=True, decision_function_shape="ovr", cache_size=self.cache_size,
-                  random_state=self.random_state)
-        svc.fit(scaler.transform(X), Y)
+        svc = SVC(kernel=self.kernel, C=self.C, gamma=self.gamma, break_ties=True,
+                  decision_function_shape="ovr", cache_size=self.cache_size, random_state=self.random_state)
+        Xs = scaler.transform(X)
+        self.sigmoid_a_ = self.sigmoid_b_ = self.calibrated_ = None
+        if self.calibrate:
+            svc, self.sigmoid_a_, self.sigmoid_b_ = self._fit_calibrated(svc, Xs, Y, groups, y)
+        else:
+            svc.fit(Xs, Y)
         self.pca_, self.scaler_, self.svc_ = pca, scaler, svc
         self.n_classes_ = n_classes
         self.feature_dim_ = seqs[0].shape[1]
         self.n_train_windows_ = int(len(Y))
         return self
+
+    def _fit_calibrated(self, svc, Xs, Y, groups, seq_y):
+        from sklearn.calibration import CalibratedClassifierCV
+        from sklearn.model_selection import StratifiedGroupKFold
+        n_splits = min(3, int(np.bincount(seq_y).astype(float)[np.unique(seq_y)].min()))
+        if n_splits < 2:
+            raise ValueError("svm: calibrate=True needs at least 2 training sequences of every class")
+        cv = list(StratifiedGroupKFold(n_splits=n_splits, shuffle=True, random_state=self.random_state)
+                  .split(Xs, Y, groups))
+        cal = CalibratedClassifierCV(svc, method="sigmoid", cv=cv, ensemble=False).fit(Xs, Y)
+        self.calibrated_ = cal  # kept for inspection/tests only; not part of the state
+        cc = cal.calibrated_classifiers_[0]
+        a = np.array([float(c.a_) for c in cc.calibrators])
+        b = np.array([float(c.b_) for c in cc.calibrators])
+        return cc.estimator, a, b
+
+    def _calibrated_proba(self, F: np.ndarray) -> np.ndarray:
+        """CalibratedClassifierCV.predict_proba (sigmoid) from the kept SVC and sigmoids; n×len(classes_)."""
+        d = self.svc_.decision_function(F)
+        d = d.reshape(len(F), -1)
+        with np.errstate(over="ignore"):
+            q = 1.0 / (1.0 + np.exp(self.sigmoid_a_[None, :] * d + self.sigmoid_b_[None, :]))
+        if len(self.svc_.classes_) == 2:
+            return np.concatenate([1.0 - q, q], axis=1)
+        s = q.sum(axis=1, keepdims=True)
+        return np.divide(q, s, out=np.full_like(q, 1.0 / q.shape[1]), where=s != 0)
 
     # ---------------------------------------------------------------- predict
     def _decision_full(self, F: np.ndarray) -> np.ndarray:
@@ -178,9 +217,9 @@ class SVMBaseline(SequenceBaseline):
         dec = self._decision_full(F)
         rdec = np.where(mask[None, :], dec, -np.inf)
         votes = rdec.argmax(axis=1)
-        if self.probability:
+        if self.calibrate:
             P = np.zeros((len(F), self.n_classes_))
-            P[:, self.svc_.classes_] = self.svc_.predict_proba(F)
+            P[:, self.svc_.classes_] = self._calibrated_proba(F)
             P[:, ~mask] = 0.0
             s = P.sum(axis=1, keepdims=True)
             dead = s[:, 0] <= 0
@@ -220,7 +259,8 @@ class SVMBaseline(SequenceBaseline):
         return {"baseline": self.name, "version": STATE_VERSION, "params": self.get_params(),
                 "n_classes": self.n_classes_, "feature_dim": self.feature_dim_,
                 "n_train_windows": self.n_train_windows_, "pca": self.pca_.state_dict(),
-                "scaler": estimator_state(self.scaler_), "svc": estimator_state(self.svc_)}
+                "scaler": estimator_state(self.scaler_), "svc": estimator_state(self.svc_),
+                "sigmoid_a": self.sigmoid_a_, "sigmoid_b": self.sigmoid_b_}
 
     def load_state_dict(self, d: dict) -> None:
         if d.get("baseline") != self.name:
@@ -229,6 +269,7 @@ class SVMBaseline(SequenceBaseline):
         self.pca_ = PCAStep.from_state_dict(d["pca"])
         self.scaler_ = estimator_from_state(StandardScaler, d["scaler"])
         self.svc_ = estimator_from_state(SVC, d["svc"])
+        self.sigmoid_a_, self.sigmoid_b_ = d["sigmoid_a"], d["sigmoid_b"]
         self.n_classes_ = int(d["n_classes"])
         self.feature_dim_ = int(d["feature_dim"])
         self.n_train_windows_ = int(d["n_train_windows"])

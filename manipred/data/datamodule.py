@@ -51,7 +51,7 @@ def collate(items: list[dict]) -> dict[str, Any]:
     mask = torch.zeros(B, T, dtype=torch.bool)
     for b, it in enumerate(items):
         n = it["features"].shape[0]
-        feats[b, :n] = torch.from_numpy(np.asarray(it["features"], dtype=np.float32))
+        feats[b, :n] = torch.from_numpy(np.array(it["features"], dtype=np.float32))
         forces[b, :n] = torch.from_numpy(it["forces"].astype(np.float32))
         mask[b, :n] = True
     return {"features": feats, "mask": mask, "lengths": mask.sum(1),

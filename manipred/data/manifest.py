@@ -330,7 +330,7 @@ def write_dataset(root: str | Path, info: dict, rows: list[dict]) -> None:
     root = Path(root)
     info = {"schema": SCHEMA, **info}
     write_json(root / "dataset.json", info)
-    cols = [c for c in COLUMNS if any(c in r for r in rows)]
+    cols = [c for c in COLUMNS if any(c in r for r in rows)] or [*REQUIRED, "video"]
     buf = _io.StringIO()
     w = csv.DictWriter(buf, fieldnames=cols, lineterminator="\n")
     w.writeheader()

@@ -125,14 +125,14 @@ def aligned_indices(n_frames: int, touch: int, n_before: int, n_after: int) -> n
     """Frame index sampled at each point of the touch-aligned time axis (nearest-frame resampling).
 
     Before part: ``floor(i * touch / n_before)``, ``i = 0..n_before-1`` (frame 0 .. just before contact;
-    ``-1`` = no frame when ``touch == 0``). After part: ``touch + round(j * (T-1-touch) / (n_after-1))``,
+    ``-1`` = no frame when ``touch == 0``). After part: ``touch + floor(j * (T-1-touch) / (n_after-1) + 1/2)``,
     ``j = 0..n_after-1``, so point ``n_before`` is exactly the touch frame and the last point the last frame.
     """
     if touch > 0:
         before = np.floor(np.arange(n_before) * touch / n_before).astype(int)
     else:
         before = np.full(n_before, -1, int)
-    after = touch + np.round(np.arange(n_after) * (n_frames - 1 - touch) / (n_after - 1)).astype(int)
+    after = touch + np.floor(np.arange(n_after) * (n_frames - 1 - touch) / (n_after - 1) + 0.5).astype(int)
     return np.concatenate([before, after])
 
 

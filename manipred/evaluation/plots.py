@@ -1,0 +1,214 @@
+"""PNG figures from ``evaluate`` / ``aggregate`` dicts (and predictions for force traces).
+
+Uses matplotlib's object API with the Agg canvas (no pyplot, no global backend change), and every file is
+written atomically (temp file beside it, then ``os.replace``)."""
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import numpy as np
+from matplotlib.backends.backend_agg import FigureCanvasAgg
+from matplotlib.figure import Figure
+
+from manipred.contract import FINGERS, SequencePrediction
+from manipred.io import atomic_path
+
+FINGER_COLORS = ("tab:purple", "tab:green", "tab:blue", "tab:red")
+
+
+def _save(fig: Figure, path: str | Path) -> Path:
+    path = Path(path)
+    FigureCanvasAgg(fig)
+    with atomic_path(path, suffix=".png") as tmp:
+        fig.savefig(tmp, format="png", dpi=110, bbox_inches="tight")
+    return path
+
+
+def _grid(n: int, w: float = 4.0, h: float = 3.0) -> tuple[Figure, list]:
+    cols = min(n, 3)
+    rows = max(1, math.ceil(n / cols))
+    fig = Figure(figsize=(w * cols, h * rows), layout="constrained")
+    axes = [fig.add_subplot(rows, cols, i + 1) for i in range(n)]
+    return fig, axes
+
+
+def _arr(v: list) -> np.ndarray:
+    return np.asarray([np.nan if x is None else x for x in v], dtype=np.float64)
+
+
+def _action(name: str) -> str:
+    return name.split("/", 1)[1] if "/" in name else name
+
+
+def _empty(path: str | Path, text: str) -> Path:
+    fig = Figure(figsize=(4, 2))
+    ax = fig.add_subplot(1, 1, 1)
+    ax.axis("off")
+    ax.text(0.5, 0.5, text, ha="center", va="center")
+    return _save(fig, path)
+
+
+def plot_accuracy_curves(metrics: dict, path: str | Path) -> Path:
+    """Accuracy over touch-aligned time, one panel per object, one line per action; the black vertical bar
+    is the touching point (the paper's on-going prediction figure)."""
+    c = metrics.get("acc_curve") or {}
+    per_action = c.get("per_action") or {}
+    if not per_action:
+        return _empty(path, "no sequence with a touching point")
+    x = np.asarray(c["x"])
+    by_obj: dict[str, list[str]] = {}
+    for a in per_action:
+        by_obj.setdefault(a.split("/", 1)[0] if "/" in a else "all", []).append(a)
+    fig, axes = _grid(len(by_obj))
+    for ax, (obj, acts) in zip(axes, by_obj.items()):
+        for a in acts:
+            ax.plot(x, _arr(per_action[a]), label=_action(a), lw=1.6)
+        ax.axvline(0.0, color="k", lw=2)
+        ax.set_title(obj)
+        ax.set_ylim(-0.03, 1.03)
+        ax.set_xlim(x[0], x[-1])
+        ax.set_xlabel("aligned time (touch = 0)")
+        ax.set_ylabel("accuracy")
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=7, loc="lower right")
+    fig.suptitle("Prediction accuracy over time")
+    return _save(fig, path)
+
+
+def plot_entropy_curves(metrics: dict, path: str | Path, normalised: bool = True) -> Path:
+    """Prediction uncertainty (entropy over the object's actions) over touch-aligned time, one line per
+    object; normalised by log(#actions) unless ``normalised`` is False (then nats)."""
+    c = metrics.get("entropy_curve") or {}
+    key = "per_object_norm" if normalised else "per_object"
+    per_obj = c.get(key) or {}
+    if not per_obj:
+        return _empty(path, "no sequence with a touching point")
+    x = np.asarray(c["x"])
+    fig = Figure(figsize=(5.5, 3.5), layout="constrained")
+    ax = fig.add_subplot(1, 1, 1)
+    for o, v in per_obj.items():
+        ax.plot(x, _arr(v), label=o, lw=1.6)
+    ax.axvline(0.0, color="k", lw=2)
+    ax.set_xlim(x[0], x[-1])
+    ax.set_xlabel("aligned time (touch = 0)")
+    ax.set_ylabel("entropy / log(#actions)" if normalised else "entropy (nats)")
+    if normalised:
+        ax.set_ylim(bottom=0)
+    ax.set_title("Prediction uncertainty")
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=8)
+    return _save(fig, path)
+
+
+def plot_confusions(metrics: dict, path: str | Path) -> Path:
+    """Row-normalised confusion matrix of the video-level predictions, one panel per object; cells show
+    the row fraction (counts when all are integer)."""
+    conf = metrics.get("confusion") or {}
+    if not conf:
+        return _empty(path, "no labelled sequence")
+    fig, axes = _grid(len(conf), 4.2, 3.8)
+    for ax, (obj, c) in zip(axes, conf.items()):
+        norm = np.asarray([[np.nan if v is None else v for v in r] for r in c["normalized"]], dtype=float)
+        mat = np.asarray(c["matrix"], dtype=float)
+        labels = [_action(n) for n in c["classes"]]
+        ax.imshow(np.nan_to_num(norm), vmin=0, vmax=1, cmap="Blues")
+        for i in range(norm.shape[0]):
+            for j in range(norm.shape[1]):
+                if np.isnan(norm[i, j]):
+                    continue
+                txt = f"{norm[i, j]:.2f}"
+                ax.text(j, i, txt, ha="center", va="center", fontsize=7,
+                        color="white" if norm[i, j] > 0.6 else "black")
+        ax.set_xticks(range(len(labels)), labels, rotation=45, ha="right", fontsize=8)
+        ax.set_yticks(range(len(labels)), labels, fontsize=8)
+        ax.set_xlabel("predicted")
+        ax.set_ylabel("true")
+        ax.set_title(f"{obj} (n={int(mat.sum() + sum(v or 0 for v in c.get('other', [])))})")
+    fig.suptitle("Confusion matrices (video-level)")
+    return _save(fig, path)
+
+
+def plot_acc_at_touch(metrics: dict, path: str | Path) -> Path:
+    """Grouped bars: accuracy per object at each offset from the touching point."""
+    at = metrics.get("acc_at_touch") or {}
+    per_obj = at.get("per_object") or {}
+    if not per_obj:
+        return _empty(path, "no sequence with a touching point")
+    keys = [str(int(o)) for o in at["offsets"]]
+    fig = Figure(figsize=(6.5, 3.5), layout="constrained")
+    ax = fig.add_subplot(1, 1, 1)
+    n = len(keys)
+    width = 0.8 / n
+    xs = np.arange(len(per_obj))
+    for i, k in enumerate(keys):
+        vals = [np.nan if v.get(k) is None else v[k] for v in per_obj.values()]
+        lab = f"{int(k):+d}" if int(k) else "0"
+        ax.bar(xs + (i - (n - 1) / 2) * width, vals, width, label=f"{lab} frames")
+    ax.set_xticks(xs, list(per_obj))
+    ax.set_ylim(0, 1)
+    ax.set_ylabel("accuracy")
+    ax.set_title("Accuracy around the touching point")
+    ax.legend(fontsize=8)
+    ax.grid(axis="y", alpha=0.3)
+    return _save(fig, path)
+
+
+def plot_force_traces(preds: list[SequencePrediction], path: str | Path, n: int = 6) -> Path | None:
+    """Predicted (upper panel) and true (lower panel) normalised forces of the four fingers, as in the
+    paper's force figure, for up to ``n`` sample sequences (the first of each true class, in order, then
+    further ones); the vertical bar is the touching point. ``None`` if no sequence has both."""
+    with_f = [p for p in preds if p.forces is not None and p.forces_true is not None]
+    if not with_f:
+        return None
+    picked, seen = [], set()
+    for p in with_f:
+        key = p.class_names[p.target] if 0 <= p.target < len(p.class_names) else p.seq_id
+        if key not in seen:
+            seen.add(key)
+            picked.append(p)
+    chosen = {id(p) for p in picked}
+    picked += [p for p in with_f if id(p) not in chosen]
+    picked = picked[:n]
+    cols = min(len(picked), 3)
+    rows = math.ceil(len(picked) / cols)
+    fig = Figure(figsize=(4.6 * cols, 3.6 * rows), layout="constrained")
+    for k, p in enumerate(picked):
+        r, c = divmod(k, cols)
+        top = fig.add_subplot(2 * rows, cols, 2 * r * cols + c + 1)
+        bot = fig.add_subplot(2 * rows, cols, (2 * r + 1) * cols + c + 1, sharex=top)
+        t = np.arange(p.n_frames)
+        M = p.forces.shape[1]
+        names = FINGERS if M == len(FINGERS) else [f"f{i}" for i in range(M)]
+        for ax, data, what in ((top, p.forces, "predicted"), (bot, p.forces_true, "true")):
+            for i in range(M):
+                ax.plot(t, data[:, i], color=FINGER_COLORS[i % len(FINGER_COLORS)], lw=1.3, label=names[i])
+            if 0 <= p.touch_frame < p.n_frames:
+                ax.axvline(p.touch_frame, color="k", lw=1)
+            ax.set_ylim(-0.05, 1.05)
+            ax.set_ylabel(what, fontsize=8)
+            ax.tick_params(labelsize=7)
+            ax.grid(alpha=0.3)
+        top.tick_params(labelbottom=False)
+        bot.set_xlabel("frame", fontsize=8)
+        name = p.class_names[p.target] if 0 <= p.target < len(p.class_names) else "?"
+        top.set_title(f"{p.seq_id} ({name})", fontsize=9)
+        if k == 0:
+            top.legend(fontsize=6, loc="upper right", ncol=2)
+    fig.suptitle("Force estimation: predicted vs ground truth")
+    return _save(fig, path)
+
+
+def plot_all(preds: list[SequencePrediction] | None, metrics: dict, out_dir: str | Path) -> list[Path]:
+    """Write every figure into ``out_dir``; returns the paths written. ``preds`` may be ``None`` (e.g. for
+    an aggregate): then the force-trace figure is skipped."""
+    out = Path(out_dir)
+    paths = [plot_accuracy_curves(metrics, out / "acc_curves.png"),
+             plot_entropy_curves(metrics, out / "entropy_curves.png"),
+             plot_confusions(metrics, out / "confusion.png"),
+             plot_acc_at_touch(metrics, out / "acc_at_touch.png")]
+    if preds:
+        f = plot_force_traces(preds, out / "force_traces.png")
+        if f is not None:
+            paths.append(f)
+    return paths

@@ -1,0 +1,228 @@
+"""Markdown reports from ``evaluate`` / ``aggregate`` dicts, laid out like the paper's tables."""
+from __future__ import annotations
+
+from typing import Any
+
+from manipred.contract import FINGERS
+
+DASH = "–"
+
+
+def _pct(v: Any, std: Any = None) -> str:
+    if v is None:
+        return DASH
+    s = f"{100 * v:.1f}%"
+    return s + f" ± {100 * std:.1f}" if isinstance(std, (int, float)) else s
+
+
+def _num(v: Any, digits: int = 3, std: Any = None) -> str:
+    if v is None:
+        return DASH
+    s = f"{v:.{digits}f}"
+    return s + f" ± {std:.{digits}f}" if isinstance(std, (int, float)) else s
+
+
+def _int(v: Any) -> str:
+    if v is None:
+        return DASH
+    return str(int(v)) if float(v).is_integer() else f"{v:.1f}"
+
+
+def _table(header: list[str], rows: list[list[str]], align: list[str] | None = None) -> str:
+    align = align or ["l"] + ["r"] * (len(header) - 1)
+    sep = ["---:" if a == "r" else ":---" for a in align]
+    lines = ["| " + " | ".join(header) + " |", "| " + " | ".join(sep) + " |"]
+    lines += ["| " + " | ".join(r) + " |" for r in rows]
+    return "\n".join(lines)
+
+
+def _get(d: Any, *path: str) -> Any:
+    for p in path:
+        if not isinstance(d, dict) or p not in d:
+            return None
+        d = d[p]
+    return d
+
+
+def _offset_label(o: Any) -> str:
+    o = int(o)
+    return f"{o:+d}" if o else "0"
+
+
+def _split(name: str) -> tuple[str, str]:
+    return tuple(name.split("/", 1)) if "/" in name else ("", name)  # type: ignore[return-value]
+
+
+def render_report(metrics: dict, title: str, config_text: str | None = None) -> str:
+    """One run (or an ``aggregate``) as Markdown: summary, accuracy per object/action (the paper's
+    classification table), per object, accuracy at the touching point, early prediction, forces.
+    Values of an aggregate get "± std" over folds."""
+    m, sd = metrics, metrics.get("std") or {}
+    out = [f"# {title}", ""]
+    if "n_folds" in m:
+        out += [f"Mean over {m['n_folds']} folds (± population std over folds).", ""]
+
+    tot = m.get("totals") or {}
+    rows = [["Sequences" + (" (all folds)" if tot else ""), _int(tot.get("n_sequences", m.get("n_sequences")))],
+            ["Valid frames" + (" (all folds)" if tot else ""), _int(tot.get("n_frames", m.get("n_frames")))],
+            ["Video accuracy (Avg. over classes)", _pct(m.get("acc_video_macro"), sd.get("acc_video_macro"))],
+            ["Video accuracy (over sequences)", _pct(m.get("acc_video"), sd.get("acc_video"))],
+            ["Frame accuracy", _pct(m.get("acc_frame"), sd.get("acc_frame"))],
+            ["Chance", _pct(m.get("chance"))],
+            ["AUC accuracy vs observed", _num(m.get("auc_observed"), 3, sd.get("auc_observed"))],
+            ["Decision accuracy (stability rule)", _pct(_get(m, "decision", "acc"), _get(sd, "decision", "acc"))],
+            ["Earliness", _num(m.get("earliness"), 3, sd.get("earliness"))],
+            ["HM(acc, 1 − earliness)", _num(m.get("hm"), 3, sd.get("hm"))]]
+    if "force_mae" in m:
+        rows += [["Force MAE", _num(m.get("force_mae"), 3, sd.get("force_mae"))],
+                 ["Force RMSE", _num(m.get("force_rmse"), 3, sd.get("force_rmse"))],
+                 ["Force Pearson r", _num(m.get("force_r"), 3, sd.get("force_r"))]]
+    out += ["## Summary", "", _table(["Metric", "Value"], rows), ""]
+
+    pa = m.get("per_action") or {}
+    if pa:
+        rows = []
+        last_obj = None
+        for name, v in pa.items():
+            obj = _split(name)[0]
+            if last_obj is not None and obj != last_obj:
+                rows.append(["", "", "", ""])
+            last_obj = obj
+            s = _get(sd, "per_action", name) or {}
+            rows.append([name, _pct(v.get("acc_video"), s.get("acc_video")),
+                         _pct(v.get("acc_frame"), s.get("acc_frame")), _int(v.get("n_sequences"))])
+        rows.append(["**Avg.**", _pct(m.get("acc_video_macro"), sd.get("acc_video_macro")),
+                     _pct(m.get("acc_frame"), sd.get("acc_frame")), _int(m.get("n_sequences_labelled"))])
+        out += ["## Classification accuracy per object/action", "",
+                _table(["Object/Action", "Video acc.", "Frame acc.", "n"], rows), ""]
+
+    po = m.get("per_object") or {}
+    if po:
+        rows = [[o, _pct(v.get("acc_video_macro"), _get(sd, "per_object", o, "acc_video_macro")),
+                 _pct(v.get("acc_frame"), _get(sd, "per_object", o, "acc_frame")),
+                 _num(_get(m, "auc_observed_per_object", o)), _pct(v.get("chance")), _int(v.get("n_sequences"))]
+                for o, v in po.items()]
+        rows.append(["**Avg.**", _pct(m.get("acc_video_macro")), _pct(m.get("acc_frame")),
+                     _num(m.get("auc_observed")), _pct(m.get("chance")), _int(m.get("n_sequences_labelled"))])
+        out += ["## Accuracy per object", "",
+                _table(["Object", "Video acc.", "Frame acc.", "AUC observed", "Chance", "n"], rows), ""]
+
+    at = m.get("acc_at_touch") or {}
+    if at.get("offsets"):
+        keys = [str(int(o)) for o in at["offsets"]]
+        hdr = ["Object"] + [f"{_offset_label(k)} frames" for k in keys]
+        rows = [[o] + [_pct(v.get(k), _get(sd, "acc_at_touch", "per_object", o, k)) for k in keys]
+                for o, v in (at.get("per_object") or {}).items()]
+        rows.append(["**All**"] + [_pct(_get(at, "all", k), _get(sd, "acc_at_touch", "all", k)) for k in keys])
+        rows.append(["n"] + [_int(_get(at, "n", k)) for k in keys])
+        clamped = ", ".join(f"{_offset_label(k)}: {_int(_get(at, 'n_clamped', k))}" for k in keys)
+        offs = ", ".join(_offset_label(k) for k in keys)
+        out += ["## Accuracy at the touching point", "",
+                f"Per-frame prediction at {offs} frames from the touching point (sequences whose offset "
+                f"falls outside the video are clamped to its first/last frame: {clamped}; sequences without "
+                f"touch frame: {_int(at.get('n_excluded_no_touch'))}).", "",
+                _table(hdr, rows), ""]
+
+    dec, ttr = m.get("decision") or {}, m.get("time_to_reliable") or {}
+    if dec:
+        rows = []
+        for o, v in (dec.get("per_object") or {}).items():
+            t = _get(ttr, "per_object", o) or {}
+            rows.append([o, _pct(v.get("acc")), _num(v.get("earliness")), _num(v.get("hm")),
+                         _pct(v.get("fraction_decided")), _num(t.get("mean"), 1), _num(t.get("median"), 1)])
+        rows.append(["**All**", _pct(dec.get("acc")), _num(dec.get("earliness")), _num(dec.get("hm")),
+                     _pct(dec.get("fraction_decided")), _num(ttr.get("mean"), 1), _num(ttr.get("median"), 1)])
+        out += ["## Early prediction", "",
+                f"Stability rule: label unchanged for k = {_int(dec.get('k'))} frames with probability ≥ "
+                f"τ = {_num(dec.get('tau'), 2)}. Time to reliable = decision frame − touching point (frames); "
+                f"quantiles 10/25/75/90%: {_num(ttr.get('q10'), 1)} / {_num(ttr.get('q25'), 1)} / "
+                f"{_num(ttr.get('q75'), 1)} / {_num(ttr.get('q90'), 1)}; never decided: "
+                f"{_int(ttr.get('n_never_decided'))}.", "",
+                _table(["Object", "Decision acc.", "Earliness", "HM", "Decided", "TTR mean", "TTR median"], rows),
+                ""]
+
+    if "force_mae_per_finger" in m:
+        fing = m["force_mae_per_finger"] or {}
+        out += ["## Force estimation", "", "Average error of estimated force for each finger (normalised "
+                "forces, mean absolute error over frames):", "",
+                _table([""] + [f.capitalize() for f in fing],
+                       [["Avg."] + [_num(v, 3, _get(sd, "force_mae_per_finger", f)) for f, v in fing.items()]]), ""]
+        by_obj: dict[str, list[tuple[str, Any]]] = {}
+        for name, v in (m.get("force_mae_per_action") or {}).items():
+            o, a = _split(name)
+            by_obj.setdefault(o, []).append((a, v))
+        if by_obj:
+            width = max(len(v) for v in by_obj.values())
+            rows = [[o] + [f"{a}: {_num(v)}" for a, v in acts] + [""] * (width - len(acts))
+                    for o, acts in by_obj.items()]
+            out += ["Average error of estimated force for each action:", "",
+                    _table(["Object"] + [f"Action {i + 1}" for i in range(width)], rows), ""]
+
+    if config_text:
+        out += ["## Configuration", "", "```", config_text.rstrip("\n"), "```", ""]
+    return "\n".join(out)
+
+
+def compare_runs(runs: list[tuple[str, dict]]) -> str:
+    """Several runs side by side as the paper's SVM / HMM / LSTM-HOG / LSTM-VGG16 table: one column per run,
+    rows per object/action (video accuracy) and Avg. (mean over classes), then per object, accuracy at the
+    touching point, early-prediction metrics and force errors (each block only where some run has it)."""
+    names = [n for n, _ in runs]
+    ms = [m for _, m in runs]
+    hdr = ["Object/Action"] + names
+    blocks: list[str] = []
+
+    actions: list[str] = []
+    for m in ms:
+        actions += [a for a in (m.get("per_action") or {}) if a not in actions]
+    if actions:
+        rows, last = [], None
+        for a in actions:
+            obj = _split(a)[0]
+            if last is not None and obj != last:
+                rows.append([""] * len(hdr))
+            last = obj
+            rows.append([a] + [_pct(_get(m, "per_action", a, "acc_video")) for m in ms])
+        rows.append(["**Avg.**"] + [_pct(m.get("acc_video_macro")) for m in ms])
+        blocks += ["## Classification accuracy", "", _table(hdr, rows), ""]
+
+    objects: list[str] = []
+    for m in ms:
+        objects += [o for o in (m.get("per_object") or {}) if o not in objects]
+    if objects:
+        rows = [[o] + [_pct(_get(m, "per_object", o, "acc_video_macro")) for m in ms] for o in objects]
+        rows.append(["**Avg.**"] + [_pct(m.get("acc_video_macro")) for m in ms])
+        blocks += ["## Accuracy per object", "", _table(["Object"] + names, rows), ""]
+
+    offsets: list[int] = []
+    for m in ms:
+        offsets += [int(o) for o in (_get(m, "acc_at_touch", "offsets") or []) if int(o) not in offsets]
+    if offsets:
+        rows = [[f"{_offset_label(o)} frames"] + [_pct(_get(m, "acc_at_touch", "all", str(o))) for m in ms]
+                for o in offsets]
+        blocks += ["## Accuracy at the touching point", "", _table(["Offset"] + names, rows), ""]
+
+    rows = [["Frame accuracy"] + [_pct(m.get("acc_frame")) for m in ms],
+            ["Video accuracy (over sequences)"] + [_pct(m.get("acc_video")) for m in ms],
+            ["AUC observed"] + [_num(m.get("auc_observed")) for m in ms],
+            ["Decision accuracy"] + [_pct(_get(m, "decision", "acc")) for m in ms],
+            ["Earliness"] + [_num(m.get("earliness")) for m in ms],
+            ["HM"] + [_num(m.get("hm")) for m in ms],
+            ["Time to reliable, median (frames)"] + [_num(_get(m, "time_to_reliable", "median"), 1) for m in ms]]
+    blocks += ["## Early prediction", "", _table(["Metric"] + names, rows), ""]
+
+    if any("force_mae" in m for m in ms):
+        fingers: list[str] = []
+        for m in ms:
+            fingers += [f for f in (m.get("force_mae_per_finger") or {}) if f not in fingers]
+        fingers = fingers or list(FINGERS)
+        rows = [["MAE"] + [_num(m.get("force_mae")) for m in ms],
+                ["RMSE"] + [_num(m.get("force_rmse")) for m in ms],
+                ["Pearson r"] + [_num(m.get("force_r")) for m in ms]]
+        rows += [[f"MAE {f}"] + [_num(_get(m, "force_mae_per_finger", f)) for m in ms] for f in fingers]
+        acts: list[str] = []
+        for m in ms:
+            acts += [a for a in (m.get("force_mae_per_action") or {}) if a not in acts]
+        rows += [[f"MAE {a}"] + [_num(_get(m, "force_mae_per_action", a)) for m in ms] for a in acts]
+        blocks += ["## Force estimation", "", _table(["Error"] + names, rows), ""]
+    return "\n".join(blocks)

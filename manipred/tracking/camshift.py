@@ -1,0 +1,323 @@
+"""The ``camshift`` tracker: mean-shift/CamShift on a hue–saturation back-projection, as in the paper
+(Bradski 1998; Comaniciu et al. 2000), with a skin-colour detector to start and to recover.
+
+Per frame (causal: frame t uses frames <= t only):
+
+1. The frame is shrunk to at most ``work_width`` px wide (default 320; boxes are mapped back to full
+   resolution) and converted to HSV. Pixels with S < ``s_min`` or V outside [``v_min``, ``v_max``] have
+   unreliable hue and are masked out of the back-projection.
+2. Start. On the first frame after ``reset()``, a ``hint`` box (the dataset's box) initialises the window;
+   without one the skin detector does. The colour model is the H×S histogram (``h_bins``×``s_bins``; or
+   hue only with ``channels="h"``) of the window's valid pixels -- only its skin pixels when at least
+   ``skin_frac_for_hist`` of them are skin. The histogram stays fixed afterwards.
+3. Track. ``cv2.CamShift`` on the back-projection, terminated after ``max_iter`` iterations or a shift below
+   ``eps`` px. The output centre is CamShift's centroid; the output size is an exponential moving average
+   (weight ``size_smoothing`` on the old size) of CamShift's window size, clamped to
+   [``min_size``, ``max_size``] × min(frame H, W) -- CamShift sizes jitter a lot from frame to frame.
+   Right after a (re)start the weight is k/(k+1) at the k-th tracked frame (a running mean) until it
+   reaches ``size_smoothing``, so a wrong initial size is corrected within a few frames.
+   ``center_smoothing`` (default 0: none) does the same for the centre. The next search window is the
+   smoothed box, not CamShift's raw one, which keeps it from collapsing or exploding.
+4. Lost. The target counts as lost when CamShift's window collapses (a side < 2 work px), its centroid
+   leaves the frame, or the mean back-projection in the window falls below ``min_mass`` × its value at the
+   start. Then the skin detector runs on the frame (again every frame until it finds something; the last
+   box is held meanwhile) and the window jumps to what it finds, provided the tracked colour model agrees
+   (mean back-projection there >= ``min_mass`` × the start value). If the colour model was not learnt from
+   skin (a hint box on a non-skin target), the largest blob of back-projection > 50% is used instead.
+
+Skin detector: a pixel is skin when it passes the RGB rule of Kovac et al. (2003) (R>95, G>40, B>20,
+max-min>15, |R-G|>15, R>G, R>B) and its HSV hue is red-orange (H <= ``skin_h_max`` or H >= ``skin_h_wrap``,
+OpenCV's 0..180 scale) with ``skin_s_min`` <= S <= ``skin_s_max`` (the upper bound rejects saturated
+orange/yellow objects). The mask is opened with a 3×3 kernel and its largest connected blob (at least
+``min_blob`` of the frame area) is taken. With ``hand_from_arm`` (default on) an elongated blob that touches
+the frame border (an arm coming into view) is reduced to a square at its far end, the hand.
+
+Speed (2-core CPU, this repo's CI box): about 0.5 ms/frame at 320×240 and about 1 ms/frame at 640×480
+while tracking (the 640×480 frame is shrunk to 320×240 first); a skin detection adds about 1 ms.
+"""
+from __future__ import annotations
+
+from typing import Any, Sequence
+
+import cv2
+import numpy as np
+
+from manipred.registry import register
+from manipred.tracking.base import Tracker
+
+
+def box_iou(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """IoU of boxes (x0, y0, x1, y1); ``a`` and ``b`` are (..., 4) and broadcast."""
+    a = np.asarray(a, dtype=np.float64)
+    b = np.asarray(b, dtype=np.float64)
+    iw = np.clip(np.minimum(a[..., 2], b[..., 2]) - np.maximum(a[..., 0], b[..., 0]), 0, None)
+    ih = np.clip(np.minimum(a[..., 3], b[..., 3]) - np.maximum(a[..., 1], b[..., 1]), 0, None)
+    inter = iw * ih
+    area = lambda x: np.clip(x[..., 2] - x[..., 0], 0, None) * np.clip(x[..., 3] - x[..., 1], 0, None)  # noqa: E731
+    union = area(a) + area(b) - inter
+    return np.where(union > 0, inter / np.where(union > 0, union, 1.0), 0.0)
+
+
+def skin_mask(frame_bgr: np.ndarray, h_max: int = 25, h_wrap: int = 160, s_min: int = 20,
+              s_max: int = 130) -> np.ndarray:
+    """uint8 mask (255 = skin) from the RGB rule of Kovac et al. and an HSV hue/saturation band."""
+    b, g, r = (c.astype(np.int16) for c in cv2.split(frame_bgr))
+    mx = np.maximum(np.maximum(r, g), b)
+    mn = np.minimum(np.minimum(r, g), b)
+    rgb = (r > 95) & (g > 40) & (b > 20) & (mx - mn > 15) & (r - g > 15) & (r > b)
+    hsv = cv2.cvtColor(frame_bgr, cv2.COLOR_BGR2HSV)
+    h, s = hsv[..., 0], hsv[..., 1]
+    band = ((h <= h_max) | (h >= h_wrap)) & (s >= s_min) & (s <= s_max)
+    return (rgb & band).astype(np.uint8) * 255
+
+
+@register("tracker", "camshift")
+class CamShiftTracker(Tracker):
+    """Mean-shift/CamShift hand tracker on a hue-saturation back-projection, skin-colour (re)initialised."""
+
+    name = "camshift"
+
+    def __init__(self, channels: str = "hs", h_bins: int = 16, s_bins: int = 16, s_min: int = 20,
+                 v_min: int = 40, v_max: int = 255, max_iter: int = 10, eps: float = 1.0,
+                 min_mass: float = 0.3, size_smoothing: float = 0.85, center_smoothing: float = 0.0,
+                 min_size: float = 0.05, max_size: float = 0.4, work_width: int = 320,
+                 skin_h_max: int = 25, skin_h_wrap: int = 160, skin_s_min: int = 20, skin_s_max: int = 130,
+                 skin_frac_for_hist: float = 0.2, min_blob: float = 0.002, hand_from_arm: bool = True) -> None:
+        if channels not in ("hs", "h"):
+            raise ValueError(f"camshift channels must be 'hs' or 'h', got {channels!r}")
+        if not (0.0 <= size_smoothing < 1.0 and 0.0 <= center_smoothing < 1.0):
+            raise ValueError("camshift size_smoothing and center_smoothing must be in [0, 1)")
+        if not (0.0 < min_size <= max_size <= 1.0):
+            raise ValueError(f"camshift needs 0 < min_size <= max_size <= 1, got {min_size}, {max_size}")
+        self.channels = channels
+        self.h_bins, self.s_bins = int(h_bins), int(s_bins)
+        self.s_min, self.v_min, self.v_max = int(s_min), int(v_min), int(v_max)
+        self.max_iter, self.eps = int(max_iter), float(eps)
+        self.min_mass = float(min_mass)
+        self.size_smoothing, self.center_smoothing = float(size_smoothing), float(center_smoothing)
+        self.min_size, self.max_size = float(min_size), float(max_size)
+        self.work_width = int(work_width)
+        self.skin_h_max, self.skin_h_wrap = int(skin_h_max), int(skin_h_wrap)
+        self.skin_s_min, self.skin_s_max = int(skin_s_min), int(skin_s_max)
+        self.skin_frac_for_hist = float(skin_frac_for_hist)
+        self.min_blob = float(min_blob)
+        self.hand_from_arm = bool(hand_from_arm)
+        self._criteria = (cv2.TERM_CRITERIA_EPS | cv2.TERM_CRITERIA_COUNT, self.max_iter, self.eps)
+        self.reset()
+
+    # ----------------------------------------------------------------------------------------- state
+    def reset(self) -> None:
+        self._hist: np.ndarray | None = None
+        self._ref_density = 0.0
+        self._from_skin = True  # whether the colour model was learnt from skin pixels
+        self._center: np.ndarray | None = None  # work coords
+        self._size: np.ndarray | None = None  # (w, h), work coords
+        self._t = 0
+        self._since_place = 0  # tracked frames since the window was last (re)placed by a hint or detection
+        self.lost = False  # whether the last step found no target (the box was held)
+        self.redetections = 0  # how many times the skin detector re-placed the window since reset()
+
+    def cache_key(self) -> dict[str, Any]:
+        keys = ("channels", "h_bins", "s_bins", "s_min", "v_min", "v_max", "max_iter", "eps", "min_mass",
+                "size_smoothing", "center_smoothing", "min_size", "max_size", "work_width", "skin_h_max",
+                "skin_h_wrap", "skin_s_min", "skin_s_max", "skin_frac_for_hist", "min_blob", "hand_from_arm")
+        return {"name": self.name, **{k: getattr(self, k) for k in keys}}
+
+    # ----------------------------------------------------------------------------------------- helpers
+    def _skin(self, small: np.ndarray) -> np.ndarray:
+        return skin_mask(small, self.skin_h_max, self.skin_h_wrap, self.skin_s_min, self.skin_s_max)
+
+    def _size_bounds(self, shape) -> tuple[float, float]:
+        m = float(min(shape[:2]))
+        return max(2.0, self.min_size * m), max(2.0, self.max_size * m)
+
+    def _detect(self, small: np.ndarray, skin: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray] | None:
+        """Largest blob of ``skin`` (default: the skin mask of ``small``) -> (centre, size) in work coords."""
+        if skin is None:
+            skin = self._skin(small)
+        skin = cv2.morphologyEx(skin, cv2.MORPH_OPEN, np.ones((3, 3), np.uint8))
+        n, labels, stats, cents = cv2.connectedComponentsWithStats(skin, connectivity=8)
+        if n <= 1:
+            return None
+        i = 1 + int(np.argmax(stats[1:, cv2.CC_STAT_AREA]))
+        area = stats[i, cv2.CC_STAT_AREA]
+        H, W = small.shape[:2]
+        if area < self.min_blob * H * W:
+            return None
+        x, y, w, h = (int(v) for v in stats[i, :4])
+        lo, hi = self._size_bounds(small.shape)
+        if self.hand_from_arm:
+            hand = self._hand_end(labels == i, x, y, w, h, W, H, area)
+            if hand is not None:
+                c, s = hand
+                return c, np.clip(s, lo, hi)
+        return np.array(cents[i], dtype=np.float64), np.clip(np.array([w, h], dtype=np.float64), lo, hi)
+
+    @staticmethod
+    def _hand_end(blob: np.ndarray, x: int, y: int, w: int, h: int, W: int, H: int,
+                  area: int) -> tuple[np.ndarray, np.ndarray] | None:
+        """For an elongated blob touching the frame border (an arm), a square at the end away from it."""
+        long_horiz = w >= h
+        length, width = (w, h) if long_horiz else (h, w)
+        thick = area / max(length, 1)  # mean thickness of the blob across its long axis
+        if length < 2.0 * max(thick, 1.0):
+            return None
+        touches = {"left": x <= 1, "right": x + w >= W - 1, "top": y <= 1, "bottom": y + h >= H - 1}
+        if long_horiz:
+            if touches["left"] == touches["right"]:
+                return None
+            side = min(2.0 * thick, length)
+            x0 = (x + w - side) if touches["left"] else x
+            sl = blob[y:y + h, int(x0):int(x0 + side)]
+            ys = np.nonzero(sl.any(axis=1))[0]
+            if ys.size == 0:
+                return None
+            cy = y + float(np.mean(np.nonzero(sl)[0]))
+            return np.array([x0 + side / 2.0, cy]), np.array([side, side])
+        if touches["top"] == touches["bottom"]:
+            return None
+        side = min(2.0 * thick, length)
+        y0 = (y + h - side) if touches["top"] else y
+        sl = blob[int(y0):int(y0 + side), x:x + w]
+        if not sl.any():
+            return None
+        cx = x + float(np.mean(np.nonzero(sl)[1]))
+        return np.array([cx, y0 + side / 2.0]), np.array([side, side])
+
+    def _backproject(self, hsv: np.ndarray, valid: np.ndarray) -> np.ndarray:
+        if self.channels == "hs":
+            bp = cv2.calcBackProject([hsv], [0, 1], self._hist, [0, 180, 0, 256], 1)
+        else:
+            bp = cv2.calcBackProject([hsv], [0], self._hist, [0, 180], 1)
+        return cv2.bitwise_and(bp, valid)
+
+    @staticmethod
+    def _window(center: np.ndarray, size: np.ndarray, shape) -> tuple[int, int, int, int]:
+        H, W = shape[:2]
+        w = int(min(max(round(size[0]), 2), W))
+        h = int(min(max(round(size[1]), 2), H))
+        x = int(min(max(round(center[0] - w / 2.0), 0), W - w))
+        y = int(min(max(round(center[1] - h / 2.0), 0), H - h))
+        return x, y, w, h
+
+    @staticmethod
+    def _density(bp: np.ndarray, win: tuple[int, int, int, int]) -> float:
+        x, y, w, h = win
+        roi = bp[y:y + h, x:x + w]
+        return float(roi.mean()) / 255.0 if roi.size else 0.0
+
+    def _learn(self, hsv: np.ndarray, valid: np.ndarray, small: np.ndarray, center: np.ndarray,
+               size: np.ndarray, skin: np.ndarray | None) -> None:
+        x, y, w, h = self._window(center, size, hsv.shape)
+        mask = np.zeros(valid.shape, np.uint8)
+        mask[y:y + h, x:x + w] = valid[y:y + h, x:x + w]
+        if skin is None:
+            skin = self._skin(small)
+        skin_in = cv2.bitwise_and(mask, skin)
+        n_valid = cv2.countNonZero(mask)
+        self._from_skin = bool(n_valid and cv2.countNonZero(skin_in) >= self.skin_frac_for_hist * n_valid)
+        if self._from_skin:
+            mask = skin_in
+        if cv2.countNonZero(mask) == 0:  # nothing with reliable colour: use the whole window
+            mask[y:y + h, x:x + w] = 255
+        if self.channels == "hs":
+            hist = cv2.calcHist([hsv], [0, 1], mask, [self.h_bins, self.s_bins], [0, 180, 0, 256])
+        else:
+            hist = cv2.calcHist([hsv], [0], mask, [self.h_bins], [0, 180])
+        cv2.normalize(hist, hist, 0, 255, cv2.NORM_MINMAX)
+        self._hist = hist
+        bp = self._backproject(hsv, valid)
+        self._ref_density = max(self._density(bp, (x, y, w, h)), 1e-3)
+
+    def _place(self, center: np.ndarray, size: np.ndarray, fresh: bool = True) -> None:
+        self._center = np.asarray(center, dtype=np.float64)
+        self._size = np.asarray(size, dtype=np.float64)
+        self._since_place = 0 if fresh else self._since_place + 1
+
+    def _output(self, shape, scale: float, full_shape) -> np.ndarray:
+        c, s = self._center, self._size
+        box = np.array([c[0] - s[0] / 2, c[1] - s[1] / 2, c[0] + s[0] / 2, c[1] + s[1] / 2]) / scale
+        H, W = full_shape[:2]
+        return np.clip(box, [0, 0, 0, 0], [W, H, W, H]).astype(np.float64)
+
+    # ----------------------------------------------------------------------------------------- step
+    def step(self, frame: np.ndarray, hint: np.ndarray | None = None) -> np.ndarray:
+        H, W = frame.shape[:2]
+        scale = min(1.0, self.work_width / float(W)) if self.work_width > 0 else 1.0
+        small = frame if scale == 1.0 else cv2.resize(frame, (max(1, round(W * scale)), max(1, round(H * scale))),
+                                                      interpolation=cv2.INTER_AREA)
+        hsv = cv2.cvtColor(small, cv2.COLOR_BGR2HSV)
+        valid = cv2.inRange(hsv, (0, self.s_min, self.v_min), (180, 255, self.v_max))
+        lo, hi = self._size_bounds(small.shape)
+        first = self._t == 0
+        self._t += 1
+
+        if self._hist is None:
+            skin = None
+            if first and hint is not None:
+                hb = np.asarray(hint, dtype=np.float64).reshape(-1)[:4] * scale
+                center = np.array([(hb[0] + hb[2]) / 2, (hb[1] + hb[3]) / 2])
+                size = np.array([max(hb[2] - hb[0], 2.0), max(hb[3] - hb[1], 2.0)])
+            else:
+                skin = self._skin(small)
+                found = self._detect(small, skin)
+                if found is None:  # nothing yet: a centred box of the largest size, retry next frame
+                    self.lost = True
+                    self._place(np.array([small.shape[1] / 2, small.shape[0] / 2]), np.array([hi, hi]))
+                    return self._output(small.shape, scale, frame.shape)
+                center, size = found
+            self._learn(hsv, valid, small, center, size, skin)
+            self._place(center, size)
+            self.lost = False
+            return self._output(small.shape, scale, frame.shape)
+
+        bp = self._backproject(hsv, valid)
+        win = self._window(self._center, self._size, small.shape)
+        rot, new = cv2.CamShift(bp, win, self._criteria)
+        (cx, cy), _, _ = rot
+        nx, ny, nw, nh = new
+        Hs, Ws = small.shape[:2]
+        lost = (nw < 2 or nh < 2 or not (0 <= cx < Ws and 0 <= cy < Hs)
+                or self._density(bp, (nx, ny, nw, nh)) < self.min_mass * self._ref_density)
+        if lost:
+            if self._from_skin:
+                found = self._detect(small)
+            else:  # a non-skin target (hint-initialised): its own colour model's strong responses
+                found = self._detect(small, cv2.threshold(bp, 127, 255, cv2.THRESH_BINARY)[1])
+            if found is not None and (self._density(bp, self._window(*found, small.shape))
+                                      < self.min_mass * self._ref_density):
+                found = None  # skin, but not the colours of the target we were following
+            if found is None:
+                self.lost = True
+                return self._output(small.shape, scale, frame.shape)
+            self.redetections += 1
+            self._place(*found)
+            self.lost = False
+            return self._output(small.shape, scale, frame.shape)
+        self.lost = False
+        k = self._since_place + 1  # warm-up: a running mean over the frames since the (re)start
+        a, b = min(self.size_smoothing, k / (k + 1.0)), min(self.center_smoothing, k / (k + 1.0))
+        size = np.clip(a * self._size + (1 - a) * np.array([nw, nh], dtype=np.float64), lo, hi)
+        center = b * self._center + (1 - b) * np.array([cx, cy])
+        self._place(center, size, fresh=False)
+        return self._output(small.shape, scale, frame.shape)
+
+
+def evaluate_iou(tracker: Tracker, frames: Sequence[np.ndarray] | np.ndarray, gt_boxes: np.ndarray,
+                 hints: str = "none") -> tuple[float, np.ndarray]:
+    """Run ``tracker`` over ``frames`` (after ``reset()``) and compare its boxes with ``gt_boxes`` (T×4,
+    x0, y0, x1, y1). ``hints``: ``"none"`` (no hint: the tracker starts itself, e.g. from skin colour),
+    ``"first"`` (the ground-truth box of frame 0 only), or ``"all"`` (every frame's, as the dataset gives
+    them). Returns (mean IoU, per-frame IoU array)."""
+    if hints not in ("none", "first", "all"):
+        raise ValueError(f"hints must be 'none', 'first' or 'all', got {hints!r}")
+    gt = np.asarray(gt_boxes, dtype=np.float64).reshape(-1, 4)
+    if len(frames) != len(gt):
+        raise ValueError(f"{len(frames)} frames but {len(gt)} ground-truth boxes")
+    tracker.reset()
+    out = np.empty_like(gt)
+    for t, frame in enumerate(frames):
+        hint = gt[t] if hints == "all" or (hints == "first" and t == 0) else None
+        out[t] = tracker.step(frame, hint)
+    per = box_iou(out, gt)
+    return float(per.mean()) if len(per) else 0.0, per

@@ -1,0 +1,57 @@
+"""Shared fixtures: tiny datasets made in tmp folders (no video needed for feature-only datasets)."""
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+import lightning.pytorch  # noqa: F401  (its log handlers must bind the real stderr, not a test capture)
+import numpy as np
+import pytest
+
+from manipred.data.manifest import write_dataset
+
+REPO = Path(__file__).resolve().parents[1]
+os.environ.setdefault("WANDB_MODE", "offline")
+os.environ.setdefault("WANDB_SILENT", "true")
+
+ACTIONS = {"cup": ["drink", "pound", "shake"], "sponge": ["squeeze", "wash", "wipe"]}
+
+
+def make_feature_dataset(root: Path, subjects: int = 3, reps: int = 3, dim: int = 12, seed: int = 0,
+                         forces: bool = True, actions: dict | None = None) -> Path:
+    """A features-only dataset: class-dependent drift that appears after the touching point, plus noise."""
+    rng = np.random.default_rng(seed)
+    actions = actions or ACTIONS
+    (root / "features").mkdir(parents=True, exist_ok=True)
+    (root / "forces").mkdir(exist_ok=True)
+    names = [f"{o}/{a}" for o, acts in actions.items() for a in acts]
+    protos = rng.normal(size=(len(names), dim))
+    rows = []
+    for s in range(subjects):
+        style = rng.normal(scale=0.3, size=dim)
+        for o, acts in actions.items():
+            for a in acts:
+                c = names.index(f"{o}/{a}")
+                for r in range(reps):
+                    T = int(rng.integers(20, 36))
+                    touch = int(rng.integers(6, 12))
+                    ramp = np.clip((np.arange(T) - touch + 4) / 8.0, 0, 1)[:, None]
+                    x = style + ramp * protos[c] + rng.normal(scale=0.5, size=(T, dim))
+                    sid = f"s{s}_{o}_{a}_{r}"
+                    np.save(root / "features" / f"{sid}.npy", x.astype(np.float32))
+                    row = {"seq_id": sid, "subject": f"s{s}", "object": o, "action": a, "n_frames": T,
+                           "touch_frame": touch, "fps": 30, "features": f"features/{sid}.npy"}
+                    if forces:
+                        f = np.clip(ramp * (1 + c % 3) + rng.normal(scale=0.05, size=(T, 4)), 0, None)
+                        np.savetxt(root / "forces" / f"{sid}.csv", f, delimiter=",", header="ring,middle,pointer,thumb",
+                                   comments="")
+                        row["forces"] = f"forces/{sid}.csv"
+                    rows.append(row)
+    write_dataset(root, {"name": "features-test", "actions": actions,
+                         "forces": {"unit": "newton", "fingers": ["ring", "middle", "pointer", "thumb"]}}, rows)
+    return root
+
+
+@pytest.fixture
+def feature_dataset(tmp_path) -> Path:
+    return make_feature_dataset(tmp_path / "feats")

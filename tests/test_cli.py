@@ -1,0 +1,74 @@
+"""End-to-end runs of the real CLI on tiny feature-only data (no video), plus its error behaviour."""
+import json
+import subprocess
+import sys
+
+import pytest
+import yaml
+
+from manipred.cli import main
+from tests.conftest import REPO
+
+
+def _cfg(tmp_path, root, **model):
+    cfg = {"trainer": {"max_epochs": 3, "default_root_dir": str(tmp_path / "run"), "accelerator": "cpu"},
+           "data": {"dataset": {"name": "manifest", "root": str(root)}, "batch_size": 4},
+           "model": {"class_path": "manipred.models.module.ManipulationModule",
+                     "init_args": {"encoder": {"name": "lstm", "hidden": 8, "proj": 8}, **model}}}
+    path = tmp_path / "cfg.yaml"
+    path.write_text(yaml.safe_dump(cfg))
+    return path
+
+
+def test_fit_writes_metrics_report_plots_and_checkpoint(tmp_path, feature_dataset, capsys):
+    cfg = _cfg(tmp_path, feature_dataset)
+    assert main(["fit", "--config", str(cfg)]) == 0
+    run = tmp_path / "run"
+    m = json.loads((run / "metrics.json").read_text())
+    assert 0 <= m["acc_frame"] <= 1 and 0 <= m["acc_video"] <= 1
+    assert (run / "report.md").is_file() and (run / "model.ckpt").is_file()
+    assert any(p.suffix == ".png" for p in (run / "plots").iterdir())
+    assert "acc_frame=" in capsys.readouterr().out
+    # the checkpoint reloads for test through the same CLI
+    assert main(["test", "--config", str(cfg), "--ckpt_path", str(run / "model.ckpt")]) == 0
+    m2 = json.loads((run / "metrics.json").read_text())
+    assert m2["acc_frame"] == pytest.approx(m["acc_frame"])
+
+
+def test_print_config_is_complete(tmp_path, feature_dataset, capsys):
+    cfg = _cfg(tmp_path, feature_dataset)
+    with pytest.raises(SystemExit):
+        main(["fit", "--config", str(cfg), "--print_config"])
+    out = yaml.safe_load(capsys.readouterr().out)
+    assert {"trainer", "model", "data", "seed_everything"} <= set(out)
+    assert out["model"]["init_args"]["encoder"]["name"] == "lstm"
+    assert out["data"]["batch_size"] == 4
+
+
+def test_misspelled_component_is_one_line(tmp_path, feature_dataset, capsys):
+    cfg = _cfg(tmp_path, feature_dataset)
+    cfg.write_text(cfg.read_text().replace("name: lstm", "name: lstn"))
+    assert main(["fit", "--config", str(cfg)]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert err[-1].startswith("manipred: error: unknown encoder 'lstn'; did you mean 'lstm'")
+    assert not any("Traceback" in line for line in err), err
+
+
+def test_plugin_from_folder_trains(tmp_path, feature_dataset):
+    cfg = _cfg(tmp_path, feature_dataset)
+    cfg.write_text(cfg.read_text().replace("name: lstm", "name: running_mean").replace("proj: 8\n", ""))
+    assert main(["fit", "--config", str(cfg), "--plugins", str(REPO / "plugins")]) == 0
+    assert (tmp_path / "run" / "metrics.json").is_file()
+
+
+def test_list_and_validate_subprocess(feature_dataset):
+    run = lambda *a: subprocess.run([sys.executable, "-m", "manipred.cli", *a], capture_output=True, text=True)  # noqa
+    out = run("list", "backbone")
+    assert out.returncode == 0 and "hog" in out.stdout and "efficientnet_lite0" in out.stdout
+    ok = run("validate", str(feature_dataset))
+    assert ok.returncode == 0 and "OK" in ok.stdout
+    (feature_dataset / "dataset.json").write_text("{broken")
+    bad = run("validate", str(feature_dataset))
+    assert bad.returncode == 1 and "dataset.json: not valid JSON" in bad.stderr
+    unknown = run("fti")
+    assert unknown.returncode == 2 and "did you mean 'fit'" in unknown.stderr

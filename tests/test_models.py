@@ -1,0 +1,61 @@
+"""Conformance suite: every registered encoder and head (plugins included) gets the same checks."""
+import pytest
+import torch
+
+from manipred import plugins, registry
+from manipred.models.network import ManipulationNet, build_with_offers
+from tests.conftest import REPO
+
+plugins.load_path(REPO / "plugins")
+ENCODERS = registry.names("encoder")
+HEADS = registry.names("head")
+
+
+@pytest.mark.parametrize("name", ENCODERS)
+def test_encoder_shapes_causality_and_streaming(name):
+    torch.manual_seed(0)
+    enc = build_with_offers("encoder", name, {"input_dim": 8}).eval()
+    x = torch.randn(2, 15, 8)
+    h = enc(x)
+    assert h.shape == (2, 15, enc.out_dim)
+    x2 = x.clone()
+    x2[:, 9:] = torch.randn(2, 6, 8) * 10  # perturb the future
+    h2 = enc(x2)
+    assert torch.allclose(h[:, :9], h2[:, :9], atol=1e-5), "output at t must not depend on frames > t"
+    assert not torch.allclose(h[:, 9:], h2[:, 9:])
+    state = enc.initial_state(2)
+    steps = []
+    for t in range(15):
+        ht, state = enc.step(x[:, t], state)
+        steps.append(ht)
+    assert torch.allclose(torch.stack(steps, 1), h, atol=1e-5), "step-by-step must equal the full pass"
+
+
+@pytest.mark.parametrize("name", HEADS)
+def test_head_fit_step_reduces_loss(name):
+    torch.manual_seed(0)
+    net = ManipulationNet(6, 3, 4, "lstm", {name: name})
+    B, T = 4, 10
+    batch = {"features": torch.randn(B, T, 6), "mask": torch.ones(B, T, dtype=torch.bool),
+             "lengths": torch.full((B,), T), "target": torch.tensor([0, 1, 2, 0]),
+             "class_mask": torch.ones(B, 3, dtype=torch.bool), "forces": torch.rand(B, T, 4),
+             "has_forces": torch.ones(B, dtype=torch.bool)}
+    batch["mask"][0, 7:] = False
+    head = net.heads[name]
+    opt = torch.optim.Adam(net.parameters(), lr=0.05)
+    losses = []
+    for _ in range(30):
+        out = net(batch["features"], batch["class_mask"])
+        loss = head.loss(out[name], batch)
+        opt.zero_grad()
+        loss.backward()
+        opt.step()
+        losses.append(loss.item())
+    assert losses[-1] < 0.7 * losses[0]
+
+
+def test_action_head_class_mask_gives_zero_probability():
+    net = ManipulationNet(6, 4, 4, "lstm", {"action": "action"})
+    cm = torch.tensor([[True, True, False, False]])
+    p = torch.softmax(net(torch.randn(1, 5, 6), cm)["action"], -1)
+    assert torch.all(p[..., 2:] == 0) and torch.allclose(p.sum(-1), torch.ones(1, 5))
