@@ -10,11 +10,11 @@ from manipred.cli import main
 from tests.conftest import REPO
 
 
-def _cfg(tmp_path, root, **model):
+def _cfg(tmp_path, root, encoder=None, **model):
     cfg = {"trainer": {"max_epochs": 3, "default_root_dir": str(tmp_path / "run"), "accelerator": "cpu"},
            "data": {"dataset": {"name": "manifest", "root": str(root)}, "batch_size": 4},
            "model": {"class_path": "manipred.models.module.ManipulationModule",
-                     "init_args": {"encoder": {"name": "lstm", "hidden": 8, "proj": 8}, **model}}}
+                     "init_args": {"encoder": encoder or {"name": "lstm", "hidden": 8, "proj": 8}, **model}}}
     path = tmp_path / "cfg.yaml"
     path.write_text(yaml.safe_dump(cfg))
     return path
@@ -55,8 +55,7 @@ def test_misspelled_component_is_one_line(tmp_path, feature_dataset, capsys):
 
 
 def test_plugin_from_folder_trains(tmp_path, feature_dataset):
-    cfg = _cfg(tmp_path, feature_dataset)
-    cfg.write_text(cfg.read_text().replace("name: lstm", "name: running_mean").replace("proj: 8\n", ""))
+    cfg = _cfg(tmp_path, feature_dataset, encoder={"name": "running_mean", "hidden": 8})
     assert main(["fit", "--config", str(cfg), "--plugins", str(REPO / "plugins")]) == 0
     assert (tmp_path / "run" / "metrics.json").is_file()
 

@@ -163,6 +163,7 @@ class PCAStep:
         with warnings.catch_warnings():
             warnings.simplefilter("ignore", RuntimeWarning)  # zero-variance columns in tiny fits
             self.pca_.fit(X)
+        canonicalize(self.pca_)
         ev = np.asarray(self.pca_.explained_variance_, dtype=np.float64)
         mean_var = float(ev.mean()) if ev.size else 0.0
         self.scale_ = float(np.sqrt(mean_var)) if mean_var > 0 and np.isfinite(mean_var) else 1.0
@@ -226,7 +227,16 @@ def estimator_from_state(cls: type, d: dict) -> Any:
         raise ValueError(f"state holds a {d.get('class')!r}, expected {want!r}")
     est = cls(**d["params"])
     for k, v in d["attrs"].items():
-        setattr(est, k, v.copy(order="K") if isinstance(v, np.ndarray) else v)
+        setattr(est, k, np.array(v, order="C", copy=True) if isinstance(v, np.ndarray) else v)
+    return est
+
+
+def canonicalize(est: Any) -> Any:
+    """Make every fitted array attribute C-contiguous in place, so a live model and one restored by
+    ``estimator_from_state`` (always C-contiguous) take the same BLAS paths -> bit-identical outputs."""
+    for k, v in list(vars(est).items()):
+        if isinstance(v, np.ndarray) and not v.flags["C_CONTIGUOUS"]:
+            setattr(est, k, np.ascontiguousarray(v))
     return est
 
 

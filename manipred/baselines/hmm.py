@@ -31,7 +31,7 @@ import logging
 import numpy as np
 from hmmlearn.hmm import GMMHMM
 
-from manipred.baselines.base import (STATE_VERSION, PCAStep, SequenceBaseline, check_positive_int,
+from manipred.baselines.base import (STATE_VERSION, PCAStep, SequenceBaseline, canonicalize, check_positive_int,
                                      estimator_from_state, estimator_state, restricted_softmax)
 from manipred.errors import ConfigError
 from manipred.registry import register
@@ -121,7 +121,7 @@ class HMMBaseline(SequenceBaseline):
                 Zc = [Z[i] for i in np.flatnonzero(y == c)]
                 m = self._new_model()
                 m.fit(np.concatenate(Zc), lengths=[len(z) for z in Zc])
-                models[int(c)] = m
+                models[int(c)] = canonicalize(m)
         finally:
             hmm_log.setLevel(level)
         self.pca_, self.models_ = pca, models

@@ -55,7 +55,7 @@ import numpy as np
 from sklearn.preprocessing import StandardScaler
 from sklearn.svm import SVC
 
-from manipred.baselines.base import (STATE_VERSION, PCAStep, SequenceBaseline, check_positive_int,
+from manipred.baselines.base import (STATE_VERSION, PCAStep, SequenceBaseline, canonicalize, check_positive_int,
                                      estimator_from_state, estimator_state, restricted_softmax)
 from manipred.errors import ConfigError
 from manipred.registry import register
@@ -168,7 +168,7 @@ class SVMBaseline(SequenceBaseline):
             svc, self.sigmoid_a_, self.sigmoid_b_ = self._fit_calibrated(svc, Xs, Y, groups, y)
         else:
             svc.fit(Xs, Y)
-        self.pca_, self.scaler_, self.svc_ = pca, scaler, svc
+        self.pca_, self.scaler_, self.svc_ = pca, canonicalize(scaler), canonicalize(svc)
         self.n_classes_ = n_classes
         self.feature_dim_ = seqs[0].shape[1]
         self.n_train_windows_ = int(len(Y))

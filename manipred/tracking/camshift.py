@@ -32,8 +32,12 @@ orange/yellow objects). The mask is opened with a 3×3 kernel and its largest co
 ``min_blob`` of the frame area) is taken. With ``hand_from_arm`` (default on) an elongated blob that touches
 the frame border (an arm coming into view) is reduced to a square at its far end, the hand.
 
-Speed (2-core CPU, this repo's CI box): about 0.5 ms/frame at 320×240 and about 1 ms/frame at 640×480
-while tracking (the 640×480 frame is shrunk to 320×240 first); a skin detection adds about 1 ms.
+Speed (measured on the 2-core dev box): about 0.35 ms/frame at 320×240 and 0.6-0.7 ms/frame at 640×480
+while tracking (the 640×480 frame is shrunk to 320×240 first; 1.2 ms with ``work_width=0``, full resolution);
+a skin detection (start / re-detection) adds about 2 ms at the 320-px working size.
+
+Hints: only the first frame's hint is used (later ones are ignored), so the tracker is the same whether or
+not a dataset has box files beyond frame 0; use tracker ``boxes`` to follow the box files themselves.
 """
 from __future__ import annotations
 
@@ -73,7 +77,15 @@ def skin_mask(frame_bgr: np.ndarray, h_max: int = 25, h_wrap: int = 160, s_min: 
 
 @register("tracker", "camshift")
 class CamShiftTracker(Tracker):
-    """Mean-shift/CamShift hand tracker on a hue-saturation back-projection, skin-colour (re)initialised."""
+    """Mean-shift/CamShift hand tracker on a hue-saturation back-projection, skin-colour (re)initialised.
+
+    Defaults: channels="hs", h_bins=16, s_bins=16, s_min=20, v_min=40, v_max=255 (back-projection mask),
+    max_iter=10, eps=1.0 (CamShift termination), min_mass=0.3 (lost below 30% of the start density),
+    size_smoothing=0.85, center_smoothing=0.0, min_size=0.05, max_size=0.4 (× min(H, W)), work_width=320,
+    skin_h_max=25, skin_h_wrap=160, skin_s_min=20, skin_s_max=130, skin_frac_for_hist=0.2, min_blob=0.002,
+    hand_from_arm=True. See the module docstring for what each does. ``lost`` and ``redetections`` report
+    the state after the last ``step``.
+    """
 
     name = "camshift"
 
@@ -169,8 +181,7 @@ class CamShiftTracker(Tracker):
             side = min(2.0 * thick, length)
             x0 = (x + w - side) if touches["left"] else x
             sl = blob[y:y + h, int(x0):int(x0 + side)]
-            ys = np.nonzero(sl.any(axis=1))[0]
-            if ys.size == 0:
+            if not sl.any():
                 return None
             cy = y + float(np.mean(np.nonzero(sl)[0]))
             return np.array([x0 + side / 2.0, cy]), np.array([side, side])
@@ -234,7 +245,7 @@ class CamShiftTracker(Tracker):
         self._size = np.asarray(size, dtype=np.float64)
         self._since_place = 0 if fresh else self._since_place + 1
 
-    def _output(self, shape, scale: float, full_shape) -> np.ndarray:
+    def _output(self, scale: float, full_shape) -> np.ndarray:
         c, s = self._center, self._size
         box = np.array([c[0] - s[0] / 2, c[1] - s[1] / 2, c[0] + s[0] / 2, c[1] + s[1] / 2]) / scale
         H, W = full_shape[:2]
@@ -264,12 +275,12 @@ class CamShiftTracker(Tracker):
                 if found is None:  # nothing yet: a centred box of the largest size, retry next frame
                     self.lost = True
                     self._place(np.array([small.shape[1] / 2, small.shape[0] / 2]), np.array([hi, hi]))
-                    return self._output(small.shape, scale, frame.shape)
+                    return self._output(scale, frame.shape)
                 center, size = found
             self._learn(hsv, valid, small, center, size, skin)
             self._place(center, size)
             self.lost = False
-            return self._output(small.shape, scale, frame.shape)
+            return self._output(scale, frame.shape)
 
         bp = self._backproject(hsv, valid)
         win = self._window(self._center, self._size, small.shape)
@@ -289,18 +300,18 @@ class CamShiftTracker(Tracker):
                 found = None  # skin, but not the colours of the target we were following
             if found is None:
                 self.lost = True
-                return self._output(small.shape, scale, frame.shape)
+                return self._output(scale, frame.shape)
             self.redetections += 1
             self._place(*found)
             self.lost = False
-            return self._output(small.shape, scale, frame.shape)
+            return self._output(scale, frame.shape)
         self.lost = False
         k = self._since_place + 1  # warm-up: a running mean over the frames since the (re)start
         a, b = min(self.size_smoothing, k / (k + 1.0)), min(self.center_smoothing, k / (k + 1.0))
         size = np.clip(a * self._size + (1 - a) * np.array([nw, nh], dtype=np.float64), lo, hi)
         center = b * self._center + (1 - b) * np.array([cx, cy])
         self._place(center, size, fresh=False)
-        return self._output(small.shape, scale, frame.shape)
+        return self._output(scale, frame.shape)
 
 
 def evaluate_iou(tracker: Tracker, frames: Sequence[np.ndarray] | np.ndarray, gt_boxes: np.ndarray,
