@@ -118,7 +118,7 @@ def _dispatch(argv: list[str]) -> int:
     if cmd in LIGHTNING:
         from manipred.lightning_cli import run_lightning
 
-        return run_lightning([cmd, *rest])
+        return run_lightning([cmd, *_strip_plugins(rest)])
     from manipred import commands
 
     fn = commands.COMMANDS.get(cmd)

@@ -3,6 +3,7 @@ from __future__ import annotations
 
 import sys
 from pathlib import Path
+from typing import Union
 
 from lightning.pytorch.cli import LightningCLI
 
@@ -11,7 +12,7 @@ from manipred.data.datamodule import SequenceDataModule
 
 class ManipredCLI(LightningCLI):
     def add_arguments_to_parser(self, parser) -> None:
-        parser.add_argument("--plugins", type=list[str], default=[],
+        parser.add_argument("--plugins", type=Union[str, list[str]], default=[],
                             help="plugin .py files or folders to load (also read before parsing)")
         parser.add_argument("--eval", type=dict, default={},
                             help="evaluator settings (manipred.evaluation.metrics.EvalConfig fields)")

@@ -73,12 +73,12 @@ def test_boxes_tracker_returns_hints_and_needs_them():
 
 
 # ------------------------------------------------------------------------------------------- camshift
-def synthetic(T=60, W=320, H=240, jump_at=None, color=SKIN_BGR, seed=0):
+def synthetic(T=60, W=320, H=240, jump_at=None, color=SKIN_BGR, seed=0, axes=(0.08, 0.12)):
     """A skin-coloured rotated ellipse moving over a full-colour blocky texture; GT = its bounding box."""
     rng = np.random.default_rng(seed)
     bg = cv2.resize(rng.integers(0, 256, (H // 8, W // 8, 3), dtype=np.uint8), (W, H),
                     interpolation=cv2.INTER_NEAREST)
-    ax, ay, ang = W * 0.08, H * 0.12, 20
+    ax, ay, ang = W * axes[0], H * axes[1], 20
     th = np.deg2rad(ang)
     hw, hh = np.hypot(ax * np.cos(th), ay * np.sin(th)), np.hypot(ax * np.sin(th), ay * np.cos(th))
     frames, gt = [], []
@@ -136,6 +136,12 @@ def test_camshift_hint_on_non_skin_target():
     frames, gt = synthetic(color=(60, 200, 60), jump_at=30)  # green blob, started from the hint box
     mean, per = evaluate_iou(CamShiftTracker(), frames, gt, hints="first")
     assert per[:30].mean() > 0.7 and per[32:].mean() > 0.6, (per[:30].mean(), per[32:].mean())
+
+
+def test_camshift_large_hinted_target():
+    frames, gt = synthetic(axes=(0.2, 0.3))  # taller than max_size × H: the hint's size is allowed
+    mean, _ = evaluate_iou(CamShiftTracker(), frames, gt, hints="first")
+    assert mean > 0.75, mean
 
 
 def test_camshift_cache_key_and_causality():

@@ -304,10 +304,10 @@ def make_background(rng: np.random.Generator, W: int, H: int, table_tone: tuple,
     img[:horizon] = wall
     img[horizon:] = np.array(table_tone) * rng.uniform(0.9, 1.1, 3)
     yy, xx = np.mgrid[0:H, 0:W].astype(np.float32)
-    blot = cv2.resize(rng.normal(0, 1, (max(2, H // 12), max(2, W // 12))).astype(np.float32), (W, H),
+    blot = cv2.resize(rng.normal(0, 1, (max(2, H // 20), max(2, W // 20))).astype(np.float32), (W, H),
                       interpolation=cv2.INTER_CUBIC)
-    grain = np.sin(yy * (0.45 / S) + 3.0 * blot + xx * rng.uniform(-0.02, 0.02)) * rng.uniform(5, 12)
-    tex = blot * rng.uniform(6, 14)
+    grain = np.sin(yy * (0.6 / S) + 1.5 * blot + xx * rng.uniform(-0.02, 0.02)) * rng.uniform(2, 6)
+    tex = blot * rng.uniform(4, 10)
     img += tex[..., None]
     img[horizon:] += grain[horizon:, :, None]
     img[horizon - max(1, int(2 * S)):horizon + max(1, int(S))] *= 0.7

@@ -13,7 +13,8 @@ Per frame (causal: frame t uses frames <= t only):
 3. Track. ``cv2.CamShift`` on the back-projection, terminated after ``max_iter`` iterations or a shift below
    ``eps`` px. The output centre is CamShift's centroid; the output size is an exponential moving average
    (weight ``size_smoothing`` on the old size) of CamShift's window size, clamped to
-   [``min_size``, ``max_size``] × min(frame H, W) -- CamShift sizes jitter a lot from frame to frame.
+   [``min_size``, ``max_size``] × min(frame H, W) (widened to 0.8..1.25 × the start hint's size when
+   that falls outside) -- CamShift sizes jitter a lot from frame to frame.
    Right after a (re)start the weight is k/(k+1) at the k-th tracked frame (a running mean) until it
    reaches ``size_smoothing``, so a wrong initial size is corrected within a few frames.
    ``center_smoothing`` (default 0: none) does the same for the centre. The next search window is the
@@ -125,6 +126,7 @@ class CamShiftTracker(Tracker):
         self._center: np.ndarray | None = None  # work coords
         self._size: np.ndarray | None = None  # (w, h), work coords
         self._t = 0
+        self._hint_size: np.ndarray | None = None  # (w, h) of the start hint, work coords
         self._since_place = 0  # tracked frames since the window was last (re)placed by a hint or detection
         self.lost = False  # whether the last step found no target (the box was held)
         self.redetections = 0  # how many times the skin detector re-placed the window since reset()
@@ -141,7 +143,10 @@ class CamShiftTracker(Tracker):
 
     def _size_bounds(self, shape) -> tuple[float, float]:
         m = float(min(shape[:2]))
-        return max(2.0, self.min_size * m), max(2.0, self.max_size * m)
+        lo, hi = max(2.0, self.min_size * m), max(2.0, self.max_size * m)
+        if self._hint_size is not None:  # started from a hint box: its size is always allowed
+            lo, hi = min(lo, 0.8 * float(self._hint_size.min())), max(hi, 1.25 * float(self._hint_size.max()))
+        return max(2.0, lo), hi
 
     def _detect(self, small: np.ndarray, skin: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray] | None:
         """Largest blob of ``skin`` (default: the skin mask of ``small``) -> (centre, size) in work coords."""
@@ -269,6 +274,7 @@ class CamShiftTracker(Tracker):
                 hb = np.asarray(hint, dtype=np.float64).reshape(-1)[:4] * scale
                 center = np.array([(hb[0] + hb[2]) / 2, (hb[1] + hb[3]) / 2])
                 size = np.array([max(hb[2] - hb[0], 2.0), max(hb[3] - hb[1], 2.0)])
+                self._hint_size = size.copy()
             else:
                 skin = self._skin(small)
                 found = self._detect(small, skin)
