@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import sys
 from pathlib import Path
+from typing import Optional
 
 from jsonargparse import ActionConfigFile, ArgumentParser
 
@@ -65,16 +66,23 @@ def synth(argv: list[str]) -> int:
     return 0
 
 
+def _config_parser(prog: str, description: str) -> ArgumentParser:
+    """A parser for a full fit config where only the ``data`` section matters (the rest is passed through)."""
+    from manipred.data.datamodule import SequenceDataModule
+
+    p = _parser(prog, description)
+    p.add_argument("--config", action=ActionConfigFile)
+    p.add_class_arguments(SequenceDataModule, "data")
+    for other in ("trainer", "model", "eval", "ckpt_path", "optimizer", "lr_scheduler", "seed_everything"):
+        p.add_argument(f"--{other}", type=object, default=None, help="(read by fit)")
+    p.add_argument("--plugins", type=object, default=None, help="plugin files or folders")
+    return p
+
+
 def extract(argv: list[str]) -> int:
     from manipred.data.datamodule import SequenceDataModule
 
-    p = _parser("extract", "Track, crop and cache backbone features for the dataset of a config's data section.")
-    p.add_argument("--config", action=ActionConfigFile)
-    p.add_class_arguments(SequenceDataModule, "data")
-    for other in ("trainer", "model", "eval", "ckpt_path", "optimizer", "lr_scheduler"):
-        p.add_argument(f"--{other}", type=object, default=None, help="(ignored here)")
-    p.add_argument("--seed_everything", type=object, default=None, help="(ignored here)")
-    p.add_argument("--plugins", type=list[str], default=[], help="plugin files or folders")
+    p = _config_parser("extract", "Track, crop and cache backbone features for the dataset of a config's data section.")
     a = p.parse_args(argv)
     dm = SequenceDataModule(**a.data)
     dm.prepare_data()
@@ -83,4 +91,34 @@ def extract(argv: list[str]) -> int:
     return 0
 
 
-COMMANDS = {"list": list_components, "synth": synth, "extract": extract}
+def crossval(argv: list[str]) -> int:
+    """Every fold of the config's split (leave-one-subject-out by default): fit + test, then aggregate."""
+    from manipred.crossval import run_crossval
+
+    p = _config_parser("crossval", "Fit and test every fold of the config's split, then aggregate the metrics.")
+    p.add_argument("--out", default=None, help="run directory (default: the config's trainer.default_root_dir)")
+    p.add_argument("--folds", type=Optional[list[str]], default=None, help="only these folds (names or indices)")
+    cfg_args = [a for a in argv]
+    a = p.parse_args(argv)
+    trainer = dict(a.trainer or {})
+    out = Path(a.out or trainer.get("default_root_dir") or "runs/crossval")
+    run_crossval(argv=_without(cfg_args, ("--out", "--folds")), data=a.data, out=out, only=a.folds)
+    return 0
+
+
+def _without(argv: list[str], flags: tuple[str, ...]) -> list[str]:
+    out, skip = [], False
+    for x in argv:
+        if skip:
+            skip = False
+            continue
+        if x in flags:
+            skip = True
+            continue
+        if any(x.startswith(f + "=") for f in flags):
+            continue
+        out.append(x)
+    return out
+
+
+COMMANDS = {"list": list_components, "synth": synth, "extract": extract, "crossval": crossval}

@@ -71,3 +71,21 @@ def test_list_and_validate_subprocess(feature_dataset):
     assert bad.returncode == 1 and "dataset.json: not valid JSON" in bad.stderr
     unknown = run("fti")
     assert unknown.returncode == 2 and "did you mean 'fit'" in unknown.stderr
+
+
+def test_crossval_two_folds_resumes(tmp_path, capsys):
+    from tests.conftest import make_feature_dataset
+
+    root = make_feature_dataset(tmp_path / "d", subjects=2, reps=2)
+    cfg = _cfg(tmp_path, root)
+    out = tmp_path / "cv"
+    assert main(["crossval", "--config", str(cfg), "--out", str(out)]) == 0
+    agg = json.loads((out / "metrics.json").read_text())
+    folds = agg["folds"]
+    assert set(folds) == {"subject=s0", "subject=s1"}
+    mean = sum(f["acc_frame"] for f in folds.values()) / 2
+    assert agg["acc_frame"] == pytest.approx(mean)
+    assert (out / "report.md").is_file() and (out / "predictions.npz").is_file()
+    capsys.readouterr()
+    assert main(["crossval", "--config", str(cfg), "--out", str(out)]) == 0
+    assert capsys.readouterr().out.count("done before, skipped") == 2

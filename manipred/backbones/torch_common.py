@@ -125,9 +125,91 @@ def seeded_init(build: Callable[[], nn.Module], seed: int) -> nn.Module:
         return build()
 
 
+def _replace_child(root: nn.Module, qualname: str, new: nn.Module) -> None:
+    parent_name, _, child = qualname.rpartition(".")
+    parent = root.get_submodule(parent_name) if parent_name else root
+    setattr(parent, child, new)
+
+
+def fold_batchnorm(model: nn.Module, example: torch.Tensor, tol: float = 1e-4) -> tuple[nn.Module, int]:
+    """Fold eval-mode BatchNorm2d layers into the Conv2d that feeds them (found by tracing one forward of
+    ``example``: a BN whose input is exactly a conv's output). Returns (model, number folded).
+
+    Works on a copy and keeps it only if its fp32 output matches the original's (relative L2 < ``tol``),
+    else returns the original untouched. Besides saving one pass over every activation, folding matters for
+    bf16: a BatchNorm cast to bfloat16 carries its per-channel scale with 8-bit precision, while folded into
+    the conv weights it costs no more than rounding those weights."""
+    import copy
+
+    bns = [(n, m) for n, m in model.named_modules() if isinstance(m, nn.BatchNorm2d) and m.track_running_stats]
+    if not bns:
+        return model, 0
+    model = model.eval()
+    work = copy.deepcopy(model)
+    names = {m: n for n, m in work.named_modules()}
+    produced: dict[int, nn.Conv2d] = {}
+    keep: list[torch.Tensor] = []
+    pairs: list[tuple[nn.Conv2d, nn.BatchNorm2d]] = []
+
+    def conv_hook(mod, _inp, out):
+        keep.append(out)
+        produced[id(out)] = mod
+
+    def bn_hook(mod, inp):
+        conv = produced.get(id(inp[0]))
+        if conv is not None and conv.out_channels == mod.num_features and conv.groups >= 1:
+            pairs.append((conv, mod))
+
+    hooks = [m.register_forward_hook(conv_hook) for m in work.modules() if isinstance(m, nn.Conv2d)]
+    hooks += [m.register_forward_pre_hook(bn_hook) for m in work.modules()
+              if isinstance(m, nn.BatchNorm2d) and m.track_running_stats]
+    try:
+        with torch.inference_mode():
+            ref = model(example)
+            work(example)
+    finally:
+        for h in hooks:
+            h.remove()
+        keep.clear()
+    convs_seen = [c for c, _ in pairs]
+    pairs = [(c, b) for c, b in pairs if convs_seen.count(c) == 1]  # a conv reused by several BNs: leave it
+    with torch.no_grad():
+        for conv, bn in pairs:
+            scale = bn.weight.detach() / torch.sqrt(bn.running_var + bn.eps) if bn.affine else \
+                1.0 / torch.sqrt(bn.running_var + bn.eps)
+            shift = (bn.bias.detach() if bn.affine else 0.0) - bn.running_mean * scale
+            w = conv.weight.detach() * scale.view(-1, 1, 1, 1)
+            b = shift if conv.bias is None else conv.bias.detach() * scale + shift
+            conv.weight = nn.Parameter(w, requires_grad=False)
+            conv.bias = nn.Parameter(b.clone(), requires_grad=False)
+            if type(bn) is nn.BatchNorm2d:
+                _replace_child(work, names[bn], nn.Identity())
+            elif hasattr(bn, "act") and hasattr(bn, "drop"):  # timm BatchNormAct2d: keep drop + activation
+                _replace_child(work, names[bn], nn.Sequential(bn.drop, bn.act))
+            else:  # unknown subclass: make the normalisation an exact identity
+                bn.running_mean.zero_()
+                bn.running_var.fill_(1.0)
+                bn.eps = 0.0
+                if bn.affine:
+                    bn.weight.fill_(1.0)
+                    bn.bias.zero_()
+        with torch.inference_mode():
+            out = work(example)
+    err = float(torch.linalg.vector_norm(out - ref) / torch.linalg.vector_norm(ref).clamp_min(1e-12))
+    if not pairs or not err < tol:
+        return model, 0
+    return work, len(pairs)
+
+
 class TorchBackbone(Backbone):
     """Base for torch backbones. Subclasses build ``model`` and may override :meth:`_forward`
-    (default: ``model(x)``) to pick the feature layer."""
+    (default: ``model(x)``) to pick the feature layer.
+
+    ``fold_bn`` (class attribute, default True): BatchNorm layers are folded into the preceding convs at
+    construction (verified against the unfolded model; see :func:`fold_batchnorm`)."""
+
+    fold_bn: bool = True
+    folded_bn: int = 0
 
     def __init__(self, model: nn.Module, *, name: str, input_size: int, feature_dim: int,
                  mean: Sequence[float], std: Sequence[float], weights: str,
@@ -144,6 +226,11 @@ class TorchBackbone(Backbone):
         self.std = tuple(float(s) for s in std)
         self._param_dtype = torch.bfloat16 if self.precision == "bf16" else torch.float32
         model = model.eval().requires_grad_(False)
+        if self.fold_bn:
+            with torch.random.fork_rng(devices=[]):
+                torch.manual_seed(0)
+                example = torch.rand(2, 3, self.input_size, self.input_size) * 4 - 2
+            model, self.folded_bn = fold_batchnorm(model, example)
         self.model = model.to(device=self.device, dtype=self._param_dtype, memory_format=torch.channels_last)
         # per-channel affine folded into one multiply-add on the uint8 input: (x/255 - mean) / std
         scale = torch.tensor([1.0 / (255.0 * s) for s in self.std], dtype=torch.float32)

@@ -6,7 +6,9 @@ states as five." with a PCA step to 128 dimensions before it.
 Fit: the shared PCA step (``manipred.baselines.base``), then for every class c with training sequences a
 ``GMMHMM(n_components=n_states, n_mix, covariance_type, n_iter, tol, min_covar, random_state)`` fitted by EM
 on that class's training sequences (ergodic topology, hmmlearn's k-means initialisation; fixed
-``random_state`` -> deterministic). Classes without training sequences have no model and get probability 0.
+``random_state`` -> deterministic). The fit runs with OpenMP limited to one thread: hmmlearn's k-means
+initialisation (scikit-learn KMeans, OpenMP) was 4-5x *slower* with 2 threads on a loaded 2-core machine,
+and k-means results do not depend on the thread count. Classes without training sequences have no model and get probability 0.
 
 Whole-sequence decision: the class of maximum log-likelihood ``log p(x_1..T | c)`` (= ``GMMHMM.score``).
 
@@ -30,6 +32,7 @@ import logging
 
 import numpy as np
 from hmmlearn.hmm import GMMHMM
+from threadpoolctl import threadpool_limits
 
 from manipred.baselines.base import (STATE_VERSION, PCAStep, SequenceBaseline, canonicalize, check_positive_int,
                                      estimator_from_state, estimator_state, restricted_softmax)
@@ -112,22 +115,23 @@ class HMMBaseline(SequenceBaseline):
         seqs, y, n_classes = self._check_fit_inputs(sequences, targets, n_classes, allowed)
         pca = PCAStep(self.pca_components, self.pca_max_frames, self.random_state).fit(seqs)
         Z = [pca.transform(s) for s in seqs]
-        models = {}
-        hmm_log = logging.getLogger("hmmlearn")
-        level = hmm_log.level
-        hmm_log.setLevel(logging.ERROR)  # "not converging" chatter from EM
-        try:
-            for c in np.unique(y):
-                Zc = [Z[i] for i in np.flatnonzero(y == c)]
-                m = self._new_model()
-                m.fit(np.concatenate(Zc), lengths=[len(z) for z in Zc])
-                models[int(c)] = canonicalize(m)
-        finally:
-            hmm_log.setLevel(level)
+        models = {int(c): self._fit_class([Z[i] for i in np.flatnonzero(y == c)]) for c in np.unique(y)}
         self.pca_, self.models_ = pca, models
         self.n_classes_ = n_classes
         self.feature_dim_ = seqs[0].shape[1]
         return self
+
+    def _fit_class(self, Zc: list[np.ndarray]) -> GMMHMM:
+        m = self._new_model()
+        hmm_log = logging.getLogger("hmmlearn")
+        level = hmm_log.level
+        hmm_log.setLevel(logging.ERROR)  # "not converging" chatter from EM
+        try:
+            with threadpool_limits(limits=1, user_api="openmp"):  # see the module docstring
+                m.fit(np.concatenate(Zc), lengths=[len(z) for z in Zc])
+        finally:
+            hmm_log.setLevel(level)
+        return canonicalize(m)
 
     # ---------------------------------------------------------------- predict
     def features(self, seq: np.ndarray) -> np.ndarray:

@@ -52,7 +52,7 @@ PRESETS: dict[str, dict] = {
                 width=320, height=240, fps=30.0, frames=(70, 110), unit="volt"),
 }
 DEFAULTS = dict(actions=None, rate_hz=240.0, mains_hz=50.0, v_in=5.0, c1=1.6, c2=0.05, volt_noise=0.004,
-                hum=0.025, workers=2)
+                hum=0.06, workers=2)
 OVERRIDES_DOC = """overrides (keyword arguments of generate / plan):
     name         dataset name in dataset.json
     vocabulary   "mad" or "haf": the object -> actions table
@@ -69,6 +69,10 @@ OVERRIDES_DOC = """overrides (keyword arguments of generate / plan):
     v_in,c1,c2   glove constants (F = 4.448 (c1 V/(v_in - V) - c2))
     volt_noise   sensor noise std in volts;  hum: mains hum amplitude in volts
     workers      processes rendering clips (default 2; 1 = in-process)"""
+
+# table tops (BGR): grey, blue-grey, dark wood, green felt, white, light wood, slate
+TABLES = [(165, 168, 170), (150, 128, 105), (45, 65, 95), (70, 120, 70), (212, 214, 210), (120, 160, 190),
+          (95, 90, 85)]
 
 # set by generate(): what the last call did (for tests and the CLI)
 LAST_RUN: dict = {}
@@ -178,7 +182,7 @@ def subject_style(seed: int, subject: str) -> Subject:
         scale=r.uniform(0.85, 1.18), palm_w=r.uniform(0.9, 1.12), finger_l=r.uniform(0.9, 1.1),
         skin=tuple(float(c * r.uniform(0.94, 1.06)) for c in skin),
         sleeve=tuple(float(c) for c in r.uniform(20, 230, 3)),
-        table=(r.uniform(60, 150), r.uniform(90, 170), r.uniform(120, 210)),
+        table=tuple(float(c) * r.uniform(0.9, 1.1) for c in TABLES[int(r.integers(len(TABLES)))]),
         touch_frac=r.uniform(0.3, 0.48), amp=r.uniform(0.75, 1.3), tempo=r.uniform(0.8, 1.25),
         curve=r.uniform(-0.45, 0.45), onset=r.uniform(0.3, 0.72),
         entry=(r.uniform(0.93, 1.02), r.uniform(0.3, 0.85)), shoulder=(r.uniform(1.15, 1.4), r.uniform(0.95, 1.4)),
@@ -272,9 +276,10 @@ class Clip:
         g = A.GRASPS[d.grasp]
         self.P = P = 34.0 * S * sub.scale
         # scene
-        base = {"spoon": (182, 158), "fork": (182, 158), "knife": (176, 156)}.get(obj, (150, 150))
+        base = {"spoon": (186, 158), "fork": (186, 158), "knife": (178, 156)}.get(obj, (150, 150))
         self.obj_pos0 = _to_px(cfg, S, base[0] + rng.uniform(-12, 12), base[1] + rng.uniform(-8, 8))
         self.obj_angle0 = float(rng.uniform(-6, 6)) if obj in ("spoon", "fork", "knife", "sponge") else 0.0
+        self.So = So = S * {"spoon": 1.3, "fork": 1.3, "knife": 1.2}.get(obj, 1.0)  # object drawing scale
         self.ostyle = R.object_style(obj, rng)
         self.bg = R.make_background(rng, W, H, sub.table, S)
         pkind, poff = A.PROPS[obj]
@@ -291,7 +296,7 @@ class Clip:
         self.grasp = g
         contact = _pose(g, sub, yaw_x, roll_x, 0.0, (0.0, 0.0))
         gp = _grip_point(R.hand_geometry(contact, P, sub.palm_w, sub.finger_l), g.grip)
-        anchor = self.obj_pos0 + _rot(np.array(d.anchor, float) * S, self.obj_angle0)
+        anchor = self.obj_pos0 + _rot(np.array(d.anchor, float) * So, self.obj_angle0)
         contact.wrist = anchor - gp
         self.contact, self.anchor = contact, anchor
         pre = _pose(g, sub, yaw_x, roll_x, 1.0, contact.wrist)
@@ -318,7 +323,7 @@ class Clip:
                        n2=int(rng.integers(1, 3)), target=np.zeros(2), mouth=np.zeros(2))
         if d.to_target > 0:
             tip_local = {"spoon": (-13, 0), "fork": (-20, 0), "knife": (-14, 0)}[obj]
-            tip = self.obj_pos0 + _rot(np.array(tip_local, float) * S, self.obj_angle0)
+            tip = self.obj_pos0 + _rot(np.array(tip_local, float) * So, self.obj_angle0)
             food = self.prop_pos + (np.array([-30, -1]) * S if obj == "knife" else np.array([-3, -1]) * S)
             self.mp["target"] = (food - tip) / P + np.array([0.0, -0.3])
         self.mp["mouth"] = (np.array([W * 0.55, H * 0.1]) - anchor) / P
@@ -380,7 +385,7 @@ class Clip:
                     opose = R.ObjPose(self.obj_pos0, self.obj_angle0)
                 stream = bool(m.stream[i])
             img = self.bg.copy()
-            R.draw_object(img, spec.object, opose, self.ostyle, S, stream)
+            R.draw_object(img, spec.object, opose, self.ostyle, self.So, stream)
             geom = R.hand_geometry(pose, P, sub.palm_w, sub.finger_l)
             R.draw_arm(img, pose.wrist, shoulder, P, sub.skin, sub.sleeve, sub.palm_w)
             R.draw_hand(img, geom, sub.skin, P)

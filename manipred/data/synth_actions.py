@@ -33,7 +33,7 @@ ALL_ACTIONS = {o: sorted({a for v in VOCABULARIES.values() for a in v.get(o, [])
 # which prop sets the scene for an object (the same for all its actions, so it is no cue to the action),
 # and where it sits relative to the object (px at 320×240)
 PROPS = {"cup": ("coaster", (0, 24)), "stone": ("slab", (-8, 14)), "sponge": ("tray", (-6, 4)),
-         "spoon": ("bowl", (-78, -4)), "knife": ("board", (-24, 2)), "fork": ("plate", (-74, -2))}
+         "spoon": ("bowl", (-78, -4)), "knife": ("board", (-34, 2)), "fork": ("plate", (-80, -2))}
 
 
 # ------------------------------------------------------------------------------------------------ grasps
@@ -80,7 +80,7 @@ ACTION_DEFS = {
     ("cup", "shake"): ActionDef("power_side", (8, -2)),
     ("cup", "move"): ActionDef("power_side", (8, -2)),
     ("cup", "pour"): ActionDef("power_side", (8, -2), yaw=5),          # nearly the same as move before contact
-    ("stone", "pound"): ActionDef("power_above", (2, -6)),
+    ("stone", "pound"): ActionDef("power_above", (2, -12)),
     ("stone", "move"): ActionDef("pinch", (12, 0)),
     ("stone", "play"): ActionDef("loose", (8, 0)),
     ("stone", "grind"): ActionDef("palm_flat", (0, -6)),

@@ -67,7 +67,9 @@ def hand_geometry(pose: HandPose, P: float, palm_w: float = 1.0, finger_l: float
     """Projected parts: list of (depth, name, points px (k,2), radii px (k,)); palm is a polygon."""
     R = rotation(pose.yaw, pose.roll, pose.pitch)
     parts = []
-    palm3 = np.c_[PALM[:, 0], PALM[:, 1] * palm_w, np.zeros(len(PALM))]
+    palm3 = np.zeros((len(PALM), 3))
+    palm3[:, 0] = PALM[:, 0]
+    palm3[:, 1] = PALM[:, 1] * palm_w
     for i in range(4):
         s = np.radians(FINGER_SPLAY[i] * pose.spread)
         d = np.array([np.cos(s), np.sin(s), 0.0])
@@ -75,7 +77,7 @@ def hand_geometry(pose: HandPose, P: float, palm_w: float = 1.0, finger_l: float
         pts = _chain(base, d, np.array([0, 0, 1.0]), SEG * FINGER_LEN[i] * finger_l, pose.flex[i] * JOINT_MAX)
         parts.append(("finger", pts, FINGER_R[i] * np.ones(len(pts))))
     a = np.radians(pose.thumb_abd)
-    o = np.clip(pose.thumb_opp, 0, 1) * np.pi / 2.4
+    o = min(1.0, max(0.0, pose.thumb_opp)) * np.pi / 2.4
     d0 = np.array([np.cos(a), np.sin(a), 0.0])
     d = d0 * np.cos(o) + np.array([0, 0, 1.0]) * np.sin(o)
     braw = np.array([0.0, -0.6, 0.8])
@@ -102,8 +104,7 @@ def hand_box(geom, W: int, H: int) -> np.ndarray:
     r = np.concatenate(rads)[:, None]
     lo = (p - r).min(0)
     hi = (p + r).max(0)
-    return np.array([np.clip(lo[0], 0, W - 1), np.clip(lo[1], 0, H - 1),
-                     np.clip(hi[0], 0, W - 1), np.clip(hi[1], 0, H - 1)])
+    return np.minimum(np.maximum(np.r_[lo, hi], 0.0), np.array([W - 1, H - 1, W - 1, H - 1], float))
 
 
 def _ip(p: np.ndarray) -> np.ndarray:
@@ -111,7 +112,7 @@ def _ip(p: np.ndarray) -> np.ndarray:
 
 
 def _shade(col, k: float):
-    return tuple(float(np.clip(c * k, 0, 255)) for c in col)
+    return tuple(min(255.0, max(0.0, float(c) * k)) for c in col)
 
 
 def draw_arm(img, wrist, shoulder, P, skin, sleeve, palm_w=1.0):
@@ -133,7 +134,7 @@ def draw_hand(img, geom, skin, P):
     outline = _shade(skin, 0.62)
     lw = max(1, int(round(P * 0.035)))
     for depth, name, pts, rad in sorted(geom, key=lambda g: -g[0]):
-        k = float(np.clip(1.0 - 0.12 * depth, 0.8, 1.08))
+        k = min(1.08, max(0.8, 1.0 - 0.12 * depth))
         col = _shade(skin, k)
         if name == "palm":
             hull = cv2.convexHull(_ip(pts))
@@ -155,9 +156,16 @@ def draw_hand(img, geom, skin, P):
 
 
 # ------------------------------------------------------------------------------------------------ objects
+_ELL: dict = {}
+
+
 def _ellipse(cx, cy, ax, ay, n=20, a0=0.0, a1=2 * np.pi):
-    t = np.linspace(a0, a1, n)
-    return np.c_[cx + ax * np.cos(t), cy + ay * np.sin(t)]
+    key = (cx, cy, ax, ay, n, a0, a1)
+    e = _ELL.get(key)
+    if e is None:
+        t = np.linspace(a0, a1, n)
+        e = _ELL[key] = np.column_stack([cx + ax * np.cos(t), cy + ay * np.sin(t)])
+    return e
 
 
 @dataclass
@@ -193,7 +201,7 @@ def object_style(kind: str, rng: np.random.Generator) -> dict:
         n = 14
         r = 1 + 0.16 * np.convolve(rng.normal(size=n + 4), np.ones(3) / 3, "same")[2:-2]
         t = np.linspace(0, 2 * np.pi, n, endpoint=False)
-        st["pts"] = np.c_[19 * r * np.cos(t), 13 * r * np.sin(t)]
+        st["pts"] = np.c_[23 * r * np.cos(t), 16 * r * np.sin(t)]
         g = rng.uniform(95, 150)
         st["col"] = (g * rng.uniform(0.85, 1.0), g * rng.uniform(0.9, 1.05), g * rng.uniform(0.95, 1.1))
         st["specks"] = np.c_[rng.uniform(-12, 12, 8), rng.uniform(-7, 7, 8)]

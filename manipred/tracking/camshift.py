@@ -16,7 +16,9 @@ Per frame (causal: frame t uses frames <= t only):
    [``min_size``, ``max_size``] × min(frame H, W) (widened to 0.8..1.25 × the start hint's size when
    that falls outside) -- CamShift sizes jitter a lot from frame to frame.
    Right after a (re)start the weight is k/(k+1) at the k-th tracked frame (a running mean) until it
-   reaches ``size_smoothing``, so a wrong initial size is corrected within a few frames.
+   reaches ``size_smoothing``, so a wrong initial size is corrected within a few frames. When started
+   from a hint, CamShift's sizes are scaled by (hint size / CamShift's size on the start frame), so that
+   a colour blob larger than the box (a hand with bare forearm) still gives boxes the size of the hint.
    ``center_smoothing`` (default 0: none) does the same for the centre. The next search window is the
    smoothed box, not CamShift's raw one, which keeps it from collapsing or exploding.
 4. Lost. The target counts as lost when CamShift's window collapses (a side < 2 work px), its centroid
@@ -27,11 +29,12 @@ Per frame (causal: frame t uses frames <= t only):
    skin (a hint box on a non-skin target), the largest blob of back-projection > 50% is used instead.
 
 Skin detector: a pixel is skin when it passes the RGB rule of Kovac et al. (2003) (R>95, G>40, B>20,
-max-min>15, |R-G|>15, R>G, R>B) and its HSV hue is red-orange (H <= ``skin_h_max`` or H >= ``skin_h_wrap``,
-OpenCV's 0..180 scale) with ``skin_s_min`` <= S <= ``skin_s_max`` (the upper bound rejects saturated
-orange/yellow objects). The mask is opened with a 3×3 kernel and its largest connected blob (at least
-``min_blob`` of the frame area) is taken. With ``hand_from_arm`` (default on) an elongated blob that touches
-the frame border (an arm coming into view) is reduced to a square at its far end, the hand.
+max-min>15, |R-G|>15, R>G, R>B; 95 is ``skin_r_min``) and its HSV hue is red-orange (H <= ``skin_h_max``
+or H >= ``skin_h_wrap``, OpenCV's 0..180 scale) with ``skin_s_min`` <= S <= ``skin_s_max`` (the upper
+bound rejects strongly saturated orange/yellow objects). The mask is opened with a 3×3 kernel and its
+largest connected blob (at least ``min_blob`` of the frame area) is taken. With ``hand_from_arm`` (default
+on) an elongated blob that touches the frame border (an arm coming into view) is reduced to a square at its
+far end, the hand.
 
 Speed (measured on the 2-core dev box): about 0.35 ms/frame at 320×240 and 0.6-0.7 ms/frame at 640×480
 while tracking (the 640×480 frame is shrunk to 320×240 first; 1.2 ms with ``work_width=0``, full resolution);
@@ -63,13 +66,14 @@ def box_iou(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     return np.where(union > 0, inter / np.where(union > 0, union, 1.0), 0.0)
 
 
-def skin_mask(frame_bgr: np.ndarray, h_max: int = 25, h_wrap: int = 160, s_min: int = 20,
-              s_max: int = 130) -> np.ndarray:
-    """uint8 mask (255 = skin) from the RGB rule of Kovac et al. and an HSV hue/saturation band."""
+def skin_mask(frame_bgr: np.ndarray, h_max: int = 25, h_wrap: int = 175, s_min: int = 20,
+              s_max: int = 170, r_min: int = 95) -> np.ndarray:
+    """uint8 mask (255 = skin) from the RGB rule of Kovac et al. and an HSV hue/saturation band.
+    ``r_min`` is Kovac's R > 95 (G and B bounds 40 and 20 scale with it; lower it for dark or dim skin)."""
     b, g, r = (c.astype(np.int16) for c in cv2.split(frame_bgr))
     mx = np.maximum(np.maximum(r, g), b)
     mn = np.minimum(np.minimum(r, g), b)
-    rgb = (r > 95) & (g > 40) & (b > 20) & (mx - mn > 15) & (r - g > 15) & (r > b)
+    rgb = (r > r_min) & (g > r_min * 40 // 95) & (b > r_min * 20 // 95) & (mx - mn > 15) & (r - g > 15) & (r > b)
     hsv = cv2.cvtColor(frame_bgr, cv2.COLOR_BGR2HSV)
     h, s = hsv[..., 0], hsv[..., 1]
     band = ((h <= h_max) | (h >= h_wrap)) & (s >= s_min) & (s <= s_max)
@@ -83,9 +87,9 @@ class CamShiftTracker(Tracker):
     Defaults: channels="hs", h_bins=16, s_bins=16, s_min=20, v_min=40, v_max=255 (back-projection mask),
     max_iter=10, eps=1.0 (CamShift termination), min_mass=0.3 (lost below 30% of the start density),
     size_smoothing=0.85, center_smoothing=0.0, min_size=0.05, max_size=0.4 (× min(H, W)), work_width=320,
-    skin_h_max=25, skin_h_wrap=160, skin_s_min=20, skin_s_max=130, skin_frac_for_hist=0.2, min_blob=0.002,
-    hand_from_arm=True. See the module docstring for what each does. ``lost`` and ``redetections`` report
-    the state after the last ``step``.
+    skin_h_max=25, skin_h_wrap=175, skin_s_min=20, skin_s_max=170, skin_r_min=95, skin_frac_for_hist=0.2,
+    min_blob=0.002, hand_from_arm=True. See the module docstring for what each does. ``lost`` and
+    ``redetections`` report the state after the last ``step``.
     """
 
     name = "camshift"
@@ -94,8 +98,9 @@ class CamShiftTracker(Tracker):
                  v_min: int = 40, v_max: int = 255, max_iter: int = 10, eps: float = 1.0,
                  min_mass: float = 0.3, size_smoothing: float = 0.85, center_smoothing: float = 0.0,
                  min_size: float = 0.05, max_size: float = 0.4, work_width: int = 320,
-                 skin_h_max: int = 25, skin_h_wrap: int = 160, skin_s_min: int = 20, skin_s_max: int = 130,
-                 skin_frac_for_hist: float = 0.2, min_blob: float = 0.002, hand_from_arm: bool = True) -> None:
+                 skin_h_max: int = 25, skin_h_wrap: int = 175, skin_s_min: int = 20, skin_s_max: int = 170,
+                 skin_r_min: int = 95, skin_frac_for_hist: float = 0.2, min_blob: float = 0.002,
+                 hand_from_arm: bool = True) -> None:
         if channels not in ("hs", "h"):
             raise ValueError(f"camshift channels must be 'hs' or 'h', got {channels!r}")
         if not (0.0 <= size_smoothing < 1.0 and 0.0 <= center_smoothing < 1.0):
@@ -112,6 +117,7 @@ class CamShiftTracker(Tracker):
         self.work_width = int(work_width)
         self.skin_h_max, self.skin_h_wrap = int(skin_h_max), int(skin_h_wrap)
         self.skin_s_min, self.skin_s_max = int(skin_s_min), int(skin_s_max)
+        self.skin_r_min = int(skin_r_min)
         self.skin_frac_for_hist = float(skin_frac_for_hist)
         self.min_blob = float(min_blob)
         self.hand_from_arm = bool(hand_from_arm)
@@ -127,6 +133,7 @@ class CamShiftTracker(Tracker):
         self._size: np.ndarray | None = None  # (w, h), work coords
         self._t = 0
         self._hint_size: np.ndarray | None = None  # (w, h) of the start hint, work coords
+        self._size_ratio = np.ones(2)  # hint size / CamShift's size on the start frame (1 without a hint)
         self._since_place = 0  # tracked frames since the window was last (re)placed by a hint or detection
         self.lost = False  # whether the last step found no target (the box was held)
         self.redetections = 0  # how many times the skin detector re-placed the window since reset()
@@ -134,12 +141,14 @@ class CamShiftTracker(Tracker):
     def cache_key(self) -> dict[str, Any]:
         keys = ("channels", "h_bins", "s_bins", "s_min", "v_min", "v_max", "max_iter", "eps", "min_mass",
                 "size_smoothing", "center_smoothing", "min_size", "max_size", "work_width", "skin_h_max",
-                "skin_h_wrap", "skin_s_min", "skin_s_max", "skin_frac_for_hist", "min_blob", "hand_from_arm")
+                "skin_h_wrap", "skin_s_min", "skin_s_max", "skin_r_min", "skin_frac_for_hist", "min_blob",
+                "hand_from_arm")
         return {"name": self.name, **{k: getattr(self, k) for k in keys}}
 
     # ----------------------------------------------------------------------------------------- helpers
     def _skin(self, small: np.ndarray) -> np.ndarray:
-        return skin_mask(small, self.skin_h_max, self.skin_h_wrap, self.skin_s_min, self.skin_s_max)
+        return skin_mask(small, self.skin_h_max, self.skin_h_wrap, self.skin_s_min, self.skin_s_max,
+                         self.skin_r_min)
 
     def _size_bounds(self, shape) -> tuple[float, float]:
         m = float(min(shape[:2]))
@@ -285,6 +294,11 @@ class CamShiftTracker(Tracker):
                 center, size = found
             self._learn(hsv, valid, small, center, size, skin)
             self._place(center, size)
+            if self._hint_size is not None:  # calibrate: CamShift's own size for this target vs the hint's
+                bp = self._backproject(hsv, valid)
+                _, (_, _, cw, ch) = cv2.CamShift(bp, self._window(center, size, small.shape), self._criteria)
+                if cw >= 2 and ch >= 2:
+                    self._size_ratio = np.clip(size / np.array([cw, ch], dtype=np.float64), 0.25, 4.0)
             self.lost = False
             return self._output(scale, frame.shape)
 
@@ -314,7 +328,8 @@ class CamShiftTracker(Tracker):
         self.lost = False
         k = self._since_place + 1  # warm-up: a running mean over the frames since the (re)start
         a, b = min(self.size_smoothing, k / (k + 1.0)), min(self.center_smoothing, k / (k + 1.0))
-        size = np.clip(a * self._size + (1 - a) * np.array([nw, nh], dtype=np.float64), lo, hi)
+        raw = np.array([nw, nh], dtype=np.float64) * self._size_ratio
+        size = np.clip(a * self._size + (1 - a) * raw, lo, hi)
         center = b * self._center + (1 - b) * np.array([cx, cy])
         self._place(center, size, fresh=False)
         return self._output(scale, frame.shape)

@@ -1,0 +1,61 @@
+"""Cross-validation: fit + test every fold through the same Lightning run as ``fit``, then aggregate.
+
+Layout: OUT/folds/<fold>/ (a normal run directory each: metrics.json, report.md, plots/, model.ckpt,
+config) and OUT/metrics.json (the mean over folds, with ``std`` and per-fold scalars), OUT/report.md,
+OUT/plots/, OUT/predictions.npz (all folds' test predictions). A fold with ``fold.done`` is never redone.
+"""
+from __future__ import annotations
+
+import json
+import shutil
+from pathlib import Path
+
+from manipred.contract import load_predictions, save_predictions
+from manipred.data.datamodule import SequenceDataModule
+from manipred.data.splits import select_fold
+from manipred.io import write_json, write_text
+
+SCALARS = ("acc_frame", "acc_video", "acc_video_macro", "auc_observed", "earliness", "hm", "force_mae", "force_rmse")
+
+
+def _fold_dir_name(name: str) -> str:
+    return "".join(c if c.isalnum() or c in "-_." else "_" for c in name)
+
+
+def run_crossval(argv: list[str], data: dict, out: Path, only: list[str] | None = None) -> dict:
+    from manipred.evaluation.metrics import aggregate
+    from manipred.evaluation.plots import plot_all
+    from manipred.evaluation.report import render_report
+    from manipred.lightning_cli import run_lightning
+
+    folds = SequenceDataModule(**data).all_folds()
+    if only:
+        folds = [select_fold(folds, int(x) if str(x).lstrip("-").isdigit() else x) for x in only]
+    out = Path(out)
+    per_fold, all_preds = {}, []
+    for i, fold in enumerate(folds, 1):
+        fdir = out / "folds" / _fold_dir_name(fold.name)
+        done = fdir / "fold.done"
+        if done.is_file():
+            print(f"[{i}/{len(folds)}] {fold.name}: done before, skipped")
+        else:
+            print(f"[{i}/{len(folds)}] {fold.name}: fit + test")
+            run_lightning(["fit", *argv, f"--data.fold={fold.name}", f"--trainer.default_root_dir={fdir}"])
+            write_text(done, fold.name + "\n")
+        per_fold[fold.name] = json.loads((fdir / "metrics.json").read_text())
+        all_preds += load_predictions(fdir / "predictions.npz")
+    agg = aggregate(list(per_fold.values()))
+    agg["folds"] = {name: {k: m.get(k) for k in SCALARS if k in m} for name, m in per_fold.items()}
+    write_json(out / "metrics.json", agg)
+    save_predictions(all_preds, out / "predictions.npz")
+    plot_all(None, agg, out / "plots")
+    first = out / "folds" / _fold_dir_name(folds[0].name)
+    cfgs = sorted(first.glob("lightning_logs/version_*/config.yaml"))
+    if cfgs:
+        shutil.copyfile(cfgs[-1], out / "config.yaml")
+    config_text = (out / "config.yaml").read_text() if (out / "config.yaml").is_file() else None
+    write_text(out / "report.md", render_report(agg, f"manipred crossval: {len(folds)} folds ({out.name})", config_text))
+    from manipred.lightning_cli import summary_line
+
+    print(summary_line(agg, out))
+    return agg
