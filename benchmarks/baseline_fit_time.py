@@ -6,8 +6,9 @@ the whole MAD dataset), ~100 frames each (uniform in [80, 120]), 4096-d features
 is its object's 5 actions, and held-out accuracy is the per-object 5-way accuracy (chance 20%).
 
 Features are random but structured: each class has a smooth latent trajectory (piecewise-linear through
-4 random key points in a 32-d latent space, actions of one object share part of it), per-sequence
-speed/offset jitter, projected to D dims by a fixed random matrix, plus Gaussian noise, through a ReLU
+4 random key points in a 32-d latent space; the 5 actions of an object are the object's key points plus
+``spread`` × noise, so they are hard to tell apart), per-sequence speed/offset jitter, per-frame latent
+noise (``jitter``), projected to D dims by a fixed random matrix, plus Gaussian noise, through a ReLU
 (non-negative like CNN features), float32.
 
     python benchmarks/baseline_fit_time.py                  # writes benchmarks/baseline_fit_time.md
@@ -29,11 +30,12 @@ from manipred.baselines import HMMBaseline, SVMBaseline
 N_OBJ, N_ACT, LAT = 5, 5, 32
 
 
-def make_split(n_per_class: int, dim: int, seed: int, noise: float, tmin: int, tmax: int):
+def make_split(n_per_class: int, dim: int, seed: int, noise: float, tmin: int, tmax: int,
+               spread: float = 0.25, jitter: float = 1.0):
     rng = np.random.default_rng(2024)  # class structure, shared by every split
     proj = (rng.standard_normal((LAT, dim)) / np.sqrt(LAT)).astype(np.float32)
     obj_keys = rng.standard_normal((N_OBJ, 4, LAT))
-    keys = obj_keys[:, None] * 0.6 + 0.8 * rng.standard_normal((N_OBJ, N_ACT, 4, LAT))
+    keys = obj_keys[:, None] + spread * rng.standard_normal((N_OBJ, N_ACT, 4, LAT))
     rng = np.random.default_rng(seed)
     seqs, ys, allowed = [], [], []
     for o in range(N_OBJ):
@@ -43,11 +45,11 @@ def make_split(n_per_class: int, dim: int, seed: int, noise: float, tmin: int, t
             for _ in range(n_per_class):
                 T = int(rng.integers(tmin, tmax + 1))
                 start = rng.uniform(0, 0.3)
-                u = np.clip(np.linspace(start, 3.0, T) ** rng.uniform(0.8, 1.25) * 3 ** 0.0, 0, 2.999)
+                u = np.clip(3.0 * np.linspace(start / 3.0, 1.0, T) ** rng.uniform(0.7, 1.4), 0, 2.999)
                 i = u.astype(int)
                 f = (u - i)[:, None]
                 k = keys[o, a]
-                z = k[i] * (1 - f) + k[i + 1] * f + 0.3 * rng.standard_normal((T, LAT))
+                z = k[i] * (1 - f) + k[i + 1] * f + jitter * rng.standard_normal((T, LAT))
                 x = z.astype(np.float32) @ proj
                 x += noise * rng.standard_normal((T, dim), dtype=np.float32)
                 np.maximum(x, 0, out=x)
@@ -78,15 +80,17 @@ def main(argv=None) -> int:
     ap.add_argument("--per-class", type=int, default=25, help="training sequences per class (25 -> 625)")
     ap.add_argument("--test-per-class", type=int, default=5)
     ap.add_argument("--dim", type=int, default=4096)
-    ap.add_argument("--noise", type=float, default=3.0)
+    ap.add_argument("--noise", type=float, default=4.0, help="per-dimension Gaussian feature noise")
+    ap.add_argument("--spread", type=float, default=0.25, help="how far an object's actions differ")
+    ap.add_argument("--jitter", type=float, default=1.0, help="per-frame latent noise")
     ap.add_argument("--quick", action="store_true", help="small smoke run, no markdown")
     ap.add_argument("--out", default=str(Path(__file__).with_suffix(".md")))
     args = ap.parse_args(argv)
     if args.quick:
         args.per_class, args.test_per_class, args.dim = 4, 2, 512
     t0 = time.perf_counter()
-    train = make_split(args.per_class, args.dim, 1, args.noise, 80, 120)
-    test = make_split(args.test_per_class, args.dim, 2, args.noise, 80, 120)
+    train = make_split(args.per_class, args.dim, 1, args.noise, 80, 120, args.spread, args.jitter)
+    test = make_split(args.test_per_class, args.dim, 2, args.noise, 80, 120, args.spread, args.jitter)
     gen_s = time.perf_counter() - t0
     n_frames = sum(len(s) for s in train[0])
     print(f"data: {len(train[0])} train seqs, {n_frames} frames × {args.dim} (float32, "
@@ -117,7 +121,7 @@ def main(argv=None) -> int:
         f"Data: {len(train[0])} training sequences (25 classes = 5 objects × 5 actions, {args.per_class} per "
         f"class), {n_frames} frames (80–120 per sequence) × {args.dim}-d float32; one model over all 25 "
         f"classes, `allowed` = the object's 5 actions (5-way, chance 0.20); {len(test[0])} held-out "
-        f"sequences. PCA to 128 fitted on a 20000-frame subsample of the training frames (the default).",
+        f"sequences (noise {args.noise}, spread {args.spread}, jitter {args.jitter}). PCA to 128 fitted on a 20000-frame subsample of the training frames (the default).",
         "", "| baseline | config | fit (s) | predict (ms/frame) | acc whole-seq | acc per-frame | acc @ frame 30 |",
         "|---|---|---:|---:|---:|---:|---:|"]
     for name, label, r in rows:

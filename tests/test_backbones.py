@@ -15,6 +15,7 @@ from manipred.errors import ConfigError
 
 torch.set_num_threads(min(2, torch.get_num_threads()))
 skd = pytest.importorskip("skimage.data")
+R18 = {"name": "timm", "model": "resnet18", "input_size": 96}  # small input: fast timm tests
 
 
 def _cos(a: np.ndarray, b: np.ndarray) -> np.ndarray:
@@ -181,21 +182,21 @@ def test_timm_unknown_model_is_a_config_error():
     with pytest.raises(ConfigError, match="unknown timm model 'resnet5o'.*resnet50"):
         registry.build("backbone", {"name": "timm", "model": "resnet5o"})
     with pytest.raises(ConfigError, match="has no argument"):
-        registry.build("backbone", {"name": "timm", "model": "resnet18", "pretrianed": False})
+        registry.build("backbone", {**R18, "pretrianed": False})
 
 
 def test_timm_random_weights_file_and_cache(tmp_path):
     import timm
 
-    ims = crops(2, 224, seed=5)
-    rnd = registry.build("backbone", {"name": "timm", "model": "resnet18", "pretrained": False, "seed": 7})
+    ims = crops(2, 96, seed=5)
+    rnd = registry.build("backbone", {**R18, "pretrained": False, "seed": 7})
     f = rnd(ims)
-    assert f.shape == (2, 512) and f.dtype == np.float32 and rnd.forwards == 2
+    assert f.shape == (2, 512) and f.dtype == np.float32 and rnd.forwards == 2 and rnd.input_size == 96
     assert rnd.cache_key()["weights"] == "random:seed=7" and rnd.cache_key()["name"] == "timm/resnet18"
 
     # no local weights: clear error, and no download is attempted
     with pytest.raises(ConfigError, match="no local weights for 'resnet18'.*weights_path"):
-        registry.build("backbone", {"name": "timm", "model": "resnet18", "hf_cache_dir": str(tmp_path / "hf")})
+        registry.build("backbone", {**R18, "hf_cache_dir": str(tmp_path / "hf")})
 
     # a full state dict (with classifier) from disk: classifier dropped, same features as the source model
     with torch.random.fork_rng(devices=[]):
@@ -203,7 +204,7 @@ def test_timm_random_weights_file_and_cache(tmp_path):
         full = timm.create_model("resnet18", pretrained=False)
     path = tmp_path / "resnet18_weights.pth"
     torch.save(full.state_dict(), path)
-    loaded = registry.build("backbone", {"name": "timm", "model": "resnet18", "weights_path": str(path)})
+    loaded = registry.build("backbone", {**R18, "weights_path": str(path)})
     full.reset_classifier(0)
     with torch.inference_mode():
         ref = full.eval()(loaded.preprocess(ims)).numpy()
@@ -222,14 +223,14 @@ def test_timm_random_weights_file_and_cache(tmp_path):
     (repo / "refs" / "main").write_text("abc123")
     (repo / "snapshots" / "abc123").mkdir(parents=True)
     save_file({k: v.contiguous() for k, v in full.state_dict().items()}, str(repo / "snapshots" / "abc123" / "model.safetensors"))
-    cached = registry.build("backbone", {"name": "timm", "model": "resnet18", "hf_cache_dir": str(tmp_path / "hf")})
+    cached = registry.build("backbone", {**R18, "hf_cache_dir": str(tmp_path / "hf")})
     np.testing.assert_allclose(cached(ims), ref, rtol=1e-4, atol=1e-4)
     assert cached.cache_key()["weights"].startswith(f"{hub_id}/model.safetensors:")
 
     # a headless (num_classes=0) state dict loads too
     headless = tmp_path / "headless.pth"
     torch.save(full.state_dict(), headless)  # classifier already reset to Identity: no fc keys
-    hl = registry.build("backbone", {"name": "timm", "model": "resnet18", "weights_path": str(headless)})
+    hl = registry.build("backbone", {**R18, "weights_path": str(headless)})
     np.testing.assert_allclose(hl(ims), ref, rtol=1e-4, atol=1e-4)
 
     # wrong or partial files fail (timm alone would load them non-strictly when num_classes=0)
@@ -241,7 +242,7 @@ def test_timm_random_weights_file_and_cache(tmp_path):
         if bad.name == "wrong.pth":
             torch.save({"fc.weight": torch.zeros(1000, 512), "fc.bias": torch.zeros(1000)}, bad)
         with pytest.raises(ConfigError, match=f"cannot load weights .*{bad.name}"):
-            registry.build("backbone", {"name": "timm", "model": "resnet18", "weights_path": str(bad)})
+            registry.build("backbone", {**R18, "weights_path": str(bad)})
 
 
 # -- hog -----------------------------------------------------------------------------------------------------
@@ -268,9 +269,9 @@ def test_hog_default_and_custom_geometry():
 # -- common --------------------------------------------------------------------------------------------------
 def test_bad_precision_and_device_are_config_errors():
     with pytest.raises(ConfigError, match="precision must be one of"):
-        registry.build("backbone", {"name": "timm", "model": "resnet18", "pretrained": False, "precision": "fp16"})
+        registry.build("backbone", {**R18, "pretrained": False, "precision": "fp16"})
     with pytest.raises(ConfigError, match="batch_size"):
-        registry.build("backbone", {"name": "timm", "model": "resnet18", "pretrained": False, "batch_size": 0})
+        registry.build("backbone", {**R18, "pretrained": False, "batch_size": 0})
     if not torch.cuda.is_available():
         with pytest.raises(ConfigError, match="no CUDA device"):
-            registry.build("backbone", {"name": "timm", "model": "resnet18", "pretrained": False, "device": "cuda"})
+            registry.build("backbone", {**R18, "pretrained": False, "device": "cuda"})

@@ -165,8 +165,7 @@ def fold_batchnorm(model: nn.Module, example: torch.Tensor, tol: float = 1e-4) -
               if isinstance(m, nn.BatchNorm2d) and m.track_running_stats]
     try:
         with torch.inference_mode():
-            ref = model(example)
-            work(example)
+            ref = work(example)  # same weights as ``model``: the reference output
     finally:
         for h in hooks:
             h.remove()
@@ -229,7 +228,7 @@ class TorchBackbone(Backbone):
         if self.fold_bn:
             with torch.random.fork_rng(devices=[]):
                 torch.manual_seed(0)
-                example = torch.rand(2, 3, self.input_size, self.input_size) * 4 - 2
+                example = torch.rand(1, 3, self.input_size, self.input_size) * 4 - 2
             model, self.folded_bn = fold_batchnorm(model, example)
         self.model = model.to(device=self.device, dtype=self._param_dtype, memory_format=torch.channels_last)
         # per-channel affine folded into one multiply-add on the uint8 input: (x/255 - mean) / std

@@ -8,7 +8,8 @@ Fit: the shared PCA step (``manipred.baselines.base``), then for every class c w
 on that class's training sequences (ergodic topology, hmmlearn's k-means initialisation; fixed
 ``random_state`` -> deterministic). The fit runs with OpenMP limited to one thread: hmmlearn's k-means
 initialisation (scikit-learn KMeans, OpenMP) was 4-5x *slower* with 2 threads on a loaded 2-core machine,
-and k-means results do not depend on the thread count. Classes without training sequences have no model and get probability 0.
+and with the limit always on, results do not depend on the machine's thread count. Classes without training sequences have no model
+and get probability 0.
 
 Whole-sequence decision: the class of maximum log-likelihood ``log p(x_1..T | c)`` (= ``GMMHMM.score``).
 
@@ -34,8 +35,9 @@ import numpy as np
 from hmmlearn.hmm import GMMHMM
 from threadpoolctl import threadpool_limits
 
-from manipred.baselines.base import (STATE_VERSION, PCAStep, SequenceBaseline, canonicalize, check_positive_int,
-                                     estimator_from_state, estimator_state, restricted_softmax)
+from manipred.baselines.base import (STATE_VERSION, PCAStep, SequenceBaseline, canonicalize,
+                                     check_positive_int, estimator_from_state, estimator_state,
+                                     restricted_softmax)
 from manipred.errors import ConfigError
 from manipred.registry import register
 

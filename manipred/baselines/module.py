@@ -14,6 +14,33 @@ from manipred.models.module import PredictsSequences
 from manipred.models.outputs import batch_predictions
 
 
+def to_checkpoint(obj):
+    """Plain data with numpy inside -> tensors/lists, so checkpoints load with ``weights_only=True``."""
+    if isinstance(obj, dict):
+        return {k: to_checkpoint(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return type(obj)(to_checkpoint(v) for v in obj)
+    if isinstance(obj, np.ndarray):
+        if obj.dtype.kind in "biuf":
+            return {"__ndarray__": torch.from_numpy(np.ascontiguousarray(obj)), "dtype": obj.dtype.str}
+        return {"__ndarray_list__": obj.tolist(), "dtype": obj.dtype.str}
+    if isinstance(obj, np.generic):
+        return obj.item()
+    return obj
+
+
+def from_checkpoint(obj):
+    if isinstance(obj, dict):
+        if "__ndarray__" in obj:
+            return obj["__ndarray__"].numpy().astype(np.dtype(obj["dtype"]))
+        if "__ndarray_list__" in obj:
+            return np.array(obj["__ndarray_list__"], dtype=np.dtype(obj["dtype"]))
+        return {k: from_checkpoint(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return type(obj)(from_checkpoint(v) for v in obj)
+    return obj
+
+
 def _unpad(batch: dict):
     feats = batch["features"].numpy()
     allowed = batch["class_mask"].numpy()
@@ -59,7 +86,7 @@ class BaselineModule(PredictsSequences, L.LightningModule):
         self._train = []
 
     def configure_optimizers(self):
-        return None
+        return None  # non-gradient: fitted in on_train_epoch_end
 
     def predict_batch(self, batch: dict):
         probs = [self.model.predict_frames(x, allowed) for x, _, allowed in _unpad(batch)]
@@ -79,7 +106,7 @@ class BaselineModule(PredictsSequences, L.LightningModule):
 
     def on_save_checkpoint(self, checkpoint: dict) -> None:
         checkpoint["manipred_dims"] = vars(self.dims)
-        checkpoint["manipred_baseline"] = {"fitted": self.fitted, "state": self.model.state_dict() if self.fitted else None}
+        checkpoint["manipred_baseline"] = {"fitted": self.fitted, "state": to_checkpoint(self.model.state_dict()) if self.fitted else None}
 
     def on_load_checkpoint(self, checkpoint: dict) -> None:
         from manipred.data.datamodule import Dims
@@ -88,5 +115,5 @@ class BaselineModule(PredictsSequences, L.LightningModule):
         self.model = registry.build("baseline", self.baseline_spec)
         saved = checkpoint.get("manipred_baseline") or {}
         if saved.get("fitted"):
-            self.model.load_state_dict(saved["state"])
+            self.model.load_state_dict(from_checkpoint(saved["state"]))
             self.fitted = True

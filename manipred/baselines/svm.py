@@ -55,8 +55,9 @@ import numpy as np
 from sklearn.preprocessing import StandardScaler
 from sklearn.svm import SVC
 
-from manipred.baselines.base import (STATE_VERSION, PCAStep, SequenceBaseline, canonicalize, check_positive_int,
-                                     estimator_from_state, estimator_state, restricted_softmax)
+from manipred.baselines.base import (STATE_VERSION, PCAStep, SequenceBaseline, canonicalize,
+                                     check_positive_int, estimator_from_state, estimator_state,
+                                     restricted_softmax)
 from manipred.errors import ConfigError
 from manipred.registry import register
 
@@ -92,7 +93,8 @@ class SVMBaseline(SequenceBaseline):
             raise ConfigError(f"baseline 'svm': kernel must be one of {_KERNELS}, got {kernel!r}")
         if not float(C) > 0:
             raise ConfigError(f"baseline 'svm': C must be > 0, got {C!r}")
-        if isinstance(gamma, str) and gamma not in ("scale", "auto"):
+        if (isinstance(gamma, str) and gamma not in ("scale", "auto")) or (
+                not isinstance(gamma, str) and not float(gamma) > 0):
             raise ConfigError(f"baseline 'svm': gamma must be 'scale', 'auto' or a positive float, got {gamma!r}")
         self.window_feature = window_feature
         self.kernel = kernel
@@ -108,6 +110,7 @@ class SVMBaseline(SequenceBaseline):
         self.svc_: SVC | None = None
         self.sigmoid_a_: np.ndarray | None = None  # calibrate=True: per decision column
         self.sigmoid_b_: np.ndarray | None = None
+        self.calibrated_ = None  # calibrate=True: the fitted CalibratedClassifierCV (not in the state)
 
     def get_params(self) -> dict:
         return {k: getattr(self, k) for k in (

@@ -100,7 +100,9 @@ class CamShiftTracker(Tracker):
                  min_size: float = 0.05, max_size: float = 0.4, work_width: int = 320,
                  skin_h_max: int = 25, skin_h_wrap: int = 175, skin_s_min: int = 20, skin_s_max: int = 170,
                  skin_r_min: int = 95, skin_frac_for_hist: float = 0.2, min_blob: float = 0.002,
-                 hand_from_arm: bool = True) -> None:
+                 hand_from_arm: bool = True, hand_refine: bool = True, hand_len: float = 2.4,
+                 hand_thr: int = 64, ratio_hist: bool = True, motion: float = 0.7, motion_thr: float = 20.0,
+                 bg_alpha: float = 0.05, hand_smoothing: float = 0.5) -> None:
         if channels not in ("hs", "h"):
             raise ValueError(f"camshift channels must be 'hs' or 'h', got {channels!r}")
         if not (0.0 <= size_smoothing < 1.0 and 0.0 <= center_smoothing < 1.0):
@@ -121,6 +123,11 @@ class CamShiftTracker(Tracker):
         self.skin_frac_for_hist = float(skin_frac_for_hist)
         self.min_blob = float(min_blob)
         self.hand_from_arm = bool(hand_from_arm)
+        self.hand_refine = bool(hand_refine)
+        self.hand_len, self.hand_thr = float(hand_len), int(hand_thr)
+        self.ratio_hist = bool(ratio_hist)
+        self.motion, self.motion_thr, self.bg_alpha = float(motion), float(motion_thr), float(bg_alpha)
+        self.hand_smoothing = float(hand_smoothing)
         self._criteria = (cv2.TERM_CRITERIA_EPS | cv2.TERM_CRITERIA_COUNT, self.max_iter, self.eps)
         self.reset()
 
@@ -136,13 +143,19 @@ class CamShiftTracker(Tracker):
         self._size_ratio = np.ones(2)  # hint size / CamShift's size on the start frame (1 without a hint)
         self._since_place = 0  # tracked frames since the window was last (re)placed by a hint or detection
         self.lost = False  # whether the last step found no target (the box was held)
+        self._bg: np.ndarray | None = None  # running background (float32 grey, work coords), motion cue
+        self._entry: np.ndarray | None = None  # where the arm enters the frame (work coords)
+        self._hand_c: np.ndarray | None = None  # output hand box centre / size (work coords), hand_refine
+        self._hand_s: np.ndarray | None = None
+        self._hand_ratio: float | None = None  # hand length / blob width, calibrated from the hint
         self.redetections = 0  # how many times the skin detector re-placed the window since reset()
 
     def cache_key(self) -> dict[str, Any]:
         keys = ("channels", "h_bins", "s_bins", "s_min", "v_min", "v_max", "max_iter", "eps", "min_mass",
                 "size_smoothing", "center_smoothing", "min_size", "max_size", "work_width", "skin_h_max",
                 "skin_h_wrap", "skin_s_min", "skin_s_max", "skin_r_min", "skin_frac_for_hist", "min_blob",
-                "hand_from_arm")
+                "hand_from_arm", "hand_refine", "hand_len", "hand_thr", "ratio_hist", "motion", "motion_thr",
+                "bg_alpha", "hand_smoothing")
         return {"name": self.name, **{k: getattr(self, k) for k in keys}}
 
     # ----------------------------------------------------------------------------------------- helpers
@@ -245,14 +258,25 @@ class CamShiftTracker(Tracker):
             mask = skin_in
         if cv2.countNonZero(mask) == 0:  # nothing with reliable colour: use the whole window
             mask[y:y + h, x:x + w] = 255
-        if self.channels == "hs":
-            hist = cv2.calcHist([hsv], [0, 1], mask, [self.h_bins, self.s_bins], [0, 180, 0, 256])
-        else:
-            hist = cv2.calcHist([hsv], [0], mask, [self.h_bins], [0, 180])
+        hist = self._calc_hist(hsv, mask)
+        if self.ratio_hist and self.hand_refine:  # P(target | colour): fg vs the rest of the frame
+            outside = valid.copy()
+            m = max(w, h) // 2
+            outside[max(0, y - m):y + h + m, max(0, x - m):x + w + m] = 0
+            bg = self._calc_hist(hsv, outside)
+            nf, nb = float(hist.sum()), float(bg.sum())
+            if nf > 0 and nb > 0:
+                fg_p, bg_p = hist / nf, bg / nb
+                hist = fg_p / (fg_p + bg_p + 1.0 / max(nf, 1.0))
         cv2.normalize(hist, hist, 0, 255, cv2.NORM_MINMAX)
         self._hist = hist
         bp = self._backproject(hsv, valid)
         self._ref_density = max(self._density(bp, (x, y, w, h)), 1e-3)
+
+    def _calc_hist(self, hsv: np.ndarray, mask: np.ndarray) -> np.ndarray:
+        if self.channels == "hs":
+            return cv2.calcHist([hsv], [0, 1], mask, [self.h_bins, self.s_bins], [0, 180, 0, 256])
+        return cv2.calcHist([hsv], [0], mask, [self.h_bins], [0, 180])
 
     def _place(self, center: np.ndarray, size: np.ndarray, fresh: bool = True) -> None:
         self._center = np.asarray(center, dtype=np.float64)
