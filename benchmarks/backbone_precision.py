@@ -47,14 +47,19 @@ def crops(n: int, size: int, seed: int = 0) -> np.ndarray:
     return resize_patches(out, size)
 
 
-def images_per_s(bb, patches: np.ndarray, runs: int) -> float:
+def images_per_s(bb, patches: np.ndarray, runs: int, threads: int) -> dict[str, float]:
+    """median and best wall-clock images/s, and images per CPU-second of this process × threads (less
+    sensitive to other processes sharing the cores)."""
     bb(patches)  # warm-up (oneDNN primitive creation)
-    times = []
+    wall, cpu = [], []
     for _ in range(runs):
-        t = time.perf_counter()
+        t, c = time.perf_counter(), time.process_time()
         bb(patches)
-        times.append(time.perf_counter() - t)
-    return len(patches) / statistics.median(times)
+        wall.append(time.perf_counter() - t)
+        cpu.append(time.process_time() - c)
+    n = len(patches)
+    return {"median": n / statistics.median(wall), "best": n / min(wall),
+            "cpu": n * threads / statistics.median(cpu)}
 
 
 def agreement(a: np.ndarray, b: np.ndarray) -> tuple[float, float, float]:
@@ -89,7 +94,7 @@ def main(argv: list[str] | None = None) -> int:
     t_start = time.time()
     load0 = os.getloadavg()
 
-    speed: dict[str, dict[str, float]] = {}
+    speed: dict[str, dict[str, dict[str, float]]] = {}
     agree: dict[str, dict[str, tuple[float, float, float]]] = {}
     batch = crops(args.batch, 224, seed=0)
     for name, agree_pretrained, n_agree in (("efficientnet_lite0", True, args.agree_n),
@@ -98,8 +103,9 @@ def main(argv: list[str] | None = None) -> int:
         for prec in PRECISIONS:
             bb = registry.build("backbone", {"name": name, "pretrained": False, "precision": prec,
                                              "batch_size": args.batch})
-            speed[name][prec] = images_per_s(bb, batch, args.runs)
-            print(f"{name:18s} {prec:14s} {speed[name][prec]:8.1f} img/s", flush=True)
+            speed[name][prec] = sp = images_per_s(bb, batch, args.runs, args.threads)
+            print(f"{name:18s} {prec:14s} median {sp['median']:7.1f} best {sp['best']:7.1f} "
+                  f"cpu-normalised {sp['cpu']:7.1f} img/s", flush=True)
             del bb
         pats = crops(n_agree, 224, seed=1)
         feats = {}
@@ -114,13 +120,14 @@ def main(argv: list[str] | None = None) -> int:
 
     hog = registry.build("backbone", "hog")
     hp = crops(512, hog.input_size, seed=2)
-    hog_speed = images_per_s(hog, hp, args.runs)
+    hog_speed = images_per_s(hog, hp, args.runs, 1)['median']
     print(f"hog {hog_speed:.0f} patches/s", flush=True)
     hog_224 = registry.build("backbone", {"name": "hog", "input_size": 224})  # the paper's patch size, 26244-d
     hp224 = crops(128, 224, seed=3)
-    hog224_speed = images_per_s(hog_224, hp224, args.runs)
+    hog224_speed = images_per_s(hog_224, hp224, args.runs, 1)['median']
     print(f"hog224 {hog224_speed:.0f} patches/s", flush=True)
     elapsed = time.time() - t_start
+    load1 = os.getloadavg()[0]
 
     cmd = "python " + " ".join([Path(sys.argv[0]).as_posix(), *(argv if argv is not None else sys.argv[1:])])
     lines = [
@@ -128,7 +135,7 @@ def main(argv: list[str] | None = None) -> int:
         "",
         f"- command: `{cmd.strip()}` (threads {args.threads}, batch {args.batch}, median of {args.runs} runs after 1 warm-up)",
         f"- machine: {cpu_model()}; {os.cpu_count()} logical CPUs visible; load average at start "
-        f"{load0[0]:.2f} (the cores are shared, so absolute figures are noisy; ratios are from the same run)",
+        f"{load0[0]:.2f}, at end {load1:.2f} (the cores are shared with other jobs: wall figures are noisy)",
         f"- torch {torch.__version__}, python {platform.python_version()}, date {dt.datetime.now().strftime('%Y-%m-%d %H:%M')}, "
         f"benchmark runtime {elapsed:.0f} s",
         "- speed: images/s through the backbone's `__call__` (uint8 → normalise → channels_last forward → float32 "
@@ -136,14 +143,26 @@ def main(argv: list[str] | None = None) -> int:
         "- precision: `fp32`; `bf16` = model and input cast to bfloat16 (the backbones' bf16 path); "
         "`bf16-autocast` = fp32 model under `torch.autocast('cpu', dtype=torch.bfloat16)`",
         "",
-        "## Speed (images/s, ratio vs fp32)",
+        "## Speed (images/s; in brackets the ratio vs fp32 of the same run and column)",
         "",
-        "| backbone | fp32 | bf16 | bf16-autocast |",
-        "|---|---|---|---|",
+        *([f"**Warning:** the load average ({load0[0]:.1f} → {load1:.1f}) exceeded the {args.threads} threads used: "
+           "the cores were oversubscribed by other jobs, which compresses the bf16/fp32 ratios (AMX work waits "
+           "like everything else). Rerun on quiet cores for representative speed-ups.", ""]
+          if max(load0[0], load1) > args.threads + 0.5 else []),
+        "median / best = wall clock over the timed runs; cpu-norm = images per CPU-second of this process × "
+        "threads, a rough estimate of the wall figure on otherwise idle cores. EfficientNet-Lite0 runs with "
+        "its 49 BatchNorms folded into the convs (all precisions; see `torch_common.fold_batchnorm`).",
+        "",
+        "| backbone | precision | median | best | cpu-norm |",
+        "|---|---|---|---|---|",
     ]
     for name, s in speed.items():
-        cells = [f"{s['fp32']:.1f}"] + [f"{s[p]:.1f} ({s[p] / s['fp32']:.2f}×)" for p in PRECISIONS[1:]]
-        lines.append(f"| {name} | " + " | ".join(cells) + " |")
+        for p in PRECISIONS:
+            cells = []
+            for col in ("median", "best", "cpu"):
+                v, r = s[p][col], s[p][col] / s["fp32"][col]
+                cells.append(f"{v:.1f}" if p == "fp32" else f"{v:.1f} ({r:.2f}×)")
+            lines.append(f"| {name} | {p} | " + " | ".join(cells) + " |")
     lines += [
         "",
         "## Feature agreement vs fp32",

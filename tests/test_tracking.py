@@ -194,3 +194,24 @@ def test_camshift_on_real_clip_stays_on_hand():
     assert min(skin_frac) > 0.1, skin_frac
     w, h = boxes[:, 2] - boxes[:, 0], boxes[:, 3] - boxes[:, 1]
     assert np.abs(np.diff(w)).max() < 20 and np.abs(np.diff(h)).max() < 20  # smoothed size: no jumps
+
+
+def test_camshift_tracks_hand_on_synthetic_set(tmp_path):
+    """The procedural benchmark (tiny preset: 30 clips, 96×72): arm with bare forearm entering from the right,
+    skin-coloured distractors, dark skin tones. Mean IoU vs the ground-truth hand box with a first-frame hint,
+    measured 0.61 (the tracker without its hand steps, hand_refine=False: 0.45); no hint 0.46 (0.31)."""
+    from manipred.data import synth
+    from manipred.data.manifest import load_dataset, read_boxes
+    from manipred.data.video import read_frames
+
+    root = synth.generate("tiny", tmp_path / "tiny", progress=False)
+    clips = [(read_frames(r.video, r.n_frames), read_boxes(r)) for r in load_dataset(root).records]
+    assert len(clips) >= 20
+
+    def mean_iou(tracker, hints):
+        return float(np.concatenate([evaluate_iou(tracker, fr, gt, hints=hints)[1] for fr, gt in clips]).mean())
+
+    new_first, old_first = mean_iou(CamShiftTracker(), "first"), mean_iou(CamShiftTracker(hand_refine=False), "first")
+    assert new_first > 0.53 and new_first > old_first + 0.08, (new_first, old_first)
+    new_none = mean_iou(CamShiftTracker(), "none")
+    assert new_none > 0.40, new_none

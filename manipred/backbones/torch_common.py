@@ -8,11 +8,13 @@ Precision (``precision``):
 
 * ``"fp32"``: plain float32.
 * ``"bf16"``: the model's parameters and buffers are cast to bfloat16 and the input is fed as bfloat16
-  (outputs are returned as float32). On this project's Xeon (AMX) that was 3.2× (EfficientNet-Lite0) and
-  5.9× (VGG16) faster than fp32 and ~1.3-1.4× faster than ``torch.autocast`` (see
-  ``benchmarks/backbone_precision.md``), which is why casting, not autocast, is the bf16 path.
+  (outputs are returned as float32). Measured on this project's 2-core AMX Xeon, batch 32, 2 threads: an ad-hoc
+  run on lightly loaded cores (before BatchNorm folding) gave EfficientNet-Lite0 24 → 77 img/s (3.2×; autocast
+  60) and VGG16 (batch 8) 5.0 → 29 img/s (5.9×; autocast 21); ``benchmarks/backbone_precision.md``, run on
+  oversubscribed cores, shows 1.0-1.6× and 3.1×. Casting beat autocast on median wall clock in every batch-32 run, hence the bf16 path.
 * ``"bf16-autocast"``: fp32 model run under ``torch.autocast(device, dtype=torch.bfloat16)`` (convs/linears
-  in bf16, norms in fp32): slower than ``"bf16"``, kept for comparison.
+  in bf16, norms in fp32): slower than ``"bf16"``, kept for comparison; with all BatchNorms folded (as in
+  EfficientNet-Lite0) its features equal ``"bf16"``'s.
 """
 from __future__ import annotations
 

@@ -76,13 +76,17 @@ class SequenceDataModule(L.LightningDataModule):
         force_norm: forces are divided by a scale and clipped to [0,1]: 'dataset' (max per finger over the
             training sequences), 'subject' (per subject and finger) or 'sequence' (per sequence and finger).
         batch_size: sequences per batch (the paper: 10).
+        force_model: V+F (the paper's two-stage model): ``{config: FORCE_CFG, ckpt: CKPT}`` — a force model
+            (trained on a force dataset such as HAF) whose per-frame predicted forces are appended to the
+            visual features. If ``ckpt`` does not exist yet, ``manipred fit --config FORCE_CFG`` is run first
+            with its run directory at ``ckpt``'s folder, so one config trains both stages.
     """
 
     def __init__(self, dataset: str | dict = "synth", tracker: str | dict = "camshift", backbone: str | dict = "hog",
                  crop: dict | None = None, split: str = "loso", fold: int | str = -1, k: int = 5,
                  label_space: str = "object", objects: list[str] | None = None, force_norm: str = "dataset",
                  batch_size: int = 10, num_workers: int = 0, cache_dir: str = ".cache/manipred",
-                 cache_dtype: str = "float32", seed: int = 0) -> None:
+                 cache_dtype: str = "float32", seed: int = 0, force_model: dict | None = None) -> None:
         super().__init__()
         if label_space not in ("object", "all"):
             raise ConfigError(f"data.label_space {label_space!r}: expected 'object' or 'all'")
@@ -98,6 +102,9 @@ class SequenceDataModule(L.LightningDataModule):
         self.label_space, self.objects, self.force_norm = label_space, objects, force_norm
         self.batch_size, self.num_workers = batch_size, num_workers
         self.cache_dir, self.cache_dtype = cache_dir, cache_dtype
+        if force_model is not None and not {"ckpt"} <= set(force_model) <= {"config", "ckpt"}:
+            raise ConfigError(f"data.force_model needs keys ckpt (and config to train it), got {sorted(force_model)}")
+        self.force_model = force_model
         self.ds: Dataset | None = None
         self.dims: Dims | None = None
         self.feature_paths: dict[str, Path] = {}
@@ -124,6 +131,41 @@ class SequenceDataModule(L.LightningDataModule):
         ds = self.load()
         _, self.feature_paths = extract(ds, self.tracker_spec, self.backbone_spec, self.crop, self.cache_dir,
                                         self.cache_dtype, self.num_workers)
+        if self.force_model is not None:
+            self._ensure_force_model()
+
+    def _ensure_force_model(self) -> Path:
+        ckpt = Path(self.force_model["ckpt"])
+        seed = torch.initial_seed()  # the outer run's seed: restored below so both stages stay deterministic
+        if not ckpt.is_file():
+            cfg = self.force_model.get("config")
+            if not cfg:
+                raise ConfigError(f"data.force_model.ckpt {ckpt} does not exist and no config to train it was given")
+            from manipred.lightning_cli import run_lightning
+
+            print(f"V+F: training the force model ({cfg}) into {ckpt.parent}")
+            run_lightning(["fit", "--config", str(cfg), f"--trainer.default_root_dir={ckpt.parent}"])
+            if not ckpt.is_file():
+                raise ConfigError(f"data.force_model: training {cfg} did not produce {ckpt} (name it model.ckpt)")
+        L.seed_everything(seed, verbose=False)
+        return ckpt
+
+    def _predicted_forces(self, items: list[dict]) -> None:
+        """Append the force model's per-frame forces to every sequence's features (V+F)."""
+        from manipred.models.module import ManipulationModule
+
+        ckpt = self._ensure_force_model()
+        fm = ManipulationModule.load_from_checkpoint(ckpt, map_location="cpu", weights_only=False).eval()
+        if "force" not in fm.net.heads:
+            raise ConfigError(f"data.force_model {ckpt}: the model has no force head")
+        if fm.dims.input_dim != items[0]["features"].shape[1]:
+            raise ConfigError(f"data.force_model {ckpt}: expects {fm.dims.input_dim}-d features, this dataset's "
+                              f"backbone gives {items[0]['features'].shape[1]}-d (use the same tracker/backbone)")
+        with torch.inference_mode():
+            for it in items:
+                x = torch.from_numpy(np.array(it["features"], dtype=np.float32))[None]
+                f = fm.net(x)["force"][0].clamp(0, 1).numpy()
+                it["features"] = np.concatenate([np.asarray(it["features"], np.float32), f], axis=1)
 
     def all_folds(self) -> list[splits.Fold]:
         return splits.folds(self.load().records, self.split, self.k, self.seed)
@@ -158,6 +200,9 @@ class SequenceDataModule(L.LightningDataModule):
                           "meta": {"seq_id": rec.seq_id, "subject": rec.subject, "object": rec.object,
                                    "action": rec.action, "touch_frame": rec.touch_frame}})
         self._normalise_forces(items, fold.train, len(fingers))
+        if self.force_model is not None:
+            self._predicted_forces(items)
+            dim = items[0]["features"].shape[1]
         self.train_items = [items[i] for i in fold.train]
         self.test_items = [items[i] for i in fold.test]
         if not self.train_items or not self.test_items:

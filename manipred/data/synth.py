@@ -36,7 +36,7 @@ from manipred.data import synth_actions as A
 from manipred.data import synth_render as R
 from manipred.data.manifest import load_dataset, write_dataset
 from manipred.errors import ConfigError
-from manipred.io import write_json, write_text
+from manipred.io import atomic_path, write_json, write_text
 
 VERSION = 1
 F_MAX = 8.896  # sensor range (2 lbf)
@@ -312,6 +312,8 @@ class Clip:
                                   pitch=0.0, flex=np.full(4, 0.22), thumb_flex=0.2, thumb_abd=35.0, thumb_opp=0.2,
                                   spread=6.0)
         self.pre = pre
+        self.lo = np.array([0.1 * W, 0.1 * H])
+        self.hi = np.array([W - 0.3 * P, H - 0.2 * P])
         self.onset = float(np.clip(sub.onset + rng.uniform(-0.08, 0.08), 0.15, 0.85))
         # execution parameters
         fps = cfg["fps"]
@@ -363,6 +365,7 @@ class Clip:
                 else:
                     q = float(A.smoothstep((s - 0.86) / 0.14))
                     wrist = _lerp(self.way, self.contact.wrist, q)
+                wrist = np.minimum(np.maximum(wrist, self.lo), self.hi)  # the hand stays in view
                 w_shape = float(A.smoothstep((u - self.onset) / max(0.05, 0.92 - self.onset)))
                 w_close = float(A.smoothstep((u - 0.86) / 0.14))
                 pose = _blend(_blend(self.neutral, self.pre, w_shape), self.contact, w_close)
@@ -398,6 +401,17 @@ def _csv(header: list[str], data: np.ndarray, fmt: str) -> str:
     lines = [",".join(header)]
     lines += [",".join(fmt % v for v in row) for row in data]
     return "\n".join(lines) + "\n"
+
+
+def _umask() -> int:
+    m = os.umask(0)
+    os.umask(m)
+    return m
+
+
+def _write(path: Path, text: str) -> None:
+    write_text(path, text)
+    os.chmod(path, 0o666 & ~_umask())
 
 
 def clip_files(spec: ClipSpec, cfg: dict) -> dict[str, str]:
@@ -452,13 +466,13 @@ def render_clip(root: Path, spec: ClipSpec, cfg: dict, seed: int) -> str:
         cap.release()
         if count != spec.n_frames:
             raise RuntimeError(f"{tmp}: wrote {spec.n_frames} frames but reads back {count}")
-        write_text(root / files["boxes"], _csv(["x0", "y0", "x1", "y1"], np.array(boxes), "%.1f"))
+        _write(root / files["boxes"], _csv(["x0", "y0", "x1", "y1"], np.array(boxes), "%.1f"))
         if cfg["unit"] == "volt":
             times, volts = glove_log(clip, cfg)
-            write_text(root / files["forces"], _csv(["time", *FINGERS], np.c_[times, volts], "%.6g"))
-            write_text(root / files["forces_true"], _csv(list(FINGERS), clip.forces, "%.4f"))
+            _write(root / files["forces"], _csv(["time", *FINGERS], np.c_[times, volts], "%.6g"))
+            _write(root / files["forces_true"], _csv(list(FINGERS), clip.forces, "%.4f"))
         else:
-            write_text(root / files["forces"], _csv(list(FINGERS), clip.forces, "%.4f"))
+            _write(root / files["forces"], _csv(list(FINGERS), clip.forces, "%.4f"))
         os.replace(tmp, vpath)
     finally:
         if tmp.exists():
@@ -537,6 +551,8 @@ def generate(preset: str = "quickstart", out: str | Path | None = None, seed: in
             bar.update(1)
     bar.close()
     write_dataset(root, dataset_info(cfg, seed), [_row(s, cfg) for s in specs])
+    for name in ("synth.json", "dataset.json", "manifest.csv"):
+        os.chmod(root / name, 0o666 & ~_umask())
     LAST_RUN.clear()
     LAST_RUN.update(root=root, rendered=sorted(rendered), skipped=len(specs) - len(todo),
                     frames=sum(s.n_frames for s in specs if s.seq_id in set(rendered)))
@@ -563,9 +579,11 @@ def _read_frames(path: Path, want: list[int]) -> dict[int, np.ndarray]:
 
 
 def preview(root: str | Path, out_png: str | Path, per_row: int = 5, cell_width: int = 160,
-            boxes: bool = False) -> Path:
+            boxes: bool = False, quantize: int = 0) -> Path:
     """Contact sheet: one row per object/action (subjects cycle over the rows), ``per_row`` frames each:
-    before contact, at the touching point (marked "T") and after. Returns ``out_png``."""
+    before contact, at the touching point (marked "T") and after; frame numbers in the corner. ``boxes``
+    draws the ground-truth hand box; ``quantize`` (e.g. 16) coarsens colours for a smaller PNG.
+    Returns ``out_png``."""
     ds = load_dataset(root, check_files=False)
     by_class: dict[str, list] = {}
     for r in ds.records:
@@ -600,6 +618,8 @@ def preview(root: str | Path, out_png: str | Path, per_row: int = 5, cell_width:
                 cv2.rectangle(fr, (x0, y0), (x1, y1), (0, 255, 0), 1)
             h = int(round(fr.shape[0] * cell_width / fr.shape[1]))
             c = cv2.resize(fr, (cell_width, h), interpolation=cv2.INTER_AREA)
+            if quantize > 1:
+                c = cv2.GaussianBlur(c, (3, 3), 0)
             lab = f"{j}" + (" T" if j == t else "")
             cv2.putText(c, lab, (3, h - 4), cv2.FONT_HERSHEY_SIMPLEX, 0.35, (0, 0, 0), 2, AA := cv2.LINE_AA)
             cv2.putText(c, lab, (3, h - 4), cv2.FONT_HERSHEY_SIMPLEX, 0.35, (255, 255, 255), 1, AA)
@@ -614,9 +634,11 @@ def preview(root: str | Path, out_png: str | Path, per_row: int = 5, cell_width:
     width = max(r.shape[1] for r in rows)
     sheet = np.concatenate([np.pad(r, ((0, 0), (0, width - r.shape[1]), (0, 0)), constant_values=255)
                             for r in rows], 0)
+    if quantize > 1:  # fewer colour levels: the sensor noise makes PNGs large
+        sheet = (sheet // quantize) * quantize + quantize // 2
     out_png = Path(out_png)
-    from manipred.io import atomic_path
     with atomic_path(out_png, suffix=".png") as tmp:
         ok, buf = cv2.imencode(".png", sheet, [cv2.IMWRITE_PNG_COMPRESSION, 9])
         tmp.write_bytes(buf.tobytes())
+    os.chmod(out_png, 0o666 & ~_umask())
     return out_png

@@ -309,6 +309,7 @@ def motion(obj: str, action: str, tau: np.ndarray, T: float, p: dict) -> Motion:
         th = sum(bump(u, c, 0.06) for c in cs)
         pre = sum(bump(u, c - 0.12, 0.08) for c in cs)
         m.d[:, 1] += 0.55 * A * th - 0.6 * A * pre
+        m.rot += -50 * smoothstep(u / 0.2)  # blade / tines turned down
         m.force[:] = np.outer(0.25 + 0.7 * th, W4(0.8, 0.9, 0.85, 1.0))
     elif key == ("knife", "peel"):
         f = 1.3 * tempo
