@@ -59,6 +59,16 @@ def make_split(n_per_class: int, dim: int, seed: int, noise: float, tmin: int, t
     return seqs, np.array(ys), allowed
 
 
+def _cpu_model() -> str:
+    try:
+        for line in open("/proc/cpuinfo"):
+            if line.startswith("model name"):
+                return line.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    return platform.processor() or platform.machine()
+
+
 def run(model, train, test):
     (tr, ytr, atr), (te, yte, ate) = train, test
     t0 = time.perf_counter()
@@ -115,8 +125,8 @@ def main(argv=None) -> int:
     lines = [
         "# Baseline fit / prediction time (MAD-sized synthetic features)", "",
         f"Command: `{cmd}`", "",
-        f"Machine: {platform.machine()}, {os.cpu_count()} CPU cores visible ({platform.processor() or '?'}), "
-        f"shared with other jobs; Python {platform.python_version()}, numpy {np.__version__}, "
+        f"Machine: {_cpu_model()}, {os.cpu_count()} CPU cores visible, shared with other jobs (load average "
+        f"at the end {os.getloadavg()[0]:.1f}: times are upper bounds); Python {platform.python_version()}, numpy {np.__version__}, "
         f"scikit-learn {sklearn.__version__}, hmmlearn {hmmlearn.__version__}.", "",
         f"Data: {len(train[0])} training sequences (25 classes = 5 objects × 5 actions, {args.per_class} per "
         f"class), {n_frames} frames (80–120 per sequence) × {args.dim}-d float32; one model over all 25 "

@@ -24,7 +24,7 @@ import multiprocessing as mp
 import os
 import sys
 import zlib
-from dataclasses import asdict, dataclass
+from dataclasses import dataclass
 from pathlib import Path
 
 import cv2
@@ -193,8 +193,7 @@ def subject_style(seed: int, subject: str) -> Subject:
 
 def plan(preset: str = "quickstart", seed: int = 0, **overrides) -> list[ClipSpec]:
     """The clips a preset defines (cheap: nothing is rendered)."""
-    cfg = overrides.pop("_cfg", None) or resolve(preset, **overrides)
-    return _plan(cfg, seed)
+    return _plan(resolve(preset, **overrides), seed)
 
 
 def _plan(cfg: dict, seed: int) -> list[ClipSpec]:
@@ -621,8 +620,8 @@ def preview(root: str | Path, out_png: str | Path, per_row: int = 5, cell_width:
             if quantize > 1:
                 c = cv2.GaussianBlur(c, (3, 3), 0)
             lab = f"{j}" + (" T" if j == t else "")
-            cv2.putText(c, lab, (3, h - 4), cv2.FONT_HERSHEY_SIMPLEX, 0.35, (0, 0, 0), 2, AA := cv2.LINE_AA)
-            cv2.putText(c, lab, (3, h - 4), cv2.FONT_HERSHEY_SIMPLEX, 0.35, (255, 255, 255), 1, AA)
+            cv2.putText(c, lab, (3, h - 4), cv2.FONT_HERSHEY_SIMPLEX, 0.35, (0, 0, 0), 2, cv2.LINE_AA)
+            cv2.putText(c, lab, (3, h - 4), cv2.FONT_HERSHEY_SIMPLEX, 0.35, (255, 255, 255), 1, cv2.LINE_AA)
             cells.append(c)
         row = np.concatenate([np.pad(c, ((1, 1), (1, 1), (0, 0)), constant_values=255) for c in cells], 1)
         label = np.full((16, row.shape[1], 3), 255, np.uint8)
