@@ -86,8 +86,9 @@ def extract(argv: list[str]) -> int:
     a = p.parse_args(argv)
     dm = SequenceDataModule(**a.data)
     dm.prepare_data()
-    folder = Path(next(iter(dm.feature_paths.values()))).parent
-    print(f"{len(dm.feature_paths)} feature sequences in {folder}")
+    ex = dm.extracted
+    print(f"{len(ex.paths)} feature sequences in {ex.folder} ({ex.computed} computed now, "
+          f"{ex.forwards} backbone forwards)")
     return 0
 
 

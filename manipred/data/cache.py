@@ -100,15 +100,25 @@ class _PatchSequences:
         return i, np.stack(patches), np.asarray(boxes, dtype=np.float32)
 
 
+@dataclass
+class Extracted:
+    """Where each sequence's features are, and what this call had to compute."""
+
+    folder: Path
+    paths: dict[str, Path]
+    computed: int = 0      # sequences whose features were computed now
+    forwards: int = 0      # patches through the backbone now (0 for a warm cache)
+
+
 def extract(ds: Dataset, tracker_spec, backbone_spec, crop: CropConfig = CropConfig(),
             cache_dir: str | Path = ".cache/manipred", dtype: str = "float32", num_workers: int = 0,
-            progress: bool | None = None) -> tuple[Path, dict[str, Path]]:
+            progress: bool | None = None) -> Extracted:
     """Features for every sequence of ``ds`` (from the manifest's own ``features`` column when present).
-    Returns (cache folder, {seq_id: .npy path}). A warm cache runs no backbone forward."""
+    A warm cache runs no backbone forward; temp files left by a killed run are removed."""
     import torch
 
     if all(r.features is not None for r in ds.records):
-        return ds.root, {r.seq_id: r.features for r in ds.records}
+        return Extracted(ds.root, {r.seq_id: r.features for r in ds.records})
     missing_video = [r for r in ds.records if r.video is None and r.features is None]
     if missing_video:
         r = missing_video[0]
@@ -127,8 +137,11 @@ def extract(ds: Dataset, tracker_spec, backbone_spec, crop: CropConfig = CropCon
                                          "backbone": backbone.cache_key(), "crop": asdict(crop), "dtype": dtype})
     except OSError as e:
         raise DataError(f"{folder}: cannot write the feature cache ({e.strerror})") from None
+    for stale in folder.glob(".*.tmp"):
+        stale.unlink(missing_ok=True)
+    result = Extracted(folder, paths)
     if not todo:
-        return folder, paths
+        return result
     loader = torch.utils.data.DataLoader(
         _PatchSequences(todo, tracker_spec, crop, backbone.input_size), batch_size=None, shuffle=False,
         num_workers=num_workers, persistent_workers=False)
@@ -145,7 +158,9 @@ def extract(ds: Dataset, tracker_spec, backbone_spec, crop: CropConfig = CropCon
             save_npy(paths[rec.seq_id], feats.astype(dtype))
         except OSError as e:
             raise DataError(f"{paths[rec.seq_id]}: cannot write features ({e.strerror})") from None
-    return folder, paths
+        result.computed += 1
+        result.forwards += len(patches)
+    return result
 
 
 def _safe(seq_id: str) -> str:

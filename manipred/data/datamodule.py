@@ -129,8 +129,9 @@ class SequenceDataModule(L.LightningDataModule):
 
     def prepare_data(self) -> None:
         ds = self.load()
-        _, self.feature_paths = extract(ds, self.tracker_spec, self.backbone_spec, self.crop, self.cache_dir,
-                                        self.cache_dtype, self.num_workers)
+        self.extracted = extract(ds, self.tracker_spec, self.backbone_spec, self.crop, self.cache_dir,
+                                 self.cache_dtype, self.num_workers)
+        self.feature_paths = self.extracted.paths
         if self.force_model is not None:
             self._ensure_force_model()
 

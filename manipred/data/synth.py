@@ -302,11 +302,12 @@ class Clip:
         # approach path: entry -> waypoint (curved) -> contact
         start = np.array([W * (sub.entry[0] + rng.uniform(-0.02, 0.02)), H * (sub.entry[1] + rng.uniform(-0.06, 0.06))])
         way_off = np.array([1.1, -0.15]) if g.approach == "side" else np.array([0.5, -1.25])
-        self.way = contact.wrist + way_off * P
+        self.way = np.minimum(contact.wrist + way_off * P, [W - 0.5 * P, H])
         self.start = start
         v = self.way - start
         self.ctrl = start + v * 0.5 + np.array([-v[1], v[0]]) * (sub.curve + rng.uniform(-0.12, 0.12))
-        heading = math.degrees(math.atan2(v[1], v[0]))  # the hand points along its motion
+        aim = anchor - start  # the hand points at the object while it travels
+        heading = math.degrees(math.atan2(aim[1], aim[0]))
         self.neutral = R.HandPose(wrist=start, yaw=heading + sub.yaw_bias * 0.5, roll=25 + sub.roll_bias * 0.5,
                                   pitch=0.0, flex=np.full(4, 0.22), thumb_flex=0.2, thumb_abd=35.0, thumb_opp=0.2,
                                   spread=6.0)
