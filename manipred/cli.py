@@ -20,6 +20,8 @@ commands:
   list [KIND]              registered components (kinds: backbone tracker encoder head baseline dataset)
   synth --preset P --out DIR [--seed N] [--preview PNG]   generate a synthetic dataset
   extract --config CFG     track, crop and cache backbone features for the config's dataset
+  crossval --config CFG    fit + test every fold (leave-one-subject-out by default), aggregate, resumable
+  report RUN [RUN ...]     several runs' metrics side by side, as the paper's tables
 
 common options: --plugins PATH (plugin .py file or folder, repeatable), --debug (show tracebacks)
 """

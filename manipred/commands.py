@@ -122,4 +122,33 @@ def _without(argv: list[str], flags: tuple[str, ...]) -> list[str]:
     return out
 
 
-COMMANDS = {"list": list_components, "synth": synth, "extract": extract, "crossval": crossval}
+def report(argv: list[str]) -> int:
+    """Several runs side by side, as the paper's tables (e.g. SVM vs HMM vs LSTM-HOG vs V+F)."""
+    import json
+
+    from manipred.errors import ManipredError
+    from manipred.evaluation.report import compare_runs
+    from manipred.io import write_text
+
+    p = _parser("report", "Put the metrics of several runs (fit or crossval directories) side by side.")
+    p.add_argument("runs", nargs="+", help="run directories (each with metrics.json); NAME=DIR to set a column name")
+    p.add_argument("--out", default=None, help="also write the Markdown here")
+    a = p.parse_args(argv)
+    runs = []
+    for spec in a.runs:
+        name, _, path = spec.rpartition("=") if "=" in spec else ("", "", spec)
+        mfile = Path(path) / "metrics.json"
+        if not mfile.is_file():
+            raise ManipredError(f"{mfile}: missing (not a finished run directory)")
+        try:
+            runs.append((name or Path(path).name, json.loads(mfile.read_text())))
+        except json.JSONDecodeError as e:
+            raise ManipredError(f"{mfile}: not valid JSON ({e})") from None
+    text = compare_runs(runs)
+    print(text)
+    if a.out:
+        write_text(a.out, text)
+    return 0
+
+
+COMMANDS = {"list": list_components, "synth": synth, "extract": extract, "crossval": crossval, "report": report}

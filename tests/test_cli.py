@@ -89,3 +89,16 @@ def test_crossval_two_folds_resumes(tmp_path, capsys):
     capsys.readouterr()
     assert main(["crossval", "--config", str(cfg), "--out", str(out)]) == 0
     assert capsys.readouterr().out.count("done before, skipped") == 2
+
+
+def test_report_puts_runs_side_by_side(tmp_path, feature_dataset, capsys):
+    for name in ("a", "b"):
+        cfg = _cfg(tmp_path / name, feature_dataset) if (tmp_path / name).mkdir() is None else None
+        assert main(["fit", "--config", str(cfg)]) == 0
+    capsys.readouterr()
+    out = tmp_path / "cmp.md"
+    assert main(["report", f"LSTM-A={tmp_path / 'a' / 'run'}", f"LSTM-B={tmp_path / 'b' / 'run'}", "--out", str(out)]) == 0
+    text = out.read_text()
+    assert "LSTM-A" in text and "LSTM-B" in text and "cup/drink" in text
+    assert main(["report", str(tmp_path / "nope")]) == 2
+    assert "metrics.json: missing" in capsys.readouterr().err
