@@ -151,4 +151,15 @@ def report(argv: list[str]) -> int:
     return 0
 
 
-COMMANDS = {"list": list_components, "synth": synth, "extract": extract, "crossval": crossval, "report": report}
+def _lazy(module: str, attr: str):
+    """A subcommand implemented elsewhere, imported only when it runs."""
+    def run(argv: list[str]) -> int:
+        import importlib
+
+        return getattr(importlib.import_module(module), attr)(argv)
+    return run
+
+
+COMMANDS = {"stream": _lazy("manipred.online.cli", "stream"), "export": _lazy("manipred.online.cli", "export"),
+            "humanstudy": _lazy("manipred.humanstudy.cli", "main"),
+            "list": list_components, "synth": synth, "extract": extract, "crossval": crossval, "report": report}

@@ -88,6 +88,7 @@ class SequenceDataModule(L.LightningDataModule):
                  batch_size: int = 10, num_workers: int = 0, cache_dir: str = ".cache/manipred",
                  cache_dtype: str = "float32", seed: int = 0, force_model: dict | None = None) -> None:
         super().__init__()
+        self.save_hyperparameters()  # the checkpoint then knows tracker/backbone/crop (the streaming predictor needs them)
         if label_space not in ("object", "all"):
             raise ConfigError(f"data.label_space {label_space!r}: expected 'object' or 'all'")
         if force_norm not in ("dataset", "subject", "sequence"):
