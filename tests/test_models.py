@@ -59,3 +59,42 @@ def test_action_head_class_mask_gives_zero_probability():
     cm = torch.tensor([[True, True, False, False]])
     p = torch.softmax(net(torch.randn(1, 5, 6), cm)["action"], -1)
     assert torch.all(p[..., 2:] == 0) and torch.allclose(p.sum(-1), torch.ones(1, 5))
+
+
+# Arguments that make a backbone cheap and offline for the conformance test; a plugin backbone can give its
+# own with a ``conformance_args`` class attribute (dict).
+BACKBONE_ARGS = {"timm": {"model": "resnet10t", "pretrained": False}, "vgg16": {"pretrained": False},
+                 "efficientnet_lite0": {"pretrained": False}}
+
+
+@pytest.mark.parametrize("name", registry.names("backbone"))
+def test_backbone_conformance(name):
+    import numpy as np
+
+    factory = registry.entry("backbone", name).factory
+    args = {**BACKBONE_ARGS.get(name, {}), **getattr(factory, "conformance_args", {})}
+    bb = registry.build("backbone", {"name": name, **args})
+    rng = np.random.default_rng(0)
+    patches = rng.integers(0, 255, size=(3, bb.input_size, bb.input_size, 3), dtype=np.uint8)
+    before = bb.forwards
+    feats = bb(patches)
+    assert feats.shape == (3, bb.feature_dim) and feats.dtype == np.float32 and np.isfinite(feats).all()
+    assert bb.forwards - before == 3
+    again = bb(patches[:1])
+    assert np.allclose(again[0], feats[0], rtol=1e-4, atol=1e-4), "a patch's features must not depend on its batch"
+    key = bb.cache_key()
+    assert isinstance(key, dict) and key.get("name")
+
+
+@pytest.mark.parametrize("name", registry.names("tracker"))
+def test_tracker_conformance(name):
+    import numpy as np
+
+    tr = registry.build("tracker", name)
+    frame = np.full((120, 160, 3), 90, np.uint8)
+    frame[40:80, 60:100] = (120, 150, 210)  # a skin-ish patch
+    hint = np.array([60, 40, 100, 80], float)
+    tr.reset()
+    box = np.asarray(tr.step(frame, hint), float)
+    assert box.shape == (4,) and box[2] > box[0] and box[3] > box[1]
+    assert isinstance(tr.cache_key(), dict)
