@@ -12,7 +12,7 @@ from manipred import registry
 
 
 def _parser(prog: str, description: str) -> ArgumentParser:
-    return ArgumentParser(prog=f"manipred {prog}", description=description, exit_on_error=True)
+    return ArgumentParser(prog=f"manipred {prog}", description=description, exit_on_error=False)
 
 
 def list_components(argv: list[str]) -> int:

@@ -98,4 +98,5 @@ def _cli() -> None:
                           "log_every_n_steps": 1, "num_sanity_val_steps": 0,
                           "enable_progress_bar": sys.stderr.isatty(), "deterministic": True},
         auto_configure_optimizers=False,
+        parser_kwargs={"exit_on_error": False, **{c: {"exit_on_error": False} for c in ("fit", "validate", "test", "predict")}},
     )

@@ -10,7 +10,7 @@ import numpy as np
 import torch
 
 from manipred import registry
-from manipred.models.module import PredictsSequences
+from manipred.models.module import PredictsSequences, check_checkpoint_dims
 from manipred.models.outputs import batch_predictions
 
 
@@ -112,6 +112,7 @@ class BaselineModule(PredictsSequences, L.LightningModule):
         from manipred.data.datamodule import Dims
 
         self.dims = Dims(**checkpoint["manipred_dims"])
+        check_checkpoint_dims(self, self.dims)
         self.model = registry.build("baseline", self.baseline_spec)
         saved = checkpoint.get("manipred_baseline") or {}
         if saved.get("fitted"):

@@ -34,6 +34,16 @@ class PredictsSequences:
         return dm.dims
 
 
+def check_checkpoint_dims(module: L.LightningModule, ckpt_dims) -> None:
+    """A checkpoint must match the data it is used with (feature size and classes)."""
+    dm = getattr(module.trainer, "datamodule", None) if module._trainer is not None else None
+    have = getattr(dm, "dims", None)
+    if have is not None and (have.input_dim, have.class_names) != (ckpt_dims.input_dim, ckpt_dims.class_names):
+        raise ConfigError(f"checkpoint expects {ckpt_dims.input_dim}-d features and {ckpt_dims.n_classes} classes "
+                          f"({', '.join(ckpt_dims.class_names[:2])}, ...), the data gives {have.input_dim}-d and "
+                          f"{have.n_classes} classes: a checkpoint from another config?")
+
+
 class ManipulationModule(PredictsSequences, L.LightningModule):
     """Projection -> causal encoder -> per-frame heads, trained with the weighted sum of head losses.
 
@@ -68,12 +78,6 @@ class ManipulationModule(PredictsSequences, L.LightningModule):
     def setup(self, stage: str) -> None:
         if self.net is None:
             self.build(self._dims_from_trainer())
-        elif self._trainer is not None and getattr(self.trainer, "datamodule", None) is not None:
-            have = self.trainer.datamodule.dims
-            if have is not None and (have.input_dim, have.class_names) != (self.dims.input_dim, self.dims.class_names):
-                raise ConfigError(f"checkpoint expects {self.dims.input_dim}-d features and classes "
-                                  f"{self.dims.class_names[:3]}..., the data gives {have.input_dim}-d and "
-                                  f"{have.class_names[:3]}... (a checkpoint from another config?)")
 
     def on_save_checkpoint(self, checkpoint: dict) -> None:
         checkpoint["manipred_dims"] = vars(self.dims)
@@ -84,6 +88,7 @@ class ManipulationModule(PredictsSequences, L.LightningModule):
         if "manipred_dims" not in checkpoint:
             raise ConfigError("checkpoint has no manipred_dims: not a manipred model checkpoint")
         d = Dims(**checkpoint["manipred_dims"])
+        check_checkpoint_dims(self, d)
         if self.net is None or (self.dims.input_dim, self.dims.class_names) != (d.input_dim, d.class_names):
             self.build(d)
 

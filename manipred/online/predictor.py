@@ -1,0 +1,436 @@
+"""``OnlinePredictor``: frame in -> action probabilities, finger forces and a stability decision out, causally.
+
+One frame at a time it runs exactly the offline feature path of ``manipred.data.cache`` (``tracker.step(frame,
+hint)`` -> ``crop_side``/``crop_patch`` -> backbone, rounded to the cache dtype) and then the trained network's
+``step`` with explicit recurrent state, so its per-frame outputs equal the offline ones of the same checkpoint
+(``tests/test_online.py`` checks this to 1e-5). Everything it needs comes from the checkpoint: the network from
+``manipred_dims`` + the module's hyperparameters, the tracker/backbone/crop/label space (and a V+F force model)
+from ``datamodule_hyper_parameters``; the stability rule's k/tau from the run's ``config.yaml`` ``eval`` section
+when one sits beside the checkpoint, else the evaluator's defaults.
+
+Label space. With ``label_space: object`` (the paper's 5-way per object) the sequence's object restricts the
+classes: pass ``object=`` to ``step``/``reset``/``predict_video``; without it every class is allowed. With
+``label_space: all`` the object is ignored, as offline.
+
+Baselines (``BaselineModule``: svm, hmm) stream too: their ``predict_frames`` is causal, so the last row of the
+prediction over the growing prefix is the frame's output. That costs O(t) per frame (O(T²) per sequence), fine
+for short clips but not real time on long ones.
+"""
+from __future__ import annotations
+
+import copy
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+
+from manipred import registry
+from manipred.contract import FINGERS, SequencePrediction
+from manipred.data.cache import CropConfig
+from manipred.errors import ConfigError, DataError
+from manipred.evaluation.metrics import EvalConfig, entropy
+from manipred.tracking.crop import crop_patch, crop_side
+
+STAGES = ("track", "crop", "backbone", "model", "total")
+
+
+# ------------------------------------------------------------------------------------------- stability rule
+class StabilityRule:
+    """The evaluator's stability rule (``metrics.decision_frame``) applied incrementally, one frame at a time.
+
+    ``update(probs_t, valid=True)`` returns True once the argmax label has been the same over the last ``k``
+    valid frames with top probability ``>= tau`` at each; ``decision_frame`` is the first such frame (then
+    fixed: the decision is sticky) and ``decision_label`` its argmax. Invalid frames neither extend nor break a
+    streak. After feeding frames 0..T-1, ``decision_frame == decision_frame(probs, k, tau, mask)``.
+    """
+
+    def __init__(self, k: int = 5, tau: float = 0.5) -> None:
+        if not isinstance(k, (int, np.integer)) or k < 1:
+            raise ConfigError(f"stability rule: k must be an integer >= 1, got {k!r}")
+        if not 0.0 <= float(tau) <= 1.0:
+            raise ConfigError(f"stability rule: tau must be in [0, 1], got {tau!r}")
+        self.k, self.tau = int(k), float(tau)
+        self.reset()
+
+    def reset(self) -> None:
+        self.t = -1            # index of the last frame fed
+        self.run = 0           # length of the current streak
+        self.last = -1         # label of the current streak (-1: none)
+        self.decision_frame: int | None = None
+        self.decision_label: int | None = None
+
+    @property
+    def converged(self) -> bool:
+        return self.decision_frame is not None
+
+    def update(self, probs: np.ndarray, valid: bool = True) -> bool:
+        self.t += 1
+        if not valid:
+            return self.converged
+        probs = np.asarray(probs, dtype=np.float64)
+        lab = int(np.argmax(probs))
+        if probs[lab] >= self.tau:
+            self.run = self.run + 1 if lab == self.last else 1
+            self.last = lab
+        else:
+            self.run, self.last = 0, -1
+        if self.decision_frame is None and self.run >= self.k:
+            self.decision_frame, self.decision_label = self.t, lab
+        return self.converged
+
+
+# ------------------------------------------------------------------------------------------------ outputs
+@dataclass
+class FramePrediction:
+    """The streaming output for one frame.
+
+    frame: index in the sequence (since ``reset``); time: seconds (frame / fps unless the caller gave one).
+    probs: C probabilities over ``class_names``; label: the argmax class name; entropy: nats.
+    forces: the M finger forces (normalised [0,1] as trained; ``fingers`` names them) or None without a force
+    head. box: the tracked hand box (x0, y0, x1, y1). converged / decision_frame / decision_label: the
+    stability rule (sticky once reached). latency_ms: per-stage wall time (track, crop, backbone, model, total).
+    """
+
+    frame: int
+    time: float
+    label: str
+    probs: np.ndarray
+    class_names: list[str]
+    entropy: float
+    forces: np.ndarray | None
+    fingers: list[str]
+    box: np.ndarray
+    converged: bool
+    decision_frame: int | None
+    decision_label: str | None
+    latency_ms: dict[str, float] = field(default_factory=dict)
+
+    @property
+    def probabilities(self) -> dict[str, float]:
+        return {n: float(p) for n, p in zip(self.class_names, self.probs)}
+
+    def top(self, n: int = 3) -> list[tuple[str, float]]:
+        idx = np.argsort(-self.probs, kind="stable")[:n]
+        return [(self.class_names[i], float(self.probs[i])) for i in idx]
+
+    def to_json(self) -> dict[str, Any]:
+        """Plain-JSON record (the ``manipred stream`` line)."""
+        return {"frame": int(self.frame), "time": round(float(self.time), 6), "label": self.label,
+                "probabilities": {n: round(float(p), 7) for n, p in zip(self.class_names, self.probs)},
+                "entropy": round(float(self.entropy), 7),
+                "forces": None if self.forces is None else
+                {f: round(float(v), 7) for f, v in zip(self.fingers, self.forces)},
+                "converged": bool(self.converged), "decision_frame": self.decision_frame,
+                "decision_label": self.decision_label,
+                "box": [round(float(v), 3) for v in self.box],
+                "latency_ms": {k: round(float(v), 3) for k, v in self.latency_ms.items()}}
+
+
+# ----------------------------------------------------------------------------------- per-frame model steppers
+class NetStepper:
+    """A ``ManipulationNet`` run frame by frame with explicit recurrent state; ``prenet`` (V+F) is a force
+    network whose clamped forces are appended to the features first, as ``SequenceDataModule`` does."""
+
+    def __init__(self, net: torch.nn.Module, device: torch.device, prenet: torch.nn.Module | None = None) -> None:
+        self.net, self.prenet, self.device = net.eval(), (prenet.eval() if prenet is not None else None), device
+        self.has_action, self.has_force = "action" in net.heads, "force" in net.heads
+        self.reset()
+
+    def reset(self) -> None:
+        self.state = self.net.encoder.initial_state(1, self.device)
+        self.prestate = self.prenet.encoder.initial_state(1, self.device) if self.prenet is not None else None
+
+    def step(self, feats: np.ndarray, class_mask: np.ndarray, n_classes: int) -> tuple[np.ndarray, np.ndarray | None]:
+        with torch.inference_mode():
+            x = torch.from_numpy(np.asarray(feats, np.float32).reshape(1, -1)).to(self.device)
+            if self.prenet is not None:
+                pre, self.prestate = self.prenet.step(x, self.prestate)
+                x = torch.cat([x, pre["force"].float().clamp(0, 1)], dim=1)
+            mask = torch.from_numpy(class_mask[None]).to(self.device)
+            out, self.state = self.net.step(x, self.state, mask)
+            if self.has_action:
+                probs = torch.softmax(out["action"].float(), -1)[0].cpu().numpy().astype(np.float64)
+            else:
+                probs = np.full(n_classes, 1.0 / n_classes)
+            forces = out["force"][0].float().cpu().numpy().astype(np.float64) if self.has_force else None
+        return probs, forces
+
+
+class BaselineStepper:
+    """A fitted svm/hmm baseline: its causal ``predict_frames`` over the growing prefix, last row (O(t)/frame)."""
+
+    has_force = False
+
+    def __init__(self, model) -> None:
+        self.model = model
+        self.reset()
+
+    def reset(self) -> None:
+        self.feats: list[np.ndarray] = []
+
+    def step(self, feats: np.ndarray, class_mask: np.ndarray, n_classes: int) -> tuple[np.ndarray, None]:
+        self.feats.append(np.asarray(feats, np.float32).reshape(-1))
+        probs = self.model.predict_frames(np.stack(self.feats), class_mask)[-1]
+        return np.asarray(probs, dtype=np.float64), None
+
+
+# ---------------------------------------------------------------------------------------------- predictor
+class OnlinePredictor:
+    """Causal per-frame predictor: ``step(frame_bgr)`` -> ``FramePrediction``; ``reset()`` between sequences.
+
+    Build it with :meth:`from_checkpoint`; the constructor takes the parts directly (used by the latency
+    benchmark with an untrained network).
+    """
+
+    def __init__(self, stepper, tracker, backbone, class_names: list[str], *, crop: CropConfig = CropConfig(),
+                 fingers: list[str] | None = None, label_space: str = "all", feature_dtype: str = "float32",
+                 stability: StabilityRule | None = None, fps: float = 30.0, input_dim: int | None = None) -> None:
+        if label_space not in ("object", "all"):
+            raise ConfigError(f"label_space {label_space!r}: expected 'object' or 'all'")
+        self.stepper, self.tracker, self.backbone = stepper, tracker, backbone
+        self.class_names = list(class_names)
+        self.crop = crop
+        self.fingers = list(fingers or FINGERS)
+        self.label_space = label_space
+        self.feature_dtype = np.dtype(feature_dtype)
+        self.stability = stability or StabilityRule(EvalConfig.stable_frames, EvalConfig.stable_prob)
+        self.fps = float(fps)
+        self.objects = sorted({n.split("/", 1)[0] for n in self.class_names if "/" in n})
+        self.input_dim = input_dim
+        self.object: str | None = None
+        self.reset()
+
+    # -- building ----------------------------------------------------------------------------------------
+    @classmethod
+    def from_checkpoint(cls, ckpt: str | Path, device: str = "cpu", precision: str | None = None,
+                        tracker=None, backbone=None, stable_frames: int | None = None,
+                        stable_prob: float | None = None, fps: float = 30.0) -> "OnlinePredictor":
+        """Load a ``manipred fit`` checkpoint (``ManipulationModule`` or ``BaselineModule``).
+
+        tracker / backbone: a registered spec (name or ``{name: ..., **args}``) or a built object, instead of
+        the checkpoint's (the backbone must give the feature size the model was trained on).
+        precision: the backbone's precision ("fp32", "bf16", "bf16-autocast"; torch backbones only).
+        device: where the backbone (torch backbones) and the network run.
+        stable_frames / stable_prob: the stability rule's k / tau (default: the run's eval settings).
+        """
+        from manipred.backbones.torch_common import resolve_device
+
+        ckpt = Path(ckpt)
+        if not ckpt.is_file():
+            raise ConfigError(f"{ckpt}: checkpoint does not exist")
+        dev = resolve_device(device)
+        try:
+            raw = torch.load(str(ckpt), map_location="cpu", weights_only=False)
+        except Exception as e:  # noqa: BLE001 - any unreadable file is a user problem
+            raise ConfigError(f"{ckpt}: cannot be read as a checkpoint ({type(e).__name__}: {e})") from None
+        if not isinstance(raw, dict) or "manipred_dims" not in raw:
+            raise ConfigError(f"{ckpt}: not a manipred model checkpoint (no manipred_dims)")
+        dm = dict(raw.get("datamodule_hyper_parameters") or {})
+        if not dm:
+            raise ConfigError(f"{ckpt}: has no datamodule hyperparameters (tracker/backbone/crop unknown)")
+        dims = raw["manipred_dims"]
+        module = load_module(ckpt, raw)
+
+        tracker_obj = tracker if _is_built(tracker) else registry.build("tracker", tracker or dm.get("tracker", "camshift"))
+        if _is_built(backbone):
+            if precision is not None:
+                raise ConfigError("precision given together with a built backbone object; set it on the backbone")
+            backbone_obj = backbone
+        else:
+            backbone_obj = registry.build("backbone", _backbone_spec(backbone or dm.get("backbone", "hog"),
+                                                                     precision, device))
+        prenet = None
+        if dm.get("force_model"):
+            fpath = Path(dm["force_model"]["ckpt"])
+            if not fpath.is_file():
+                raise ConfigError(f"{ckpt}: its V+F force model {fpath} does not exist")
+            fm = load_module(fpath, torch.load(str(fpath), map_location="cpu", weights_only=False))
+            if not hasattr(fm, "net") or "force" not in fm.net.heads:
+                raise ConfigError(f"{fpath}: the V+F force model has no force head")
+            prenet = fm.net.to(dev)
+        if hasattr(module, "net"):
+            stepper = NetStepper(module.net.to(dev), dev, prenet)
+        elif getattr(module, "fitted", False):
+            stepper = BaselineStepper(module.model)
+        else:
+            raise ConfigError(f"{ckpt}: neither a network nor a fitted baseline")
+
+        feat_dim = int(backbone_obj.feature_dim) + (len(dims["fingers"]) if prenet is not None else 0)
+        if feat_dim != int(dims["input_dim"]):
+            raise ConfigError(f"{ckpt}: the model expects {dims['input_dim']}-d features, backbone "
+                              f"{getattr(backbone_obj, 'name', '?')!r} gives {backbone_obj.feature_dim}-d"
+                              + (" (+ V+F forces)" if prenet is not None else ""))
+        ev = run_eval_settings(ckpt)
+        k = stable_frames if stable_frames is not None else int(ev.get("stable_frames", EvalConfig.stable_frames))
+        tau = stable_prob if stable_prob is not None else float(ev.get("stable_prob", EvalConfig.stable_prob))
+        return cls(stepper, tracker_obj, backbone_obj, list(dims["class_names"]),
+                   crop=CropConfig(**(dm.get("crop") or {})), fingers=list(dims["fingers"]),
+                   label_space=dm.get("label_space", "object"), feature_dtype=dm.get("cache_dtype", "float32"),
+                   stability=StabilityRule(k, tau), fps=fps, input_dim=int(dims["input_dim"]))
+
+    # -- streaming ---------------------------------------------------------------------------------------
+    def reset(self, object: str | None = None) -> None:
+        """Start a new sequence (tracker, recurrent state, stability rule, frame counter)."""
+        self.tracker.reset()
+        self.stepper.reset()
+        self.stability.reset()
+        self.t = -1
+        self.set_object(object)
+
+    def set_object(self, object: str | None) -> None:
+        if object is not None and self.objects and object not in self.objects:
+            raise ConfigError(f"object {object!r} is not one of the model's objects ({', '.join(self.objects)})")
+        self.object = object
+        n = len(self.class_names)
+        if object is None or self.label_space != "object":
+            self.class_mask = np.ones(n, bool)
+        else:
+            self.class_mask = np.array([c.split("/", 1)[0] == object for c in self.class_names])
+
+    def features(self, frame_bgr: np.ndarray, hint=None) -> tuple[np.ndarray, np.ndarray, dict[str, float]]:
+        """Track + crop + backbone for one frame (the offline cache's path): (features D, box, stage ms)."""
+        t0 = time.perf_counter()
+        box = np.asarray(self.tracker.step(frame_bgr, None if hint is None else np.asarray(hint, np.float64)),
+                         dtype=np.float32)
+        t1 = time.perf_counter()
+        side = crop_side(box, self.crop.side, self.crop.scale)
+        patch = crop_patch(frame_bgr, box, side, self.backbone.input_size)
+        t2 = time.perf_counter()
+        feats = np.asarray(self.backbone(patch[None]), dtype=np.float32)[0]
+        if self.feature_dtype != np.float32:
+            feats = feats.astype(self.feature_dtype).astype(np.float32)  # what the cache stores
+        t3 = time.perf_counter()
+        if not np.isfinite(feats).all():
+            raise DataError(f"backbone {getattr(self.backbone, 'name', '?')!r} produced NaN/inf features at "
+                            f"frame {self.t + 1}")
+        return feats, box, {"track": (t1 - t0) * 1e3, "crop": (t2 - t1) * 1e3, "backbone": (t3 - t2) * 1e3}
+
+    def step(self, frame_bgr: np.ndarray, hint=None, object: str | None = None,
+             time_s: float | None = None) -> FramePrediction:
+        """Process the next frame (BGR uint8 H×W×3). ``hint``: a box for the tracker (the dataset's box; the
+        camshift tracker uses the first one). ``object``: restrict classes to that object's actions (kept for
+        the following frames). ``time_s``: the frame's time (default frame / fps)."""
+        t_start = time.perf_counter()
+        if object is not None and object != self.object:
+            self.set_object(object)
+        frame_bgr = np.asarray(frame_bgr)
+        if frame_bgr.ndim != 3 or frame_bgr.shape[2] != 3 or frame_bgr.dtype != np.uint8:
+            raise DataError(f"expected a BGR uint8 H×W×3 frame, got {frame_bgr.dtype} {frame_bgr.shape}")
+        feats, box, lat = self.features(frame_bgr, hint)
+        self.t += 1
+        t3 = time.perf_counter()
+        probs, forces = self.stepper.step(feats, self.class_mask, len(self.class_names))
+        t4 = time.perf_counter()
+        self.stability.update(probs)
+        lat["model"] = (t4 - t3) * 1e3
+        lat["total"] = (time.perf_counter() - t_start) * 1e3
+        dl = self.stability.decision_label
+        return FramePrediction(
+            frame=self.t, time=self.t / self.fps if time_s is None else float(time_s),
+            label=self.class_names[int(np.argmax(probs))], probs=probs, class_names=self.class_names,
+            entropy=float(entropy(probs[None])[0]), forces=forces, fingers=self.fingers, box=box,
+            converged=self.stability.converged, decision_frame=self.stability.decision_frame,
+            decision_label=None if dl is None else self.class_names[dl], latency_ms=lat)
+
+    def predict_video(self, path: str | Path, boxes=None, object: str | None = None, seq_id: str | None = None,
+                      max_frames: int | None = None, fps: float | None = None) -> SequencePrediction:
+        """Stream a whole video file (or frame folder) and return its ``SequencePrediction`` (target unknown).
+        ``boxes``: per-frame hint boxes (T×4), e.g. ``read_boxes(record)``."""
+        from manipred.data.video import iter_frames
+
+        self.reset(object)
+        probs, forces, boxes_out = [], [], []
+        hints = None if boxes is None else np.asarray(boxes, np.float64)
+        for t, frame in enumerate(iter_frames(path, fps=fps or self.fps)):
+            if max_frames is not None and t >= max_frames:
+                break
+            p = self.step(frame, None if hints is None or t >= len(hints) else hints[t])
+            probs.append(p.probs)
+            boxes_out.append(p.box)
+            if p.forces is not None:
+                forces.append(p.forces)
+        return SequencePrediction(
+            seq_id=seq_id or Path(path).stem, probs=np.stack(probs), target=-1, class_names=self.class_names,
+            forces=np.stack(forces) if forces else None,
+            meta={"source": str(path), "object": object, "decision_frame": self.stability.decision_frame,
+                  "boxes": np.stack(boxes_out).tolist()})
+
+
+# ------------------------------------------------------------------------------------------------ helpers
+def _is_built(x) -> bool:
+    return x is not None and not isinstance(x, (str, dict))
+
+
+def _backbone_spec(spec, precision: str | None, device: str):
+    """The checkpoint's backbone spec with ``precision``/``device`` set where the backbone accepts them."""
+    spec = {"name": spec} if isinstance(spec, str) else copy.deepcopy(dict(spec))
+    factory, kwargs, label = registry.split_spec("backbone", spec)
+    import inspect
+
+    try:
+        params = inspect.signature(factory).parameters
+    except (TypeError, ValueError):
+        params = {}
+    args = spec.setdefault("init_args", {}) if "class_path" in spec else spec
+    if precision is not None:
+        if "precision" not in params:
+            raise ConfigError(f"backbone {label!r} has no precision setting (precision is for torch backbones)")
+        args["precision"] = precision
+    if "device" in params:
+        args["device"] = device
+    return spec
+
+
+def load_module(ckpt: Path, raw: dict):
+    """The Lightning module of a manipred checkpoint (ManipulationModule or BaselineModule), in eval mode."""
+    import warnings
+
+    hp = raw.get("hyper_parameters") or {}
+    path = hp.get("_class_path")
+    if path:
+        import importlib
+
+        mod, _, attr = str(path).rpartition(".")
+        try:
+            cls = getattr(importlib.import_module(mod), attr)
+        except (ImportError, AttributeError, ValueError) as e:
+            raise ConfigError(f"{ckpt}: model class {path!r} cannot be imported ({e})") from None
+    elif "baseline" in hp:
+        from manipred.baselines.module import BaselineModule as cls
+    else:
+        from manipred.models.module import ManipulationModule as cls
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        try:
+            module = cls.load_from_checkpoint(str(ckpt), map_location="cpu", weights_only=False)
+        except Exception as e:  # noqa: BLE001
+            from manipred.errors import ManipredError
+
+            if isinstance(e, ManipredError):
+                raise
+            raise ConfigError(f"{ckpt}: cannot rebuild the model ({type(e).__name__}: {e})") from None
+    return module.eval()
+
+
+def run_eval_settings(ckpt: Path) -> dict:
+    """The ``eval`` section of the run's config.yaml (beside the checkpoint, or its newest lightning_logs
+    version), or {} when there is none."""
+    import yaml
+
+    run = ckpt.parent
+    cands = [run / "config.yaml"]
+    logs = sorted((run / "lightning_logs").glob("version_*/config.yaml"),
+                  key=lambda p: int(p.parent.name.split("_")[-1]) if p.parent.name.split("_")[-1].isdigit() else -1)
+    cands += logs[::-1]
+    for c in cands:
+        if c.is_file():
+            try:
+                cfg = yaml.safe_load(c.read_text()) or {}
+            except (OSError, yaml.YAMLError):
+                continue
+            ev = cfg.get("eval") if isinstance(cfg, dict) else None
+            return dict(ev) if isinstance(ev, dict) else {}
+    return {}

@@ -1,0 +1,194 @@
+"""The bad-input matrix: each case gives one clear line on stderr naming what and where, a non-zero exit,
+no traceback, and no partial output left behind."""
+from __future__ import annotations
+
+import csv
+import errno
+import json
+import shutil
+from pathlib import Path
+
+import numpy as np
+import pytest
+import yaml
+
+from manipred.cli import main
+from manipred.data import synth
+from manipred.data.manifest import write_dataset
+from tests.conftest import make_feature_dataset
+
+
+@pytest.fixture(scope="module")
+def videos(tmp_path_factory) -> Path:
+    return synth.generate("tiny", tmp_path_factory.mktemp("bad") / "tiny", progress=False,
+                          subjects=2, reps=1)
+
+
+def rewrite(root: Path, fn) -> None:
+    rows = list(csv.DictReader(open(root / "manifest.csv")))
+    fn(rows)
+    write_dataset(root, json.loads((root / "dataset.json").read_text()), rows)
+
+
+def config(tmp: Path, root: Path, **data) -> Path:
+    cfg = {"trainer": {"max_epochs": 1, "default_root_dir": str(tmp / "run"), "accelerator": "cpu"},
+           "data": {"dataset": {"name": "manifest", "root": str(root)}, "tracker": "boxes",
+                    "cache_dir": str(tmp / "cache"), **data},
+           "model": {"class_path": "manipred.models.module.ManipulationModule",
+                     "init_args": {"encoder": {"name": "lstm", "hidden": 8, "proj": 8}}}}
+    tmp.mkdir(parents=True, exist_ok=True)
+    p = tmp / "cfg.yaml"
+    p.write_text(yaml.safe_dump(cfg))
+    return p
+
+
+def feats(tmp: Path) -> Path:
+    return make_feature_dataset(tmp / "feats", subjects=2, reps=1)
+
+
+def vids(tmp: Path, videos: Path) -> Path:
+    dst = tmp / "vids"
+    shutil.copytree(videos, dst)
+    return dst
+
+
+def first_video(root: Path) -> Path:
+    return sorted((root / "videos").iterdir())[0]
+
+
+# Each case: (id, setup(tmp, videos) -> argv, expected text in the error line)
+def _manifest_case(mutate):
+    def setup(tmp, videos):
+        root = feats(tmp)
+        rewrite(root, mutate)
+        return ["fit", "--config", str(config(tmp, root))]
+    return setup
+
+
+def _forces_case(edit):
+    def setup(tmp, videos):
+        root = feats(tmp)
+        f = sorted((root / "forces").iterdir())[0]
+        f.write_text(edit(f.read_text()))
+        return ["fit", "--config", str(config(tmp, root))]
+    return setup
+
+
+def _video_case(damage):
+    def setup(tmp, videos):
+        root = vids(tmp, videos)
+        damage(first_video(root))
+        return ["fit", "--config", str(config(tmp, root))]
+    return setup
+
+
+def _volts(tmp, videos):
+    root = feats(tmp)
+    info = json.loads((root / "dataset.json").read_text())
+    info["forces"] = {"unit": "volt", "glove": {"v_in": 5.0, "c1": 1.6, "c2": 0.05}}
+    (root / "dataset.json").write_text(json.dumps(info))
+    f = sorted((root / "forces").iterdir())[0]
+    lines = f.read_text().splitlines()
+    lines[2] = "-0.5,1,1,1"
+    f.write_text("\n".join(lines) + "\n")
+    return ["fit", "--config", str(config(tmp, root))]
+
+
+def _dim_mismatch(tmp, videos):
+    root = feats(tmp)
+    p = sorted((root / "features").iterdir())[0]
+    x = np.load(p)
+    np.save(p, np.zeros((x.shape[0], x.shape[1] + 3), np.float32))
+    return ["fit", "--config", str(config(tmp, root))]
+
+
+def _ckpt_other_config(tmp, videos):
+    a = make_feature_dataset(tmp / "a", subjects=2, reps=1, dim=12)
+    b = make_feature_dataset(tmp / "b", subjects=2, reps=1, dim=20)
+    assert main(["fit", "--config", str(config(tmp / "ta", a))]) == 0
+    return ["test", "--config", str(config(tmp, b)), "--ckpt_path", str(tmp / "ta" / "run" / "model.ckpt")]
+
+
+def _yaml_edit(edit):
+    def setup(tmp, videos):
+        p = config(tmp, feats(tmp))
+        cfg = yaml.safe_load(p.read_text())
+        edit(cfg)
+        p.write_text(yaml.safe_dump(cfg))
+        return ["fit", "--config", str(p)]
+    return setup
+
+
+def _disk_full(tmp, videos, monkeypatch=None):
+    return ["fit", "--config", str(config(tmp, vids(tmp, videos)))]
+
+
+def _plugin(tmp, videos):
+    bad = tmp / "plug.py"
+    bad.write_text("import nonexistent_module_xyz\n")
+    return ["list", "--plugins", str(bad)]
+
+
+def _empty_fold(tmp, videos):
+    root = feats(tmp)
+    rewrite(root, lambda rows: [r.update(split="train") for r in rows])
+    return ["fit", "--config", str(config(tmp, root, split="predefined"))]
+
+
+CASES = [
+    ("missing-dataset-root", lambda t, v: ["fit", "--config", str(config(t, t / "nowhere"))], "dataset root is not a directory"),
+    ("manifest-missing-column", _manifest_case(lambda rows: [r.pop("touch_frame") for r in rows]), "missing column(s) touch_frame"),
+    ("unknown-label", _manifest_case(lambda rows: rows[0].update(action="juggle")), "'juggle' not among cup's declared actions"),
+    ("touch-out-of-range", _manifest_case(lambda rows: rows[0].update(touch_frame="500")), "touch_frame: 500 outside"),
+    ("duplicate-seq-id", _manifest_case(lambda rows: rows[1].update(seq_id=rows[0]["seq_id"])), "duplicate"),
+    ("empty-dataset", _manifest_case(lambda rows: rows.clear()), "empty dataset"),
+    ("force-rows-ne-frames", _forces_case(lambda t: t + "1,1,1,1\n"), "force rows but n_frames"),
+    ("nan-force", _forces_case(lambda t: t.replace("\n", "\nnan,0,0,0\n", 1)), "NaN or inf force"),
+    ("negative-volts", _volts, "negative voltage"),
+    ("missing-video", _video_case(lambda p: p.unlink()), "does not exist"),
+    ("corrupt-video", _video_case(lambda p: p.write_bytes(b"not a video at all" * 100)), "cannot open video"),
+    ("zero-frame-video", _video_case(lambda p: p.write_bytes(b"")), "cannot open video"),
+    ("truncated-video", _video_case(lambda p: p.write_bytes(p.read_bytes()[: len(p.read_bytes()) // 3])), "truncated"),
+    ("feature-dim-mismatch", _dim_mismatch, "feature dimension"),
+    ("ckpt-from-other-config", _ckpt_other_config, "checkpoint expects 12-d features"),
+    ("unknown-registry-name", _yaml_edit(lambda c: c["data"].update(backbone="hogg")), "unknown backbone 'hogg'; did you mean 'hog'"),
+    ("unknown-component-arg", _yaml_edit(lambda c: c["model"]["init_args"]["encoder"].update(hiden=3)), "no argument 'hiden'"),
+    ("misspelled-config-key", _yaml_edit(lambda c: c["data"].update(batch_sise=3)), "does not accept option 'data.batch_sise'"),
+    ("wrong-value-type", _yaml_edit(lambda c: c["data"].update(batch_size="ten")), "data.batch_size"),
+    ("unreadable-plugin", _plugin, "plug.py: cannot load"),
+    ("output-dir-not-writable", _yaml_edit(lambda c: c["trainer"].update(default_root_dir="/etc/passwd/run")), "Not a directory"),
+    ("empty-fold", _empty_fold, "needs rows with split=train and split=test"),
+    ("unknown-fold", _yaml_edit(lambda c: c["data"].update(fold="s9")), "unknown fold 's9'"),
+    ("missing-config-file", lambda t, v: ["fit", "--config", str(t / "none.yaml")], "does not exist"),
+    ("unknown-synth-preset", lambda t, v: ["synth", "--preset", "madd", "--out", str(t / "s")], "unknown synth preset 'madd'"),
+    ("unknown-command", lambda t, v: ["fti"], "unknown command 'fti'"),
+]
+
+
+@pytest.mark.parametrize("case", CASES, ids=[c[0] for c in CASES])
+def test_bad_input(case, tmp_path, videos, capsys):
+    name, setup, expected = case
+    argv = setup(tmp_path, videos)
+    capsys.readouterr()
+    rc = main(argv)
+    err = [ln for ln in capsys.readouterr().err.splitlines() if ln.strip() and not ln.startswith("Seed set")]
+    assert rc != 0
+    assert len(err) == 1, err
+    assert err[0].startswith("manipred: error: ") and expected in err[0], err[0]
+    assert "Traceback" not in err[0]
+    assert not (tmp_path / "run" / "metrics.json").exists()
+    assert not list(tmp_path.rglob("*.tmp")), "no partial files"
+
+
+def test_disk_full_while_writing_cache(tmp_path, videos, capsys, monkeypatch):
+    import manipred.io as mio
+
+    def full(*a, **k):
+        raise OSError(errno.ENOSPC, "No space left on device")
+
+    monkeypatch.setattr(mio.np, "save", full)
+    argv = _disk_full(tmp_path, videos)
+    assert main(argv) == 2
+    err = capsys.readouterr().err.strip().splitlines()[-1]
+    assert "cannot write features (No space left on device)" in err and ".npy" in err
+    assert not list((tmp_path / "cache").rglob("*.npy")) and not list(tmp_path.rglob("*.tmp"))
