@@ -3,7 +3,8 @@
     python benchmarks/tracking_iou.py [--data /tmp/manipred_tracking_iou] [--preset quickstart]
                                       [--out benchmarks/tracking_iou.md]
 
-Generates (or reuses, when the settings match) the synthetic ``--preset`` set under ``--data`` and runs each
+Generates (or reuses: the folder is named after a hash of the generator's source) the synthetic ``--preset``
+set under ``--data`` and runs each
 tracker variant over every clip, twice: without a hint (the tracker starts itself from skin colour) and with
 the first frame's ground-truth box as the hint. Figures: mean IoU vs the ground-truth hand box over all frames,
 the fraction of frames with IoU > 0.5, and ms/frame (tracking only, video decoding excluded) at the set's
@@ -18,6 +19,7 @@ from __future__ import annotations
 
 import argparse
 import datetime as dt
+import hashlib
 import platform
 import sys
 import time
@@ -26,7 +28,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from manipred.data import synth
+from manipred.data import synth, synth_actions, synth_render
 from manipred.data.manifest import load_dataset, read_boxes
 from manipred.data.video import read_frames
 from manipred.errors import ConfigError
@@ -38,6 +40,16 @@ VARIANTS = {
     "current, ratio_hist=False": dict(ratio_hist=False),
     "current, motion=0": dict(motion=0.0),
 }
+
+NOTES = """Notes (written with the script, from the runs that tuned it):
+
+* The remaining failures are mostly one subject (s04 here): dark skin on a dark wooden table, whose colours
+  overlap the hand's in hue-saturation; the tracker loses the hand early. Adding V to the histogram was tried
+  and dropped (3-D cv2.calcBackProject returned all zeros with OpenCV 4.14 for these histograms).
+* ``ratio_hist`` is neutral on this set but keeps the real clip shared/data/box.mp4 on the hand (without it
+  the box drifts onto the skin-coloured cardboard box the hand holds; tests/test_tracking.py checks that).
+* Defaults were picked on this quickstart set (hand_len, hand_thr, motion); the regression test in
+  tests/test_tracking.py uses the tiny preset (0.61 vs 0.45 with a first-frame hint)."""
 
 
 def load_clips(root: Path):
@@ -73,7 +85,9 @@ def main(argv=None) -> int:
     ap.add_argument("--preset", default="quickstart")
     ap.add_argument("--out", default="benchmarks/tracking_iou.md")
     a = ap.parse_args(argv)
-    root = Path(a.data) / a.preset
+    # keyed by the generator's source, so a changed renderer gets a fresh folder (synth.json would not differ)
+    src = b"".join(Path(m.__file__).read_bytes() for m in (synth, synth_render, synth_actions))
+    root = Path(a.data) / f"{a.preset}-{hashlib.sha1(src).hexdigest()[:10]}"
     try:
         synth.generate(a.preset, root, progress=False)
     except ConfigError:  # made by another generator version: regenerate beside it
@@ -125,6 +139,7 @@ def main(argv=None) -> int:
             ci = res[name, hints]["clip_ious"]
             per_sub = [np.mean([v for (sid, _, _), v in zip(clips, ci) if sid.startswith(s + "_")]) for s in subs]
             lines.append(f"| {name} | {hints} | " + " | ".join(f"{v:.3f}" for v in per_sub) + " |")
+    lines += ["", NOTES]
     Path(a.out).write_text("\n".join(lines) + "\n")
     print(f"wrote {a.out}")
     return 0

@@ -22,6 +22,10 @@ commands:
   extract --config CFG     track, crop and cache backbone features for the config's dataset
   crossval --config CFG    fit + test every fold (leave-one-subject-out by default), aggregate, resumable
   report RUN [RUN ...]     several runs' metrics side by side, as the paper's tables
+  sweep --config CFG --sweep SWEEP   grid/random search over dotted config keys, leaderboard, resumable
+  stream --ckpt CKPT --source VIDEO|camera:N   online prediction frame by frame (JSON lines, overlay video)
+  export --ckpt CKPT --out model.onnx          ONNX export of the streaming model
+  humanstudy make|serve|score                  the paper's human prediction study
 
 common options: --plugins PATH (plugin .py file or folder, repeatable), --debug (show tracebacks)
 """

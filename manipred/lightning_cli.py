@@ -5,9 +5,18 @@ import sys
 from pathlib import Path
 from typing import Union
 
-from lightning.pytorch.cli import LightningCLI
+from lightning.pytorch.cli import LightningCLI, SaveConfigCallback
 
 from manipred.data.datamodule import SequenceDataModule
+
+
+class ConfigToLoggers(SaveConfigCallback):
+    """Saves config.yaml (as Lightning does) and logs the resolved config once, as ``config``, to each logger."""
+
+    def save_config(self, trainer, pl_module, stage: str) -> None:
+        text = self.parser.dump(self.config, skip_none=False)
+        for logger in trainer.loggers:
+            logger.log_hyperparams({"config": text})
 
 
 class ManipredCLI(LightningCLI):
@@ -17,6 +26,13 @@ class ManipredCLI(LightningCLI):
         parser.add_argument("--eval", type=dict, default={},
                             help="evaluator settings (manipred.evaluation.metrics.EvalConfig fields)")
         parser.set_defaults({"model": {"class_path": "manipred.models.module.ManipulationModule"}})
+
+    def before_instantiate_classes(self) -> None:
+        from manipred.loggers import default_logger_specs
+
+        cfg = self.config[self.subcommand] if self.subcommand else self.config
+        if cfg.trainer.get("logger") is None:  # not set by the user: CSV always + W&B offline
+            cfg.trainer.logger = default_logger_specs(cfg.trainer.default_root_dir)
 
     def _run_dir(self) -> Path:
         return Path(self.trainer.default_root_dir)
@@ -34,8 +50,13 @@ class ManipredCLI(LightningCLI):
     def _write(self, stage: str) -> None:
         from manipred.results import write_results
 
+        from manipred.loggers import log_final_metrics
+
+        if not self.trainer.is_global_zero:
+            return
         metrics = write_results(self.model.test_predictions, self._run_dir(), self._eval_settings(),
                                 title=f"manipred {stage}: {self._run_dir().name}", config_text=self._config_text())
+        log_final_metrics(self.trainer, metrics)
         print(summary_line(metrics, self._run_dir()))
 
     def after_fit(self) -> None:
@@ -93,10 +114,12 @@ def _cli() -> None:
         datamodule_class=SequenceDataModule,
         subclass_mode_model=True,
         seed_everything_default=0,
+        save_config_callback=ConfigToLoggers,
         save_config_kwargs={"overwrite": True},
         trainer_defaults={"default_root_dir": "runs/default", "enable_model_summary": False,
                           "log_every_n_steps": 1, "num_sanity_val_steps": 0,
-                          "enable_progress_bar": sys.stderr.isatty(), "deterministic": True},
+                          "enable_progress_bar": sys.stderr.isatty(), "deterministic": True,
+                          "enable_autolog_hparams": False},
         auto_configure_optimizers=False,
         parser_kwargs={"exit_on_error": False, **{c: {"exit_on_error": False} for c in ("fit", "validate", "test", "predict")}},
     )

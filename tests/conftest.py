@@ -12,6 +12,7 @@ from manipred.data.manifest import write_dataset
 
 REPO = Path(__file__).resolve().parents[1]
 os.environ.setdefault("WANDB_MODE", "offline")
+os.environ.setdefault("MANIPRED_WANDB", "0")  # W&B costs seconds a run; tests that check it turn it back on
 os.environ.setdefault("WANDB_SILENT", "true")
 
 ACTIONS = {"cup": ["drink", "pound", "shake"], "sponge": ["squeeze", "wash", "wipe"]}

@@ -5,6 +5,7 @@ Design (``study.json``, mirrored for the page in ``study.js``):
 * For each chosen object (default: the paper's cup, sponge and spoon when the dataset has all three, else every
   object), ``train_per_action`` full-length **training demonstrations** per action, labelled. They are picked
   once for the whole study (same for every participant) and are never used as test segments.
+* ``participants`` designs P01..PNN (default: the paper's 18 without feedback, 5 with feedback).
 * Per participant and object, ``sets`` sets (1 without feedback; the paper's second study: 4 with feedback) of
   ``segments_per_participant`` **test segments**. Every (action, offset) cell gets the same number ``k`` of
   segments in each set, from ``k`` *distinct* sequences (``segments_per_participant`` must be a multiple of
@@ -82,12 +83,14 @@ def _pick_least_used(rng: np.random.Generator, pool: list[SequenceRecord], k: in
     return chosen
 
 
-def plan_study(ds, objects: Sequence[str] | None = None, participants: int = 1, segments_per_participant: int = 40,
+def plan_study(ds, objects: Sequence[str] | None = None, participants: int | None = None,
+               segments_per_participant: int = 40,
                offsets: Sequence[int] = (-10, 0, 10, 25), feedback: bool = False, sets: int | None = None,
                seed: int = 0, train_per_action: int = 1, max_frames: int | None = None) -> dict:
     """The design only (no frames): training demos, segments and each participant's trials."""
     offsets = [int(o) for o in offsets]
     sets = int(sets if sets is not None else (4 if feedback else 1))
+    participants = int(participants if participants is not None else (5 if feedback else 18))  # the paper's
     if participants < 1:
         raise ConfigError(f"--participants must be >= 1, got {participants}")
     if sets < 1:
@@ -148,7 +151,8 @@ def plan_study(ds, objects: Sequence[str] | None = None, participants: int = 1, 
         sid = segment_id(r.seq_id, cut, start)
         if sid not in segments:
             segments[sid] = {"id": sid, "seq_id": r.seq_id, "subject": r.subject, "object": r.object,
-                             "action": r.action, "offset": off, "touch_frame": r.touch_frame, "start_frame": start,
+                             "action": r.action, "offset": off, "touch_frame": r.touch_frame,
+                             "seq_n_frames": r.n_frames, "start_frame": start,
                              "cut_frame": cut, "n_frames": cut - start + 1, "file": f"segments/{sid}.js"}
         return sid
 
@@ -227,7 +231,8 @@ def decode_frame(uri: str) -> np.ndarray:
 
 
 # ------------------------------------------------------------------------------------------------ make
-def make_study(data: str | Path, out: str | Path, objects: Sequence[str] | None = None, participants: int = 1,
+def make_study(data: str | Path, out: str | Path, objects: Sequence[str] | None = None,
+               participants: int | None = None,
                segments_per_participant: int = 40, offsets: Sequence[int] = (-10, 0, 10, 25),
                feedback: bool = False, sets: int | None = None, seed: int = 0, tracker: str | dict = "camshift",
                fps: float = 15.0, size: int = 224, quality: int = 80, crop: dict | CropConfig | None = None,
@@ -279,7 +284,7 @@ def make_study(data: str | Path, out: str | Path, objects: Sequence[str] | None 
             if f.stem not in ids:
                 f.unlink()
 
-    settings = {"objects": design["objects"], "participants": participants,
+    settings = {"objects": design["objects"], "participants": len(design["participants"]),
                 "segments_per_participant": segments_per_participant, "offsets": [int(o) for o in offsets],
                 "feedback": bool(feedback), "sets": design["sets"], "seed": int(seed), "tracker": tracker,
                 "crop": asdict(crop), "fps": float(fps), "size": int(size), "quality": int(quality),

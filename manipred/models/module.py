@@ -27,11 +27,34 @@ class PredictsSequences:
     def on_predict_epoch_start(self) -> None:
         self.test_predictions = []
 
+    def on_test_epoch_end(self) -> None:
+        self.test_predictions = gather_predictions(self.test_predictions)
+
+    def on_predict_epoch_end(self) -> None:
+        self.test_predictions = gather_predictions(self.test_predictions)
+
     def _dims_from_trainer(self):
         dm = getattr(self.trainer, "datamodule", None) if self._trainer is not None else None
         if dm is None or getattr(dm, "dims", None) is None:
             raise ConfigError("the model needs a manipred DataModule (data: ...) to know its input size and classes")
         return dm.dims
+
+
+def gather_predictions(preds: list) -> list:
+    """Under DDP every process tests a share of the sequences: collect all of them on every rank (the
+    distributed sampler may repeat sequences to even out shares, so keep each seq_id once)."""
+    import torch.distributed as dist
+
+    if not (dist.is_available() and dist.is_initialized()) or dist.get_world_size() == 1:
+        return preds
+    shares: list = [None] * dist.get_world_size()
+    dist.all_gather_object(shares, preds)
+    seen, out = set(), []
+    for p in sorted((p for share in shares for p in share), key=lambda p: p.seq_id):
+        if p.seq_id not in seen:
+            seen.add(p.seq_id)
+            out.append(p)
+    return out
 
 
 def check_checkpoint_dims(module: L.LightningModule, ckpt_dims) -> None:

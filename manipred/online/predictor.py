@@ -130,13 +130,43 @@ class FramePrediction:
 
 
 # ----------------------------------------------------------------------------------- per-frame model steppers
+class _ModelThreads:
+    """Run the per-frame network step with ``threads`` intra-op threads and without oneDNN (CPU only).
+
+    One frame through the recurrent model is a few small matrix products: splitting them over threads costs
+    more than it saves, and on a loaded machine every parallel region waits for the other core (measured on the
+    2-core dev box: an LSTM step 24 ms with 2 threads + oneDNN vs 0.05 ms single-threaded without). The
+    backbone keeps the process's thread count."""
+
+    def __init__(self, threads: int | None, device: torch.device) -> None:
+        self.threads = threads if device.type == "cpu" else None
+
+    def __enter__(self):
+        self.prev = torch.get_num_threads()
+        if self.threads and self.threads != self.prev:
+            torch.set_num_threads(self.threads)
+        self.mkldnn = getattr(torch._C, "_get_mkldnn_enabled", lambda: None)()
+        if self.threads and self.mkldnn:
+            torch._C._set_mkldnn_enabled(False)
+        return self
+
+    def __exit__(self, *exc) -> None:
+        if self.threads and self.mkldnn:
+            torch._C._set_mkldnn_enabled(True)
+        if torch.get_num_threads() != self.prev:
+            torch.set_num_threads(self.prev)
+
+
 class NetStepper:
     """A ``ManipulationNet`` run frame by frame with explicit recurrent state; ``prenet`` (V+F) is a force
-    network whose clamped forces are appended to the features first, as ``SequenceDataModule`` does."""
+    network whose clamped forces are appended to the features first, as ``SequenceDataModule`` does.
+    ``threads``: intra-op threads for the step (default 1, see ``_ModelThreads``; None: leave torch's)."""
 
-    def __init__(self, net: torch.nn.Module, device: torch.device, prenet: torch.nn.Module | None = None) -> None:
+    def __init__(self, net: torch.nn.Module, device: torch.device, prenet: torch.nn.Module | None = None,
+                 threads: int | None = 1) -> None:
         self.net, self.prenet, self.device = net.eval(), (prenet.eval() if prenet is not None else None), device
         self.has_action, self.has_force = "action" in net.heads, "force" in net.heads
+        self.threads = _ModelThreads(threads, device)
         self.reset()
 
     def reset(self) -> None:
@@ -144,7 +174,7 @@ class NetStepper:
         self.prestate = self.prenet.encoder.initial_state(1, self.device) if self.prenet is not None else None
 
     def step(self, feats: np.ndarray, class_mask: np.ndarray, n_classes: int) -> tuple[np.ndarray, np.ndarray | None]:
-        with torch.inference_mode():
+        with torch.inference_mode(), self.threads:
             x = torch.from_numpy(np.asarray(feats, np.float32).reshape(1, -1)).to(self.device)
             if self.prenet is not None:
                 pre, self.prestate = self.prenet.step(x, self.prestate)
@@ -293,9 +323,8 @@ class OnlinePredictor:
     def features(self, frame_bgr: np.ndarray, hint=None) -> tuple[np.ndarray, np.ndarray, dict[str, float]]:
         """Track + crop + backbone for one frame (the offline cache's path): (features D, box, stage ms)."""
         t0 = time.perf_counter()
-        box = np.asarray(self.tracker.step(frame_bgr, None if hint is None else np.asarray(hint, np.float64)),
-                         dtype=np.float32)
-        t1 = time.perf_counter()
+        box = self.tracker.step(frame_bgr, None if hint is None else np.asarray(hint, np.float64))
+        t1 = time.perf_counter()  # the crop uses the tracker's own box (a float32 copy could round differently)
         side = crop_side(box, self.crop.side, self.crop.scale)
         patch = crop_patch(frame_bgr, box, side, self.backbone.input_size)
         t2 = time.perf_counter()
@@ -303,6 +332,7 @@ class OnlinePredictor:
         if self.feature_dtype != np.float32:
             feats = feats.astype(self.feature_dtype).astype(np.float32)  # what the cache stores
         t3 = time.perf_counter()
+        box = np.asarray(box, dtype=np.float32)
         if not np.isfinite(feats).all():
             raise DataError(f"backbone {getattr(self.backbone, 'name', '?')!r} produced NaN/inf features at "
                             f"frame {self.t + 1}")

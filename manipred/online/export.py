@@ -1,0 +1,189 @@
+"""ONNX export of the streaming model: the per-frame step with explicit recurrent state.
+
+Graph (batch B is dynamic; D features, C classes, M fingers):
+
+* inputs:  ``x`` B×D float32 (the backbone features of frame t, exactly what the tracker + crop + backbone give;
+  see ``OnlinePredictor.features``), ``class_mask`` B×C bool (True = allowed class; all True for every class),
+  then the state tensors ``<name>_in``.
+* outputs: ``probs`` B×C (softmax; masked classes get 0) when the model has an action head, ``forces`` B×M
+  when it has a force head, then the new state ``<name>_out`` (feed it back as ``<name>_in`` at t+1).
+
+State per encoder (zeros start a sequence, see :func:`initial_state`):
+
+* ``lstm``: ``h``, ``c`` layers×B×hidden.  ``gru``: ``h`` layers×B×hidden.
+* ``tcn``: ``buffer`` B×C_proj×R (the last R projected frames, R = receptive field, oldest first) and ``valid``
+  B×1×R (1 where the buffer slot holds a real frame). The torch step keeps a growing buffer; the exported one
+  uses a fixed one and zeroes every layer's output at the empty slots, which is what the left zero padding of
+  the offline pass gives, so the outputs are the same.
+* V+F models (a force model's forces appended to the features): the force model's state comes first, prefixed
+  ``force_model.``; ``x`` is the plain backbone features, as for the PyTorch predictor.
+
+Metadata (``metadata_props``): ``manipred`` holds JSON with the class names, fingers, feature dim, the state
+names/shapes, the tracker/backbone/crop specs and the stability rule, so a runtime can rebuild the feature path.
+Baseline checkpoints (svm, hmm) cannot be exported (not networks).
+"""
+from __future__ import annotations
+
+import json
+import warnings
+from pathlib import Path
+
+import numpy as np
+import torch
+from torch import nn
+
+from manipred.errors import ConfigError
+from manipred.io import atomic_path
+from manipred.models.encoders import GRUEncoder, LSTMEncoder, TCNEncoder
+
+
+def state_spec(encoder: nn.Module) -> list[tuple[str, tuple]]:
+    """[(name, shape with 'B' for the batch)] of an encoder's exported state."""
+    if isinstance(encoder, LSTMEncoder):
+        return [("h", (encoder.layers, "B", encoder.hidden)), ("c", (encoder.layers, "B", encoder.hidden))]
+    if isinstance(encoder, GRUEncoder):
+        return [("h", (encoder.layers, "B", encoder.hidden))]
+    if isinstance(encoder, TCNEncoder):
+        return [("buffer", ("B", encoder._d_in, encoder.receptive)), ("valid", ("B", 1, encoder.receptive))]
+    raise ConfigError(f"ONNX export: encoder {type(encoder).__name__} is not supported (lstm, gru, tcn are); "
+                      f"a plugin encoder needs its own fixed-shape step to be exported")
+
+
+def initial_state(encoder: nn.Module, batch: int = 1) -> list[np.ndarray]:
+    """Zero state arrays for the exported step (one per ``state_spec`` entry)."""
+    return [np.zeros([batch if d == "B" else d for d in shape], np.float32) for _, shape in state_spec(encoder)]
+
+
+class _EncoderStep(nn.Module):
+    """``encoder.step`` with a fixed-shape state (identical outputs)."""
+
+    def __init__(self, encoder: nn.Module) -> None:
+        super().__init__()
+        self.encoder = encoder
+        self.n_state = len(state_spec(encoder))
+
+    def forward(self, x: torch.Tensor, state: list[torch.Tensor]) -> tuple[torch.Tensor, list[torch.Tensor]]:
+        enc = self.encoder
+        if isinstance(enc, TCNEncoder):
+            return self._tcn(x, state[0], state[1])
+        h, new = enc.step(x, tuple(state))
+        return h, list(new)
+
+    def _tcn(self, x, buf, valid):
+        enc = self.encoder
+        p = enc.proj(x)
+        buf = torch.cat([buf[:, :, 1:], p.unsqueeze(2)], dim=2)
+        valid = torch.cat([valid[:, :, 1:], torch.ones_like(valid[:, :, :1])], dim=2)
+        z = buf * valid
+        for i, conv in enumerate(enc.convs):
+            pad = (enc.kernel - 1) * enc.dilations[i]
+            y = torch.relu(conv(nn.functional.pad(z, (pad, 0)))) * valid  # empty slots stay zero (= padding)
+            z = enc.drop(y) + (z if i > 0 else 0)
+        return z[:, :, -1] + enc.res(p), [buf, valid]
+
+
+class StreamingStep(nn.Module):
+    """(x, class_mask, *state) -> (probs?, forces?, *new_state): the exported graph's module."""
+
+    def __init__(self, net: nn.Module, prenet: nn.Module | None = None) -> None:
+        super().__init__()
+        self.net, self.prenet = net.eval(), (prenet.eval() if prenet is not None else None)
+        self.step_main = _EncoderStep(net.encoder)
+        self.step_pre = _EncoderStep(prenet.encoder) if prenet is not None else None
+        self.has_action, self.has_force = "action" in net.heads, "force" in net.heads
+        if not (self.has_action or self.has_force):
+            raise ConfigError("ONNX export: the model has neither an action nor a force head")
+
+    def state_names(self) -> list[tuple[str, tuple]]:
+        pre = [(f"force_model.{n}", s) for n, s in state_spec(self.prenet.encoder)] if self.prenet is not None else []
+        return pre + state_spec(self.net.encoder)
+
+    def output_names(self) -> list[str]:
+        return (["probs"] if self.has_action else []) + (["forces"] if self.has_force else [])
+
+    def forward(self, x: torch.Tensor, class_mask: torch.Tensor, *state: torch.Tensor):
+        state = list(state)
+        new_state: list[torch.Tensor] = []
+        if self.prenet is not None:
+            n = self.step_pre.n_state
+            hp, sp = self.step_pre(x, state[:n])
+            state = state[n:]
+            new_state += sp
+            x = torch.cat([x, self.prenet.heads["force"](hp[:, None])[:, 0].clamp(0, 1)], dim=1)
+        h, sm = self.step_main(x, state)
+        new_state += sm
+        outs = []
+        if self.has_action:
+            logits = self.net.heads["action"](h[:, None], class_mask)[:, 0]
+            outs.append(torch.softmax(logits, -1))
+        if self.has_force:
+            outs.append(self.net.heads["force"](h[:, None])[:, 0])
+        return (*outs, *new_state)
+
+
+def export_onnx(ckpt: str | Path, out: str | Path, opset: int = 17) -> dict:
+    """Export the streaming step of a ``ManipulationModule`` checkpoint to ``out`` (atomically). Returns the
+    metadata dict that is also stored in the model."""
+    from manipred.online.predictor import load_module, run_eval_settings
+
+    ckpt, out = Path(ckpt), Path(out)
+    if not ckpt.is_file():
+        raise ConfigError(f"{ckpt}: checkpoint does not exist")
+    raw = torch.load(str(ckpt), map_location="cpu", weights_only=False)
+    if not isinstance(raw, dict) or "manipred_dims" not in raw:
+        raise ConfigError(f"{ckpt}: not a manipred model checkpoint (no manipred_dims)")
+    module = load_module(ckpt, raw)
+    if not hasattr(module, "net"):
+        raise ConfigError(f"{ckpt}: only neural models can be exported to ONNX (this is a baseline)")
+    dims, dm = raw["manipred_dims"], dict(raw.get("datamodule_hyper_parameters") or {})
+    prenet = None
+    if dm.get("force_model"):
+        fpath = Path(dm["force_model"]["ckpt"])
+        if not fpath.is_file():
+            raise ConfigError(f"{ckpt}: its V+F force model {fpath} does not exist")
+        prenet = load_module(fpath, torch.load(str(fpath), map_location="cpu", weights_only=False)).net
+    ev = run_eval_settings(ckpt)
+    meta = {"class_names": list(dims["class_names"]), "fingers": list(dims["fingers"]),
+            "tracker": dm.get("tracker"), "backbone": dm.get("backbone"), "crop": dm.get("crop"),
+            "cache_dtype": dm.get("cache_dtype", "float32"), "label_space": dm.get("label_space", "object"),
+            "stability": {"k": int(ev.get("stable_frames", 5)), "tau": float(ev.get("stable_prob", 0.5))}}
+    D = int(dims["input_dim"]) - (int(dims["n_forces"]) if prenet is not None else 0)
+    return export_step(module.net, out, D, len(dims["class_names"]), prenet=prenet, meta=meta, opset=opset)
+
+
+def export_step(net: nn.Module, out: str | Path, feature_dim: int, n_classes: int, prenet: nn.Module | None = None,
+                meta: dict | None = None, opset: int = 17) -> dict:
+    """Export ``StreamingStep(net, prenet)`` to ``out`` atomically (temp file + rename); returns the metadata."""
+    import onnx
+
+    import copy
+
+    net = copy.deepcopy(net).float().cpu()  # the caller's module is left where it is
+    prenet = copy.deepcopy(prenet).float().cpu() if prenet is not None else None
+    model = StreamingStep(net, prenet)
+    D, C = int(feature_dim), int(n_classes)
+    states = model.state_names()
+    x = torch.zeros(1, D)
+    mask = torch.ones(1, C, dtype=torch.bool)
+    st = [torch.zeros([1 if d == "B" else d for d in shape]) for _, shape in states]
+    in_names = ["x", "class_mask"] + [f"{n}_in" for n, _ in states]
+    out_names = model.output_names() + [f"{n}_out" for n, _ in states]
+    dyn = {"x": {0: "B"}, "class_mask": {0: "B"}, **{o: {0: "B"} for o in model.output_names()}}
+    for n, shape in states:
+        dyn[f"{n}_in"] = {shape.index("B"): "B"}
+        dyn[f"{n}_out"] = {shape.index("B"): "B"}
+    meta = {"format": "manipred-streaming-step/1", "feature_dim": D, "n_classes": C, "inputs": in_names,
+            "outputs": out_names, "state": [{"name": n, "shape": list(s)} for n, s in states],
+            "encoder": type(net.encoder).__name__, "v_plus_f": prenet is not None, **(meta or {})}
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        with atomic_path(out, suffix=".onnx") as tmp:
+            with torch.no_grad():
+                torch.onnx.export(model, (x, mask, *st), str(tmp), dynamo=False, opset_version=opset,
+                                  input_names=in_names, output_names=out_names, dynamic_axes=dyn)
+            proto = onnx.load(str(tmp))
+            entry = proto.metadata_props.add()
+            entry.key, entry.value = "manipred", json.dumps(meta, default=str)
+            onnx.checker.check_model(proto)
+            onnx.save(proto, str(tmp))
+    return meta
