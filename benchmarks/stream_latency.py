@@ -222,9 +222,10 @@ def report(a, dec, results, load0, load1, runtime) -> str:
         share = {k: r[k][0] for k in STAGES}
         top = max(share, key=share.get)
         ok = r["fps"] >= 30 and r["e2e"][1] <= 33
+        miss = ([f"{r['fps']:.1f} frames/s ({30 - r['fps']:.1f} short of 30)"] if r["fps"] < 30 else []) + \
+               ([f"p95 {f(r['e2e'][1])} ms ({f(r['e2e'][1] - 33)} ms over 33)"] if r["e2e"][1] > 33 else [])
         L.append(f"- {r['label']}: " + ("meets the goal (≥ 30 frames/s, p95 ≤ 33 ms)" if ok else
-                 f"misses the goal: {r['fps']:.1f} frames/s ({max(0.0, 30 - r['fps']):.1f} short), p95 "
-                 f"{f(r['e2e'][1])} ms ({f(max(0.0, r['e2e'][1] - 33))} ms over)")
+                 f"misses the goal: {' and '.join(miss)}")
                  + f"; the largest stage is {top} ({share[top] / max(r['e2e'][0], 1e-9):.0%} of the e2e p50).")
     return "\n".join(L) + "\n"
 

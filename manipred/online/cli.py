@@ -223,7 +223,16 @@ def stream(argv: list[str]) -> int:
     p.add_argument("--stable_frames", type=Optional[int], default=None, help="stability rule k (default: the run's)")
     p.add_argument("--stable_prob", type=Optional[float], default=None, help="stability rule tau (default: the run's)")
     p.add_argument("--fps", type=float, default=30.0, help="frame rate of frame folders / sources without one")
+    p.add_argument("--threads", type=Optional[int], default=None,
+                   help="torch intra-op threads for the backbone (default: torch's; 1 is often fastest for one "
+                        "patch on busy cores, see benchmarks/stream_latency.md)")
     a = p.parse_args(argv)
+    if a.threads is not None:
+        if a.threads < 1:
+            raise ConfigError(f"--threads must be >= 1, got {a.threads}")
+        import torch
+
+        torch.set_num_threads(a.threads)
     if a.max_frames is not None and a.max_frames < 1:
         raise ConfigError(f"--max-frames must be >= 1, got {a.max_frames}")
     from manipred.online.overlay import OverlayRenderer, OverlayWriter
