@@ -6,6 +6,10 @@ import os
 import sys
 from pathlib import Path
 
+# OpenMP's default busy-waiting makes 2-thread torch runs 3-10x slower when anything else shares the cores
+# (measured in benchmarks/stream_latency.md); it must be set before torch is imported.
+os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
+
 from manipred.errors import ManipredError
 
 LIGHTNING = ("fit", "validate", "test", "predict")

@@ -268,3 +268,30 @@ def test_realtime_reader_drops_stale_frames():
     idx = [i for i, _ in got]
     assert idx == sorted(set(idx)) and got[-1][1] > 0
     assert len(got) + got[-1][1] <= 60 and got[-1][1] == idx[-1] + 1 - len(got)
+
+
+def test_camera_reader_hands_out_the_newest_frame():
+    import time
+
+    from manipred.online.cli import LatestFrameReader
+
+    class Camera:  # 40 frames at ~200 frames/s, then unplugged
+        fps = 200.0
+
+        def __init__(self):
+            self.i = 0
+
+        def read(self):
+            time.sleep(0.005)
+            self.i += 1
+            return np.full((2, 2, 3), self.i, np.uint8) if self.i <= 40 else None
+
+    reader = LatestFrameReader(Camera())
+    got = []
+    for fr in reader:
+        got.append((fr.index, fr.dropped, int(fr.image[0, 0, 0])))
+        time.sleep(0.02)  # slower than the camera
+    reader.close()
+    idx = [i for i, _, _ in got]
+    assert idx == sorted(set(idx)) and all(v == i + 1 for i, _, v in got)
+    assert got[-1][1] > 0 and got[-1][1] == idx[-1] + 1 - len(got)
