@@ -30,9 +30,26 @@ class ManipredCLI(LightningCLI):
     def before_instantiate_classes(self) -> None:
         from manipred.loggers import default_logger_specs
 
+        from jsonargparse import Namespace
+
         cfg = self.config[self.subcommand] if self.subcommand else self.config
         if cfg.trainer.get("logger") is None:  # not set by the user: CSV always + W&B offline
             cfg.trainer.logger = default_logger_specs(cfg.trainer.default_root_dir)
+        callbacks = list(cfg.trainer.get("callbacks") or [])
+        if self.subcommand == "fit" and not any("ModelCheckpoint" in str(c.get("class_path", "")) for c in callbacks
+                                                if isinstance(c, Namespace)):
+            # RUN/checkpoints/last.ckpt after every epoch: an interrupted fit resumes from it (see before_fit)
+            callbacks.append(Namespace(class_path="lightning.pytorch.callbacks.ModelCheckpoint", init_args=Namespace(
+                dirpath=str(Path(cfg.trainer.default_root_dir) / "checkpoints"), save_last=True, save_top_k=1, every_n_epochs=1)))
+            cfg.trainer.callbacks = callbacks
+
+    def before_fit(self) -> None:
+        run = self._run_dir()
+        last = run / "checkpoints" / "last.ckpt"
+        cfg = self.config_init["fit"]
+        if cfg.get("ckpt_path") is None and last.is_file() and not (run / "metrics.json").is_file():
+            print(f"resuming the unfinished fit from {last}")
+            cfg["ckpt_path"] = str(last)
 
     def _run_dir(self) -> Path:
         return Path(self.trainer.default_root_dir)

@@ -102,3 +102,13 @@ def test_report_puts_runs_side_by_side(tmp_path, feature_dataset, capsys):
     assert "LSTM-A" in text and "LSTM-B" in text and "cup/drink" in text
     assert main(["report", str(tmp_path / "nope")]) == 2
     assert "metrics.json: missing" in capsys.readouterr().err
+
+
+def test_same_config_and_seed_give_identical_metrics(tmp_path, feature_dataset):
+    texts = []
+    for name in ("one", "two"):
+        (tmp_path / name).mkdir()
+        cfg = _cfg(tmp_path / name, feature_dataset, heads={"action": "action", "force": "force"})
+        assert main(["fit", "--config", str(cfg)]) == 0
+        texts.append((tmp_path / name / "run" / "metrics.json").read_text())
+    assert texts[0] == texts[1]
