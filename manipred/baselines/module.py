@@ -96,14 +96,6 @@ class BaselineModule(PredictsSequences, L.LightningModule):
             padded[b, : p.shape[0]] = p
         return batch_predictions(batch, padded, None, self.dims.class_names)
 
-    def test_step(self, batch: dict, batch_idx: int) -> None:
-        self.test_predictions.extend(self.predict_batch(batch))
-
-    def predict_step(self, batch: dict, batch_idx: int):
-        preds = self.predict_batch(batch)
-        self.test_predictions.extend(preds)
-        return preds
-
     def on_save_checkpoint(self, checkpoint: dict) -> None:
         checkpoint["manipred_dims"] = vars(self.dims)
         checkpoint["manipred_baseline"] = {"fitted": self.fitted, "state": to_checkpoint(self.model.state_dict()) if self.fitted else None}

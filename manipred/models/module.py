@@ -21,6 +21,17 @@ from manipred.models.outputs import batch_predictions
 class PredictsSequences:
     """Mixin: collect ``SequencePrediction`` objects during test/predict (the one output contract)."""
 
+    def predict_batch(self, batch: dict) -> list:
+        raise NotImplementedError
+
+    def test_step(self, batch: dict, batch_idx: int) -> None:
+        self.test_predictions.extend(self.predict_batch(batch))
+
+    def predict_step(self, batch: dict, batch_idx: int):
+        preds = self.predict_batch(batch)
+        self.test_predictions.extend(preds)
+        return preds
+
     def on_test_epoch_start(self) -> None:
         self.test_predictions = []
 
@@ -143,10 +154,3 @@ class ManipulationModule(PredictsSequences, L.LightningModule):
         probs = torch.softmax(out["action"].float(), -1) if "action" in out else None
         return batch_predictions(batch, probs, out.get("force"), self.dims.class_names)
 
-    def test_step(self, batch: dict, batch_idx: int) -> None:
-        self.test_predictions.extend(self.predict_batch(batch))
-
-    def predict_step(self, batch: dict, batch_idx: int):
-        preds = self.predict_batch(batch)
-        self.test_predictions.extend(preds)
-        return preds
