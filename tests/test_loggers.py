@@ -32,3 +32,31 @@ def test_fit_logs_csv_and_offline_wandb(tmp_path, feature_dataset, monkeypatch):
             break
         time.sleep(0.2)
     assert b"acc_video" in next(offline[0].glob("*.wandb")).read_bytes()
+
+
+def test_ddp_two_cpu_processes_aggregate_metrics_and_log_once(tmp_path, feature_dataset):
+    """2 processes (gloo): metrics cover every held-out sequence, not one rank's share; one logger run."""
+    import os
+    import subprocess
+    import sys
+
+    from manipred.data.manifest import load_dataset
+
+    cfg = {"trainer": {"max_epochs": 1, "default_root_dir": str(tmp_path / "run"), "accelerator": "cpu",
+                       "strategy": "ddp", "devices": 2},
+           "data": {"dataset": {"name": "manifest", "root": str(feature_dataset)}, "batch_size": 4},
+           "model": {"class_path": "manipred.models.module.ManipulationModule",
+                     "init_args": {"encoder": {"name": "lstm", "hidden": 8, "proj": 8}}}}
+    (tmp_path / "cfg.yaml").write_text(yaml.safe_dump(cfg))
+    env = {**os.environ, "WANDB_MODE": "offline", "OMP_NUM_THREADS": "1"}
+    env.pop("MANIPRED_WANDB", None)
+    out = subprocess.run([sys.executable, "-m", "manipred.cli", "fit", "--config", str(tmp_path / "cfg.yaml")],
+                         capture_output=True, text=True, env=env, timeout=300)
+    assert out.returncode == 0, out.stderr[-2000:]
+    assert "MEMBER: 2/2" in out.stderr + out.stdout
+    run = tmp_path / "run"
+    m = json.loads((run / "metrics.json").read_text())
+    held_out = [r for r in load_dataset(feature_dataset).records if r.subject == "s2"]
+    assert m["n_sequences"] == len(held_out) == 18
+    assert len(list(run.glob("lightning_logs/version_*"))) == 1
+    assert len(list((run / "wandb").glob("offline-run-*"))) == 1
