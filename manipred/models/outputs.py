@@ -16,7 +16,9 @@ def batch_predictions(batch: dict, probs: torch.Tensor | np.ndarray | None, forc
         n = lengths[b]
         p = _np(probs[b, :n]) if probs is not None else np.full((n, len(class_names)), 1.0 / len(class_names))
         out.append(SequencePrediction(
-            seq_id=meta["seq_id"], probs=p, target=int(batch["target"][b]), class_names=class_names,
+            # no action head: no action prediction to score (target -1 leaves it out of the action metrics)
+            seq_id=meta["seq_id"], probs=p, target=int(batch["target"][b]) if probs is not None else -1,
+            class_names=class_names,
             touch_frame=int(meta["touch_frame"]),
             forces=_np(forces[b, :n]) if forces is not None else None,
             forces_true=_np(batch["forces"][b, :n]) if (forces is not None and bool(batch["has_forces"][b])) else None,
