@@ -29,6 +29,9 @@ def test_fit_writes_metrics_report_plots_and_checkpoint(tmp_path, feature_datase
     assert (run / "report.md").is_file() and (run / "model.ckpt").is_file()
     assert any(p.suffix == ".png" for p in (run / "plots").iterdir())
     assert "acc_frame=" in capsys.readouterr().out
+    # Lightning's validation loop scores the held-out fold with the checkpoint
+    assert main(["validate", "--config", str(cfg), "--ckpt_path", str(run / "model.ckpt")]) == 0
+    assert "val/acc_frame" in capsys.readouterr().out
     # the checkpoint reloads for test through the same CLI
     assert main(["test", "--config", str(cfg), "--ckpt_path", str(run / "model.ckpt")]) == 0
     m2 = json.loads((run / "metrics.json").read_text())

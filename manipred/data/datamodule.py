@@ -80,13 +80,16 @@ class SequenceDataModule(L.LightningDataModule):
             (trained on a force dataset such as HAF) whose per-frame predicted forces are appended to the
             visual features. If ``ckpt`` does not exist yet, ``manipred fit --config FORCE_CFG`` is run first
             with its run directory at ``ckpt``'s folder, so one config trains both stages.
+        monitor_test_fold: also log loss/accuracy on the held-out fold after every training epoch (for
+            watching curves only; nothing is selected on it). ``manipred validate --config`` always does it.
     """
 
     def __init__(self, dataset: str | dict = "synth", tracker: str | dict = "camshift", backbone: str | dict = "hog",
                  crop: dict | None = None, split: str = "loso", fold: int | str = -1, k: int = 5,
                  label_space: str = "object", objects: list[str] | None = None, force_norm: str = "dataset",
                  batch_size: int = 10, num_workers: int = 0, cache_dir: str = ".cache/manipred",
-                 cache_dtype: str = "float32", seed: int = 0, force_model: dict | None = None) -> None:
+                 cache_dtype: str = "float32", seed: int = 0, force_model: dict | None = None,
+                 monitor_test_fold: bool = False) -> None:
         super().__init__()
         self.save_hyperparameters()  # the checkpoint then knows tracker/backbone/crop (the streaming predictor needs them)
         if label_space not in ("object", "all"):
@@ -106,6 +109,7 @@ class SequenceDataModule(L.LightningDataModule):
         if force_model is not None and not {"ckpt"} <= set(force_model) <= {"config", "ckpt"}:
             raise ConfigError(f"data.force_model needs keys ckpt (and config to train it), got {sorted(force_model)}")
         self.force_model = force_model
+        self.monitor_test_fold = monitor_test_fold
         self.ds: Dataset | None = None
         self.dims: Dims | None = None
         self.feature_paths: dict[str, Path] = {}
@@ -241,6 +245,13 @@ class SequenceDataModule(L.LightningDataModule):
 
     def train_dataloader(self):
         return self._loader(self.train_items, shuffle=True)
+
+    def val_dataloader(self):
+        # `manipred validate --config` scores the held-out fold; during fit it is not touched unless asked
+        # (monitor_test_fold), and it is never used to select a model.
+        if self.trainer is not None and self.trainer.state.fn == "fit" and not self.monitor_test_fold:
+            return []
+        return self._loader(self.test_items, shuffle=False)
 
     def test_dataloader(self):
         return self._loader(self.test_items, shuffle=False)

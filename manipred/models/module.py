@@ -145,6 +145,16 @@ class ManipulationModule(PredictsSequences, L.LightningModule):
             self.log("train/acc_frame", self.train_acc, on_step=False, on_epoch=True, prog_bar=True, batch_size=bs)
         return loss
 
+    def validation_step(self, batch: dict, batch_idx: int) -> None:
+        out = self(batch)
+        bs = batch["features"].shape[0]
+        for name, head in self.net.heads.items():
+            self.log(f"val/loss_{name}", head.loss(out[name], batch), batch_size=bs, sync_dist=True)
+        if "action" in out:
+            m = batch["mask"]
+            ok = (out["action"].argmax(-1) == batch["target"][:, None])[m].float().mean()
+            self.log("val/acc_frame", ok, batch_size=bs, prog_bar=True, sync_dist=True)
+
     def configure_optimizers(self):
         return self.optimizer_fn(self.parameters())
 
