@@ -112,7 +112,7 @@ def _quiet_lightning() -> None:
                  "lightning.pytorch.accelerators.cuda", "lightning.pytorch.trainer.connectors.logger_connector"):
         logging.getLogger(name).setLevel(logging.WARNING)
     for pattern in (".*tensorboardX.*", ".*LeafSpec.*", ".*weights_only.*", ".*litlogger.*", ".*litmodels.*",
-                    ".*does not have many workers.*", ".*returned `None`, this fit will run with no optimizer.*", ".*GPU available.*", ".*TPU available.*"):
+                    ".*does not have many workers.*", ".*Total length of .* across ranks is zero.*", ".*returned `None`, this fit will run with no optimizer.*", ".*GPU available.*", ".*TPU available.*"):
         warnings.filterwarnings("ignore", message=pattern)
 
 
