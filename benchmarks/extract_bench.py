@@ -244,12 +244,12 @@ def report(info: dict, syn: dict, ext: list[dict], args, runtime: float, load0: 
              "(it happens inside); \"− build\" subtracts the median build time measured in the same run. "
              "ratio = extract frames/s ÷ bare frames/s; goal ≥ 0.8×.\n")
     L.append("| backbone | clips / frames | bare fwd f/s | build s | extract nw=0 f/s | ratio | − build | "
-             "extract nw=1 f/s | ratio | − build | goal ≥ 0.8× (best of the 4) | load |")
+             "extract nw=1 f/s | ratio | − build | goal ≥ 0.8× (ratio incl. build) | load |")
     L.append("|---|---|---:|---:|---:|---:|---:|---:|---:|---:|---|---|")
     for r in ext:
         f, q = r["fps"], r["ratio"]
-        best = max(q.values())
-        verdict = "met" if best >= 0.8 else f"missed ({best:.2f}×, {0.8 - best:.2f} short)"
+        verdict = "; ".join(f"nw={w}: " + ("met" if q[f"nw{w}"] >= 0.8 else f"missed by {0.8 - q[f'nw{w}']:.2f}")
+                            for w in (0, 1))
         L.append(f"| {r['label']} | {r['clips']} / {r['frames']} | {f['bare']:.1f} | {r['s']['build']:.2f} | "
                  f"{f['nw0']:.1f} | {q['nw0']:.2f}× | {q['nw0_nobuild']:.2f}× | {f['nw1']:.1f} | {q['nw1']:.2f}× | "
                  f"{q['nw1_nobuild']:.2f}× | {verdict} | {r['load'][0]:.2f}–{r['load'][1]:.2f} |")
@@ -297,7 +297,15 @@ def main(argv=None) -> int:
     ap.add_argument("--json", default=None, help="also write the raw figures here")
     ap.add_argument("--only", default=None, help="comma-separated labels (substring match) of the backbones to run")
     ap.add_argument("--no-synth-repeats", action="store_true", help="generate synth once (no synth timing repeats)")
+    ap.add_argument("--render", default=None, help=argparse.SUPPRESS)  # re-render the report from a --json file
     args = ap.parse_args(argv)
+    if args.render:
+        d = json.loads(Path(args.render).read_text())
+        section = report(d["machine"], d["synth"], d["extract"], args, d["runtime_s"], *d["load"])
+        print(section)
+        if args.out != "-":
+            splice(Path(args.out), section)
+        return 0
     t0, load0 = time.perf_counter(), load()
     info = machine()
     configs = [c for c in CONFIGS if not args.only or any(o in c[0] for o in args.only.split(","))]

@@ -55,19 +55,35 @@ try:  # the callback must import without Lightning when the bare loop runs
     import lightning.pytorch as _pl
 
     class EpochClock(_pl.Callback):
-        """Wall-clock stamps of each training epoch's start and of the end of training, written as JSON."""
+        """Wall-clock stamps (``time.perf_counter``, CLOCK_MONOTONIC: comparable across processes) of the
+        callback's construction (imports and CLI done), fit start (data set up), each training epoch's start and
+        the end of training, written as JSON at the end of training. ``profile``: a path to dump a cProfile of
+        the training loop only (on_train_start .. on_train_end) to."""
 
-        def __init__(self, out: str) -> None:
-            self.out, self.t = out, {"epoch_start": [], "t_import": time.perf_counter()}
+        def __init__(self, out: str, profile: str | None = None) -> None:
+            self.out, self.profile, self._prof = out, profile, None
+            self.t = {"epoch_start": [], "cpu": [], "t_init": time.perf_counter()}
 
         def on_fit_start(self, trainer, pl_module) -> None:
             self.t["fit_start"] = time.perf_counter()
 
+        def on_train_start(self, trainer, pl_module) -> None:
+            if self.profile:
+                import cProfile
+
+                self._prof = cProfile.Profile()
+                self._prof.enable()
+
         def on_train_epoch_start(self, trainer, pl_module) -> None:
             self.t["epoch_start"].append(time.perf_counter())
+            self.t["cpu"].append(time.process_time())
 
         def on_train_end(self, trainer, pl_module) -> None:
             self.t["train_end"] = time.perf_counter()
+            self.t["cpu"].append(time.process_time())
+            if self._prof is not None:
+                self._prof.disable()
+                self._prof.dump_stats(self.profile)
             Path(self.out).write_text(json.dumps(self.t))
 except ImportError:  # pragma: no cover
     pass
@@ -132,7 +148,7 @@ def make_dataset(root: Path) -> Path:
 def write_config(root: Path, work: Path, clock: bool = True) -> Path:
     cb = f"""  callbacks:
     - class_path: train_overhead.EpochClock
-      init_args: {{out: CLOCK}}
+      init_args: {{out: CLOCK, profile: PROFILE}}
 """ if clock else ""
     cfg = f"""seed_everything: 0
 trainer:
@@ -165,7 +181,7 @@ def bare_main(root: Path, epochs: int, out: Path) -> None:
 
     from manipred.data.manifest import load_dataset
 
-    t0 = time.perf_counter()
+    t0 = time.perf_counter()  # imports done
     torch.manual_seed(0)
     ds = load_dataset(root)
     names = ds.class_names
@@ -191,9 +207,10 @@ def bare_main(root: Path, epochs: int, out: Path) -> None:
     net = Net()
     opt = torch.optim.Adam(net.parameters(), lr=1e-3)
     g = torch.Generator().manual_seed(0)
-    starts = []
+    starts, cpu = [], []
     for _ in range(epochs):
         starts.append(time.perf_counter())
+        cpu.append(time.process_time())
         order = torch.randperm(len(train), generator=g).tolist()
         for i in range(0, len(order), 10):
             idx = order[i:i + 10]
@@ -209,7 +226,8 @@ def bare_main(root: Path, epochs: int, out: Path) -> None:
             loss.backward()
             opt.step()
     end = time.perf_counter()
-    out.write_text(json.dumps({"epoch_start": starts, "train_end": end, "load_s": t_load,
+    cpu.append(time.process_time())
+    out.write_text(json.dumps({"cpu": cpu, "epoch_start": starts, "train_end": end, "load_s": t_load, "t_imported": t0,
                                "final_loss": float(loss), "threads": torch.get_num_threads()}))
 
 
@@ -229,33 +247,41 @@ def run_framework(cfg: Path, work: Path, epochs: int, k: int, profile: Path | No
     clock = work / f"clock{k}.json"
     run_dir = work / f"run{k}"
     cfg_k = work / f"cfg{k}.yaml"
-    cfg_k.write_text(cfg.read_text().replace("CLOCK", str(clock)))
-    cmd = [sys.executable, *(["-m", "cProfile", "-o", str(profile)] if profile else []), "-m", "manipred.cli", "fit",
+    cfg_k.write_text(cfg.read_text().replace("CLOCK", str(clock)).replace("PROFILE", str(profile) if profile else "null"))
+    cmd = [sys.executable, "-m", "manipred.cli", "fit",
            "--config", str(cfg_k), f"--trainer.max_epochs={epochs}", f"--trainer.default_root_dir={run_dir}"]
     t0 = time.perf_counter()
     p = subprocess.run(cmd, env=env(), capture_output=True, text=True, cwd=work)
-    wall = time.perf_counter() - t0
+    t1 = time.perf_counter()
+    wall = t1 - t0
     if p.returncode != 0:
         raise SystemExit(f"manipred fit failed ({p.returncode}):\n{p.stdout[-3000:]}\n{p.stderr[-3000:]}")
     t = json.loads(clock.read_text())
     ep = per_epoch(t)
     metrics = json.loads((run_dir / "metrics.json").read_text())
-    return {"wall": wall, "epochs": ep, "mean_epoch": float(np.mean(ep)), "train": t["train_end"] - t["epoch_start"][0],
-            "acc_frame": metrics.get("acc_frame"), "load": load(), "stdout_tail": p.stdout[-300:]}
+    phases = {"startup": t["t_init"] - t0, "setup": t["fit_start"] - t["t_init"],
+              "pre_epoch": t["epoch_start"][0] - t["fit_start"], "train": t["train_end"] - t["epoch_start"][0],
+              "post": t1 - t["train_end"]}
+    return {"wall": wall, "epochs": ep, "mean_epoch": float(np.mean(ep)), "train": phases["train"], "phases": phases,
+            "cpu_epoch": float(np.mean(np.diff(t["cpu"]))), "acc_frame": metrics.get("acc_frame"), "load": load(), "stdout_tail": p.stdout[-300:]}
 
 
 def run_bare(root: Path, work: Path, epochs: int, k: int) -> dict:
     out = work / f"bare{k}.json"
     t0 = time.perf_counter()
-    p = subprocess.run([sys.executable, __file__, "--bare", "--data", str(root), "--epochs", str(epochs),
+    p = subprocess.run([sys.executable, str(Path(__file__).resolve()), "--bare", "--data", str(root), "--epochs", str(epochs),
                         "--bare-out", str(out)], env=env(), capture_output=True, text=True)
-    wall = time.perf_counter() - t0
+    t1 = time.perf_counter()
+    wall = t1 - t0
     if p.returncode != 0:
         raise SystemExit(f"bare loop failed:\n{p.stderr[-3000:]}")
     t = json.loads(out.read_text())
     ep = per_epoch(t)
-    return {"wall": wall, "epochs": ep, "mean_epoch": float(np.mean(ep)), "train": t["train_end"] - t["epoch_start"][0],
-            "load_s": t["load_s"], "final_loss": t["final_loss"], "threads": t["threads"], "load": load()}
+    phases = {"startup": t["t_imported"] - t0, "setup": t["load_s"],
+              "pre_epoch": t["epoch_start"][0] - t["t_imported"] - t["load_s"],
+              "train": t["train_end"] - t["epoch_start"][0], "post": t1 - t["train_end"]}
+    return {"wall": wall, "epochs": ep, "mean_epoch": float(np.mean(ep)), "train": phases["train"], "phases": phases,
+            "cpu_epoch": float(np.mean(np.diff(t["cpu"]))), "load_s": t["load_s"], "final_loss": t["final_loss"], "threads": t["threads"], "load": load()}
 
 
 def profile_summary(prof: Path, n: int = 18) -> tuple[str, str]:
@@ -271,19 +297,73 @@ def profile_summary(prof: Path, n: int = 18) -> tuple[str, str]:
     return outs[0], outs[1]
 
 
+def data_path(root: Path, repeats: int) -> dict:
+    """One epoch's batches (the framework's fold, shuffle and batch composition), timed per data-path stage:
+    the framework's DataLoader + ``collate`` on its memory-mapped items; the same ``collate`` on items preloaded
+    into RAM; a bare pad (``torch.zeros`` + copy of the features, mask) from RAM; and Lightning's
+    ``move_data_to_device`` (what the trainer applies to every batch, a no-op move on CPU) on the batches."""
+    import torch
+    from lightning.fabric.utilities.apply_func import move_data_to_device
+
+    from manipred.data.datamodule import SequenceDataModule, collate
+
+    dm = SequenceDataModule(dataset={"name": "manifest", "root": str(root)}, split="loso", fold=-1,
+                            label_space="object", batch_size=10)
+    dm.setup("fit")
+    mm_items = dm.train_items
+    ram_items = [{**it, "features": np.array(it["features"], dtype=np.float32)} for it in mm_items]
+    ram = [torch.from_numpy(it["features"]) for it in ram_items]
+    g = torch.Generator().manual_seed(0)
+    order = torch.randperm(len(mm_items), generator=g).tolist()
+    batches = [order[i:i + 10] for i in range(0, len(order), 10)]
+    dev = torch.device("cpu")
+
+    def fw_loader():
+        return [b for b in dm.train_dataloader()]
+
+    def collate_ram():
+        return [collate([ram_items[j] for j in idx]) for idx in batches]
+
+    def bare_pad():
+        out = []
+        for idx in batches:
+            lens = [ram[j].shape[0] for j in idx]
+            x = torch.zeros(len(idx), max(lens), ram[0].shape[1])
+            mask = torch.zeros(len(idx), max(lens), dtype=torch.bool)
+            for b, j in enumerate(idx):
+                x[b, :lens[b]] = ram[j]
+                mask[b, :lens[b]] = True
+            out.append((x, mask))
+        return out
+
+    res = {k: [] for k in ("loader_mmap", "collate_ram", "bare_pad", "move_to_device")}
+    for _ in range(repeats):
+        t = time.perf_counter(); got = fw_loader(); res["loader_mmap"].append(time.perf_counter() - t)
+        t = time.perf_counter(); collate_ram(); res["collate_ram"].append(time.perf_counter() - t)
+        t = time.perf_counter(); bare_pad(); res["bare_pad"].append(time.perf_counter() - t)
+        t = time.perf_counter()
+        for b in got:
+            move_data_to_device(b, dev)
+        res["move_to_device"].append(time.perf_counter() - t)
+        del got
+    return {k: float(statistics.median(v)) for k, v in res.items()} | {"batches": len(batches), "load": load()}
+
+
 # ------------------------------------------------------------------------------------------------ report
-def report(info, args, fw, bare, runtime, load0, load1, prof_text) -> str:
+def report(info, args, fw, bare, runtime, load0, load1, prof_text, dp=None) -> str:
     med = lambda xs: float(statistics.median(xs))  # noqa: E731
     fw_ep, bare_ep = med([r["mean_epoch"] for r in fw]), med([r["mean_epoch"] for r in bare])
     fw_steady = med([med(r["epochs"][1:]) if len(r["epochs"]) > 1 else r["epochs"][0] for r in fw])
     bare_steady = med([med(r["epochs"][1:]) if len(r["epochs"]) > 1 else r["epochs"][0] for r in bare])
-    fw_wall, bare_wall = med([r["wall"] for r in fw]), med([r["wall"] for r in bare])
-    fw_fixed = med([r["wall"] - r["train"] for r in fw])
-    bare_fixed = med([r["wall"] - r["train"] for r in bare])
     ratio = fw_ep / bare_ep
     E = args.epochs
-    fw_proj = 5 * (fw_fixed + 100 * fw_ep)
-    bare_proj = 5 * (bare_fixed + 100 * bare_ep)
+    ph = lambda runs, k: med([r["phases"][k] for r in runs])  # noqa: E731
+    # the paper's protocol through `manipred crossval` (folds run in one process): imports once, then per fold
+    # setup + 100 epochs + test/results; a separate `manipred fit` per fold would pay the start-up 5 times
+    fw_fold = ph(fw, "setup") + ph(fw, "pre_epoch") + ph(fw, "post")
+    fw_proj = ph(fw, "startup") + 5 * (fw_fold + 100 * fw_ep)
+    fw_proj_sep = 5 * (ph(fw, "startup") + fw_fold + 100 * fw_ep)
+    bare_proj = ph(bare, "startup") + 5 * (ph(bare, "setup") + 100 * bare_ep)
     L = ["## Training overhead (`benchmarks/train_overhead.py`)\n"]
     L.append(f"- command: `nice -n 10 python benchmarks/train_overhead.py --epochs {E} --repeats {args.repeats}"
              f"{' --profile' if args.profile else ''}` (OMP_WAIT_POLICY={info['omp_wait_policy']}, nice {info['nice']}, "
@@ -297,30 +377,57 @@ def report(info, args, fw, bare, runtime, load0, load1, prof_text) -> str:
     L.append(f"- data: 625 sequences × 80–120 frames × 4096-d float32 (5 subjects, 25 classes), one LOSO fold "
              f"(500 train sequences = 50 batches of 10 an epoch, 125 test); {E} epochs per run, median of "
              f"{args.repeats} runs per side\n")
-    L.append("| | s/epoch (mean of the run's epochs) | s/epoch (median of epochs 2..E) | process wall s "
-             f"({E} epochs) | fixed s (wall − training) | ratio s/epoch vs bare |")
-    L.append("|---|---:|---:|---:|---:|---:|")
-    L.append(f"| bare PyTorch loop | {bare_ep:.3f} | {bare_steady:.3f} | {bare_wall:.1f} | {bare_fixed:.1f} "
-             f"(imports + loading 1 GB into RAM) | 1.00× |")
-    L.append(f"| `manipred fit` | {fw_ep:.3f} | {fw_steady:.3f} | {fw_wall:.1f} | {fw_fixed:.1f} "
-             f"(imports, CLI, setup, test fold, results + plots) | **{ratio:.2f}×** |")
+    L.append("| | s/epoch (mean of the run's epochs) | s/epoch (median of epochs 2..E) | ratio s/epoch vs bare |")
+    L.append("|---|---:|---:|---:|")
+    L.append(f"| bare PyTorch loop | {bare_ep:.3f} | {bare_steady:.3f} | 1.00× |")
+    L.append(f"| `manipred fit` | {fw_ep:.3f} | {fw_steady:.3f} | **{ratio:.2f}×** (epochs 2..E: "
+             f"{fw_steady / bare_steady:.2f}×) |")
     L.append("")
+    L.append("Whole-process phases (s, medians): start-up = interpreter + imports (+ CLI parsing and instantiation "
+             "for the framework); setup = data (framework: `SequenceDataModule.setup`, 625 memory-mapped .npy; "
+             "bare: reading the 500 training sequences into RAM); first epoch start = the rest until training "
+             "starts; post = after the last epoch until the process exits (framework: model.ckpt, test fold, "
+             "metrics/report/plots).\n")
+    L.append("| | start-up | setup | until first epoch | training (E epochs) | post | process wall |")
+    L.append("|---|---:|---:|---:|---:|---:|---:|")
+    for name, runs in (("bare", bare), ("`manipred fit`", fw)):
+        L.append(f"| {name} | {ph(runs, 'startup'):.1f} | {ph(runs, 'setup'):.2f} | {ph(runs, 'pre_epoch'):.2f} | "
+                 f"{ph(runs, 'train'):.1f} | {ph(runs, 'post'):.1f} | {med([r['wall'] for r in runs]):.1f} |")
+    L.append("")
+    fw_cpu, bare_cpu = med([r["cpu_epoch"] for r in fw]), med([r["cpu_epoch"] for r in bare])
+    L.append(f"CPU seconds per epoch (this process, all threads; less sensitive to the other job than wall time): "
+             f"bare {bare_cpu:.2f}, framework {fw_cpu:.2f} (**{fw_cpu / bare_cpu:.2f}×**). Wall/CPU: bare "
+             f"{bare_ep / bare_cpu:.2f}, framework {fw_ep / fw_cpu:.2f} (0.5 would be both cores fully ours).\n")
+    if dp:
+        b = dp["bare_pad"]
+        L.append(f"Data path of one epoch ({dp['batches']} batches, same fold and shuffle), timed in the parent "
+                 f"process (median of {args.repeats}; load {dp['load']:.2f}):\n")
+        L.append("| stage | s/epoch | vs bare pad |")
+        L.append("|---|---:|---:|")
+        for k, name in (("bare_pad", "bare pad from RAM (`torch.zeros` + copy, mask)"),
+                        ("collate_ram", "framework `collate` on items preloaded into RAM"),
+                        ("loader_mmap", "framework DataLoader + `collate` on its memory-mapped items (what fit runs)"),
+                        ("move_to_device", "Lightning `move_data_to_device` on those batches (CPU: no-op move)")):
+            L.append(f"| {name} | {dp[k]:.3f} | {dp[k] / b:.2f}× |")
+        L.append("")
     verdict = "met" if ratio <= 1.3 else f"missed by {ratio - 1.3:.2f}× ({ratio:.2f}× vs ≤ 1.3×)"
-    L.append(f"- goal framework ≤ 1.3× bare s/epoch: **{verdict}** (steady-state epochs: "
-             f"{fw_steady / bare_steady:.2f}×; whole process incl. fixed costs: {fw_wall / bare_wall:.2f}×)")
+    L.append(f"- goal framework ≤ 1.3× bare s/epoch: **{verdict}**")
     pv = "met" if fw_proj < 600 else f"missed by {fw_proj - 600:.0f} s"
     L.append(f"- **extrapolation** (from {E}-epoch runs, not measured): leave-one-subject-out 5 folds × 100 epochs "
-             f"= 5 × (fixed + 100 × s/epoch) = 5 × ({fw_fixed:.1f} + 100 × {fw_ep:.3f}) = **{fw_proj:.0f} s "
-             f"({fw_proj / 60:.1f} min)** through the framework (bare: {bare_proj:.0f} s, {bare_proj / 60:.1f} min); "
-             f"goal < 10 min: **{pv}**. Assumes every fold's epoch costs the same (folds differ by ±10% in frames) "
-             f"and the load seen here.")
+             f"through `manipred crossval` (one process) = start-up + 5 × (setup + until first epoch + post + "
+             f"100 × s/epoch) = {ph(fw, 'startup'):.1f} + 5 × ({fw_fold:.1f} + 100 × {fw_ep:.3f}) = "
+             f"**{fw_proj:.0f} s ({fw_proj / 60:.1f} min)**; goal < 10 min: **{pv}**. Five separate `manipred fit` "
+             f"processes: {fw_proj_sep:.0f} s ({fw_proj_sep / 60:.1f} min). Bare loop, same protocol: "
+             f"{bare_proj:.0f} s ({bare_proj / 60:.1f} min). Assumes every fold's epoch costs the same (the folds' "
+             f"training frames differ by a few %) and the load seen here.")
     L.append(f"- per-epoch times of each run (s): framework " +
              "; ".join(" ".join(f"{e:.2f}" for e in r["epochs"]) for r in fw) +
              " — bare " + "; ".join(" ".join(f"{e:.2f}" for e in r["epochs"]) for r in bare))
     L.append(f"- sanity: framework test acc_frame after {E} epochs {', '.join(str(round(r['acc_frame'], 3)) for r in fw if r['acc_frame'] is not None)}; "
              f"bare final batch loss {', '.join(format(r['final_loss'], '.3f') for r in bare)}")
     if prof_text:
-        L.append("\n<details><summary>cProfile of one framework fit (top by cumulative, then by own time)</summary>\n")
+        L.append("\n<details><summary>cProfile of the training loop of one more framework fit (on_train_start .. "
+                 "on_train_end; top by cumulative, then by own time)</summary>\n")
         L.append("```\n" + prof_text.strip() + "\n```\n</details>")
     L.append("")
     return "\n".join(L)
@@ -367,18 +474,20 @@ def main(argv=None) -> int:
                   f"bare {bare[-1]['mean_epoch']:.3f} s/epoch (wall {bare[-1]['wall']:.1f}s), load {load():.2f}",
                   flush=True)
         if args.profile:
-            prof = work / "fit.prof"
+            prof = work / "train.prof"
             run_framework(cfg, work, args.epochs, 99, profile=prof)
             cum, tot = profile_summary(prof)
             prof_text = cum + "\n" + tot
             (Path(args.json).with_suffix(".prof.txt") if args.json else Path("/tmp/train_overhead.prof.txt")).write_text(prof_text)
+    dp = data_path(root, args.repeats)
+    print(f"data path: {dp}", flush=True)
     runtime, load1 = time.perf_counter() - t0, load()
-    section = report(info, args, fw, bare, runtime, load0, load1, prof_text)
+    section = report(info, args, fw, bare, runtime, load0, load1, prof_text, dp)
     print(section)
     if args.out != "-":
         splice(Path(args.out), section)
     if args.json:
-        Path(args.json).write_text(json.dumps({"machine": info, "framework": fw, "bare": bare,
+        Path(args.json).write_text(json.dumps({"machine": info, "framework": fw, "bare": bare, "data_path": dp,
                                                "load": [load0, load1]}, indent=1))
     return 0
 
