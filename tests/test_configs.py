@@ -30,8 +30,9 @@ def shrink(cfg_path: Path, shared: Path, out: Path) -> Path:
     bb = data.get("backbone")
     if isinstance(bb, dict) and bb.get("name") == "vgg16":
         data["backbone"] = {**bb, "pretrained": False}  # the test has no ImageNet VGG16 weights
-        # VGG16 is ~15 GFLOP a patch: a smaller clip set keeps the test to seconds
-        data["dataset"] = {**MAD_TINY, "root": str(shared / "mad-vgg"),
+    if isinstance(bb, dict) and bb.get("name") in ("vgg16", "efficientnet_lite0", "timm") and not haf:
+        # CNNs cost 0.4-15 GFLOP a patch: a smaller clip set keeps these tests to seconds
+        data["dataset"] = {**MAD_TINY, "root": str(shared / "mad-cnn"),
                            "overrides": {"subjects": 2, "reps": 1, "frames": [12, 16]}}
     if "force_model" in data:
         force_cfg = shrink(REPO / data["force_model"]["config"], shared, out / "force")
