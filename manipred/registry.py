@@ -112,7 +112,36 @@ def split_spec(kind: str, spec: Any) -> tuple[Callable, dict[str, Any], str]:
         raise ConfigError(f"{kind} spec needs 'name' (a registered {kind}) or 'class_path', got keys {sorted(spec)}")
     kwargs = {k: v for k, v in kwargs.items() if v is not None}  # None means: the factory's default
     check_kwargs(kind, label, factory, kwargs)
-    return factory, kwargs, label
+    return factory, coerce_kwargs(kind, label, factory, kwargs), label
+
+
+_SCALARS = (bool, int, float)
+
+
+def coerce_kwargs(kind: str, label: str, factory: Callable, kwargs: dict[str, Any]) -> dict[str, Any]:
+    """Command-line overrides of a spec (``--model.init_args.encoder.hidden 32``) arrive as strings: turn a
+    string into the bool/int/float its parameter is annotated with, or fail naming the argument."""
+    try:
+        params = inspect.signature(factory, eval_str=True).parameters
+    except Exception:  # noqa: BLE001 - no usable annotations: pass values through unchanged
+        return kwargs
+    out = dict(kwargs)
+    for key, value in kwargs.items():
+        p = params.get(key)
+        if p is None or not isinstance(value, str):
+            continue
+        ann = p.annotation
+        options = [a for a in getattr(ann, "__args__", (ann,)) if a is not type(None)]
+        if str in options or not any(a in _SCALARS for a in options):
+            continue
+        import yaml
+
+        parsed = yaml.safe_load(value)
+        if not any(type(parsed) is a or (a is float and type(parsed) is int) for a in options):
+            expected = " or ".join(a.__name__ for a in options if a in _SCALARS)
+            raise ConfigError(f"{kind} {label!r} argument {key!r}: expected {expected}, got {value!r}")
+        out[key] = parsed
+    return out
 
 
 def check_kwargs(kind: str, label: str, factory: Callable, kwargs: dict[str, Any]) -> None:

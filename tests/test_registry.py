@@ -45,3 +45,10 @@ def test_unknown_argument_is_named():
 def test_unknown_kind():
     with pytest.raises(ConfigError, match="unknown component kind"):
         registry.names("backbones")
+
+
+def test_string_overrides_are_coerced_to_annotated_types():
+    _, kwargs, _ = registry.split_spec("encoder", {"name": "lstm", "hidden": "16", "dropout": "0.1"})
+    assert kwargs == {"hidden": 16, "dropout": 0.1}
+    with pytest.raises(ConfigError, match="argument 'hidden': expected int, got 'wide'"):
+        registry.split_spec("encoder", {"name": "lstm", "hidden": "wide"})
