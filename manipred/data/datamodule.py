@@ -1,6 +1,7 @@
 """``SequenceDataModule``: dataset -> (cached) feature sequences -> one fold's padded batches with masks."""
 from __future__ import annotations
 
+import warnings
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -51,7 +52,9 @@ def collate(items: list[dict]) -> dict[str, Any]:
     mask = torch.zeros(B, T, dtype=torch.bool)
     for b, it in enumerate(items):
         n = it["features"].shape[0]
-        feats[b, :n] = torch.from_numpy(np.array(it["features"], dtype=np.float32))
+        with warnings.catch_warnings():  # a read-only memory map is only read here: no copy needed first
+            warnings.simplefilter("ignore", UserWarning)
+            feats[b, :n] = torch.from_numpy(np.asarray(it["features"], dtype=np.float32))
         forces[b, :n] = torch.from_numpy(it["forces"].astype(np.float32))
         mask[b, :n] = True
     return {"features": feats, "mask": mask, "lengths": mask.sum(1),
