@@ -16,7 +16,7 @@ from manipred.errors import ConfigError
 from manipred.evaluation.metrics import decision_frame
 from manipred.online.predictor import OnlinePredictor, StabilityRule
 
-BOX_MP4 = Path("/work/shared/data/box.mp4")
+from tests.conftest import BOX_MP4  # noqa: E402
 
 
 @pytest.fixture(scope="module")

@@ -13,7 +13,7 @@ from manipred.errors import DataError
 from manipred.tracking.camshift import CamShiftTracker, box_iou, evaluate_iou, skin_mask
 from manipred.tracking.crop import crop_patch, crop_side
 
-BOX_MP4 = Path(__file__).resolve().parents[2] / "shared" / "data" / "box.mp4"
+from tests.conftest import BOX_MP4  # noqa: E402
 SKIN_BGR = (120, 150, 215)
 
 

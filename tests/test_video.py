@@ -10,7 +10,7 @@ import pytest
 from manipred.data.video import count_frames, iter_frames, open_source, probe, read_frames
 from manipred.errors import DataError
 
-BOX_MP4 = Path(__file__).resolve().parents[2] / "shared" / "data" / "box.mp4"
+from tests.conftest import BOX_MP4  # noqa: E402
 needs_box = pytest.mark.skipif(not BOX_MP4.is_file(), reason=f"real clip {BOX_MP4} not present (shared/data)")
 
 

@@ -540,7 +540,8 @@ def generate(preset: str = "quickstart", out: str | Path | None = None, seed: in
     jobs = [(root, s, cfg, seed) for s in todo]
     workers = max(1, min(workers, len(todo), os.cpu_count() or 1))
     if workers > 1:
-        ctx = mp.get_context("fork" if "fork" in mp.get_all_start_methods() else "spawn")
+        # forkserver: a fork of a process that already runs torch/OpenCV thread pools can deadlock in the child
+        ctx = mp.get_context("forkserver" if "forkserver" in mp.get_all_start_methods() else "spawn")
         with ctx.Pool(workers) as pool:
             for sid in pool.imap_unordered(_job, jobs, chunksize=1):
                 rendered.append(sid)
