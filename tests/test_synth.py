@@ -173,3 +173,34 @@ def test_preview_contact_sheet(tiny, tmp_path):
     png = synth.preview(tiny, tmp_path / "sheet.png", per_row=4)
     img = cv2.imread(str(png))
     assert img is not None and img.shape[0] > 5 * 40 and img.shape[1] >= 4 * 160
+
+
+def test_calibration_simple_model_is_above_chance_but_not_perfect(tmp_path_factory):
+    """A simple model (logistic regression on HOG of the true hand box, leave-one-subject-out) on a small
+    SynthMAD set: clearly above chance late in the clip, near chance early in the approach, never perfect."""
+    from sklearn.linear_model import LogisticRegression
+
+    from manipred.data.cache import CropConfig, extract
+    from manipred.data.manifest import load_dataset
+
+    root = synth.generate("tiny", tmp_path_factory.mktemp("calib") / "d", progress=False, subjects=4, reps=3)
+    ds = load_dataset(root)
+    ex = extract(ds, "boxes", "hog", CropConfig(scale=1.6), tmp_path_factory.mktemp("calib_cache"))
+
+    def at(frac_of_clip):
+        return np.stack([np.load(ex.paths[r.seq_id])[int(frac_of_clip * (r.n_frames - 1))] for r in ds.records])
+
+    y = np.array([r.action for r in ds.records])
+    subj = np.array([r.subject for r in ds.records])
+    accs = {}
+    for frac in (0.05, 1.0):
+        x, hits = at(frac), []
+        for s in sorted(set(subj)):
+            clf = LogisticRegression(max_iter=2000).fit(x[subj != s], y[subj != s])
+            hits += list(clf.predict(x[subj == s]) == y[subj == s])
+        accs[frac] = float(np.mean(hits))
+    chance = 1 / 5
+    print("calibration accuracy (5% into the clip, last frame):", accs)
+    assert accs[1.0] > chance + 0.2, accs
+    assert accs[1.0] < 1.0, accs
+    assert accs[0.05] < accs[1.0] - 0.15, accs
