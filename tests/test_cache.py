@@ -59,3 +59,17 @@ def test_extract_killed_midway_resumes_without_redoing(tiny, tmp_path):
     computed = int(out.stdout.split("(")[1].split()[0])
     assert computed == n_total - len(before), out.stdout  # finished sequences are not redone
     assert not list((tmp_path / "cache").glob("*/.*.tmp")), "no temp files left behind"
+
+
+def test_object_shards_fill_the_same_cache(tmp_path):
+    root = synth.generate("tiny", tmp_path / "d", progress=False, objects=["cup", "sponge"], subjects=2, reps=1)
+    ds = load_dataset(root)
+    cup = load_dataset(root)
+    cup.records = [r for r in cup.records if r.object == "cup"]
+    shard = extract(cup, "boxes", "hog", CropConfig(), tmp_path / "c")
+    full = extract(ds, "boxes", "hog", CropConfig(), tmp_path / "c")
+    assert full.folder == shard.folder and full.computed == len(ds.records) - len(cup.records) > 0
+    video = next(r.video for r in ds.records if r.object == "sponge")
+    video.write_bytes(video.read_bytes() + b"\\0")  # a changed video is recomputed, and only it
+    again = extract(load_dataset(root), "boxes", "hog", CropConfig(), tmp_path / "c")
+    assert again.computed == 1

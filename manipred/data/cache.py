@@ -1,7 +1,8 @@
 """Feature cache: tracker + crop + backbone run once per sequence, stored as T×D ``.npy`` under a content key.
 
-The key hashes the dataset's content (manifest, dataset.json, each video's size and head/tail bytes), the
-tracker's and backbone's ``cache_key()`` and the crop settings: changing any of them makes a new key.
+The folder key hashes the dataset's declaration (manifest, dataset.json), the tracker's and backbone's
+``cache_key()`` and the crop settings; each sequence's file name carries a digest of its video (size and
+head/tail bytes) and box file. Changing any of them recomputes what it affects, nothing else.
 Each sequence is written atomically, so an interrupted extraction resumes at the sequence in flight.
 Decoding/tracking/cropping run in DataLoader workers (``num_workers``) while the backbone runs here.
 """
@@ -48,15 +49,20 @@ def _file_digest(path: Path, chunk: int = 1 << 20) -> str:
 
 
 def dataset_fingerprint(ds: Dataset) -> str:
+    """The dataset's declaration (dataset.json + manifest.csv). Each sequence's own files are fingerprinted in
+    its file name (``sequence_file``), so any subset of the dataset (e.g. one object per GPU) fills the same
+    cache folder and a changed video is recomputed."""
     h = hashlib.sha1()
     for name in ("dataset.json", "manifest.csv"):
         h.update((ds.root / name).read_bytes())
-    for r in ds.records:
-        if r.video is not None:
-            h.update(_file_digest(r.video).encode())
-        if r.boxes is not None:
-            h.update(_file_digest(r.boxes).encode())
     return h.hexdigest()
+
+
+def sequence_file(folder: Path, rec: SequenceRecord) -> Path:
+    h = hashlib.sha1(_file_digest(rec.video).encode())
+    if rec.boxes is not None:
+        h.update(_file_digest(rec.boxes).encode())
+    return folder / f"{_safe(rec.seq_id)}-{h.hexdigest()[:10]}.npy"
 
 
 def feature_key(ds: Dataset, tracker, backbone, crop: CropConfig, dtype: str) -> str:
@@ -129,7 +135,7 @@ def extract(ds: Dataset, tracker_spec, backbone_spec, crop: CropConfig = CropCon
     backbone = registry.build("backbone", backbone_spec)
     key = feature_key(ds, tracker, backbone, crop, dtype)
     folder = Path(cache_dir) / key
-    paths = {r.seq_id: (r.features or folder / f"{_safe(r.seq_id)}.npy") for r in ds.records}
+    paths = {r.seq_id: (r.features or sequence_file(folder, r)) for r in ds.records}
     todo = [r for r in ds.records if r.features is None and not paths[r.seq_id].is_file()]
     try:
         folder.mkdir(parents=True, exist_ok=True)
