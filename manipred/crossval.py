@@ -2,12 +2,14 @@
 
 Layout: OUT/folds/<fold>/ (a normal run directory each: metrics.json, report.md, plots/, model.ckpt,
 config) and OUT/metrics.json (the mean over folds, with ``std`` and per-fold scalars), OUT/report.md,
-OUT/plots/, OUT/predictions.npz (all folds' test predictions). A fold with ``fold.done`` is never redone.
+OUT/plots/, OUT/predictions.npz (all folds' test predictions). A fold with ``fold.done`` (JSON: fold name and
+wall seconds of its fit + test) is never redone.
 """
 from __future__ import annotations
 
 import json
 import shutil
+import time
 from pathlib import Path
 
 from manipred.contract import load_predictions, save_predictions
@@ -22,6 +24,14 @@ def _fold_dir_name(name: str) -> str:
     return "".join(c if c.isalnum() or c in "-_." else "_" for c in name)
 
 
+def _fold_seconds(done: Path) -> float | None:
+    """Wall time of a fold's fit + test, as recorded in its ``fold.done`` (None for an older marker)."""
+    try:
+        return json.loads(done.read_text()).get("seconds")
+    except (ValueError, AttributeError):
+        return None
+
+
 def run_crossval(argv: list[str], data: dict, out: Path, only: list[str] | None = None) -> dict:
     from manipred.evaluation.metrics import aggregate
     from manipred.evaluation.plots import plot_all
@@ -32,7 +42,7 @@ def run_crossval(argv: list[str], data: dict, out: Path, only: list[str] | None 
     if only:
         folds = [select_fold(folds, int(x) if str(x).lstrip("-").isdigit() else x) for x in only]
     out = Path(out)
-    per_fold, all_preds = {}, []
+    per_fold, seconds, all_preds = {}, {}, []
     for i, fold in enumerate(folds, 1):
         fdir = out / "folds" / _fold_dir_name(fold.name)
         done = fdir / "fold.done"
@@ -40,12 +50,15 @@ def run_crossval(argv: list[str], data: dict, out: Path, only: list[str] | None 
             print(f"[{i}/{len(folds)}] {fold.name}: done before, skipped")
         else:
             print(f"[{i}/{len(folds)}] {fold.name}: fit + test")
+            t0 = time.perf_counter()
             run_lightning(["fit", *argv, f"--data.fold={fold.name}", f"--trainer.default_root_dir={fdir}"])
-            write_text(done, fold.name + "\n")
+            write_json(done, {"fold": fold.name, "seconds": round(time.perf_counter() - t0, 1)})
         per_fold[fold.name] = json.loads((fdir / "metrics.json").read_text())
+        seconds[fold.name] = _fold_seconds(done)
         all_preds += load_predictions(fdir / "predictions.npz")
     agg = aggregate(list(per_fold.values()))
-    agg["folds"] = {name: {k: m.get(k) for k in SCALARS if k in m} for name, m in per_fold.items()}
+    agg["folds"] = {name: {**{k: m.get(k) for k in SCALARS if k in m}, "seconds": seconds[name]}
+                    for name, m in per_fold.items()}
     write_json(out / "metrics.json", agg)
     save_predictions(all_preds, out / "predictions.npz")
     plot_all(None, agg, out / "plots")

@@ -76,7 +76,8 @@ def test_crossval_killed_keeps_finished_folds(tmp_path):
                            capture_output=True, text=True, env={**os.environ, "MANIPRED_WANDB": "0"})
     assert rerun.returncode == 0, rerun.stderr
     assert rerun.stdout.count("done before, skipped") == len(done_before)
-    assert len(json.loads((out / "metrics.json").read_text())["folds"]) == 3
+    folds = json.loads((out / "metrics.json").read_text())["folds"]
+    assert len(folds) == 3 and all(f["seconds"] > 0 for f in folds.values())  # kept across the resume
 
 
 def test_synth_killed_resumes_without_redoing(tmp_path):

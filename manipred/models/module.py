@@ -9,7 +9,6 @@ from typing import Any
 
 import lightning as L
 import torch
-import torchmetrics
 from lightning.pytorch.cli import OptimizerCallable
 
 from manipred import registry
@@ -34,6 +33,7 @@ class PredictsSequences:
 
     def on_test_epoch_start(self) -> None:
         self.test_predictions = []
+        self._train_sums: dict = {}
 
     def on_predict_epoch_start(self) -> None:
         self.test_predictions = []
@@ -107,7 +107,6 @@ class ManipulationModule(PredictsSequences, L.LightningModule):
     def build(self, dims) -> None:
         self.dims = dims
         self.net = ManipulationNet(dims.input_dim, dims.n_classes, dims.n_forces, self.encoder_spec, self.heads_spec)
-        self.train_acc = torchmetrics.classification.MulticlassAccuracy(dims.n_classes, average="micro")
 
     def setup(self, stage: str) -> None:
         if self.net is None:
@@ -134,16 +133,34 @@ class ManipulationModule(PredictsSequences, L.LightningModule):
         out = self(batch)
         losses = {name: head.loss(out[name], batch) for name, head in self.net.heads.items()}
         loss = sum(self.net.heads[n].weight * l for n, l in losses.items())
+        # Epoch means, logged once in on_train_epoch_end: a ``self.log`` per step costs ~1 ms each in
+        # Lightning's bookkeeping, ~12% of an epoch of the paper's LSTM on CPU (benchmarks/RESULTS.md).
         bs = batch["features"].shape[0]
-        for n, l in losses.items():
-            self.log(f"train/loss_{n}", l, batch_size=bs)
-        self.log("train/loss", loss, prog_bar=True, batch_size=bs)
+        sums = self._train_sums
+        for n, l in (*losses.items(), ("", loss)):
+            sums[n] = sums.get(n, 0.0) + l.detach() * bs
+        sums["_n"] = sums.get("_n", 0) + bs
         if "action" in out:
             m = batch["mask"]
-            preds = out["action"].argmax(-1)[m]
-            self.train_acc(preds, batch["target"][:, None].expand(m.shape)[m])
-            self.log("train/acc_frame", self.train_acc, on_step=False, on_epoch=True, prog_bar=True, batch_size=bs)
+            ok = out["action"].detach().argmax(-1)[m] == batch["target"][:, None].expand(m.shape)[m]
+            sums["_ok"], sums["_frames"] = sums.get("_ok", 0) + ok.sum(), sums.get("_frames", 0) + ok.numel()
         return loss
+
+    def on_train_epoch_start(self) -> None:
+        self._train_sums = {}
+
+    def on_train_epoch_end(self) -> None:
+        sums, logs = self._train_sums, {}
+        if sums.get("_n"):
+            logs = {f"train/loss{'_' + n if n else ''}": v / sums["_n"] for n, v in sums.items() if not n.startswith("_")}
+        if sums.get("_frames"):
+            logs["train/acc_frame"] = sums["_ok"].float() / sums["_frames"]
+        for k, v in logs.items():  # per-process means (DDP: sync_dist averages them over ranks)
+            self.log(k, v, prog_bar=k in ("train/loss", "train/acc_frame"), sync_dist=True)
+
+    def transfer_batch_to_device(self, batch: dict, device: torch.device, dataloader_idx: int) -> dict:
+        """Move the tensors only; ``meta`` (a list of dicts per sequence) stays as it is, not walked every step."""
+        return {k: v.to(device, non_blocking=True) if isinstance(v, torch.Tensor) else v for k, v in batch.items()}
 
     def validation_step(self, batch: dict, batch_idx: int) -> None:
         out = self(batch)

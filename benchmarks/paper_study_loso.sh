@@ -1,0 +1,35 @@
+#!/usr/bin/env bash
+# The paper's comparison on SynthMAD/SynthHAF with its full protocol: leave-one-subject-out over the five
+# subjects, every method fitted and tested five times, results averaged over the rounds (`manipred crossval`).
+# Run from the repository root: bash benchmarks/paper_study_loso.sh
+# Writes runs/loso/<method>/ (per fold and aggregate metrics.json, report.md, plots/), the side-by-side tables
+# benchmarks/paper_study_loso_{mad,haf}.md, and the wall times in benchmarks/paper_study_loso.times.
+# Resumable: rerunning skips finished folds (and the feature cache is reused).
+set -euo pipefail
+export MANIPRED_WANDB=${MANIPRED_WANDB:-0}
+log=benchmarks/paper_study_loso.log
+times=benchmarks/paper_study_loso.times
+: > "$log"; : > "$times"
+step() {  # name, args...   (times every step, feature extraction included in the first that needs it)
+  local name=$1; shift
+  local t0=$(date +%s)
+  manipred "$@" >> "$log" 2>&1
+  echo "$name $(( $(date +%s) - t0 ))" >> "$times"
+}
+step extract_mad_hog extract --config configs/mad_hog_lstm.yaml
+step extract_haf_hog extract --config configs/haf_force_lstm.yaml
+step svm_hog crossval --config configs/baselines/svm_hog.yaml --out runs/loso/svm_hog
+step hmm_hog crossval --config configs/baselines/hmm_hog.yaml --out runs/loso/hmm_hog
+step lstm_hog crossval --config configs/mad_hog_lstm.yaml --out runs/loso/lstm_hog
+step force_lstm crossval --config configs/haf_force_lstm.yaml --out runs/loso/force_lstm
+# V+F: the force model is the HAF force LSTM trained on HAF subjects s01-s04 (its s05 fold above); it
+# predicts forces for every MAD clip, which are appended to the HOG features in each MAD round.
+step vf_hog crossval --config configs/mad_vf.yaml --out runs/loso/vf_hog \
+  --data.force_model '{config: configs/haf_force_lstm.yaml, ckpt: runs/loso/force_lstm/folds/subject_s05/model.ckpt}'
+step joint_vf crossval --config configs/joint_vf.yaml --out runs/loso/joint_vf
+manipred report SVM=runs/loso/svm_hog HMM=runs/loso/hmm_hog LSTM-HOG=runs/loso/lstm_hog V+F=runs/loso/vf_hog \
+  --out benchmarks/paper_study_loso_mad.md >> "$log" 2>&1
+manipred report force-LSTM=runs/loso/force_lstm joint-V+F=runs/loso/joint_vf \
+  --out benchmarks/paper_study_loso_haf.md >> "$log" 2>&1
+python benchmarks/summarise_study.py SVM=runs/loso/svm_hog HMM=runs/loso/hmm_hog LSTM-HOG=runs/loso/lstm_hog \
+  V+F=runs/loso/vf_hog | tee -a "$log"
