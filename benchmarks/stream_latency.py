@@ -1,6 +1,6 @@
 """Streaming latency: frames/s and per-frame latency (p50/p95) of ``OnlinePredictor`` on a real 640×480 video.
 
-    python benchmarks/stream_latency.py [--video /work/shared/data/box.mp4] [--threads 2] [--out benchmarks/stream_latency.md]
+    python benchmarks/stream_latency.py [--video tests/data/box.mp4] [--threads 2] [--out benchmarks/stream_latency.md]
 
 Per backbone (hog; efficientnet_lite0 fp32 and bf16; vgg16 bf16; CNNs with random init, ``pretrained: false``,
 since weights do not change the cost) the full online path runs frame by frame: decode (``FrameSource.read``)
@@ -134,7 +134,7 @@ def machine() -> str:
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--video", default="/work/shared/data/box.mp4")
+    ap.add_argument("--video", default="tests/data/box.mp4")
     ap.add_argument("--threads", type=int, default=2)
     ap.add_argument("--warmup", type=int, default=10)
     ap.add_argument("--only", nargs="*", default=None, help="labels of CONFIGS to run (default all)")

@@ -11,8 +11,9 @@ import pytest
 from manipred.data.manifest import write_dataset
 
 REPO = Path(__file__).resolve().parents[1]
-# The real 640x480 hand clip (OpenCV sample data, see its NOTICE.md): shared/ sits beside the checkout.
-BOX_MP4 = REPO.parent / "shared" / "data" / "box.mp4"
+# The real 640x480 hand clip (OpenCV sample data, Apache-2.0/BSD-3; see tests/data/NOTICE.md), kept in the
+# repository so the tests that decode, track and stream a real video run on any checkout.
+BOX_MP4 = REPO / "tests" / "data" / "box.mp4"
 os.environ.setdefault("WANDB_MODE", "offline")
 os.environ.setdefault("MANIPRED_WANDB", "0")  # W&B costs seconds a run; tests that check it turn it back on
 os.environ.setdefault("WANDB_SILENT", "true")

@@ -143,7 +143,7 @@ def test_onnx_export_matches_pytorch_step_by_step(trained, capsys):
     assert not list(out.parent.glob(".model.onnx*"))  # no temp file left
     net = load_module(trained["ckpt"], torch.load(str(trained["ckpt"]), weights_only=False)).net
     off = trained["preds"][0]
-    feats = np.load(next(trained["cache"].glob(f"*/{off.seq_id}.npy"))).astype(np.float32)
+    feats = np.load(next(trained["cache"].glob(f"*/{off.seq_id}-*.npy"))).astype(np.float32)
     sess = ort.InferenceSession(str(out), providers=["CPUExecutionProvider"])
     for mask in (np.ones((1, 5), bool), np.array([[True, False, True, True, False]])):
         state = [np.zeros((1, 1, 16), np.float32)] * 2

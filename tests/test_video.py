@@ -11,7 +11,7 @@ from manipred.data.video import count_frames, iter_frames, open_source, probe, r
 from manipred.errors import DataError
 
 from tests.conftest import BOX_MP4  # noqa: E402
-needs_box = pytest.mark.skipif(not BOX_MP4.is_file(), reason=f"real clip {BOX_MP4} not present (shared/data)")
+needs_box = pytest.mark.skipif(not BOX_MP4.is_file(), reason=f"real clip {BOX_MP4} not present (tests/data)")
 
 
 def write_video(path: Path, n: int = 20, fps: float = 25.0, size=(64, 48), fourcc: str = "mp4v") -> Path:
