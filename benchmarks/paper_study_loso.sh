@@ -31,5 +31,6 @@ manipred report SVM=runs/loso/svm_hog HMM=runs/loso/hmm_hog LSTM-HOG=runs/loso/l
   --out benchmarks/paper_study_loso_mad.md >> "$log" 2>&1
 manipred report force-LSTM=runs/loso/force_lstm joint-V+F=runs/loso/joint_vf \
   --out benchmarks/paper_study_loso_haf.md >> "$log" 2>&1
-python benchmarks/summarise_study.py SVM=runs/loso/svm_hog HMM=runs/loso/hmm_hog LSTM-HOG=runs/loso/lstm_hog \
+python benchmarks/summarise_study.py --folds SVM=runs/loso/svm_hog HMM=runs/loso/hmm_hog LSTM-HOG=runs/loso/lstm_hog \
   V+F=runs/loso/vf_hog | tee -a "$log"
+python benchmarks/summarise_study.py --force --folds force-LSTM=runs/loso/force_lstm joint-V+F=runs/loso/joint_vf | tee -a "$log"

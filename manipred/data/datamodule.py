@@ -179,6 +179,12 @@ class SequenceDataModule(L.LightningDataModule):
     def all_folds(self) -> list[splits.Fold]:
         return splits.folds(self.load().records, self.split, self.k, self.seed)
 
+    def transfer_batch_to_device(self, batch: Any, device: torch.device, dataloader_idx: int) -> Any:
+        """Move a batch's tensors only: ``meta`` (a list of dicts per sequence) is not walked every step."""
+        if not isinstance(batch, dict):
+            return super().transfer_batch_to_device(batch, device, dataloader_idx)
+        return {k: v.to(device, non_blocking=True) if isinstance(v, torch.Tensor) else v for k, v in batch.items()}
+
     def setup(self, stage: str | None = None) -> None:
         if self.dims is not None:
             return

@@ -158,10 +158,6 @@ class ManipulationModule(PredictsSequences, L.LightningModule):
         for k, v in logs.items():  # per-process means (DDP: sync_dist averages them over ranks)
             self.log(k, v, prog_bar=k in ("train/loss", "train/acc_frame"), sync_dist=True)
 
-    def transfer_batch_to_device(self, batch: dict, device: torch.device, dataloader_idx: int) -> dict:
-        """Move the tensors only; ``meta`` (a list of dicts per sequence) stays as it is, not walked every step."""
-        return {k: v.to(device, non_blocking=True) if isinstance(v, torch.Tensor) else v for k, v in batch.items()}
-
     def validation_step(self, batch: dict, batch_idx: int) -> None:
         out = self(batch)
         bs = batch["features"].shape[0]
