@@ -21,16 +21,20 @@ step extract_haf_hog extract --config configs/haf_force_lstm.yaml
 step svm_hog crossval --config configs/baselines/svm_hog.yaml --out runs/loso/svm_hog
 step hmm_hog crossval --config configs/baselines/hmm_hog.yaml --out runs/loso/hmm_hog
 step lstm_hog crossval --config configs/mad_hog_lstm.yaml --out runs/loso/lstm_hog
+# LSTM-CNN: EfficientNet-Lite0 (shipped ImageNet weights, bf16), the offline stand-in for the paper's VGG16
+step extract_mad_effnet extract --config configs/mad_effnet_lstm.yaml
+step lstm_effnet crossval --config configs/mad_effnet_lstm.yaml --out runs/loso/lstm_effnet
 step force_lstm crossval --config configs/haf_force_lstm.yaml --out runs/loso/force_lstm
 # V+F: the force model is the HAF force LSTM trained on HAF subjects s01-s04 (its s05 fold above); it
 # predicts forces for every MAD clip, which are appended to the HOG features in each MAD round.
 step vf_hog crossval --config configs/mad_vf.yaml --out runs/loso/vf_hog \
   --data.force_model '{config: configs/haf_force_lstm.yaml, ckpt: runs/loso/force_lstm/folds/subject_s05/model.ckpt}'
 step joint_vf crossval --config configs/joint_vf.yaml --out runs/loso/joint_vf
-manipred report SVM=runs/loso/svm_hog HMM=runs/loso/hmm_hog LSTM-HOG=runs/loso/lstm_hog V+F=runs/loso/vf_hog \
+manipred report SVM=runs/loso/svm_hog HMM=runs/loso/hmm_hog LSTM-HOG=runs/loso/lstm_hog \
+  LSTM-EffNet=runs/loso/lstm_effnet V+F=runs/loso/vf_hog \
   --out benchmarks/paper_study_loso_mad.md >> "$log" 2>&1
 manipred report force-LSTM=runs/loso/force_lstm joint-V+F=runs/loso/joint_vf \
   --out benchmarks/paper_study_loso_haf.md >> "$log" 2>&1
 python benchmarks/summarise_study.py --folds SVM=runs/loso/svm_hog HMM=runs/loso/hmm_hog LSTM-HOG=runs/loso/lstm_hog \
-  V+F=runs/loso/vf_hog | tee -a "$log"
+  LSTM-EffNet=runs/loso/lstm_effnet V+F=runs/loso/vf_hog | tee -a "$log"
 python benchmarks/summarise_study.py --force --folds force-LSTM=runs/loso/force_lstm joint-V+F=runs/loso/joint_vf | tee -a "$log"
