@@ -61,7 +61,7 @@ def run_crossval(argv: list[str], data: dict, out: Path, only: list[str] | None 
                     for name, m in per_fold.items()}
     write_json(out / "metrics.json", agg)
     save_predictions(all_preds, out / "predictions.npz")
-    plot_all(None, agg, out / "plots")
+    plot_all(all_preds, agg, out / "plots")
     first = out / "folds" / _fold_dir_name(folds[0].name)
     cfgs = sorted(first.glob("lightning_logs/version_*/config.yaml"))
     if cfgs:

@@ -87,3 +87,12 @@ def test_plots_written(tmp_path, metrics):
     # an aggregate (no predictions) still plots, without force traces
     ag = aggregate([metrics, metrics])
     assert len(plot_all(None, ag, tmp_path / "agg")) == 4
+    # a force-only model: force traces only, no (empty) action figures
+    force_only = [SequencePrediction(**{**vars(p), "probs": np.full_like(p.probs, 1 / p.probs.shape[1]), "target": -1})
+                  for p in preds]  # what a model without an action head emits
+    m = evaluate(force_only)
+    assert m["acc_frame"] is None
+    assert [q.name for q in plot_all(force_only, m, tmp_path / "force")] == ["force_traces.png"]
+    # rerun into a folder that held an action model's figures: those are not left behind, stale
+    assert [q.name for q in plot_all(force_only, m, tmp_path)] == ["force_traces.png"]
+    assert sorted(f.name for f in tmp_path.iterdir() if f.is_file()) == ["force_traces.png"]

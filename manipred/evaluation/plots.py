@@ -199,16 +199,27 @@ def plot_force_traces(preds: list[SequencePrediction], path: str | Path, n: int 
     return _save(fig, path)
 
 
+FIGURES = ("acc_curves.png", "entropy_curves.png", "confusion.png", "acc_at_touch.png", "force_traces.png")
+
+
 def plot_all(preds: list[SequencePrediction] | None, metrics: dict, out_dir: str | Path) -> list[Path]:
-    """Write every figure into ``out_dir``; returns the paths written. ``preds`` may be ``None`` (e.g. for
-    an aggregate): then the force-trace figure is skipped."""
+    """Write every figure that applies into ``out_dir``; returns the paths written. The action figures
+    (accuracy and entropy over time, confusions, accuracy at the touching point) need action predictions
+    (``acc_frame`` not None: a force-only model has none); the force traces need ``preds`` with forces
+    (``preds`` may be ``None``, e.g. for an aggregate without its folds' predictions). A figure of this set
+    left in ``out_dir`` by an earlier run that does not apply now is removed, so none is stale."""
     out = Path(out_dir)
-    paths = [plot_accuracy_curves(metrics, out / "acc_curves.png"),
-             plot_entropy_curves(metrics, out / "entropy_curves.png"),
-             plot_confusions(metrics, out / "confusion.png"),
-             plot_acc_at_touch(metrics, out / "acc_at_touch.png")]
+    paths = []
+    if metrics.get("acc_frame") is not None:
+        paths = [plot_accuracy_curves(metrics, out / "acc_curves.png"),
+                 plot_entropy_curves(metrics, out / "entropy_curves.png"),
+                 plot_confusions(metrics, out / "confusion.png"),
+                 plot_acc_at_touch(metrics, out / "acc_at_touch.png")]
     if preds:
         f = plot_force_traces(preds, out / "force_traces.png")
         if f is not None:
             paths.append(f)
+    for name in FIGURES:
+        if out / name not in paths:
+            (out / name).unlink(missing_ok=True)
     return paths
