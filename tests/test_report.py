@@ -96,3 +96,13 @@ def test_plots_written(tmp_path, metrics):
     # rerun into a folder that held an action model's figures: those are not left behind, stale
     assert [q.name for q in plot_all(force_only, m, tmp_path)] == ["force_traces.png"]
     assert sorted(f.name for f in tmp_path.iterdir() if f.is_file()) == ["force_traces.png"]
+
+
+def test_force_trace_labels_come_from_meta_for_force_only_models():
+    from manipred.evaluation.plots import _true_label
+
+    p = make_preds()[0]
+    assert _true_label(p) == p.class_names[p.target]
+    q = SequencePrediction(**{**vars(p), "target": -1, "meta": {"object": "cup", "action": "pour"}})
+    assert _true_label(q) == "cup/pour"
+    assert _true_label(SequencePrediction(**{**vars(p), "target": -1, "meta": {}})) is None

@@ -154,6 +154,14 @@ def plot_acc_at_touch(metrics: dict, path: str | Path) -> Path:
     return _save(fig, path)
 
 
+def _true_label(p: SequencePrediction) -> str | None:
+    """The sequence's true class: from the model's classes, else (a force-only model has none) from its meta."""
+    if 0 <= p.target < len(p.class_names):
+        return p.class_names[p.target]
+    obj, act = p.meta.get("object"), p.meta.get("action")
+    return f"{obj}/{act}" if obj and act else None
+
+
 def plot_force_traces(preds: list[SequencePrediction], path: str | Path, n: int = 6) -> Path | None:
     """Predicted (upper panel) and true (lower panel) normalised forces of the four fingers, as in the
     paper's force figure, for up to ``n`` sample sequences (the first of each true class, in order, then
@@ -163,7 +171,7 @@ def plot_force_traces(preds: list[SequencePrediction], path: str | Path, n: int 
         return None
     picked, seen = [], set()
     for p in with_f:
-        key = p.class_names[p.target] if 0 <= p.target < len(p.class_names) else p.seq_id
+        key = _true_label(p) or p.seq_id
         if key not in seen:
             seen.add(key)
             picked.append(p)
@@ -191,8 +199,7 @@ def plot_force_traces(preds: list[SequencePrediction], path: str | Path, n: int 
             ax.grid(alpha=0.3)
         top.tick_params(labelbottom=False)
         bot.set_xlabel("frame", fontsize=8)
-        name = p.class_names[p.target] if 0 <= p.target < len(p.class_names) else "?"
-        top.set_title(f"{p.seq_id} ({name})", fontsize=9)
+        top.set_title(f"{p.seq_id} ({_true_label(p) or '?'})", fontsize=9)
         if k == 0:
             top.legend(fontsize=6, loc="upper right", ncol=2)
     fig.suptitle("Force estimation: predicted vs ground truth")
