@@ -3,7 +3,7 @@
 # subjects, every method fitted and tested five times, results averaged over the rounds (`manipred crossval`).
 # Run from the repository root: bash benchmarks/paper_study_loso.sh
 # Writes runs/loso/<method>/ (per fold and aggregate metrics.json, report.md, plots/), the side-by-side tables
-# benchmarks/paper_study_loso_{mad,haf}.md, and the wall times in benchmarks/paper_study_loso.times.
+# benchmarks/paper_study_loso_{mad,haf}.md, the figure docs/paper_study_acc_over_time.png, and the wall times in benchmarks/paper_study_loso.times.
 # Resumable: rerunning skips finished folds (and the feature cache is reused).
 set -euo pipefail
 export MANIPRED_WANDB=${MANIPRED_WANDB:-0}
@@ -32,7 +32,7 @@ step vf_hog crossval --config configs/mad_vf.yaml --out runs/loso/vf_hog \
 step joint_vf crossval --config configs/joint_vf.yaml --out runs/loso/joint_vf
 manipred report SVM=runs/loso/svm_hog HMM=runs/loso/hmm_hog LSTM-HOG=runs/loso/lstm_hog \
   LSTM-EffNet=runs/loso/lstm_effnet V+F=runs/loso/vf_hog \
-  --out benchmarks/paper_study_loso_mad.md >> "$log" 2>&1
+  --out benchmarks/paper_study_loso_mad.md --plot docs/paper_study_acc_over_time.png >> "$log" 2>&1
 manipred report force-LSTM=runs/loso/force_lstm joint-V+F=runs/loso/joint_vf \
   --out benchmarks/paper_study_loso_haf.md >> "$log" 2>&1
 python benchmarks/summarise_study.py --folds SVM=runs/loso/svm_hog HMM=runs/loso/hmm_hog LSTM-HOG=runs/loso/lstm_hog \

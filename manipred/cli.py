@@ -25,7 +25,7 @@ commands:
   synth --preset P --out DIR [--seed N] [--preview PNG]   generate a synthetic dataset
   extract --config CFG     track, crop and cache backbone features for the config's dataset
   crossval --config CFG    fit + test every fold (leave-one-subject-out by default), aggregate, resumable
-  report RUN [RUN ...]     several runs' metrics side by side, as the paper's tables
+  report RUN [RUN ...] [--plot PNG]   several runs side by side, as the paper's tables (and figure)
   sweep --config CFG --sweep SWEEP   grid/random search over dotted config keys, leaderboard, resumable
   stream --ckpt CKPT --source VIDEO|camera:N   online prediction frame by frame (JSON lines, overlay video)
   export --ckpt CKPT --out model.onnx          ONNX export of the streaming model

@@ -133,6 +133,8 @@ def report(argv: list[str]) -> int:
     p = _parser("report", "Put the metrics of several runs (fit or crossval directories) side by side.")
     p.add_argument("runs", nargs="+", help="run directories (each with metrics.json); NAME=DIR to set a column name")
     p.add_argument("--out", default=None, help="also write the Markdown here")
+    p.add_argument("--plot", default=None, help="also write a PNG of accuracy (per object) and entropy over "
+                   "touch-aligned time, one line per run")
     a = p.parse_args(argv)
     runs = []
     for spec in a.runs:
@@ -148,6 +150,11 @@ def report(argv: list[str]) -> int:
     print(text)
     if a.out:
         write_text(a.out, text)
+    if a.plot:
+        from manipred.evaluation.plots import plot_compare
+
+        if plot_compare(runs, a.plot) is None:
+            raise ManipredError(f"report --plot {a.plot}: no run has action predictions to plot")
     return 0
 
 

@@ -100,9 +100,12 @@ def test_report_puts_runs_side_by_side(tmp_path, feature_dataset, capsys):
         assert main(["fit", "--config", str(cfg)]) == 0
     capsys.readouterr()
     out = tmp_path / "cmp.md"
-    assert main(["report", f"LSTM-A={tmp_path / 'a' / 'run'}", f"LSTM-B={tmp_path / 'b' / 'run'}", "--out", str(out)]) == 0
+    png = tmp_path / "cmp.png"
+    assert main(["report", f"LSTM-A={tmp_path / 'a' / 'run'}", f"LSTM-B={tmp_path / 'b' / 'run'}", "--out", str(out),
+                 "--plot", str(png)]) == 0
     text = out.read_text()
     assert "LSTM-A" in text and "LSTM-B" in text and "cup/drink" in text
+    assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and png.stat().st_size > 10_000
     assert main(["report", str(tmp_path / "nope")]) == 2
     assert "metrics.json: missing" in capsys.readouterr().err
 

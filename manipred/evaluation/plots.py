@@ -206,6 +206,46 @@ def plot_force_traces(preds: list[SequencePrediction], path: str | Path, n: int 
     return _save(fig, path)
 
 
+def plot_compare(runs: list[tuple[str, dict]], path: str | Path) -> Path | None:
+    """Several runs on one figure (``manipred report --plot``): accuracy over touch-aligned time, all
+    sequences and then one panel per object, plus the normalised prediction entropy; one line per run.
+    Runs without action predictions (force-only) are left out; ``None`` if none is left."""
+    runs = [(n, m) for n, m in runs if m.get("acc_frame") is not None and (m.get("acc_curve") or {}).get("mean")]
+    if not runs:
+        return None
+    objects: list[str] = []
+    for _, m in runs:
+        objects += [o for o in (m["acc_curve"].get("per_object") or {}) if o not in objects]
+    panels = [("all sequences", "mean", None)] + [(o, "per_object", o) for o in objects]
+    fig, axes = _grid(len(panels) + 1)
+    for ax, (title, key, obj) in zip(axes, panels):
+        for name, m in runs:
+            c = m["acc_curve"]
+            y = c.get(key) if obj is None else (c.get(key) or {}).get(obj)
+            if y:
+                ax.plot(np.asarray(c["x"]), _arr(y), label=name, lw=1.6)
+        ax.axvline(0.0, color="k", lw=2)
+        ax.set_title(title)
+        ax.set_ylim(-0.03, 1.03)
+        ax.set_xlabel("aligned time (touch = 0)")
+        ax.set_ylabel("accuracy")
+        ax.grid(alpha=0.3)
+    axes[0].legend(fontsize=7, loc="upper left")
+    ax = axes[-1]
+    for name, m in runs:
+        e = m.get("entropy_curve") or {}
+        if e.get("mean_norm"):
+            ax.plot(np.asarray(e["x"]), _arr(e["mean_norm"]), label=name, lw=1.6)
+    ax.axvline(0.0, color="k", lw=2)
+    ax.set_title("prediction entropy (all sequences)")
+    ax.set_ylim(-0.03, 1.03)
+    ax.set_xlabel("aligned time (touch = 0)")
+    ax.set_ylabel("entropy / log(#actions)")
+    ax.grid(alpha=0.3)
+    fig.suptitle("Prediction accuracy over time, runs compared")
+    return _save(fig, path)
+
+
 FIGURES = ("acc_curves.png", "entropy_curves.png", "confusion.png", "acc_at_touch.png", "force_traces.png")
 
 
