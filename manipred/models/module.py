@@ -33,7 +33,6 @@ class PredictsSequences:
 
     def on_test_epoch_start(self) -> None:
         self.test_predictions = []
-        self._train_sums: dict = {}
 
     def on_predict_epoch_start(self) -> None:
         self.test_predictions = []
@@ -102,6 +101,7 @@ class ManipulationModule(PredictsSequences, L.LightningModule):
         self.net: ManipulationNet | None = None
         self.dims = None
         self.test_predictions = []
+        self._train_sums: dict = {}  # per-epoch sums of the training losses (see training_step)
 
     # -- building ---------------------------------------------------------------------------------
     def build(self, dims) -> None:
