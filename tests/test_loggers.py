@@ -22,6 +22,10 @@ def test_fit_logs_csv_and_offline_wandb(tmp_path, feature_dataset, monkeypatch):
     rows = list(csv.DictReader(open(next(run.glob("lightning_logs/version_*/metrics.csv")))))
     logged = [r for r in rows if r.get("acc_video")]
     assert logged and float(logged[-1]["acc_video"]) == metrics["acc_video"]
+    train = [r for r in rows if r.get("train/loss")]  # epoch means, one row per epoch (not per step)
+    assert [int(r["epoch"]) for r in train] == [0, 1]
+    assert all(float(r["train/loss"]) > 0 and 0 <= float(r["train/acc_frame"]) <= 1 for r in train)
+    assert all(float(r["train/loss_action"]) == float(r["train/loss"]) for r in train)  # one head, weight 1
     offline = list((run / "wandb").glob("offline-run-*"))
     assert len(offline) == 1, "exactly one W&B run, offline"
     record = next(offline[0].glob("*.wandb")).read_bytes()  # offline runs keep config and metrics here
