@@ -10,12 +10,7 @@ log=benchmarks/paper_study_cnn.log
 times=benchmarks/paper_study_loso.times
 : > "$log"
 sub=(--data.objects '[cup, spoon]')
-step() {  # name, args...
-  local name=$1; shift
-  local t0=$(date +%s)
-  manipred "$@" >> "$log" 2>&1
-  echo "$name $(( $(date +%s) - t0 ))" >> "$times"
-}
+source "$(dirname "$0")/study_step.sh"  # step NAME ARGS...: run manipred ARGS, time it
 step extract_cup_spoon_effnet extract --config configs/mad_effnet_lstm.yaml "${sub[@]}"
 step lstm_effnet_cup_spoon crossval --config configs/mad_effnet_lstm.yaml "${sub[@]}" --out runs/loso_cnn/effnet
 step lstm_hog_cup_spoon crossval --config configs/mad_hog_lstm.yaml "${sub[@]}" --out runs/loso_cnn/hog

@@ -10,12 +10,7 @@ export MANIPRED_WANDB=${MANIPRED_WANDB:-0}
 log=benchmarks/paper_study_loso.log
 times=benchmarks/paper_study_loso.times
 : > "$log"; : > "$times"
-step() {  # name, args...   (times every step, feature extraction included in the first that needs it)
-  local name=$1; shift
-  local t0=$(date +%s)
-  manipred "$@" >> "$log" 2>&1
-  echo "$name $(( $(date +%s) - t0 ))" >> "$times"
-}
+source "$(dirname "$0")/study_step.sh"  # step NAME ARGS...: run manipred ARGS, time it
 step extract_mad_hog extract --config configs/mad_hog_lstm.yaml
 step extract_haf_hog extract --config configs/haf_force_lstm.yaml
 step svm_hog crossval --config configs/baselines/svm_hog.yaml --out runs/loso/svm_hog

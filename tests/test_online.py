@@ -215,7 +215,6 @@ def test_stream_cli_synthetic_clip(trained, tmp_path, capsys):
     assert sorted(p.name for p in jl.parent.iterdir()) == ["s.jsonl", "s.mp4"]  # no temp files left
 
 
-@pytest.mark.skipif(not BOX_MP4.is_file(), reason=f"{BOX_MP4} (real 640x480 hand video) is not on this machine")
 def test_stream_cli_real_video(trained, tmp_path):
     jl, vid = tmp_path / "b.jsonl", tmp_path / "b.mp4"
     assert main(["stream", "--ckpt", str(trained["ckpt"]), "--source", str(BOX_MP4), "--max-frames", "60",

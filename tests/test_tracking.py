@@ -169,7 +169,6 @@ def test_camshift_speed():
         assert per_frame < 2 * limit, per_frame  # targets: < 2 ms (320×240), < 5 ms (640×480); 2× slack
 
 
-@pytest.mark.skipif(not BOX_MP4.is_file(), reason=f"real clip {BOX_MP4} not present (tests/data)")
 def test_camshift_on_real_clip_stays_on_hand():
     """box.mp4: an arm comes in from the left holding a box; the hand moves left and down over 150 frames.
     Hand centres below were read off frames 0/50/100/149 by eye (640×480 px)."""

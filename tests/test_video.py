@@ -11,7 +11,6 @@ from manipred.data.video import count_frames, iter_frames, open_source, probe, r
 from manipred.errors import DataError
 
 from tests.conftest import BOX_MP4  # noqa: E402
-needs_box = pytest.mark.skipif(not BOX_MP4.is_file(), reason=f"real clip {BOX_MP4} not present (tests/data)")
 
 
 def write_video(path: Path, n: int = 20, fps: float = 25.0, size=(64, 48), fourcc: str = "mp4v") -> Path:
@@ -112,7 +111,6 @@ def test_open_source_file_and_camera(tmp_path):
         open_source("camera:x")
 
 
-@needs_box
 def test_real_clip_count_lies_and_truncation(tmp_path):
     info = probe(BOX_MP4)
     assert (info.width, info.height, info.n_frames) == (640, 480, 455)

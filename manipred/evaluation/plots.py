@@ -41,6 +41,18 @@ def _action(name: str) -> str:
     return name.split("/", 1)[1] if "/" in name else name
 
 
+def _time_axis(ax, x: np.ndarray, title: str, ylabel: str = "accuracy", ylim: tuple | None = (-0.03, 1.03)) -> None:
+    """Touch-aligned time axis: the touching point as a black bar at 0, the curve's x range, a grid."""
+    ax.axvline(0.0, color="k", lw=2)
+    ax.set_xlim(x[0], x[-1])
+    if ylim is not None:
+        ax.set_ylim(*ylim)
+    ax.set_title(title)
+    ax.set_xlabel("aligned time (touch = 0)")
+    ax.set_ylabel(ylabel)
+    ax.grid(alpha=0.3)
+
+
 def _empty(path: str | Path, text: str) -> Path:
     fig = Figure(figsize=(4, 2))
     ax = fig.add_subplot(1, 1, 1)
@@ -64,13 +76,7 @@ def plot_accuracy_curves(metrics: dict, path: str | Path) -> Path:
     for ax, (obj, acts) in zip(axes, by_obj.items()):
         for a in acts:
             ax.plot(x, _arr(per_action[a]), label=_action(a), lw=1.6)
-        ax.axvline(0.0, color="k", lw=2)
-        ax.set_title(obj)
-        ax.set_ylim(-0.03, 1.03)
-        ax.set_xlim(x[0], x[-1])
-        ax.set_xlabel("aligned time (touch = 0)")
-        ax.set_ylabel("accuracy")
-        ax.grid(alpha=0.3)
+        _time_axis(ax, x, obj)
         ax.legend(fontsize=7, loc="lower right")
     fig.suptitle("Prediction accuracy over time")
     return _save(fig, path)
@@ -89,14 +95,9 @@ def plot_entropy_curves(metrics: dict, path: str | Path, normalised: bool = True
     ax = fig.add_subplot(1, 1, 1)
     for o, v in per_obj.items():
         ax.plot(x, _arr(v), label=o, lw=1.6)
-    ax.axvline(0.0, color="k", lw=2)
-    ax.set_xlim(x[0], x[-1])
-    ax.set_xlabel("aligned time (touch = 0)")
-    ax.set_ylabel("entropy / log(#actions)" if normalised else "entropy (nats)")
+    _time_axis(ax, x, "Prediction uncertainty", "entropy / log(#actions)" if normalised else "entropy (nats)", None)
     if normalised:
         ax.set_ylim(bottom=0)
-    ax.set_title("Prediction uncertainty")
-    ax.grid(alpha=0.3)
     ax.legend(fontsize=8)
     return _save(fig, path)
 
@@ -224,24 +225,15 @@ def plot_compare(runs: list[tuple[str, dict]], path: str | Path) -> Path | None:
             y = c.get(key) if obj is None else (c.get(key) or {}).get(obj)
             if y:
                 ax.plot(np.asarray(c["x"]), _arr(y), label=name, lw=1.6)
-        ax.axvline(0.0, color="k", lw=2)
-        ax.set_title(title)
-        ax.set_ylim(-0.03, 1.03)
-        ax.set_xlabel("aligned time (touch = 0)")
-        ax.set_ylabel("accuracy")
-        ax.grid(alpha=0.3)
+        _time_axis(ax, np.asarray(runs[0][1]["acc_curve"]["x"]), title)
     axes[0].legend(fontsize=7, loc="upper left")
     ax = axes[-1]
     for name, m in runs:
         e = m.get("entropy_curve") or {}
         if e.get("mean_norm"):
             ax.plot(np.asarray(e["x"]), _arr(e["mean_norm"]), label=name, lw=1.6)
-    ax.axvline(0.0, color="k", lw=2)
-    ax.set_title("prediction entropy (all sequences)")
-    ax.set_ylim(-0.03, 1.03)
-    ax.set_xlabel("aligned time (touch = 0)")
-    ax.set_ylabel("entropy / log(#actions)")
-    ax.grid(alpha=0.3)
+    _time_axis(ax, np.asarray(runs[0][1]["acc_curve"]["x"]), "prediction entropy (all sequences)",
+               "entropy / log(#actions)")
     fig.suptitle("Prediction accuracy over time, runs compared")
     return _save(fig, path)
 
