@@ -23,6 +23,7 @@ commands:
   validate ROOT            check a dataset folder and print every problem found
   list [KIND]              registered components (kinds: backbone tracker encoder head baseline dataset)
   synth --preset P --out DIR [--seed N] [--preview PNG]   generate a synthetic dataset
+  import videos|features|ts ... --out ROOT   your own clips, feature files or a .ts pair as a dataset
   extract --config CFG     track, crop and cache backbone features for the config's dataset
   crossval --config CFG    fit + test every fold (leave-one-subject-out by default), aggregate, resumable
   report RUN [RUN ...] [--plot PNG]   several runs side by side, as the paper's tables (and figure)

@@ -169,4 +169,5 @@ def _lazy(module: str, attr: str):
 
 COMMANDS = {"stream": _lazy("manipred.online.cli", "stream"), "export": _lazy("manipred.online.cli", "export"),
             "humanstudy": _lazy("manipred.humanstudy.cli", "main"), "sweep": _lazy("manipred.sweep", "main"),
+            "import": _lazy("manipred.importers", "main"),
             "list": list_components, "synth": synth, "extract": extract, "crossval": crossval, "report": report}

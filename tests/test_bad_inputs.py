@@ -137,7 +137,7 @@ def _empty_fold(tmp, videos):
 
 CASES = [
     ("missing-dataset-root", lambda t, v: ["fit", "--config", str(config(t, t / "nowhere"))], "dataset root is not a directory"),
-    ("manifest-missing-column", _manifest_case(lambda rows: [r.pop("touch_frame") for r in rows]), "missing column(s) touch_frame"),
+    ("manifest-missing-column", _manifest_case(lambda rows: [r.pop("subject") for r in rows]), "missing column(s) subject"),
     ("unknown-label", _manifest_case(lambda rows: rows[0].update(action="juggle")), "'juggle' not among cup's declared actions"),
     ("touch-out-of-range", _manifest_case(lambda rows: rows[0].update(touch_frame="500")), "touch_frame: 500 outside"),
     ("duplicate-seq-id", _manifest_case(lambda rows: rows[1].update(seq_id=rows[0]["seq_id"])), "duplicate"),
@@ -163,6 +163,34 @@ CASES = [
     ("unknown-synth-preset", lambda t, v: ["synth", "--preset", "madd", "--out", str(t / "s")], "unknown synth preset 'madd'"),
     ("unknown-command", lambda t, v: ["fti"], "unknown command 'fti'"),
 ]
+
+
+# ---- manipred import (issue 17: bring your own recordings) -------------------------------------------------
+_TS_HEAD = "@problemName T\n@classLabel true a b\n@data\n"
+
+
+def _ts_case(train_body: str, test_body: str = "1,2,3:a\n2,3,4:b\n", out_exists: bool = False):
+    def setup(tmp, videos):
+        tr, te = tmp / "train.ts", tmp / "test.ts"
+        tr.write_text(_TS_HEAD + train_body)
+        te.write_text(_TS_HEAD + test_body)
+        out = tmp / "imported"
+        if out_exists:
+            out.mkdir()
+            (out / "manifest.csv").write_text("seq_id\n")
+        return ["import", "ts", str(tr), str(te), "--out", str(out)]
+    return setup
+
+
+IMPORT_CASES = [
+    ("import-unknown-kind", lambda t, v: ["import", "vidoes", str(t)], "unknown kind 'vidoes'"),
+    ("ts-missing-value", _ts_case("1,?,3:a\n"), "train.ts line 4: dimension 1: '?' is not a number"),
+    ("ts-undeclared-class", _ts_case("1,2,3:c\n"), "train.ts line 4: class 'c' not declared"),
+    ("ts-bad-case-line", _ts_case("1,2,3:a\n", "hello\n"), "test.ts line 4: expected 'v,v,...:CLASS'"),
+    ("import-existing-dataset", _ts_case("1,2,3:a\n", out_exists=True), "already holds a dataset (pass --force"),
+]
+CASES += IMPORT_CASES
+# ---- end of manipred import cases --------------------------------------------------------------------------
 
 
 @pytest.mark.parametrize("case", CASES, ids=[c[0] for c in CASES])

@@ -49,7 +49,7 @@ def test_collects_every_problem(tmp_path):
 
 def test_missing_column_and_nan_forces(tmp_path):
     root = make_feature_dataset(tmp_path / "d", subjects=2, reps=1)
-    text = (root / "manifest.csv").read_text().replace("touch_frame", "touch")
+    text = (root / "manifest.csv").read_text().replace("n_frames", "frames")
     (root / "manifest.csv").write_text(text)
     with pytest.raises(DataError, match="missing column"):
         load_dataset(root)

@@ -19,9 +19,10 @@ from manipred.contract import FINGERS
 from manipred.errors import DataError
 
 SCHEMA = 1
-REQUIRED = ("seq_id", "subject", "object", "action", "n_frames", "touch_frame")
-OPTIONAL = ("video", "features", "fps", "forces", "boxes", "split", "force_offset")
+REQUIRED = ("seq_id", "subject", "object", "action", "n_frames")
+OPTIONAL = ("touch_frame", "video", "features", "fps", "forces", "boxes", "split", "force_offset")
 COLUMNS = REQUIRED + OPTIONAL
+UNKNOWN_TOUCH = -1  # touch_frame of a sequence whose contact frame is not known (empty in manifest.csv)
 
 
 @dataclass
@@ -31,7 +32,7 @@ class SequenceRecord:
     object: str
     action: str
     n_frames: int
-    touch_frame: int
+    touch_frame: int = UNKNOWN_TOUCH  # -1: unknown (touch-aligned metrics leave the sequence out)
     video: Path | None = None
     features: Path | None = None
     fps: float = 30.0
@@ -40,6 +41,10 @@ class SequenceRecord:
     split: str = ""
     force_offset: float = 0.0
     row: int = 0  # 1-based data row in manifest.csv, for error messages
+
+    @property
+    def has_touch(self) -> bool:
+        return 0 <= self.touch_frame < self.n_frames
 
     @property
     def label(self) -> str:
@@ -190,13 +195,14 @@ def _parse_row(root: Path, row: dict, i: int, where: str, declared: dict | None,
         if not vals[k]:
             problems.add(f"{where} field {k}: empty")
     n = _num(vals["n_frames"], int, f"{where} field n_frames", problems)
-    touch = _num(vals["touch_frame"], int, f"{where} field touch_frame", problems)
+    touch = _num(vals["touch_frame"], int, f"{where} field touch_frame", problems) \
+        if vals["touch_frame"] else UNKNOWN_TOUCH
     fps = _num(vals["fps"], float, f"{where} field fps", problems) if vals["fps"] else 30.0
     offset = _num(vals["force_offset"], float, f"{where} field force_offset", problems) if vals["force_offset"] else 0.0
     if n is not None and n <= 0:
         problems.add(f"{where} field n_frames: {n} (must be > 0)")
-    if n is not None and touch is not None and not (0 <= touch < n):
-        problems.add(f"{where} field touch_frame: {touch} outside [0, n_frames={n})")
+    if n is not None and touch is not None and vals["touch_frame"] and not (0 <= touch < n):
+        problems.add(f"{where} field touch_frame: {touch} outside [0, n_frames={n}) (leave it empty if unknown)")
     if fps is not None and fps <= 0:
         problems.add(f"{where} field fps: {fps} (must be > 0)")
     if declared is not None and vals["object"] and vals["action"]:

@@ -532,7 +532,10 @@ def evaluate(preds: list[SequencePrediction], cfg: EvalConfig = EvalConfig()) ->
     ("object/action" -> MAE), ``force_n_sequences``, ``force_n_frames``.
 
     Counts: ``n_sequences`` (all given), ``n_sequences_labelled`` (used for classification metrics),
-    ``n_sequences_empty`` (no valid frame), ``n_frames`` (valid frames of all sequences).
+    ``n_sequences_empty`` (no valid frame), ``n_frames`` (valid frames of all sequences),
+    ``n_sequences_touch_known`` (sequences with a touch frame in ``[0, T)``: only these enter the
+    touch-aligned metrics ``acc_curve``, ``entropy_curve``, ``acc_at_touch`` and ``time_to_reliable``; the
+    metrics over fraction observed -- ``acc_observed_curve``, AUC, earliness, HM -- cover all).
     """
     if not preds:
         raise DataError("evaluate: no predictions given")
@@ -542,7 +545,8 @@ def evaluate(preds: list[SequencePrediction], cfg: EvalConfig = EvalConfig()) ->
 
     out: dict[str, Any] = {"n_sequences": len(seqs_all), "n_sequences_labelled": len(seqs),
                            "n_sequences_empty": len(seqs_all) - len(seqs_nonempty),
-                           "n_frames": int(sum(s.n_valid for s in seqs_all))}
+                           "n_frames": int(sum(s.n_valid for s in seqs_all)),
+                           "n_sequences_touch_known": sum(s.touch is not None for s in seqs_all)}
     if seqs:
         vid_ok = {id(s): _video_correct(s) for s in seqs}
         out["acc_frame"], out["acc_frame_pooled"] = _acc_frame(seqs)
@@ -580,7 +584,7 @@ def evaluate(preds: list[SequencePrediction], cfg: EvalConfig = EvalConfig()) ->
 
 # ------------------------------------------------------------------------------------------------- aggregate
 
-_SUMMED = ("n_sequences", "n_sequences_labelled", "n_sequences_empty", "n_frames")
+_SUMMED = ("n_sequences", "n_sequences_labelled", "n_sequences_empty", "n_frames", "n_sequences_touch_known")
 
 
 def aggregate(fold_metrics: list[dict]) -> dict:

@@ -53,6 +53,19 @@ def _split(name: str) -> tuple[str, str]:
     return tuple(name.split("/", 1)) if "/" in name else ("", name)  # type: ignore[return-value]
 
 
+def touch_coverage(m: dict) -> str | None:
+    """"Touch-aligned metrics: touch frame known for K of N sequences ..." (fold sums for an aggregate);
+    ``None`` for metrics written before the count existed."""
+    tot = m.get("totals") or m
+    n, k = tot.get("n_sequences"), tot.get("n_sequences_touch_known")
+    if n is None or k is None:
+        return None
+    n, k = int(n), int(k)
+    rest = "" if k == n else (" (the accuracy-over-time curves, accuracy at the touching point and time to "
+                              "reliable cover only those; metrics over the fraction observed cover all)")
+    return f"Touch-aligned metrics: touch frame known for {k} of {n} sequences{rest}."
+
+
 def render_report(metrics: dict, title: str, config_text: str | None = None) -> str:
     """One run (or an ``aggregate``) as Markdown: summary, accuracy per object/action (the paper's
     classification table), per object, accuracy at the touching point, early prediction, forces.
@@ -78,6 +91,8 @@ def render_report(metrics: dict, title: str, config_text: str | None = None) -> 
                  ["Force RMSE", _num(m.get("force_rmse"), 3, sd.get("force_rmse"))],
                  ["Force Pearson r", _num(m.get("force_r"), 3, sd.get("force_r"))]]
     out += ["## Summary", "", _table(["Metric", "Value"], rows), ""]
+    cov = touch_coverage(m)
+    out += [cov, ""] if cov else []
 
     pa = m.get("per_action") or {}
     if pa:

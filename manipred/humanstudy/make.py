@@ -134,10 +134,11 @@ def plan_study(ds, objects: Sequence[str] | None = None, participants: int | Non
                                "file": f"training/{demo_id(r.seq_id)}.js"} for r in demos]
             test = [r for r in recs if r not in demos]
             for off in offsets:
-                pool = [r for r in test if 0 <= r.touch_frame + off < r.n_frames]
+                pool = [r for r in test if r.has_touch and 0 <= r.touch_frame + off < r.n_frames]
                 if len(pool) < k:
                     raise DataError(
-                        f"{obj}/{act} at offset {off:+d}: {len(pool)} test sequence(s) reach frame touch{off:+d} "
+                        f"{obj}/{act} at offset {off:+d}: {len(pool)} test sequence(s) with a known touch frame reach "
+                        f"frame touch{off:+d} "
                         f"(of {len(test)} after {train_per_action} training demo(s) per action); need {k} "
                         f"distinct ones per set for {segments_per_participant} segments per participant "
                         f"(lower --segments-per-participant, change --offsets or --train-per-action)")

@@ -1,0 +1,37 @@
+"""``manipred import videos|features|ts``: bring your own recordings into the dataset layout
+(``manipred.data.manifest``) without writing a manifest by hand. Each importer builds the dataset in a temp
+folder, validates it with the normal loader and renames it into place (``importers.common``)."""
+from __future__ import annotations
+
+from jsonargparse import ArgumentParser
+
+from manipred.errors import ConfigError
+
+KINDS = {"videos": "manipred.importers.videos", "features": "manipred.importers.features",
+         "ts": "manipred.importers.ts"}
+USAGE = """usage: manipred import <videos|features|ts> [options]
+
+  videos DIR --out ROOT (--pattern "{subject}_{object}_{action}_{rep}.mp4" | --labels labels.csv)
+         [--copy] [--boxes DIR --box-format xyxy|xywh|cxcywh [--normalised]] [--force]
+                         a folder of clips: probe each (frames, fps), write dataset.json + manifest.csv
+  features DIR --labels labels.csv --out ROOT [--variable NAME] [--force]
+                         precomputed T x D features in .npy, .npz or .mat (v5 and v7.3) files
+  ts TRAIN.ts TEST.ts --out ROOT [--object NAME] [--force]
+                         a UCR/UEA .ts pair as a features-only dataset (split: predefined)
+"""
+
+
+def parser(kind: str, description: str) -> ArgumentParser:
+    return ArgumentParser(prog=f"manipred import {kind}", description=description, exit_on_error=False)
+
+
+def main(argv: list[str]) -> int:
+    import importlib
+
+    if not argv or argv[0] in ("-h", "--help", "help"):
+        print(USAGE)
+        return 0
+    kind, rest = argv[0], argv[1:]
+    if kind not in KINDS:
+        raise ConfigError(f"manipred import: unknown kind {kind!r} (expected {', '.join(KINDS)})")
+    return importlib.import_module(KINDS[kind]).main(rest)

@@ -1,0 +1,90 @@
+"""What every importer shares: the output dataset is built in a temp folder beside ``--out``, validated
+with the normal loader, and only then renamed into place (never half-written; an existing dataset is
+replaced only with ``--force``), plus the per-file problem list and the import summary."""
+from __future__ import annotations
+
+import os
+import re
+import shutil
+import sys
+import tempfile
+from contextlib import contextmanager
+from pathlib import Path
+from typing import Iterator
+
+from manipred.data.manifest import Problems, load_dataset, write_dataset
+from manipred.errors import DataError
+
+_NAME = re.compile(r"[^A-Za-z0-9_.-]+")
+
+
+def safe_name(text: str) -> str:
+    """A label or id usable as a file name: runs of other characters become '-'."""
+    return _NAME.sub("-", str(text).strip()).strip("-") or "x"
+
+
+def check_out(out: Path, force: bool) -> None:
+    """Refuse an existing, non-empty ``out`` unless ``force`` (one line naming it)."""
+    if out.exists() and not out.is_dir():
+        raise DataError(f"{out}: exists and is not a folder (choose another --out)")
+    if out.is_dir() and any(out.iterdir()) and not force:
+        what = "a dataset" if (out / "manifest.csv").exists() or (out / "dataset.json").exists() else "not empty"
+        raise DataError(f"{out}: {'already holds a dataset' if what == 'a dataset' else 'exists and is not empty'}"
+                        f" (pass --force to replace it)")
+
+
+@contextmanager
+def staged(out: str | Path, force: bool) -> Iterator[Path]:
+    """Yield a temp folder beside ``out``; on success it replaces ``out`` (only then is the old one
+    removed), on any error it is deleted and ``out`` is left as it was."""
+    out = Path(out)
+    check_out(out, force)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    tmp = Path(tempfile.mkdtemp(dir=out.parent, prefix=f".{out.name}.", suffix=".tmp"))
+    try:
+        yield tmp
+        os.chmod(tmp, 0o777 & ~_umask())
+        old = None
+        if out.exists():
+            old = Path(tempfile.mkdtemp(dir=out.parent, prefix=f".{out.name}.old.", suffix=".tmp"))
+            os.replace(out, old / "d")
+        os.replace(tmp, out)
+        if old is not None:
+            shutil.rmtree(old, ignore_errors=True)
+    finally:
+        if tmp.exists():
+            shutil.rmtree(tmp, ignore_errors=True)
+
+
+def _umask() -> int:
+    m = os.umask(0)
+    os.umask(m)
+    return m
+
+
+def finish(tmp: Path, info: dict, rows: list[dict]) -> None:
+    """Write dataset.json + manifest.csv into the staged folder and check them with the normal loader, so
+    an import never produces a dataset that ``validate`` would refuse."""
+    if not rows:
+        raise DataError("nothing to import: no input was usable (see the lines above)")
+    write_dataset(tmp, info, rows)
+    problems = Problems()
+    load_dataset(tmp, problems=problems)
+    if problems.items:
+        raise DataError(f"internal: the imported dataset does not validate: {problems.items[0]}")
+
+
+def report_skipped(skipped: list[str], stream=sys.stderr) -> None:
+    for line in skipped:
+        print(line, file=stream)
+
+
+def declared_actions(rows: list[dict], order: dict[str, list[str]] | None = None) -> dict[str, list[str]]:
+    """objects -> actions found in ``rows``, sorted (stable whatever the file order), or ``order`` first."""
+    found: dict[str, set[str]] = {}
+    for r in rows:
+        found.setdefault(r["object"], set()).add(r["action"])
+    if order:
+        return {o: [a for a in order[o] if a in found.get(o, ())] + sorted(found.get(o, set()) - set(order[o]))
+                for o in order if o in found}
+    return {o: sorted(found[o]) for o in sorted(found)}
