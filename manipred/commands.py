@@ -44,9 +44,31 @@ def validate_dataset(argv: list[str]) -> int:
             print(msg, file=sys.stderr)
         print(f"{a.root}: {len(problems.items)} problem(s) found", file=sys.stderr)
         return 1
+    known = sum(r.has_touch for r in ds.records)
     print(f"{a.root}: OK — {len(ds.records)} sequences, {len(ds.class_names)} classes, "
-          f"{len({r.subject for r in ds.records})} subjects")
+          f"{len({r.subject for r in ds.records})} subjects; touch frame known for {known} of {len(ds.records)}")
+    _box_coverage(ds)
     return 0
+
+
+def _box_coverage(ds) -> None:
+    """One line per box file that misses frames, and one for all of them (``validate ROOT``)."""
+    from manipred.data.boxes import coverage
+    from manipred.data.manifest import read_boxes
+
+    with_boxes = [r for r in ds.records if r.boxes is not None]
+    if not with_boxes:
+        return
+    have = total = 0
+    for r in with_boxes:
+        b = read_boxes(r)
+        c = coverage(b)
+        have, total = have + int(round(c * len(b))), total + len(b)
+        if c < 1:
+            print(f"{r.boxes}: box file covers {100 * c:.0f} % of frames ({len(b) - int(round(c * len(b)))} of "
+                  f"{len(b)} without a box)")
+    print(f"box files for {len(with_boxes)} of {len(ds.records)} sequences; they cover "
+          f"{100 * have / max(total, 1):.0f} % of their frames")
 
 
 def synth(argv: list[str]) -> int:

@@ -315,16 +315,11 @@ def read_forces(rec: SequenceRecord, info: dict) -> np.ndarray:
 
 
 def read_boxes(rec: SequenceRecord) -> np.ndarray:
-    """Hand boxes ``x0, y0, x1, y1`` in pixels, one row per frame."""
-    header, data = _read_table(rec.boxes)
-    cols = ["x0", "y0", "x1", "y1"]
-    if header[:4] != cols:
-        raise DataError(f"{rec.boxes}: header {header}, expected x0,y0,x1,y1")
-    if data.shape[0] != rec.n_frames:
-        raise DataError(f"{rec.boxes}: {data.shape[0]} box rows but n_frames={rec.n_frames}")
-    if not np.isfinite(data).all():
-        raise DataError(f"{rec.boxes}: NaN or inf box coordinate")
-    return data[:, :4]
+    """Hand boxes ``x0, y0, x1, y1`` in pixels, T × 4 with NaN rows for frames without a box
+    (format and tolerance of missing rows: ``manipred.data.boxes``)."""
+    from manipred.data.boxes import read_boxes_file
+
+    return read_boxes_file(rec.boxes, rec.n_frames)
 
 
 def write_dataset(root: str | Path, info: dict, rows: list[dict]) -> None:

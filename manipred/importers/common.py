@@ -74,9 +74,22 @@ def finish(tmp: Path, info: dict, rows: list[dict]) -> None:
         raise DataError(f"internal: the imported dataset does not validate: {problems.items[0]}")
 
 
-def report_skipped(skipped: list[str], stream=sys.stderr) -> None:
-    for line in skipped:
-        print(line, file=stream)
+def refuse_or_report(bad: list[tuple[str, str]], kinds: dict[str, str], n_good: int, skip_bad: bool) -> str:
+    """Every refused input gets one line naming it. Without ``skip_bad`` any refusal stops the import
+    (nothing written): a single one is the error line itself, several are printed and counted in the
+    error line. With ``skip_bad`` they are printed and the import goes on. Returns the counts as text."""
+    counts = {k: sum(1 for kind, _ in bad if kind == k) for k in kinds}
+    summary = ", ".join(f"{n} {kinds[k]}" for k, n in counts.items() if n)
+    if bad and not skip_bad:
+        if len(bad) == 1:
+            raise DataError(f"{bad[0][1]} (nothing written; --skip-bad imports the other {n_good})")
+        for _, line in bad:
+            print(line, file=sys.stderr)
+        raise DataError(f"{len(bad)} inputs refused ({summary}); nothing written; --skip-bad imports the "
+                        f"other {n_good}")
+    for _, line in bad:
+        print(line, file=sys.stderr)
+    return summary
 
 
 def declared_actions(rows: list[dict], order: dict[str, list[str]] | None = None) -> dict[str, list[str]]:

@@ -1,0 +1,184 @@
+"""Hand-box files: the manifest's format, its tolerant reader, and conversion from other tools' formats.
+
+The manifest's format (column ``boxes``) is a CSV with header ``x0,y0,x1,y1`` in pixels (corners), one
+row per frame, and optionally
+
+* ``visible``: 1/0 (or true/false); a row with 0 is a frame with no hand box,
+* ``frame``: the 0-based frame index of each row; frames not listed have no box (rows then need not be
+  one per frame),
+
+and any other columns, which are ignored. A missing box is a row whose four coordinates are empty or
+``nan`` (or ``visible`` 0). The reader returns T × 4 float64 with NaN rows for frames without a box.
+
+Other tools' boxes (``manipred import videos --boxes DIR --box-format ...``): ``xyxy`` (corners),
+``xywh`` (top-left corner, width, height) or ``cxcywh`` (centre, width, height), in pixels or, with
+``normalised``, as fractions of the frame's width and height. The box is the first four columns other
+than ``frame``/``visible``; a header row is optional (needed to name ``frame``/``visible``).
+"""
+from __future__ import annotations
+
+import csv
+from pathlib import Path
+
+import numpy as np
+
+from manipred.errors import DataError
+
+COLS = ("x0", "y0", "x1", "y1")
+BOX_FORMATS = ("xyxy", "xywh", "cxcywh")
+_TRUE, _FALSE = {"1", "true", "yes", "1.0"}, {"0", "false", "no", "0.0"}
+
+
+def _rows(path: Path) -> list[tuple[int, list[str]]]:
+    try:
+        with open(path, newline="") as f:
+            return [(i, [c.strip() for c in r]) for i, r in enumerate(csv.reader(f), start=1) if r]
+    except FileNotFoundError:
+        raise DataError(f"{path}: box file does not exist") from None
+    except (OSError, UnicodeDecodeError) as e:
+        raise DataError(f"{path}: cannot read ({e})") from None
+
+
+def _num(text: str, path: Path, line: int) -> float:
+    if text == "" or text.lower() == "nan":
+        return np.nan
+    try:
+        v = float(text)
+    except ValueError:
+        raise DataError(f"{path} line {line}: {text!r} is not a number") from None
+    if not np.isfinite(v):
+        raise DataError(f"{path} line {line}: infinite coordinate")
+    return v
+
+
+def _visible(text: str, path: Path, line: int) -> bool | None:
+    t = text.lower()
+    if t == "":
+        return None
+    if t in _TRUE or t in _FALSE:
+        return t in _TRUE
+    raise DataError(f"{path} line {line}: visible is {text!r}, expected 1/0 or true/false")
+
+
+def _assemble(path: Path, body: list[tuple[int, list[str]]], box_idx: list[int], frame_idx: int | None,
+              vis_idx: int | None, n_frames: int) -> np.ndarray:
+    """Rows -> T × 4 raw box values (NaN = no box); checks counts, frame indices, partial rows."""
+    need = max([*box_idx, frame_idx or 0, vis_idx or 0]) + 1
+    out = np.full((n_frames, 4), np.nan)
+    if frame_idx is None and len(body) != n_frames:
+        raise DataError(f"{path}: {len(body)} box rows but n_frames={n_frames} (one row per frame, empty "
+                        f"coordinates for frames without a box, or add a 'frame' column)")
+    seen: set[int] = set()
+    for k, (line, r) in enumerate(body):
+        if len(r) < need:
+            raise DataError(f"{path} line {line}: {len(r)} values, expected at least {need}")
+        box = np.array([_num(r[j], path, line) for j in box_idx])
+        vis = _visible(r[vis_idx], path, line) if vis_idx is not None else None
+        if frame_idx is None:
+            f = k
+        else:
+            fv = _num(r[frame_idx], path, line)
+            if not np.isfinite(fv) or fv != int(fv) or not 0 <= fv < n_frames:
+                raise DataError(f"{path} line {line}: frame {r[frame_idx]!r} is not a frame index in [0, {n_frames})")
+            f = int(fv)
+            if f in seen:
+                raise DataError(f"{path} line {line}: frame {f} listed twice")
+            seen.add(f)
+        nan = np.isnan(box)
+        if vis is False or nan.all():
+            if vis is True:
+                raise DataError(f"{path} line {line}: visible is 1 but the coordinates are empty")
+            continue
+        if nan.any():
+            raise DataError(f"{path} line {line}: some coordinates empty, others not (leave all four empty, "
+                            f"or set visible 0, for a frame without a box)")
+        out[f] = box
+    return out
+
+
+def read_boxes_file(path: str | Path, n_frames: int) -> np.ndarray:
+    """The manifest's box file (see the module docstring) as T × 4 float64, NaN rows = no box."""
+    path = Path(path)
+    rows = _rows(path)
+    if not rows:
+        raise DataError(f"{path}: empty file")
+    header = [h.lower() for h in rows[0][1]]
+    missing = [c for c in COLS if c not in header]
+    if missing:
+        raise DataError(f"{path}: header {rows[0][1]}, expected x0,y0,x1,y1 (pixels; optional visible, frame)")
+    body = rows[1:]
+    if not body:
+        raise DataError(f"{path}: no data rows")
+    boxes = _assemble(path, body, [header.index(c) for c in COLS],
+                      header.index("frame") if "frame" in header else None,
+                      header.index("visible") if "visible" in header else None, n_frames)
+    return _check_corners(path, boxes, "corners x0,y0,x1,y1")
+
+
+def _check_corners(path: Path, boxes: np.ndarray, expected: str) -> np.ndarray:
+    ok = ~np.isnan(boxes).any(1)
+    bad = np.nonzero(ok & ((boxes[:, 2] < boxes[:, 0]) | (boxes[:, 3] < boxes[:, 1])))[0]
+    if bad.size:
+        raise DataError(f"{path}: frame {int(bad[0])}: negative box width or height (expected {expected})")
+    return boxes
+
+
+def coverage(boxes: np.ndarray) -> float:
+    """Fraction of frames that have a box."""
+    return float((~np.isnan(boxes).any(1)).mean()) if len(boxes) else 0.0
+
+
+def to_xyxy(raw: np.ndarray, fmt: str, normalised: bool, width: int, height: int) -> np.ndarray:
+    """Convert T × 4 boxes in ``fmt`` (pixels, or fractions with ``normalised``) to pixel corners."""
+    if fmt not in BOX_FORMATS:
+        raise DataError(f"box format {fmt!r}: expected one of {', '.join(BOX_FORMATS)}")
+    a = np.asarray(raw, dtype=np.float64).copy()
+    if normalised:
+        a *= np.array([width, height, width, height], dtype=np.float64)
+    if fmt == "xywh":
+        a[:, 2:] += a[:, :2]
+    elif fmt == "cxcywh":
+        c, half = a[:, :2].copy(), a[:, 2:] / 2
+        a[:, :2], a[:, 2:] = c - half, c + half
+    return a
+
+
+def convert_box_file(src: str | Path, dst: str | Path, n_frames: int, fmt: str = "xyxy", normalised: bool = False,
+                     width: int = 0, height: int = 0) -> float:
+    """Read another tool's box file, write it in the manifest's format at ``dst``; returns the coverage."""
+    from manipred.io import write_text
+
+    src = Path(src)
+    rows = _rows(src)
+    if not rows:
+        raise DataError(f"{src}: empty file")
+    first = rows[0][1]
+    has_header = any(c and c.lower() != "nan" and not _is_num(c) for c in first)
+    header = [h.lower() for h in first] if has_header else []
+    body = rows[1:] if has_header else rows
+    if not body:
+        raise DataError(f"{src}: no data rows")
+    special = {header.index(k) for k in ("frame", "visible") if k in header}
+    width_row = max(len(r) for _, r in body)
+    box_idx = [j for j in range(max(width_row, len(header))) if j not in special][:4]
+    if len(box_idx) < 4:
+        raise DataError(f"{src}: needs 4 box columns ({fmt}), found {len(box_idx)}")
+    raw = _assemble(src, body, box_idx, header.index("frame") if "frame" in header else None,
+                    header.index("visible") if "visible" in header else None, n_frames)
+    if normalised and np.nanmax(np.abs(raw), initial=0.0) > 1.5:
+        raise DataError(f"{src}: --box-normalised but coordinates go up to {np.nanmax(np.abs(raw)):.1f} "
+                        f"(fractions of the frame expected; drop --box-normalised for pixels)")
+    boxes = _check_corners(src, to_xyxy(raw, fmt, normalised, width, height), f"--box-format {fmt}")
+    lines = ["x0,y0,x1,y1,visible"]
+    for b in boxes:
+        lines.append(",,,,0" if np.isnan(b).any() else ",".join(f"{v:.2f}" for v in b) + ",1")
+    write_text(dst, "\n".join(lines) + "\n")
+    return coverage(boxes)
+
+
+def _is_num(text: str) -> bool:
+    try:
+        float(text)
+    except ValueError:
+        return False
+    return True
