@@ -189,6 +189,66 @@ IMPORT_CASES = [
     ("ts-bad-case-line", _ts_case("1,2,3:a\n", "hello\n"), "test.ts line 4: expected 'v,v,...:CLASS'"),
     ("import-existing-dataset", _ts_case("1,2,3:a\n", out_exists=True), "already holds a dataset (pass --force"),
 ]
+
+
+def _clips_case(setup_dir, extra=()):
+    """A folder with one good copy of a clip from the tiny synthetic set, plus what ``setup_dir`` adds."""
+    def setup(tmp, videos):
+        d = tmp / "clips"
+        d.mkdir()
+        shutil.copy(first_video(videos), d / "s1_cup_drink_1.mp4")
+        setup_dir(d, videos)
+        return ["import", "videos", str(d), "--pattern", "{subject}_{object}_{action}_{rep}.mp4",
+                "--out", str(tmp / "imported"), *extra]
+    return setup
+
+
+def _features_case(array, labels_row=None):
+    def setup(tmp, videos):
+        d = tmp / "feats_in"
+        d.mkdir()
+        np.save(d / "x.npy", array)
+        (tmp / "labels.csv").write_text("file,object,action\n" + (labels_row or "x.npy,cup,drink") + "\n")
+        return ["import", "features", str(d), "--labels", str(tmp / "labels.csv"), "--out", str(tmp / "imported")]
+    return setup
+
+
+def _mat_case(tmp, videos):
+    import scipy.io
+
+    d = tmp / "feats_in"
+    d.mkdir()
+    scipy.io.savemat(d / "x.mat", {"a": np.zeros((4, 2)), "b": np.zeros((4, 2))})
+    (tmp / "labels.csv").write_text("file,object,action\nx.mat,cup,drink\n")
+    return ["import", "features", str(d), "--labels", str(tmp / "labels.csv"), "--out", str(tmp / "imported")]
+
+
+def _box_gap_case(tmp, videos):
+    root = vids(tmp, videos)
+    rec = sorted((root / "boxes").iterdir())[0]
+    lines = rec.read_text().splitlines()
+    lines[1] = "1,2,," + ",".join(lines[1].split(",")[4:])
+    rec.write_text("\n".join(lines) + "\n")
+    return ["fit", "--config", str(config(tmp, root))]
+
+
+IMPORT_CASES += [
+    ("import-unreadable-video", _clips_case(lambda d, v: (d / "s2_cup_pour_1.mp4").write_bytes(b"x" * 99)),
+     "s2_cup_pour_1.mp4: cannot open video"),
+    ("import-name-off-pattern", _clips_case(lambda d, v: shutil.copy(first_video(v), d / "cup-drink.mp4")),
+     "cup-drink.mp4: name does not match --pattern"),
+    ("import-duplicate-id", _clips_case(lambda d, v: shutil.copy(first_video(v), d / "s1_cup_drink_1.avi"),
+                                        ("--pattern", "{subject}_{object}_{action}_{rep}.{*}")),
+     "s1_cup_drink_1.mp4: duplicate id 's1_cup_drink_1'"),
+    ("import-pattern-unknown-field", _clips_case(lambda d, v: None, ("--pattern", "{who}_{object}_{action}.mp4")),
+     "unknown field {who}"),
+    ("import-features-nan", _features_case(np.array([[0.0, 1.0], [np.nan, 0.0]])), "x.npy: NaN or inf at frame 1"),
+    ("import-features-shape", _features_case(np.zeros(5)), "x.npy: shape (5,), expected 2-D T×D"),
+    ("import-features-dtype", _features_case(np.array([[1 + 1j, 0], [0, 0]])), "dtype complex128 is not real numeric"),
+    ("import-features-missing-file", _features_case(np.zeros((3, 2)), "nope.npy,cup,drink"), "nope.npy: file does not exist"),
+    ("import-mat-which-variable", _mat_case, "holds variables a, b; choose one with --variable"),
+    ("box-file-partial-row", _box_gap_case, "line 2: some coordinates empty, others not"),
+]
 CASES += IMPORT_CASES
 # ---- end of manipred import cases --------------------------------------------------------------------------
 

@@ -165,8 +165,9 @@ def _from_labels(folder: Path, labels: Path, bad: list[tuple[str, str]]) -> list
 def import_videos(folder: str | Path, out: str | Path, pattern: str | None = None, labels: str | None = None,
                   copy: bool = False, boxes: str | None = None, box_format: str = "xyxy",
                   box_normalised: bool = False, skip_bad: bool = False, force: bool = False,
-                  name: str | None = None, log=sys.stdout) -> dict:
+                  name: str | None = None, log=None) -> dict:
     folder, out = Path(folder), Path(out)
+    log = log or sys.stdout
     if (pattern is None) == (labels is None):
         raise ConfigError("manipred import videos: give exactly one of --pattern and --labels")
     if not folder.is_dir():
