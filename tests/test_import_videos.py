@@ -53,13 +53,15 @@ def test_copy_force_and_labels_csv(clips, tmp_path):
     lab = tmp_path / "labels.csv"
     with open(lab, "w", newline="") as f:
         w = csv.writer(f)
-        w.writerow(["video", "subject", "object", "action", "touch_frame", "split"])
-        w.writerow(["s1_cup_drink_1.avi", "ann", "cup", "drink", "3", "train"])
-        w.writerow(["s2_cup_pour_1.avi", "ben", "cup", "pour", "", "test"])
+        w.writerow(["video", "subject", "object", "action", "touch_frame", "split", "forces"])
+        w.writerow(["s1_cup_drink_1.avi", "ann", "cup", "drink", "3", "train", "f1.csv"])
+        w.writerow(["s2_cup_pour_1.avi", "ben", "cup", "pour", "", "test", ""])
+    (clips / "f1.csv").write_text("ring,middle,pointer,thumb\n" + "1,2,3,4\n" * 8)
     import_videos(clips, out, labels=str(lab), copy=True)
     ds = load_dataset(out)
     assert [(x.subject, x.touch_frame, x.split) for x in ds.records] == [("ann", 3, "train"), ("ben", -1, "test")]
     assert not ds.records[0].video.is_symlink()
+    assert ds.records[0].forces == out / "forces" / "f1.csv" and ds.records[1].forces is None
     with pytest.raises(DataError, match="already holds a dataset"):
         import_videos(clips, out, pattern=PATTERN)
     import_videos(clips, out, pattern=PATTERN, force=True)

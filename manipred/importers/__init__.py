@@ -12,12 +12,14 @@ KINDS = {"videos": "manipred.importers.videos", "features": "manipred.importers.
 USAGE = """usage: manipred import <videos|features|ts> [options]
 
   videos DIR --out ROOT (--pattern "{subject}_{object}_{action}_{rep}.mp4" | --labels labels.csv)
-         [--copy] [--boxes DIR --box-format xyxy|xywh|cxcywh [--normalised]] [--force]
+         [--copy] [--boxes DIR --box-format xyxy|xywh|cxcywh [--box-normalised]] [--skip-bad] [--force]
                          a folder of clips: probe each (frames, fps), write dataset.json + manifest.csv
-  features DIR --labels labels.csv --out ROOT [--variable NAME] [--force]
+  features DIR --labels labels.csv --out ROOT [--variable NAME] [--field NAME] [--skip-bad] [--force]
                          precomputed T x D features in .npy, .npz or .mat (v5 and v7.3) files
-  ts TRAIN.ts TEST.ts --out ROOT [--object NAME] [--force]
+  ts TRAIN.ts TEST.ts --out ROOT [--object NAME] [--subject NAME] [--fps F] [--force]
                          a UCR/UEA .ts pair as a features-only dataset (split: predefined)
+
+Each writes the dataset into a temp folder, checks it with the loader and renames it into place.
 """
 
 

@@ -158,6 +158,10 @@ def _from_labels(folder: Path, labels: Path, bad: list[tuple[str, str]]) -> list
         if not src.is_file():
             bad.append(("unreadable", f"{labels} row {i}: {src}: file does not exist"))
             continue
+        gone = [k for k in ("forces", "boxes") if r.get(k) and not (folder / r[k]).is_file()]
+        if gone:
+            bad.append(("labels", f"{labels} row {i}: {folder / r[gone[0]]}: {gone[0]} file does not exist"))
+            continue
         rows.append({"_src": src, "_rel": Path(rel).as_posix(), **{k: v for k, v in r.items() if v}})
     return rows
 
@@ -210,6 +214,14 @@ def import_videos(folder: str | Path, out: str | Path, pattern: str | None = Non
             else:
                 dst.symlink_to(src.resolve())
             r["video"] = f"videos/{rel}"
+            if r.get("forces"):  # a labels column, relative to the folder: brought along like the video
+                fdst = tmp / "forces" / Path(r["forces"]).name
+                fdst.parent.mkdir(parents=True, exist_ok=True)
+                if copy:
+                    shutil.copy2(folder / r["forces"], fdst)
+                else:
+                    fdst.symlink_to((folder / r["forces"]).resolve())
+                r["forces"] = f"forces/{fdst.name}"
             bsrc = _box_source(r, folder, boxes, src, rel)
             if bsrc is not None:
                 rb = f"boxes/{Path(rel).with_suffix('.csv').as_posix()}"
@@ -229,10 +241,7 @@ def import_videos(folder: str | Path, out: str | Path, pattern: str | None = Non
 
 def _box_source(r: dict, folder: Path, boxes: str | None, src: Path, rel: str) -> Path | None:
     if r.get("boxes"):
-        p = folder / r.pop("boxes")
-        if not p.is_file():
-            raise DataError(f"{p}: box file named by the labels does not exist")
-        return p
+        return folder / r.pop("boxes")
     if boxes is None:
         return None
     for ext in (".csv", ".txt"):
