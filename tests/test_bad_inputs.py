@@ -242,6 +242,8 @@ IMPORT_CASES += [
      "s1_cup_drink_1.mp4: duplicate id 's1_cup_drink_1'"),
     ("import-pattern-unknown-field", _clips_case(lambda d, v: None, ("--pattern", "{who}_{object}_{action}.mp4")),
      "unknown field {who}"),
+    ("import-unknown-box-format", _clips_case(lambda d, v: None, ("--box-format", "xywhz")),
+     "--box-format 'xywhz': expected one of xyxy, xywh, cxcywh"),
     ("import-features-nan", _features_case(np.array([[0.0, 1.0], [np.nan, 0.0]])), "x.npy: NaN or inf at frame 1"),
     ("import-features-shape", _features_case(np.zeros(5)), "x.npy: shape (5,), expected 2-D T×D"),
     ("import-features-dtype", _features_case(np.array([[1 + 1j, 0], [0, 0]])), "dtype complex128 is not real numeric"),
