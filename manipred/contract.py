@@ -8,6 +8,7 @@ from pathlib import Path
 
 import numpy as np
 
+from manipred.errors import ManipredError
 from manipred.io import atomic_path
 
 FINGERS = ("ring", "middle", "pointer", "thumb")
@@ -41,6 +42,7 @@ class SequencePrediction:
         if self.probs.ndim != 2 or self.probs.shape[1] != len(self.class_names):
             raise ValueError(f"{self.seq_id}: probs must be T×{len(self.class_names)}, got {self.probs.shape}")
         T = self.probs.shape[0]
+        _check_finite(self.seq_id, "probs", self.probs)
         self.mask = np.ones(T, bool) if self.mask is None else np.asarray(self.mask, bool)
         if self.mask.shape != (T,):
             raise ValueError(f"{self.seq_id}: mask must have {T} entries, got {self.mask.shape}")
@@ -50,6 +52,8 @@ class SequencePrediction:
                 v = np.asarray(v, dtype=np.float64)
                 if v.ndim != 2 or v.shape[0] != T:
                     raise ValueError(f"{self.seq_id}: {name} must be T×M with T={T}, got {v.shape}")
+                if name == "forces":
+                    _check_finite(self.seq_id, name, v)
                 setattr(self, name, v)
 
     @property
@@ -60,6 +64,15 @@ class SequencePrediction:
     def labels(self) -> np.ndarray:
         """Predicted class index per frame."""
         return self.probs.argmax(1)
+
+
+def _check_finite(seq_id: str, name: str, v: np.ndarray) -> None:
+    """A model that outputs NaN/inf (diverged training, a degenerate fit, NaN features) must not yield metrics."""
+    bad = ~np.isfinite(v)
+    if bad.any():
+        t = int(np.flatnonzero(bad.reshape(len(v), -1).any(1))[0])
+        raise ManipredError(f"sequence {seq_id}: the predicted {name} hold NaN or inf (from frame {t}); the model "
+                            "or its input features are broken (NaN features, a diverged or degenerate fit)")
 
 
 def save_predictions(preds: list[SequencePrediction], path: str | Path) -> None:

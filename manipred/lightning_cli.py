@@ -42,6 +42,9 @@ class ManipredCLI(LightningCLI):
             callbacks.append(Namespace(class_path="lightning.pytorch.callbacks.ModelCheckpoint", init_args=Namespace(
                 dirpath=str(Path(cfg.trainer.default_root_dir) / "checkpoints"), save_last=True, save_top_k=1, every_n_epochs=1)))
             cfg.trainer.callbacks = callbacks
+        if cfg.trainer.get("strategy") == "ddp":  # Lightning's ddp, minus the DDP wrapper for parameter-free baselines
+            cfg.trainer.strategy = Namespace(class_path="manipred.strategies.ParameterFreeDDPStrategy",
+                                             init_args=Namespace())
 
     def before_fit(self) -> None:
         run = self._run_dir()

@@ -147,9 +147,9 @@ def test_fit_sees_training_frames_only_and_is_deterministic(which, svm, hmm, dat
     seen = []
     real_fit = PCAStep.fit
 
-    def spy(self, sequences):
+    def spy(self, sequences, *args):
         seen.extend(np.asarray(s) for s in sequences)
-        return real_fit(self, sequences)
+        return real_fit(self, sequences, *args)
 
     monkeypatch.setattr(PCAStep, "fit", spy)
     model = cls(**kw).fit(tr, ytr, C)

@@ -25,6 +25,7 @@ its fitted attributes. ``load_state_dict`` rebuilds the estimators from it witho
 """
 from __future__ import annotations
 
+import logging
 import numbers
 import warnings
 from typing import Any
@@ -32,9 +33,28 @@ from typing import Any
 import numpy as np
 from sklearn.decomposition import PCA
 
-from manipred.errors import ConfigError
+from manipred.errors import ConfigError, DataError, ManipredError
 
 STATE_VERSION = 1
+log = logging.getLogger("manipred.baselines")
+
+
+class DegenerateFitError(ManipredError):
+    """A fitted baseline is degenerate (NaN/inf parameters, collapsed variances, no separable features) even
+    after the regularisation the library allows: its predictions would be a wrong result that looks like one."""
+
+    def __init__(self, baseline: str, reason: str, class_index: int | None = None,
+                 class_names: list[str] | None = None) -> None:
+        self.baseline, self.reason, self.class_index = baseline, reason, class_index
+        what = "the fit"
+        if class_index is not None:
+            name = class_names[class_index] if class_names and class_index < len(class_names) else class_index
+            what = f"the model of class {name!r}" if isinstance(name, str) else f"the model of class {name}"
+        super().__init__(f"baseline {baseline!r}: {what} is degenerate ({reason})")
+
+    def named(self, class_names: list[str]) -> "DegenerateFitError":
+        """The same error, naming the class by its label."""
+        return DegenerateFitError(self.baseline, self.reason, self.class_index, class_names)
 
 
 class SequenceBaseline:
@@ -87,6 +107,9 @@ class SequenceBaseline:
         if len(sequences) != len(targets):
             raise ValueError(f"{self.name}: {len(sequences)} sequences but {len(targets)} targets")
         seqs = [self._as_seq(s, i) for i, s in enumerate(sequences)]
+        for i, s in enumerate(seqs):
+            if not np.isfinite(s).all():
+                raise DataError(f"{self.name}: training sequence {i} holds NaN or inf features")
         dims = {s.shape[1] for s in seqs}
         if len(dims) != 1:
             raise ValueError(f"{self.name}: sequences have different feature dims {sorted(dims)}")
@@ -147,7 +170,8 @@ class PCAStep:
     def n_components_(self) -> int:
         return int(self.pca_.n_components_)
 
-    def fit(self, sequences: list[np.ndarray]) -> "PCAStep":
+    def fit(self, sequences: list[np.ndarray], owner: str = "pca") -> "PCAStep":
+        """``owner``: the baseline's name, for the messages (too few frames, features that do not vary)."""
         lengths = np.array([len(s) for s in sequences])
         total = int(lengths.sum())
         if self.max_frames is not None and total > self.max_frames:
@@ -165,6 +189,14 @@ class PCAStep:
             self.pca_.fit(X)
         canonicalize(self.pca_)
         ev = np.asarray(self.pca_.explained_variance_, dtype=np.float64)
+        if not (np.isfinite(self.pca_.components_).all() and np.isfinite(ev).all()):
+            raise DegenerateFitError(owner, "the PCA step has NaN or inf components")
+        if not ev.size or ev.max() <= 0:
+            raise DegenerateFitError(owner, f"the training features do not vary (all {X.shape[0]} PCA "
+                                            "training frames are identical)")
+        if n < min(self.n_components, X.shape[1]):
+            log.warning(f"{owner}: PCA keeps {n} of {min(self.n_components, X.shape[1])} components, "
+                        f"there are only {X.shape[0]} training frames")
         mean_var = float(ev.mean()) if ev.size else 0.0
         self.scale_ = float(np.sqrt(mean_var)) if mean_var > 0 and np.isfinite(mean_var) else 1.0
         self.n_fit_frames_ = int(X.shape[0])
@@ -242,10 +274,11 @@ def canonicalize(est: Any) -> Any:
 
 def restricted_softmax(logits: np.ndarray, mask: np.ndarray) -> np.ndarray:
     """Row-wise softmax over the columns where ``mask``; other columns 0. -inf logits get 0; a row whose
-    allowed logits are all -inf becomes uniform over the allowed classes."""
+    allowed logits are all -inf becomes uniform over the allowed classes. NaN or +inf logits give NaN rows (a
+    broken model), which ``SequencePrediction`` rejects, instead of a uniform row that looks like an answer."""
     z = np.where(mask[None, :], logits, -np.inf)
     m = z.max(axis=1, keepdims=True)
-    bad = ~np.isfinite(m[:, 0])
+    bad = np.isneginf(m[:, 0])
     m[bad] = 0.0
     with np.errstate(invalid="ignore", under="ignore"):
         e = np.exp(z - m)

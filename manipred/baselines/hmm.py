@@ -30,16 +30,20 @@ at prediction time.
 from __future__ import annotations
 
 import logging
+import re
+import warnings
 
 import numpy as np
 from hmmlearn.hmm import GMMHMM
 from threadpoolctl import threadpool_limits
 
-from manipred.baselines.base import (STATE_VERSION, PCAStep, SequenceBaseline, canonicalize,
+from manipred.baselines.base import (STATE_VERSION, DegenerateFitError, PCAStep, SequenceBaseline, canonicalize,
                                      check_positive_int, estimator_from_state, estimator_state,
                                      restricted_softmax)
 from manipred.errors import ConfigError
 from manipred.registry import register
+
+log = logging.getLogger("manipred.baselines")
 
 _COV = ("diag", "spherical", "full", "tied")
 _NORM = ("none", "length")
@@ -66,6 +70,93 @@ def forward_prefix_loglik(log_start: np.ndarray, log_trans: np.ndarray, log_b: n
         alpha = _logsumexp(alpha[:, :, None] + log_trans, axis=1) + log_b[t]
         out[t] = _logsumexp(alpha, axis=1)
     return out
+
+
+def _regularising_priors(covariance_type: str, min_covar: float, n_frames: int, n_mix: int, n_features: int) -> dict:
+    """MAP priors of ``GMMHMM`` that keep EM away from the degenerate corners, for features of unit average
+    variance (the PCA step's scaling): kappa pseudo-frames of variance v0 at the origin for every mixture
+    component, chosen so that no variance can fall below ``min_covar`` (a component whose frames are all
+    identical gets kappa*v0/(N + kappa) >= min_covar); Dirichlet pseudo-counts of 0.01 keep every mixture
+    weight, start and transition probability > 0, so unvisited states stay defined."""
+    v0 = max(1.0, 2.0 * min_covar)
+    kappa = max(1.0, min_covar * n_frames / (v0 - min_covar))
+    eye = kappa * v0 * np.eye(n_features)
+    cov = {"diag": {"covars_prior": -1.5 + kappa / 2, "covars_weight": kappa * v0 / 2},
+           "spherical": {"covars_prior": -(n_mix + 2) / 2 + kappa * n_features / 2,
+                         "covars_weight": kappa * n_features * v0 / 2},
+           "full": {"covars_prior": eye, "covars_weight": -(n_features + 2.0) + kappa},
+           "tied": {"covars_prior": eye, "covars_weight": -(n_mix + n_features + 1.0) + kappa}}[covariance_type]
+    return {"weights_prior": 1.01, "startprob_prior": 1.01, "transmat_prior": 1.01,
+            "means_prior": 0.0, "means_weight": 1.0, **cov}
+
+
+class _Records(logging.Handler):
+    def __init__(self) -> None:
+        super().__init__(logging.WARNING)
+        self.messages: list[str] = []
+
+    def emit(self, record: logging.LogRecord) -> None:
+        self.messages.append(record.getMessage())
+
+
+def _fit_recording(m: GMMHMM, X: np.ndarray, lengths: list[int]) -> dict:
+    """``m.fit`` with every library warning and hmmlearn log line captured (none reach the terminal);
+    returns them, and the exception if EM broke down, for ``_degenerate`` to judge."""
+    hmm_log, handler = logging.getLogger("hmmlearn"), _Records()
+    saved = hmm_log.level, hmm_log.propagate
+    hmm_log.setLevel(logging.WARNING)
+    hmm_log.propagate = False
+    hmm_log.addHandler(handler)
+    error = None
+    try:
+        with warnings.catch_warnings(record=True) as caught, threadpool_limits(limits=1, user_api="openmp"):
+            warnings.simplefilter("always")
+            try:
+                m.fit(X, lengths=lengths)
+            except (ValueError, FloatingPointError, np.linalg.LinAlgError) as e:  # EM hit NaN/singular states
+                error = str(e).strip().splitlines()[0] if str(e).strip() else type(e).__name__
+    finally:
+        hmm_log.removeHandler(handler)
+        hmm_log.setLevel(saved[0])
+        hmm_log.propagate = saved[1]
+    numeric = [str(w.message) for w in caught if issubclass(w.category, RuntimeWarning)]
+    return {"error": error, "numeric": numeric, "log": handler.messages}
+
+
+_DROP = re.compile(r"Current: (\S+) is not greater than (\S+)")
+
+
+def _variances(m: GMMHMM) -> np.ndarray:
+    c = np.asarray(m.covars_, dtype=np.float64)
+    if m.covariance_type in ("full", "tied"):
+        return np.linalg.eigvalsh(c).ravel() if np.isfinite(c).all() else c.ravel()
+    return c.ravel()
+
+
+def _degenerate(m: GMMHMM, events: dict, min_covar: float, strict: bool) -> str:
+    """Why the fitted ``m`` is unusable ('' if it is not): EM failed, a parameter is NaN/inf, a variance
+    collapsed below min_covar/100, the log-likelihood is not finite, or (``strict``, plain maximum likelihood,
+    which never decreases in exact arithmetic) it fell by more than 0.1 % during EM."""
+    numeric = f" (numpy: {events['numeric'][0]})" if events["numeric"] else ""
+    if events["error"]:
+        return f"EM failed: {events['error']}{numeric}"
+    for name in ("startprob_", "transmat_", "weights_", "means_", "covars_"):
+        if not np.isfinite(np.asarray(getattr(m, name), dtype=np.float64)).all():
+            return f"NaN or inf in {name.rstrip('_')}{numeric}"
+    v = _variances(m)
+    if v.min() < min_covar / 100:
+        return f"a variance collapsed to {v.min():.2g} (floor {min_covar / 100:.2g}): frames of one value"
+    history = [float(h) for h in m.monitor_.history]
+    if not history or not np.isfinite(history).all():
+        return "the log-likelihood is not finite"
+    if strict:
+        for msg in events["log"]:
+            hit = _DROP.search(msg)
+            if hit:
+                cur, prev = float(hit.group(1)), float(hit.group(2))
+                if not np.isfinite(cur) or prev - cur > 1e-3 * max(abs(prev), 1.0):
+                    return f"the log-likelihood fell during EM ({prev:.6g} -> {cur:.6g})"
+    return ""
 
 
 @register("baseline", "hmm")
@@ -107,33 +198,54 @@ class HMMBaseline(SequenceBaseline):
             "n_states", "n_mix", "covariance_type", "n_iter", "tol", "min_covar", "normalize", "temperature",
             "pca_components", "pca_max_frames", "random_state")}
 
-    def _new_model(self) -> GMMHMM:
-        return GMMHMM(n_components=self.n_states, n_mix=self.n_mix, covariance_type=self.covariance_type,
-                      n_iter=self.n_iter, tol=self.tol, min_covar=self.min_covar, random_state=self.random_state)
+    def _new_model(self, n_states: int | None = None, n_mix: int | None = None, X: np.ndarray | None = None,
+                   regularise: bool = False) -> GMMHMM:
+        """The class model; ``regularise``: with the MAP priors of ``_regularising_priors`` for the frames X."""
+        S, M = n_states or self.n_states, n_mix or self.n_mix
+        prior = _regularising_priors(self.covariance_type, self.min_covar, len(X), M, X.shape[1]) if regularise else {}
+        return GMMHMM(n_components=S, n_mix=M, covariance_type=self.covariance_type, n_iter=self.n_iter,
+                      tol=self.tol, min_covar=self.min_covar, random_state=self.random_state, **prior)
 
     # ---------------------------------------------------------------- fit
     def fit(self, sequences, targets, n_classes, allowed=None) -> "HMMBaseline":
         self.feature_dim_ = None
         seqs, y, n_classes = self._check_fit_inputs(sequences, targets, n_classes, allowed)
-        pca = PCAStep(self.pca_components, self.pca_max_frames, self.random_state).fit(seqs)
+        pca = PCAStep(self.pca_components, self.pca_max_frames, self.random_state).fit(seqs, self.name)
         Z = [pca.transform(s) for s in seqs]
-        models = {int(c): self._fit_class([Z[i] for i in np.flatnonzero(y == c)]) for c in np.unique(y)}
+        models, notes = {}, []
+        for c in np.unique(y):
+            models[int(c)], note = self._fit_class([Z[i] for i in np.flatnonzero(y == c)], int(c))
+            if note:
+                notes.append(f"class {c}: {note}")
+        if notes:
+            log.warning(f"hmm: {len(notes)} of {len(models)} class models needed help: {'; '.join(notes)}")
         self.pca_, self.models_ = pca, models
         self.n_classes_ = n_classes
         self.feature_dim_ = seqs[0].shape[1]
         return self
 
-    def _fit_class(self, Zc: list[np.ndarray]) -> GMMHMM:
-        m = self._new_model()
-        hmm_log = logging.getLogger("hmmlearn")
-        level = hmm_log.level
-        hmm_log.setLevel(logging.ERROR)  # "not converging" chatter from EM
-        try:
-            with threadpool_limits(limits=1, user_api="openmp"):  # see the module docstring
-                m.fit(np.concatenate(Zc), lengths=[len(z) for z in Zc])
-        finally:
-            hmm_log.setLevel(level)
-        return canonicalize(m)
+    def _fit_class(self, Zc: list[np.ndarray], c: int) -> tuple[GMMHMM, str]:
+        """Fit class c's GMM-HMM; if EM degenerates, refit with the library's priors, then with one mixture
+        component. Returns the model and a notice ('' if the plain fit was healthy)."""
+        X, lengths = np.concatenate(Zc), [len(z) for z in Zc]
+        distinct = len(np.unique(X, axis=0))
+        S = min(self.n_states, distinct)
+        M = max(1, min(self.n_mix, distinct // S))
+        notes = [f"{S} states, {M} mixture component(s) (only {distinct} distinct frames)"] if (S, M) != (
+            self.n_states, self.n_mix) else []
+        tries = [(S, M, False), (S, M, True), (S, 1, True)]
+        reason = ""
+        for S_, M_, reg in dict.fromkeys(tries):
+            m = self._new_model(S_, M_, X, reg)
+            events = _fit_recording(m, X, lengths)
+            reason = _degenerate(m, events, self.min_covar, strict=not reg)
+            if not reason:
+                if reg:
+                    notes.append(f"regularised (priors{', 1 mixture' if M_ == 1 < M else ''}) after {first}")
+                return canonicalize(m), ", ".join(notes)
+            first = reason if not reg else first
+        raise DegenerateFitError(self.name, f"{reason}, also with priors and 1 mixture component; "
+                                            f"{len(Zc)} sequences, {len(X)} frames, {distinct} distinct", c)
 
     # ---------------------------------------------------------------- predict
     def features(self, seq: np.ndarray) -> np.ndarray:
@@ -150,10 +262,17 @@ class HMMBaseline(SequenceBaseline):
             return out
         cls = sorted(self.models_)
         ms = [self.models_[c] for c in cls]
+        # class models may have fewer states (see _fit_class): pad to the largest with unreachable states
+        S = max(m.n_components for m in ms)
+        log_start = np.full((len(ms), S), -np.inf)
+        log_trans = np.full((len(ms), S, S), -np.inf)
+        log_b = np.full((T, len(ms), S), -np.inf)  # T×K×S
         with np.errstate(divide="ignore"):
-            log_start = np.log(np.stack([m.startprob_ for m in ms]))
-            log_trans = np.log(np.stack([m.transmat_ for m in ms]))
-        log_b = np.stack([m._compute_log_likelihood(Z) for m in ms], axis=1)  # T×K×S
+            for k, m in enumerate(ms):
+                n = m.n_components
+                log_start[k, :n] = np.log(m.startprob_)
+                log_trans[k, :n, :n] = np.log(m.transmat_)
+                log_b[:, k, :n] = m._compute_log_likelihood(Z)
         out[:, cls] = forward_prefix_loglik(log_start, log_trans, log_b)
         return out
 

@@ -2,6 +2,12 @@
 
 Training batches are collected during the epoch and the baseline is fitted once at the epoch's end (no
 optimiser); test/predict produce the same ``SequencePrediction`` outputs as ``ManipulationModule``.
+
+The fit sees each training sequence once, in ``seq_id`` order, whatever the loader's shuffling and however many
+processes ran: under DDP every rank collects only its sampler's share (which repeats a few sequences to even
+out uneven shares), so the shares are gathered on rank 0, duplicates dropped, the baseline fitted there, and
+its state broadcast to every rank, so all ranks test the same model. A fit that fails on rank 0 (e.g. a
+degenerate HMM) fails on every rank with the same one-line error instead of leaving the others waiting.
 """
 from __future__ import annotations
 
@@ -10,6 +16,7 @@ import numpy as np
 import torch
 
 from manipred import registry
+from manipred.errors import DataError, ManipredError
 from manipred.models.module import PredictsSequences, check_checkpoint_dims
 from manipred.models.outputs import batch_predictions
 
@@ -42,10 +49,29 @@ def from_checkpoint(obj):
 
 
 def _unpad(batch: dict):
-    feats = batch["features"].numpy()
-    allowed = batch["class_mask"].numpy()
+    feats = batch["features"].cpu().numpy()
+    allowed = batch["class_mask"].cpu().numpy()
     for b, n in enumerate(batch["lengths"].tolist()):
         yield feats[b, :n], int(batch["target"][b]), allowed[b]
+
+
+def _distributed():
+    import torch.distributed as dist
+
+    return dist if dist.is_available() and dist.is_initialized() and dist.get_world_size() > 1 else None
+
+
+def gather_training_set(share: list[tuple]) -> list[tuple] | None:
+    """(seq_id, features, target, allowed) of every rank's share, each seq_id once, in seq_id order, on rank 0
+    (None on the other ranks). Without DDP: the share itself, deduplicated and sorted the same way."""
+    dist = _distributed()
+    if dist is not None:
+        shares = [None] * dist.get_world_size() if dist.get_rank() == 0 else None
+        dist.gather_object(share, shares, dst=0)
+        if dist.get_rank() != 0:
+            return None
+        share = [item for s in shares for item in s]
+    return sorted({item[0]: item for item in reversed(share)}.values(), key=lambda item: item[0])
 
 
 class BaselineModule(PredictsSequences, L.LightningModule):
@@ -75,15 +101,41 @@ class BaselineModule(PredictsSequences, L.LightningModule):
 
     def training_step(self, batch: dict, batch_idx: int) -> None:
         if not self.fitted:
-            self._train.extend(_unpad(batch))
+            ids = [m["seq_id"] for m in batch["meta"]]
+            self._train.extend((sid, *item) for sid, item in zip(ids, _unpad(batch)))
 
     def on_train_epoch_end(self) -> None:
         if self.fitted:
             return
-        seqs, targets, allowed = zip(*self._train)
-        self.model.fit(list(seqs), list(targets), self.dims.n_classes, list(allowed))
+        train, self._train = gather_training_set(self._train), []
+        dist, failure, outcome = _distributed(), None, None
+        if train is not None:  # rank 0, or the only process, fits
+            try:
+                self._fit(train)
+                outcome = ("state", self.model.state_dict()) if dist is not None else None
+            except Exception as e:  # noqa: BLE001 - re-raised below, after the other ranks have been told
+                failure = e
+                outcome = ("error", isinstance(e, ManipredError), str(e) or type(e).__name__)
+        if dist is not None:
+            box = [outcome]
+            dist.broadcast_object_list(box, src=0)
+            outcome = box[0]
+        if failure is not None:
+            raise failure
+        if outcome is not None and outcome[0] == "error":
+            raise ManipredError(outcome[2]) if outcome[1] else RuntimeError(f"the fit on rank 0 failed: {outcome[2]}")
+        if outcome is not None and train is None:
+            self.model.load_state_dict(outcome[1])
         self.fitted = True
-        self._train = []
+
+    def _fit(self, train: list[tuple]) -> None:
+        ids, seqs, targets, allowed = zip(*train)
+        for sid, x in zip(ids, seqs):
+            if not np.isfinite(x).all():
+                raise DataError(f"sequence {sid}: its features hold NaN or inf (frame "
+                                f"{int(np.flatnonzero(~np.isfinite(x).all(1))[0])}); the baseline cannot be fitted")
+        self.model.fit(list(seqs), list(targets), self.dims.n_classes, list(allowed),
+                       class_names=list(self.dims.class_names))
 
     def configure_optimizers(self):
         return None  # non-gradient: fitted in on_train_epoch_end

@@ -153,7 +153,7 @@ class SVMBaseline(SequenceBaseline):
     def fit(self, sequences, targets, n_classes, allowed=None) -> "SVMBaseline":
         self.feature_dim_ = None
         seqs, y, n_classes = self._check_fit_inputs(sequences, targets, n_classes, allowed)
-        pca = PCAStep(self.pca_components, self.pca_max_frames, self.random_state).fit(seqs)
+        pca = PCAStep(self.pca_components, self.pca_max_frames, self.random_state).fit(seqs, self.name)
         feats, labels = [], []
         for s, c in zip(seqs, y):
             ends = self.training_ends(len(s))
