@@ -16,6 +16,7 @@ import numpy as np
 import torch
 
 from manipred import registry
+from manipred.baselines.base import DegenerateFitError
 from manipred.errors import DataError, ManipredError
 from manipred.models.module import PredictsSequences, check_checkpoint_dims
 from manipred.models.outputs import batch_predictions
@@ -134,8 +135,10 @@ class BaselineModule(PredictsSequences, L.LightningModule):
             if not np.isfinite(x).all():
                 raise DataError(f"sequence {sid}: its features hold NaN or inf (frame "
                                 f"{int(np.flatnonzero(~np.isfinite(x).all(1))[0])}); the baseline cannot be fitted")
-        self.model.fit(list(seqs), list(targets), self.dims.n_classes, list(allowed),
-                       class_names=list(self.dims.class_names))
+        try:
+            self.model.fit(list(seqs), list(targets), self.dims.n_classes, list(allowed))
+        except DegenerateFitError as e:
+            raise e.named(list(self.dims.class_names)) from None
 
     def configure_optimizers(self):
         return None  # non-gradient: fitted in on_train_epoch_end

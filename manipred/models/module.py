@@ -52,19 +52,22 @@ class PredictsSequences:
 
 def gather_predictions(preds: list) -> list:
     """Under DDP every process tests a share of the sequences: collect all of them on every rank (the
-    distributed sampler may repeat sequences to even out shares, so keep each seq_id once)."""
+    distributed sampler repeats a few sequences to even out uneven shares, so keep each seq_id once). A
+    repeated sequence must have been predicted alike by both ranks, else the ranks held different models."""
+    import numpy as np
     import torch.distributed as dist
 
     if not (dist.is_available() and dist.is_initialized()) or dist.get_world_size() == 1:
         return preds
     shares: list = [None] * dist.get_world_size()
     dist.all_gather_object(shares, preds)
-    seen, out = set(), []
+    kept: dict = {}
     for p in sorted((p for share in shares for p in share), key=lambda p: p.seq_id):
-        if p.seq_id not in seen:
-            seen.add(p.seq_id)
-            out.append(p)
-    return out
+        first = kept.setdefault(p.seq_id, p)
+        if first is not p and not np.allclose(first.probs, p.probs, atol=1e-3):
+            raise RuntimeError(f"sequence {p.seq_id}: two DDP ranks predicted it differently (max difference "
+                               f"{np.abs(first.probs - p.probs).max():.3g}): the ranks test different models")
+    return list(kept.values())
 
 
 def check_checkpoint_dims(module: L.LightningModule, ckpt_dims) -> None:

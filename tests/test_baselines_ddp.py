@@ -1,0 +1,66 @@
+"""Baselines under DDP (2 CPU processes, gloo): they run at all, every rank fits the same model on the whole
+training fold, and the metrics and the tested sequences equal a single-process run's, with uneven shards."""
+from __future__ import annotations
+
+import csv
+import json
+import os
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+import yaml
+
+from manipred.cli import main
+from manipred.contract import load_predictions
+from manipred.data.manifest import write_dataset
+from tests.conftest import make_feature_dataset
+
+
+def _odd_dataset(root):
+    """3 subjects x 6 classes x 3 reps, minus one training and one held-out (s2) sequence: 35 training and
+    17 held-out sequences, so both the training and the test sampler pad one rank's share with a repeat."""
+    make_feature_dataset(root, subjects=3, reps=3)
+    rows = list(csv.DictReader(open(root / "manifest.csv")))
+    drop = {next(r["seq_id"] for r in rows if r["subject"] == "s0"), next(r["seq_id"] for r in rows if r["subject"] == "s2")}
+    rows = [r for r in rows if r["seq_id"] not in drop]
+    write_dataset(root, json.loads((root / "dataset.json").read_text()), rows)
+    return root, sum(r["subject"] == "s2" for r in rows)
+
+
+def _config(tmp, root, name, **trainer):
+    cfg = {"trainer": {"max_epochs": 1, "default_root_dir": str(tmp / name), "accelerator": "cpu", **trainer},
+           "data": {"dataset": {"name": "manifest", "root": str(root)}, "batch_size": 4},
+           "model": {"class_path": "manipred.baselines.module.BaselineModule",
+                     "init_args": {"baseline": {"name": "svm", "window": 8, "stride": 2, "pca_components": 8}}}}
+    path = tmp / f"{name}.yaml"
+    path.write_text(yaml.safe_dump(cfg))
+    return path
+
+
+@pytest.mark.slow
+def test_svm_under_ddp_equals_single_process(tmp_path):
+    """Seen failing on broken copies: (1) without ``ParameterFreeDDPStrategy`` the DDP run dies with
+    "DistributedDataParallel is not needed ..."; (2) with ``gather_predictions`` keeping duplicates,
+    n_sequences is 18 instead of 17; (3) with ``gather_training_set`` returning each rank's own share (each
+    rank fits on half the data, no broadcast) the ranks disagree on the repeated test sequence, and the
+    metrics differ from the single-process run's."""
+    root, n_test = _odd_dataset(tmp_path / "feats")
+    assert n_test == 17
+    assert main(["fit", "--config", str(_config(tmp_path, root, "single"))]) == 0
+    env = {**os.environ, "OMP_NUM_THREADS": "1", "MANIPRED_WANDB": "0"}
+    out = subprocess.run([sys.executable, "-m", "manipred.cli", "fit", "--config",
+                          str(_config(tmp_path, root, "ddp", strategy="ddp", devices=2))],
+                         capture_output=True, text=True, env=env, timeout=300)
+    assert out.returncode == 0, out.stderr[-3000:]
+    assert "MEMBER: 2/2" in out.stderr + out.stdout
+    single = json.loads((tmp_path / "single" / "metrics.json").read_text())
+    ddp = json.loads((tmp_path / "ddp" / "metrics.json").read_text())
+    assert ddp["n_sequences"] == single["n_sequences"] == n_test
+    assert ddp == single
+    a = {p.seq_id: p for p in load_predictions(tmp_path / "single" / "predictions.npz")}
+    b = {p.seq_id: p for p in load_predictions(tmp_path / "ddp" / "predictions.npz")}
+    assert sorted(a) == sorted(b) and len(b) == n_test
+    for sid in a:
+        np.testing.assert_allclose(b[sid].probs, a[sid].probs, atol=1e-6)
