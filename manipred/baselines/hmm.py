@@ -218,7 +218,9 @@ class HMMBaseline(SequenceBaseline):
             if note:
                 notes.append(f"class {c}: {note}")
         if notes:
-            log.warning(f"hmm: {len(notes)} of {len(models)} class models needed help: {'; '.join(notes)}")
+            more = f"; and {len(notes) - 3} more" if len(notes) > 3 else ""
+            log.warning(f"hmm: {len(notes)} of {len(models)} class models adapted to the data: "
+                        f"{'; '.join(notes[:3])}{more}")
         self.pca_, self.models_ = pca, models
         self.n_classes_ = n_classes
         self.feature_dim_ = seqs[0].shape[1]
