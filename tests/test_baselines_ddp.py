@@ -43,9 +43,8 @@ def _config(tmp, root, name, **trainer):
 def test_svm_under_ddp_equals_single_process(tmp_path):
     """Seen failing on broken copies: (1) without ``ParameterFreeDDPStrategy`` the DDP run dies with
     "DistributedDataParallel is not needed ..."; (2) with ``gather_predictions`` keeping duplicates,
-    n_sequences is 18 instead of 17; (3) with ``gather_training_set`` returning each rank's own share (each
-    rank fits on half the data, no broadcast) the ranks disagree on the repeated test sequence, and the
-    metrics differ from the single-process run's."""
+    n_sequences is 18 instead of 17; (3) with each rank fitting on its own share (no gathering, no broadcast)
+    the run fails: the two ranks predict the repeated test sequence differently (``gather_predictions``)."""
     root, n_test = _odd_dataset(tmp_path / "feats")
     assert n_test == 17
     assert main(["fit", "--config", str(_config(tmp_path, root, "single"))]) == 0

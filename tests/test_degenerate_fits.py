@@ -43,8 +43,6 @@ def test_small_quantised_hmm_is_not_degenerate(caplog):
     assert len(tr) == 50 and {s.shape[1] for s in tr} == {1} and 30 <= min(map(len, tr)) <= max(map(len, tr)) <= 360
     with caplog.at_level(logging.WARNING, logger="manipred.baselines"):
         model = HMMBaseline().fit(tr, ytr, 10)
-    notice = [r.getMessage() for r in caplog.records if r.name == "manipred.baselines"]
-    assert len(notice) == 1 and "regularised" in notice[0], notice  # one logged line says what was adapted
     for m in model.models_.values():
         for name in ("startprob_", "transmat_", "weights_", "means_", "covars_"):
             assert np.isfinite(getattr(m, name)).all()
@@ -54,6 +52,8 @@ def test_small_quantised_hmm_is_not_degenerate(caplog):
     pred = np.array([p[-1].argmax() for p in probs])
     assert len(set(pred)) >= 5  # not a constant prediction
     assert (pred == yte).mean() > 0.5  # chance 0.1
+    notice = [r.getMessage() for r in caplog.records if r.name == "manipred.baselines"]
+    assert len(notice) == 1 and "regularised" in notice[0], notice  # one logged line says what was adapted
 
 
 def test_still_degenerate_fails_in_one_line_naming_the_class(monkeypatch):
@@ -119,7 +119,8 @@ def _sensor_dataset(root, seed=0):
 @pytest.mark.slow
 def test_small_sensor_set_through_fit(tmp_path):
     """End to end (``manipred fit`` with the default HMM): a non-degenerate result. Seen failing with the health
-    check disabled: the NaN probabilities stop the run (SequencePrediction), no metrics.json."""
+    check disabled: the NaN probabilities stop the run (SequencePrediction); with the old uniform rule for NaN
+    rows in ``restricted_softmax`` back as well, metrics.json says acc_video 0.10, the issue's silent answer."""
     root = _sensor_dataset(tmp_path / "sensor")
     cfg = {"trainer": {"max_epochs": 1, "default_root_dir": str(tmp_path / "run"), "accelerator": "cpu"},
            "data": {"dataset": {"name": "manifest", "root": str(root)}, "fold": "s5", "batch_size": 10},
