@@ -1,5 +1,6 @@
-"""Baselines under DDP (2 CPU processes, gloo): they run at all, every rank fits the same model on the whole
-training fold, and the metrics and the tested sequences equal a single-process run's, with uneven shards."""
+"""``BaselineModule`` inside the Lightning loop: only the training fold reaches its training step and its fit,
+and under DDP (2 CPU processes, gloo) every rank fits the same model on the whole training fold, so the
+metrics and the tested sequences equal a single-process run's, with uneven shards."""
 from __future__ import annotations
 
 import csv
@@ -63,3 +64,34 @@ def test_svm_under_ddp_equals_single_process(tmp_path):
     assert sorted(a) == sorted(b) and len(b) == n_test
     for sid in a:
         np.testing.assert_allclose(b[sid].probs, a[sid].probs, atol=1e-6)
+
+
+@pytest.mark.slow
+def test_no_held_out_subject_reaches_the_baseline(tmp_path, monkeypatch):
+    """A spy on ``BaselineModule.training_step`` and on the baseline's ``fit``: every subject seen is a training
+    subject, and the fit gets each training sequence exactly once. Seen failing when the module also fitted on
+    the test fold (``_fit`` given ``trainer.datamodule.test_items`` appended): s2 reached the fit."""
+    from manipred.baselines.module import BaselineModule
+    from manipred.baselines.svm import SVMBaseline
+    from manipred.data.manifest import load_dataset
+
+    root, _ = _odd_dataset(tmp_path / "feats")
+    steps, fitted = [], []
+    real_step, real_fit = BaselineModule.training_step, SVMBaseline.fit
+
+    def step_spy(self, batch, batch_idx):
+        steps.extend(m["subject"] for m in batch["meta"])
+        return real_step(self, batch, batch_idx)
+
+    def fit_spy(self, sequences, targets, n_classes, allowed=None):
+        fitted.extend(np.asarray(s) for s in sequences)
+        return real_fit(self, sequences, targets, n_classes, allowed)
+
+    monkeypatch.setattr(BaselineModule, "training_step", step_spy)
+    monkeypatch.setattr(SVMBaseline, "fit", fit_spy)
+    assert main(["fit", "--config", str(_config(tmp_path, root, "spy"))]) == 0
+    records = load_dataset(root).records
+    train = [r for r in records if r.subject != "s2"]  # loso, last fold: s2 held out
+    assert set(steps) == {"s0", "s1"} and len(steps) == len(train)
+    want = sorted(np.load(r.features).tobytes() for r in train)
+    assert sorted(x.astype(np.float32).tobytes() for x in fitted) == want
