@@ -54,3 +54,23 @@ def _jsonable(o: Any) -> Any:
     if isinstance(o, Path):
         return str(o)
     raise TypeError(f"not JSON serialisable: {type(o).__name__}")
+
+
+def read_checkpoint(path: str | Path) -> dict:
+    """A manipred checkpoint's contents (``torch.load`` on CPU), or a one-line ``ConfigError`` naming the file:
+    missing, unreadable (corrupt, truncated, not a torch file) or not from ``manipred fit``."""
+    import torch
+
+    from manipred.errors import ConfigError
+
+    path = Path(path)
+    if not path.is_file():
+        raise ConfigError(f"{path}: checkpoint does not exist")
+    try:
+        raw = torch.load(str(path), map_location="cpu", weights_only=False)
+    except Exception as e:  # noqa: BLE001 - whatever torch/pickle say, the file is not a usable checkpoint
+        why = (str(e).strip().splitlines() or [""])[0]
+        raise ConfigError(f"{path}: cannot be read as a checkpoint ({type(e).__name__}: {why})") from None
+    if not isinstance(raw, dict) or "manipred_dims" not in raw:
+        raise ConfigError(f"{path}: not a manipred model checkpoint (no manipred_dims)")
+    return raw

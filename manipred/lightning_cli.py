@@ -46,6 +46,17 @@ class ManipredCLI(LightningCLI):
             cfg.trainer.strategy = Namespace(class_path="manipred.strategies.ParameterFreeDDPStrategy",
                                              init_args=Namespace())
 
+    def _parse_ckpt_path(self) -> None:
+        """A ``--ckpt_path`` that is missing, corrupt or not from manipred fails in one line; LightningCLI reads
+        the checkpoint's hyperparameters here, while parsing, and would end in a traceback."""
+        from manipred.io import read_checkpoint
+
+        sub = self.config.get("subcommand")
+        ckpt = self.config[sub].get("ckpt_path") if sub else None
+        if ckpt is not None and str(ckpt) not in ("last", "best", "hpc", "registry"):
+            read_checkpoint(ckpt)
+        super()._parse_ckpt_path()
+
     def before_fit(self) -> None:
         run = self._run_dir()
         last = run / "checkpoints" / "last.ckpt"

@@ -124,14 +124,11 @@ class StreamingStep(nn.Module):
 def export_onnx(ckpt: str | Path, out: str | Path, opset: int = 17) -> dict:
     """Export the streaming step of a ``ManipulationModule`` checkpoint to ``out`` (atomically). Returns the
     metadata dict that is also stored in the model."""
+    from manipred.io import read_checkpoint
     from manipred.online.predictor import load_module, run_eval_settings
 
     ckpt, out = Path(ckpt), Path(out)
-    if not ckpt.is_file():
-        raise ConfigError(f"{ckpt}: checkpoint does not exist")
-    raw = torch.load(str(ckpt), map_location="cpu", weights_only=False)
-    if not isinstance(raw, dict) or "manipred_dims" not in raw:
-        raise ConfigError(f"{ckpt}: not a manipred model checkpoint (no manipred_dims)")
+    raw = read_checkpoint(ckpt)
     module = load_module(ckpt, raw)
     if not hasattr(module, "net"):
         raise ConfigError(f"{ckpt}: only neural models can be exported to ONNX (this is a baseline)")

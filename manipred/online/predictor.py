@@ -248,16 +248,11 @@ class OnlinePredictor:
         """
         from manipred.backbones.torch_common import resolve_device
 
+        from manipred.io import read_checkpoint
+
         ckpt = Path(ckpt)
-        if not ckpt.is_file():
-            raise ConfigError(f"{ckpt}: checkpoint does not exist")
+        raw = read_checkpoint(ckpt)
         dev = resolve_device(device)
-        try:
-            raw = torch.load(str(ckpt), map_location="cpu", weights_only=False)
-        except Exception as e:  # noqa: BLE001 - any unreadable file is a user problem
-            raise ConfigError(f"{ckpt}: cannot be read as a checkpoint ({type(e).__name__}: {e})") from None
-        if not isinstance(raw, dict) or "manipred_dims" not in raw:
-            raise ConfigError(f"{ckpt}: not a manipred model checkpoint (no manipred_dims)")
         dm = dict(raw.get("datamodule_hyper_parameters") or {})
         if not dm:
             raise ConfigError(f"{ckpt}: has no datamodule hyperparameters (tracker/backbone/crop unknown)")
@@ -439,6 +434,9 @@ def load_module(ckpt: Path, raw: dict):
         except Exception as e:  # noqa: BLE001
             from manipred.errors import ManipredError
 
+            if isinstance(e, ManipredError) and str(e).startswith("unknown "):  # a component from a plugin
+                raise ConfigError(f"{ckpt}: the model needs a component that is not registered: {e}; "
+                                  "load the plugin that registers it with --plugins PATH") from None
             if isinstance(e, ManipredError):
                 raise
             raise ConfigError(f"{ckpt}: cannot rebuild the model ({type(e).__name__}: {e})") from None
