@@ -135,6 +135,73 @@ def _empty_fold(tmp, videos):
     return ["fit", "--config", str(config(tmp, root, split="predefined"))]
 
 
+def _baseline(edit_data=None, name="hmm"):
+    """A baseline config on the features dataset, after ``edit_data(root)`` damaged it."""
+    def setup(tmp, videos):
+        root = feats(tmp)
+        if edit_data:
+            edit_data(root)
+        p = config(tmp, root)
+        cfg = yaml.safe_load(p.read_text())
+        cfg["model"] = {"class_path": "manipred.baselines.module.BaselineModule", "init_args": {"baseline": name}}
+        p.write_text(yaml.safe_dump(cfg))
+        return ["fit", "--config", str(p)]
+    return setup
+
+
+def _zero_features(root):  # a broken extractor: every frame identical
+    for f in (root / "features").iterdir():
+        np.save(f, np.zeros_like(np.load(f)))
+
+
+def _nan_training_frame(root):  # s0 trains, s1 is held out (loso, last fold)
+    f = sorted((root / "features").glob("s0_*.npy"))[0]
+    x = np.load(f)
+    x[3, 2] = np.nan
+    np.save(f, x)
+
+
+def _corrupt_ckpt(tmp) -> Path:
+    tmp.mkdir(parents=True, exist_ok=True)
+    ckpt = tmp / "corrupt.ckpt"
+    ckpt.write_bytes(b"PK\x03\x04 not really a checkpoint" * 50)
+    return ckpt
+
+
+PLUGIN = """
+import torch
+from torch import nn
+from manipred.models.encoders import Encoder
+from manipred.registry import register
+
+
+@register("encoder", "bad_input_mean")
+class BadInputMean(Encoder):
+    def __init__(self, input_dim, hidden=8):
+        super().__init__()
+        self.proj, self.out_dim = nn.Linear(input_dim, hidden), hidden
+
+    def forward(self, x, lengths=None):
+        steps = torch.arange(1, x.shape[1] + 1, dtype=x.dtype)[None, :, None]
+        return torch.tanh(self.proj(x)).cumsum(1) / steps
+"""
+
+
+def _ckpt_plugin_missing(tmp, videos):
+    """Fit with an encoder from a plugin, then stream its checkpoint without --plugins."""
+    from manipred import registry
+
+    (tmp / "plug.py").write_text(PLUGIN)
+    p = config(tmp / "fit", feats(tmp))
+    cfg = yaml.safe_load(p.read_text())
+    cfg["model"]["init_args"]["encoder"] = {"name": "bad_input_mean", "hidden": 8}
+    p.write_text(yaml.safe_dump(cfg))
+    assert main(["fit", "--config", str(p), "--plugins", str(tmp / "plug.py")]) == 0
+    del registry._REGISTRY["encoder"]["bad_input_mean"]  # a fresh process, without the plugin
+    return ["stream", "--ckpt", str(tmp / "fit" / "run" / "model.ckpt"), "--source", str(first_video(videos)),
+            "--jsonl", str(tmp / "out.jsonl")]
+
+
 CASES = [
     ("missing-dataset-root", lambda t, v: ["fit", "--config", str(config(t, t / "nowhere"))], "dataset root is not a directory"),
     ("manifest-missing-column", _manifest_case(lambda rows: [r.pop("subject") for r in rows]), "missing column(s) subject"),
@@ -162,6 +229,15 @@ CASES = [
     ("missing-config-file", lambda t, v: ["fit", "--config", str(t / "none.yaml")], "does not exist"),
     ("unknown-synth-preset", lambda t, v: ["synth", "--preset", "madd", "--out", str(t / "s")], "unknown synth preset 'madd'"),
     ("unknown-command", lambda t, v: ["fti"], "unknown command 'fti'"),
+    ("degenerate-baseline-fit", _baseline(_zero_features), "baseline 'hmm': the fit is degenerate (the training features do not vary"),
+    ("nan-features", _baseline(_nan_training_frame, "svm"), "s0_cup_drink_0.npy: contains NaN or inf"),
+    ("ckpt-plugin-missing", _ckpt_plugin_missing, "not registered: unknown encoder 'bad_input_mean'"),
+    ("corrupt-ckpt-test", lambda t, v: ["test", "--config", str(config(t, feats(t))), "--ckpt_path", str(_corrupt_ckpt(t))],
+     "corrupt.ckpt: cannot be read as a checkpoint"),
+    ("corrupt-ckpt-stream", lambda t, v: ["stream", "--ckpt", str(_corrupt_ckpt(t)), "--source", str(first_video(v))],
+     "corrupt.ckpt: cannot be read as a checkpoint"),
+    ("corrupt-ckpt-export", lambda t, v: ["export", "--ckpt", str(_corrupt_ckpt(t)), "--out", str(t / "m.onnx")],
+     "corrupt.ckpt: cannot be read as a checkpoint"),
 ]
 
 
@@ -262,7 +338,7 @@ def test_bad_input(case, tmp_path, videos, capsys):
     capsys.readouterr()
     rc = main(argv)
     err = [ln for ln in capsys.readouterr().err.splitlines() if ln.strip() and not ln.startswith("Seed set")]
-    assert rc != 0
+    assert rc == 2
     assert len(err) == 1, err
     assert err[0].startswith("manipred: error: ") and expected in err[0], err[0]
     assert "Traceback" not in err[0]
