@@ -128,6 +128,9 @@ def _quiet_lightning() -> None:
     for pattern in (".*tensorboardX.*", ".*LeafSpec.*", ".*weights_only.*", ".*litlogger.*", ".*litmodels.*",
                     ".*does not have many workers.*", ".*Total length of .* across ranks is zero.*", ".*returned `None`, this fit will run with no optimizer.*", ".*GPU available.*", ".*TPU available.*"):
         warnings.filterwarnings("ignore", message=pattern)
+    # baselines: no validation step by design; under DDP the test sampler's repeats are removed (gather_predictions)
+    for pattern in (".*have no `validation_step`.*", ".*Using `DistributedSampler` with the dataloaders.*"):
+        warnings.filterwarnings("ignore", message=pattern)
 
 
 def run_lightning(args: list[str]) -> int:
