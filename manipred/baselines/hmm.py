@@ -11,6 +11,17 @@ initialisation (scikit-learn KMeans, OpenMP) was 4-5x *slower* with 2 threads on
 and with the limit always on, results do not depend on the machine's thread count. Classes without training sequences have no model
 and get probability 0.
 
+Degenerate fits. hmmlearn's ``GMMHMM`` uses ``min_covar`` only to initialise: plain maximum-likelihood EM
+lets a variance fall to 0 (a state whose frames all hold one value, common in quantised sensor data) or a
+mixture weight to 0/0, and the model silently becomes NaN (every class then ties, and every sequence is
+"predicted" as class 0). So each class's fit is checked (``_degenerate``: finite parameters, variances >=
+min_covar/100, finite log-likelihood that does not fall during EM); a class with fewer distinct frames than
+states x mixtures gets fewer of them; a failed fit is redone with hmmlearn's MAP priors
+(``_regularising_priors``: variance floor min_covar, pseudo-counts for weights/transitions), then with one
+mixture component. One logged line lists what was adapted; a class still degenerate raises
+``DegenerateFitError`` (one line naming the class). Library warnings during EM are captured, never printed.
+Class models may then have different numbers of states; the forward pass pads them.
+
 Whole-sequence decision: the class of maximum log-likelihood ``log p(x_1..T | c)`` (= ``GMMHMM.score``).
 
 Per-frame causal posterior: the forward algorithm gives, in ONE pass per sequence for all classes at once,

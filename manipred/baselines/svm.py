@@ -55,7 +55,7 @@ import numpy as np
 from sklearn.preprocessing import StandardScaler
 from sklearn.svm import SVC
 
-from manipred.baselines.base import (STATE_VERSION, PCAStep, SequenceBaseline, canonicalize,
+from manipred.baselines.base import (STATE_VERSION, DegenerateFitError, PCAStep, SequenceBaseline, canonicalize,
                                      check_positive_int, estimator_from_state, estimator_state,
                                      restricted_softmax)
 from manipred.errors import ConfigError
@@ -171,6 +171,8 @@ class SVMBaseline(SequenceBaseline):
             svc, self.sigmoid_a_, self.sigmoid_b_ = self._fit_calibrated(svc, Xs, Y, groups, y)
         else:
             svc.fit(Xs, Y)
+        if not all(np.isfinite(a).all() for a in (svc.dual_coef_, svc.intercept_, scaler.mean_, scaler.scale_)):
+            raise DegenerateFitError(self.name, "the SVC or its window scaling has NaN or inf coefficients")
         self.pca_, self.scaler_, self.svc_ = pca, canonicalize(scaler), canonicalize(svc)
         self.n_classes_ = n_classes
         self.feature_dim_ = seqs[0].shape[1]
