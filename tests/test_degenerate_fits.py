@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import logging
+import pickle
 
 import numpy as np
 import pytest
@@ -54,6 +55,9 @@ def test_small_quantised_hmm_is_not_degenerate(caplog):
     assert (pred == yte).mean() > 0.5  # chance 0.1
     notice = [r.getMessage() for r in caplog.records if r.name == "manipred.baselines"]
     assert len(notice) == 1 and "regularised" in notice[0], notice  # one logged line says what was adapted
+    fresh = HMMBaseline()  # the adapted class models (states, priors) survive the checkpoint state
+    fresh.load_state_dict(pickle.loads(pickle.dumps(model.state_dict())))
+    np.testing.assert_array_equal(fresh.predict_frames(te[0]), probs[0])
 
 
 def test_still_degenerate_fails_in_one_line_naming_the_class(monkeypatch):
