@@ -4,6 +4,7 @@ import importlib
 MODULES = (
     "manipred.tracking.boxes",
     "manipred.tracking.camshift",
+    "manipred.tracking.mediapipe_hands",
     "manipred.backbones.hog",
     "manipred.backbones.efficientnet_lite",
     "manipred.backbones.vgg",
