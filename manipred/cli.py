@@ -29,6 +29,7 @@ commands:
   synth --preset P --out DIR [--seed N] [--preview PNG]   generate a synthetic dataset
   import videos|features|ts ... --out ROOT   your own clips, feature files or a .ts pair as a dataset
   extract --config CFG     track, crop and cache backbone features for the config's dataset
+  boxes --config CFG       run the config's tracker once, write <root>/boxes-<tracker>/<seq_id>.csv
   crossval --config CFG    fit + test every fold (leave-one-subject-out by default), aggregate, resumable
   report RUN [RUN ...] [--plot PNG]   several runs side by side, as the paper's tables (and figure)
   sweep --config CFG --sweep SWEEP   grid/random search over dotted config keys, leaderboard, resumable

@@ -111,6 +111,14 @@ def extract(argv: list[str]) -> int:
     ex = dm.extracted
     print(f"{len(ex.paths)} feature sequences in {ex.folder} ({ex.computed} computed now, "
           f"{ex.forwards} backbone forwards)")
+    counts = ex.frames_without_hand()
+    known = {k: v for k, v in counts.items() if v is not None}
+    if known:
+        missing = {k: v for k, v in known.items() if v[0] > 0}
+        print(f"frames without a hand: {sum(v[0] for v in known.values())} of {sum(v[1] for v in known.values())} "
+              f"in {len(missing)} of {len(known)} sequences" + (":" if missing else ""))
+        for sid, (n, total) in sorted(missing.items()):
+            print(f"  {sid}: {n}/{total}")
     return 0
 
 
@@ -192,4 +200,5 @@ def _lazy(module: str, attr: str):
 COMMANDS = {"stream": _lazy("manipred.online.cli", "stream"), "export": _lazy("manipred.online.cli", "export"),
             "humanstudy": _lazy("manipred.humanstudy.cli", "main"), "sweep": _lazy("manipred.sweep", "main"),
             "import": _lazy("manipred.importers", "main"),
+            "boxes": _lazy("manipred.tracking.export_boxes", "main"),
             "list": list_components, "synth": synth, "extract": extract, "crossval": crossval, "report": report}

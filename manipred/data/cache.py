@@ -73,7 +73,7 @@ def feature_key(ds: Dataset, tracker, backbone, crop: CropConfig, dtype: str) ->
 
 
 class _PatchSequences:
-    """Map-style dataset: sequence i -> (i, patches T×S×S×3 uint8, boxes T×4). Runs in DataLoader workers."""
+    """Map-style dataset: sequence i -> (i, patches T×S×S×3 uint8, boxes T×4, hand visible T bool), in workers."""
 
     def __init__(self, records: list[SequenceRecord], tracker_spec, crop: CropConfig, size: int) -> None:
         self.records, self.tracker_spec, self.crop, self.size = records, tracker_spec, crop, size
@@ -92,18 +92,19 @@ class _PatchSequences:
         tracker = self._tracker
         tracker.reset()
         hints = read_boxes(rec) if rec.boxes is not None else None
-        patches, boxes = [], []
+        patches, boxes, visible = [], [], []
         t = -1
         for t, frame in enumerate(iter_frames(rec.video, fps=rec.fps)):
             if t >= rec.n_frames:
                 break
             box = tracker.step(frame, None if hints is None else hints[t])
-            side = crop_side(box, self.crop.side, self.crop.scale)
+            side = crop_side(box, self.crop.side, self.crop.scale, frame_shape=frame.shape)
             patches.append(crop_patch(frame, box, side, self.size))
             boxes.append(box)
+            visible.append(bool(getattr(tracker, "hand_visible", True)))
         if t + 1 < rec.n_frames:
             raise DataError(f"{rec.video}: truncated at frame {t + 1} of {rec.n_frames} (manifest row {rec.row})")
-        return i, np.stack(patches), np.asarray(boxes, dtype=np.float32)
+        return i, np.stack(patches), np.asarray(boxes, dtype=np.float32), np.asarray(visible, dtype=bool)
 
 
 @dataclass
@@ -114,6 +115,23 @@ class Extracted:
     paths: dict[str, Path]
     computed: int = 0      # sequences whose features were computed now
     forwards: int = 0      # patches through the backbone now (0 for a warm cache)
+
+    def frames_without_hand(self) -> dict[str, tuple[int, int] | None]:
+        """Per sequence (frames where the tracker reported no hand, frames), from the ``.hand.npy`` file
+        written beside each feature file; None where there is none (precomputed features, older caches)."""
+        out: dict[str, tuple[int, int] | None] = {}
+        for sid, p in self.paths.items():
+            hp = hand_file(p)
+            out[sid] = None
+            if hp.is_file():
+                v = np.load(hp)
+                out[sid] = (int((~v).sum()), int(v.size))
+        return out
+
+
+def hand_file(features: Path) -> Path:
+    """Beside a cached feature file: the tracker's per-frame hand-visible flags (T bool)."""
+    return features.with_name(features.stem + ".hand.npy")
 
 
 def extract(ds: Dataset, tracker_spec, backbone_spec, crop: CropConfig = CropConfig(),
@@ -154,13 +172,14 @@ def extract(ds: Dataset, tracker_spec, backbone_spec, crop: CropConfig = CropCon
     from tqdm import tqdm
 
     show = sys.stderr.isatty() if progress is None else progress
-    for i, patches, _boxes in tqdm(loader, total=len(todo), desc=f"extract {backbone.name}", disable=not show,
+    for i, patches, _boxes, visible in tqdm(loader, total=len(todo), desc=f"extract {backbone.name}", disable=not show,
                                    unit="seq"):
         rec = todo[int(i)]
         feats = np.asarray(backbone(np.asarray(patches)), dtype=np.float32)
         if not np.isfinite(feats).all():
             raise DataError(f"backbone {backbone.name!r} produced NaN/inf features for {rec.seq_id!r}")
         try:
+            save_npy(hand_file(paths[rec.seq_id]), np.asarray(visible, dtype=bool))
             save_npy(paths[rec.seq_id], feats.astype(dtype))
         except OSError as e:
             raise DataError(f"{paths[rec.seq_id]}: cannot write features ({e.strerror})") from None

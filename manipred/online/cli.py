@@ -4,12 +4,13 @@ stream: one JSON line per processed frame, to ``--jsonl FILE`` or stdout::
 
     {"frame": 12, "time": 0.4, "label": "cup/drink", "probabilities": {...}, "entropy": 0.93,
      "forces": {"ring": 0.1, ...} | null, "converged": true, "decision_frame": 11, "decision_label": "cup/drink",
-     "box": [x0, y0, x1, y1], "latency_ms": {"decode", "track", "crop", "backbone", "model", "total"},
-     "dropped": 0}
+     "box": [x0, y0, x1, y1], "hand_visible": true,
+     "latency_ms": {"decode", "track", "crop", "backbone", "model", "total"}, "dropped": 0}
 
 ``frame`` and ``decision_frame`` are indices in the *source* (they differ from the processed-frame count only
 when frames are dropped); ``time`` is the frame's time in seconds (frame / fps for files, wall clock since the
-start for cameras); ``latency_ms.total`` is track..model for this frame, ``decode`` the source read.
+start for cameras); ``hand_visible`` is false when the tracker has had no hand for longer than its hold
+(the box then stays where the hand was last seen); ``latency_ms.total`` is track..model for this frame, ``decode`` the source read.
 
 Frame dropping. A file is read frame by frame, every frame processed, as fast as possible (the outputs equal
 offline ones). A live source (``camera:N``), and a file with ``--realtime`` (played at its own fps as if it were
@@ -196,13 +197,19 @@ def _open_source(source: str, fps: float):
 
 
 def _load_boxes(path: str) -> np.ndarray:
+    """Hint boxes x0,y0,x1,y1[,visible] per frame; empty coordinates or visible 0 give a NaN row (no hand)."""
     try:
-        arr = np.loadtxt(path, delimiter=",", skiprows=1, ndmin=2)
+        with open(path) as f:
+            header = [h.strip() for h in f.readline().split(",")]
+        arr = np.genfromtxt(path, delimiter=",", skip_header=1, ndmin=2)
     except (OSError, ValueError) as e:
         raise DataError(f"{path}: cannot read boxes (expected a CSV with header x0,y0,x1,y1: {e})") from None
     if arr.shape[1] < 4:
         raise DataError(f"{path}: boxes need 4 columns x0,y0,x1,y1, got {arr.shape[1]}")
-    return arr[:, :4]
+    boxes = arr[:, :4].copy()
+    if "visible" in header:
+        boxes[arr[:, header.index("visible")] == 0] = np.nan
+    return boxes
 
 
 # ------------------------------------------------------------------------------------------------ commands

@@ -1,4 +1,5 @@
-"""The overlay video of ``manipred stream --video``: each frame with the hand box, and a side panel with the top
+"""The overlay video of ``manipred stream --video``: each frame with the hand box (thin grey with "NO HAND"
+when the tracker reports ``hand_visible: false``), and a side panel with the top
 actions as bars, one force bar per finger, the stability decision and a label/confidence history strip.
 
 Layout: the frame is scaled up to at least ``MIN_HEIGHT`` px high (small synthetic clips stay readable), the
@@ -60,8 +61,12 @@ class OverlayRenderer:
         H, W = vid.shape[:2]
         x0, y0, x1, y1 = (int(round(v * s)) for v in pred.box[:4])
         lab = int(np.argmax(pred.probs))
-        cv2.rectangle(vid, (x0, y0), (x1, y1), self.colors[lab], 2)
-        _text(vid, pred.label, (max(x0, 2), max(y0 - 6, 14)), 0.5, self.colors[lab])
+        if getattr(pred, "hand_visible", True):
+            cv2.rectangle(vid, (x0, y0), (x1, y1), self.colors[lab], 2)
+            _text(vid, pred.label, (max(x0, 2), max(y0 - 6, 14)), 0.5, self.colors[lab])
+        else:  # the tracker has lost the hand: a grey dashed-looking box where it was last seen
+            cv2.rectangle(vid, (x0, y0), (x1, y1), GREY, 1)
+            _text(vid, "NO HAND", (max(x0, 2), max(y0 - 6, 14)), 0.5, YELLOW)
         if pred.converged and pred.frame - pred.decision_frame < FLASH_FRAMES:
             cv2.rectangle(vid, (0, 0), (W - 1, H - 1), GREEN, 8)
             _text(vid, "CONVERGED", (12, 32), 0.9, GREEN, 2)

@@ -92,6 +92,8 @@ class FramePrediction:
     forces: the M finger forces (normalised [0,1] as trained; ``fingers`` names them) or None without a force
     head. box: the tracked hand box (x0, y0, x1, y1). converged / decision_frame / decision_label: the
     stability rule (sticky once reached). latency_ms: per-stage wall time (track, crop, backbone, model, total).
+    hand_visible: the tracker's ``hand_visible`` (False once a learned tracker or a box file has had no hand for
+    longer than its hold; the box then stays where the hand was last seen).
     """
 
     frame: int
@@ -107,6 +109,7 @@ class FramePrediction:
     decision_frame: int | None
     decision_label: str | None
     latency_ms: dict[str, float] = field(default_factory=dict)
+    hand_visible: bool = True
 
     @property
     def probabilities(self) -> dict[str, float]:
@@ -125,7 +128,7 @@ class FramePrediction:
                 {f: round(float(v), 7) for f, v in zip(self.fingers, self.forces)},
                 "converged": bool(self.converged), "decision_frame": self.decision_frame,
                 "decision_label": self.decision_label,
-                "box": [round(float(v), 3) for v in self.box],
+                "box": [round(float(v), 3) for v in self.box], "hand_visible": bool(self.hand_visible),
                 "latency_ms": {k: round(float(v), 3) for k, v in self.latency_ms.items()}}
 
 
@@ -319,6 +322,7 @@ class OnlinePredictor:
         """Track + crop + backbone for one frame (the offline cache's path): (features D, box, stage ms)."""
         t0 = time.perf_counter()
         box = self.tracker.step(frame_bgr, None if hint is None else np.asarray(hint, np.float64))
+        self.hand_visible = bool(getattr(self.tracker, "hand_visible", True))
         t1 = time.perf_counter()  # the crop uses the tracker's own box (a float32 copy could round differently)
         side = crop_side(box, self.crop.side, self.crop.scale)
         patch = crop_patch(frame_bgr, box, side, self.backbone.input_size)
@@ -358,7 +362,8 @@ class OnlinePredictor:
             label=self.class_names[int(np.argmax(probs))], probs=probs, class_names=self.class_names,
             entropy=float(entropy(probs[None])[0]), forces=forces, fingers=self.fingers, box=box,
             converged=self.stability.converged, decision_frame=self.stability.decision_frame,
-            decision_label=None if dl is None else self.class_names[dl], latency_ms=lat)
+            decision_label=None if dl is None else self.class_names[dl], latency_ms=lat,
+            hand_visible=self.hand_visible)
 
     def predict_video(self, path: str | Path, boxes=None, object: str | None = None, seq_id: str | None = None,
                       max_frames: int | None = None, fps: float | None = None) -> SequencePrediction:

@@ -6,16 +6,28 @@ from typing import Any
 import numpy as np
 
 
+def centre_box(frame_shape, frac: float = 1 / 3) -> np.ndarray:
+    """The box a tracker reports before it has seen any hand: a centred square, ``frac`` of the shorter side."""
+    h, w = frame_shape[:2]
+    s = min(h, w) * frac / 2.0
+    return np.array([w / 2 - s, h / 2 - s, w / 2 + s, h / 2 + s])
+
+
 class Tracker:
     """Follows the hand through a sequence, one frame at a time (causal: uses frames <= t only).
 
     ``reset()`` starts a new sequence. ``step(frame, hint=None)`` takes a BGR uint8 frame (H×W×3) and
     optionally a ground-truth/initial box ``hint`` (x0, y0, x1, y1; given for every frame by the dataset
-    when it has box files, else None) and returns the hand box as a float array (x0, y0, x1, y1).
+    when it has box files, else None; a row of NaN where the box file has no hand on that frame) and returns
+    the hand box as a float array (x0, y0, x1, y1), always finite.
+    After each step ``hand_visible`` says whether the box is on a hand (trackers that cannot tell leave it
+    True); ``landmarks`` is a 21×3 array (x, y pixels, z) for trackers that find hand landmarks, else None.
     ``cache_key()`` returns everything that changes the boxes.
     """
 
     name: str = "tracker"
+    hand_visible: bool = True
+    landmarks: np.ndarray | None = None
 
     def reset(self) -> None:
         pass

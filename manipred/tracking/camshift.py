@@ -329,6 +329,8 @@ class CamShiftTracker(Tracker):
 
     # ----------------------------------------------------------------------------------------- step
     def step(self, frame: np.ndarray, hint: np.ndarray | None = None) -> np.ndarray:
+        if hint is not None and not np.isfinite(np.asarray(hint, dtype=np.float64)).all():
+            hint = None  # a box-file row with no hand: start from the skin detector instead
         if self.hand_refine:
             return self._step_hand(frame, hint)
         H, W = frame.shape[:2]

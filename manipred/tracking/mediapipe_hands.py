@@ -35,7 +35,7 @@ import numpy as np
 
 from manipred.errors import ConfigError
 from manipred.registry import register
-from manipred.tracking.base import Tracker
+from manipred.tracking.base import Tracker, centre_box
 from manipred.tracking.landmarks import HandLandmarker, landmark_box, landmarks_roi
 from manipred.tracking.palm import PalmDetector, Roi, palm_roi
 from manipred.tracking.tflite import LANDMARK_MODEL, PALM_MODEL
@@ -132,10 +132,8 @@ class MediaPipeHandsTracker(Tracker):
         self.roi = None
         self.missing += 1
         if self.last_box is None:
-            h, w = frame.shape[:2]
-            s = min(h, w) / 6.0
             self.hand_visible = False
-            return np.array([w / 2 - s, h / 2 - s, w / 2 + s, h / 2 + s])
+            return centre_box(frame.shape)
         self.hand_visible = self.missing <= self.hold_frames
         return self.last_box.copy()
 
