@@ -214,3 +214,31 @@ def test_camshift_tracks_hand_on_synthetic_set(tmp_path):
     assert new_first > 0.53 and new_first > old_first + 0.08, (new_first, old_first)
     new_none = mean_iou(CamShiftTracker(), "none")
     assert new_none > 0.40, new_none
+
+
+# ------------------------------------------------------------------------------------------- no-hand rows
+def test_boxes_tracker_holds_over_frames_without_a_box():
+    """NaN hint rows (a box file's frames with no hand): the last box is held for hold_frames frames with
+    hand_visible true, then hand_visible turns false (box still held); before any box: the centred default.
+    Broken on purpose once: returning the NaN row itself (no hold) made this test fail."""
+    tr = registry.build("tracker", {"name": "boxes", "hold_frames": 2})
+    frame = np.zeros((60, 90, 3), np.uint8)
+    nan = np.full(4, np.nan)
+    out = [(tr.step(frame, h), tr.hand_visible) for h in (nan, [10, 10, 30, 40], nan, nan, nan, [12, 11, 31, 41])]
+    np.testing.assert_allclose(out[0][0], [35, 20, 55, 40])
+    assert not out[0][1] and out[1][1]
+    for i in (2, 3, 4):
+        np.testing.assert_allclose(out[i][0], [10, 10, 30, 40])
+    assert [v for _, v in out[2:]] == [True, True, False, True]
+    with pytest.raises(DataError, match="nor a NaN row"):
+        tr.step(frame, [1, np.nan, 3, 4])
+
+
+def test_crop_of_a_box_with_no_hand_is_the_centre():
+    img = coord_image()
+    nan = [np.nan] * 4
+    assert crop_side(nan, None, 1.5, frame_shape=img.shape) == 30  # 1.5 × the centred box (20 px)
+    p = crop_patch(img, nan, side=10, out_size=10)
+    assert p[0, 0, 2] == 35 and p[0, 0, 1] == 25  # centred on (40, 30)
+    with pytest.raises(ValueError, match="not finite"):
+        crop_side(nan, None, 1.5)

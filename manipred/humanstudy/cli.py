@@ -11,7 +11,7 @@ from manipred.errors import ConfigError
 USAGE = """usage: manipred humanstudy <make|serve|score> [options]
 
   make --data ROOT --out DIR [--objects O ...] [--participants N] [--segments-per-participant 40]
-       [--offsets -10 0 10 25] [--feedback --sets 4] [--seed S] [--tracker camshift|boxes] [--fps 15]
+       [--offsets -10 0 10 25] [--feedback --sets 4] [--seed S] [--tracker camshift|mediapipe|boxes] [--fps 15]
                                build a study folder (study.json + index.html + clips)
   serve DIR [--port 8000]      serve a study folder on 127.0.0.1 (the page also works from file://)
   score DIR RESPONSES... [--model RUN] [--out FILE]
@@ -43,7 +43,8 @@ def make(argv: list[str]) -> int:
     p.add_argument("--sets", type=Optional[int], default=None,
                    help="sets per object (default 4 with --feedback, else 1)")
     p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--tracker", default="camshift", help="tracker for the hand patches (as the feature cache)")
+    p.add_argument("--tracker", default="camshift", help="tracker for the hand patches (as the feature cache): "
+                   "camshift, mediapipe (learned, needs manipred[hands]) or boxes")
     p.add_argument("--crop-side", type=Optional[int], default=None, help="fixed crop side in px (CropConfig.side)")
     p.add_argument("--crop-scale", type=float, default=1.6, help="crop side / larger box side (CropConfig.scale)")
     p.add_argument("--size", type=int, default=224, help="displayed patch size in px")

@@ -17,7 +17,8 @@ Design (``study.json``, mirrored for the page in ``study.js``):
 * Order per participant (random from ``(seed, participant)``): the objects are shown in random order; for each
   object the training demonstrations, then set 1..S, each set shuffled.
 
-Frames are the hand patches the models see: the tracker (``camshift`` as in the feature cache, or ``boxes``)
+Frames are the hand patches the models see: the tracker (``camshift`` as in the feature cache, ``mediapipe``
+the learned hand tracker, or ``boxes``)
 steps over the video with the manifest's boxes as hints, exactly as ``manipred.data.cache`` does, and
 ``crop_side`` / ``crop_patch`` cut the patch (``CropConfig`` geometry), resized to ``size`` px for display.
 Each segment is one ``segments/<id>.js`` file holding **only** its frames ``start..cut`` as JPEG data-URIs
@@ -201,7 +202,7 @@ def sequence_patches(rec: SequenceRecord, tracker, crop: CropConfig, size: int, 
         if t > last:
             break
         box = tracker.step(frame, None if hints is None else hints[t])
-        out.append(crop_patch(frame, box, crop_side(box, crop.side, crop.scale), size))
+        out.append(crop_patch(frame, box, crop_side(box, crop.side, crop.scale, frame_shape=frame.shape), size))
     if len(out) < last + 1:
         raise DataError(f"{rec.video}: truncated at frame {len(out)} of {rec.n_frames} (manifest row {rec.row})")
     return out
