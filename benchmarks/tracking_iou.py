@@ -1,7 +1,14 @@
-"""Hand-tracking accuracy and speed of the ``camshift`` tracker on the procedural synthetic benchmark.
+"""Hand-tracking accuracy and speed: ``camshift`` (and its variants) on the procedural synthetic benchmark, and
+the learned ``mediapipe`` tracker beside it on the synthetic set, on the real clip and in the stream.
 
     python benchmarks/tracking_iou.py [--data /tmp/manipred_tracking_iou] [--preset quickstart]
-                                      [--out benchmarks/tracking_iou.md]
+                                      [--out benchmarks/tracking_iou.md] [--skip-variants]
+
+The learned tracker's part (``benchmarks/tracking_real.py``): the synthetic set (IoU and how often it finds a
+hand at all), the real clip tests/data/box.mp4 against its reference boxes tests/data/box_hands.csv (IoU, frames
+with IoU > 0.5, ms/frame at 640×480) and ``OnlinePredictor`` frames/s and p95 latency on that clip with
+``hog`` and ``efficientnet_lite0`` bf16. ``--skip-variants`` leaves out the camshift ablation rows (they take
+most of the time) and keeps only camshift's defaults beside the learned tracker.
 
 Generates (or reuses: the folder is named after a hash of the generator's source) the synthetic ``--preset``
 set under ``--data`` and runs each
@@ -20,6 +27,7 @@ from __future__ import annotations
 import argparse
 import datetime as dt
 import hashlib
+import os
 import platform
 import sys
 import time
@@ -57,26 +65,27 @@ def load_clips(root: Path):
     return [(r.seq_id, read_frames(r.video, r.n_frames), read_boxes(r)) for r in ds.records]
 
 
-def run(kw: dict, clips, hints: str, resize: tuple[int, int] | None = None) -> dict:
-    ious, t_total, n_frames = [], 0.0, 0
+def run(kw: dict, clips, hints: str, resize: tuple[int, int] | None = None, tracker=None) -> dict:
+    ious, t_total, n_frames, present = [], 0.0, 0, 0
     for _, frames, gt in clips:
         gt = np.asarray(gt, dtype=np.float64)
         if resize is not None:
             sx, sy = resize[0] / frames.shape[2], resize[1] / frames.shape[1]
             frames = [cv2.resize(f, resize, interpolation=cv2.INTER_LINEAR) for f in frames]
             gt = gt * [sx, sy, sx, sy]
-        tr = CamShiftTracker(**kw)
+        tr = tracker if tracker is not None else CamShiftTracker(**kw)
         tr.reset()
         out = np.empty_like(gt)
-        t0 = time.perf_counter()
         for t, f in enumerate(frames):
+            t0 = time.perf_counter()
             out[t] = tr.step(f, gt[t] if hints == "first" and t == 0 else None)
-        t_total += time.perf_counter() - t0
+            t_total += time.perf_counter() - t0
+            present += bool(getattr(tr, "hand_present", True))
         n_frames += len(frames)
         ious.append(box_iou(out, gt))
     per = np.concatenate(ious)
     return {"iou": float(per.mean()), "frac50": float((per > 0.5).mean()), "ms": 1e3 * t_total / n_frames,
-            "clip_ious": [float(x.mean()) for x in ious]}
+            "clip_ious": [float(x.mean()) for x in ious], "present": present / n_frames}
 
 
 def main(argv=None) -> int:
@@ -84,7 +93,9 @@ def main(argv=None) -> int:
     ap.add_argument("--data", default="/tmp/manipred_tracking_iou")
     ap.add_argument("--preset", default="quickstart")
     ap.add_argument("--out", default="benchmarks/tracking_iou.md")
+    ap.add_argument("--skip-variants", action="store_true", help="only camshift's defaults beside mediapipe")
     a = ap.parse_args(argv)
+    load0 = os.getloadavg()
     # keyed by the generator's source, so a changed renderer gets a fresh folder (synth.json would not differ)
     src = b"".join(Path(m.__file__).read_bytes() for m in (synth, synth_render, synth_actions))
     root = Path(a.data) / f"{a.preset}-{hashlib.sha1(src).hexdigest()[:10]}"
@@ -97,20 +108,25 @@ def main(argv=None) -> int:
     H, W = clips[0][1].shape[1:3]
     n = sum(len(c[1]) for c in clips)
     res = {}
-    for name, kw in VARIANTS.items():
+    variants = {"current (defaults)": {}} if a.skip_variants else VARIANTS
+    for name, kw in variants.items():
         for hints in ("none", "first"):
             res[name, hints] = run(kw, clips, hints)
             print(f"{name:32s} hints={hints:5s} IoU {res[name, hints]['iou']:.3f} "
                   f">0.5 {res[name, hints]['frac50']:.3f} {res[name, hints]['ms']:.3f} ms/frame", flush=True)
+    from tracking_real import learned_section  # benchmarks/tracking_real.py
+
+    learned = learned_section(clips, res["current (defaults)", "none"], res["current (defaults)", "first"])
     speed = {}
-    for name in ("previous (hand_refine=False)", "current (defaults)"):
+    for name in ([] if a.skip_variants else ["previous (hand_refine=False)", "current (defaults)"]):
         speed[name] = run(VARIANTS[name], clips[::4], "none", resize=(320, 240))["ms"]
         print(f"{name:32s} 320×240 {speed[name]:.3f} ms/frame", flush=True)
-    base = "previous (hand_refine=False)"
+    base = "current (defaults)" if a.skip_variants else "previous (hand_refine=False)"
     lines = [
-        "# camshift hand tracking on the synthetic benchmark",
+        "# Hand tracking: camshift on the synthetic benchmark; the learned tracker (mediapipe) beside it",
         "",
-        f"Command: `python benchmarks/tracking_iou.py --data {a.data} --preset {a.preset}`  ",
+        f"Command: `python benchmarks/tracking_iou.py --data {a.data} --preset {a.preset}"
+        f"{' --skip-variants' if a.skip_variants else ''}`  ",
         f"Date: {dt.datetime.now():%Y-%m-%d %H:%M}; {platform.processor() or platform.machine()}, "
         f"Python {sys.version.split()[0]}, OpenCV {cv2.__version__}  ",
         f"Data: synth preset `{a.preset}` ({root}): {len(clips)} clips, {n} frames, {W}×{H}; ground truth = "
@@ -123,23 +139,26 @@ def main(argv=None) -> int:
         "| variant | IoU no hint | >0.5 | ratio | IoU first hint | >0.5 | ratio | ms/frame (native) |",
         "|---|---|---|---|---|---|---|---|",
     ]
-    for name in VARIANTS:
+    for name in variants:
         rn, rf = res[name, "none"], res[name, "first"]
         lines.append(f"| {name} | {rn['iou']:.3f} | {rn['frac50']:.3f} | {rn['iou'] / res[base, 'none']['iou']:.2f} "
                      f"| {rf['iou']:.3f} | {rf['frac50']:.3f} | {rf['iou'] / res[base, 'first']['iou']:.2f} "
                      f"| {(rn['ms'] + rf['ms']) / 2:.2f} |")
-    ratio = speed["current (defaults)"] / speed[base]
-    lines += ["", "ms/frame at 320×240 (every 4th clip upscaled, no hint): "
-              + ", ".join(f"{k}: {v:.2f}" for k, v in speed.items()) + f" (ratio {ratio:.1f}×)."]
+    if speed:
+        ratio = speed["current (defaults)"] / speed[base]
+        lines += ["", "ms/frame at 320×240 (every 4th clip upscaled, no hint): "
+                  + ", ".join(f"{k}: {v:.2f}" for k, v in speed.items()) + f" (ratio {ratio:.1f}×)."]
     subs = sorted({sid.split("_")[0] for sid, _, _ in clips})
     lines += ["", "Per subject (mean of per-clip IoU; subjects differ in skin tone, table, sleeve):", "",
               "| variant | hints | " + " | ".join(subs) + " |", "|---|---|" + "---|" * len(subs)]
-    for name in (base, "current (defaults)"):
+    for name in dict.fromkeys((base, "current (defaults)")):
         for hints in ("none", "first"):
             ci = res[name, hints]["clip_ious"]
             per_sub = [np.mean([v for (sid, _, _), v in zip(clips, ci) if sid.startswith(s + "_")]) for s in subs]
             lines.append(f"| {name} | {hints} | " + " | ".join(f"{v:.3f}" for v in per_sub) + " |")
-    lines += ["", NOTES]
+    lines += ["", NOTES, "", *learned, "",
+              f"Load average (1 min) at start {load0[0]:.1f}, at end {os.getloadavg()[0]:.1f} (2 cores shared "
+              f"with other jobs)."]
     Path(a.out).write_text("\n".join(lines) + "\n")
     print(f"wrote {a.out}")
     return 0

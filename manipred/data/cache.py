@@ -117,8 +117,8 @@ class Extracted:
     forwards: int = 0      # patches through the backbone now (0 for a warm cache)
 
     def frames_without_hand(self) -> dict[str, tuple[int, int] | None]:
-        """Per sequence (frames where the tracker reported no hand, frames), from the ``.hand.npy`` file
-        written beside each feature file; None where there is none (precomputed features, older caches)."""
+        """Per sequence (frames where the tracker reported no hand, frames), from the flags saved with each
+        feature file (``hand_file``); None where there are none (precomputed features, older caches)."""
         out: dict[str, tuple[int, int] | None] = {}
         for sid, p in self.paths.items():
             hp = hand_file(p)
@@ -130,8 +130,8 @@ class Extracted:
 
 
 def hand_file(features: Path) -> Path:
-    """Beside a cached feature file: the tracker's per-frame hand-visible flags (T bool)."""
-    return features.with_name(features.stem + ".hand.npy")
+    """The tracker's per-frame hand-visible flags (T bool) for a cached feature file, in ``hand_visible/``."""
+    return features.parent / "hand_visible" / features.name
 
 
 def extract(ds: Dataset, tracker_spec, backbone_spec, crop: CropConfig = CropConfig(),
@@ -161,7 +161,7 @@ def extract(ds: Dataset, tracker_spec, backbone_spec, crop: CropConfig = CropCon
                                          "backbone": backbone.cache_key(), "crop": asdict(crop), "dtype": dtype})
     except OSError as e:
         raise DataError(f"{folder}: cannot write the feature cache ({e.strerror})") from None
-    for stale in folder.glob(".*.tmp"):
+    for stale in [*folder.glob(".*.tmp"), *folder.glob("hand_visible/.*.tmp")]:
         stale.unlink(missing_ok=True)
     result = Extracted(folder, paths)
     if not todo:

@@ -2,6 +2,9 @@
 shipped in ``manipred/tracking/models/`` (Apache-2.0, see the NOTICE.md there). Nothing is downloaded."""
 from __future__ import annotations
 
+import os
+import sys
+from contextlib import contextmanager
 from pathlib import Path
 
 from manipred.errors import ConfigError
@@ -23,6 +26,29 @@ def load_interpreter(model_path, threads: int = 1):
         raise ConfigError(f"{path}: hand model file missing (reinstall manipred; see manipred/tracking/models)")
     if int(threads) < 1:
         raise ConfigError(f"tracker 'mediapipe': threads must be >= 1, got {threads}")
-    interp = Interpreter(model_path=str(path), num_threads=int(threads))
-    interp.allocate_tensors()
+    try:
+        interp = Interpreter(model_path=str(path), num_threads=int(threads))
+        with _quiet_stderr():  # LiteRT logs "INFO: Created TensorFlow Lite XNNPACK delegate" on the C stderr
+            interp.allocate_tensors()
+    except (RuntimeError, ValueError) as e:
+        raise ConfigError(f"{path}: LiteRT cannot load the model ({e})") from None
     return interp
+
+
+@contextmanager
+def _quiet_stderr():
+    """File descriptor 2 to /dev/null for the duration (C-level log lines; Python exceptions still propagate)."""
+    try:
+        sys.stderr.flush()
+        saved = os.dup(2)
+    except (OSError, ValueError, AttributeError):
+        yield
+        return
+    devnull = os.open(os.devnull, os.O_WRONLY)
+    try:
+        os.dup2(devnull, 2)
+        yield
+    finally:
+        os.dup2(saved, 2)
+        os.close(saved)
+        os.close(devnull)
