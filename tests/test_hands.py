@@ -183,3 +183,29 @@ def test_rotated_crop_and_back():
     palm = Palm(0.9, np.array([90.0, 90, 110, 110]), np.array([[100, 110], [0, 0], [100, 90]] + [[0, 0]] * 4, float))
     r = palm_roi(palm)
     assert abs(r.angle) < 1e-6 and r.cy < 100 and r.w == pytest.approx(52)  # shifted toward the fingers, 2.6×
+
+
+def test_stream_record_says_when_the_hand_is_gone():
+    """OnlinePredictor passes the tracker's hand_visible into each frame's JSON record and the overlay draws
+    "NO HAND" instead of the label box (here the boxes tracker, with NaN hint rows after one box)."""
+    from manipred.online.overlay import OverlayRenderer
+    from manipred.online.predictor import OnlinePredictor
+
+    class Uniform:
+        has_force = False
+
+        def reset(self):
+            pass
+
+        def step(self, feats, mask, n):
+            return mask / mask.sum(), None
+
+    pred = OnlinePredictor(Uniform(), registry.build("tracker", {"name": "boxes", "hold_frames": 1}),
+                           registry.build("backbone", "hog"), ["box/a", "box/b"])
+    frame = np.full((72, 96, 3), 90, np.uint8)
+    nan = [np.nan] * 4
+    recs = [pred.step(frame, hint=h) for h in ([30, 20, 60, 50], nan, nan)]
+    assert [r.to_json()["hand_visible"] for r in recs] == [True, True, False]
+    assert recs[2].to_json()["box"] == [30, 20, 60, 50]
+    img = OverlayRenderer(pred.class_names, pred.fingers).render(frame, recs[2])
+    assert img.shape[0] >= 72

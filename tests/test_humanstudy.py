@@ -199,7 +199,7 @@ def test_patches_are_the_models_patches(tmp_path):
     study = json.loads((out / "study.json").read_text())
     recs = {r.seq_id: r for r in load_dataset(root).records}
     seg = max(study["segments"].values(), key=lambda s: s["cut_frame"])
-    _, patches, _ = _PatchSequences([recs[seg["seq_id"]]], "camshift", CropConfig(), 64)[0]
+    patches = _PatchSequences([recs[seg["seq_id"]]], "camshift", CropConfig(), 64)[0][1]
     frames = [decode_frame(u) for u in read_clip(out / seg["file"])["frames"]]
     assert len(frames) == seg["cut_frame"] + 1
     diff = np.abs(np.stack(frames).astype(float) - patches[:len(frames)].astype(float)).mean(axis=(1, 2, 3))

@@ -66,7 +66,8 @@ def main(argv: list[str]) -> int:
     from manipred.data.video import iter_frames
     from manipred.errors import DataError
 
-    p = _config_parser("boxes", "Run the config's tracker over its dataset and write boxes/<seq_id>.csv per sequence.")
+    p = _config_parser("boxes", "Run the config's tracker over its dataset once and write one box file per "
+                       "sequence, <root>/boxes-<tracker>/<seq_id>.csv.")
     p.add_argument("--out", default=None, help="output folder (default: <dataset root>/boxes-<tracker>)")
     p.add_argument("--overwrite", action="store_true", help="recompute files that exist")
     p.add_argument("--update-manifest", "--update_manifest", action="store_true",
