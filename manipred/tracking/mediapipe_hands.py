@@ -10,7 +10,11 @@ Per frame (causal: frame t uses frames <= t only):
    overlaps the tracked one most) gives the region (``palm.palm_roi``).
 2. Landmarks. The landmark model runs on the region's rotated 224×224 crop: 21 landmarks (frame pixels) and a
    hand-presence score. Presence >= ``min_presence`` means the hand is there; when a *tracked* region fails
-   that test, the detector runs on the same frame at once (so a lost hand costs one frame, not two).
+   that test, the detector runs on the same frame at once (so a lost hand costs one frame, not two). A partly
+   hidden hand (fingers behind the object) scores low presence while its landmarks still sit on it, so a
+   palm the detector has just found *vouches* for the landmarks in its region, and for the tracked
+   landmarks of the next ``vouch_frames`` frames as long as their box overlaps the last one (IoU >= 0.3);
+   then the detector runs again.
 3. Box. The hand box is the landmarks' bounding box grown by ``pad`` (0.15) × its larger side on every side,
    clipped to the frame (the same hand box as the synthetic ground truth, which reaches to the skin's edge;
    the crop then takes ``data.crop.scale`` × its larger side around its centre, like every tracker's box).
@@ -24,8 +28,8 @@ hand was found on this frame), ``hand_present`` (found on this frame), ``hand_vi
 ``presence`` (the landmark model's score, 0 when it did not run) and ``detected`` (the detector ran).
 Hints (dataset boxes) are not used: the tracker is the same with or without box files.
 
-Cost at 640×480 on the 2-core dev box (one LiteRT thread): about 7 ms a tracked frame (landmarks), 16 ms a
-frame with a detection; see benchmarks/tracking_iou.md.
+Cost at 640×480 on the 2-core dev box (one LiteRT thread, CPU time): about 7 ms a tracked frame (landmark
+model), 9 ms more for a detection; see benchmarks/tracking_iou.md.
 """
 from __future__ import annotations
 
@@ -51,24 +55,24 @@ class MediaPipeHandsTracker(Tracker):
     """MediaPipe Hands (palm detection + 21 landmarks, LiteRT); exposes landmarks and hand_visible.
 
     Defaults: min_detection=0.5 (palm score), min_presence=0.5 (landmark hand-presence score), detect_every=0
-    (detect only when no hand is tracked), hold_frames=10, pad=0.15, threads=1 (LiteRT CPU threads).
+    (detect only when no hand is tracked), hold_frames=10, pad=0.15, vouch_frames=2, threads=1 (LiteRT threads).
     Needs ``pip install 'manipred[hands]'`` (ai-edge-litert); the models ship inside manipred."""
 
     name = "mediapipe"
 
     def __init__(self, min_detection: float = 0.5, min_presence: float = 0.5, detect_every: int = 0,
-                 hold_frames: int = 10, pad: float = 0.15, threads: int = 1) -> None:
+                 hold_frames: int = 10, pad: float = 0.15, vouch_frames: int = 2, threads: int = 1) -> None:
         for k, v in (("min_detection", min_detection), ("min_presence", min_presence)):
             if not 0.0 <= float(v) <= 1.0:
                 raise ConfigError(f"tracker 'mediapipe': {k} must be in [0, 1], got {v!r}")
-        for k, v in (("detect_every", detect_every), ("hold_frames", hold_frames)):
+        for k, v in (("detect_every", detect_every), ("hold_frames", hold_frames), ("vouch_frames", vouch_frames)):
             if int(v) < 0:
                 raise ConfigError(f"tracker 'mediapipe': {k} must be >= 0, got {v!r}")
         if float(pad) < 0:
             raise ConfigError(f"tracker 'mediapipe': pad must be >= 0, got {pad!r}")
         self.min_detection, self.min_presence = float(min_detection), float(min_presence)
         self.detect_every, self.hold_frames, self.pad = int(detect_every), int(hold_frames), float(pad)
-        self.threads = int(threads)
+        self.threads, self.vouch_frames = int(threads), int(vouch_frames)
         self.detector = PalmDetector(PALM_MODEL, min_score=self.min_detection, threads=self.threads)
         self.landmarker = HandLandmarker(LANDMARK_MODEL, threads=self.threads)
         self.reset()
@@ -82,7 +86,7 @@ class MediaPipeHandsTracker(Tracker):
         self.hand_present = self.hand_visible = self.detected = False
         self.presence = 0.0
         self.detections = 0
-        self.weak = False
+        self.credit = 0
 
     def _detect(self, frame: np.ndarray, near: Roi | None) -> Roi | None:
         self.detected = True
@@ -101,23 +105,32 @@ class MediaPipeHandsTracker(Tracker):
     def _landmarks(self, frame: np.ndarray, roi: Roi, vouched: bool = False) -> bool:
         """Landmarks in ``roi``; kept when the presence score passes, or when the palm detector has just found
         the hand there (``vouched``: a partly hidden hand scores low presence but its landmarks still sit on
-        it; the next frame then detects again instead of trusting the tracked region)."""
+        it), or -- for ``vouch_frames`` frames after such a detection -- when they stay on the last box
+        (IoU >= 0.3); then the detector runs again."""
         lm, pres, _ = self.landmarker(frame, roi)
         self.presence = pres
-        if pres < self.min_presence and not vouched:
-            return False
-        self.landmarks = lm
-        self.weak = pres < self.min_presence
-        return True
+        if pres >= self.min_presence:
+            self.landmarks, self.credit = lm, 0
+            return True
+        if vouched:
+            self.landmarks, self.credit = lm, self.vouch_frames
+            return True
+        if self.credit > 0 and self.last_box is not None:
+            from manipred.tracking.camshift import box_iou
+
+            if float(box_iou(landmark_box(lm, self.pad, frame.shape), self.last_box)) >= 0.3:
+                self.landmarks, self.credit = lm, self.credit - 1
+                return True
+        self.credit = 0
+        return False
 
     def step(self, frame: np.ndarray, hint: np.ndarray | None = None) -> np.ndarray:
         self.t += 1
         self.landmarks, self.detected, self.presence = None, False, 0.0
         tracked = self.roi
         found = False
-        if tracked is not None and not self.weak and not (self.detect_every and self.t % self.detect_every == 0):
+        if tracked is not None and not (self.detect_every and self.t % self.detect_every == 0):
             found = self._landmarks(frame, tracked)
-        self.weak = False
         if not found:
             roi = self._detect(frame, tracked)
             if roi is not None:
@@ -140,4 +153,5 @@ class MediaPipeHandsTracker(Tracker):
     def cache_key(self) -> dict[str, Any]:
         return {"name": self.name, "min_detection": self.min_detection, "min_presence": self.min_presence,
                 "detect_every": self.detect_every, "hold_frames": self.hold_frames, "pad": self.pad,
+                "vouch_frames": self.vouch_frames,
                 "models": "mediapipe-0.10.21 palm_detection_full+hand_landmark_full"}
