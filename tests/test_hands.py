@@ -45,7 +45,7 @@ def reference():
 def test_real_clip_iou_against_reference(frames, tracked):
     """Goal of issue 14: IoU > 0.5 on >= 90 % of the frames with a visible hand (measured 97.6 %, mean 0.83;
     camshift: 0 %). Broken on purpose once: landmarks mapped back from the crop without its rotation
-    (``roi_matrix`` with angle 0 in ``HandLandmarker.__call__``) gave IoU > 0.5 on 33 % of frames and this
+    (``roi_matrix`` with angle 0 in ``HandLandmarker.__call__``) gave IoU > 0.5 on 43 % of frames and this
     failed. (An upright landmark region, angle 0 in ``landmarks_roi``, still passes: the detector recovers.)"""
     boxes, visible, _, _ = tracked
     ref, ref_visible, eye = reference()
