@@ -41,18 +41,19 @@ def config(tmp_path: Path, root: Path, tracker) -> Path:
 
 
 def test_read_boxes_with_frames_without_a_hand(tmp_path):
-    """Empty coordinates or visible=0 are NaN rows; a partly empty row is an error naming the line."""
+    """What ``manipred boxes`` writes reads back: empty coordinates or visible=0 are NaN rows (the reader is
+    ``manipred.data.boxes``); a partly empty row is an error naming the line."""
     root = clip_dataset(tmp_path / "d")
     (root / "boxes").mkdir()
     (root / "boxes" / "g.csv").write_text("x0,y0,x1,y1,visible\n" + "1,2,3,4,1\n" + ",,,,0\n" + "5,6,7,8,0\n"
-                                          + "nan,nan,nan,nan,1\n" + "1,2,3,4,1\n" * 8)
+                                          + ",,,,0\n" + "1,2,3,4,1\n" * 8)
     ds = load_dataset(root)
     rec = next(r for r in ds.records if r.seq_id == "g")
     rec.boxes = root / "boxes" / "g.csv"
     b = read_boxes(rec)
     assert b.shape == (12, 4) and np.isnan(b[1:4]).all() and np.isfinite(b[[0, 4]]).all()
     (root / "boxes" / "g.csv").write_text("x0,y0,x1,y1\n" + "1,,3,4\n" + "1,2,3,4\n" * 11)
-    with pytest.raises(DataError, match="g.csv line 2: inf or partly empty box"):
+    with pytest.raises(DataError, match="g.csv line 2: some coordinates empty"):
         read_boxes(rec)
 
 
