@@ -36,6 +36,7 @@ commands:
   stream --ckpt CKPT --source VIDEO|camera:N   online prediction frame by frame (JSON lines, overlay video)
   export --ckpt CKPT --out model.onnx          ONNX export of the streaming model
   humanstudy make|serve|score                  the paper's human prediction study
+  annotate ROOT [--port N] [--no-browser]      a local page to label clips (touch frame, action, hand boxes)
 
 common options: --plugins PATH (plugin .py file or folder, repeatable), --debug (show tracebacks)
 """

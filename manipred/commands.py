@@ -201,4 +201,5 @@ COMMANDS = {"stream": _lazy("manipred.online.cli", "stream"), "export": _lazy("m
             "humanstudy": _lazy("manipred.humanstudy.cli", "main"), "sweep": _lazy("manipred.sweep", "main"),
             "import": _lazy("manipred.importers", "main"),
             "boxes": _lazy("manipred.tracking.export_boxes", "main"),
+            "annotate": _lazy("manipred.annotate.cli", "main"),
             "list": list_components, "synth": synth, "extract": extract, "crossval": crossval, "report": report}

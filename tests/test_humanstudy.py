@@ -5,7 +5,6 @@ from __future__ import annotations
 import html
 import json
 import re
-import shutil
 import subprocess
 import urllib.request
 from collections import Counter
@@ -22,6 +21,7 @@ from manipred.humanstudy import cli
 from manipred.humanstudy.make import decode_frame, make_study, plan_study, read_clip
 from manipred.humanstudy.score import markdown, score_study, wilson
 from manipred.humanstudy.serve import make_server
+from tests.browser import CHROMIUM, INSTALL_HINT, chromium_command
 
 ACTIONS = {"cup": ["drink", "pound", "shake", "move", "pour"],
            "sponge": ["squeeze", "flip", "wash", "wipe", "scratch"]}
@@ -346,17 +346,12 @@ def test_serve_localhost_only(study2):
 
 
 # ------------------------------------------------------------------------------------------------ the page
-CHROMIUM = shutil.which("chromium") or shutil.which("chromium-browser")
 needs_chromium = pytest.mark.skipif(
-    CHROMIUM is None, reason="Chromium is not installed (Debian: apt-get install -y chromium); the page test "
-                             "drives the study page in headless Chromium")
+    CHROMIUM is None, reason=f"{INSTALL_HINT}; the page test drives the study page in headless Chromium")
 
 
 def _run_page(url: str, tmp_path: Path, budget_ms: int = 600000) -> tuple[dict | None, str]:
-    cmd = [CHROMIUM, "--headless", "--no-sandbox", "--disable-gpu", "--disable-background-networking",
-           "--disable-component-update", "--disable-sync", "--no-first-run", "--disable-dev-shm-usage",
-           f"--user-data-dir={tmp_path / 'chromium-profile'}", f"--virtual-time-budget={budget_ms}",
-           "--dump-dom", url]
+    cmd = chromium_command(tmp_path / "chromium-profile", f"--virtual-time-budget={budget_ms}", "--dump-dom", url)
     proc = subprocess.run(cmd, capture_output=True, text=True, timeout=90)
     dom = proc.stdout
     err = re.search(r'<pre id="hs-error"[^>]*>(.*?)</pre>', dom, re.S)
