@@ -144,23 +144,33 @@ def test_save_changes_only_its_row(server, root):
 
 
 def test_save_is_atomic(server, root, monkeypatch):
-    """A write that fails at the rename leaves manifest.csv and the box file as they were, and no temp file.
-    Broken on purpose: writing manifest.csv in place (open(..., 'w')) leaves it changed after the failure."""
+    """A manifest write that fails at the rename leaves manifest.csv as it was, puts the box file back (a new
+    one removed, an edited one restored) and leaves no temp file.
+    Broken on purpose: writing manifest.csv in place (``path.write_text``) fails the first assertion; not
+    restoring the box file fails the second."""
     import manipred.io as mio
 
     before = (root / "manifest.csv").read_bytes()
+    boxes_c = (root / "boxes" / "c.csv").read_bytes()
     assert request(server, "api/clip?seq=b")[1]["width"] == 64  # frames decoded before the disk "fills"
+    real = os.replace
 
     def no_rename(src, dst):
-        raise OSError(28, "No space left on device", str(dst))
+        if str(dst).endswith("manifest.csv"):
+            raise OSError(28, "No space left on device", str(dst))
+        real(src, dst)
 
     monkeypatch.setattr(mio.os, "replace", no_rename)
-    status, body = request(server, "api/save", {"seq_id": "b", "touch_frame": 3, "action": "drink",
-                                                "boxes": {"2": [1, 2, 30, 40]}})
+    status, body = request(server, "api/save", {"seq_id": "b", "touch_frame": 3, "action": "drink"})
     assert status == 500 and "cannot write (No space left on device)" in body["error"], body
+    assert (root / "manifest.csv").read_bytes() == before
+    for sid in ("b", "c"):
+        status, body = request(server, "api/save", {"seq_id": sid, "touch_frame": 3, "action": "drink",
+                                                    "boxes": {"2": [1, 2, 30, 40]}})
+        assert status == 500 and "nothing was changed" in body["error"]
     monkeypatch.undo()
     assert (root / "manifest.csv").read_bytes() == before
-    assert not (root / "boxes" / "b.csv").exists()
+    assert not (root / "boxes" / "b.csv").exists() and (root / "boxes" / "c.csv").read_bytes() == boxes_c
     assert not [p for p in root.rglob("*") if p.name.endswith(".tmp")]
 
 
@@ -302,7 +312,9 @@ def press(b: Browser, ch: str) -> None:
 @pytest.mark.slow
 def test_page_in_chromium(server, root, tmp_path):
     """Open, step frames, set touch and action, drag a box, save, see a refused save's reason, reload (resume),
-    and read manifest.csv and the box file back. Fails (not skips) without Chromium: CI installs it."""
+    and read manifest.csv and the box file back. Fails (not skips) without Chromium: CI installs it.
+    Broken on purpose: saving the current frame as the touch frame (annotate.js ``touch_frame: cur.frame``)
+    fails the manifest check; never posting the position (api/state) fails the resume."""
     assert CHROMIUM is not None, INSTALL_HINT
     text = (root / "manifest.csv").read_text()
     with Browser(tmp_path / "profile") as b:
@@ -322,9 +334,12 @@ def test_page_in_chromium(server, root, tmp_path):
         press(b, "t")
         assert b.eval("document.getElementById('touch-value').textContent") == "frame 12"
         b.click('#actions button[data-action="lift"]')
+        b.key(**RIGHT)
+        b.key(**RIGHT)
+        shown(b, "a", 14)  # the box goes on frame 14, the touch stays at 12
         r = b.rect("#frame")
         b.drag((r[0] + 0.25 * r[2], r[1] + 0.25 * r[3]), (r[0] + 0.5 * r[2], r[1] + 0.6 * r[3]))
-        box = b.eval("annotator.draft().boxes[12]")
+        box = b.eval("annotator.draft().boxes[14]")
         assert box == pytest.approx([160, 120, 320, 288], abs=2), box
         assert "(edited)" in b.eval("document.getElementById('box-value').textContent")
         b.click("#save")
@@ -334,7 +349,7 @@ def test_page_in_chromium(server, root, tmp_path):
         a = rows(root)[0]
         assert (a["touch_frame"], a["action"], a["boxes"]) == ("12", "lift", "boxes/a.csv")
         _, _, boxes = read_box_file(root / "boxes" / "a.csv", 455)
-        assert boxes[12] == pytest.approx(box) and sum(x is not None for x in boxes) == 1
+        assert boxes[14] == pytest.approx(box) and sum(x is not None for x in boxes) == 1
         assert (root / "manifest.csv").read_text().splitlines()[2:] == text.splitlines()[2:]
 
         # b: a save the server refuses shows its reason on the page; fixed, it saves
@@ -344,6 +359,11 @@ def test_page_in_chromium(server, root, tmp_path):
             b.key(**RIGHT)
         shown(b, "b", 5)
         press(b, "t")
+        b.key(key="Home", keycode=36)
+        shown(b, "b", 0)
+        press(b, "g")  # go to the touching frame
+        shown(b, "b", 5)
+        b.key(**LEFT)
         press(b, "1")  # cup's first action: drink
         assert b.eval("annotator.draft().action") == "drink"
         saved = (root / "manifest.csv").read_text()

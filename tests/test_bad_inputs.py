@@ -238,6 +238,9 @@ CASES = [
      "corrupt.ckpt: cannot be read as a checkpoint"),
     ("corrupt-ckpt-export", lambda t, v: ["export", "--ckpt", str(_corrupt_ckpt(t)), "--out", str(t / "m.onnx")],
      "corrupt.ckpt: cannot be read as a checkpoint"),
+    ("annotate-missing-root", lambda t, v: ["annotate", str(t / "nowhere"), "--no-browser"],
+     "nowhere: dataset root is not a directory"),
+    ("annotate-no-manifest", lambda t, v: ["annotate", str(t), "--no-browser"], "manifest.csv: missing"),
 ]
 
 
