@@ -18,6 +18,10 @@ def main(argv: list[str]) -> int:
     p.add_argument("--no-browser", action="store_true", help="do not open the page in a web browser")
     p.add_argument("--quality", type=int, default=90, help="JPEG quality of the cached frames")
     a = p.parse_args(argv)
+    if not 1 <= a.quality <= 100:
+        from manipred.errors import ConfigError
+
+        raise ConfigError(f"--quality {a.quality}: expected a JPEG quality in 1..100")
     srv = make_server(a.root, a.port, host=a.host, quality=a.quality)
     url = page.url_of(srv, "index.html")
     if not a.no_browser:
