@@ -382,10 +382,13 @@ def test_page_in_chromium(server, root, tmp_path):
                                                                             csv.reader(text.splitlines()[3:])]
 
         # d: view frame 6, reload: the page comes back there; the list shows what is still missing
+        (root / "frames" / "d" / "008.png").unlink()  # d now decodes 8 frames, not the manifest's 9
         b.click('#clip-list li[data-seq="d"]')
         shown(b, "d", 0)
         b.key(key="End", keycode=35)
         shown(b, "d", 8)
+        b.wait_for("document.getElementById('status').textContent.endsWith("
+                   "'frame 8 does not exist (the video decodes 8 frames)')")
         b.key(**LEFT, modifiers=SHIFT)
         shown(b, "d", 0)
         b.click("#next10")

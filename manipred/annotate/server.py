@@ -101,5 +101,6 @@ class AnnotateApi:
 
 def make_server(root: str | Path, port: int = 8000, host: str = "127.0.0.1", quiet: bool = False,
                 quality: int = 90):
-    """The annotation server for dataset ``root`` (``port=0``: any free port); ``srv.api`` is the ``AnnotateApi``."""
-    return page.make_server(PAGE, port, host=host, quiet=quiet, api=AnnotateApi(root, quality))
+    """The annotation server for dataset ``root`` (``port=0``: any free port); ``srv.api`` is the ``AnnotateApi``.
+    It logs failed requests only (a scrub through a clip is hundreds of frame requests)."""
+    return page.make_server(PAGE, port, host=host, quiet=quiet, api=AnnotateApi(root, quality), log_ok=False)

@@ -69,6 +69,14 @@ class PageHandler(http.server.SimpleHTTPRequestHandler):
         if not getattr(self.server, "quiet", False):
             super().log_message(fmt, *args)
 
+    def log_request(self, code="-", size="-") -> None:
+        try:
+            failed = int(code) >= 400
+        except (TypeError, ValueError):
+            failed = True
+        if failed or getattr(self.server, "log_ok", True):
+            super().log_request(code, size)
+
     # ------------------------------------------------------------------------------------------ dispatch
     def _api_path(self) -> tuple[str, dict[str, str]] | None:
         if getattr(self.server, "api", None) is None:
@@ -139,15 +147,16 @@ class PageHandler(http.server.SimpleHTTPRequestHandler):
 
 
 def make_server(folder: str | Path, port: int = 8000, host: str = "127.0.0.1", quiet: bool = False,
-                api: Api | None = None) -> http.server.ThreadingHTTPServer:
-    """A server for the files in ``folder`` (``port=0``: any free port; see ``server_port``)."""
+                api: Api | None = None, log_ok: bool = True) -> http.server.ThreadingHTTPServer:
+    """A server for the files in ``folder`` (``port=0``: any free port; see ``server_port``). ``quiet``: log
+    nothing; ``log_ok=False``: log only failed requests."""
     handler = functools.partial(PageHandler, directory=str(Path(folder).resolve()))
     try:
         srv = http.server.ThreadingHTTPServer((host, int(port)), handler)
     except OSError as e:
         raise DataError(f"{host}:{port}: cannot listen ({e.strerror or e}); try another --port") from None
     srv.daemon_threads = True
-    srv.quiet, srv.api = quiet, api
+    srv.quiet, srv.api, srv.log_ok = quiet, api, log_ok
     return srv
 
 

@@ -143,7 +143,10 @@
     img.ready.then(function () {
       if (!cur || cur.seq !== seq || cur.frame !== t) return;
       paint();
-      if (img.failed) status("frame " + t + " could not be loaded (see the server's console)", "error");
+      if (img.failed) {  // ask again for the server's reason (an <img> cannot read it)
+        api(frameUrl(t).slice(4)).then(function () { status("frame " + t + " could not be shown", "error"); },
+                                       function (e) { status(e.message, "error"); });
+      }
       stepTimes.push(performance.now() - t0);
       document.body.dataset.shown = seq + "#" + t;
     });
@@ -198,6 +201,7 @@
       cur = { seq: seq, info: info, frame: 0, images: new Map() };
       $("clip-title").textContent = seq + " \u00b7 " + (clips[seq].object || "?") + " \u00b7 subject " +
                                     (clips[seq].subject || "?");
+      st.getContext("2d").clearRect(0, 0, st.width, st.height);
       $("no-video").hidden = !info.video_error;
       $("no-video").textContent = info.video_error || "";
       if (info.width) { st.width = info.width; st.height = info.height; }
