@@ -18,7 +18,7 @@ import numpy as np
 import pytest
 
 from manipred.annotate.server import make_server
-from manipred.annotate.store import read_box_file
+from manipred.annotate.boxfile import BoxFile
 from manipred.cli import main
 from manipred.webpage.serve import background
 from tests.browser import CHROMIUM, INSTALL_HINT, Browser
@@ -184,7 +184,7 @@ def test_box_files(server, root):
     assert lines[0] == "x0,y0,x1,y1,visible" and len(lines) == 13
     assert lines[3] == "1.25,2,30.5,40,1" and lines[6] == "0,0,64,48,1" and lines[1] == ",,,,0"
     status, _ = request(server, "api/save", {"seq_id": "b", "touch_frame": 3, "action": "pour", "boxes": {"5": None}})
-    _, _, boxes = read_box_file(root / "boxes" / "b.csv", 12)
+    boxes = BoxFile.read(root / "boxes" / "b.csv", 12).boxes
     assert boxes[2] == [1.25, 2, 30.5, 40] and boxes[5] is None and sum(b is not None for b in boxes) == 1
     status, clip = request(server, "api/clip?seq=b")
     assert clip["boxes"][2] == [1.25, 2, 30.5, 40] and (clip["width"], clip["height"]) == (64, 48)
@@ -194,6 +194,13 @@ def test_box_files(server, root):
     lines = (root / "boxes" / "c.csv").read_text().splitlines()
     assert lines[0] == "x0,y0,x1,y1,visible,score"
     assert lines[1] == "0,2,30,40,1,0.9" and lines[5] == ",,,,0,0.9" and lines[7] == "5,6,7,8,1,0.9"
+    # a sparse file (frame column, other column order): read by frame, written back one row per frame
+    (root / "boxes" / "c.csv").write_text("frame,Y0,x0,y1,x1\n7,1,2,3,4\n2,5,6,7,8\n")
+    assert request(server, "api/clip?seq=c")[1]["boxes"][:3] == [None, None, [6, 5, 8, 7]]
+    status, _ = request(server, "api/save", {"seq_id": "c", "action": "drink", "boxes": {"4": [1, 1, 9, 9]}})
+    lines = (root / "boxes" / "c.csv").read_text().splitlines()
+    assert lines[0] == "x0,y0,x1,y1,visible" and len(lines) == 11
+    assert (lines[3], lines[5], lines[8], lines[1]) == ("6,5,8,7,1", "1,1,9,9,1", "2,1,4,3,1", ",,,,0")
     (root / "boxes" / "c.csv").write_text("cx,cy,w,h\n" + "1,1,1,1\n" * 10)
     status, clip = request(server, "api/clip?seq=c")
     assert clip["boxes"] is None and "the page edits pixel boxes" in clip["box_error"]
@@ -348,7 +355,7 @@ def test_page_in_chromium(server, root, tmp_path):
             "document.getElementById('status').textContent")
         a = rows(root)[0]
         assert (a["touch_frame"], a["action"], a["boxes"]) == ("12", "lift", "boxes/a.csv")
-        _, _, boxes = read_box_file(root / "boxes" / "a.csv", 455)
+        boxes = BoxFile.read(root / "boxes" / "a.csv", 455).boxes
         assert boxes[14] == pytest.approx(box) and sum(x is not None for x in boxes) == 1
         assert (root / "manifest.csv").read_text().splitlines()[2:] == text.splitlines()[2:]
 

@@ -6,9 +6,8 @@ is a label still missing, not an error. A save rewrites the whole file atomicall
 a fresh read, changing only the saved row's ``touch_frame`` and ``action`` (and ``boxes`` when a box file is
 created): every other column, row and value stays as it was.
 
-Box files: ``x0,y0,x1,y1,visible`` in pixels, one row per frame; a frame without a box has empty coordinates
-and ``visible`` 0. Reading also accepts rows of ``nan`` and files without the ``visible`` column; extra
-columns are kept. Files in other layouts are shown but not edited.
+Box files (``boxfile``) are written ``x0,y0,x1,y1,visible`` in pixels, one row per frame, empty coordinates
+and ``visible`` 0 for a frame without a box; extra columns are kept. Files in other layouts are not edited.
 """
 from __future__ import annotations
 
@@ -21,12 +20,16 @@ import threading
 from dataclasses import dataclass
 from pathlib import Path
 
+from manipred.annotate.boxfile import BoxFile
 from manipred.errors import DataError
 from manipred.io import atomic_path, write_text
 from manipred.webpage.serve import ApiError
 
-BOX_COLS = ["x0", "y0", "x1", "y1"]
 PAYLOAD = ("seq_id", "touch_frame", "action", "boxes")
+
+
+def _fmt(x: float) -> str:
+    return f"{round(float(x), 2):g}"
 
 
 @dataclass
@@ -77,64 +80,6 @@ def write_manifest(path: Path, header: list[str], rows: list[list[str]], newline
     w = csv.writer(buf, lineterminator=newline)
     w.writerow(header)
     w.writerows(rows)
-    write_text(path, buf.getvalue())
-
-
-def _parse_coord(v: str) -> float | None:
-    try:
-        x = float(v)
-    except ValueError:
-        return None
-    return x if math.isfinite(x) else None
-
-
-def read_box_file(path: Path, n_frames: int) -> tuple[list[str], list[list[str]], list[list[float] | None]]:
-    """Header, raw rows and per-frame boxes (None: no box) of a box file; DataError when it cannot be edited."""
-    try:
-        with open(path, newline="") as f:
-            rows = [r for r in csv.reader(f) if r]
-    except (OSError, UnicodeDecodeError) as e:
-        raise DataError(f"{path}: cannot read ({e})") from None
-    if not rows:
-        raise DataError(f"{path}: empty box file")
-    header = [h.strip() for h in rows[0]]
-    if header[:4] != BOX_COLS:
-        raise DataError(f"{path}: header {','.join(header)}; the page edits pixel boxes x0,y0,x1,y1[,visible]")
-    if len(rows) - 1 > n_frames:
-        raise DataError(f"{path}: {len(rows) - 1} box rows but the sequence has {n_frames} frames")
-    vis = header.index("visible") if "visible" in header else None
-    raw, boxes = [], []
-    for r in rows[1:]:
-        r = [x.strip() for x in r] + [""] * (len(header) - len(r))
-        coords = [_parse_coord(x) for x in r[:4]]
-        hidden = vis is not None and r[vis].lower() in ("0", "false", "no")
-        raw.append(r[:len(header)])
-        boxes.append(None if hidden or any(c is None for c in coords) else coords)
-    boxes += [None] * (n_frames - len(boxes))
-    return header, raw, boxes
-
-
-def _fmt(x: float) -> str:
-    return f"{round(float(x), 2):g}"
-
-
-def write_box_file(path: Path, n_frames: int, boxes: list[list[float] | None],
-                   header: list[str] | None = None, raw: list[list[str]] | None = None) -> None:
-    """Write every frame's box (None: empty coordinates, visible 0), keeping the extra columns of the rows
-    ``raw`` read from a file with ``header``."""
-    old_header = list(header or BOX_COLS)
-    header = old_header if "visible" in old_header else [*BOX_COLS, "visible", *old_header[4:]]
-    vis = header.index("visible")
-    buf = io.StringIO()
-    w = csv.writer(buf, lineterminator="\n")
-    w.writerow(header)
-    for t in range(n_frames):
-        old = dict(zip(old_header, raw[t])) if raw and t < len(raw) else {}
-        row = [old.get(c, "") for c in header]
-        b = boxes[t]
-        row[:4] = [_fmt(v) for v in b] if b is not None else ["", "", "", ""]
-        row[vis] = "1" if b is not None else "0"
-        w.writerow(row)
     write_text(path, buf.getvalue())
 
 
@@ -212,7 +157,7 @@ class Store:
         if path is None or not path.is_file():
             return [None] * clip.n_frames, None
         try:
-            return read_box_file(path, clip.n_frames)[2], None
+            return BoxFile.read(path, clip.n_frames).boxes, None
         except DataError as e:
             return None, str(e)
 
@@ -353,7 +298,7 @@ class Store:
         before = None
         if path is not None and path.is_file():
             try:
-                bheader, raw, boxes = read_box_file(path, clip.n_frames)
+                boxes = BoxFile.read(path, clip.n_frames)
             except DataError as e:
                 raise ApiError(400, str(e)) from None
             before = path.read_bytes()
@@ -369,8 +314,8 @@ class Store:
                     for r in rows:
                         r.append("")
                 row[header.index("boxes")] = rel
-            bheader, raw, boxes = None, None, [None] * clip.n_frames
+            boxes = BoxFile(clip.n_frames)
         for t, b in edits.items():
-            boxes[t] = b
-        write_box_file(path, clip.n_frames, boxes, bheader, raw)
+            boxes.boxes[t] = b
+        boxes.write(path)
         return path, before
