@@ -143,6 +143,28 @@ def test_save_changes_only_its_row(server, root):
     assert status == 200 and body["missing"] == ["action"] and rows(root)[3]["touch_frame"] == "5"
 
 
+def test_manifest_without_label_columns(tmp_path):
+    """No touch_frame column (allowed: all unknown) and no action column yet: the page shows both missing and
+    a save adds the columns, empty for the other rows; the dataset loader reads the result."""
+    from manipred.annotate.server import AnnotateApi
+    from manipred.data.manifest import load_dataset
+
+    root = make_root(tmp_path / "ds")
+    (root / "manifest.csv").write_text("seq_id,subject,object,n_frames,video\nb,s1,cup,12,frames/b\n"
+                                       "c,s2,cup,10,frames/c\n")
+    api = AnnotateApi(root)
+    try:
+        assert [api.store.summary(c)["missing"] for c in api.store.clips().values()] == [["touch_frame", "action"]] * 2
+        api.store.save({"seq_id": "c", "touch_frame": None, "action": "pour"}, api.frame_size)
+        api.store.save({"seq_id": "b", "touch_frame": 4, "action": "drink"}, api.frame_size)
+    finally:
+        api.close()
+    assert (root / "manifest.csv").read_text() == ("seq_id,subject,object,n_frames,video,action,touch_frame\n"
+                                                   "b,s1,cup,12,frames/b,drink,4\nc,s2,cup,10,frames/c,pour,\n")
+    recs = load_dataset(root).records
+    assert [(r.action, r.touch_frame, r.has_touch) for r in recs] == [("drink", 4, True), ("pour", -1, False)]
+
+
 def test_save_is_atomic(server, root, monkeypatch):
     """A manifest write that fails at the rename leaves manifest.csv as it was, puts the box file back (a new
     one removed, an edited one restored) and leaves no temp file.
@@ -171,6 +193,9 @@ def test_save_is_atomic(server, root, monkeypatch):
     monkeypatch.undo()
     assert (root / "manifest.csv").read_bytes() == before
     assert not (root / "boxes" / "b.csv").exists() and (root / "boxes" / "c.csv").read_bytes() == boxes_c
+    for clip in server.api.frames.clips.values():  # frame decoding (for the box checks) runs on: let it end
+        if clip.thread is not None:
+            clip.thread.join(timeout=60)
     assert not [p for p in root.rglob("*") if p.name.endswith(".tmp")]
 
 

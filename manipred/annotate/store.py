@@ -64,7 +64,7 @@ def read_manifest(path: Path) -> tuple[list[str], list[list[str]], str]:
     if not rows:
         raise DataError(f"{path}: empty file (expected a header and one row per sequence)")
     header = [h.strip() for h in rows[0]]
-    need = [c for c in ("seq_id", "object", "action", "n_frames", "touch_frame") if c not in header]
+    need = [c for c in ("seq_id", "object", "n_frames") if c not in header]  # action, touch_frame: added on save
     if need:
         raise DataError(f"{path}: missing column(s) {', '.join(need)}")
     body = []
@@ -222,6 +222,11 @@ class Store:
             touch = self._touch(payload.get("touch_frame"), clip)
             action = self._action(payload.get("action"), clip)
             edits = self._boxes(payload.get("boxes"), clip, frame_size)
+            for col in ("action", "touch_frame"):
+                if col not in header:  # no column: every row's value unknown so far
+                    header.append(col)
+                    for r in rows:
+                        r.append("")
             row = rows[idx[0]]
             row[header.index("touch_frame")] = "" if touch is None else str(touch)
             row[header.index("action")] = action
