@@ -32,6 +32,40 @@ class BrowserError(AssertionError):
     pass
 
 
+def dump_dom(url: str, profile: Path, *extra: str, timeout: float = 90.0) -> tuple[str, str]:
+    """``chromium --dump-dom URL``: the page's DOM once it has run, and Chromium's stderr.
+
+    Headless Chromium sometimes prints the whole DOM and then hangs on its way out (seen on the shared dev
+    box under load: the test waited 90 s with the complete DOM already on stdout). So the DOM is read as it
+    comes and Chromium is stopped once ``</html>`` has arrived."""
+    log = Path(profile).parent / f"{Path(profile).name}.stderr"
+    with open(log, "wb") as err:
+        proc = subprocess.Popen(chromium_command(profile, *extra, "--dump-dom", url), stdin=subprocess.DEVNULL,
+                                stdout=subprocess.PIPE, stderr=err)
+        out, deadline = b"", time.monotonic() + timeout
+        try:
+            os.set_blocking(proc.stdout.fileno(), False)
+            while b"</html>" not in out and time.monotonic() < deadline:
+                chunk = proc.stdout.read(1 << 16)  # None: nothing yet; b"": Chromium closed stdout
+                if chunk:
+                    out += chunk
+                elif chunk == b"" or proc.poll() is not None:
+                    out += proc.stdout.read() or b""
+                    break
+                else:
+                    time.sleep(0.02)
+        finally:
+            if proc.poll() is None:
+                proc.terminate()
+                try:
+                    proc.wait(timeout=10)
+                except subprocess.TimeoutExpired:
+                    proc.kill()
+                    proc.wait(timeout=10)
+            proc.stdout.close()
+    return out.decode("utf-8", "replace"), log.read_text(errors="replace")
+
+
 class Browser:
     """One headless Chromium with one page. ``with Browser(tmp_path) as b: b.goto(url); b.eval("1+1")``."""
 

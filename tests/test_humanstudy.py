@@ -5,7 +5,6 @@ from __future__ import annotations
 import html
 import json
 import re
-import subprocess
 import urllib.request
 from collections import Counter
 from pathlib import Path
@@ -21,7 +20,7 @@ from manipred.humanstudy import cli
 from manipred.humanstudy.make import decode_frame, make_study, plan_study, read_clip
 from manipred.humanstudy.score import markdown, score_study, wilson
 from manipred.humanstudy.serve import make_server
-from tests.browser import CHROMIUM, INSTALL_HINT, chromium_command
+from tests.browser import CHROMIUM, INSTALL_HINT, dump_dom
 
 ACTIONS = {"cup": ["drink", "pound", "shake", "move", "pour"],
            "sponge": ["squeeze", "flip", "wash", "wipe", "scratch"]}
@@ -351,12 +350,10 @@ needs_chromium = pytest.mark.skipif(
 
 
 def _run_page(url: str, tmp_path: Path, budget_ms: int = 600000) -> tuple[dict | None, str]:
-    cmd = chromium_command(tmp_path / "chromium-profile", f"--virtual-time-budget={budget_ms}", "--dump-dom", url)
-    proc = subprocess.run(cmd, capture_output=True, text=True, timeout=90)
-    dom = proc.stdout
+    dom, stderr = dump_dom(url, tmp_path / "chromium-profile", f"--virtual-time-budget={budget_ms}")
     err = re.search(r'<pre id="hs-error"[^>]*>(.*?)</pre>', dom, re.S)
     got = re.search(r'<pre id="hs-responses"([^>]*)>(.*?)</pre>', dom, re.S)
-    assert got is not None, f"no page DOM from Chromium (rc={proc.returncode}): {proc.stderr[-2000:]}"
+    assert got is not None, f"no page DOM from Chromium: {stderr[-2000:]}"
     assert 'data-downloads="1"' in got.group(1) or not got.group(2).strip()  # the download button made its Blob
     text = html.unescape(got.group(2)).strip()
     return (json.loads(text) if text else None), html.unescape(err.group(1)).strip() if err else ""

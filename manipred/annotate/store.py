@@ -39,8 +39,9 @@ class Clip:
     n_frames: int
 
     def touch(self) -> int | None:
+        """The touching frame, or None: empty (unknown), or not a frame of the clip (shown as missing)."""
         v = (self.row.get("touch_frame") or "").strip()
-        return int(v) if re.fullmatch(r"-?\d+", v) else None
+        return int(v) if v.isdigit() and int(v) < self.n_frames else None
 
     def missing(self) -> list[str]:
         out = [] if self.touch() is not None else ["touch_frame"]
