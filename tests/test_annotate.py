@@ -20,6 +20,7 @@ import pytest
 from manipred.annotate.server import make_server
 from manipred.annotate.boxfile import BoxFile
 from manipred.cli import main
+from manipred.data.boxes import read_boxes_file
 from manipred.webpage.serve import background
 from tests.browser import CHROMIUM, INSTALL_HINT, Browser
 from tests.conftest import BOX_MP4, REPO
@@ -211,6 +212,8 @@ def test_box_files(server, root):
     status, _ = request(server, "api/save", {"seq_id": "b", "touch_frame": 3, "action": "pour", "boxes": {"5": None}})
     boxes = BoxFile.read(root / "boxes" / "b.csv", 12).boxes
     assert boxes[2] == [1.25, 2, 30.5, 40] and boxes[5] is None and sum(b is not None for b in boxes) == 1
+    loaded = read_boxes_file(root / "boxes" / "b.csv", 12)  # what the dataset loader (tracker: boxes) reads
+    assert loaded[2].tolist() == [1.25, 2, 30.5, 40] and np.isnan(np.delete(loaded, 2, axis=0)).all()
     status, clip = request(server, "api/clip?seq=b")
     assert clip["boxes"][2] == [1.25, 2, 30.5, 40] and (clip["width"], clip["height"]) == (64, 48)
     # c: x0,y0,x1,y1,score without visible
@@ -219,6 +222,8 @@ def test_box_files(server, root):
     lines = (root / "boxes" / "c.csv").read_text().splitlines()
     assert lines[0] == "x0,y0,x1,y1,visible,score"
     assert lines[1] == "0,2,30,40,1,0.9" and lines[5] == ",,,,0,0.9" and lines[7] == "5,6,7,8,1,0.9"
+    loaded = read_boxes_file(root / "boxes" / "c.csv", 10)
+    assert np.isnan(loaded[4]).all() and loaded[6].tolist() == [5, 6, 7, 8] and loaded[9].tolist() == [9, 2, 39, 40]
     # a sparse file (frame column, other column order): read by frame, written back one row per frame
     (root / "boxes" / "c.csv").write_text("frame,Y0,x0,y1,x1\n7,1,2,3,4\n2,5,6,7,8\n")
     assert request(server, "api/clip?seq=c")[1]["boxes"][:3] == [None, None, [6, 5, 8, 7]]
@@ -382,6 +387,7 @@ def test_page_in_chromium(server, root, tmp_path):
         assert (a["touch_frame"], a["action"], a["boxes"]) == ("12", "lift", "boxes/a.csv")
         boxes = BoxFile.read(root / "boxes" / "a.csv", 455).boxes
         assert boxes[14] == pytest.approx(box) and sum(x is not None for x in boxes) == 1
+        assert read_boxes_file(root / "boxes" / "a.csv", 455)[14] == pytest.approx(box, abs=0.01)
         assert (root / "manifest.csv").read_text().splitlines()[2:] == text.splitlines()[2:]
 
         # b: a save the server refuses shows its reason on the page; fixed, it saves
@@ -440,5 +446,16 @@ def test_page_in_chromium(server, root, tmp_path):
         shown(b, "b", 0)
         assert b.eval("document.getElementById('touch-value').textContent") == "frame 5"
         assert b.eval("document.querySelector('#actions button.chosen').dataset.action") == "drink"
+        b.click('#clip-list li[data-seq="d"]')
+        shown(b, "d", 6)  # back where it was viewed
+        press(b, "2")  # box's second action: lift
+        press(b, "s")
+        b.wait_for("document.body.dataset.saves === '1'")
+        assert b.eval("document.getElementById('todo-count').textContent") == "0 of 4 clips still missing labels"
         steps = b.eval("annotator.stepTimes")
+    from manipred.data.manifest import load_dataset
+
+    recs = load_dataset(root).records  # the dataset loader takes the labelled manifest and its box files
+    assert [(r.seq_id, r.action, r.touch_frame) for r in recs] == [("a", "lift", 12), ("b", "drink", 5),
+                                                                   ("c", "drink", 3), ("d", "lift", 4)]
     print(f"\npage step-to-paint times (ms): median {np.median(steps):.1f}, max {max(steps):.1f} over {len(steps)}")
