@@ -81,8 +81,9 @@ class Browser:
 
         cmd = chromium_command(profile, "--remote-debugging-pipe", f"--window-size={width},{height}", "about:blank")
         shell = f'exec "$@" 3<&{to_chrome_r} 4>&{from_chrome_w} {to_chrome_r}<&- {from_chrome_w}>&-'
-        self.proc = subprocess.Popen([shutil.which("bash") or "/bin/bash", "-c", shell, "bash", *cmd], stdin=subprocess.DEVNULL,
-                                     stdout=subprocess.DEVNULL, stderr=open(Path(profile).parent / "chromium.log", "wb"),
+        self._log = open(Path(profile).parent / f"{Path(profile).name}.stderr", "wb")
+        self.proc = subprocess.Popen([shutil.which("bash") or "/bin/bash", "-c", shell, "bash", *cmd],
+                                     stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL, stderr=self._log,
                                      pass_fds=(to_chrome_r, from_chrome_w))
         os.close(to_chrome_r)
         os.close(from_chrome_w)
@@ -207,6 +208,7 @@ class Browser:
                     os.close(fd)
                 except OSError:
                     pass
+            self._log.close()
 
     def __enter__(self) -> "Browser":
         return self

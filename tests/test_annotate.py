@@ -43,7 +43,8 @@ def make_root(root: Path) -> Path:
             (root / "frames" / sid).mkdir(parents=True, exist_ok=True)
             cv2.imwrite(str(root / "frames" / sid / f"{t:03d}.png"), np.full((48, 64, 3), frame_value(t), np.uint8))
     (root / "boxes").mkdir()
-    (root / "boxes" / "c.csv").write_text("x0,y0,x1,y1,score\n" + "".join(f"{t},2,{30 + t},40,0.9\n" for t in range(10)))
+    rows_c = "".join(f"{t},2,{30 + t},40,0.9\n" for t in range(10))
+    (root / "boxes" / "c.csv").write_text("x0,y0,x1,y1,score\n" + rows_c)
     (root / "dataset.json").write_text(json.dumps({"schema": 1, "name": "mine", "actions": ACTIONS}))
     (root / "manifest.csv").write_text(
         HEADER + "\n"
