@@ -94,7 +94,7 @@ class ManipredCLI(LightningCLI):
         if self.trainer.interrupted:
             return
         run = self._run_dir()
-        self.trainer.save_checkpoint(run / "model.ckpt")
+        self.trainer.save_checkpoint(run / "model.ckpt", weights_only=False)  # said, so Lightning does not log it
         self.trainer.test(self.model, datamodule=self.datamodule, verbose=False)
         self._write("fit")
 

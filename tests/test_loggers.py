@@ -3,6 +3,7 @@ the metrics.json names; no network."""
 import csv
 import json
 
+import pytest
 import yaml
 
 from manipred.cli import main
@@ -64,3 +65,95 @@ def test_ddp_two_cpu_processes_aggregate_metrics_and_log_once(tmp_path, feature_
     assert m["n_sequences"] == len(held_out) == 18
     assert len(list(run.glob("lightning_logs/version_*"))) == 1
     assert len(list((run / "wandb").glob("offline-run-*"))) == 1
+
+
+def _cfg(tmp_path, feature_dataset, run="run"):
+    cfg = {"trainer": {"max_epochs": 1, "default_root_dir": str(tmp_path / run), "accelerator": "cpu"},
+           "data": {"dataset": {"name": "manifest", "root": str(feature_dataset)}, "batch_size": 4},
+           "model": {"class_path": "manipred.models.module.ManipulationModule",
+                     "init_args": {"encoder": {"name": "lstm", "hidden": 8, "proj": 8}}}}
+    p = tmp_path / f"{run}.yaml"
+    p.write_text(yaml.safe_dump(cfg))
+    return p
+
+
+def test_wandb_agent_trial_logs_online_into_the_agents_run(tmp_path, feature_dataset, monkeypatch):
+    """A fake ``wandb agent`` environment (WANDB_SWEEP_ID, WANDB_RUN_ID, WANDB_NAME; no WANDB_MODE): the
+    trial's wandb.init asks for mode online and the agent's run id, and the final metric is logged into that
+    run. wandb.init is wrapped so the run is written offline (no network here). Broken once by letting
+    ``wandb_mode`` default to offline regardless of WANDB_SWEEP_ID (the old code): mode was 'offline'."""
+    import wandb
+
+    from manipred.sweep import run_trial
+
+    for k in ("MANIPRED_WANDB", "WANDB_MODE"):
+        monkeypatch.delenv(k, raising=False)
+    monkeypatch.setenv("WANDB_SWEEP_ID", "fakesweep")
+    monkeypatch.setenv("WANDB_RUN_ID", "agentrun1")
+    monkeypatch.setenv("WANDB_NAME", "agent-trial")
+    calls, real_init = [], wandb.init
+
+    def fake_init(**kw):
+        calls.append(dict(kw))
+        return real_init(**{**kw, "mode": "offline"})
+
+    monkeypatch.setattr(wandb, "init", fake_init)
+    args = tmp_path / "args.json"
+    args.write_text(json.dumps({"trainer.max_epochs": 1}))
+    assert run_trial(_cfg(tmp_path, feature_dataset, "base"), args, out=tmp_path / "t") == 0
+    assert len(calls) == 1 and calls[0]["mode"] == "online" and calls[0]["id"] == "agentrun1"
+    assert calls[0]["name"] == "agent-trial" and "anonymous" not in calls[0]
+    runs = list((tmp_path / "t" / "wandb").glob("offline-run-*-agentrun1"))
+    assert len(runs) == 1
+    assert _wait_for(b"acc_video", next(runs[0].glob("*.wandb")))
+
+
+def _wait_for(needle: bytes, path, tries: int = 100) -> bool:
+    """W&B's service writes the run file asynchronously: wait (up to ~20 s) for ``needle`` to appear."""
+    import time
+
+    for _ in range(tries):
+        if needle in path.read_bytes():
+            return True
+        time.sleep(0.2)
+    return False
+
+
+@pytest.mark.slow
+def test_first_fit_output_is_short_and_wandb_files_are_written(tmp_path, feature_dataset):
+    """A fit on a non-terminal with W&B on (offline, the default) prints a few lines: no W&B banner, run
+    history or summary, no 'anonymous' or 'git root' warning, no Lightning 'weights_only' note; one line says
+    how to upload the W&B run, whose files exist, and the result line is last. Broken once by going back to
+    Lightning's WandbLogger in default_logger_specs: 40 lines, with 'anonymous' and 'git root' among them."""
+    import os
+    import subprocess
+    import sys
+
+    env = {k: v for k, v in os.environ.items() if not k.startswith(("WANDB_", "MANIPRED_WANDB"))}
+    out = subprocess.run([sys.executable, "-m", "manipred.cli", "fit", "--config",
+                          str(_cfg(tmp_path, feature_dataset))], capture_output=True, text=True, env=env,
+                         cwd=tmp_path, timeout=300)
+    assert out.returncode == 0, out.stderr[-2000:]
+    lines = (out.stdout + out.stderr).strip().splitlines()
+    assert len(lines) <= 5, lines
+    text = "\n".join(lines)
+    for noise in ("anonymous", "git root", "weights_only", "Run history", "Run summary", "wandb:"):
+        assert noise not in text, (noise, lines)
+    sync = [ln for ln in lines if "wandb sync" in ln]
+    assert len(sync) == 1
+    folder = tmp_path / sync[0].split("wandb sync ")[1].strip()
+    assert folder.name.startswith("offline-run-") and list(folder.glob("*.wandb"))
+    assert out.stdout.strip().splitlines()[-1].startswith("acc_frame=")
+
+
+def test_export_without_onnx_names_the_extra(tmp_path, monkeypatch, capsys):
+    """Without the onnx package, one line naming the extra (not an ImportError traceback). Broken once by
+    removing require_onnx() from export_onnx: the CLI failed later with a traceback."""
+    import sys
+
+    monkeypatch.setitem(sys.modules, "onnx", None)  # import onnx -> ImportError, find_spec -> None
+    ckpt = tmp_path / "model.ckpt"
+    ckpt.write_bytes(b"not read")
+    assert main(["export", "--ckpt", str(ckpt), "--out", str(tmp_path / "m.onnx")]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "manipred[onnx]" in err[0], err

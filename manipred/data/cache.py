@@ -168,7 +168,8 @@ def extract(ds: Dataset, tracker_spec, backbone_spec, crop: CropConfig = CropCon
         return result
     loader = torch.utils.data.DataLoader(
         _PatchSequences(todo, tracker_spec, crop, backbone.input_size), batch_size=None, shuffle=False,
-        num_workers=num_workers, persistent_workers=False)
+        num_workers=num_workers, persistent_workers=False,
+        generator=torch.Generator().manual_seed(0))  # its own: iterating must not draw from the global RNG
     from tqdm import tqdm
 
     show = sys.stderr.isatty() if progress is None else progress

@@ -42,6 +42,25 @@ class _Sequences(torch.utils.data.Dataset):
         return self.items[i]
 
 
+class EpochShuffle(torch.utils.data.Sampler):
+    """A shuffled order that depends only on (seed, epoch): Lightning calls ``set_epoch`` before each epoch,
+    so a resumed fit replays epoch k's order exactly, and nothing else that drew random numbers before
+    (feature extraction, other folds, other models) changes it."""
+
+    def __init__(self, n: int, seed: int) -> None:
+        self.n, self.seed, self.epoch = n, int(seed), 0
+
+    def set_epoch(self, epoch: int) -> None:
+        self.epoch = int(epoch)
+
+    def __len__(self) -> int:
+        return self.n
+
+    def __iter__(self):
+        g = torch.Generator().manual_seed(self.seed * 1_000_003 + self.epoch)
+        return iter(torch.randperm(self.n, generator=g).tolist())
+
+
 def collate(items: list[dict]) -> dict[str, Any]:
     """Pad to the longest sequence; ``mask`` marks valid frames (padding sits after each sequence's end)."""
     B, T = len(items), max(it["features"].shape[0] for it in items)
@@ -248,8 +267,11 @@ class SequenceDataModule(L.LightningDataModule):
 
     # -- loaders ----------------------------------------------------------------------------------
     def _loader(self, items: list[dict], shuffle: bool) -> torch.utils.data.DataLoader:
+        # A generator of its own even without shuffling: a DataLoader without one draws its base seed from
+        # the global RNG, so the model's training randomness would depend on how many loaders ran before.
         g = torch.Generator().manual_seed(self.seed)
-        return torch.utils.data.DataLoader(_Sequences(items), batch_size=self.batch_size, shuffle=shuffle,
+        sampler = EpochShuffle(len(items), self.seed) if shuffle else None
+        return torch.utils.data.DataLoader(_Sequences(items), batch_size=self.batch_size, sampler=sampler,
                                            collate_fn=collate, generator=g)
 
     def train_dataloader(self):

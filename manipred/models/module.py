@@ -105,11 +105,17 @@ class ManipulationModule(PredictsSequences, L.LightningModule):
         self.dims = None
         self.test_predictions = []
         self._train_sums: dict = {}  # per-epoch sums of the training losses (see training_step)
+        # The run's seed (LightningCLI seeds before it builds the model): initialisation and each epoch's
+        # randomness are drawn from it alone, never from what data preparation left in the global RNG.
+        self.init_seed = torch.initial_seed()
 
     # -- building ---------------------------------------------------------------------------------
     def build(self, dims) -> None:
         self.dims = dims
-        self.net = ManipulationNet(dims.input_dim, dims.n_classes, dims.n_forces, self.encoder_spec, self.heads_spec)
+        with torch.random.fork_rng(devices=[]):  # a dedicated draw: same weights cold or warm feature cache
+            torch.manual_seed(self.init_seed)
+            self.net = ManipulationNet(dims.input_dim, dims.n_classes, dims.n_forces, self.encoder_spec,
+                                       self.heads_spec)
 
     def setup(self, stage: str) -> None:
         if self.net is None:
@@ -151,6 +157,9 @@ class ManipulationModule(PredictsSequences, L.LightningModule):
 
     def on_train_epoch_start(self) -> None:
         self._train_sums = {}
+        # Dropout etc. draw from a state that depends on (seed, epoch) only, so a resumed fit replays the
+        # epoch it restarts exactly and earlier work in the process (other folds, extraction) cannot leak in.
+        torch.manual_seed((self.init_seed * 1_000_003 + self.current_epoch + 1) % (1 << 63))
 
     def on_train_epoch_end(self) -> None:
         sums, logs = self._train_sums, {}

@@ -121,9 +121,18 @@ class StreamingStep(nn.Module):
         return (*outs, *new_state)
 
 
+def require_onnx() -> None:
+    """The ``onnx`` package is an optional extra: without it, one line naming the extra."""
+    import importlib.util
+
+    if importlib.util.find_spec("onnx") is None:
+        raise ConfigError("ONNX export needs the onnx package: pip install 'manipred[onnx]' (or pip install onnx)")
+
+
 def export_onnx(ckpt: str | Path, out: str | Path, opset: int = 17) -> dict:
     """Export the streaming step of a ``ManipulationModule`` checkpoint to ``out`` (atomically). Returns the
     metadata dict that is also stored in the model."""
+    require_onnx()
     from manipred.io import read_checkpoint
     from manipred.online.predictor import load_module, run_eval_settings
 
@@ -151,6 +160,7 @@ def export_onnx(ckpt: str | Path, out: str | Path, opset: int = 17) -> dict:
 def export_step(net: nn.Module, out: str | Path, feature_dim: int, n_classes: int, prenet: nn.Module | None = None,
                 meta: dict | None = None, opset: int = 17) -> dict:
     """Export ``StreamingStep(net, prenet)`` to ``out`` atomically (temp file + rename); returns the metadata."""
+    require_onnx()
     import onnx
 
     import copy
