@@ -124,7 +124,7 @@ def test_first_fit_output_is_short_and_wandb_files_are_written(tmp_path, feature
     """A fit on a non-terminal with W&B on (offline, the default) prints a few lines: no W&B banner, run
     history or summary, no 'anonymous' or 'git root' warning, no Lightning 'weights_only' note; one line says
     how to upload the W&B run, whose files exist, and the result line is last. Broken once by going back to
-    Lightning's WandbLogger in default_logger_specs: 40 lines, with 'anonymous' and 'git root' among them."""
+    Lightning's WandbLogger in default_logger_specs: 39 lines, with 'anonymous' and 'git root' among them."""
     import os
     import subprocess
     import sys

@@ -1,22 +1,42 @@
-"""The README's main job, exactly as configured (only its output folders moved into tmp)."""
+"""The README's main job, exactly as configured (only its output folders moved into tmp), run as a new
+user runs it: a fresh process on a non-terminal, W&B at its default (offline)."""
 import json
-import time
+import os
+import re
+import subprocess
+import sys
 
 import pytest
 
-from manipred.cli import main
 from tests.conftest import REPO
 
 
+def fit(cwd, run_dir):
+    env = {k: v for k, v in os.environ.items() if not k.startswith(("WANDB_", "MANIPRED_WANDB"))}
+    out = subprocess.run([sys.executable, "-m", "manipred.cli", "fit", "--config",
+                          str(REPO / "configs" / "quickstart.yaml"), f"--trainer.default_root_dir={run_dir}"],
+                         cwd=cwd, env=env, capture_output=True, text=True, timeout=900)
+    assert out.returncode == 0, out.stderr[-3000:]
+    return (out.stdout + out.stderr).strip().splitlines(), json.loads((cwd / run_dir / "metrics.json").read_text())
+
+
 @pytest.mark.slow
-def test_quickstart_is_well_above_chance_within_budget(tmp_path, monkeypatch):
-    monkeypatch.chdir(tmp_path)  # data/, .cache/ and runs/ are relative to the working directory
-    t0 = time.time()
-    assert main(["fit", "--config", str(REPO / "configs" / "quickstart.yaml")]) == 0
-    elapsed = time.time() - t0
-    m = json.loads((tmp_path / "runs" / "quickstart" / "metrics.json").read_text())
-    assert m["chance"] == pytest.approx(0.2)
-    assert m["acc_frame"] > m["chance"] + 0.1, m["acc_frame"]
-    assert m["acc_video"] > m["chance"] + 0.1, m["acc_video"]
+def test_quickstart_cold_and_warm_cache_agree_with_the_readme(tmp_path):
+    """Cold cache (the first run: data rendered, features extracted) and warm cache (a second run into a
+    fresh run directory) give identical metrics, and they are the figures the README quotes.
+    Broken once by dropping the dedicated generators (data/cache.py's extraction DataLoader, the seeded
+    init in ManipulationModule.build): cold 0.396/0.467, warm 0.411/0.400 -- the reported defect.
+    The first run prints at most 15 lines, the result line last; broken once by going back to Lightning's
+    WandbLogger (43 lines). Wall time is measured in benchmarks/wallclock.py, not asserted here."""
+    lines, cold = fit(tmp_path, "runs/quickstart")
+    assert len(lines) <= 15, lines
+    assert lines[-1].startswith("acc_frame=") and lines[-1].endswith("runs/quickstart/metrics.json")
+    assert list((tmp_path / ".cache" / "manipred").glob("*/*.npy")), "the first run fills the feature cache"
+    _, warm = fit(tmp_path, "runs/quickstart-warm")
+    assert cold == warm
+    assert cold["chance"] == pytest.approx(0.2)
     assert (tmp_path / "runs" / "quickstart" / "plots" / "acc_curves.png").stat().st_size > 10_000
-    assert elapsed < 300, f"quickstart took {elapsed:.0f} s"  # 3 min on a quiet 2-core machine; slack for CI load
+    quoted = re.search(r"scores `acc_frame=([\d.]+) acc_video=([\d.]+) \(chance 0\.200\)`",
+                       " ".join((REPO / "README.md").read_text().split()))
+    assert quoted, "README: the quickstart's figure line moved"
+    assert (f"{cold['acc_frame']:.3f}", f"{cold['acc_video']:.3f}") == quoted.groups()

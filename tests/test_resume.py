@@ -1,4 +1,5 @@
 """Crash and resume: kill -9 in the middle of synth, fit and crossval, rerun, nothing lost or redone."""
+import csv
 import json
 import os
 import signal
@@ -34,34 +35,54 @@ def kill_when(proc, cond, timeout=120):
     return False
 
 
-def cfg(tmp_path, root, epochs):
-    c = {"trainer": {"max_epochs": epochs, "default_root_dir": str(tmp_path / "run"), "accelerator": "cpu"},
-         "data": {"dataset": {"name": "manifest", "root": str(root)}, "batch_size": 4},
+def cfg(tmp_path, root, epochs, run="run", batch_size=4, encoder=None):
+    c = {"trainer": {"max_epochs": epochs, "default_root_dir": str(tmp_path / run), "accelerator": "cpu"},
+         "data": {"dataset": {"name": "manifest", "root": str(root)}, "batch_size": batch_size},
          "model": {"class_path": "manipred.models.module.ManipulationModule",
-                   "init_args": {"encoder": {"name": "lstm", "hidden": 8, "proj": 8}}}}
-    p = tmp_path / "cfg.yaml"
+                   "init_args": {"encoder": encoder or {"name": "lstm", "hidden": 8, "proj": 8}}}}
+    p = tmp_path / f"{run}.yaml"
     p.write_text(yaml.safe_dump(c))
     return p
 
 
-def test_fit_killed_resumes_from_last_checkpoint(tmp_path):
-    root = make_feature_dataset(tmp_path / "d", subjects=3, reps=4)
-    c = cfg(tmp_path, root, epochs=300)
-    last = tmp_path / "run" / "checkpoints" / "last.ckpt"
+def train_rows(run):
+    """(epoch, train/loss) of every training row of every CSV log in ``run``, per log version."""
+    out = {}
+    for f in sorted(run.glob("lightning_logs/version_*/metrics.csv")):
+        rows = [r for r in csv.DictReader(open(f)) if r.get("train/loss")]
+        out[f.parent.name] = [(int(r["epoch"]), float(r["train/loss"])) for r in rows]
+    return out
 
-    def progressed():
-        return last.is_file()
 
-    assert kill_when(start("fit", "--config", str(c)), progressed), "the fit should be killed mid-training"
-    time.sleep(0.2)
+def test_fit_killed_resumes_where_it_stopped_and_ends_as_an_uninterrupted_fit(tmp_path):
+    """kill -9 mid-fit, rerun: the rerun resumes from last.ckpt, its metrics.csv starts at the epoch after
+    the checkpoint's and runs to the end with no epoch twice, its losses are the uninterrupted run's, and the
+    final metrics.json equals an uninterrupted fit's (TCN with dropout: training draws random numbers).
+    Broken once by making before_fit ignore last.ckpt (a restart, not a resume): the rerun's CSV started at
+    epoch 0. Broken once by seeding the training shuffle once per DataLoader (the old
+    ``generator=manual_seed(seed)`` with shuffle=True, no EpochShuffle): the resumed losses and the final
+    metrics differed from the uninterrupted run's."""
+    root = make_feature_dataset(tmp_path / "d", subjects=3, reps=2)
+    E = 40
+    tcn = {"name": "tcn", "hidden": 8, "proj": 8, "levels": 2, "dropout": 0.3}
+    c = cfg(tmp_path, root, epochs=E, batch_size=8, encoder=tcn)
+    run, last = tmp_path / "run", tmp_path / "run" / "checkpoints" / "last.ckpt"
+    assert kill_when(start("fit", "--config", str(c)), last.is_file), "the fit should be killed mid-training"
     epoch_at_kill = torch.load(last, weights_only=False)["epoch"]
-    assert epoch_at_kill < 250
+    assert epoch_at_kill < E - 2 and not (run / "metrics.json").exists()
     out = subprocess.run([sys.executable, "-m", "manipred.cli", "fit", "--config", str(c)], capture_output=True,
                          text=True, env={**os.environ, "MANIPRED_WANDB": "0"})
     assert out.returncode == 0, out.stderr
     assert "resuming the unfinished fit" in out.stdout
-    final = torch.load(tmp_path / "run" / "model.ckpt", weights_only=False)
-    assert final["epoch"] == 300 and (tmp_path / "run" / "metrics.json").is_file()
+    logs = train_rows(run)
+    rerun = logs[max(logs, key=lambda v: int(v.split("_")[1]))]
+    assert [e for e, _ in rerun] == list(range(epoch_at_kill + 1, E)), "continues at the next epoch, no duplicates"
+    ref = cfg(tmp_path, root, epochs=E, run="ref", batch_size=8, encoder=tcn)
+    assert subprocess.run([sys.executable, "-m", "manipred.cli", "fit", "--config", str(ref)], capture_output=True,
+                          env={**os.environ, "MANIPRED_WANDB": "0"}).returncode == 0
+    (uninterrupted,) = train_rows(tmp_path / "ref").values()
+    assert rerun == uninterrupted[epoch_at_kill + 1:]
+    assert json.loads((run / "metrics.json").read_text()) == json.loads((tmp_path / "ref" / "metrics.json").read_text())
 
 
 def test_crossval_killed_keeps_finished_folds(tmp_path):

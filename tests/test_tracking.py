@@ -1,7 +1,6 @@
 """Patch cropping, the `boxes` tracker and the CamShift tracker (synthetic blob and the real box.mp4)."""
 from __future__ import annotations
 
-import time
 from pathlib import Path
 
 import cv2
@@ -56,10 +55,7 @@ def test_crop_resize_and_side():
     assert crop_side((0, 0, 30, 80), fixed=224, scale=2.0) == 224
     assert crop_side((0, 0, 30, 80), fixed=None, scale=1.5) == 120
     assert crop_side((0, 0, 2, 2), fixed=None, scale=1.0) == 16  # min_side
-    t = time.perf_counter()
-    for i in range(200):
-        crop_patch(img, (300 + i, 200, 400 + i, 300), 224, 224)
-    assert (time.perf_counter() - t) / 200 < 2e-3  # < 1 ms typical; slack for a loaded CI box
+    # crop speed (< 1 ms per 224-px patch) is measured by benchmarks/wallclock.py, not asserted here
 
 
 # ------------------------------------------------------------------------------------------- boxes
@@ -156,17 +152,7 @@ def test_camshift_cache_key_and_causality():
     np.testing.assert_allclose(prefix, full[:20])
 
 
-def test_camshift_speed():
-    frames, _ = synthetic(T=40, W=640, H=480)
-    small = [cv2.resize(f, (320, 240)) for f in frames]
-    for fs, limit in ((small, 2e-3), (frames, 5e-3)):
-        tr = CamShiftTracker()
-        tr.step(fs[0])
-        t = time.perf_counter()
-        for f in fs[1:]:
-            tr.step(f)
-        per_frame = (time.perf_counter() - t) / (len(fs) - 1)
-        assert per_frame < 2 * limit, per_frame  # targets: < 2 ms (320×240), < 5 ms (640×480); 2× slack
+# CamShift speed (targets < 2 ms at 320×240, < 5 ms at 640×480) is measured by benchmarks/wallclock.py.
 
 
 def test_camshift_on_real_clip_stays_on_hand():
