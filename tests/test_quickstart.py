@@ -15,9 +15,9 @@ def fit(cwd, run_dir):
     env = {k: v for k, v in os.environ.items() if not k.startswith(("WANDB_", "MANIPRED_WANDB"))}
     out = subprocess.run([sys.executable, "-m", "manipred.cli", "fit", "--config",
                           str(REPO / "configs" / "quickstart.yaml"), f"--trainer.default_root_dir={run_dir}"],
-                         cwd=cwd, env=env, capture_output=True, text=True, timeout=900)
-    assert out.returncode == 0, out.stderr[-3000:]
-    return (out.stdout + out.stderr).strip().splitlines(), json.loads((cwd / run_dir / "metrics.json").read_text())
+                         cwd=cwd, env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, timeout=900)
+    assert out.returncode == 0, out.stdout[-3000:]
+    return out.stdout.strip().splitlines(), json.loads((cwd / run_dir / "metrics.json").read_text())
 
 
 @pytest.mark.slow
