@@ -59,9 +59,11 @@ def assert_same(a, b):
 
 @pytest.mark.parametrize("kind", list(MODELS))
 def test_predict_and_test_in_a_new_process_equal_the_fit(kind, data, tmp_path):
-    """Broken once by skipping the baseline's state in BaselineModule.on_load_checkpoint (a fresh, unfitted
-    baseline): predict failed; and once by rebuilding ManipulationModule's net in on_load_checkpoint after
-    the weights were loaded: predictions differed from the fit's."""
+    """Broken once by not loading the baseline's fitted state in BaselineModule.on_load_checkpoint: the new
+    process failed ('svm: not fitted'); and once by replacing the checkpoint's weights with the freshly
+    initialised ones in ManipulationModule.on_load_checkpoint: the LSTM's predictions differed from the fit's.
+    The plugin part was seen failing before a frames folder replaced box.mp4 as the source (the decoder's
+    own warning made it two lines)."""
     class_path, init = MODELS[kind]
     cfg = {"trainer": {"max_epochs": 1, "default_root_dir": str(tmp_path / "fit"), "accelerator": "cpu"},
            "data": {"dataset": {"name": "manifest", "root": str(data)}, "batch_size": 4},
