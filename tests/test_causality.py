@@ -1,0 +1,57 @@
+"""End-to-end causality: for every model kind, a checkpoint written by ``fit`` predicts, on a clip cut at
+frame t, exactly the first t+1 rows of what it predicts on the full clip (no frame sees the future), also
+when the cut clip shares a padded batch with longer ones."""
+import numpy as np
+import pytest
+import torch
+import yaml
+
+from manipred.cli import main
+from manipred.data.datamodule import SequenceDataModule, collate
+from manipred.online.predictor import load_module
+from tests.conftest import make_feature_dataset
+
+pytestmark = pytest.mark.slow
+
+MODELS = {
+    "lstm": ("manipred.models.module.ManipulationModule", {"encoder": {"name": "lstm", "hidden": 8, "proj": 8}}),
+    "gru": ("manipred.models.module.ManipulationModule", {"encoder": {"name": "gru", "hidden": 8, "proj": 8}}),
+    "tcn": ("manipred.models.module.ManipulationModule",
+            {"encoder": {"name": "tcn", "hidden": 8, "proj": 8, "levels": 3}}),
+    "svm": ("manipred.baselines.module.BaselineModule", {"baseline": {"name": "svm", "pca_components": 8}}),
+    "hmm": ("manipred.baselines.module.BaselineModule",
+            {"baseline": {"name": "hmm", "pca_components": 4, "n_states": 2, "n_mix": 1}}),
+}
+
+
+@pytest.fixture(scope="module")
+def data(tmp_path_factory):
+    return make_feature_dataset(tmp_path_factory.mktemp("causal") / "d", subjects=2, reps=2)
+
+
+@pytest.mark.parametrize("kind", list(MODELS))
+def test_prediction_on_a_cut_clip_is_a_prefix_of_the_full_clips(kind, data, tmp_path):
+    """Broken once by adding to the recurrent encoders' input the reversed cumulative sum of the projected
+    features (frame t then saw frames after t): the lstm's cut-clip rows differed from the full clip's.
+    V+F's causality (its force model is one of these encoders) is not covered here."""
+    class_path, init = MODELS[kind]
+    cfg = {"trainer": {"max_epochs": 1, "default_root_dir": str(tmp_path / "fit"), "accelerator": "cpu"},
+           "data": {"dataset": {"name": "manifest", "root": str(data)}, "batch_size": 4},
+           "model": {"class_path": class_path, "init_args": init}}
+    (tmp_path / "cfg.yaml").write_text(yaml.safe_dump(cfg))
+    assert main(["fit", "--config", str(tmp_path / "cfg.yaml")]) == 0
+    ckpt = tmp_path / "fit" / "model.ckpt"
+    module = load_module(ckpt, torch.load(ckpt, map_location="cpu", weights_only=False))
+    dm = SequenceDataModule(dataset={"name": "manifest", "root": str(data)}, batch_size=4)
+    dm.setup("test")
+    items = dm.test_items[:3]
+    with torch.inference_mode():
+        full = module.predict_batch(collate(items))
+        for t in (0, 4, 11):
+            cut = [{**items[0], "features": np.asarray(items[0]["features"])[: t + 1],
+                    "forces": items[0]["forces"][: t + 1]}, *items[1:]]  # padded next to longer clips
+            got = module.predict_batch(collate(cut))[0]
+            assert got.probs.shape[0] == t + 1
+            np.testing.assert_allclose(got.probs, full[0].probs[: t + 1], atol=1e-6, rtol=0)
+            alone = module.predict_batch(collate(cut[:1]))[0]
+            np.testing.assert_allclose(alone.probs, full[0].probs[: t + 1], atol=1e-6, rtol=0)
