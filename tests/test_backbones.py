@@ -47,6 +47,7 @@ def effnet_bf16():
 
 
 # -- efficientnet_lite0: real weights ------------------------------------------------------------------------
+@pytest.mark.slow
 def test_effnet_real_weights_classify_skimage_images(effnet):
     ims = resize_patches([skd.chelsea(), skd.coffee()], 224)  # squash, bilinear; x/127.5 - 1 inside
     p = torch.softmax(torch.from_numpy(effnet.classifier_logits(ims)), -1).numpy()
@@ -55,6 +56,7 @@ def test_effnet_real_weights_classify_skimage_images(effnet):
     assert effnet.forwards == 0  # logits do not count as feature forwards
 
 
+@pytest.mark.slow
 def test_effnet_pooled_features_are_classifier_input(effnet):
     ims = crops(3, 224)
     feats = effnet(ims)
@@ -109,6 +111,7 @@ def test_key_mapping_fails_loudly_on_the_first_mismatch(tmp_path):
         build_efficientnet_lite0(weights_path=str(tmp_path / "garbage.pth"))
 
 
+@pytest.mark.slow
 def test_effnet_bf16_close_to_fp32(effnet, effnet_bf16):
     ims = crops(6, 224, seed=1)
     a, b = effnet(ims), effnet_bf16(ims)
@@ -119,6 +122,7 @@ def test_effnet_bf16_close_to_fp32(effnet, effnet_bf16):
     assert effnet_bf16.cache_key()["precision"] == "bf16"
 
 
+@pytest.mark.slow
 def test_effnet_batching_forwards_and_cache_key(effnet):
     ims = crops(5, 224, seed=2)
     before = effnet.forwards
@@ -138,6 +142,7 @@ def test_effnet_batching_forwards_and_cache_key(effnet):
         effnet(np.zeros((1, 224, 224, 3), np.float32))
 
 
+@pytest.mark.slow
 def test_effnet_random_init_is_explicit_and_seeded(effnet):
     ims = crops(2, 224, seed=3)
     r0 = registry.build("backbone", {"name": "efficientnet_lite0", "pretrained": False})
@@ -167,6 +172,7 @@ def test_vgg16_missing_weights_names_the_expected_path(tmp_path):
         registry.build("backbone", {"name": "vgg16", "weights_path": str(tmp_path / "nope.pth")})
 
 
+@pytest.mark.slow
 def test_vgg16_random_init_fc7():
     vgg = registry.build("backbone", {"name": "vgg16", "pretrained": False, "batch_size": 1})
     assert vgg.feature_dim == 4096 and vgg.input_size == 224
@@ -185,6 +191,7 @@ def test_timm_unknown_model_is_a_config_error():
         registry.build("backbone", {**R18, "pretrianed": False})
 
 
+@pytest.mark.slow
 def test_timm_random_weights_file_and_cache(tmp_path):
     import timm
 

@@ -35,6 +35,7 @@ def test_warm_cache_runs_no_backbone_and_keys_change(tiny, tmp_path):
     assert np.load(next(iter(half.paths.values()))).dtype == np.float16 and half.folder not in keys
 
 
+@pytest.mark.slow
 def test_extract_killed_midway_resumes_without_redoing(tiny, tmp_path):
     cfg = tmp_path / "cfg.yaml"
     cfg.write_text(yaml.safe_dump({"data": {"dataset": {"name": "manifest", "root": str(tiny)},
@@ -61,6 +62,7 @@ def test_extract_killed_midway_resumes_without_redoing(tiny, tmp_path):
     assert not list((tmp_path / "cache").glob("*/.*.tmp")), "no temp files left behind"
 
 
+@pytest.mark.slow
 def test_object_shards_fill_the_same_cache(tmp_path):
     root = synth.generate("tiny", tmp_path / "d", progress=False, objects=["cup", "sponge"], subjects=2, reps=1)
     ds = load_dataset(root)

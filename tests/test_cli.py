@@ -20,6 +20,7 @@ def _cfg(tmp_path, root, encoder=None, **model):
     return path
 
 
+@pytest.mark.slow
 def test_fit_writes_metrics_report_plots_and_checkpoint(tmp_path, feature_dataset, capsys):
     cfg = _cfg(tmp_path, feature_dataset)
     assert main(["fit", "--config", str(cfg)]) == 0
@@ -57,12 +58,14 @@ def test_misspelled_component_is_one_line(tmp_path, feature_dataset, capsys):
     assert not any("Traceback" in line for line in err), err
 
 
+@pytest.mark.slow
 def test_plugin_from_folder_trains(tmp_path, feature_dataset):
     cfg = _cfg(tmp_path, feature_dataset, encoder={"name": "running_mean", "hidden": 8})
     assert main(["fit", "--config", str(cfg), "--plugins", str(REPO / "plugins")]) == 0
     assert (tmp_path / "run" / "metrics.json").is_file()
 
 
+@pytest.mark.slow
 def test_list_and_validate_subprocess(feature_dataset):
     run = lambda *a: subprocess.run([sys.executable, "-m", "manipred.cli", *a], capture_output=True, text=True)  # noqa
     out = run("list", "backbone")
@@ -76,6 +79,7 @@ def test_list_and_validate_subprocess(feature_dataset):
     assert unknown.returncode == 2 and "did you mean 'fit'" in unknown.stderr
 
 
+@pytest.mark.slow
 def test_crossval_two_folds_resumes(tmp_path, capsys):
     from tests.conftest import make_feature_dataset
 
@@ -94,6 +98,7 @@ def test_crossval_two_folds_resumes(tmp_path, capsys):
     assert capsys.readouterr().out.count("done before, skipped") == 2
 
 
+@pytest.mark.slow
 def test_report_puts_runs_side_by_side(tmp_path, feature_dataset, capsys):
     for name in ("a", "b"):
         cfg = _cfg(tmp_path / name, feature_dataset) if (tmp_path / name).mkdir() is None else None
@@ -110,6 +115,7 @@ def test_report_puts_runs_side_by_side(tmp_path, feature_dataset, capsys):
     assert "metrics.json: missing" in capsys.readouterr().err
 
 
+@pytest.mark.slow
 def test_same_config_and_seed_give_identical_metrics(tmp_path, feature_dataset):
     texts = []
     for name in ("one", "two"):

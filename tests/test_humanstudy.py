@@ -359,6 +359,7 @@ def _run_page(url: str, tmp_path: Path, budget_ms: int = 600000) -> tuple[dict |
     return (json.loads(text) if text else None), html.unescape(err.group(1)).strip() if err else ""
 
 
+@pytest.mark.slow
 @needs_chromium
 def test_page_feedback_study_in_chromium(data, tmp_path):
     out = tmp_path / "fb"
@@ -384,6 +385,7 @@ def test_page_feedback_study_in_chromium(data, tmp_path):
     assert set(res["by_set"]["cup"]) == {"1", "2"}
 
 
+@pytest.mark.slow
 @needs_chromium
 def test_page_served_over_http_in_chromium(study2, tmp_path):
     srv = make_server(study2, port=0, quiet=True)

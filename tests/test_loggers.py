@@ -9,6 +9,7 @@ import yaml
 from manipred.cli import main
 
 
+@pytest.mark.slow
 def test_fit_logs_csv_and_offline_wandb(tmp_path, feature_dataset, monkeypatch):
     monkeypatch.delenv("MANIPRED_WANDB", raising=False)
     monkeypatch.setenv("WANDB_MODE", "offline")
@@ -39,6 +40,7 @@ def test_fit_logs_csv_and_offline_wandb(tmp_path, feature_dataset, monkeypatch):
     assert b"acc_video" in next(offline[0].glob("*.wandb")).read_bytes()
 
 
+@pytest.mark.slow
 def test_ddp_two_cpu_processes_aggregate_metrics_and_log_once(tmp_path, feature_dataset):
     """2 processes (gloo): metrics cover every held-out sequence, not one rank's share; one logger run."""
     import os
@@ -77,6 +79,7 @@ def _cfg(tmp_path, feature_dataset, run="run"):
     return p
 
 
+@pytest.mark.slow
 def test_wandb_agent_trial_logs_online_into_the_agents_run(tmp_path, feature_dataset, monkeypatch):
     """A fake ``wandb agent`` environment (WANDB_SWEEP_ID, WANDB_RUN_ID, WANDB_NAME; no WANDB_MODE): the
     trial's wandb.init asks for mode online and the agent's run id, and the final metric is logged into that

@@ -72,6 +72,7 @@ def test_stability_rule_rejects_bad_settings():
 
 
 # ------------------------------------------------------------------------------------------ equivalence
+@pytest.mark.slow
 def test_streaming_equals_offline(trained):
     from manipred.data.manifest import read_boxes
 
@@ -86,6 +87,7 @@ def test_streaming_equals_offline(trained):
         assert on.meta["decision_frame"] == decision_frame(off.probs, 3, 0.2)
 
 
+@pytest.mark.slow
 def test_frame_prediction_fields(trained):
     from manipred.data.video import iter_frames
 
@@ -128,6 +130,7 @@ def test_object_restricts_classes():
 
 
 # ------------------------------------------------------------------------------------------ ONNX
+@pytest.mark.slow
 def test_onnx_export_matches_pytorch_step_by_step(trained, capsys):
     import onnx
     import onnxruntime as ort
@@ -163,6 +166,7 @@ def test_onnx_export_matches_pytorch_step_by_step(trained, capsys):
 
 @pytest.mark.parametrize("encoder", [{"name": "gru", "hidden": 8, "proj": 8, "layers": 2},
                                      {"name": "tcn", "hidden": 8, "proj": 6, "levels": 3}])
+@pytest.mark.slow
 def test_onnx_gru_and_tcn_state(tmp_path, encoder):
     import onnxruntime as ort
 
@@ -194,6 +198,7 @@ def _frames_of(path) -> int:
     return n
 
 
+@pytest.mark.slow
 def test_stream_cli_synthetic_clip(trained, tmp_path, capsys):
     off = trained["preds"][1]
     rec = trained["records"][off.seq_id]
@@ -215,6 +220,7 @@ def test_stream_cli_synthetic_clip(trained, tmp_path, capsys):
     assert sorted(p.name for p in jl.parent.iterdir()) == ["s.jsonl", "s.mp4"]  # no temp files left
 
 
+@pytest.mark.slow
 def test_stream_cli_real_video(trained, tmp_path):
     jl, vid = tmp_path / "b.jsonl", tmp_path / "b.mp4"
     assert main(["stream", "--ckpt", str(trained["ckpt"]), "--source", str(BOX_MP4), "--max-frames", "60",
@@ -226,12 +232,14 @@ def test_stream_cli_real_video(trained, tmp_path):
     assert img.shape[0] == 480 and img.shape[1] > 640  # the frame plus the side panel
 
 
+@pytest.mark.slow
 def test_stream_camera_that_cannot_open(trained, capfd):
     assert main(["stream", "--ckpt", str(trained["ckpt"]), "--source", "camera:99"]) == 2
     err = capfd.readouterr().err.strip().splitlines()
     assert err == ["manipred: error: camera:99: cannot open camera (no such device, or it is busy or not permitted)"]
 
 
+@pytest.mark.slow
 def test_stream_crash_leaves_no_half_file(trained, tmp_path, capsys):
     frames = tmp_path / "frames"
     frames.mkdir()

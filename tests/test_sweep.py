@@ -54,6 +54,7 @@ def _trials(out):
     return {t["id"]: t for t in json.loads((out / "trials.json").read_text())["trials"]}
 
 
+@pytest.mark.slow
 def test_grid_runs_every_trial_and_sorts_the_leaderboard(swept):
     out = swept["out"]
     trials = _trials(out)
@@ -82,6 +83,7 @@ def test_grid_runs_every_trial_and_sorts_the_leaderboard(swept):
     assert swept["stdout"].count(": done in ") == 4 and "| rank | trial |" in swept["stdout"]
 
 
+@pytest.mark.slow
 def test_resume_runs_only_the_missing_trial_and_records_failures(swept):
     out = swept["out"]
     before = _trials(out)
@@ -112,6 +114,7 @@ def test_resume_runs_only_the_missing_trial_and_records_failures(swept):
     assert len(r.stderr.strip().splitlines()) == 1
 
 
+@pytest.mark.slow
 def test_wandb_agent_trial_keeps_types(swept, tmp_path, capsys):
     args = tmp_path / "args.json"  # what `wandb agent` writes for ${args_json_file}
     args.write_text(json.dumps({HID: 12, "trainer.max_epochs": 1}))
@@ -166,6 +169,7 @@ def test_bad_spec_is_one_config_error(raw, msg):
     assert text.startswith("s.yaml: ") and msg in text and "\n" not in text, text
 
 
+@pytest.mark.slow
 def test_bad_spec_on_the_command_line(tmp_path):
     spec = _write(tmp_path / "bad.yaml", {"method": "grid", "paramters": {HID: [8]}})
     base = _write(tmp_path / "base.yaml", {"trainer": {"max_epochs": 1}})
