@@ -72,6 +72,7 @@ def test_compare_runs_paper_table(metrics):
     assert "–" in force_row  # the SVM run has no forces
 
 
+@pytest.mark.slow
 def test_plots_written(tmp_path, metrics):
     from manipred.evaluation import plot_all
 

@@ -91,6 +91,7 @@ def test_video_frame_count_matches(tiny):
         assert n == rec.n_frames
 
 
+@pytest.mark.slow
 def test_deterministic_subset_invariant_and_seed_dependent(tiny, tmp_path):
     again = synth.generate("tiny", tmp_path / "again", seed=0, progress=False, workers=1)
     for rel in _files(tiny):  # byte-identical manifest, dataset.json, forces and boxes
@@ -175,6 +176,7 @@ def test_preview_contact_sheet(tiny, tmp_path):
     assert img is not None and img.shape[0] > 5 * 40 and img.shape[1] >= 4 * 160
 
 
+@pytest.mark.slow
 def test_calibration_simple_model_is_above_chance_but_not_perfect(tmp_path_factory):
     """A simple model (logistic regression on HOG of the true hand box, leave-one-subject-out) on a small
     SynthMAD set: clearly above chance late in the clip, near chance early in the approach, never perfect."""

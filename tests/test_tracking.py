@@ -181,6 +181,7 @@ def test_camshift_on_real_clip_stays_on_hand():
     assert np.abs(np.diff(w)).max() < 20 and np.abs(np.diff(h)).max() < 20  # smoothed size: no jumps
 
 
+@pytest.mark.slow
 def test_camshift_tracks_hand_on_synthetic_set(tmp_path):
     """The procedural benchmark (tiny preset: 30 clips, 96×72): arm with bare forearm entering from the right,
     skin-coloured distractors, dark skin tones. Mean IoU vs the ground-truth hand box with a first-frame hint,
