@@ -95,7 +95,7 @@ def _config_parser(prog: str, description: str) -> ArgumentParser:
     p = _parser(prog, description)
     p.add_argument("--config", action=ActionConfigFile)
     p.add_class_arguments(SequenceDataModule, "data")
-    for other in ("trainer", "model", "eval", "ckpt_path", "optimizer", "lr_scheduler", "seed_everything"):
+    for other in ("trainer", "model", "eval", "decision", "tuning", "ckpt_path", "optimizer", "lr_scheduler", "seed_everything"):
         p.add_argument(f"--{other}", type=object, default=None, help="(read by fit)")
     p.add_argument("--plugins", type=object, default=None, help="plugin files or folders")
     return p

@@ -14,6 +14,9 @@ MODULES = (
     "manipred.baselines.svm",
     "manipred.baselines.hmm",
     "manipred.data.datasets",
+    "manipred.decision.stable",
+    "manipred.decision.threshold",
+    "manipred.decision.teaser",
 )
 
 for _m in MODULES:

@@ -1,9 +1,11 @@
-"""LightningCLI for fit/validate/test/predict; after fit it tests on the held-out fold and writes results."""
+"""LightningCLI for fit/validate/test/predict; after fit it tunes the decision rule on the training fold
+(``manipred.inner_cv``), stores it in the checkpoint, tests on the held-out fold and writes results."""
 from __future__ import annotations
 
+import copy
 import sys
 from pathlib import Path
-from typing import Union
+from typing import Optional, Union
 
 from lightning.pytorch.cli import LightningCLI, SaveConfigCallback
 
@@ -25,6 +27,14 @@ class ManipredCLI(LightningCLI):
                             help="plugin .py files or folders to load (also read before parsing)")
         parser.add_argument("--eval", type=dict, default={},
                             help="evaluator settings (manipred.evaluation.metrics.EvalConfig fields)")
+        parser.add_argument("--decision", type=Optional[Union[str, dict]], default=None,
+                            help="decision rule (kind decision: stable, threshold, teaser), e.g. '{name: threshold, "
+                                 "confidence: margin}'; parameters left out are tuned on the training fold by fit "
+                                 "(default: threshold, tuned); test/predict use the checkpoint's unless given")
+        from manipred.decision.tuning import TuningConfig
+
+        parser.add_dataclass_arguments(TuningConfig, "tuning", default=TuningConfig(),
+                                       help="how fit tunes the decision rule (inner folds, objective, calibration)")
         parser.set_defaults({"model": {"class_path": "manipred.models.module.ManipulationModule"}})
 
     def before_instantiate_classes(self) -> None:
@@ -33,6 +43,10 @@ class ManipredCLI(LightningCLI):
         from jsonargparse import Namespace
 
         cfg = self.config[self.subcommand] if self.subcommand else self.config
+        if cfg.get("decision") is not None:  # a misspelled rule or argument fails now, before any data is read
+            from manipred import registry
+
+            registry.split_spec("decision", _plain(cfg.decision))
         if cfg.trainer.get("logger") is None:  # not set by the user: CSV always + W&B offline
             cfg.trainer.logger = default_logger_specs(cfg.trainer.default_root_dir)
         callbacks = list(cfg.trainer.get("callbacks") or [])
@@ -58,6 +72,7 @@ class ManipredCLI(LightningCLI):
         super()._parse_ckpt_path()
 
     def before_fit(self) -> None:
+        self._untrained = copy.deepcopy(self.model)  # inner-fold models for tuning the decision rule start from it
         run = self._run_dir()
         last = run / "checkpoints" / "last.ckpt"
         cfg = self.config_init["fit"]
@@ -78,6 +93,37 @@ class ManipredCLI(LightningCLI):
         cfg = self.config.get(self.subcommand, self.config) if self.subcommand else self.config
         return dict(cfg.get("eval") or {})
 
+    def _cfg(self):
+        return self.config.get(self.subcommand, self.config) if self.subcommand else self.config
+
+    def _decision_record(self) -> dict:
+        """The rule this run evaluates with: one given in full on the command line/config, else the
+        checkpoint's (tuned by fit), else (checkpoints from before decision rules) the stable k=5/τ=0.5 rule."""
+        from manipred.decision import UNTUNED_FALLBACK, build
+        from manipred.errors import ConfigError
+
+        spec = self._cfg().get("decision")
+        if spec is not None and self.subcommand != "fit":
+            rule = build(_plain(spec))
+            if rule.needs_tuning:
+                raise ConfigError(f"decision {_plain(spec)!r}: parameters to tune are only tuned by fit; give them "
+                                  f"all, or leave decision out to use the checkpoint's tuned rule")
+            return {"rule": rule.spec(), "tuning": None}
+        return getattr(self.model, "manipred_decision", None) or {"rule": dict(UNTUNED_FALLBACK), "tuning": None}
+
+    def _tune_decision(self) -> None:
+        from manipred.decision import DEFAULT
+        from manipred.decision.tuning import TuningConfig
+        from manipred.inner_cv import tune_decision
+
+        cfg = self._cfg()
+        spec = _plain(cfg.get("decision")) if cfg.get("decision") is not None else DEFAULT
+        tcfg = cfg.get("tuning")
+        tcfg = tcfg if isinstance(tcfg, TuningConfig) else TuningConfig(**_plain(tcfg or {}))
+        seed = cfg.get("seed_everything")
+        seed = int(seed) if isinstance(seed, int) and not isinstance(seed, bool) else 0
+        self.model.manipred_decision = tune_decision(spec, self._untrained, self.datamodule, self.trainer, tcfg, seed)
+
     def _write(self, stage: str) -> None:
         from manipred.results import write_results
 
@@ -86,7 +132,8 @@ class ManipredCLI(LightningCLI):
         if not self.trainer.is_global_zero:
             return
         metrics = write_results(self.model.test_predictions, self._run_dir(), self._eval_settings(),
-                                title=f"manipred {stage}: {self._run_dir().name}", config_text=self._config_text())
+                                title=f"manipred {stage}: {self._run_dir().name}", config_text=self._config_text(),
+                                decision=self._decision_record())
         log_final_metrics(self.trainer, metrics)
         print(summary_line(metrics, self._run_dir()))
 
@@ -94,6 +141,7 @@ class ManipredCLI(LightningCLI):
         if self.trainer.interrupted:
             return
         run = self._run_dir()
+        self._tune_decision()  # on the training fold only; stored in model.ckpt with the model
         self.trainer.save_checkpoint(run / "model.ckpt", weights_only=False)  # said, so Lightning does not log it
         self.trainer.test(self.model, datamodule=self.datamodule, verbose=False)
         self._write("fit")
@@ -109,8 +157,22 @@ class ManipredCLI(LightningCLI):
         print(f"wrote {len(self.model.test_predictions)} sequence predictions to {path}")
 
 
+def _plain(v):
+    """jsonargparse Namespaces -> dicts (a component spec as the registry takes it)."""
+    from jsonargparse import Namespace
+
+    if isinstance(v, Namespace):
+        v = v.as_dict()
+    if isinstance(v, dict):
+        return {k: _plain(x) for k, x in v.items()}
+    if isinstance(v, list):
+        return [_plain(x) for x in v]
+    return v
+
+
 def summary_line(metrics: dict, run_dir: Path) -> str:
-    parts = [f"{k}={metrics[k]:.3f}" for k in ("acc_frame", "acc_video", "force_mae") if isinstance(metrics.get(k), float)]
+    parts = [f"{k}={metrics[k]:.3f}" for k in ("acc_frame", "acc_video", "hm", "force_mae")
+             if isinstance(metrics.get(k), float)]
     chance = metrics.get("chance")
     if isinstance(chance, float):
         parts.append(f"(chance {chance:.3f})")
@@ -126,7 +188,8 @@ def _quiet_lightning() -> None:
                  "lightning.pytorch.accelerators.cuda", "lightning.pytorch.trainer.connectors.logger_connector"):
         logging.getLogger(name).setLevel(logging.WARNING)
     for pattern in (".*tensorboardX.*", ".*LeafSpec.*", ".*weights_only.*", ".*litlogger.*", ".*litmodels.*",
-                    ".*does not have many workers.*", ".*Total length of .* across ranks is zero.*", ".*returned `None`, this fit will run with no optimizer.*", ".*GPU available.*", ".*TPU available.*"):
+                    ".*does not have many workers.*", ".*Total length of .* across ranks is zero.*", ".*returned `None`, this fit will run with no optimizer.*", ".*GPU available.*", ".*TPU available.*",
+                    ".*but have no `val_dataloader`.*"):
         warnings.filterwarnings("ignore", message=pattern)
     # baselines: no validation step by design; under DDP the test sampler's repeats are removed (gather_predictions)
     for pattern in (".*have no `validation_step`.*", ".*Using `DistributedSampler` with the dataloaders.*"):

@@ -1,4 +1,4 @@
-"""Name -> factory switchboard for every pluggable part (backbone, tracker, encoder, head, baseline, dataset).
+"""Name -> factory switchboard for every pluggable part (backbone, tracker, encoder, head, baseline, dataset, decision).
 
 ``register(kind, name)`` decorates a class or factory; ``build(kind, spec)`` makes one from a name, a
 ``{name: ..., **kwargs}`` dict, or a ``{class_path: ..., init_args: {...}}`` dict (anything importable).
@@ -14,7 +14,7 @@ from typing import Any, Callable
 
 from manipred.errors import ConfigError
 
-KINDS = ("backbone", "tracker", "encoder", "head", "baseline", "dataset")
+KINDS = ("backbone", "tracker", "encoder", "head", "baseline", "dataset", "decision")
 
 
 @dataclass(frozen=True)

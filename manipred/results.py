@@ -9,7 +9,10 @@ from manipred.io import write_json, write_text
 
 
 def write_results(preds: list[SequencePrediction], run_dir: str | Path, eval_settings: dict | None = None,
-                  title: str = "manipred run", config_text: str | None = None) -> dict:
+                  title: str = "manipred run", config_text: str | None = None, decision: dict | None = None) -> dict:
+    """``decision``: the run's decision record ``{"rule": {name, **params}, "tuning": {...} | None}`` (as stored
+    in the checkpoint); the metrics' decision block uses that rule and ``metrics["tuning"]`` records how it
+    was tuned. Without it the evaluator's default (the stable rule of ``eval_settings``) is used."""
     from manipred.evaluation.metrics import EvalConfig, evaluate
     from manipred.evaluation.plots import plot_all
     from manipred.evaluation.report import render_report
@@ -21,7 +24,14 @@ def write_results(preds: list[SequencePrediction], run_dir: str | Path, eval_set
         cfg = EvalConfig(**(eval_settings or {}))
     except TypeError as e:
         raise ManipredError(f"eval settings: {e}") from None
-    metrics = evaluate(preds, cfg)
+    rule = None
+    if decision is not None:
+        from manipred.decision import build
+
+        rule = build(decision["rule"])
+    metrics = evaluate(preds, cfg, rule)
+    if decision is not None:
+        metrics["tuning"] = decision.get("tuning")
     save_predictions(preds, run_dir / "predictions.npz")
     write_json(run_dir / "metrics.json", metrics)
     plot_all(preds, metrics, run_dir / "plots")

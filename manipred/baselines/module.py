@@ -153,12 +153,14 @@ class BaselineModule(PredictsSequences, L.LightningModule):
 
     def on_save_checkpoint(self, checkpoint: dict) -> None:
         checkpoint["manipred_dims"] = vars(self.dims)
+        self.save_decision(checkpoint)
         checkpoint["manipred_baseline"] = {"fitted": self.fitted, "state": to_checkpoint(self.model.state_dict()) if self.fitted else None}
 
     def on_load_checkpoint(self, checkpoint: dict) -> None:
         from manipred.data.datamodule import Dims
 
         self.dims = Dims(**checkpoint["manipred_dims"])
+        self.load_decision(checkpoint)
         check_checkpoint_dims(self, self.dims)
         self.model = registry.build("baseline", self.baseline_spec)
         saved = checkpoint.get("manipred_baseline") or {}

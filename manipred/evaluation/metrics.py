@@ -70,31 +70,15 @@ class EvalConfig:
 # ----------------------------------------------------------------------------------------------- building blocks
 
 def decision_frame(probs: np.ndarray, k: int, tau: float, mask: np.ndarray | None = None) -> int | None:
-    """The stability rule (shared with the streaming predictor).
+    """The ``stable`` decision rule's frame (``manipred.decision.stable``, the one implementation, shared with
+    the streaming predictor): the first frame ``t`` at which the argmax label has been the same over the last
+    ``k`` valid frames (``t`` included) with top probability ``>= tau`` at each; ``None`` if that never happens.
+    Masked frames neither extend nor break a streak; only past frames are used (causal)."""
+    from manipred.decision.stable import StableRule
 
-    Returns the first frame ``t`` at which the argmax label has been the same over the last ``k`` valid
-    frames (``t`` included) and the top probability was ``>= tau`` at each of them; ``None`` if that never
-    happens. Frames with ``mask`` False are skipped: they neither extend nor break a streak (the returned
-    index is in the full sequence). Only past frames are used, so the rule is causal.
-    """
-    probs = np.asarray(probs, dtype=np.float64)
     if k < 1:
         raise ConfigError(f"decision_frame: k must be >= 1, got {k}")
-    T = probs.shape[0]
-    valid = np.ones(T, bool) if mask is None else np.asarray(mask, bool)
-    run, last = 0, -1
-    for t in range(T):
-        if not valid[t]:
-            continue
-        lab = int(np.argmax(probs[t]))
-        if probs[t, lab] >= tau:
-            run = run + 1 if lab == last else 1
-            last = lab
-        else:
-            run, last = 0, -1
-        if run >= k:
-            return t
-    return None
+    return StableRule(k, tau).decide(probs, mask).frame
 
 
 def video_scores(probs: np.ndarray, mask: np.ndarray | None = None) -> np.ndarray:
@@ -348,33 +332,29 @@ def _observed(seqs: list[_Seq], cfg: EvalConfig) -> tuple[dict, dict]:
     return curve, {"all": auc(mean), "per_object": {o: auc(c) for o, c in po.items()}}
 
 
-def _decisions(seqs: list[_Seq], cfg: EvalConfig) -> tuple[dict, dict[int, int | None]]:
-    k, tau = cfg.stable_frames, cfg.stable_prob
-    rec: dict[int, tuple[float, float, int | None]] = {}
-    for s in seqs:
-        d = decision_frame(s.p.probs, k, tau, s.valid)
-        if d is None:
-            last = int(np.flatnonzero(s.valid)[-1])
-            rec[id(s)] = (float(s.correct[last]), 1.0, None)
-        else:
-            rec[id(s)] = (float(s.correct[d]), (d + 1) / s.T, d)
+def _decisions(seqs: list[_Seq], cfg: EvalConfig, rule=None) -> tuple[dict, dict[int, int | None]]:
+    """The decision block (``manipred.evaluation.decisions``) for ``rule`` (default: ``stable`` with the
+    EvalConfig's k / tau); returns it and the decision frame per sequence."""
+    from manipred.decision.stable import StableRule
+    from manipred.evaluation.decisions import decisions
 
-    def summ(g: list[_Seq]) -> dict:
-        a = _mean(rec[id(s)][0] for s in g)
-        e = _mean(rec[id(s)][1] for s in g)
-        return {"acc": a, "earliness": e, "hm": _hm(a, e),
-                "fraction_decided": _mean(float(rec[id(s)][2] is not None) for s in g), "n_sequences": len(g)}
-
-    out = {"k": k, "tau": tau, **summ(seqs),
-           "per_object": {o: summ(g) for o, g in _groups(seqs, "obj").items()}}
-    return out, {id(s): rec[id(s)][2] for s in seqs}
+    rule = rule if rule is not None else StableRule(cfg.stable_frames, cfg.stable_prob)
+    groups = {o: [s.p for s in g] for o, g in _groups(seqs, "obj").items()}
+    block, outs = decisions([s.p for s in seqs], groups, rule)
+    return block, {id(s): outs[id(s.p)].frame for s in seqs}
 
 
-def _hm(acc: float | None, earliness: float | None) -> float | None:
-    if acc is None or earliness is None:
-        return None
-    b = 1.0 - earliness
-    return 0.0 if acc + b == 0 else 2 * acc * b / (acc + b)
+def _decision_extras(seqs: list[_Seq], decision: dict, rule) -> dict:
+    from manipred.decision import build
+    from manipred.evaluation.decisions import curve, ece
+
+    rule = rule if rule is not None else build(decision["rule"])
+    preds = [s.p for s in seqs]
+    out = {"decision_curve": curve(rule, preds, {o: [s.p for s in g] for o, g in _groups(seqs, "obj").items()}),
+           "ece": ece(preds)}
+    if rule.temperature != 1.0:
+        out["ece_calibrated"] = ece(preds, rule.temperature)
+    return out
 
 
 def _ttr(seqs: list[_Seq], dec: dict[int, int | None], cfg: EvalConfig) -> dict:
@@ -480,7 +460,7 @@ def _forces(preds: list[_Seq]) -> dict:
 
 # ---------------------------------------------------------------------------------------------- entry points
 
-def evaluate(preds: list[SequencePrediction], cfg: EvalConfig = EvalConfig()) -> dict:
+def evaluate(preds: list[SequencePrediction], cfg: EvalConfig = EvalConfig(), rule=None) -> dict:
     """All metrics of one run (one fold) as a plain-JSON dict. Definitions, key by key:
 
     ``acc_frame``: per-frame accuracy, averaged per sequence (mean over valid frames of each labelled
@@ -515,11 +495,17 @@ def evaluate(preds: list[SequencePrediction], cfg: EvalConfig = EvalConfig()) ->
     ``ceil(q T) - 1`` for q = j / P, j = 1..P -- the area under accuracy vs fraction observed (step rule);
     the curve is in ``acc_observed_curve``, per object in ``auc_observed_per_object``.
 
-    ``earliness`` / ``hm`` / ``decision``: the stability rule (``decision_frame``, k = stable_frames,
-    tau = stable_prob) gives a decision frame d; the decision is the label at d and earliness (d + 1) / T.
-    A sequence never decided counts with the label of its last valid frame and earliness 1.0.
-    ``decision.acc`` is the mean decision accuracy, ``earliness`` the mean earliness, ``hm`` the harmonic
-    mean of decision accuracy and 1 - earliness (0 if both are 0).
+    ``earliness`` / ``hm`` / ``decision``: the decision rule ``rule`` (a ``manipred.decision`` rule, as tuned
+    on the training fold; default the ``stable`` rule with k = stable_frames, tau = stable_prob) gives a
+    decision frame d; the decision is the label at d and earliness (d + 1) / T. A sequence never decided
+    counts with the label of its last valid frame and earliness 1.0. ``decision.acc`` is the mean decision
+    accuracy, ``earliness`` the mean earliness, ``hm`` the harmonic mean of decision accuracy and
+    1 - earliness (0 if both are 0) -- the tuned operating point; ``decision.rule`` the rule's name and
+    parameters, ``decision.per_object`` the same per object. ``decision_curve``: accuracy, earliness and hm
+    for every value of the rule's ``param`` in ``values`` (the other parameters as tuned), on these (test)
+    predictions, for display only; ``auc`` the area under accuracy vs earliness on [0, 1]; per object too.
+    ``ece``: expected calibration error of the per-frame probabilities (torchmetrics, 15 bins, L1, pooled
+    over valid frames); ``ece_calibrated`` the same after the rule's temperature (only when it is not 1).
 
     ``time_to_reliable``: d - touch_frame in frames over sequences that were decided and have a touch frame:
     mean, median, quantiles, min/max, ``n``, ``n_never_decided``, ``n_correct``, per object, and a
@@ -567,15 +553,17 @@ def evaluate(preds: list[SequencePrediction], cfg: EvalConfig = EvalConfig()) ->
         out["confusion"] = _confusion(seqs)
         out["acc_observed_curve"], auc = _observed(seqs, cfg)
         out["auc_observed"], out["auc_observed_per_object"] = auc["all"], auc["per_object"]
-        decision, dec = _decisions(seqs, cfg)
+        decision, dec = _decisions(seqs, cfg, rule)
         out["earliness"], out["hm"], out["decision"] = decision["earliness"], decision["hm"], decision
+        out.update(_decision_extras(seqs, decision, rule))
         out["time_to_reliable"] = _ttr(seqs, dec, cfg)
     else:
         for k in ("acc_frame", "acc_frame_pooled", "acc_video", "acc_video_macro", "chance",
-                  "chance_all_classes", "auc_observed", "earliness", "hm"):
+                  "chance_all_classes", "auc_observed", "earliness", "hm", "ece"):
             out[k] = None
         for k in ("per_object", "per_action", "acc_curve", "entropy_curve", "acc_at_touch", "confusion",
-                  "acc_observed_curve", "auc_observed_per_object", "decision", "time_to_reliable"):
+                  "acc_observed_curve", "auc_observed_per_object", "decision", "time_to_reliable",
+                  "decision_curve"):
             out[k] = {}
     out.update(_forces(seqs_nonempty))
     out["config"] = {k: list(v) if isinstance(v, tuple) else v for k, v in asdict(cfg).items()}

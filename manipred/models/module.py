@@ -20,8 +20,17 @@ from manipred.models.outputs import batch_predictions
 class PredictsSequences:
     """Mixin: collect ``SequencePrediction`` objects during test/predict (the one output contract)."""
 
+    manipred_decision: dict | None = None  # the tuned decision rule record (set by fit, kept in the checkpoint)
+
     def predict_batch(self, batch: dict) -> list:
         raise NotImplementedError
+
+    def save_decision(self, checkpoint: dict) -> None:
+        if self.manipred_decision is not None:
+            checkpoint["manipred_decision"] = self.manipred_decision
+
+    def load_decision(self, checkpoint: dict) -> None:
+        self.manipred_decision = checkpoint.get("manipred_decision")
 
     def test_step(self, batch: dict, batch_idx: int) -> None:
         self.test_predictions.extend(self.predict_batch(batch))
@@ -123,12 +132,14 @@ class ManipulationModule(PredictsSequences, L.LightningModule):
 
     def on_save_checkpoint(self, checkpoint: dict) -> None:
         checkpoint["manipred_dims"] = vars(self.dims)
+        self.save_decision(checkpoint)
 
     def on_load_checkpoint(self, checkpoint: dict) -> None:
         from manipred.data.datamodule import Dims
 
         if "manipred_dims" not in checkpoint:
             raise ConfigError("checkpoint has no manipred_dims: not a manipred model checkpoint")
+        self.load_decision(checkpoint)
         d = Dims(**checkpoint["manipred_dims"])
         check_checkpoint_dims(self, d)
         if self.net is None or (self.dims.input_dim, self.dims.class_names) != (d.input_dim, d.class_names):

@@ -1,0 +1,205 @@
+"""The decision-rule contract: one sequence's per-frame probabilities in (T×C, causal), (decision frame, label) out.
+
+Every rule is a *confidence streak*: at each valid frame it computes a label (the argmax) and a confidence
+from the rows seen so far; it commits at the first frame where the label has been the same, with confidence
+``>= threshold``, over the last ``k`` valid frames (that frame included). Rules differ only in the confidence
+(``stable``: top probability; ``threshold``: top probability, margin or 1 − normalised entropy; ``teaser``: a
+second-tier classifier's probability that the first tier is right) and in how their parameters are tuned.
+
+One implementation serves both uses:
+
+* online, ``rule.stream()`` gives a ``DecisionStream``; ``update(probs_t, valid)`` feeds one frame;
+* offline, ``rule.decide(probs, mask)`` feeds every row of the sequence to a fresh ``DecisionStream``.
+
+So a streaming decision equals the offline one by construction (and ``tests/test_decision.py`` checks it).
+Frames with ``valid`` False are skipped: they neither extend nor break a streak. A decision is sticky.
+
+Temperature. ``temperature`` (default 1, fitted by ``manipred.decision.calibration``) rescales the
+probabilities before the confidence is computed: ``p_T ∝ p^(1/T)`` (zeros stay zero, the argmax is unchanged).
+It changes when a rule commits, never which label a frame predicts.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from manipred.errors import ConfigError
+
+
+@dataclass(frozen=True)
+class Decision:
+    """Outcome for one sequence: ``frame`` (None: never committed) and ``label`` (class index; when never
+    committed, the argmax of the last valid frame, or None if no frame was valid)."""
+
+    frame: int | None
+    label: int | None
+
+
+def scale_temperature(probs: np.ndarray, temperature: float) -> np.ndarray:
+    """Rows ``∝ p^(1/T)`` (softmax of log p / T), zeros kept; ``T == 1`` returns the input unchanged."""
+    probs = np.asarray(probs, dtype=np.float64)
+    if temperature == 1.0:
+        return probs
+    with np.errstate(divide="ignore"):
+        logp = np.where(probs > 0, np.log(np.where(probs > 0, probs, 1.0)), -np.inf) / temperature
+    m = logp.max(-1, keepdims=True)
+    m = np.where(np.isfinite(m), m, 0.0)
+    e = np.where(np.isfinite(logp), np.exp(logp - m), 0.0)
+    s = e.sum(-1, keepdims=True)
+    return e / np.where(s > 0, s, 1.0)
+
+
+def _check_int(name: str, v: Any, low: int = 1) -> int:
+    if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < low:
+        raise ConfigError(f"decision rule: {name} must be an integer >= {low}, got {v!r}")
+    return int(v)
+
+
+def _check_float(name: str, v: Any, low: float = -math.inf, high: float = math.inf) -> float:
+    try:
+        f = float(v)
+    except (TypeError, ValueError):
+        raise ConfigError(f"decision rule: {name} must be a number, got {v!r}") from None
+    if not (low <= f <= high) or math.isnan(f):
+        raise ConfigError(f"decision rule: {name} must be in [{low}, {high}], got {v!r}")
+    return f
+
+
+class DecisionRule:
+    """Base class of the registered ``decision`` rules (see the module docstring for the contract).
+
+    Subclasses set ``name``, ``tunable`` (the parameters the tuner searches when left ``None``),
+    ``curve_param`` (the parameter the accuracy–earliness curve sweeps) and implement ``confidence``,
+    ``params`` and ``candidates``; a rule with a learnt part (``teaser``) also implements ``fit``.
+    """
+
+    name = "?"
+    tunable: tuple[str, ...] = ()
+    curve_param = "threshold"
+
+    def __init__(self, k: int | None, threshold: float | None, temperature: float = 1.0) -> None:
+        self.k = None if k is None else _check_int("k", k)
+        self.threshold = None if threshold is None else float(threshold)
+        self.temperature = _check_float("temperature", temperature, 1e-3, 1e3)
+
+    # -- the contract ------------------------------------------------------------------------------
+    def confidence(self, probs: np.ndarray, t0: int = 0) -> np.ndarray:
+        """Confidence of rows ``probs`` (n×C, already temperature-scaled) that are frames ``t0 .. t0+n-1``."""
+        raise NotImplementedError
+
+    def scores(self, probs: np.ndarray, t0: int = 0) -> tuple[np.ndarray, np.ndarray]:
+        """(argmax label, confidence) per row; causal: row i uses only row i (and its frame index)."""
+        probs = np.asarray(probs, dtype=np.float64)
+        if probs.ndim != 2:
+            raise ConfigError(f"decision rule {self.name}: probabilities must be T×C, got shape {probs.shape}")
+        return probs.argmax(1), self.confidence(scale_temperature(probs, self.temperature), t0)
+
+    def stream(self) -> "DecisionStream":
+        self.check_ready()
+        return DecisionStream(self)
+
+    def decide(self, probs: np.ndarray, mask: np.ndarray | None = None) -> Decision:
+        """The decision for one whole sequence: every row fed to a fresh ``stream()``."""
+        s = self.stream()
+        probs = np.asarray(probs, dtype=np.float64)
+        valid = np.ones(len(probs), bool) if mask is None else np.asarray(mask, bool)
+        labels, conf = self.scores(probs) if len(probs) else (np.zeros(0, int), np.zeros(0))
+        for t in range(len(probs)):
+            s.advance(int(labels[t]), float(conf[t]), bool(valid[t]))
+            if s.frame is not None:
+                break
+        return s.result()
+
+    # -- parameters --------------------------------------------------------------------------------
+    def params(self) -> dict[str, Any]:
+        """Every parameter as plain JSON (what the checkpoint stores; ``build`` takes it back)."""
+        return {"k": self.k, "threshold": self.threshold, "temperature": self.temperature}
+
+    def spec(self) -> dict[str, Any]:
+        return {"name": self.name, **self.params()}
+
+    def with_params(self, **changes: Any) -> "DecisionRule":
+        return type(self)(**{**self.params(), **changes})
+
+    @property
+    def needs_tuning(self) -> bool:
+        return any(getattr(self, p) is None for p in self.tunable)
+
+    def check_ready(self) -> None:
+        if self.needs_tuning:
+            missing = [p for p in self.tunable if getattr(self, p) is None]
+            raise ConfigError(f"decision rule {self.name!r}: {', '.join(missing)} not set and not tuned yet "
+                              f"(give them, or let `manipred fit` tune them on the training fold)")
+
+    def fit(self, preds: list) -> "DecisionRule":
+        """Fit a learnt part on tuning predictions (``SequencePrediction`` list); default: nothing to fit."""
+        return self
+
+    def candidates(self, preds: list) -> list[dict[str, Any]]:
+        """Parameter settings the tuner tries (only the ones left ``None``), in a fixed order."""
+        return [{}]
+
+    def curve_values(self) -> list[float]:
+        """Values of ``curve_param`` the accuracy–earliness curve sweeps (display only)."""
+        return [round(x, 4) for x in np.linspace(0.0, 1.0, 21)]
+
+    def __repr__(self) -> str:
+        args = ", ".join(f"{k}={v!r}" for k, v in self.params().items() if not isinstance(v, (list, dict)))
+        return f"{type(self).__name__}({args})"
+
+
+class DecisionStream:
+    """The incremental state of one rule on one sequence: ``update(probs_t, valid)`` per frame.
+
+    After each update: ``t`` (frames fed), ``label``/``conf`` (this frame's label and confidence, also after
+    the decision, for display), ``frame``/``decision_label`` (the sticky decision, None until committed) and
+    ``converged``."""
+
+    def __init__(self, rule: DecisionRule) -> None:
+        self.rule = rule
+        self.k, self.threshold = int(rule.k), float(rule.threshold)
+        self.reset()
+
+    def reset(self) -> None:
+        self.t = -1
+        self.run, self.last = 0, -1
+        self.frame: int | None = None
+        self.decision_label: int | None = None
+        self.last_valid_label: int | None = None
+        self.conf: float | None = None
+
+    @property
+    def converged(self) -> bool:
+        return self.frame is not None
+
+    def update(self, probs: np.ndarray, valid: bool = True) -> bool:
+        """Feed the next frame's C probabilities; returns ``converged``."""
+        row = np.asarray(probs, dtype=np.float64).reshape(1, -1)
+        labels, conf = self.rule.scores(row, t0=self.t + 1)
+        return self.advance(int(labels[0]), float(conf[0]), bool(valid))
+
+    def advance(self, label: int, conf: float, valid: bool = True) -> bool:
+        """The streak step shared by ``update`` and ``DecisionRule.decide`` (label/confidence precomputed)."""
+        self.t += 1
+        if not valid:
+            return self.converged
+        self.conf = conf
+        self.last_valid_label = label
+        if self.frame is not None:
+            return True
+        if conf >= self.threshold:
+            self.run = self.run + 1 if label == self.last else 1
+            self.last = label
+        else:
+            self.run, self.last = 0, -1
+        if self.run >= self.k:
+            self.frame, self.decision_label = self.t, label
+        return self.converged
+
+    def result(self) -> Decision:
+        if self.frame is not None:
+            return Decision(self.frame, self.decision_label)
+        return Decision(None, self.last_valid_label)

@@ -1,0 +1,41 @@
+"""Temperature scaling of per-frame probabilities, fitted on (inner, out-of-fold) training predictions.
+
+``fit_temperature`` picks T minimising the mean negative log-likelihood of the true class over all valid
+frames of labelled sequences, for ``p_T ∝ p^(1/T)`` (``base.scale_temperature``); T is searched on a
+log-spaced grid 0.05..20 and refined with a bounded scalar minimisation (deterministic)."""
+from __future__ import annotations
+
+import numpy as np
+
+from manipred.decision.base import scale_temperature
+from manipred.errors import DataError
+
+
+def _frames(preds: list) -> tuple[np.ndarray, np.ndarray]:
+    seqs = [p for p in preds if 0 <= p.target < len(p.class_names) and p.mask.any()]
+    if not seqs:
+        raise DataError("temperature scaling: no labelled sequence to fit on")
+    P = np.concatenate([p.probs[p.mask] for p in seqs])
+    y = np.concatenate([np.full(int(p.mask.sum()), p.target) for p in seqs])
+    return P, y
+
+
+def nll(P: np.ndarray, y: np.ndarray, temperature: float) -> float:
+    q = scale_temperature(P, temperature)[np.arange(len(y)), y]
+    return float(-np.log(np.clip(q, 1e-12, None)).mean())
+
+
+def fit_temperature(preds: list) -> float:
+    from scipy.optimize import minimize_scalar
+
+    P, y = _frames(preds)
+    grid = np.exp(np.linspace(np.log(0.05), np.log(20.0), 41))
+    losses = [nll(P, y, t) for t in grid]
+    i = int(np.argmin(losses))
+    lo, hi = grid[max(i - 1, 0)], grid[min(i + 1, len(grid) - 1)]
+    if hi <= lo:
+        return float(grid[i])
+    r = minimize_scalar(lambda lt: nll(P, y, float(np.exp(lt))), bounds=(np.log(lo), np.log(hi)), method="bounded",
+                        options={"xatol": 1e-4})
+    best = float(np.exp(r.x))
+    return round(best if nll(P, y, best) <= losses[i] else float(grid[i]), 6)

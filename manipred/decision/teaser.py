@@ -1,0 +1,97 @@
+"""``teaser``: a two-tier rule in the spirit of TEASER (Schäfer & Leser 2020).
+
+The first tier is the model itself (its per-frame probabilities). The second tier is a logistic regression,
+fitted on out-of-fold training predictions, that reads per-frame *probability features* — top probability,
+margin, 1 − normalised entropy and elapsed time ``min(t / t_ref, 1)`` (``t_ref``: the median training length,
+a constant, so the feature stays causal) — and gives the probability that the first tier's label at that
+frame is the true one. A frame is *accepted* when that probability is >= ``threshold``; the decision needs
+``k`` (TEASER's v) consecutive accepts with the same label. ``threshold`` and ``k`` are tuned on the same
+training predictions. (TEASER itself uses one one-class SVM per snapshot length; sequences here have
+different lengths, hence one classifier with elapsed time as a feature.)
+"""
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+
+from manipred.decision.base import DecisionRule, _check_float, _check_int
+from manipred.decision.threshold import confidence_of, threshold_candidates
+from manipred.errors import ConfigError, DataError
+from manipred.registry import register
+
+V_GRID = (1, 2, 3, 5)
+FEATURES = ("top", "margin", "entropy", "elapsed")
+
+
+def features(probs: np.ndarray, t0: int, t_ref: float) -> np.ndarray:
+    """n×4 second-tier features of rows ``probs`` (frames ``t0 ..``)."""
+    n = len(probs)
+    elapsed = np.minimum((t0 + np.arange(n) + 1) / max(t_ref, 1.0), 1.0)
+    return np.stack([confidence_of(probs, "top"), confidence_of(probs, "margin"),
+                     confidence_of(probs, "entropy"), elapsed], 1)
+
+
+@register("decision", "teaser")
+class TeaserRule(DecisionRule):
+    """Two-tier: a logistic regression on probability features says when the model is reliable; k consistent accepts commit."""
+
+    name = "teaser"
+    tunable = ("k", "threshold", "weights")
+    curve_param = "threshold"
+
+    def __init__(self, k: int | None = None, threshold: float | None = None, weights: list[float] | None = None,
+                 bias: float = 0.0, mean: list[float] | None = None, scale: list[float] | None = None,
+                 t_ref: float = 1.0, C: float = 1.0, temperature: float = 1.0) -> None:
+        super().__init__(None if k is None else _check_int("k", k),
+                         None if threshold is None else _check_float("threshold", threshold, 0.0, 1.01), temperature)
+        n = len(FEATURES)
+        for name, v in (("weights", weights), ("mean", mean), ("scale", scale)):
+            if v is not None and len(v) != n:
+                raise ConfigError(f"decision rule teaser: {name} needs {n} values ({', '.join(FEATURES)}), got {v!r}")
+        self.weights = None if weights is None else [float(w) for w in weights]
+        self.bias = float(bias)
+        self.mean = [0.0] * n if mean is None else [float(v) for v in mean]
+        self.scale = [1.0] * n if scale is None else [float(v) for v in scale]
+        self.t_ref = _check_float("t_ref", t_ref, 1.0)
+        self.C = _check_float("C", C, 1e-6)
+
+    def params(self) -> dict[str, Any]:
+        return {**super().params(), "weights": self.weights, "bias": self.bias, "mean": self.mean,
+                "scale": self.scale, "t_ref": self.t_ref, "C": self.C}
+
+    def confidence(self, probs: np.ndarray, t0: int = 0) -> np.ndarray:
+        z = (features(probs, t0, self.t_ref) - np.asarray(self.mean)) / np.asarray(self.scale)
+        return 1.0 / (1.0 + np.exp(-(z @ np.asarray(self.weights) + self.bias)))
+
+    def fit(self, preds: list) -> "TeaserRule":
+        """Fit the second tier on labelled tuning predictions: target = "the frame's argmax is the true class"."""
+        from sklearn.linear_model import LogisticRegression
+
+        from manipred.decision.base import scale_temperature
+
+        seqs = [p for p in preds if 0 <= p.target < len(p.class_names) and p.mask.any()]
+        if not seqs:
+            raise DataError("decision rule teaser: no labelled tuning sequence to fit the second tier on")
+        t_ref = float(np.median([p.n_frames for p in seqs]))
+        X = np.concatenate([features(scale_temperature(p.probs, self.temperature), 0, t_ref)[p.mask] for p in seqs])
+        y = np.concatenate([(p.probs.argmax(1) == p.target)[p.mask] for p in seqs]).astype(int)
+        mean, scale = X.mean(0), X.std(0)
+        scale = np.where(scale > 1e-12, scale, 1.0)
+        fitted = self.with_params(t_ref=t_ref, mean=mean.tolist(), scale=scale.tolist())
+        if y.min() == y.max():  # always right (or always wrong): a constant second tier
+            fitted.weights, fitted.bias = [0.0] * len(FEATURES), 10.0 if y[0] else -10.0
+            return fitted
+        lr = LogisticRegression(C=self.C, max_iter=1000).fit((X - mean) / scale, y)
+        fitted.weights, fitted.bias = lr.coef_[0].tolist(), float(lr.intercept_[0])
+        return fitted
+
+    def candidates(self, preds: list) -> list[dict[str, Any]]:
+        conf = np.concatenate([self.scores(p.probs)[1][p.mask] for p in preds]) if preds else np.zeros(0)
+        ks = [self.k] if self.k is not None else list(V_GRID)
+        ths = [self.threshold] if self.threshold is not None else threshold_candidates(conf)
+        return [{"k": k, "threshold": th} for k in ks for th in ths]
+
+    @property
+    def needs_tuning(self) -> bool:
+        return self.k is None or self.threshold is None or self.weights is None

@@ -1,0 +1,80 @@
+"""Early-decision metrics of ``metrics.json``: the decision at the tuned operating point, the accuracy–earliness
+curve, its area, and the expected calibration error.
+
+``decisions(seqs, rule)``: the rule's decision per sequence (``manipred.decision.outcomes``), summarised over
+all sequences and per object. ``curve(rule, preds)``: the same summary for every value of the rule's
+``curve_param`` in ``rule.curve_values()`` (the other parameters as tuned) -- computed on the *test*
+predictions for display only; the operating point is the one tuned on training data. ``curve_auc``: area under
+accuracy as a function of earliness on [0, 1]: points sorted by earliness (equal earliness: mean accuracy),
+trapezoids between them, the first/last accuracy extended flat to earliness 0/1. ``ece``: torchmetrics'
+multiclass calibration error (15 bins, L1) over all valid frames of labelled sequences, pooled.
+"""
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+
+from manipred.decision import DecisionRule
+from manipred.decision.outcomes import Outcome, Precomputed, outcome, summary
+
+
+def curve_auc(earliness: list[float], acc: list[float]) -> float | None:
+    pts: dict[float, list[float]] = {}
+    for e, a in zip(earliness, acc):
+        if e is not None and a is not None:
+            pts.setdefault(float(e), []).append(float(a))
+    if not pts:
+        return None
+    xs = sorted(pts)
+    ys = [float(np.mean(pts[x])) for x in xs]
+    x = np.concatenate([[0.0], xs, [1.0]])
+    y = np.concatenate([[ys[0]], ys, [ys[-1]]])
+    return float(np.sum((x[1:] - x[:-1]) * (y[1:] + y[:-1]) / 2))
+
+
+def _curve_of(rule: DecisionRule, pre: Precomputed, values: list[float]) -> dict:
+    rows = [summary(pre.outcomes(rule.with_params(**{rule.curve_param: v}))) for v in values]
+    acc, ear = [r["acc"] for r in rows], [r["earliness"] for r in rows]
+    return {"acc": acc, "earliness": ear, "hm": [r["hm"] for r in rows], "auc": curve_auc(ear, acc)}
+
+
+def curve(rule: DecisionRule, preds: list, groups: dict[str, list]) -> dict:
+    """The accuracy–earliness curve over ``rule.curve_values()``, all sequences and per object (``groups``:
+    object -> predictions)."""
+    values = rule.curve_values()
+    pre = Precomputed(rule, preds)
+    out: dict[str, Any] = {"param": rule.curve_param, "values": values, **_curve_of(rule, pre, values),
+                           "tuned_value": getattr(rule, rule.curve_param)}
+    out["per_object"] = {o: _curve_of(rule, pre.subset(g), values) for o, g in groups.items()}
+    return out
+
+
+def decisions(preds: list, groups: dict[str, list], rule: DecisionRule) -> tuple[dict, dict[int, Outcome]]:
+    """(the ``decision`` block, outcome per ``id(pred)``)."""
+    outs = {id(p): outcome(p, *_frame_label(rule, p)) for p in preds}
+    block = {"rule": rule.spec(), "k": rule.k, "tau": rule.threshold, **summary([outs[id(p)] for p in preds]),
+             "per_object": {o: summary([outs[id(p)] for p in g]) for o, g in groups.items()}}
+    return block, outs
+
+
+def _frame_label(rule: DecisionRule, p) -> tuple[int | None, int | None]:
+    d = rule.decide(p.probs, p.mask)
+    return d.frame, d.label
+
+
+def ece(preds: list, temperature: float = 1.0, n_bins: int = 15) -> float | None:
+    import torch
+    from torchmetrics.functional.classification import multiclass_calibration_error
+
+    from manipred.decision import scale_temperature
+
+    seqs = [p for p in preds if 0 <= p.target < len(p.class_names) and p.mask.any()]
+    if not seqs:
+        return None
+    P = np.concatenate([scale_temperature(p.probs[p.mask], temperature) for p in seqs])
+    y = np.concatenate([np.full(int(p.mask.sum()), p.target) for p in seqs])
+    if P.shape[1] < 2:
+        return None
+    return float(multiclass_calibration_error(torch.as_tensor(P), torch.as_tensor(y), num_classes=P.shape[1],
+                                              n_bins=n_bins, norm="l1"))
