@@ -1,4 +1,4 @@
-"""Online prediction: streaming == offline, the incremental stability rule, ONNX export, ``manipred stream``."""
+"""Online prediction: streaming == offline (outputs and the tuned decision), ONNX export, ``manipred stream``."""
 from __future__ import annotations
 
 import json
@@ -13,15 +13,16 @@ import yaml
 from manipred.cli import main
 from manipred.contract import load_predictions
 from manipred.errors import ConfigError
-from manipred.evaluation.metrics import decision_frame
-from manipred.online.predictor import OnlinePredictor, StabilityRule
+from manipred.decision import build as build_decision
+from manipred.online.predictor import OnlinePredictor
 
 from tests.conftest import BOX_MP4  # noqa: E402
 
 
 @pytest.fixture(scope="module")
 def trained(tmp_path_factory):
-    """A tiny synthetic video dataset and an LSTM action+force model fitted on it (once per module)."""
+    """A tiny synthetic video dataset and an LSTM action+force model fitted on it (once per module), with the
+    default decision rule (threshold, tuned on out-of-fold predictions of 3 inner models of the training fold)."""
     from manipred.data import synth
     from manipred.data.manifest import load_dataset
 
@@ -31,7 +32,6 @@ def trained(tmp_path_factory):
            "trainer": {"max_epochs": 2, "default_root_dir": str(tmp / "run"), "accelerator": "cpu"},
            "data": {"dataset": {"name": "manifest", "root": str(root)}, "tracker": "camshift", "backbone": "hog",
                     "cache_dir": str(tmp / "cache")},
-           "eval": {"stable_frames": 3, "stable_prob": 0.2},
            "model": {"class_path": "manipred.models.module.ManipulationModule",
                      "init_args": {"encoder": {"name": "lstm", "hidden": 16, "proj": 16},
                                    "heads": {"action": {"name": "action"}, "force": {"name": "force"}}}}}
@@ -39,52 +39,35 @@ def trained(tmp_path_factory):
     assert main(["fit", "--config", str(tmp / "fit.yaml")]) == 0
     run = tmp / "run"
     ds = load_dataset(root)
+    metrics = json.loads((run / "metrics.json").read_text())
     return {"tmp": tmp, "ckpt": run / "model.ckpt", "preds": load_predictions(run / "predictions.npz"),
-            "records": {r.seq_id: r for r in ds.records}, "cache": tmp / "cache"}
-
-
-# ------------------------------------------------------------------------------------------ stability rule
-@pytest.mark.parametrize("k,tau", [(1, 0.0), (3, 0.4), (5, 0.5), (8, 0.7)])
-def test_stability_rule_matches_decision_frame(k, tau):
-    rng = np.random.default_rng(k)
-    for trial in range(60):
-        T, C = int(rng.integers(1, 60)), int(rng.integers(2, 6))
-        logits = rng.normal(scale=rng.uniform(0.5, 4), size=(T, C)) + rng.normal(scale=3, size=C)
-        probs = np.exp(logits) / np.exp(logits).sum(1, keepdims=True)
-        mask = rng.random(T) > 0.2 if trial % 2 else None
-        rule = StabilityRule(k, tau)
-        seen = []
-        for t in range(T):
-            seen.append(rule.update(probs[t], True if mask is None else bool(mask[t])))
-        want = decision_frame(probs, k, tau, mask)
-        assert rule.decision_frame == want
-        # converged is sticky and turns on exactly at the decision frame
-        assert seen == [want is not None and t >= want for t in range(T)]
-        if want is not None:
-            assert rule.decision_label == int(np.argmax(probs[want]))
-
-
-def test_stability_rule_rejects_bad_settings():
-    with pytest.raises(ConfigError):
-        StabilityRule(0, 0.5)
-    with pytest.raises(ConfigError):
-        StabilityRule(3, 1.5)
+            "records": {r.seq_id: r for r in ds.records}, "cache": tmp / "cache", "metrics": metrics,
+            "rule": build_decision(metrics["decision"]["rule"])}
 
 
 # ------------------------------------------------------------------------------------------ equivalence
 @pytest.mark.slow
 def test_streaming_equals_offline(trained):
+    """Outputs and decisions: the streaming predictor uses the rule fit tuned and stored in the checkpoint (the
+    one metrics.json was computed with), and its decision frame equals the offline one. Broken on purpose once
+    (the predictor built its rule from the untuned fallback): the rule comparison failed."""
     from manipred.data.manifest import read_boxes
 
     pred = OnlinePredictor.from_checkpoint(trained["ckpt"])
-    assert (pred.stability.k, pred.stability.tau) == (3, 0.2)  # the run's eval settings
-    for off in trained["preds"][:4]:
+    rule = trained["rule"]
+    assert rule.name == "threshold" and not rule.needs_tuning and trained["metrics"]["tuning"]["k_inner"] == 3
+    assert pred.rule.spec() == rule.spec()
+    decided = 0
+    for off in trained["preds"][:6]:
         rec = trained["records"][off.seq_id]
         on = pred.predict_video(rec.video, boxes=read_boxes(rec), object=rec.object)
         assert on.probs.shape == off.probs.shape
         np.testing.assert_allclose(on.probs, off.probs, atol=1e-5, rtol=0)
         np.testing.assert_allclose(on.forces, off.forces, atol=1e-5, rtol=0)
-        assert on.meta["decision_frame"] == decision_frame(off.probs, 3, 0.2)
+        want = rule.decide(off.probs, off.mask).frame
+        assert on.meta["decision_frame"] == want
+        decided += want is not None
+    assert decided > 0  # the comparison is not vacuous
 
 
 @pytest.mark.slow
@@ -100,6 +83,7 @@ def test_frame_prediction_fields(trained):
     assert p.label in pred.class_names and abs(sum(p.probabilities.values()) - 1) < 1e-6
     assert p.forces.shape == (4,) and p.box.shape == (4,) and p.entropy >= 0
     assert set(p.latency_ms) == {"track", "crop", "backbone", "model", "total"}
+    assert p.threshold == pred.rule.threshold and 0 <= p.confidence <= 1
     json.dumps(p.to_json())
     with pytest.raises(ConfigError, match="not one of the model's objects"):
         pred.reset(object="sponge")
@@ -209,15 +193,31 @@ def test_stream_cli_synthetic_clip(trained, tmp_path, capsys):
     lines = [json.loads(x) for x in jl.read_text().splitlines()]
     assert len(lines) == rec.n_frames == _frames_of(vid)
     assert {"frame", "time", "label", "probabilities", "entropy", "forces", "converged", "box", "latency_ms",
-            "dropped"} <= set(lines[0])
+            "dropped", "confidence", "threshold"} <= set(lines[0])
     assert [x["frame"] for x in lines] == list(range(rec.n_frames))
     probs = np.array([[x["probabilities"][c] for c in off.class_names] for x in lines])
     np.testing.assert_allclose(probs, off.probs, atol=1e-5, rtol=0)  # same as offline (hint boxes given)
     forces = np.array([[x["forces"][f] for f in ("ring", "middle", "pointer", "thumb")] for x in lines])
     np.testing.assert_allclose(forces, off.forces, atol=1e-5, rtol=0)
-    d = decision_frame(off.probs, 3, 0.2)
+    d = trained["rule"].decide(off.probs, off.mask).frame
     assert [x["converged"] for x in lines] == [d is not None and t >= d for t in range(rec.n_frames)]
     assert sorted(p.name for p in jl.parent.iterdir()) == ["s.jsonl", "s.mp4"]  # no temp files left
+
+
+@pytest.mark.slow
+def test_stream_decision_override(trained, tmp_path):
+    """--decision replaces the checkpoint's rule; one with parameters left to tune is refused."""
+    off = trained["preds"][1]
+    rec = trained["records"][off.seq_id]
+    jl = tmp_path / "s.jsonl"
+    assert main(["stream", "--ckpt", str(trained["ckpt"]), "--source", str(rec.video), "--jsonl", str(jl),
+                 "--object", "cup", "--boxes", str(rec.boxes), "--decision", "{name: stable, k: 2, threshold: 0.3}"]) == 0
+    lines = [json.loads(x) for x in jl.read_text().splitlines()]
+    d = build_decision({"name": "stable", "k": 2, "threshold": 0.3}).decide(off.probs).frame
+    assert [x["converged"] for x in lines] == [d is not None and t >= d for t in range(rec.n_frames)]
+    assert {x["threshold"] for x in lines} == {0.3}
+    with pytest.raises(ConfigError, match="not set and not tuned"):
+        OnlinePredictor.from_checkpoint(trained["ckpt"], decision={"name": "threshold"})
 
 
 @pytest.mark.slow

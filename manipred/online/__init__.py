@@ -1,5 +1,5 @@
-"""Online (streaming) prediction: ``OnlinePredictor`` (frame -> actions, forces, stability decision),
+"""Online (streaming) prediction: ``OnlinePredictor`` (frame -> actions, forces, decision rule),
 ``manipred stream`` / ``manipred export`` (see ``manipred.online.cli``), ONNX export and the overlay video."""
-from manipred.online.predictor import FramePrediction, OnlinePredictor, StabilityRule
+from manipred.online.predictor import FramePrediction, OnlinePredictor
 
-__all__ = ["FramePrediction", "OnlinePredictor", "StabilityRule"]
+__all__ = ["FramePrediction", "OnlinePredictor"]

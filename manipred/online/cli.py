@@ -4,10 +4,13 @@ stream: one JSON line per processed frame, to ``--jsonl FILE`` or stdout::
 
     {"frame": 12, "time": 0.4, "label": "cup/drink", "probabilities": {...}, "entropy": 0.93,
      "forces": {"ring": 0.1, ...} | null, "converged": true, "decision_frame": 11, "decision_label": "cup/drink",
+     "confidence": 0.91, "threshold": 0.87,
      "box": [x0, y0, x1, y1], "hand_visible": true,
      "latency_ms": {"decode", "track", "crop", "backbone", "model", "total"}, "dropped": 0}
 
-``frame`` and ``decision_frame`` are indices in the *source* (they differ from the processed-frame count only
+The decision (``converged``, ``decision_*``) comes from the decision rule stored in the checkpoint (tuned on
+the training fold by ``manipred fit``; ``--decision`` replaces it); ``confidence`` is the rule's confidence at
+the frame and ``threshold`` what it must reach for k frames in a row. ``frame`` and ``decision_frame`` are indices in the *source* (they differ from the processed-frame count only
 when frames are dropped); ``time`` is the frame's time in seconds (frame / fps for files, wall clock since the
 start for cameras); ``hand_visible`` is false when the tracker has had no hand for longer than its hold
 (the box then stays where the hand was last seen); ``latency_ms.total`` is track..model for this frame, ``decode`` the source read.
@@ -33,7 +36,7 @@ import tempfile
 import threading
 import time
 from pathlib import Path
-from typing import Iterator, Optional
+from typing import Iterator, Optional, Union
 
 import numpy as np
 from jsonargparse import ArgumentParser
@@ -227,8 +230,9 @@ def stream(argv: list[str]) -> int:
     p.add_argument("--boxes", default=None, help="hint boxes CSV (x0,y0,x1,y1 per frame) for the tracker")
     p.add_argument("--device", default="cpu", help="cpu or cuda[:N] for the backbone and model")
     p.add_argument("--precision", default=None, help="backbone precision: fp32, bf16, bf16-autocast")
-    p.add_argument("--stable_frames", type=Optional[int], default=None, help="stability rule k (default: the run's)")
-    p.add_argument("--stable_prob", type=Optional[float], default=None, help="stability rule tau (default: the run's)")
+    p.add_argument("--decision", type=Optional[Union[str, dict]], default=None,
+                   help="a decision rule with every parameter given, e.g. '{name: stable, k: 5, threshold: 0.5}' "
+                        "(default: the rule tuned by fit and stored in the checkpoint)")
     p.add_argument("--fps", type=float, default=30.0, help="frame rate of frame folders / sources without one")
     p.add_argument("--threads", type=Optional[int], default=None,
                    help="torch intra-op threads for the backbone (default: torch's; 1 is often fastest for one "
@@ -250,7 +254,7 @@ def stream(argv: list[str]) -> int:
     src = _open_source(a.source, a.fps)  # first: a source that cannot open fails before the model loads
     try:
         pred = OnlinePredictor.from_checkpoint(a.ckpt, device=a.device, precision=a.precision,
-                                               stable_frames=a.stable_frames, stable_prob=a.stable_prob)
+                                               decision=a.decision)
     except BaseException:
         src.release()
         raise
@@ -307,9 +311,9 @@ def stream(argv: list[str]) -> int:
         video.close()
     wall = time.perf_counter() - t_start
     lat = np.asarray(totals)
-    dec = pred.stability
-    decision = (f"decided {pred.class_names[dec.decision_label]} at frame {source_index[dec.decision_frame]}"
-                if dec.converged else "no stable decision")
+    dec = pred.decision
+    decision = (f"decided {pred.class_names[dec.decision_label]} at frame {source_index[dec.frame]} "
+                f"({pred.rule.name} rule)" if dec.converged else f"no decision ({pred.rule.name} rule)")
     wrote = [x for x in (a.jsonl, a.video) if x]
     print(f"streamed {n} frames{' (interrupted)' if interrupted else ''}, dropped {dropped}, "
           f"{n / wall:.1f} frames/s, latency p50 {np.percentile(lat, 50):.1f} ms p95 {np.percentile(lat, 95):.1f} ms; "

@@ -19,7 +19,8 @@ State per encoder (zeros start a sequence, see :func:`initial_state`):
   ``force_model.``; ``x`` is the plain backbone features, as for the PyTorch predictor.
 
 Metadata (``metadata_props``): ``manipred`` holds JSON with the class names, fingers, feature dim, the state
-names/shapes, the tracker/backbone/crop specs and the stability rule, so a runtime can rebuild the feature path.
+names/shapes, the tracker/backbone/crop specs and the decision rule (``decision``: name and tuned parameters, as
+stored in the checkpoint), so a runtime can rebuild the feature path and the decision.
 Baseline checkpoints (svm, hmm) cannot be exported (not networks).
 """
 from __future__ import annotations
@@ -134,7 +135,7 @@ def export_onnx(ckpt: str | Path, out: str | Path, opset: int = 17) -> dict:
     metadata dict that is also stored in the model."""
     require_onnx()
     from manipred.io import read_checkpoint
-    from manipred.online.predictor import load_module, run_eval_settings
+    from manipred.online.predictor import checkpoint_decision, load_module
 
     ckpt, out = Path(ckpt), Path(out)
     raw = read_checkpoint(ckpt)
@@ -148,11 +149,10 @@ def export_onnx(ckpt: str | Path, out: str | Path, opset: int = 17) -> dict:
         if not fpath.is_file():
             raise ConfigError(f"{ckpt}: its V+F force model {fpath} does not exist")
         prenet = load_module(fpath, torch.load(str(fpath), map_location="cpu", weights_only=False)).net
-    ev = run_eval_settings(ckpt)
     meta = {"class_names": list(dims["class_names"]), "fingers": list(dims["fingers"]),
             "tracker": dm.get("tracker"), "backbone": dm.get("backbone"), "crop": dm.get("crop"),
             "cache_dtype": dm.get("cache_dtype", "float32"), "label_space": dm.get("label_space", "object"),
-            "stability": {"k": int(ev.get("stable_frames", 5)), "tau": float(ev.get("stable_prob", 0.5))}}
+            "decision": checkpoint_decision(ckpt, raw).spec()}
     D = int(dims["input_dim"]) - (int(dims["n_forces"]) if prenet is not None else 0)
     return export_step(module.net, out, D, len(dims["class_names"]), prenet=prenet, meta=meta, opset=opset)
 

@@ -1,9 +1,10 @@
 """The overlay video of ``manipred stream --video``: each frame with the hand box (thin grey with "NO HAND"
 when the tracker reports ``hand_visible: false``), and a side panel with the top
-actions as bars, one force bar per finger, the stability decision and a label/confidence history strip.
+actions as bars, one force bar per finger, the decision and a history strip of the decision rule's confidence
+(coloured by label) against its threshold (a yellow line).
 
 Layout: the frame is scaled up to at least ``MIN_HEIGHT`` px high (small synthetic clips stay readable), the
-panel (``PANEL_W`` px) sits to its right. From the frame where the stability rule fires, the video gets a green
+panel (``PANEL_W`` px) sits to its right. From the frame where the decision rule commits, the video gets a green
 border for ``FLASH_FRAMES`` frames and the panel shows "DECIDED <label> @ frame N" for the rest of the clip; the
 history strip marks that frame with a white line. Written as mp4 (``mp4v``) to a temp file renamed at the end.
 """
@@ -87,6 +88,10 @@ class OverlayRenderer:
             _text(panel, f"{name.split('/', 1)[-1]} {p:.2f}", (14, y), 0.5)
         y += 28
         _text(panel, f"entropy {pred.entropy:.2f} nats", (10, y), 0.45, GREY)
+        if pred.confidence is not None and pred.threshold is not None:
+            y += 20
+            _text(panel, f"confidence {pred.confidence:.2f} / threshold {pred.threshold:.2f}", (10, y), 0.45,
+                  GREEN if pred.confidence >= pred.threshold else YELLOW)
         y += 26
         if pred.converged:
             _text(panel, f"DECIDED {pred.decision_label.split('/', 1)[-1]} @ {pred.decision_frame}", (10, y), 0.55,
@@ -110,8 +115,11 @@ class OverlayRenderer:
         return np.concatenate([vid, panel], axis=1)
 
     def _strip(self, panel, pred, H) -> None:
-        """Label/confidence history of the last HISTORY frames; the decision frame as a white line."""
-        self.history.append((pred.frame, int(np.argmax(pred.probs)), float(np.max(pred.probs))))
+        """The decision rule's confidence over the last HISTORY frames (bars coloured by label; the top
+        probability when the frame has no confidence), its threshold as a yellow line, the decision frame as a
+        white line."""
+        conf = float(np.max(pred.probs)) if pred.confidence is None else float(pred.confidence)
+        self.history.append((pred.frame, int(np.argmax(pred.probs)), float(np.clip(conf, 0.0, 1.0))))
         self.history = self.history[-HISTORY:]
         top, bottom, left = H - 40, H - 8, 10
         width = PANEL_W - 20
@@ -122,10 +130,13 @@ class OverlayRenderer:
             xa = left + int((fr - first) * px)
             cv2.rectangle(panel, (xa, bottom - int(p * (bottom - top))), (xa + max(int(px), 1), bottom),
                           self.colors[lab], -1)
+        if pred.threshold is not None and 0.0 <= pred.threshold <= 1.0:
+            yt = bottom - int(round(pred.threshold * (bottom - top)))
+            cv2.line(panel, (left, yt), (left + width, yt), YELLOW, 1)
         if pred.decision_frame is not None and pred.decision_frame >= first:
             xd = left + int((pred.decision_frame - first) * px)
             cv2.line(panel, (xd, top - 4), (xd, bottom), WHITE, 2)
-        _text(panel, "history (label, top prob)", (left, top - 6), 0.4, GREY)
+        _text(panel, "confidence vs threshold", (left, top - 6), 0.4, GREY)
 
 
 class OverlayWriter:

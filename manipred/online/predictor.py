@@ -1,12 +1,13 @@
-"""``OnlinePredictor``: frame in -> action probabilities, finger forces and a stability decision out, causally.
+"""``OnlinePredictor``: frame in -> action probabilities, finger forces and an early decision out, causally.
 
 One frame at a time it runs exactly the offline feature path of ``manipred.data.cache`` (``tracker.step(frame,
 hint)`` -> ``crop_side``/``crop_patch`` -> backbone, rounded to the cache dtype) and then the trained network's
 ``step`` with explicit recurrent state, so its per-frame outputs equal the offline ones of the same checkpoint
 (``tests/test_online.py`` checks this to 1e-5). Everything it needs comes from the checkpoint: the network from
 ``manipred_dims`` + the module's hyperparameters, the tracker/backbone/crop/label space (and a V+F force model)
-from ``datamodule_hyper_parameters``; the stability rule's k/tau from the run's ``config.yaml`` ``eval`` section
-when one sits beside the checkpoint, else the evaluator's defaults.
+from ``datamodule_hyper_parameters``, and the decision rule with its tuned parameters from
+``manipred_decision`` (the same ``manipred.decision`` rule object the evaluator used, run incrementally, so the
+streaming decision equals the offline one; checkpoints from before decision rules get the stable k=5/τ=0.5 rule).
 
 Label space. With ``label_space: object`` (the paper's 5-way per object) the sequence's object restricts the
 classes: pass ``object=`` to ``step``/``reset``/``predict_video``; without it every class is allowed. With
@@ -30,56 +31,13 @@ import torch
 from manipred import registry
 from manipred.contract import FINGERS, SequencePrediction
 from manipred.data.cache import CropConfig
+from manipred.decision import UNTUNED_FALLBACK, DecisionRule, DecisionStream
+from manipred.decision import build as build_decision
 from manipred.errors import ConfigError, DataError
-from manipred.evaluation.metrics import EvalConfig, entropy
+from manipred.evaluation.metrics import entropy
 from manipred.tracking.crop import crop_patch, crop_side
 
 STAGES = ("track", "crop", "backbone", "model", "total")
-
-
-# ------------------------------------------------------------------------------------------- stability rule
-class StabilityRule:
-    """The evaluator's stability rule (``metrics.decision_frame``) applied incrementally, one frame at a time.
-
-    ``update(probs_t, valid=True)`` returns True once the argmax label has been the same over the last ``k``
-    valid frames with top probability ``>= tau`` at each; ``decision_frame`` is the first such frame (then
-    fixed: the decision is sticky) and ``decision_label`` its argmax. Invalid frames neither extend nor break a
-    streak. After feeding frames 0..T-1, ``decision_frame == decision_frame(probs, k, tau, mask)``.
-    """
-
-    def __init__(self, k: int = 5, tau: float = 0.5) -> None:
-        if not isinstance(k, (int, np.integer)) or k < 1:
-            raise ConfigError(f"stability rule: k must be an integer >= 1, got {k!r}")
-        if not 0.0 <= float(tau) <= 1.0:
-            raise ConfigError(f"stability rule: tau must be in [0, 1], got {tau!r}")
-        self.k, self.tau = int(k), float(tau)
-        self.reset()
-
-    def reset(self) -> None:
-        self.t = -1            # index of the last frame fed
-        self.run = 0           # length of the current streak
-        self.last = -1         # label of the current streak (-1: none)
-        self.decision_frame: int | None = None
-        self.decision_label: int | None = None
-
-    @property
-    def converged(self) -> bool:
-        return self.decision_frame is not None
-
-    def update(self, probs: np.ndarray, valid: bool = True) -> bool:
-        self.t += 1
-        if not valid:
-            return self.converged
-        probs = np.asarray(probs, dtype=np.float64)
-        lab = int(np.argmax(probs))
-        if probs[lab] >= self.tau:
-            self.run = self.run + 1 if lab == self.last else 1
-            self.last = lab
-        else:
-            self.run, self.last = 0, -1
-        if self.decision_frame is None and self.run >= self.k:
-            self.decision_frame, self.decision_label = self.t, lab
-        return self.converged
 
 
 # ------------------------------------------------------------------------------------------------ outputs
@@ -91,9 +49,10 @@ class FramePrediction:
     probs: C probabilities over ``class_names``; label: the argmax class name; entropy: nats.
     forces: the M finger forces (normalised [0,1] as trained; ``fingers`` names them) or None without a force
     head. box: the tracked hand box (x0, y0, x1, y1). converged / decision_frame / decision_label: the
-    stability rule (sticky once reached). latency_ms: per-stage wall time (track, crop, backbone, model, total).
-    hand_visible: the tracker's ``hand_visible`` (False once a learned tracker or a box file has had no hand for
-    longer than its hold; the box then stays where the hand was last seen).
+    decision rule (sticky once reached); confidence / threshold: the rule's confidence at this frame and the
+    threshold it must reach (k frames in a row). latency_ms: per-stage wall time (track, crop, backbone, model,
+    total). hand_visible: the tracker's ``hand_visible`` (False once a learned tracker or a box file has had no
+    hand for longer than its hold; the box then stays where the hand was last seen).
     """
 
     frame: int
@@ -110,6 +69,8 @@ class FramePrediction:
     decision_label: str | None
     latency_ms: dict[str, float] = field(default_factory=dict)
     hand_visible: bool = True
+    confidence: float | None = None
+    threshold: float | None = None
 
     @property
     def probabilities(self) -> dict[str, float]:
@@ -128,6 +89,8 @@ class FramePrediction:
                 {f: round(float(v), 7) for f, v in zip(self.fingers, self.forces)},
                 "converged": bool(self.converged), "decision_frame": self.decision_frame,
                 "decision_label": self.decision_label,
+                "confidence": None if self.confidence is None else round(float(self.confidence), 7),
+                "threshold": None if self.threshold is None else round(float(self.threshold), 7),
                 "box": [round(float(v), 3) for v in self.box], "hand_visible": bool(self.hand_visible),
                 "latency_ms": {k: round(float(v), 3) for k, v in self.latency_ms.items()}}
 
@@ -220,7 +183,7 @@ class OnlinePredictor:
 
     def __init__(self, stepper, tracker, backbone, class_names: list[str], *, crop: CropConfig = CropConfig(),
                  fingers: list[str] | None = None, label_space: str = "all", feature_dtype: str = "float32",
-                 stability: StabilityRule | None = None, fps: float = 30.0, input_dim: int | None = None) -> None:
+                 decision: DecisionRule | None = None, fps: float = 30.0, input_dim: int | None = None) -> None:
         if label_space not in ("object", "all"):
             raise ConfigError(f"label_space {label_space!r}: expected 'object' or 'all'")
         self.stepper, self.tracker, self.backbone = stepper, tracker, backbone
@@ -229,7 +192,8 @@ class OnlinePredictor:
         self.fingers = list(fingers or FINGERS)
         self.label_space = label_space
         self.feature_dtype = np.dtype(feature_dtype)
-        self.stability = stability or StabilityRule(EvalConfig.stable_frames, EvalConfig.stable_prob)
+        self.rule = decision if decision is not None else build_decision(UNTUNED_FALLBACK)
+        self.decision: DecisionStream = self.rule.stream()
         self.fps = float(fps)
         self.objects = sorted({n.split("/", 1)[0] for n in self.class_names if "/" in n})
         self.input_dim = input_dim
@@ -239,15 +203,15 @@ class OnlinePredictor:
     # -- building ----------------------------------------------------------------------------------------
     @classmethod
     def from_checkpoint(cls, ckpt: str | Path, device: str = "cpu", precision: str | None = None,
-                        tracker=None, backbone=None, stable_frames: int | None = None,
-                        stable_prob: float | None = None, fps: float = 30.0) -> "OnlinePredictor":
+                        tracker=None, backbone=None, decision=None, fps: float = 30.0) -> "OnlinePredictor":
         """Load a ``manipred fit`` checkpoint (``ManipulationModule`` or ``BaselineModule``).
 
         tracker / backbone: a registered spec (name or ``{name: ..., **args}``) or a built object, instead of
         the checkpoint's (the backbone must give the feature size the model was trained on).
         precision: the backbone's precision ("fp32", "bf16", "bf16-autocast"; torch backbones only).
         device: where the backbone (torch backbones) and the network run.
-        stable_frames / stable_prob: the stability rule's k / tau (default: the run's eval settings).
+        decision: a decision rule spec (``{name: stable, k: 3, threshold: 0.4}``; every parameter given) or a
+        built rule, instead of the checkpoint's tuned one.
         """
         from manipred.backbones.torch_common import resolve_device
 
@@ -291,20 +255,17 @@ class OnlinePredictor:
             raise ConfigError(f"{ckpt}: the model expects {dims['input_dim']}-d features, backbone "
                               f"{getattr(backbone_obj, 'name', '?')!r} gives {backbone_obj.feature_dim}-d"
                               + (" (+ V+F forces)" if prenet is not None else ""))
-        ev = run_eval_settings(ckpt)
-        k = stable_frames if stable_frames is not None else int(ev.get("stable_frames", EvalConfig.stable_frames))
-        tau = stable_prob if stable_prob is not None else float(ev.get("stable_prob", EvalConfig.stable_prob))
         return cls(stepper, tracker_obj, backbone_obj, list(dims["class_names"]),
                    crop=CropConfig(**(dm.get("crop") or {})), fingers=list(dims["fingers"]),
                    label_space=dm.get("label_space", "object"), feature_dtype=dm.get("cache_dtype", "float32"),
-                   stability=StabilityRule(k, tau), fps=fps, input_dim=int(dims["input_dim"]))
+                   decision=checkpoint_decision(ckpt, raw, decision), fps=fps, input_dim=int(dims["input_dim"]))
 
     # -- streaming ---------------------------------------------------------------------------------------
     def reset(self, object: str | None = None) -> None:
-        """Start a new sequence (tracker, recurrent state, stability rule, frame counter)."""
+        """Start a new sequence (tracker, recurrent state, decision rule, frame counter)."""
         self.tracker.reset()
         self.stepper.reset()
-        self.stability.reset()
+        self.decision.reset()
         self.t = -1
         self.set_object(object)
 
@@ -353,17 +314,18 @@ class OnlinePredictor:
         t3 = time.perf_counter()
         probs, forces = self.stepper.step(feats, self.class_mask, len(self.class_names))
         t4 = time.perf_counter()
-        self.stability.update(probs)
+        dec = self.decision
+        dec.update(probs)
         lat["model"] = (t4 - t3) * 1e3
         lat["total"] = (time.perf_counter() - t_start) * 1e3
-        dl = self.stability.decision_label
+        dl = dec.decision_label
         return FramePrediction(
             frame=self.t, time=self.t / self.fps if time_s is None else float(time_s),
             label=self.class_names[int(np.argmax(probs))], probs=probs, class_names=self.class_names,
             entropy=float(entropy(probs[None])[0]), forces=forces, fingers=self.fingers, box=box,
-            converged=self.stability.converged, decision_frame=self.stability.decision_frame,
+            converged=dec.converged, decision_frame=dec.frame,
             decision_label=None if dl is None else self.class_names[dl], latency_ms=lat,
-            hand_visible=self.hand_visible)
+            hand_visible=self.hand_visible, confidence=dec.conf, threshold=dec.threshold)
 
     def predict_video(self, path: str | Path, boxes=None, object: str | None = None, seq_id: str | None = None,
                       max_frames: int | None = None, fps: float | None = None) -> SequencePrediction:
@@ -385,7 +347,7 @@ class OnlinePredictor:
         return SequencePrediction(
             seq_id=seq_id or Path(path).stem, probs=np.stack(probs), target=-1, class_names=self.class_names,
             forces=np.stack(forces) if forces else None,
-            meta={"source": str(path), "object": object, "decision_frame": self.stability.decision_frame,
+            meta={"source": str(path), "object": object, "decision_frame": self.decision.frame,
                   "boxes": np.stack(boxes_out).tolist()})
 
 
@@ -448,22 +410,18 @@ def load_module(ckpt: Path, raw: dict):
     return module.eval()
 
 
-def run_eval_settings(ckpt: Path) -> dict:
-    """The ``eval`` section of the run's config.yaml (beside the checkpoint, or its newest lightning_logs
-    version), or {} when there is none."""
-    import yaml
-
-    run = ckpt.parent
-    cands = [run / "config.yaml"]
-    logs = sorted((run / "lightning_logs").glob("version_*/config.yaml"),
-                  key=lambda p: int(p.parent.name.split("_")[-1]) if p.parent.name.split("_")[-1].isdigit() else -1)
-    cands += logs[::-1]
-    for c in cands:
-        if c.is_file():
-            try:
-                cfg = yaml.safe_load(c.read_text()) or {}
-            except (OSError, yaml.YAMLError):
-                continue
-            ev = cfg.get("eval") if isinstance(cfg, dict) else None
-            return dict(ev) if isinstance(ev, dict) else {}
-    return {}
+def checkpoint_decision(ckpt: Path, raw: dict, override=None) -> DecisionRule:
+    """The decision rule to stream with: ``override`` (a spec or a built rule, every parameter given), else the
+    rule ``manipred fit`` tuned and stored in the checkpoint (``manipred_decision``), else -- a checkpoint from
+    before decision rules -- the stable k=5/τ=0.5 rule."""
+    if isinstance(override, DecisionRule):
+        rule = override
+    elif override is not None:
+        rule = build_decision(override)
+    else:
+        rec = raw.get("manipred_decision")
+        if rec is not None and not (isinstance(rec, dict) and isinstance(rec.get("rule"), dict)):
+            raise ConfigError(f"{ckpt}: manipred_decision is not a decision record ({{rule: {{name: ...}}}})")
+        rule = build_decision(rec["rule"] if rec else UNTUNED_FALLBACK)
+    rule.check_ready()
+    return rule
