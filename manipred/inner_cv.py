@@ -80,13 +80,14 @@ def out_of_fold_predictions(template: L.LightningModule, datamodule, outer: L.Tr
 
 
 def tune_decision(spec: Any, template: L.LightningModule, datamodule, outer: L.Trainer, cfg: TuningConfig,
-                  seed: int) -> dict:
-    """The decision record stored in the checkpoint: ``{"rule": {name, **params}, "tuning": {...} | None}``."""
+                  seed: int) -> tuple[dict, list]:
+    """(the decision record stored in the checkpoint: ``{"rule": {name, **params}, "tuning": {...} | None}``,
+    the out-of-fold training predictions it was tuned on; empty when nothing was tuned)."""
     from manipred.decision import tuning
 
     rule: DecisionRule = build(spec)
     if not rule.needs_tuning and cfg.calibration == "none":
-        return {"rule": rule.spec(), "tuning": None}
+        return {"rule": rule.spec(), "tuning": None}, []
     n = len(datamodule.train_items)
     print(f"decision: tuning {rule.name} on out-of-fold predictions of {cfg.k_inner} inner models "
           f"({n} training sequences)")
@@ -95,4 +96,4 @@ def tune_decision(spec: Any, template: L.LightningModule, datamodule, outer: L.T
     s = info["on_tuning_data"]
     print(f"decision: {tuned.name} k={tuned.k} threshold={tuned.threshold:.4g} temperature={tuned.temperature:.4g} "
           f"(training out-of-fold: acc {s['acc']:.3f}, earliness {s['earliness']:.3f}, hm {s['hm']:.3f})")
-    return {"rule": tuned.spec(), "tuning": info}
+    return {"rule": tuned.spec(), "tuning": info}, preds

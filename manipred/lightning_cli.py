@@ -122,7 +122,12 @@ class ManipredCLI(LightningCLI):
         tcfg = tcfg if isinstance(tcfg, TuningConfig) else TuningConfig(**_plain(tcfg or {}))
         seed = cfg.get("seed_everything")
         seed = int(seed) if isinstance(seed, int) and not isinstance(seed, bool) else 0
-        self.model.manipred_decision = tune_decision(spec, self._untrained, self.datamodule, self.trainer, tcfg, seed)
+        record, oof = tune_decision(spec, self._untrained, self.datamodule, self.trainer, tcfg, seed)
+        self.model.manipred_decision = record
+        if oof and self.trainer.is_global_zero:  # what the rule was tuned on (training fold only), for re-tuning
+            from manipred.contract import save_predictions
+
+            save_predictions(oof, self._run_dir() / "tuning_predictions.npz")
 
     def _write(self, stage: str) -> None:
         from manipred.results import write_results

@@ -207,6 +207,37 @@ def plot_force_traces(preds: list[SequencePrediction], path: str | Path, n: int 
     return _save(fig, path)
 
 
+def _decision_axes(ax, title: str) -> None:
+    ax.set_xlim(0, 1)
+    ax.set_ylim(-0.03, 1.03)
+    ax.set_xlabel("earliness (fraction observed at the decision)")
+    ax.set_ylabel("decision accuracy")
+    ax.set_title(title)
+    ax.grid(alpha=0.3)
+
+
+def plot_decision_curve(metrics: dict, path: str | Path) -> Path:
+    """Decision accuracy vs earliness as the rule's parameter is swept on the test predictions (display only),
+    with the tuned operating point (a star), all sequences and one panel per object."""
+    c, dec = metrics.get("decision_curve") or {}, metrics.get("decision") or {}
+    if not c.get("acc"):
+        return _empty(path, "no decision curve")
+    panels = [("all sequences", c, dec)] + [(o, v, (dec.get("per_object") or {}).get(o) or {})
+                                            for o, v in (c.get("per_object") or {}).items()]
+    fig, axes = _grid(len(panels))
+    for ax, (title, cur, point) in zip(axes, panels):
+        ax.plot(_arr(cur["earliness"]), _arr(cur["acc"]), "-o", ms=3, lw=1.4, label=f"{c.get('param')} swept")
+        if point.get("earliness") is not None:
+            ax.plot([point["earliness"]], [point["acc"]], "*", ms=13, color="tab:red",
+                    label=f"tuned (HM {point.get('hm', 0):.2f})")
+        auc = cur.get("auc")
+        _decision_axes(ax, f"{title}" + (f" (AUC {auc:.2f})" if auc is not None else ""))
+        ax.legend(fontsize=7, loc="lower right")
+    rule = dec.get("rule") or {}
+    fig.suptitle(f"Accuracy vs earliness: {rule.get('name', 'decision rule')}")
+    return _save(fig, path)
+
+
 def plot_compare(runs: list[tuple[str, dict]], path: str | Path) -> Path | None:
     """Several runs on one figure (``manipred report --plot``): accuracy over touch-aligned time, all
     sequences and then one panel per object, plus the normalised prediction entropy; one line per run.
@@ -218,7 +249,7 @@ def plot_compare(runs: list[tuple[str, dict]], path: str | Path) -> Path | None:
     for _, m in runs:
         objects += [o for o in (m["acc_curve"].get("per_object") or {}) if o not in objects]
     panels = [("all sequences", "mean", None)] + [(o, "per_object", o) for o in objects]
-    fig, axes = _grid(len(panels) + 1)
+    fig, axes = _grid(len(panels) + 2)
     for ax, (title, key, obj) in zip(axes, panels):
         for name, m in runs:
             c = m["acc_curve"]
@@ -234,11 +265,20 @@ def plot_compare(runs: list[tuple[str, dict]], path: str | Path) -> Path | None:
             ax.plot(np.asarray(e["x"]), _arr(e["mean_norm"]), label=name, lw=1.6)
     _time_axis(ax, np.asarray(runs[0][1]["acc_curve"]["x"]), "prediction entropy (all sequences)",
                "entropy / log(#actions)")
+    ax = axes[-1]  # the accuracy-earliness curves (decision rule swept on each run's test predictions)
+    for i, (name, m) in enumerate(runs):
+        c, dec = m.get("decision_curve") or {}, m.get("decision") or {}
+        if c.get("acc"):
+            line, = ax.plot(_arr(c["earliness"]), _arr(c["acc"]), lw=1.4, label=name)
+            if dec.get("earliness") is not None:
+                ax.plot([dec["earliness"]], [dec["acc"]], "*", ms=11, color=line.get_color())
+    _decision_axes(ax, "accuracy vs earliness (★ tuned)")
     fig.suptitle("Prediction accuracy over time, runs compared")
     return _save(fig, path)
 
 
-FIGURES = ("acc_curves.png", "entropy_curves.png", "confusion.png", "acc_at_touch.png", "force_traces.png")
+FIGURES = ("acc_curves.png", "entropy_curves.png", "confusion.png", "acc_at_touch.png", "decision_curve.png",
+           "force_traces.png")
 
 
 def plot_all(preds: list[SequencePrediction] | None, metrics: dict, out_dir: str | Path) -> list[Path]:
@@ -253,7 +293,8 @@ def plot_all(preds: list[SequencePrediction] | None, metrics: dict, out_dir: str
         paths = [plot_accuracy_curves(metrics, out / "acc_curves.png"),
                  plot_entropy_curves(metrics, out / "entropy_curves.png"),
                  plot_confusions(metrics, out / "confusion.png"),
-                 plot_acc_at_touch(metrics, out / "acc_at_touch.png")]
+                 plot_acc_at_touch(metrics, out / "acc_at_touch.png"),
+                 plot_decision_curve(metrics, out / "decision_curve.png")]
     if preds:
         f = plot_force_traces(preds, out / "force_traces.png")
         if f is not None:

@@ -66,6 +66,17 @@ def touch_coverage(m: dict) -> str | None:
     return f"Touch-aligned metrics: touch frame known for {k} of {n} sequences{rest}."
 
 
+def rule_text(rule: Any) -> str:
+    """A decision rule record in a few words, e.g. ``threshold (top ≥ 0.83 for k = 2)``."""
+    if not isinstance(rule, dict) or not rule.get("name"):
+        return "stability rule"
+    name, k, th = rule["name"], rule.get("k"), rule.get("threshold")
+    what = {"stable": "top prob.", "teaser": "2nd-tier P(right)"}.get(name, rule.get("confidence") or "confidence")
+    temp = rule.get("temperature")
+    t = f", T = {_num(temp, 2)}" if isinstance(temp, (int, float)) and temp != 1 else ""
+    return f"{name} ({what} ≥ {_num(th, 3)} for k = {_int(k)}{t})" if th is not None and k is not None else name
+
+
 def render_report(metrics: dict, title: str, config_text: str | None = None) -> str:
     """One run (or an ``aggregate``) as Markdown: summary, accuracy per object/action (the paper's
     classification table), per object, accuracy at the touching point, early prediction, forces.
@@ -83,9 +94,12 @@ def render_report(metrics: dict, title: str, config_text: str | None = None) -> 
             ["Frame accuracy", _pct(m.get("acc_frame"), sd.get("acc_frame"))],
             ["Chance", _pct(m.get("chance"))],
             ["AUC accuracy vs observed", _num(m.get("auc_observed"), 3, sd.get("auc_observed"))],
-            ["Decision accuracy (stability rule)", _pct(_get(m, "decision", "acc"), _get(sd, "decision", "acc"))],
+            [f"Decision accuracy ({rule_text(_get(m, 'decision', 'rule'))})",
+             _pct(_get(m, "decision", "acc"), _get(sd, "decision", "acc"))],
             ["Earliness", _num(m.get("earliness"), 3, sd.get("earliness"))],
-            ["HM(acc, 1 − earliness)", _num(m.get("hm"), 3, sd.get("hm"))]]
+            ["HM(acc, 1 − earliness)", _num(m.get("hm"), 3, sd.get("hm"))],
+            ["AUC accuracy vs earliness", _num(_get(m, "decision_curve", "auc"), 3, _get(sd, "decision_curve", "auc"))],
+            ["ECE (per frame)", _num(m.get("ece"), 3, sd.get("ece"))]]
     if "force_mae" in m:
         rows += [["Force MAE", _num(m.get("force_mae"), 3, sd.get("force_mae"))],
                  ["Force RMSE", _num(m.get("force_rmse"), 3, sd.get("force_rmse"))],
@@ -141,19 +155,30 @@ def render_report(metrics: dict, title: str, config_text: str | None = None) -> 
     dec, ttr = m.get("decision") or {}, m.get("time_to_reliable") or {}
     if dec:
         rows = []
+        cur = m.get("decision_curve") or {}
         for o, v in (dec.get("per_object") or {}).items():
             t = _get(ttr, "per_object", o) or {}
             rows.append([o, _pct(v.get("acc")), _num(v.get("earliness")), _num(v.get("hm")),
-                         _pct(v.get("fraction_decided")), _num(t.get("mean"), 1), _num(t.get("median"), 1)])
+                         _pct(v.get("fraction_decided")), _num(_get(cur, "per_object", o, "auc")),
+                         _num(t.get("mean"), 1), _num(t.get("median"), 1)])
         rows.append(["**All**", _pct(dec.get("acc")), _num(dec.get("earliness")), _num(dec.get("hm")),
-                     _pct(dec.get("fraction_decided")), _num(ttr.get("mean"), 1), _num(ttr.get("median"), 1)])
+                     _pct(dec.get("fraction_decided")), _num(cur.get("auc")), _num(ttr.get("mean"), 1),
+                     _num(ttr.get("median"), 1)])
+        tun = m.get("tuning") or {}
+        how = (f" Tuned on out-of-fold predictions of {_int(tun.get('k_inner'))} inner models of the training fold "
+               f"({_int(tun.get('n_sequences'))} sequences, objective {tun.get('objective')}"
+               + (f", α = {_num(tun.get('alpha'), 2)}" if tun.get("objective") == "cost" else "")
+               + f"; there: HM {_num(_get(tun, 'on_tuning_data', 'hm'))})." if tun.get("k_inner") else "")
         out += ["## Early prediction", "",
-                f"Stability rule: label unchanged for k = {_int(dec.get('k'))} frames with probability ≥ "
-                f"τ = {_num(dec.get('tau'), 2)}. Time to reliable = decision frame − touching point (frames); "
+                f"Decision rule: {rule_text(dec.get('rule'))}.{how} The curve AUC is the area under decision "
+                f"accuracy vs earliness when the rule's {cur.get('param', 'threshold')} is swept on these test "
+                f"predictions (display only; the operating point above is the tuned one; `plots/decision_curve.png`). "
+                f"Time to reliable = decision frame − touching point (frames); "
                 f"quantiles 10/25/75/90%: {_num(ttr.get('q10'), 1)} / {_num(ttr.get('q25'), 1)} / "
                 f"{_num(ttr.get('q75'), 1)} / {_num(ttr.get('q90'), 1)}; never decided: "
                 f"{_int(ttr.get('n_never_decided'))}.", "",
-                _table(["Object", "Decision acc.", "Earliness", "HM", "Decided", "TTR mean", "TTR median"], rows),
+                _table(["Object", "Decision acc.", "Earliness", "HM", "Decided", "Curve AUC", "TTR mean",
+                        "TTR median"], rows),
                 ""]
 
     if "force_mae_per_finger" in m:
@@ -223,6 +248,9 @@ def compare_runs(runs: list[tuple[str, dict]]) -> str:
             ["Decision accuracy"] + [_pct(_get(m, "decision", "acc")) for m in ms],
             ["Earliness"] + [_num(m.get("earliness")) for m in ms],
             ["HM"] + [_num(m.get("hm")) for m in ms],
+            ["AUC accuracy vs earliness"] + [_num(_get(m, "decision_curve", "auc")) for m in ms],
+            ["ECE (per frame)"] + [_num(m.get("ece")) for m in ms],
+            ["Decision rule"] + [rule_text(_get(m, "decision", "rule")) for m in ms],
             ["Time to reliable, median (frames)"] + [_num(_get(m, "time_to_reliable", "median"), 1) for m in ms]]
     blocks += ["## Early prediction", "", _table(["Metric"] + names, rows), ""]
 

@@ -1,0 +1,34 @@
+#!/usr/bin/env bash
+# benchmarks/early_decisions.md: manipred lstm/gru/tcn on four UCR/UEA sets (the .ts files bundled in the aeon
+# wheel), each fit tuning the default decision rule on out-of-fold predictions of 3 inner models of the training
+# split. Usage: bash benchmarks/early_decisions.sh TS_DIR OUT_DIR [NAME ...]   (TS_DIR/NAME/NAME_{TRAIN,TEST}.ts)
+# Then: python benchmarks/early_decisions.py OUT_DIR  (every rule, tuned on the saved out-of-fold predictions).
+set -euo pipefail
+TS=${1:?TS_DIR}; OUT=${2:?OUT_DIR}; shift 2
+NAMES=${*:-ItalyPowerDemand ArrowHead OSULeaf ACSF1}
+PY=${PY:-python}
+export MANIPRED_WANDB=0
+declare -A EPOCHS=([ItalyPowerDemand]=60 [ArrowHead]=100 [OSULeaf]=40 [ACSF1]=30)
+declare -A LEVELS=([ItalyPowerDemand]=4 [ArrowHead]=7 [OSULeaf]=8 [ACSF1]=9)   # TCN receptive field > length/2
+for n in $NAMES; do
+  [ -f "$OUT/data/$n/manifest.csv" ] || $PY benchmarks/ts_to_manipred.py "$TS/$n/${n}_TRAIN.ts" "$TS/$n/${n}_TEST.ts" "$OUT/data/$n"
+  for m in lstm gru tcn; do
+    run="$OUT/runs/$n/$m"
+    [ -f "$run/metrics.json" ] && { echo "$n $m: done before"; continue; }
+    if [ $m = tcn ]; then enc="{name: tcn, proj: 32, hidden: 64, levels: ${LEVELS[$n]}}"; else enc="{name: $m, proj: 32, hidden: 64}"; fi
+    mkdir -p "$run"
+    cat > "$run.yaml" <<YAML
+seed_everything: 0
+trainer: {max_epochs: ${EPOCHS[$n]}, default_root_dir: $run, accelerator: cpu}
+data: {dataset: {name: manifest, root: $OUT/data/$n}, split: predefined, cache_dir: $OUT/cache, batch_size: 10}
+model:
+  class_path: manipred.models.module.ManipulationModule
+  init_args:
+    encoder: $enc
+    optimizer: {class_path: torch.optim.Adam, init_args: {lr: 0.003}}
+YAML
+    start=$(date +%s)
+    $PY -m manipred.cli fit --config "$run.yaml" > "$run.log" 2>&1
+    echo "$n $m: $(( $(date +%s) - start )) s  $(tail -1 "$run.log")" | tee -a "$OUT/times.txt"
+  done
+done

@@ -1,0 +1,57 @@
+"""Reference early classifiers from aeon on the same train/test split as manipred (run in a separate venv).
+
+    python -m venv /work/venvs/aeon && /work/venvs/aeon/bin/pip install aeon
+    nice -n 10 /work/venvs/aeon/bin/python benchmarks/early_decisions_aeon.py DATA_DIR OUT.json [NAME ...]
+
+DATA_DIR holds NAME/NAME_TRAIN.ts and NAME/NAME_TEST.ts (the UCR/UEA files bundled in the aeon wheel under
+aeon/datasets/data/). For every NAME: aeon's ProbabilityThresholdEarlyClassifier and TEASER, both with a
+TimeSeriesForestClassifier (100 trees) as the base classifier at aeon's default 20 classification points,
+random_state 0; fitted on TRAIN, scored on TEST with aeon's own ``score`` (harmonic mean, accuracy,
+earliness) and timed (fit and predict wall seconds).
+"""
+from __future__ import annotations
+
+import json
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+
+def main(argv: list[str]) -> int:
+    from aeon.classification.early_classification import TEASER, ProbabilityThresholdEarlyClassifier
+    from aeon.classification.interval_based import TimeSeriesForestClassifier
+    from aeon.datasets import load_from_ts_file
+
+    data, out = Path(argv[0]), Path(argv[1])
+    names = argv[2:] or ["ArrowHead", "ItalyPowerDemand", "OSULeaf", "ACSF1"]
+    results = json.loads(out.read_text()) if out.is_file() else {}
+    for name in names:
+        Xtr, ytr = load_from_ts_file(str(data / name / f"{name}_TRAIN.ts"))
+        Xte, yte = load_from_ts_file(str(data / name / f"{name}_TEST.ts"))
+        for label, make in (
+                ("ProbabilityThresholdEarlyClassifier",
+                 lambda: ProbabilityThresholdEarlyClassifier(
+                     estimator=TimeSeriesForestClassifier(n_estimators=100, random_state=0), random_state=0)),
+                ("TEASER", lambda: TEASER(estimator=TimeSeriesForestClassifier(n_estimators=100, random_state=0),
+                                          random_state=0))):
+            clf = make()
+            t0 = time.perf_counter()
+            clf.fit(Xtr, ytr)
+            t1 = time.perf_counter()
+            hm, acc, earl = clf.score(Xte, yte)
+            t2 = time.perf_counter()
+            full = TimeSeriesForestClassifier(n_estimators=100, random_state=0).fit(Xtr, ytr)
+            acc_full = float(np.mean(full.predict(Xte) == yte))
+            results.setdefault(name, {})[label] = {
+                "hm": float(hm), "acc": float(acc), "earliness": float(earl), "acc_full_length": acc_full,
+                "fit_s": round(t1 - t0, 1), "predict_s": round(t2 - t1, 1),
+                "n_train": int(len(ytr)), "n_test": int(len(yte)), "length": int(Xtr.shape[-1])}
+            print(name, label, results[name][label], flush=True)
+            out.write_text(json.dumps(results, indent=1))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main(sys.argv[1:]))
