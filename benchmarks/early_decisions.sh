@@ -3,6 +3,7 @@
 # wheel), each fit tuning the default decision rule on out-of-fold predictions of 3 inner models of the training
 # split. Usage: bash benchmarks/early_decisions.sh TS_DIR OUT_DIR [NAME ...]   (TS_DIR/NAME/NAME_{TRAIN,TEST}.ts)
 # Then: python benchmarks/early_decisions.py OUT_DIR  (every rule, tuned on the saved out-of-fold predictions).
+# MODELS="tcn gru" restricts the encoders (default: lstm gru tcn); a finished run is never redone.
 set -euo pipefail
 TS=${1:?TS_DIR}; OUT=${2:?OUT_DIR}; shift 2
 NAMES=${*:-ItalyPowerDemand ArrowHead OSULeaf ACSF1}
@@ -12,7 +13,7 @@ declare -A EPOCHS=([ItalyPowerDemand]=60 [ArrowHead]=100 [OSULeaf]=40 [ACSF1]=30
 declare -A LEVELS=([ItalyPowerDemand]=4 [ArrowHead]=7 [OSULeaf]=8 [ACSF1]=9)   # TCN receptive field > length/2
 for n in $NAMES; do
   [ -f "$OUT/data/$n/manifest.csv" ] || $PY benchmarks/ts_to_manipred.py "$TS/$n/${n}_TRAIN.ts" "$TS/$n/${n}_TEST.ts" "$OUT/data/$n"
-  for m in lstm gru tcn; do
+  for m in ${MODELS:-lstm gru tcn}; do
     run="$OUT/runs/$n/$m"
     [ -f "$run/metrics.json" ] && { echo "$n $m: done before"; continue; }
     if [ $m = tcn ]; then enc="{name: tcn, proj: 32, hidden: 64, levels: ${LEVELS[$n]}}"; else enc="{name: $m, proj: 32, hidden: 64}"; fi
