@@ -79,15 +79,15 @@ def test_plots_written(tmp_path, metrics):
     preds = make_preds()
     paths = plot_all(preds, evaluate(preds, EvalConfig(curve_points_before=10, curve_points_after=20)), tmp_path)
     names = sorted(p.name for p in paths)
-    assert names == ["acc_at_touch.png", "acc_curves.png", "confusion.png", "entropy_curves.png",
-                     "force_traces.png"]
+    assert names == ["acc_at_touch.png", "acc_curves.png", "confusion.png", "decision_curve.png",
+                     "entropy_curves.png", "force_traces.png"]
     for p in paths:
         assert p.stat().st_size > 1000
         assert p.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     assert sorted(f.name for f in tmp_path.iterdir()) == names  # no temp files left
     # an aggregate (no predictions) still plots, without force traces
     ag = aggregate([metrics, metrics])
-    assert len(plot_all(None, ag, tmp_path / "agg")) == 4
+    assert len(plot_all(None, ag, tmp_path / "agg")) == 5
     # a force-only model: force traces only, no (empty) action figures
     force_only = [SequencePrediction(**{**vars(p), "probs": np.full_like(p.probs, 1 / p.probs.shape[1]), "target": -1})
                   for p in preds]  # what a model without an action head emits
