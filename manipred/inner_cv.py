@@ -20,7 +20,7 @@ import lightning as L
 import numpy as np
 import torch
 
-from manipred.decision import DecisionRule, build
+from manipred.decision import UNTUNED_FALLBACK, DecisionRule, build
 from manipred.decision.tuning import TuningConfig
 from manipred.errors import DataError
 
@@ -88,6 +88,9 @@ def tune_decision(spec: Any, template: L.LightningModule, datamodule, outer: L.T
     rule: DecisionRule = build(spec)
     if not rule.needs_tuning and cfg.calibration == "none":
         return {"rule": rule.spec(), "tuning": None}, []
+    if "action" not in (getattr(template, "heads_spec", None) or {"action": True}):
+        # a force-only model makes no action decision: nothing to tune (streaming keeps the stable rule)
+        return {"rule": build(UNTUNED_FALLBACK).spec(), "tuning": None}, []
     n = len(datamodule.train_items)
     print(f"decision: tuning {rule.name} on out-of-fold predictions of {cfg.k_inner} inner models "
           f"({n} training sequences)")
