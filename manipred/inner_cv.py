@@ -92,6 +92,11 @@ def tune_decision(spec: Any, template: L.LightningModule, datamodule, outer: L.T
         # a force-only model makes no action decision: nothing to tune (streaming keeps the stable rule)
         return {"rule": build(UNTUNED_FALLBACK).spec(), "tuning": None}, []
     n = len(datamodule.train_items)
+    if n < cfg.k_inner:  # too few training sequences for inner folds: say so, keep the fixed stable rule
+        print(f"decision: the training fold has only {n} sequences (< tuning.k_inner={cfg.k_inner}): not tuned, "
+              f"using the stable rule (k=5, threshold=0.5)")
+        return {"rule": build(UNTUNED_FALLBACK).spec(),
+                "tuning": {"skipped": f"{n} training sequences < k_inner {cfg.k_inner}"}}, []
     print(f"decision: tuning {rule.name} on out-of-fold predictions of {cfg.k_inner} inner models "
           f"({n} training sequences)")
     preds = out_of_fold_predictions(template, datamodule, outer, cfg, seed)
