@@ -1,5 +1,6 @@
 # Your own clips (README "Your own videos"): a dataset made by `manipred import videos ... --out data/myclips`,
-# hand tracked with CamShift (or `tracker: boxes` when the import got box files), HOG features, the paper's
+# hand tracked by the learned tracker `mediapipe` (MediaPipe Hands; CamShift puts the box on the forearm in real
+# video, see benchmarks/tracking_iou.md), or `tracker: boxes` when the import got box files; HOG features, the paper's
 # LSTM; leave-one-subject-out (`manipred crossval`), or `split: predefined` with a split column.
 seed_everything: 0
 trainer:
@@ -8,7 +9,7 @@ trainer:
   accelerator: cpu
 data:
   dataset: {name: manifest, root: data/myclips}
-  tracker: camshift
+  tracker: mediapipe
   backbone: hog
   crop: {scale: 1.6}
   split: loso
