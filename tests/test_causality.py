@@ -55,3 +55,47 @@ def test_prediction_on_a_cut_clip_is_a_prefix_of_the_full_clips(kind, data, tmp_
             np.testing.assert_allclose(got.probs, full[0].probs[: t + 1], atol=1e-6, rtol=0)
             alone = module.predict_batch(collate(cut[:1]))[0]
             np.testing.assert_allclose(alone.probs, full[0].probs[: t + 1], atol=1e-6, rtol=0)
+
+
+def test_vf_prediction_on_a_cut_clip_is_a_prefix_of_the_full_clips(data, tmp_path):
+    """V+F end to end: a force LSTM fitted by ``fit``, then an action LSTM fitted on its predicted forces
+    (``data.force_model``). A clip cut at frame t goes through the same two stages as the data module runs
+    them (the force model on the cut backbone features, its forces appended, the action model) and must
+    give the first t+1 rows of the full clip's probabilities.
+
+    Broken once by making ``SequenceDataModule._predicted_forces`` divide each clip's clamped forces by that
+    clip's per-finger maximum (frame t then saw the force peak after t): the cut clip's rows differed from the
+    full clip's at t=0 (assert_allclose: "Not equal to tolerance rtol=0, atol=1e-06")."""
+    root = {"name": "manifest", "root": str(data)}
+    force_cfg = {"trainer": {"max_epochs": 1, "default_root_dir": str(tmp_path / "force"), "accelerator": "cpu"},
+                 "data": {"dataset": root, "batch_size": 4},
+                 "model": {"class_path": "manipred.models.module.ManipulationModule",
+                           "init_args": {"encoder": {"name": "lstm", "hidden": 8, "proj": 8},
+                                         "heads": {"force": {"name": "force"}}}}}
+    (tmp_path / "force.yaml").write_text(yaml.safe_dump(force_cfg))
+    fckpt = tmp_path / "force" / "model.ckpt"
+    vf = {"dataset": root, "batch_size": 4, "force_model": {"config": str(tmp_path / "force.yaml"), "ckpt": str(fckpt)}}
+    cfg = {"trainer": {"max_epochs": 1, "default_root_dir": str(tmp_path / "fit"), "accelerator": "cpu"},
+           "data": vf, "model": {"class_path": "manipred.models.module.ManipulationModule",
+                                 "init_args": {"encoder": {"name": "lstm", "hidden": 8, "proj": 8}}}}
+    (tmp_path / "cfg.yaml").write_text(yaml.safe_dump(cfg))
+    assert main(["fit", "--config", str(tmp_path / "cfg.yaml")]) == 0  # trains the force model first
+    assert fckpt.is_file()
+    ckpt = tmp_path / "fit" / "model.ckpt"
+    module = load_module(ckpt, torch.load(ckpt, map_location="cpu", weights_only=False))
+    dm = SequenceDataModule(**vf)
+    dm.setup("test")
+    n_forces = len(dm.dims.fingers)
+    assert module.dims.input_dim == dm.dims.input_dim == 12 + n_forces
+    items = dm.test_items[:3]
+    raw = np.asarray(items[0]["features"])[:, :-n_forces]  # the plain backbone features
+    with torch.inference_mode():
+        full = module.predict_batch(collate(items))
+        for t in (0, 4, 11):
+            cut = [{**items[0], "features": raw[: t + 1].copy(), "forces": items[0]["forces"][: t + 1]}]
+            dm._predicted_forces(cut)  # stage 1 on the cut clip only
+            assert cut[0]["features"].shape == (t + 1, 12 + n_forces)
+            got = module.predict_batch(collate(cut + items[1:]))[0]  # padded next to longer clips
+            np.testing.assert_allclose(got.probs, full[0].probs[: t + 1], atol=1e-6, rtol=0)
+            alone = module.predict_batch(collate(cut))[0]
+            np.testing.assert_allclose(alone.probs, full[0].probs[: t + 1], atol=1e-6, rtol=0)

@@ -1,5 +1,6 @@
-"""Streaming equals offline beyond the LSTM-with-boxes case of test_online.py: a baseline, CamShift started
-by its skin detector (no box files at all) and ``label_space: all`` (no object given to the stream)."""
+"""Streaming equals offline beyond the LSTM-with-boxes case of test_online.py: a baseline, V+F (an action
+model fed by a force model's predicted forces), CamShift started by its skin detector (no box files at all)
+and ``label_space: all`` (no object given to the stream)."""
 import csv
 
 import numpy as np
@@ -37,8 +38,10 @@ MODELS = {
 
 @pytest.mark.parametrize("kind", list(MODELS))
 def test_stream_equals_offline_without_boxes_and_all_classes(kind, noboxes, tmp_path):
-    """Broken once by making the streaming predictor reset its tracker only at construction (not in reset):
-    the second clip's boxes, hence features and probabilities, differed from the offline ones."""
+    """Broken once by making ``OnlinePredictor.reset`` call ``self.tracker.reset()`` only the first time (at
+    construction), so the second streamed clip began with the first clip's CamShift window and colour model:
+    the svm case failed on that clip (assert_allclose: "Mismatched elements: 138 / 140 (98.6%)", max absolute
+    difference 0.82)."""
     class_path, init = MODELS[kind]
     cfg = {"trainer": {"max_epochs": 2, "default_root_dir": str(tmp_path / "run"), "accelerator": "cpu"},
            "data": {"dataset": {"name": "manifest", "root": str(noboxes)}, "tracker": "camshift",
@@ -52,5 +55,41 @@ def test_stream_equals_offline_without_boxes_and_all_classes(kind, noboxes, tmp_
     pred = OnlinePredictor.from_checkpoint(tmp_path / "run" / "model.ckpt")
     for off in offline[:3]:
         on = pred.predict_video(records[off.seq_id].video)  # no boxes, no object: every class is allowed
+        assert on.probs.shape == off.probs.shape
+        np.testing.assert_allclose(on.probs, off.probs, atol=1e-5, rtol=0)
+
+
+def test_vf_stream_equals_offline(noboxes, tmp_path):
+    """V+F: a force LSTM fitted by ``fit`` on the rendered set, then an action LSTM fitted on its predicted
+    forces (``data.force_model``); the streaming predictor (force network stepped frame by frame, its clamped
+    forces appended to the features) must give the offline run's probabilities for every test clip, streamed
+    one after another, each with its object given (``label_space: object``).
+
+    Broken once by making ``NetStepper.reset`` keep the force network's recurrent state (``prestate``) from
+    the previous clip: the second streamed clip failed (assert_allclose: "Not equal to tolerance rtol=0,
+    atol=1e-05")."""
+    data = {"dataset": {"name": "manifest", "root": str(noboxes)}, "tracker": "camshift",
+            "backbone": {"name": "hog", "input_size": 64}, "cache_dir": str(tmp_path / "cache"), "batch_size": 4}
+    lstm = {"name": "lstm", "hidden": 8, "proj": 8}
+    force_cfg = {"trainer": {"max_epochs": 2, "default_root_dir": str(tmp_path / "force"), "accelerator": "cpu"},
+                 "data": data, "model": {"class_path": "manipred.models.module.ManipulationModule",
+                                         "init_args": {"encoder": lstm, "heads": {"force": {"name": "force"}}}}}
+    (tmp_path / "force.yaml").write_text(yaml.safe_dump(force_cfg))
+    fckpt = tmp_path / "force" / "model.ckpt"
+    cfg = {"trainer": {"max_epochs": 2, "default_root_dir": str(tmp_path / "run"), "accelerator": "cpu"},
+           "data": {**data, "label_space": "object",
+                    "force_model": {"config": str(tmp_path / "force.yaml"), "ckpt": str(fckpt)}},
+           "model": {"class_path": "manipred.models.module.ManipulationModule", "init_args": {"encoder": lstm}}}
+    (tmp_path / "cfg.yaml").write_text(yaml.safe_dump(cfg))
+    assert main(["fit", "--config", str(tmp_path / "cfg.yaml")]) == 0  # trains the force model first
+    assert fckpt.is_file()
+    offline = load_predictions(tmp_path / "run" / "predictions.npz")
+    records = {r.seq_id: r for r in load_dataset(noboxes).records}
+    pred = OnlinePredictor.from_checkpoint(tmp_path / "run" / "model.ckpt")
+    assert pred.stepper.prenet is not None  # the force network runs in the stream
+    assert pred.input_dim == pred.backbone.feature_dim + len(pred.fingers)
+    for off in offline[:3]:
+        rec = records[off.seq_id]
+        on = pred.predict_video(rec.video, object=rec.object)
         assert on.probs.shape == off.probs.shape
         np.testing.assert_allclose(on.probs, off.probs, atol=1e-5, rtol=0)
