@@ -33,7 +33,7 @@ def data(tmp_path_factory):
 def test_prediction_on_a_cut_clip_is_a_prefix_of_the_full_clips(kind, data, tmp_path):
     """Broken once by adding to the recurrent encoders' input the reversed cumulative sum of the projected
     features (frame t then saw frames after t): the lstm's cut-clip rows differed from the full clip's.
-    V+F's causality (its force model is one of these encoders) is not covered here."""
+    V+F has its own test below."""
     class_path, init = MODELS[kind]
     cfg = {"trainer": {"max_epochs": 1, "default_root_dir": str(tmp_path / "fit"), "accelerator": "cpu"},
            "data": {"dataset": {"name": "manifest", "root": str(data)}, "batch_size": 4},
@@ -65,7 +65,8 @@ def test_vf_prediction_on_a_cut_clip_is_a_prefix_of_the_full_clips(data, tmp_pat
 
     Broken once by making ``SequenceDataModule._predicted_forces`` divide each clip's clamped forces by that
     clip's per-finger maximum (frame t then saw the force peak after t): the cut clip's rows differed from the
-    full clip's at t=0 (assert_allclose: "Not equal to tolerance rtol=0, atol=1e-06")."""
+    full clip's at t=0 (assert_allclose, padded case: "Mismatched elements: 3 / 6 (50%)", max absolute
+    difference 2.4e-04 against atol 1e-06)."""
     root = {"name": "manifest", "root": str(data)}
     force_cfg = {"trainer": {"max_epochs": 1, "default_root_dir": str(tmp_path / "force"), "accelerator": "cpu"},
                  "data": {"dataset": root, "batch_size": 4},

@@ -66,8 +66,8 @@ def test_vf_stream_equals_offline(noboxes, tmp_path):
     one after another, each with its object given (``label_space: object``).
 
     Broken once by making ``NetStepper.reset`` keep the force network's recurrent state (``prestate``) from
-    the previous clip: the second streamed clip failed (assert_allclose: "Not equal to tolerance rtol=0,
-    atol=1e-05")."""
+    the previous clip: the second streamed clip failed (assert_allclose: "Mismatched elements: 35 / 140 (25%)",
+    max absolute difference 7.6e-05 against atol 1e-05; the 2-epoch models are weak, so the margin is small)."""
     data = {"dataset": {"name": "manifest", "root": str(noboxes)}, "tracker": "camshift",
             "backbone": {"name": "hog", "input_size": 64}, "cache_dir": str(tmp_path / "cache"), "batch_size": 4}
     lstm = {"name": "lstm", "hidden": 8, "proj": 8}
