@@ -334,7 +334,11 @@ CASES += IMPORT_CASES
 # ---- end of manipred import cases --------------------------------------------------------------------------
 
 
-@pytest.mark.parametrize("case", CASES, ids=[c[0] for c in CASES])
+FITS_FIRST = {"ckpt-from-other-config", "ckpt-plugin-missing"}  # these run a real ``fit`` before the bad input
+
+
+@pytest.mark.parametrize("case", [pytest.param(c, id=c[0], marks=[pytest.mark.slow] if c[0] in FITS_FIRST else [])
+                                  for c in CASES])
 def test_bad_input(case, tmp_path, videos, capsys):
     name, setup, expected = case
     argv = setup(tmp_path, videos)

@@ -42,6 +42,7 @@ def reference():
     return ref[:, 1:5], ref[:, 5].astype(bool), ref[:, 7].astype(bool)
 
 
+@pytest.mark.slow  # the real tracker over all 455 frames of the real clip (the ``tracked`` fixture)
 def test_real_clip_iou_against_reference(frames, tracked):
     """Goal of issue 14: IoU > 0.5 on >= 90 % of the frames with a visible hand (measured 97.6 %, mean 0.83;
     camshift: 0 %). Broken on purpose once: landmarks mapped back from the crop without its rotation
@@ -59,6 +60,7 @@ def test_real_clip_iou_against_reference(frames, tracked):
     assert (box_iou(cs, ref[:150]) > 0.5).mean() < 0.5  # the problem the issue describes: camshift is off the hand
 
 
+@pytest.mark.slow  # the real tracker over all 455 frames of the real clip (the ``tracked`` fixture)
 def test_real_clip_hand_visible_and_landmarks(tracked):
     """The hand is in view in every frame of box.mp4: the tracker says so, and its landmarks lie on it.
     Hand centres read off frames 0/50/100/149 by eye (the camshift test's, 640×480 px) lie in the box."""

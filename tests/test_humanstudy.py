@@ -185,6 +185,7 @@ def test_max_frames_and_remake(data, tmp_path):
         make_study(data, tmp_path / "other", objects=["cup"], segments_per_participant=10, offsets=(0, 10))
 
 
+@pytest.mark.slow  # renders a video set and runs the real ``make`` command
 def test_patches_are_the_models_patches(tmp_path):
     """On a synthetic video dataset with the default camshift tracker, the segment frames are the feature
     cache's hand patches (same tracker steps and crop), JPEG-compressed."""
