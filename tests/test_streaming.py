@@ -40,8 +40,8 @@ MODELS = {
 def test_stream_equals_offline_without_boxes_and_all_classes(kind, noboxes, tmp_path):
     """Broken once by making ``OnlinePredictor.reset`` call ``self.tracker.reset()`` only the first time (at
     construction), so the second streamed clip began with the first clip's CamShift window and colour model:
-    the svm case failed on that clip (assert_allclose: "Mismatched elements: 138 / 140 (98.6%)", max absolute
-    difference 0.82)."""
+    both cases failed on that clip (assert_allclose: svm "Mismatched elements: 138 / 140 (98.6%)", max absolute
+    difference 0.82; lstm "137 / 140 (97.9%)", max absolute difference 2.0e-03)."""
     class_path, init = MODELS[kind]
     cfg = {"trainer": {"max_epochs": 2, "default_root_dir": str(tmp_path / "run"), "accelerator": "cpu"},
            "data": {"dataset": {"name": "manifest", "root": str(noboxes)}, "tracker": "camshift",
