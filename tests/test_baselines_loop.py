@@ -30,11 +30,13 @@ def _odd_dataset(root):
     return root, sum(r["subject"] == "s2" for r in rows)
 
 
-def _config(tmp, root, name, **trainer):
+def _config(tmp, root, name, decision=None, **trainer):
     cfg = {"trainer": {"max_epochs": 1, "default_root_dir": str(tmp / name), "accelerator": "cpu", **trainer},
            "data": {"dataset": {"name": "manifest", "root": str(root)}, "batch_size": 4},
            "model": {"class_path": "manipred.baselines.module.BaselineModule",
                      "init_args": {"baseline": {"name": "svm", "window": 8, "stride": 2, "pca_components": 8}}}}
+    if decision is not None:
+        cfg["decision"] = decision
     path = tmp / f"{name}.yaml"
     path.write_text(yaml.safe_dump(cfg))
     return path
@@ -89,7 +91,10 @@ def test_no_held_out_subject_reaches_the_baseline(tmp_path, monkeypatch):
 
     monkeypatch.setattr(BaselineModule, "training_step", step_spy)
     monkeypatch.setattr(SVMBaseline, "fit", fit_spy)
-    assert main(["fit", "--config", str(_config(tmp_path, root, "spy"))]) == 0
+    # a pinned rule trains no inner models, so every step and fit seen is the outer fit's (what the inner
+    # models see is checked by tests/test_decision_fit.py's leakage test)
+    pinned = {"name": "stable", "k": 5, "threshold": 0.5}
+    assert main(["fit", "--config", str(_config(tmp_path, root, "spy", decision=pinned))]) == 0
     records = load_dataset(root).records
     train = [r for r in records if r.subject != "s2"]  # loso, last fold: s2 held out
     assert set(steps) == {"s0", "s1"} and len(steps) == len(train)
