@@ -72,7 +72,7 @@ class ManipredCLI(LightningCLI):
         super()._parse_ckpt_path()
 
     def before_fit(self) -> None:
-        self._untrained = copy.deepcopy(self.model)  # inner-fold models for tuning the decision rule start from it
+        self._untrained = _detached_copy(self.model, self.trainer)  # inner-fold models for tuning the decision rule start from it
         run = self._run_dir()
         last = run / "checkpoints" / "last.ckpt"
         cfg = self.config_init["fit"]
@@ -173,6 +173,13 @@ def _plain(v):
     if isinstance(v, list):
         return [_plain(x) for x in v]
     return v
+
+
+def _detached_copy(model, trainer):
+    """A deep copy of ``model`` in which every reference to ``trainer``, its loggers and its data module is None:
+    copying those would copy the loggers (each W&B logger copy re-attaches to the run and warns) and the data."""
+    shared = [trainer, *trainer.loggers, getattr(trainer, "datamodule", None)]
+    return copy.deepcopy(model, {id(x): None for x in shared if x is not None})
 
 
 def summary_line(metrics: dict, run_dir: Path) -> str:

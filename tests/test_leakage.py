@@ -58,7 +58,8 @@ def test_crossval_trains_without_the_held_out_subject_and_folds_cover_the_datase
     real = ManipulationModule.training_step
 
     def spy(self, batch, batch_idx):
-        fold = self.trainer.datamodule.fold_name
+        dm = self.trainer.datamodule  # the decision rule's inner fits train on an InnerData of the outer fold
+        fold = getattr(dm, "parent", dm).fold_name
         seen.setdefault(fold, set()).update(m["subject"] for m in batch["meta"])
         return real(self, batch, batch_idx)
 
