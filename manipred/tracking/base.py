@@ -13,6 +13,14 @@ def centre_box(frame_shape, frac: float = 1 / 3) -> np.ndarray:
     return np.array([w / 2 - s, h / 2 - s, w / 2 + s, h / 2 + s])
 
 
+def held_box(last: np.ndarray | None, missing: int, hold_frames: int, frame_shape) -> tuple[np.ndarray, bool]:
+    """(box, hand_visible) on a frame with no hand, ``missing`` frames into the gap: the last box while the gap
+    is at most ``hold_frames`` long (then still the last box, but not visible), the centred box before any."""
+    if last is None:
+        return centre_box(frame_shape), False
+    return last.copy(), missing <= hold_frames
+
+
 class Tracker:
     """Follows the hand through a sequence, one frame at a time (causal: uses frames <= t only).
 

@@ -14,7 +14,7 @@ import numpy as np
 
 from manipred.errors import ConfigError, DataError
 from manipred.registry import register
-from manipred.tracking.base import Tracker, centre_box
+from manipred.tracking.base import Tracker, held_box
 
 
 @register("tracker", "boxes")
@@ -47,11 +47,8 @@ class BoxesTracker(Tracker):
             self.last, self.missing, self.hand_visible = box.copy(), 0, True
             return box.copy()
         self.missing += 1
-        if self.last is None:
-            self.hand_visible = False
-            return centre_box(frame.shape)
-        self.hand_visible = self.missing <= self.hold_frames
-        return self.last.copy()
+        box, self.hand_visible = held_box(self.last, self.missing, self.hold_frames, frame.shape)
+        return box
 
     def cache_key(self) -> dict[str, Any]:
         key: dict[str, Any] = {"name": self.name}

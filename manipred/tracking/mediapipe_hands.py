@@ -39,7 +39,7 @@ import numpy as np
 
 from manipred.errors import ConfigError
 from manipred.registry import register
-from manipred.tracking.base import Tracker, centre_box
+from manipred.tracking.base import Tracker, held_box
 from manipred.tracking.landmarks import HandLandmarker, landmark_box, landmarks_roi
 from manipred.tracking.palm import PalmDetector, Roi, palm_roi
 from manipred.tracking.tflite import LANDMARK_MODEL, PALM_MODEL
@@ -144,11 +144,8 @@ class MediaPipeHandsTracker(Tracker):
             return self.last_box.copy()
         self.roi = None
         self.missing += 1
-        if self.last_box is None:
-            self.hand_visible = False
-            return centre_box(frame.shape)
-        self.hand_visible = self.missing <= self.hold_frames
-        return self.last_box.copy()
+        box, self.hand_visible = held_box(self.last_box, self.missing, self.hold_frames, frame.shape)
+        return box
 
     def cache_key(self) -> dict[str, Any]:
         return {"name": self.name, "min_detection": self.min_detection, "min_presence": self.min_presence,
