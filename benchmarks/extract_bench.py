@@ -49,7 +49,7 @@ import numpy as np
 import torch
 
 from manipred import registry
-from manipred.data import synth
+from manipred import synth
 from manipred.data.cache import CropConfig, _PatchSequences, extract
 from manipred.data.manifest import load_dataset
 

@@ -36,7 +36,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from manipred.data import synth, synth_actions, synth_render
+from manipred import synth
 from manipred.data.manifest import load_dataset, read_boxes
 from manipred.data.video import read_frames
 from manipred.errors import ConfigError
@@ -97,7 +97,7 @@ def main(argv=None) -> int:
     a = ap.parse_args(argv)
     load0 = os.getloadavg()
     # keyed by the generator's source, so a changed renderer gets a fresh folder (synth.json would not differ)
-    src = b"".join(Path(m.__file__).read_bytes() for m in (synth, synth_render, synth_actions))
+    src = b"".join(f.read_bytes() for f in sorted(Path(synth.__file__).parent.glob("*.py")))
     root = Path(a.data) / f"{a.preset}-{hashlib.sha1(src).hexdigest()[:10]}"
     try:
         synth.generate(a.preset, root, progress=False)

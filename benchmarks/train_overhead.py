@@ -112,7 +112,7 @@ def machine() -> dict:
 # ------------------------------------------------------------------------------------------------ data
 def make_dataset(root: Path) -> Path:
     """625 structured 4096-d sequences, features only, in the manipred layout (cf. make_feature_dataset)."""
-    from manipred.data import synth_actions as A
+    from manipred.synth import actions as A
     from manipred.data.manifest import write_dataset
 
     stamp = root / "bench_params.json"

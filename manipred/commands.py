@@ -72,7 +72,7 @@ def _box_coverage(ds) -> None:
 
 
 def synth(argv: list[str]) -> int:
-    from manipred.data import synth as gen
+    from manipred import synth as gen
 
     p = _parser("synth", "Generate a procedural synthetic dataset (SynthMAD/SynthHAF) in the manipred layout.")
     p.add_argument("--preset", default="quickstart", help=f"one of {', '.join(gen.PRESETS)}")

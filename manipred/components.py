@@ -14,6 +14,7 @@ MODULES = (
     "manipred.baselines.svm",
     "manipred.baselines.hmm",
     "manipred.data.datasets",
+    "manipred.synth.dataset",
     "manipred.decision.stable",
     "manipred.decision.threshold",
     "manipred.decision.teaser",

@@ -13,7 +13,7 @@ import pytest
 import yaml
 
 from manipred.cli import main
-from manipred.data import synth
+from manipred import synth
 from manipred.data.manifest import write_dataset
 from tests.conftest import make_feature_dataset
 

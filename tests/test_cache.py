@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 import yaml
 
-from manipred.data import synth
+from manipred import synth
 from manipred.data.cache import CropConfig, extract
 from manipred.data.manifest import load_dataset
 

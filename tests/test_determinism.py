@@ -13,7 +13,7 @@ import yaml
 
 from manipred.cli import main
 from manipred.contract import load_predictions
-from manipred.data import synth
+from manipred import synth
 
 pytestmark = pytest.mark.slow
 

@@ -189,7 +189,7 @@ def test_max_frames_and_remake(data, tmp_path):
 def test_patches_are_the_models_patches(tmp_path):
     """On a synthetic video dataset with the default camshift tracker, the segment frames are the feature
     cache's hand patches (same tracker steps and crop), JPEG-compressed."""
-    from manipred.data import synth
+    from manipred import synth
     from manipred.data.cache import CropConfig, _PatchSequences
 
     root = synth.generate("tiny", tmp_path / "tiny", progress=False, workers=1)

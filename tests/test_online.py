@@ -23,7 +23,7 @@ from tests.conftest import BOX_MP4  # noqa: E402
 def trained(tmp_path_factory):
     """A tiny synthetic video dataset and an LSTM action+force model fitted on it (once per module), with the
     default decision rule (threshold, tuned on out-of-fold predictions of 3 inner models of the training fold)."""
-    from manipred.data import synth
+    from manipred import synth
     from manipred.data.manifest import load_dataset
 
     tmp = tmp_path_factory.mktemp("online")

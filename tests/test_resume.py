@@ -11,7 +11,7 @@ import pytest
 import torch
 import yaml
 
-from manipred.data import synth
+from manipred import synth
 from manipred.data.manifest import load_dataset
 from tests.conftest import make_feature_dataset
 
@@ -106,6 +106,6 @@ def test_synth_killed_resumes_without_redoing(tmp_path):
     videos = lambda: len(list((out / "videos").glob("*.mp4"))) if (out / "videos").is_dir() else 0  # noqa: E731
     assert kill_when(start("synth", "--preset", "tiny", "--out", str(out)), lambda: videos() >= 5)
     assert not (out / "manifest.csv").exists(), "the manifest is written last"
-    synth.generate("tiny", out, progress=False)
-    assert 0 < synth.LAST_RUN["skipped"] and len(synth.LAST_RUN["rendered"]) < 30
+    done = synth.run("tiny", out, progress=False)
+    assert 0 < done.skipped and len(done.rendered) < 30
     assert len(load_dataset(out).records) == 30

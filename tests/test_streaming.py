@@ -9,7 +9,7 @@ import yaml
 
 from manipred.cli import main
 from manipred.contract import load_predictions
-from manipred.data import synth
+from manipred import synth
 from manipred.data.manifest import load_dataset
 from manipred.online.predictor import OnlinePredictor
 

@@ -1,4 +1,4 @@
-"""The synthetic benchmark generator (manipred.data.synth): presets, layout, determinism, resume, glove volts."""
+"""The synthetic benchmark generator (manipred.synth): presets, layout, determinism, resume, glove volts."""
 from __future__ import annotations
 
 import filecmp
@@ -11,9 +11,13 @@ import pytest
 from scipy.signal import find_peaks
 
 from manipred.contract import FINGERS
-from manipred.data import glove, synth
+from manipred import synth
+from manipred.data import glove
 from manipred.data.manifest import load_dataset, read_boxes, read_forces
 from manipred.errors import ConfigError
+from manipred.synth import actions
+from manipred.synth.clip import Clip
+from manipred.synth.plan import plan_clips
 
 SMALL = dict(subjects=2, reps=1, width=96, height=72, frames=(24, 30))  # 10 clips per object
 
@@ -38,7 +42,7 @@ def test_preset_definitions_count_and_label():
     mad = synth.plan("mad")
     assert len(mad) == 625
     per = Counter((s.object, s.action) for s in mad)
-    assert set(per) == {(o, a) for o, acts in synth.A.MAD_ACTIONS.items() for a in acts}
+    assert set(per) == {(o, a) for o, acts in actions.MAD_ACTIONS.items() for a in acts}
     assert set(per.values()) == {25} and ("knife", "poke a hole") in per
     haf = synth.plan("haf")
     assert len(haf) == 500 and len({s.subject for s in haf}) == 5
@@ -116,8 +120,9 @@ def test_resume_renders_only_missing_clip(tiny, tmp_path):
         (root / sub / f"{sid}.{ext}").unlink()
     (root / "manifest.csv").unlink()
     (root / "dataset.json").unlink()
-    synth.generate("tiny", root, seed=0, progress=False)
-    assert synth.LAST_RUN["rendered"] == [sid] and synth.LAST_RUN["skipped"] == 29
+    done = synth.run("tiny", root, seed=0, progress=False)
+    assert done.root == root and done.rendered == [sid] and done.skipped == 29
+    assert done.frames == next(s.n_frames for s in synth.plan("tiny") if s.seq_id == sid)
     assert (root / "manifest.csv").read_bytes() == manifest
     assert filecmp.cmp(root / f"forces/{sid}.csv", tiny / f"forces/{sid}.csv", shallow=False)
     load_dataset(root)
@@ -152,10 +157,10 @@ def test_haf_volts_recover_true_forces(haf):
 
 def test_forces_follow_the_action():
     cfg = synth.resolve("mad", width=96, height=72)
-    specs = {(s.object, s.action): s for s in synth._plan(cfg, 0) if s.subject == "s01" and s.rep == 0}
+    specs = {(s.object, s.action): s for s in plan_clips(cfg, 0) if s.subject == "s01" and s.rep == 0}
 
     def forces(obj, action):
-        c = synth.Clip(specs[(obj, action)], cfg, 0)
+        c = Clip(specs[(obj, action)], cfg, 0)
         t = np.arange(-0.2, c.T, 1 / 240)
         return c.forces_at(t)
 

@@ -186,7 +186,7 @@ def test_camshift_tracks_hand_on_synthetic_set(tmp_path):
     """The procedural benchmark (tiny preset: 30 clips, 96×72): arm with bare forearm entering from the right,
     skin-coloured distractors, dark skin tones. Mean IoU vs the ground-truth hand box with a first-frame hint,
     measured 0.61 (the tracker without its hand steps, hand_refine=False: 0.45); no hint 0.46 (0.31)."""
-    from manipred.data import synth
+    from manipred import synth
     from manipred.data.manifest import load_dataset, read_boxes
     from manipred.data.video import read_frames
 

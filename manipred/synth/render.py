@@ -19,7 +19,7 @@ ONE = float(1 << SHIFT)
 
 # ------------------------------------------------------------------------------------------------ hand model
 # hand fingers in drawing order pointer, middle, ring, pinky (the glove's FINGERS order is ring, middle,
-# pointer, thumb; forces are computed per glove finger in synth_actions)
+# pointer, thumb; forces are computed per glove finger in manipred.synth.actions)
 FINGER_Y = np.array([0.33, 0.11, -0.11, -0.31])
 FINGER_LEN = np.array([0.90, 1.00, 0.94, 0.74])
 FINGER_R = np.array([0.105, 0.11, 0.10, 0.085])
