@@ -1,0 +1,65 @@
+"""A trial's config: the swept dotted values set into the base config's sections, written as a second config
+file (so values keep their YAML types)."""
+from __future__ import annotations
+
+from copy import deepcopy
+from pathlib import Path
+
+import yaml
+
+from manipred.errors import ConfigError
+from manipred.io import write_text
+
+
+def load_config(path: Path) -> dict:
+    try:
+        data = yaml.safe_load(path.read_text())
+    except OSError as e:
+        raise ConfigError(f"{path}: {e.strerror or e}") from None
+    except yaml.YAMLError as e:
+        raise ConfigError(f"{path}: not valid YAML ({' '.join(str(e).split())})") from None
+    if data is None:
+        return {}
+    if not isinstance(data, dict):
+        raise ConfigError(f"{path}: a config must be a mapping, got {type(data).__name__}")
+    return data
+
+
+def overlay(base: dict, params: dict) -> dict:
+    """The top-level sections of ``base`` that ``params`` touch, whole, with the dotted values set in them.
+
+    Loaded as a second ``--config`` after the base, they give exactly the base with those values replaced
+    (whole sections, because a free-form mapping such as ``encoder: {...}`` is replaced, not merged). A
+    registry shorthand met on the way (``encoder: lstm``) is expanded to ``{name: lstm}``.
+    """
+    out: dict = {}
+    for key, value in params.items():
+        parts = key.split(".")
+        top = parts[0]
+        if top not in out:
+            out[top] = deepcopy(base.get(top)) if top in base else ({} if len(parts) > 1 else None)
+        if len(parts) == 1:
+            out[top] = deepcopy(value)
+            continue
+        node = out[top]
+        if node is None:
+            node = out[top] = {}
+        if not isinstance(node, dict):
+            raise ConfigError(f"parameters.{key}: the base config's {top} is {node!r}, not a mapping")
+        for i, p in enumerate(parts[1:-1], 1):
+            nxt = node.get(p)
+            if nxt is None:
+                nxt = node[p] = {}
+            elif isinstance(nxt, str):
+                nxt = node[p] = {"name": nxt}
+            elif not isinstance(nxt, dict):
+                raise ConfigError(f"parameters.{key}: the base config's {'.'.join(parts[:i + 1])} is {nxt!r}, "
+                                  f"not a mapping (sweep that key itself)")
+            node = nxt
+        node[parts[-1]] = deepcopy(value)
+    return out
+
+
+def write_params(path: Path, base_cfg: dict, params: dict) -> None:
+    write_text(path, "# written by manipred sweep: the swept values merged into the base config's sections\n"
+               + yaml.safe_dump(overlay(base_cfg, params), sort_keys=False))
