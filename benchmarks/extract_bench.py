@@ -1,4 +1,4 @@
-"""Feature extraction throughput: ``manipred.data.cache.extract`` end to end vs the bare backbone forward.
+"""Feature extraction throughput: ``manipred.features.cache.extract`` end to end vs the bare backbone forward.
 
     nice -n 10 python benchmarks/extract_bench.py [--repeats 3] [--out benchmarks/RESULTS.md] [--json FILE]
 
@@ -50,7 +50,7 @@ import torch
 
 from manipred import registry
 from manipred import synth
-from manipred.data.cache import CropConfig, _PatchSequences, extract
+from manipred.features.cache import CropConfig, _PatchSequences, extract
 from manipred.data.manifest import load_dataset
 
 REPO = Path(__file__).resolve().parents[1]

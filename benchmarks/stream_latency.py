@@ -36,7 +36,7 @@ import numpy as np
 import torch
 
 from manipred import registry
-from manipred.data.cache import CropConfig
+from manipred.features.cache import CropConfig
 from manipred.data.video import open_source
 from manipred.io import write_text
 from manipred.models.network import ManipulationNet

@@ -23,7 +23,7 @@ import numpy as np  # noqa: E402
 import torch  # noqa: E402
 
 from manipred import registry  # noqa: E402
-from manipred.data.cache import CropConfig  # noqa: E402
+from manipred.features.cache import CropConfig  # noqa: E402
 from manipred.data.video import iter_frames  # noqa: E402
 from manipred.models.network import ManipulationNet  # noqa: E402
 from manipred.online.predictor import NetStepper, OnlinePredictor  # noqa: E402

@@ -15,6 +15,21 @@ FINGERS = ("ring", "middle", "pointer", "thumb")
 
 
 @dataclass
+class Dims:
+    """What a model needs to know about the data to build itself (stored in every checkpoint as
+    ``manipred_dims``): the feature size per frame, the class names, the number and names of the fingers."""
+
+    input_dim: int
+    class_names: list[str]
+    n_forces: int
+    fingers: list[str]
+
+    @property
+    def n_classes(self) -> int:
+        return len(self.class_names)
+
+
+@dataclass
 class SequencePrediction:
     """Per-frame outputs for one sequence (unpadded: T is the sequence's own length).
 

@@ -47,6 +47,11 @@ class ManipredCLI(LightningCLI):
             from manipred import registry
 
             registry.split_spec("decision", _plain(cfg.decision))
+        if self.subcommand == "fit":  # V+F: stage 1 (the force network) is trained first when its checkpoint is missing
+            init = cfg.model.get("init_args") if isinstance(cfg.model, Namespace) else None
+            stage = init.get("force_stage") if isinstance(init, Namespace) else None
+            if stage is not None:
+                train_force_stage(_plain(stage))
         if cfg.trainer.get("logger") is None:  # not set by the user: CSV always + W&B offline
             cfg.trainer.logger = default_logger_specs(cfg.trainer.default_root_dir)
         callbacks = list(cfg.trainer.get("callbacks") or [])
@@ -160,6 +165,31 @@ class ManipredCLI(LightningCLI):
         path = self._run_dir() / "predictions.npz"
         save_predictions(self.model.test_predictions, path)
         print(f"wrote {len(self.model.test_predictions)} sequence predictions to {path}")
+
+
+def train_force_stage(spec: dict) -> None:
+    """V+F: if the force stage's checkpoint (``model.init_args.force_stage.ckpt``) does not exist, run ``fit
+    --config <force_stage.config>`` with its run directory at the checkpoint's folder. The caller's seed is
+    restored afterwards, so the action model draws the same numbers whether stage 1 ran or was found."""
+    import lightning as L
+    import torch
+
+    from manipred.errors import ConfigError
+    from manipred.models.module import check_force_stage_spec
+
+    check_force_stage_spec(spec)
+    ckpt = Path(spec["ckpt"])
+    if ckpt.is_file():
+        return
+    cfg = spec.get("config")
+    if not cfg:
+        raise ConfigError(f"model.init_args.force_stage.ckpt {ckpt} does not exist and no config to train it was given")
+    seed = torch.initial_seed()  # the outer run's seed (LightningCLI seeded before this hook)
+    print(f"V+F: training the force stage ({cfg}) into {ckpt.parent}")
+    run_lightning(["fit", "--config", str(cfg), f"--trainer.default_root_dir={ckpt.parent}"])
+    L.seed_everything(seed, workers=True, verbose=False)
+    if not ckpt.is_file():
+        raise ConfigError(f"model.init_args.force_stage: training {cfg} did not produce {ckpt} (name it model.ckpt)")
 
 
 def _plain(v):

@@ -10,7 +10,7 @@ import pytest
 import yaml
 
 from manipred import synth
-from manipred.data.cache import CropConfig, extract
+from manipred.features.cache import CropConfig, extract
 from manipred.data.manifest import load_dataset
 
 

@@ -34,9 +34,10 @@ def shrink(cfg_path: Path, shared: Path, out: Path) -> Path:
         # CNNs cost 0.4-15 GFLOP a patch: a smaller clip set keeps these tests to seconds
         data["dataset"] = {**MAD_TINY, "root": str(shared / "mad-cnn"),
                            "overrides": {"subjects": 2, "reps": 1, "frames": [12, 16]}}
-    if "force_model" in data:
-        force_cfg = shrink(REPO / data["force_model"]["config"], shared, out / "force")
-        data["force_model"] = {"config": str(force_cfg), "ckpt": str(out / "force" / "run" / "model.ckpt")}
+    init = cfg["model"].get("init_args") or {}
+    if "force_stage" in init:
+        force_cfg = shrink(REPO / init["force_stage"]["config"], shared, out / "force")
+        init["force_stage"] = {"config": str(force_cfg), "ckpt": str(out / "force" / "run" / "model.ckpt")}
     cfg["trainer"].update(max_epochs=1, default_root_dir=str(out / "run"), accelerator="cpu")
     out.mkdir(parents=True, exist_ok=True)
     path = out / cfg_path.name

@@ -44,7 +44,7 @@ def same_predictions(a, b):
 
 
 def test_cold_warm_and_workers_give_identical_metrics(tiny, tmp_path):
-    """Broken once by removing the extraction DataLoader's own generator in data/cache.py and the dedicated
+    """Broken once by removing the extraction DataLoader's own generator in features/cache.py and the dedicated
     seed in ManipulationModule.build: the cold run's metrics differed from the warm run's (the DataLoader drew
     its base seed from the global RNG only when it extracted)."""
     runs = [("cold", tmp_path / "c1", 0), ("warm", tmp_path / "c1", 0), ("workers", tmp_path / "c2", 2)]

@@ -190,7 +190,7 @@ def test_patches_are_the_models_patches(tmp_path):
     """On a synthetic video dataset with the default camshift tracker, the segment frames are the feature
     cache's hand patches (same tracker steps and crop), JPEG-compressed."""
     from manipred import synth
-    from manipred.data.cache import CropConfig, _PatchSequences
+    from manipred.features.cache import CropConfig, _PatchSequences
 
     root = synth.generate("tiny", tmp_path / "tiny", progress=False, workers=1)
     out = tmp_path / "study"

@@ -24,7 +24,7 @@ def fit(cwd, run_dir):
 def test_quickstart_cold_and_warm_cache_agree_with_the_readme(tmp_path):
     """Cold cache (the first run: data rendered, features extracted) and warm cache (a second run into a
     fresh run directory) give identical metrics, and they are the figures the README quotes.
-    Broken once by dropping the dedicated generators (data/cache.py's extraction DataLoader, the seeded
+    Broken once by dropping the dedicated generators (features/cache.py's extraction DataLoader, the seeded
     init in ManipulationModule.build): cold 0.396/0.467, warm 0.411/0.400 -- the reported defect.
     The first run prints at most 15 lines, the result line last; broken once by going back to Lightning's
     WandbLogger (43 lines). Wall time is measured in benchmarks/wallclock.py, not asserted here."""

@@ -187,7 +187,7 @@ def test_calibration_simple_model_is_above_chance_but_not_perfect(tmp_path_facto
     SynthMAD set: clearly above chance late in the clip, near chance early in the approach, never perfect."""
     from sklearn.linear_model import LogisticRegression
 
-    from manipred.data.cache import CropConfig, extract
+    from manipred.features.cache import CropConfig, extract
     from manipred.data.manifest import load_dataset
 
     root = synth.generate("tiny", tmp_path_factory.mktemp("calib") / "d", progress=False, subjects=4, reps=3)

@@ -11,15 +11,13 @@ degenerate HMM) fails on every rank with the same one-line error instead of leav
 """
 from __future__ import annotations
 
-import lightning as L
 import numpy as np
 import torch
 
 from manipred import registry
 from manipred.baselines.base import DegenerateFitError
 from manipred.errors import DataError, ManipredError
-from manipred.models.module import PredictsSequences, check_checkpoint_dims
-from manipred.models.outputs import batch_predictions
+from manipred.task import SequenceTask, batch_predictions
 
 
 def to_checkpoint(obj):
@@ -75,7 +73,7 @@ def gather_training_set(share: list[tuple]) -> list[tuple] | None:
     return sorted({item[0]: item for item in reversed(share)}.values(), key=lambda item: item[0])
 
 
-class BaselineModule(PredictsSequences, L.LightningModule):
+class BaselineModule(SequenceTask):
     """A registered baseline (``{name: svm, ...}`` or ``{name: hmm, ...}``) fitted on the training fold only."""
 
     def __init__(self, baseline: str | dict = "svm") -> None:
@@ -85,10 +83,8 @@ class BaselineModule(PredictsSequences, L.LightningModule):
         self.baseline_spec = baseline
         self.automatic_optimization = False
         self.model = None
-        self.dims = None
         self.fitted = False
         self._train: list = []
-        self.test_predictions = []
         self._anchor = torch.nn.Parameter(torch.zeros(1), requires_grad=False)  # gives Lightning a device
 
     def setup(self, stage: str) -> None:
@@ -152,16 +148,11 @@ class BaselineModule(PredictsSequences, L.LightningModule):
         return batch_predictions(batch, padded, None, self.dims.class_names)
 
     def on_save_checkpoint(self, checkpoint: dict) -> None:
-        checkpoint["manipred_dims"] = vars(self.dims)
-        self.save_decision(checkpoint)
+        super().on_save_checkpoint(checkpoint)
         checkpoint["manipred_baseline"] = {"fitted": self.fitted, "state": to_checkpoint(self.model.state_dict()) if self.fitted else None}
 
     def on_load_checkpoint(self, checkpoint: dict) -> None:
-        from manipred.data.datamodule import Dims
-
-        self.dims = Dims(**checkpoint["manipred_dims"])
-        self.load_decision(checkpoint)
-        check_checkpoint_dims(self, self.dims)
+        self.dims = self.dims_from_checkpoint(checkpoint)
         self.model = registry.build("baseline", self.baseline_spec)
         saved = checkpoint.get("manipred_baseline") or {}
         if saved.get("fitted"):

@@ -2,7 +2,6 @@
 from __future__ import annotations
 
 import warnings
-from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -11,24 +10,11 @@ import numpy as np
 import torch
 
 from manipred import registry
+from manipred.contract import Dims
 from manipred.data import splits
-from manipred.data.cache import CropConfig, extract
+from manipred.features.cache import CropConfig, extract
 from manipred.data.manifest import Dataset, read_forces
 from manipred.errors import ConfigError, DataError
-
-
-@dataclass
-class Dims:
-    """What a model needs to know about the data to build itself."""
-
-    input_dim: int
-    class_names: list[str]
-    n_forces: int
-    fingers: list[str]
-
-    @property
-    def n_classes(self) -> int:
-        return len(self.class_names)
 
 
 class _Sequences(torch.utils.data.Dataset):
@@ -98,10 +84,7 @@ class SequenceDataModule(L.LightningDataModule):
         force_norm: forces are divided by a scale and clipped to [0,1]: 'dataset' (max per finger over the
             training sequences), 'subject' (per subject and finger) or 'sequence' (per sequence and finger).
         batch_size: sequences per batch (the paper: 10).
-        force_model: V+F (the paper's two-stage model): ``{config: FORCE_CFG, ckpt: CKPT}`` — a force model
-            (trained on a force dataset such as HAF) whose per-frame predicted forces are appended to the
-            visual features. If ``ckpt`` does not exist yet, ``manipred fit --config FORCE_CFG`` is run first
-            with its run directory at ``ckpt``'s folder, so one config trains both stages.
+        force_model: removed; V+F is ``model.init_args.force_stage`` (the force network is part of the model).
         monitor_test_fold: also log loss/accuracy on the held-out fold after every training epoch (for
             watching curves only; nothing is selected on it). ``manipred validate --config`` always does it.
     """
@@ -128,9 +111,9 @@ class SequenceDataModule(L.LightningDataModule):
         self.label_space, self.objects, self.force_norm = label_space, objects, force_norm
         self.batch_size, self.num_workers = batch_size, num_workers
         self.cache_dir, self.cache_dtype = cache_dir, cache_dtype
-        if force_model is not None and not {"ckpt"} <= set(force_model) <= {"config", "ckpt"}:
-            raise ConfigError(f"data.force_model needs keys ckpt (and config to train it), got {sorted(force_model)}")
-        self.force_model = force_model
+        if force_model is not None:
+            raise ConfigError("data.force_model has moved: V+F is now model.init_args.force_stage: "
+                              "{config: FORCE_CFG, ckpt: CKPT} (the same keys, under the model)")
         self.monitor_test_fold = monitor_test_fold
         self.ds: Dataset | None = None
         self.dims: Dims | None = None
@@ -159,41 +142,6 @@ class SequenceDataModule(L.LightningDataModule):
         self.extracted = extract(ds, self.tracker_spec, self.backbone_spec, self.crop, self.cache_dir,
                                  self.cache_dtype, self.num_workers)
         self.feature_paths = self.extracted.paths
-        if self.force_model is not None:
-            self._ensure_force_model()
-
-    def _ensure_force_model(self) -> Path:
-        ckpt = Path(self.force_model["ckpt"])
-        seed = torch.initial_seed()  # the outer run's seed: restored below so both stages stay deterministic
-        if not ckpt.is_file():
-            cfg = self.force_model.get("config")
-            if not cfg:
-                raise ConfigError(f"data.force_model.ckpt {ckpt} does not exist and no config to train it was given")
-            from manipred.lightning_cli import run_lightning
-
-            print(f"V+F: training the force model ({cfg}) into {ckpt.parent}")
-            run_lightning(["fit", "--config", str(cfg), f"--trainer.default_root_dir={ckpt.parent}"])
-            if not ckpt.is_file():
-                raise ConfigError(f"data.force_model: training {cfg} did not produce {ckpt} (name it model.ckpt)")
-        L.seed_everything(seed, verbose=False)
-        return ckpt
-
-    def _predicted_forces(self, items: list[dict]) -> None:
-        """Append the force model's per-frame forces to every sequence's features (V+F)."""
-        from manipred.models.module import ManipulationModule
-
-        ckpt = self._ensure_force_model()
-        fm = ManipulationModule.load_from_checkpoint(ckpt, map_location="cpu", weights_only=False).eval()
-        if "force" not in fm.net.heads:
-            raise ConfigError(f"data.force_model {ckpt}: the model has no force head")
-        if fm.dims.input_dim != items[0]["features"].shape[1]:
-            raise ConfigError(f"data.force_model {ckpt}: expects {fm.dims.input_dim}-d features, this dataset's "
-                              f"backbone gives {items[0]['features'].shape[1]}-d (use the same tracker/backbone)")
-        with torch.inference_mode():
-            for it in items:
-                x = torch.from_numpy(np.array(it["features"], dtype=np.float32))[None]
-                f = fm.net(x)["force"][0].clamp(0, 1).numpy()
-                it["features"] = np.concatenate([np.asarray(it["features"], np.float32), f], axis=1)
 
     def all_folds(self) -> list[splits.Fold]:
         return splits.folds(self.load().records, self.split, self.k, self.seed)
@@ -234,9 +182,6 @@ class SequenceDataModule(L.LightningDataModule):
                           "meta": {"seq_id": rec.seq_id, "subject": rec.subject, "object": rec.object,
                                    "action": rec.action, "touch_frame": rec.touch_frame}})
         self._normalise_forces(items, fold.train, len(fingers))
-        if self.force_model is not None:
-            self._predicted_forces(items)
-            dim = items[0]["features"].shape[1]
         self.train_items = [items[i] for i in fold.train]
         self.test_items = [items[i] for i in fold.test]
         if not self.train_items or not self.test_items:

@@ -19,7 +19,7 @@ Design (``study.json``, mirrored for the page in ``study.js``):
 
 Frames are the hand patches the models see: the tracker (``camshift`` as in the feature cache, ``mediapipe``
 the learned hand tracker, or ``boxes``)
-steps over the video with the manifest's boxes as hints, exactly as ``manipred.data.cache`` does, and
+steps over the video with the manifest's boxes as hints, exactly as ``manipred.features.cache`` does, and
 ``crop_side`` / ``crop_patch`` cut the patch (``CropConfig`` geometry), resized to ``size`` px for display.
 Each segment is one ``segments/<id>.js`` file holding **only** its frames ``start..cut`` as JPEG data-URIs
 (``HS_SEGMENT(id, {...})``); the page draws them on a canvas at ``fps``. Segment ids are opaque hashes so the
@@ -40,7 +40,7 @@ import cv2
 import numpy as np
 
 from manipred import registry
-from manipred.data.cache import CropConfig, dataset_fingerprint
+from manipred.features.cache import CropConfig, dataset_fingerprint
 from manipred.data.manifest import SequenceRecord, load_dataset, read_boxes
 from manipred.errors import ConfigError, DataError
 from manipred.io import write_json, write_text

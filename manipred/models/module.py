@@ -1,95 +1,29 @@
 """``ManipulationModule``: the Lightning wrapper (losses, optimiser, metrics, checkpoints) around ``ManipulationNet``.
 
 The network is built in ``setup`` from the DataModule's ``dims`` (feature size, classes, fingers); the dims
-are stored in the checkpoint so ``load_from_checkpoint`` rebuilds it without data.
+are stored in the checkpoint so ``load_from_checkpoint`` rebuilds it without data. With a ``force_stage``
+(V+F) the checkpoint also holds the force network's architecture (``manipred_force_stage``) and, in its state
+dict, its weights: the one file streams, exports and reloads even after the force checkpoint is gone.
 """
 from __future__ import annotations
 
+from pathlib import Path
 from typing import Any
 
-import lightning as L
 import torch
 from lightning.pytorch.cli import OptimizerCallable
+from torchmetrics.classification import MulticlassAccuracy
 
 from manipred import registry
+from manipred.contract import Dims
 from manipred.errors import ConfigError
 from manipred.models.network import ManipulationNet
-from manipred.models.outputs import batch_predictions
+from manipred.task import SequenceTask, batch_predictions
+
+IGNORE = -100  # the target of padded frames: MulticlassAccuracy leaves them out
 
 
-class PredictsSequences:
-    """Mixin: collect ``SequencePrediction`` objects during test/predict (the one output contract)."""
-
-    manipred_decision: dict | None = None  # the tuned decision rule record (set by fit, kept in the checkpoint)
-
-    def predict_batch(self, batch: dict) -> list:
-        raise NotImplementedError
-
-    def save_decision(self, checkpoint: dict) -> None:
-        if self.manipred_decision is not None:
-            checkpoint["manipred_decision"] = self.manipred_decision
-
-    def load_decision(self, checkpoint: dict) -> None:
-        self.manipred_decision = checkpoint.get("manipred_decision")
-
-    def test_step(self, batch: dict, batch_idx: int) -> None:
-        self.test_predictions.extend(self.predict_batch(batch))
-
-    def predict_step(self, batch: dict, batch_idx: int):
-        preds = self.predict_batch(batch)
-        self.test_predictions.extend(preds)
-        return preds
-
-    def on_test_epoch_start(self) -> None:
-        self.test_predictions = []
-
-    def on_predict_epoch_start(self) -> None:
-        self.test_predictions = []
-
-    def on_test_epoch_end(self) -> None:
-        self.test_predictions = gather_predictions(self.test_predictions)
-
-    def on_predict_epoch_end(self) -> None:
-        self.test_predictions = gather_predictions(self.test_predictions)
-
-    def _dims_from_trainer(self):
-        dm = getattr(self.trainer, "datamodule", None) if self._trainer is not None else None
-        if dm is None or getattr(dm, "dims", None) is None:
-            raise ConfigError("the model needs a manipred DataModule (data: ...) to know its input size and classes")
-        return dm.dims
-
-
-def gather_predictions(preds: list) -> list:
-    """Under DDP every process tests a share of the sequences: collect all of them on every rank (the
-    distributed sampler repeats a few sequences to even out uneven shares, so keep each seq_id once). A
-    repeated sequence must have been predicted alike by both ranks, else the ranks held different models."""
-    import numpy as np
-    import torch.distributed as dist
-
-    if not (dist.is_available() and dist.is_initialized()) or dist.get_world_size() == 1:
-        return preds
-    shares: list = [None] * dist.get_world_size()
-    dist.all_gather_object(shares, preds)
-    kept: dict = {}
-    for p in sorted((p for share in shares for p in share), key=lambda p: p.seq_id):
-        first = kept.setdefault(p.seq_id, p)
-        if first is not p and not np.allclose(first.probs, p.probs, atol=1e-3):
-            raise RuntimeError(f"sequence {p.seq_id}: two DDP ranks predicted it differently (max difference "
-                               f"{np.abs(first.probs - p.probs).max():.3g}): the ranks test different models")
-    return list(kept.values())
-
-
-def check_checkpoint_dims(module: L.LightningModule, ckpt_dims) -> None:
-    """A checkpoint must match the data it is used with (feature size and classes)."""
-    dm = getattr(module.trainer, "datamodule", None) if module._trainer is not None else None
-    have = getattr(dm, "dims", None)
-    if have is not None and (have.input_dim, have.class_names) != (ckpt_dims.input_dim, ckpt_dims.class_names):
-        raise ConfigError(f"checkpoint expects {ckpt_dims.input_dim}-d features and {ckpt_dims.n_classes} classes "
-                          f"({', '.join(ckpt_dims.class_names[:2])}, ...), the data gives {have.input_dim}-d and "
-                          f"{have.n_classes} classes: a checkpoint from another config?")
-
-
-class ManipulationModule(PredictsSequences, L.LightningModule):
+class ManipulationModule(SequenceTask):
     """Projection -> causal encoder -> per-frame heads, trained with the weighted sum of head losses.
 
     Args:
@@ -97,10 +31,15 @@ class ManipulationModule(PredictsSequences, L.LightningModule):
         heads: head name -> spec; ``action`` (softmax, NLL every frame) and/or ``force`` (MSE), each with a
             ``weight`` (multi-task loss weights).
         optimizer: the optimiser (default Adam, an adaptive-learning-rate method as the paper).
+        force_stage: V+F (the paper's two-stage model): ``{config: FORCE_CFG, ckpt: CKPT}``, a force model
+            (trained on a force dataset such as HAF, same tracker/backbone) whose per-frame predicted forces,
+            clamped to [0, 1], are appended to the features. Its network is rebuilt from ``ckpt`` and frozen
+            inside this one. If ``ckpt`` does not exist, ``manipred fit``/``crossval`` first run
+            ``fit --config FORCE_CFG`` with its run directory at ``ckpt``'s folder, so one config trains both.
     """
 
     def __init__(self, encoder: str | dict = "lstm", heads: dict[str, Any] | None = None,
-                 optimizer: OptimizerCallable = torch.optim.Adam) -> None:
+                 optimizer: OptimizerCallable = torch.optim.Adam, force_stage: dict | None = None) -> None:
         super().__init__()
         heads = heads if heads is not None else {"action": "action"}
         if not heads:
@@ -108,45 +47,67 @@ class ManipulationModule(PredictsSequences, L.LightningModule):
         registry.split_spec("encoder", encoder)
         for spec in heads.values():
             registry.split_spec("head", spec)
+        check_force_stage_spec(force_stage)
         self.save_hyperparameters(ignore=["optimizer"])
         self.encoder_spec, self.heads_spec, self.optimizer_fn = encoder, heads, optimizer
+        self.force_stage_spec = force_stage
+        self.force_stage_arch: dict | None = None  # the force network's encoder/heads/dims, once known
         self.net: ManipulationNet | None = None
-        self.dims = None
-        self.test_predictions = []
         self._train_sums: dict = {}  # per-epoch sums of the training losses (see training_step)
         # The run's seed (LightningCLI seeds before it builds the model): initialisation and each epoch's
         # randomness are drawn from it alone, never from what data preparation left in the global RNG.
         self.init_seed = torch.initial_seed()
 
     # -- building ---------------------------------------------------------------------------------
-    def build(self, dims) -> None:
+    def build(self, dims: Dims) -> None:
         self.dims = dims
+        stage = None
+        if self.force_stage_spec is not None:
+            weights = None
+            if self.force_stage_arch is None:  # first build: from the force model's checkpoint
+                self.force_stage_arch, weights = read_force_stage(self.force_stage_spec["ckpt"], dims)
+            with torch.random.fork_rng(devices=[]):  # its initial draw is overwritten by its weights
+                stage = stage_net(self.force_stage_arch)
+            if weights is not None:
+                stage.load_state_dict(weights)
         with torch.random.fork_rng(devices=[]):  # a dedicated draw: same weights cold or warm feature cache
             torch.manual_seed(self.init_seed)
             self.net = ManipulationNet(dims.input_dim, dims.n_classes, dims.n_forces, self.encoder_spec,
-                                       self.heads_spec)
+                                       self.heads_spec, force_stage=stage)
+        # frame accuracy pooled over every valid frame of the epoch (padding ignored), synchronised under DDP
+        self.val_acc = MulticlassAccuracy(num_classes=dims.n_classes, average="micro", ignore_index=IGNORE)
 
     def setup(self, stage: str) -> None:
         if self.net is None:
+            if stage != "fit" and self._stage_in_checkpoint_only():
+                return  # test/predict --ckpt_path: on_load_checkpoint builds the net from the checkpoint
             self.build(self._dims_from_trainer())
 
+    def _stage_in_checkpoint_only(self) -> bool:
+        spec = self.force_stage_spec
+        return spec is not None and self.force_stage_arch is None and not Path(spec["ckpt"]).is_file()
+
     def on_save_checkpoint(self, checkpoint: dict) -> None:
-        checkpoint["manipred_dims"] = vars(self.dims)
-        self.save_decision(checkpoint)
+        super().on_save_checkpoint(checkpoint)
+        if self.force_stage_arch is not None:
+            checkpoint["manipred_force_stage"] = self.force_stage_arch
 
     def on_load_checkpoint(self, checkpoint: dict) -> None:
-        from manipred.data.datamodule import Dims
-
-        if "manipred_dims" not in checkpoint:
-            raise ConfigError("checkpoint has no manipred_dims: not a manipred model checkpoint")
-        self.load_decision(checkpoint)
-        d = Dims(**checkpoint["manipred_dims"])
-        check_checkpoint_dims(self, d)
+        d = self.dims_from_checkpoint(checkpoint)
+        if self.force_stage_spec is not None:
+            if not isinstance(checkpoint.get("manipred_force_stage"), dict):
+                raise ConfigError("checkpoint has model.force_stage but no manipred_force_stage (the force "
+                                  "network's architecture): not a manipred V+F checkpoint")
+            if self.net is None:  # the weights come with this checkpoint's state dict
+                self.force_stage_arch = checkpoint["manipred_force_stage"]
         if self.net is None or (self.dims.input_dim, self.dims.class_names) != (d.input_dim, d.class_names):
             self.build(d)
 
     # -- training ---------------------------------------------------------------------------------
     def forward(self, batch: dict) -> dict[str, torch.Tensor]:
+        if self.net is None:
+            raise ConfigError(f"model.init_args.force_stage.ckpt {self.force_stage_spec['ckpt']} does not exist and "
+                              f"no checkpoint (--ckpt_path) holds the force stage")
         return self.net(batch["features"], batch["class_mask"], batch["lengths"])
 
     def training_step(self, batch: dict, batch_idx: int) -> torch.Tensor:
@@ -188,11 +149,12 @@ class ManipulationModule(PredictsSequences, L.LightningModule):
             self.log(f"val/loss_{name}", head.loss(out[name], batch), batch_size=bs, sync_dist=True)
         if "action" in out:
             m = batch["mask"]
-            ok = (out["action"].argmax(-1) == batch["target"][:, None])[m].float().mean()
-            self.log("val/acc_frame", ok, batch_size=bs, prog_bar=True, sync_dist=True)
+            target = batch["target"][:, None].expand(m.shape).masked_fill(~m, IGNORE)
+            self.val_acc.update(out["action"].argmax(-1), target)
+            self.log("val/acc_frame", self.val_acc, on_step=False, on_epoch=True, prog_bar=True)
 
     def configure_optimizers(self):
-        return self.optimizer_fn(self.parameters())
+        return self.optimizer_fn([p for p in self.parameters() if p.requires_grad])  # a force stage is frozen
 
     # -- inference (the per-frame output contract) --------------------------------------------------
     def predict_batch(self, batch: dict):
@@ -200,3 +162,39 @@ class ManipulationModule(PredictsSequences, L.LightningModule):
         probs = torch.softmax(out["action"].float(), -1) if "action" in out else None
         return batch_predictions(batch, probs, out.get("force"), self.dims.class_names)
 
+
+# -- V+F: the force stage ---------------------------------------------------------------------------------
+def check_force_stage_spec(spec) -> None:
+    if spec is not None and not (isinstance(spec, dict) and {"ckpt"} <= set(spec) <= {"config", "ckpt"}):
+        got = sorted(spec) if isinstance(spec, dict) else type(spec).__name__
+        raise ConfigError(f"model.init_args.force_stage needs keys ckpt (and config to train it), got {got}")
+
+
+def read_force_stage(ckpt: str | Path, dims: Dims) -> tuple[dict, dict]:
+    """(architecture, weights) of the force network in a ``manipred fit`` checkpoint, checked against the data."""
+    from manipred.io import read_checkpoint
+
+    path = Path(ckpt)
+    if not path.is_file():
+        raise ConfigError(f"model.init_args.force_stage.ckpt {path} does not exist (manipred fit/crossval train it "
+                          f"from force_stage.config first)")
+    raw = read_checkpoint(path)
+    hp = raw.get("hyper_parameters") or {}
+    if "encoder" not in hp or "heads" not in hp:
+        raise ConfigError(f"model.init_args.force_stage {path}: not a ManipulationModule checkpoint")
+    if "force" not in hp["heads"]:
+        raise ConfigError(f"model.init_args.force_stage {path}: the model has no force head")
+    arch = {"encoder": hp["encoder"], "heads": hp["heads"], "dims": dict(raw["manipred_dims"]),
+            "force_stage": raw.get("manipred_force_stage")}
+    if arch["dims"]["input_dim"] != dims.input_dim:
+        raise ConfigError(f"model.init_args.force_stage {path}: expects {arch['dims']['input_dim']}-d features, "
+                          f"this dataset's backbone gives {dims.input_dim}-d (use the same tracker/backbone)")
+    weights = {k[len("net."):]: v for k, v in raw["state_dict"].items() if k.startswith("net.")}
+    return arch, weights
+
+
+def stage_net(arch: dict) -> ManipulationNet:
+    """The force network of ``arch`` (untrained; its weights come from a state dict)."""
+    d = Dims(**arch["dims"])
+    inner = stage_net(arch["force_stage"]) if arch.get("force_stage") else None
+    return ManipulationNet(d.input_dim, d.n_classes, d.n_forces, arch["encoder"], arch["heads"], force_stage=inner)

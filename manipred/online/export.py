@@ -15,8 +15,8 @@ State per encoder (zeros start a sequence, see :func:`initial_state`):
   B×1×R (1 where the buffer slot holds a real frame). The torch step keeps a growing buffer; the exported one
   uses a fixed one and zeroes every layer's output at the empty slots, which is what the left zero padding of
   the offline pass gives, so the outputs are the same.
-* V+F models (a force model's forces appended to the features): the force model's state comes first, prefixed
-  ``force_model.``; ``x`` is the plain backbone features, as for the PyTorch predictor.
+* A network with a force stage (V+F: a frozen force network whose clamped forces are appended to the features
+  inside the model): the stage's state comes first, prefixed ``force_stage.``; ``x`` is the backbone features.
 
 Metadata (``metadata_props``): ``manipred`` holds JSON with the class names, fingers, feature dim, the state
 names/shapes, the tracker/backbone/crop specs and the decision rule (``decision``: name and tuned parameters, as
@@ -36,6 +36,7 @@ from torch import nn
 from manipred.errors import ConfigError
 from manipred.io import atomic_path
 from manipred.models.encoders import GRUEncoder, LSTMEncoder, TCNEncoder
+from manipred.models.network import append_forces
 
 
 def state_spec(encoder: nn.Module) -> list[tuple[str, tuple]]:
@@ -83,42 +84,56 @@ class _EncoderStep(nn.Module):
         return z[:, :, -1] + enc.res(p), [buf, valid]
 
 
+class _NetStep(nn.Module):
+    """``ManipulationNet.step`` with fixed-shape, flat state: (x, class_mask, state list) -> (outputs, new state).
+    Mirrors the net's own composition: its force stage (if any) first, ``net.inputs`` appending the forces."""
+
+    def __init__(self, net: nn.Module) -> None:
+        super().__init__()
+        self.net = net
+        self.stage = _NetStep(net.force_stage) if getattr(net, "force_stage", None) is not None else None
+        self.step_enc = _EncoderStep(net.encoder)
+
+    def state_names(self) -> list[tuple[str, tuple]]:
+        pre = [(f"force_stage.{n}", s) for n, s in self.stage.state_names()] if self.stage is not None else []
+        return pre + state_spec(self.net.encoder)
+
+    def forward(self, x: torch.Tensor, class_mask: torch.Tensor | None, state: list[torch.Tensor]):
+        new_state: list[torch.Tensor] = []
+        if self.stage is not None:
+            n = len(self.stage.state_names())
+            stage_out, stage_state = self.stage(x, None, state[:n])
+            state, new_state = state[n:], list(stage_state)
+            x = append_forces(x, stage_out["force"])
+        h, enc_state = self.step_enc(x, state)
+        out = {name: head(h[:, None], class_mask)[:, 0] for name, head in self.net.heads.items()}
+        return out, new_state + enc_state
+
+
 class StreamingStep(nn.Module):
     """(x, class_mask, *state) -> (probs?, forces?, *new_state): the exported graph's module."""
 
-    def __init__(self, net: nn.Module, prenet: nn.Module | None = None) -> None:
+    def __init__(self, net: nn.Module) -> None:
         super().__init__()
-        self.net, self.prenet = net.eval(), (prenet.eval() if prenet is not None else None)
-        self.step_main = _EncoderStep(net.encoder)
-        self.step_pre = _EncoderStep(prenet.encoder) if prenet is not None else None
+        self.net = net.eval()
+        self.step_net = _NetStep(self.net)
         self.has_action, self.has_force = "action" in net.heads, "force" in net.heads
         if not (self.has_action or self.has_force):
             raise ConfigError("ONNX export: the model has neither an action nor a force head")
 
     def state_names(self) -> list[tuple[str, tuple]]:
-        pre = [(f"force_model.{n}", s) for n, s in state_spec(self.prenet.encoder)] if self.prenet is not None else []
-        return pre + state_spec(self.net.encoder)
+        return self.step_net.state_names()
 
     def output_names(self) -> list[str]:
         return (["probs"] if self.has_action else []) + (["forces"] if self.has_force else [])
 
     def forward(self, x: torch.Tensor, class_mask: torch.Tensor, *state: torch.Tensor):
-        state = list(state)
-        new_state: list[torch.Tensor] = []
-        if self.prenet is not None:
-            n = self.step_pre.n_state
-            hp, sp = self.step_pre(x, state[:n])
-            state = state[n:]
-            new_state += sp
-            x = torch.cat([x, self.prenet.heads["force"](hp[:, None])[:, 0].clamp(0, 1)], dim=1)
-        h, sm = self.step_main(x, state)
-        new_state += sm
+        out, new_state = self.step_net(x, class_mask, list(state))
         outs = []
         if self.has_action:
-            logits = self.net.heads["action"](h[:, None], class_mask)[:, 0]
-            outs.append(torch.softmax(logits, -1))
+            outs.append(torch.softmax(out["action"], -1))
         if self.has_force:
-            outs.append(self.net.heads["force"](h[:, None])[:, 0])
+            outs.append(out["force"])
         return (*outs, *new_state)
 
 
@@ -143,31 +158,23 @@ def export_onnx(ckpt: str | Path, out: str | Path, opset: int = 17) -> dict:
     if not hasattr(module, "net"):
         raise ConfigError(f"{ckpt}: only neural models can be exported to ONNX (this is a baseline)")
     dims, dm = raw["manipred_dims"], dict(raw.get("datamodule_hyper_parameters") or {})
-    prenet = None
-    if dm.get("force_model"):
-        fpath = Path(dm["force_model"]["ckpt"])
-        if not fpath.is_file():
-            raise ConfigError(f"{ckpt}: its V+F force model {fpath} does not exist")
-        prenet = load_module(fpath, torch.load(str(fpath), map_location="cpu", weights_only=False)).net
     meta = {"class_names": list(dims["class_names"]), "fingers": list(dims["fingers"]),
             "tracker": dm.get("tracker"), "backbone": dm.get("backbone"), "crop": dm.get("crop"),
             "cache_dtype": dm.get("cache_dtype", "float32"), "label_space": dm.get("label_space", "object"),
             "decision": checkpoint_decision(ckpt, raw).spec()}
-    D = int(dims["input_dim"]) - (int(dims["n_forces"]) if prenet is not None else 0)
-    return export_step(module.net, out, D, len(dims["class_names"]), prenet=prenet, meta=meta, opset=opset)
+    return export_step(module.net, out, int(dims["input_dim"]), len(dims["class_names"]), meta=meta, opset=opset)
 
 
-def export_step(net: nn.Module, out: str | Path, feature_dim: int, n_classes: int, prenet: nn.Module | None = None,
-                meta: dict | None = None, opset: int = 17) -> dict:
-    """Export ``StreamingStep(net, prenet)`` to ``out`` atomically (temp file + rename); returns the metadata."""
+def export_step(net: nn.Module, out: str | Path, feature_dim: int, n_classes: int, meta: dict | None = None,
+                opset: int = 17) -> dict:
+    """Export ``StreamingStep(net)`` to ``out`` atomically (temp file + rename); returns the metadata."""
     require_onnx()
     import onnx
 
     import copy
 
     net = copy.deepcopy(net).float().cpu()  # the caller's module is left where it is
-    prenet = copy.deepcopy(prenet).float().cpu() if prenet is not None else None
-    model = StreamingStep(net, prenet)
+    model = StreamingStep(net)
     D, C = int(feature_dim), int(n_classes)
     states = model.state_names()
     x = torch.zeros(1, D)
@@ -181,7 +188,7 @@ def export_step(net: nn.Module, out: str | Path, feature_dim: int, n_classes: in
         dyn[f"{n}_out"] = {shape.index("B"): "B"}
     meta = {"format": "manipred-streaming-step/1", "feature_dim": D, "n_classes": C, "inputs": in_names,
             "outputs": out_names, "state": [{"name": n, "shape": list(s)} for n, s in states],
-            "encoder": type(net.encoder).__name__, "v_plus_f": prenet is not None, **(meta or {})}
+            "encoder": type(net.encoder).__name__, **(meta or {})}
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
         with atomic_path(out, suffix=".onnx") as tmp:

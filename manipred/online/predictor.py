@@ -1,11 +1,11 @@
 """``OnlinePredictor``: frame in -> action probabilities, finger forces and an early decision out, causally.
 
-One frame at a time it runs exactly the offline feature path of ``manipred.data.cache`` (``tracker.step(frame,
+One frame at a time it runs exactly the offline feature path of ``manipred.features.cache`` (``tracker.step(frame,
 hint)`` -> ``crop_side``/``crop_patch`` -> backbone, rounded to the cache dtype) and then the trained network's
 ``step`` with explicit recurrent state, so its per-frame outputs equal the offline ones of the same checkpoint
 (``tests/test_online.py`` checks this to 1e-5). Everything it needs comes from the checkpoint: the network from
-``manipred_dims`` + the module's hyperparameters, the tracker/backbone/crop/label space (and a V+F force model)
-from ``datamodule_hyper_parameters``, and the decision rule with its tuned parameters from
+``manipred_dims`` + the module's hyperparameters (a V+F model's force network is part of it), the
+tracker/backbone/crop/label space from ``datamodule_hyper_parameters``, and the decision rule with its tuned parameters from
 ``manipred_decision`` (the same ``manipred.decision`` rule object the evaluator used, run incrementally, so the
 streaming decision equals the offline one; checkpoints from before decision rules get the stable k=5/τ=0.5 rule).
 
@@ -30,7 +30,7 @@ import torch
 
 from manipred import registry
 from manipred.contract import FINGERS, SequencePrediction
-from manipred.data.cache import CropConfig
+from manipred.features.cache import CropConfig
 from manipred.decision import UNTUNED_FALLBACK, DecisionRule, DecisionStream
 from manipred.decision import build as build_decision
 from manipred.errors import ConfigError, DataError
@@ -124,27 +124,21 @@ class _ModelThreads:
 
 
 class NetStepper:
-    """A ``ManipulationNet`` run frame by frame with explicit recurrent state; ``prenet`` (V+F) is a force
-    network whose clamped forces are appended to the features first, as ``SequenceDataModule`` does.
+    """A ``ManipulationNet`` run frame by frame with explicit recurrent state (``net.initial_state``/``net.step``).
     ``threads``: intra-op threads for the step (default 1, see ``_ModelThreads``; None: leave torch's)."""
 
-    def __init__(self, net: torch.nn.Module, device: torch.device, prenet: torch.nn.Module | None = None,
-                 threads: int | None = 1) -> None:
-        self.net, self.prenet, self.device = net.eval(), (prenet.eval() if prenet is not None else None), device
+    def __init__(self, net: torch.nn.Module, device: torch.device, threads: int | None = 1) -> None:
+        self.net, self.device = net.eval(), device
         self.has_action, self.has_force = "action" in net.heads, "force" in net.heads
         self.threads = _ModelThreads(threads, device)
         self.reset()
 
     def reset(self) -> None:
-        self.state = self.net.encoder.initial_state(1, self.device)
-        self.prestate = self.prenet.encoder.initial_state(1, self.device) if self.prenet is not None else None
+        self.state = self.net.initial_state(1, self.device)
 
     def step(self, feats: np.ndarray, class_mask: np.ndarray, n_classes: int) -> tuple[np.ndarray, np.ndarray | None]:
         with torch.inference_mode(), self.threads:
             x = torch.from_numpy(np.asarray(feats, np.float32).reshape(1, -1)).to(self.device)
-            if self.prenet is not None:
-                pre, self.prestate = self.prenet.step(x, self.prestate)
-                x = torch.cat([x, pre["force"].float().clamp(0, 1)], dim=1)
             mask = torch.from_numpy(class_mask[None]).to(self.device)
             out, self.state = self.net.step(x, self.state, mask)
             if self.has_action:
@@ -234,27 +228,16 @@ class OnlinePredictor:
         else:
             backbone_obj = registry.build("backbone", _backbone_spec(backbone or dm.get("backbone", "hog"),
                                                                      precision, device))
-        prenet = None
-        if dm.get("force_model"):
-            fpath = Path(dm["force_model"]["ckpt"])
-            if not fpath.is_file():
-                raise ConfigError(f"{ckpt}: its V+F force model {fpath} does not exist")
-            fm = load_module(fpath, torch.load(str(fpath), map_location="cpu", weights_only=False))
-            if not hasattr(fm, "net") or "force" not in fm.net.heads:
-                raise ConfigError(f"{fpath}: the V+F force model has no force head")
-            prenet = fm.net.to(dev)
         if hasattr(module, "net"):
-            stepper = NetStepper(module.net.to(dev), dev, prenet)
+            stepper = NetStepper(module.net.to(dev), dev)
         elif getattr(module, "fitted", False):
             stepper = BaselineStepper(module.model)
         else:
             raise ConfigError(f"{ckpt}: neither a network nor a fitted baseline")
 
-        feat_dim = int(backbone_obj.feature_dim) + (len(dims["fingers"]) if prenet is not None else 0)
-        if feat_dim != int(dims["input_dim"]):
+        if int(backbone_obj.feature_dim) != int(dims["input_dim"]):
             raise ConfigError(f"{ckpt}: the model expects {dims['input_dim']}-d features, backbone "
-                              f"{getattr(backbone_obj, 'name', '?')!r} gives {backbone_obj.feature_dim}-d"
-                              + (" (+ V+F forces)" if prenet is not None else ""))
+                              f"{getattr(backbone_obj, 'name', '?')!r} gives {backbone_obj.feature_dim}-d")
         return cls(stepper, tracker_obj, backbone_obj, list(dims["class_names"]),
                    crop=CropConfig(**(dm.get("crop") or {})), fingers=list(dims["fingers"]),
                    label_space=dm.get("label_space", "object"), feature_dtype=dm.get("cache_dtype", "float32"),
