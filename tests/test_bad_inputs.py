@@ -226,6 +226,12 @@ CASES = [
     ("output-dir-not-writable", _yaml_edit(lambda c: c["trainer"].update(default_root_dir="/etc/passwd/run")), "Not a directory"),
     ("empty-fold", _empty_fold, "needs rows with split=train and split=test"),
     ("unknown-fold", _yaml_edit(lambda c: c["data"].update(fold="s9")), "unknown fold 's9'"),
+    ("data-force-model-moved", _yaml_edit(lambda c: c["data"].update(force_model={"ckpt": "f.ckpt"})),
+     "data.force_model has moved: V+F is now model.init_args.force_stage"),
+    ("force-stage-missing-no-config", _yaml_edit(lambda c: c["model"]["init_args"].update(
+        force_stage={"ckpt": "nowhere/model.ckpt"})), "force_stage.ckpt nowhere/model.ckpt does not exist and no config"),
+    ("force-stage-bad-keys", _yaml_edit(lambda c: c["model"]["init_args"].update(force_stage={"ckp": "m.ckpt"})),
+     "force_stage needs keys ckpt"),
     ("missing-config-file", lambda t, v: ["fit", "--config", str(t / "none.yaml")], "does not exist"),
     ("unknown-synth-preset", lambda t, v: ["synth", "--preset", "madd", "--out", str(t / "s")], "unknown synth preset 'madd'"),
     ("unknown-command", lambda t, v: ["fti"], "unknown command 'fti'"),

@@ -59,14 +59,15 @@ def test_prediction_on_a_cut_clip_is_a_prefix_of_the_full_clips(kind, data, tmp_
 
 def test_vf_prediction_on_a_cut_clip_is_a_prefix_of_the_full_clips(data, tmp_path):
     """V+F end to end: a force LSTM fitted by ``fit``, then an action LSTM fitted on its predicted forces
-    (``data.force_model``). A clip cut at frame t goes through the same two stages as the data module runs
-    them (the force model on the cut backbone features, its forces appended, the action model) and must
-    give the first t+1 rows of the full clip's probabilities.
+    (``model.init_args.force_stage``). A clip cut at frame t goes through both stages inside the model (the
+    force network on the cut backbone features, its forces appended, the action network) and must give the
+    first t+1 rows of the full clip's probabilities.
 
     Broken once by making ``SequenceDataModule._predicted_forces`` divide each clip's clamped forces by that
     clip's per-finger maximum (frame t then saw the force peak after t): the cut clip's rows differed from the
     full clip's at t=0 (assert_allclose, padded case: "Mismatched elements: 3 / 6 (50%)", max absolute
-    difference 2.4e-04 against atol 1e-06)."""
+    difference 2.4e-04 against atol 1e-06). Broken again the same way in ``ManipulationNet.inputs`` (forces
+    divided by their maximum over the padded time axis) after V+F moved into the model: failed at t=0 too."""
     root = {"name": "manifest", "root": str(data)}
     force_cfg = {"trainer": {"max_epochs": 1, "default_root_dir": str(tmp_path / "force"), "accelerator": "cpu"},
                  "data": {"dataset": root, "batch_size": 4},
@@ -75,10 +76,12 @@ def test_vf_prediction_on_a_cut_clip_is_a_prefix_of_the_full_clips(data, tmp_pat
                                          "heads": {"force": {"name": "force"}}}}}
     (tmp_path / "force.yaml").write_text(yaml.safe_dump(force_cfg))
     fckpt = tmp_path / "force" / "model.ckpt"
-    vf = {"dataset": root, "batch_size": 4, "force_model": {"config": str(tmp_path / "force.yaml"), "ckpt": str(fckpt)}}
+    vf = {"dataset": root, "batch_size": 4}
+    stage = {"config": str(tmp_path / "force.yaml"), "ckpt": str(fckpt)}
     cfg = {"trainer": {"max_epochs": 1, "default_root_dir": str(tmp_path / "fit"), "accelerator": "cpu"},
            "data": vf, "model": {"class_path": "manipred.models.module.ManipulationModule",
-                                 "init_args": {"encoder": {"name": "lstm", "hidden": 8, "proj": 8}}}}
+                                 "init_args": {"encoder": {"name": "lstm", "hidden": 8, "proj": 8},
+                                               "force_stage": stage}}}
     (tmp_path / "cfg.yaml").write_text(yaml.safe_dump(cfg))
     assert main(["fit", "--config", str(tmp_path / "cfg.yaml")]) == 0  # trains the force model first
     assert fckpt.is_file()
@@ -87,15 +90,16 @@ def test_vf_prediction_on_a_cut_clip_is_a_prefix_of_the_full_clips(data, tmp_pat
     dm = SequenceDataModule(**vf)
     dm.setup("test")
     n_forces = len(dm.dims.fingers)
-    assert module.dims.input_dim == dm.dims.input_dim == 12 + n_forces
+    assert module.dims.input_dim == dm.dims.input_dim == 12  # the data gives backbone features ...
+    assert module.net.encoder.proj.in_features == 12 + n_forces  # ... and the model appends its stage's forces
     items = dm.test_items[:3]
-    raw = np.asarray(items[0]["features"])[:, :-n_forces]  # the plain backbone features
+    raw = np.asarray(items[0]["features"])  # the plain backbone features
     with torch.inference_mode():
         full = module.predict_batch(collate(items))
         for t in (0, 4, 11):
             cut = [{**items[0], "features": raw[: t + 1].copy(), "forces": items[0]["forces"][: t + 1]}]
-            dm._predicted_forces(cut)  # stage 1 on the cut clip only
-            assert cut[0]["features"].shape == (t + 1, 12 + n_forces)
+            x = torch.from_numpy(cut[0]["features"])[None]
+            assert module.net.inputs(x).shape == (1, t + 1, 12 + n_forces)  # stage 1 on the cut clip only
             got = module.predict_batch(collate(cut + items[1:]))[0]  # padded next to longer clips
             np.testing.assert_allclose(got.probs, full[0].probs[: t + 1], atol=1e-6, rtol=0)
             alone = module.predict_batch(collate(cut))[0]

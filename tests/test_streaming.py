@@ -61,13 +61,17 @@ def test_stream_equals_offline_without_boxes_and_all_classes(kind, noboxes, tmp_
 
 def test_vf_stream_equals_offline(noboxes, tmp_path):
     """V+F: a force LSTM fitted by ``fit`` on the rendered set, then an action LSTM fitted on its predicted
-    forces (``data.force_model``); the streaming predictor (force network stepped frame by frame, its clamped
-    forces appended to the features) must give the offline run's probabilities for every test clip, streamed
-    one after another, each with its object given (``label_space: object``).
+    forces (``model.init_args.force_stage``, trained first by ``fit``); the streaming predictor (force network
+    stepped frame by frame inside the action network, its clamped forces appended to the features) must give
+    the offline run's probabilities for every test clip, streamed one after another, each with its object given
+    (``label_space: object``). The force checkpoint is deleted first: the V+F checkpoint holds the stage.
 
     Broken once by making ``NetStepper.reset`` keep the force network's recurrent state (``prestate``) from
     the previous clip: the second streamed clip failed (assert_allclose: "Mismatched elements: 35 / 140 (25%)",
-    max absolute difference 7.6e-05 against atol 1e-05; the 2-epoch models are weak, so the margin is small)."""
+    max absolute difference 7.6e-05 against atol 1e-05; the 2-epoch models are weak, so the margin is small).
+    Broken again after V+F became ``force_stage`` by making ``ManipulationNet.step`` keep the force stage's
+    state on the net (ignoring the state passed in, so ``reset`` no longer cleared it): the second streamed
+    clip failed the same way ("Mismatched elements: 35 / 140 (25%)", max absolute difference 7.6e-05)."""
     data = {"dataset": {"name": "manifest", "root": str(noboxes)}, "tracker": "camshift",
             "backbone": {"name": "hog", "input_size": 64}, "cache_dir": str(tmp_path / "cache"), "batch_size": 4}
     lstm = {"name": "lstm", "hidden": 8, "proj": 8}
@@ -77,17 +81,19 @@ def test_vf_stream_equals_offline(noboxes, tmp_path):
     (tmp_path / "force.yaml").write_text(yaml.safe_dump(force_cfg))
     fckpt = tmp_path / "force" / "model.ckpt"
     cfg = {"trainer": {"max_epochs": 2, "default_root_dir": str(tmp_path / "run"), "accelerator": "cpu"},
-           "data": {**data, "label_space": "object",
-                    "force_model": {"config": str(tmp_path / "force.yaml"), "ckpt": str(fckpt)}},
-           "model": {"class_path": "manipred.models.module.ManipulationModule", "init_args": {"encoder": lstm}}}
+           "data": {**data, "label_space": "object"},
+           "model": {"class_path": "manipred.models.module.ManipulationModule", "init_args": {
+               "encoder": lstm, "force_stage": {"config": str(tmp_path / "force.yaml"), "ckpt": str(fckpt)}}}}
     (tmp_path / "cfg.yaml").write_text(yaml.safe_dump(cfg))
     assert main(["fit", "--config", str(tmp_path / "cfg.yaml")]) == 0  # trains the force model first
     assert fckpt.is_file()
+    fckpt.unlink()  # the V+F checkpoint carries the force stage's architecture and weights
     offline = load_predictions(tmp_path / "run" / "predictions.npz")
     records = {r.seq_id: r for r in load_dataset(noboxes).records}
     pred = OnlinePredictor.from_checkpoint(tmp_path / "run" / "model.ckpt")
-    assert pred.stepper.prenet is not None  # the force network runs in the stream
-    assert pred.input_dim == pred.backbone.feature_dim + len(pred.fingers)
+    assert pred.stepper.net.force_stage is not None  # the force network runs in the stream
+    assert pred.input_dim == pred.backbone.feature_dim  # the stream feeds backbone features ...
+    assert pred.stepper.net.encoder.proj.in_features == pred.backbone.feature_dim + len(pred.fingers)  # ... + forces
     for off in offline[:3]:
         rec = records[off.seq_id]
         on = pred.predict_video(rec.video, object=rec.object)
