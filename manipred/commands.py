@@ -6,13 +6,9 @@ import sys
 from pathlib import Path
 from typing import Optional
 
-from jsonargparse import ActionConfigFile, ArgumentParser
-
 from manipred import registry
-
-
-def _parser(prog: str, description: str) -> ArgumentParser:
-    return ArgumentParser(prog=f"manipred {prog}", description=description, exit_on_error=False)
+from manipred.parsing import config_parser as _config_parser
+from manipred.parsing import parser as _parser
 
 
 def list_components(argv: list[str]) -> int:
@@ -86,19 +82,6 @@ def synth(argv: list[str]) -> int:
     if a.preview:
         print(f"wrote {gen.preview(root, a.preview)}")
     return 0
-
-
-def _config_parser(prog: str, description: str) -> ArgumentParser:
-    """A parser for a full fit config where only the ``data`` section matters (the rest is passed through)."""
-    from manipred.data.datamodule import SequenceDataModule
-
-    p = _parser(prog, description)
-    p.add_argument("--config", action=ActionConfigFile)
-    p.add_class_arguments(SequenceDataModule, "data")
-    for other in ("trainer", "model", "eval", "decision", "tuning", "ckpt_path", "optimizer", "lr_scheduler", "seed_everything"):
-        p.add_argument(f"--{other}", type=object, default=None, help="(read by fit)")
-    p.add_argument("--plugins", type=object, default=None, help="plugin files or folders")
-    return p
 
 
 def extract(argv: list[str]) -> int:

@@ -3,8 +3,6 @@
 folder, validates it with the normal loader and renames it into place (``importers.common``)."""
 from __future__ import annotations
 
-from jsonargparse import ArgumentParser
-
 from manipred.errors import ConfigError
 
 KINDS = {"videos": "manipred.importers.videos", "features": "manipred.importers.features",
@@ -21,10 +19,6 @@ USAGE = """usage: manipred import <videos|features|ts> [options]
 
 Each writes the dataset into a temp folder, checks it with the loader and renames it into place.
 """
-
-
-def parser(kind: str, description: str) -> ArgumentParser:
-    return ArgumentParser(prog=f"manipred import {kind}", description=description, exit_on_error=False)
 
 
 def main(argv: list[str]) -> int:

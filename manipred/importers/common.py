@@ -12,10 +12,17 @@ from contextlib import contextmanager
 from pathlib import Path
 from typing import Iterator
 
+from jsonargparse import ArgumentParser
+
 from manipred.data.manifest import Problems, load_dataset, write_dataset
 from manipred.errors import DataError
 
 _NAME = re.compile(r"[^A-Za-z0-9_.-]+")
+
+
+def parser(kind: str, description: str) -> ArgumentParser:
+    """The parser of ``manipred import <kind>``."""
+    return ArgumentParser(prog=f"manipred import {kind}", description=description, exit_on_error=False)
 
 
 def safe_name(text: str) -> str:

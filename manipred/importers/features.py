@@ -263,7 +263,7 @@ def _read_labels(labels: Path) -> list[dict]:
 
 
 def main(argv: list[str]) -> int:
-    from manipred.importers import parser
+    from manipred.importers.common import parser
 
     p = parser("features", "Import precomputed T×D features (.npy, .npz, .mat v5/v7.3) with a labels CSV.")
     p.add_argument("folder", help="folder holding the feature files")

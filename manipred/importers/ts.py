@@ -159,7 +159,7 @@ def import_ts(train: str | Path, test: str | Path, out: str | Path, object_name:
 
 
 def main(argv: list[str]) -> int:
-    from manipred.importers import parser
+    from manipred.importers.common import parser
 
     p = parser("ts", "Import a UCR/UEA .ts train/test pair as a features-only dataset (split: predefined).")
     p.add_argument("train", help="the training .ts file")

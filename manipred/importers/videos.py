@@ -252,7 +252,7 @@ def _box_source(r: dict, folder: Path, boxes: str | None, src: Path, rel: str) -
 
 
 def main(argv: list[str]) -> int:
-    from manipred.importers import parser
+    from manipred.importers.common import parser
 
     p = parser("videos", "Import a folder of clips: probe each, write dataset.json + manifest.csv, link or copy.")
     p.add_argument("folder", help="folder of video files (searched recursively)")

@@ -60,13 +60,13 @@ def _update_manifest(root: Path, files: dict[str, Path]) -> None:
 
 
 def main(argv: list[str]) -> int:
-    from manipred.commands import _config_parser
+    from manipred.parsing import config_parser
     from manipred.data.datamodule import SequenceDataModule
     from manipred.data.manifest import read_boxes
     from manipred.data.video import iter_frames
     from manipred.errors import DataError
 
-    p = _config_parser("boxes", "Run the config's tracker over its dataset once and write one box file per "
+    p = config_parser("boxes", "Run the config's tracker over its dataset once and write one box file per "
                        "sequence, <root>/boxes-<tracker>/<seq_id>.csv.")
     p.add_argument("--out", default=None, help="output folder (default: <dataset root>/boxes-<tracker>)")
     p.add_argument("--overwrite", action="store_true", help="recompute files that exist")
