@@ -8,6 +8,7 @@ from hypothesis import strategies as st
 from manipred.contract import SequencePrediction
 from manipred.data.manifest import SequenceRecord
 from manipred.data.splits import folds
+from manipred.errors import ConfigError
 from manipred.evaluation.metrics import aligned_indices, decision_frame, evaluate
 
 FAST = settings(max_examples=40, deadline=None)
@@ -40,15 +41,37 @@ def test_loso_folds_are_a_partition_with_disjoint_subjects(subjects, seed):
 
 
 @FAST
-@given(n=st.integers(10, 60), seed=st.integers(0, 2**16), k=st.integers(2, 4))
-def test_kfold_folds_are_a_partition(n, seed, k):
+@given(n=st.integers(10, 60), seed=st.integers(0, 2**16), k=st.integers(2, 4),
+       scheme=st.sampled_from(["kfold", "kfold_sequences"]))
+def test_kfold_folds_are_a_partition(n, seed, k, scheme):
     recs = _records(list(range(n)), ["a", "b"], seed)
     if min(sum(r.action == c for r in recs) for c in "ab") < k:
         return
-    fs = folds(recs, "kfold", k=k, seed=seed)
+    fs = folds(recs, scheme, k=k, seed=seed)
+    assert len(fs) == k
     assert sorted(i for f in fs for i in f.test) == list(range(n))
     for f in fs:
         assert not set(f.train) & set(f.test) and len(f.train) + len(f.test) == n
+
+
+@FAST
+@given(subjects=st.lists(st.integers(0, 7), min_size=4, max_size=60), seed=st.integers(0, 2**16),
+       k=st.integers(2, 4))
+def test_kfold_is_grouped_by_subject(subjects, seed, k):
+    """``split: kfold`` keeps each subject on one side of every fold (and still tests every sequence once);
+    fewer subjects than folds is a one-line error. Broken once by giving the splitter one group per sequence
+    (what the old per-sequence k-fold did): hypothesis found subject s0 on both sides (subjects [0, 0, 0, 1],
+    k=2)."""
+    recs = _records(subjects, ["a", "b"], seed)
+    n_subjects = len({r.subject for r in recs})
+    if n_subjects < k:
+        with pytest.raises(ConfigError, match=f"needs? at least {k} subjects"):
+            folds(recs, "kfold", k=k, seed=seed)
+        return
+    fs = folds(recs, "kfold", k=k, seed=seed)
+    assert sorted(i for f in fs for i in f.test) == list(range(len(recs)))
+    for f in fs:
+        assert f.test and not {recs[i].subject for i in f.train} & {recs[i].subject for i in f.test}
 
 
 @FAST

@@ -76,7 +76,9 @@ class SequenceDataModule(L.LightningDataModule):
         dataset: a registered dataset (``synth``, ``manifest``) as name or ``{name: ..., **args}``.
         tracker / backbone: registered names or specs; used only when the manifest has no ``features``.
         crop: patch geometry around the tracked hand (see ``CropConfig``).
-        split: 'loso' (the paper), 'predefined' (manifest split column) or 'kfold'.
+        split: 'loso' (the paper), 'predefined' (manifest split column), 'kfold' (``k`` folds of whole
+            subjects, stratified by class as far as they allow) or 'kfold_sequences' (``k`` folds of
+            sequences, stratified by class; a subject can be in both train and test).
         fold: which fold of ``split`` to train/test (index, or a subject name for loso); default the last.
         label_space: 'object' restricts each sequence to its object's actions (the paper's 5-way per
             object, one model for all objects), 'all' classifies among every class.

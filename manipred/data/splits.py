@@ -1,4 +1,5 @@
-"""Train/test splits over sequences: leave-one-subject-out (the paper), predefined (split column), stratified k-fold."""
+"""Train/test splits over sequences: leave-one-subject-out (the paper), predefined (split column), k-fold
+grouped by subject (stratified by class as far as the subjects allow), or k-fold over sequences."""
 from __future__ import annotations
 
 from dataclasses import dataclass
@@ -18,7 +19,9 @@ class Fold:
 
 def folds(records: list[SequenceRecord], scheme: str = "loso", k: int = 5, seed: int = 0) -> list[Fold]:
     """Every fold of ``scheme``: 'loso' (one fold per subject, sorted), 'predefined' (rows whose split is
-    'test' form the test set, 'train' the training set), or 'kfold' (stratified by class)."""
+    'test' form the test set, 'train' the training set), 'kfold' (k folds of whole subjects: no subject is
+    on both sides; stratified by class as far as the subjects allow, ``StratifiedGroupKFold``), or
+    'kfold_sequences' (k folds of sequences stratified by class; a subject can be on both sides)."""
     idx = np.arange(len(records))
     if scheme == "loso":
         subjects = sorted({r.subject for r in records})
@@ -35,14 +38,42 @@ def folds(records: list[SequenceRecord], scheme: str = "loso", k: int = 5, seed:
         if not train or not test:
             raise ConfigError("split 'predefined' needs rows with split=train and split=test in the manifest")
         return [Fold("predefined", train, test)]
-    if scheme == "kfold":
-        from sklearn.model_selection import StratifiedKFold
+    if scheme in ("kfold", "kfold_sequences"):
+        import warnings
 
+        from sklearn.model_selection import StratifiedGroupKFold, StratifiedKFold
+
+        if k < 2:
+            raise ConfigError(f"split {scheme!r}: data.k={k}, expected >= 2")
         labels = [r.label for r in records]
-        skf = StratifiedKFold(n_splits=k, shuffle=True, random_state=seed)
-        return [Fold(f"kfold={i}", tuple(int(x) for x in tr), tuple(int(x) for x in te))
-                for i, (tr, te) in enumerate(skf.split(idx, labels))]
-    raise ConfigError(f"unknown split scheme {scheme!r} (expected loso, predefined or kfold)")
+        if scheme == "kfold":
+            subjects = [r.subject for r in records]
+            if len(set(subjects)) < k:
+                raise ConfigError(f"split 'kfold' groups by subject: data.k={k} folds need at least {k} subjects, "
+                                  f"the dataset has {len(set(subjects))} (lower data.k, or split: kfold_sequences)")
+            splitter, groups = StratifiedGroupKFold(n_splits=k, shuffle=True, random_state=seed), subjects
+        else:
+            if len(records) < k:
+                raise ConfigError(f"split 'kfold_sequences': data.k={k} folds need at least {k} sequences, "
+                                  f"the dataset has {len(records)}")
+            splitter, groups = StratifiedKFold(n_splits=k, shuffle=True, random_state=seed), None
+        with warnings.catch_warnings():  # "the least populated class has fewer members than n_splits"
+            warnings.simplefilter("ignore", UserWarning)
+            try:
+                parts = list(splitter.split(idx, labels, groups))
+            except ValueError as e:  # every class has fewer sequences than k: nothing to stratify
+                if groups is None:
+                    raise ConfigError(f"split {scheme!r} with data.k={k}: {e}") from None
+                from sklearn.model_selection import GroupKFold
+
+                parts = list(GroupKFold(n_splits=k, shuffle=True, random_state=seed).split(idx, labels, groups))
+        out = [Fold(f"kfold={i}", tuple(int(x) for x in tr), tuple(int(x) for x in te))
+               for i, (tr, te) in enumerate(parts)]
+        empty = [f.name for f in out if not f.test or not f.train]
+        if empty:
+            raise ConfigError(f"split {scheme!r} with data.k={k}: fold(s) {', '.join(empty)} came out empty")
+        return out
+    raise ConfigError(f"unknown split scheme {scheme!r} (expected loso, predefined, kfold or kfold_sequences)")
 
 
 def select_fold(all_folds: list[Fold], fold: int | str) -> Fold:
