@@ -233,6 +233,8 @@ def _quiet_lightning() -> None:
                     ".*does not have many workers.*", ".*Total length of .* across ranks is zero.*", ".*returned `None`, this fit will run with no optimizer.*", ".*GPU available.*", ".*TPU available.*",
                     ".*but have no `val_dataloader`.*"):
         warnings.filterwarnings("ignore", message=pattern)
+    # V+F: the frozen force stage stays in eval mode while the action model trains, by design
+    warnings.filterwarnings("ignore", message=r".*module\(s\) in eval mode at the start of training.*")
     # baselines: no validation step by design; under DDP the test sampler's repeats are removed (gather_predictions)
     for pattern in (".*have no `validation_step`.*", ".*Using `DistributedSampler` with the dataloaders.*"):
         warnings.filterwarnings("ignore", message=pattern)
