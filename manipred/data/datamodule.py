@@ -213,11 +213,18 @@ class SequenceDataModule(L.LightningDataModule):
             it["forces"] = np.clip(f / np.maximum(s, 1e-9), 0, 1) if f is not None else np.zeros((T, m))
 
     # -- loaders ----------------------------------------------------------------------------------
-    def _loader(self, items: list[dict], shuffle: bool) -> torch.utils.data.DataLoader:
+    def _loader(self, items: list[dict], shuffle: bool, each_once: bool = False) -> torch.utils.data.DataLoader:
         # A generator of its own even without shuffling: a DataLoader without one draws its base seed from
         # the global RNG, so the model's training randomness would depend on how many loaders ran before.
         g = torch.Generator().manual_seed(self.seed)
         sampler = EpochShuffle(len(items), self.seed) if shuffle else None
+        if each_once and torch.distributed.is_available() and torch.distributed.is_initialized() \
+                and torch.distributed.get_world_size() > 1:
+            # DDP: every sequence on exactly one rank (Lightning's sampler repeats a few to even out the shares),
+            # so the metrics synchronised over the ranks (val/acc_frame) count each frame once
+            from lightning.pytorch.overrides.distributed import UnrepeatedDistributedSampler
+
+            sampler = UnrepeatedDistributedSampler(_Sequences(items), shuffle=False)
         return torch.utils.data.DataLoader(_Sequences(items), batch_size=self.batch_size, sampler=sampler,
                                            collate_fn=collate, generator=g)
 
@@ -229,7 +236,7 @@ class SequenceDataModule(L.LightningDataModule):
         # (monitor_test_fold), and it is never used to select a model.
         if self.trainer is not None and self.trainer.state.fn == "fit" and not self.monitor_test_fold:
             return []
-        return self._loader(self.test_items, shuffle=False)
+        return self._loader(self.test_items, shuffle=False, each_once=True)
 
     def test_dataloader(self):
         return self._loader(self.test_items, shuffle=False)
