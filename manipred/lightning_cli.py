@@ -25,9 +25,12 @@ class ManipredCLI(LightningCLI):
     def add_arguments_to_parser(self, parser) -> None:
         parser.add_argument("--plugins", type=Union[str, list[str]], default=[],
                             help="plugin .py files or folders to load (also read before parsing)")
-        parser.add_argument("--eval", type=dict, default={},
-                            help="evaluator settings (manipred.evaluation.metrics.EvalConfig fields)")
-        parser.add_argument("--decision", type=Optional[Union[str, dict]], default=None,
+        from manipred.evaluation.metrics import EvalConfig
+        from manipred.registry import DecisionSpec
+
+        parser.add_dataclass_arguments(EvalConfig, "eval", default=EvalConfig(),
+                                       help="evaluator settings (manipred.evaluation.metrics.EvalConfig)")
+        parser.add_argument("--decision", type=Optional[DecisionSpec], default=None,
                             help="decision rule (kind decision: stable, threshold, teaser), e.g. '{name: threshold, "
                                  "confidence: margin}'; parameters left out are tuned on the training fold by fit "
                                  "(default: threshold, tuned); test/predict use the checkpoint's unless given")
@@ -43,10 +46,6 @@ class ManipredCLI(LightningCLI):
         from jsonargparse import Namespace
 
         cfg = self.config[self.subcommand] if self.subcommand else self.config
-        if cfg.get("decision") is not None:  # a misspelled rule or argument fails now, before any data is read
-            from manipred import registry
-
-            registry.split_spec("decision", _plain(cfg.decision))
         if self.subcommand == "fit":  # V+F: stage 1 (the force network) is trained first when its checkpoint is missing
             init = cfg.model.get("init_args") if isinstance(cfg.model, Namespace) else None
             stage = init.get("force_stage") if isinstance(init, Namespace) else None
@@ -65,6 +64,37 @@ class ManipredCLI(LightningCLI):
             cfg.trainer.strategy = Namespace(class_path="manipred.strategies.ParameterFreeDDPStrategy",
                                              init_args=Namespace())
 
+    def parse_arguments(self, parser, args) -> None:
+        """Parse, then resolve every component spec through the registry (a misspelled name, argument or choice
+        fails here in one line, before anything is built or read); ``--print_config`` prints the resolved config."""
+        from jsonargparse import ArgumentError
+
+        from manipred.errors import ConfigError
+        from manipred.typed_config import explain, resolve_specs
+
+        args = [str(a) for a in args]
+        printing = [a for a in args if a == "--print_config" or a.startswith("--print_config=")]
+        args = [a for a in args if a not in printing]
+        sub = args[0] if args and args[0] in parser._subcommands_action._name_parser_map else None
+        subparser = parser._subcommands_action._name_parser_map[sub] if sub else parser
+        try:
+            self.config = parser.parse_args(args)
+        except ArgumentError as e:
+            try:
+                defaults = subparser.get_defaults()
+            except Exception:  # noqa: BLE001 - the suggestions are a help, never a second failure
+                defaults = None
+            msg = explain(subparser, e, defaults, prog=f"manipred {sub}" if sub else "manipred")
+            if msg is None:
+                raise
+            raise ConfigError(msg) from None
+        resolve_specs(subparser, self.config[sub] if sub else self.config)
+        if printing:
+            flags = set(printing[-1].partition("=")[2].split(",")) - {""}
+            sys.stdout.write(subparser.dump(self.config[sub] if sub else self.config, skip_none="skip_null" in flags,
+                                            skip_default="skip_default" in flags))
+            raise SystemExit(0)
+
     def _parse_ckpt_path(self) -> None:
         """A ``--ckpt_path`` that is missing, corrupt or not from manipred fails in one line; LightningCLI reads
         the checkpoint's hyperparameters here, while parsing, and would end in a traceback."""
@@ -75,6 +105,10 @@ class ManipredCLI(LightningCLI):
         if ckpt is not None and str(ckpt) not in ("last", "best", "hpc", "registry"):
             read_checkpoint(ckpt)
         super()._parse_ckpt_path()
+        if sub:  # the checkpoint's hyperparameters are specs too (older checkpoints: short forms)
+            from manipred.typed_config import resolve_specs
+
+            resolve_specs(self.parser._subcommands_action._name_parser_map[sub], self.config[sub])
 
     def before_fit(self) -> None:
         self._untrained = _detached_copy(self.model, self.trainer)  # inner-fold models for tuning the decision rule start from it
@@ -96,7 +130,7 @@ class ManipredCLI(LightningCLI):
 
     def _eval_settings(self) -> dict:
         cfg = self.config.get(self.subcommand, self.config) if self.subcommand else self.config
-        return dict(cfg.get("eval") or {})
+        return _plain(cfg.get("eval") or {})
 
     def _cfg(self):
         return self.config.get(self.subcommand, self.config) if self.subcommand else self.config
@@ -231,7 +265,7 @@ def _quiet_lightning() -> None:
         logging.getLogger(name).setLevel(logging.WARNING)
     for pattern in (".*tensorboardX.*", ".*LeafSpec.*", ".*weights_only.*", ".*litlogger.*", ".*litmodels.*",
                     ".*does not have many workers.*", ".*Total length of .* across ranks is zero.*", ".*returned `None`, this fit will run with no optimizer.*", ".*GPU available.*", ".*TPU available.*",
-                    ".*but have no `val_dataloader`.*"):
+                    ".*but have no `val_dataloader`.*", ".*args parameter is intended to run from within Python.*"):
         warnings.filterwarnings("ignore", message=pattern)
     # V+F: the frozen force stage stays in eval mode while the action model trains, by design
     warnings.filterwarnings("ignore", message=r".*module\(s\) in eval mode at the start of training.*")
@@ -241,17 +275,15 @@ def _quiet_lightning() -> None:
 
 
 def run_lightning(args: list[str]) -> int:
+    """``fit|validate|test|predict`` with ``args`` (the command line after ``manipred``; sys.argv is not read)."""
     _quiet_lightning()
-    argv, sys.argv = sys.argv, [sys.argv[0] if sys.argv else "manipred", *args]
-    try:
-        _cli()
-    finally:
-        sys.argv = argv
+    _cli(list(args))
     return 0
 
 
-def _cli() -> None:
-    ManipredCLI(
+def _cli(args: list[str], cls: type = None) -> "ManipredCLI":
+    return (cls or ManipredCLI)(
+        args=args,
         datamodule_class=SequenceDataModule,
         subclass_mode_model=True,
         seed_everything_default=0,
@@ -262,5 +294,8 @@ def _cli() -> None:
                           "enable_progress_bar": sys.stderr.isatty(), "deterministic": True,
                           "enable_autolog_hparams": False},
         auto_configure_optimizers=False,
-        parser_kwargs={"exit_on_error": False, **{c: {"exit_on_error": False} for c in ("fit", "validate", "test", "predict")}},
+        # allow_abbrev=False: a misspelled option that happens to be a prefix (--trainer.max_epoch) is an error,
+        # not silently another option
+        parser_kwargs={"exit_on_error": False, "allow_abbrev": False,
+                       **{c: {"exit_on_error": False, "allow_abbrev": False} for c in ("fit", "validate", "test", "predict")}},
     )

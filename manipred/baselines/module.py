@@ -15,6 +15,7 @@ import numpy as np
 import torch
 
 from manipred import registry
+from manipred.registry import BaselineSpec
 from manipred.baselines.base import DegenerateFitError
 from manipred.errors import DataError, ManipredError
 from manipred.task import SequenceTask, batch_predictions
@@ -76,7 +77,7 @@ def gather_training_set(share: list[tuple]) -> list[tuple] | None:
 class BaselineModule(SequenceTask):
     """A registered baseline (``{name: svm, ...}`` or ``{name: hmm, ...}``) fitted on the training fold only."""
 
-    def __init__(self, baseline: str | dict = "svm") -> None:
+    def __init__(self, baseline: BaselineSpec = "svm") -> None:
         super().__init__()
         registry.split_spec("baseline", baseline)
         self.save_hyperparameters()

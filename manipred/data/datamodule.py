@@ -3,7 +3,7 @@ from __future__ import annotations
 
 import warnings
 from pathlib import Path
-from typing import Any
+from typing import Any, Literal
 
 import lightning as L
 import numpy as np
@@ -12,7 +12,9 @@ import torch
 from manipred import registry
 from manipred.contract import Dims
 from manipred.data import splits
-from manipred.features.cache import CropConfig, extract
+from manipred.data.splits import Scheme
+from manipred.features.cache import CropArgs, CropConfig, extract
+from manipred.registry import BackboneSpec, DatasetSpec, TrackerSpec
 from manipred.data.manifest import Dataset, read_forces
 from manipred.errors import ConfigError, DataError
 
@@ -91,11 +93,12 @@ class SequenceDataModule(L.LightningDataModule):
             watching curves only; nothing is selected on it). ``manipred validate --config`` always does it.
     """
 
-    def __init__(self, dataset: str | dict = "synth", tracker: str | dict = "camshift", backbone: str | dict = "hog",
-                 crop: dict | None = None, split: str = "loso", fold: int | str = -1, k: int = 5,
-                 label_space: str = "object", objects: list[str] | None = None, force_norm: str = "dataset",
+    def __init__(self, dataset: DatasetSpec = "synth", tracker: TrackerSpec = "camshift", backbone: BackboneSpec = "hog",
+                 crop: CropArgs | None = None, split: Scheme = "loso", fold: int | str = -1, k: int = 5,
+                 label_space: Literal["object", "all"] = "object", objects: list[str] | None = None,
+                 force_norm: Literal["dataset", "subject", "sequence"] = "dataset",
                  batch_size: int = 10, num_workers: int = 0, cache_dir: str = ".cache/manipred",
-                 cache_dtype: str = "float32", seed: int = 0, force_model: dict | None = None,
+                 cache_dtype: Literal["float32", "float16"] = "float32", seed: int = 0, force_model: dict | None = None,
                  monitor_test_fold: bool = False) -> None:
         super().__init__()
         self.save_hyperparameters()  # the checkpoint then knows tracker/backbone/crop (the streaming predictor needs them)

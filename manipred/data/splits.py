@@ -3,6 +3,7 @@ grouped by subject (stratified by class as far as the subjects allow), or k-fold
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Literal
 
 import numpy as np
 
@@ -17,7 +18,10 @@ class Fold:
     test: tuple[int, ...]
 
 
-def folds(records: list[SequenceRecord], scheme: str = "loso", k: int = 5, seed: int = 0) -> list[Fold]:
+Scheme = Literal["loso", "predefined", "kfold", "kfold_sequences"]  # the split schemes ``folds`` knows
+
+
+def folds(records: list[SequenceRecord], scheme: Scheme = "loso", k: int = 5, seed: int = 0) -> list[Fold]:
     """Every fold of ``scheme``: 'loso' (one fold per subject, sorted), 'predefined' (rows whose split is
     'test' form the test set, 'train' the training set), 'kfold' (k folds of whole subjects: no subject is
     on both sides; stratified by class as far as the subjects allow, ``StratifiedGroupKFold``), or

@@ -14,6 +14,7 @@ import os
 import sys
 from dataclasses import asdict, dataclass
 from pathlib import Path
+from typing import TypedDict
 
 import numpy as np
 
@@ -30,6 +31,13 @@ class CropConfig:
 
     side: int | None = None
     scale: float = 1.6
+
+
+class CropArgs(TypedDict, total=False):
+    """``CropConfig``'s fields as a config mapping (``data.crop``), so that a misspelled key fails at parse time."""
+
+    side: int | None
+    scale: float
 
 
 def _file_digest(path: Path, chunk: int = 1 << 20) -> str:

@@ -16,6 +16,7 @@ from torchmetrics.classification import MulticlassAccuracy
 
 from manipred import registry
 from manipred.contract import Dims
+from manipred.registry import EncoderSpec, HeadSpec
 from manipred.errors import ConfigError
 from manipred.models.network import ManipulationNet
 from manipred.task import SequenceTask, batch_predictions
@@ -38,7 +39,7 @@ class ManipulationModule(SequenceTask):
             ``fit --config FORCE_CFG`` with its run directory at ``ckpt``'s folder, so one config trains both.
     """
 
-    def __init__(self, encoder: str | dict = "lstm", heads: dict[str, Any] | None = None,
+    def __init__(self, encoder: EncoderSpec = "lstm", heads: dict[str, HeadSpec] | None = None,
                  optimizer: OptimizerCallable = torch.optim.Adam, force_stage: dict | None = None) -> None:
         super().__init__()
         heads = heads if heads is not None else {"action": "action"}
