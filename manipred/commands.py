@@ -106,33 +106,39 @@ def extract(argv: list[str]) -> int:
 
 
 def crossval(argv: list[str]) -> int:
-    """Every fold of the config's split (leave-one-subject-out by default): fit + test, then aggregate."""
+    """Every fold of the config's split (leave-one-subject-out by default): fit + test, then aggregate.
+    Everything but ``--out``/``--folds`` is ``fit``'s command line, parsed and checked by fit's own parser
+    (every dotted override ``fit`` takes), once, before the first fold."""
     from manipred.crossval import run_crossval
+    from manipred.lightning_cli import parse_config
+    from manipred.typed_config import plain
 
-    p = _config_parser("crossval", "Fit and test every fold of the config's split, then aggregate the metrics.")
+    p = _parser("crossval", "Fit and test every fold of the config's split, then aggregate the metrics. Every other "
+                            "option is fit's (--config, --trainer.max_epochs 5, --model.init_args.encoder.hidden 32, ...).")
     p.add_argument("--out", default=None, help="run directory (default: the config's trainer.default_root_dir)")
     p.add_argument("--folds", type=Optional[list[str]], default=None, help="only these folds (names or indices)")
-    cfg_args = [a for a in argv]
-    a = p.parse_args(argv)
-    trainer = dict(a.trainer or {})
-    out = Path(a.out or trainer.get("default_root_dir") or "runs/crossval")
-    run_crossval(argv=_without(cfg_args, ("--out", "--folds")), data=a.data, out=out, only=a.folds)
+    own, fit_args = _split_options(argv, ("--out", "--folds"))
+    if any(a in ("-h", "--help") for a in fit_args):
+        own, fit_args = [*own, "--help"], []
+    a = p.parse_args(own)
+    cfg = parse_config(["fit", *fit_args])
+    out = Path(a.out or cfg.trainer.get("default_root_dir") or "runs/crossval")
+    run_crossval(argv=fit_args, data=plain(cfg.data), out=out, only=a.folds)
     return 0
 
 
-def _without(argv: list[str], flags: tuple[str, ...]) -> list[str]:
-    out, skip = [], False
-    for x in argv:
-        if skip:
-            skip = False
-            continue
+def _split_options(argv: list[str], flags: tuple[str, ...]) -> tuple[list[str], list[str]]:
+    """(``flags`` with their values, everything else) of ``argv``."""
+    own, rest, i = [], [], 0
+    while i < len(argv):
+        x = argv[i]
         if x in flags:
-            skip = True
+            own += argv[i:i + 2]
+            i += 2
             continue
-        if any(x.startswith(f + "=") for f in flags):
-            continue
-        out.append(x)
-    return out
+        (own if any(x.startswith(f + "=") for f in flags) else rest).append(x)
+        i += 1
+    return own, rest
 
 
 def report(argv: list[str]) -> int:

@@ -88,12 +88,27 @@ class ManipredCLI(LightningCLI):
             if msg is None:
                 raise
             raise ConfigError(msg) from None
-        resolve_specs(subparser, self.config[sub] if sub else self.config)
+        self._resolve(parser, subparser, sub, args)
         if printing:
             flags = set(printing[-1].partition("=")[2].split(",")) - {""}
             sys.stdout.write(subparser.dump(self.config[sub] if sub else self.config, skip_none="skip_null" in flags,
                                             skip_default="skip_default" in flags))
             raise SystemExit(0)
+
+    def _resolve(self, parser, subparser, sub, args: list[str]) -> None:
+        """Resolve the specs; a dotted override of a spec written by name alone (``tracker: camshift`` and
+        ``--data.tracker.h_bins 8``) keeps that name: it is read from the config parsed without the override."""
+        from manipred.typed_config import NamelessSpec, lookup, resolve_specs, without_options
+
+        stripped: dict[str, list[str]] = {}
+        for _ in range(16):
+            try:
+                return resolve_specs(subparser, self.config[sub] if sub else self.config, prior=lambda w: lookup(
+                    _cfg_of(parser.parse_args(stripped[w]), sub), w) if w in stripped else None)
+            except NamelessSpec as e:
+                if e.where in stripped:
+                    raise
+                stripped[e.where] = without_options(args, f"--{e.where}.")
 
     def _parse_ckpt_path(self) -> None:
         """A ``--ckpt_path`` that is missing, corrupt or not from manipred fails in one line; LightningCLI reads
@@ -239,6 +254,10 @@ def _plain(v):
     return v
 
 
+def _cfg_of(config, sub):
+    return config[sub] if sub else config
+
+
 def _detached_copy(model, trainer):
     """A deep copy of ``model`` in which every reference to ``trainer``, its loggers and its data module is None:
     copying those would copy the loggers (each W&B logger copy re-attaches to the run and warns) and the data."""
@@ -279,6 +298,31 @@ def run_lightning(args: list[str]) -> int:
     _quiet_lightning()
     _cli(list(args))
     return 0
+
+
+class _Parsed(Exception):
+    def __init__(self, config) -> None:
+        super().__init__("parsed")
+        self.config = config
+
+
+class _ParseOnly(ManipredCLI):
+    """Parses and resolves like ``ManipredCLI`` (same options, same checks), then stops: nothing is built."""
+
+    def _parse_ckpt_path(self) -> None:
+        super()._parse_ckpt_path()
+        raise _Parsed(self.config)
+
+
+def parse_config(args: list[str]):
+    """The resolved config (a jsonargparse Namespace) of ``args`` = ``[subcommand, options...]``, exactly as that
+    subcommand parses it (every dotted override, every check); nothing is instantiated and no data is read."""
+    _quiet_lightning()
+    try:
+        _cli(list(args), _ParseOnly)
+    except _Parsed as p:
+        return p.config[args[0]]
+    raise AssertionError("_ParseOnly always stops after parsing")
 
 
 def _cli(args: list[str], cls: type = None) -> "ManipredCLI":

@@ -14,74 +14,118 @@ from manipred import registry
 from manipred.errors import ConfigError
 
 
-def resolve_specs(parser, cfg) -> None:
+class NamelessSpec(ConfigError):
+    """A dotted override (``--data.tracker.h_bins 8``) replaced a short-form spec (``tracker: camshift``) by a
+    mapping without its name; ``where`` is the spec's key (the caller re-reads the name the override lost)."""
+
+    def __init__(self, where: str, message: str) -> None:
+        super().__init__(message)
+        self.where = where
+
+
+def resolve_specs(parser, cfg, prior=None) -> None:
     """Replace, in place, every component spec in ``cfg`` (parsed by ``parser``) by its full resolved form.
     Class groups (``data``) and subclass specs (``model``) are walked through their class's signature, since
     jsonargparse keeps only the plain ``str | dict`` of a postponed ``Spec`` annotation."""
     for group in parser.groups.values():
         cls, dest = getattr(group, "group_class", None), getattr(group, "dest", None)
         if cls is not None and dest and dest in cfg and cfg.get(dest) is not None:
-            _resolve_params(cls, cfg[dest], dest)
+            _resolve_params(cls, cfg[dest], dest, prior)
     for action in parser._actions:
         hint = getattr(action, "_typehint", None)
         if hint is None or not action.dest or action.dest not in cfg:
             continue
         value = cfg.get(action.dest)
         if value is not None:
-            cfg[action.dest] = _resolve(hint, value, action.dest)
+            cfg[action.dest] = _resolve(hint, value, action.dest, prior)
 
 
-def _resolve(hint: Any, value: Any, where: str) -> Any:
+def _resolve(hint: Any, value: Any, where: str, prior=None) -> Any:
     kind = registry.spec_kind(hint)
     if kind is not None:
+        value = plain(value)
+        if isinstance(value, dict) and not {"name", "class_path"} & set(value):
+            before = plain(prior(where)) if prior is not None else None
+            if isinstance(before, str):
+                value = {"name": before, **value}
+            elif isinstance(before, dict):
+                value = {**before, **value}
+            else:
+                raise NamelessSpec(where, f"{where}: {kind} spec needs 'name' (a registered {kind}) or 'class_path', "
+                                          f"got keys {sorted(value)}")
         try:
-            return registry.resolve(kind, _plain(value))
+            return registry.resolve(kind, value)
         except ConfigError as e:
             raise ConfigError(f"{where}: {e}") from None
     args = [a for a in getattr(hint, "__args__", ()) if a is not type(None)]
     origin = getattr(hint, "__origin__", None)
     if origin is dict and len(args) == 2 and isinstance(value, dict):
-        return {k: _resolve(args[1], v, f"{where}.{k}") for k, v in value.items()}
+        return {k: _resolve(args[1], v, f"{where}.{k}", prior) for k, v in value.items()}
     if origin is list and args and isinstance(value, list):
-        return [_resolve(args[0], v, f"{where}[{i}]") for i, v in enumerate(value)]
+        return [_resolve(args[0], v, f"{where}[{i}]", prior) for i, v in enumerate(value)]
     if origin is Union or type(hint).__name__ == "UnionType":  # Optional[X] / unions: the spec-typed member
         for a in args:
             if registry.spec_kind(a) is not None or getattr(a, "__origin__", None) in (dict, list):
-                return _resolve(a, value, where)
+                return _resolve(a, value, where, prior)
     class_path = value.get("class_path") if hasattr(value, "get") else None
     if isinstance(class_path, str) and value.get("init_args") is not None:  # subclass mode (model: class_path ...)
-        _resolve_init_args(class_path, value["init_args"], f"{where}.init_args")
+        _resolve_init_args(class_path, value["init_args"], f"{where}.init_args", prior)
     return value
 
 
-def _resolve_init_args(class_path: str, init_args, where: str) -> None:
+def _resolve_init_args(class_path: str, init_args, where: str, prior=None) -> None:
     module, _, name = class_path.rpartition(".")
     try:
         cls = getattr(importlib.import_module(module), name)
     except Exception:  # noqa: BLE001 - jsonargparse has already reported an unimportable class_path
         return
-    _resolve_params(cls, init_args, where)
+    _resolve_params(cls, init_args, where, prior)
 
 
-def _resolve_params(cls: Any, init_args, where: str) -> None:
+def _resolve_params(cls: Any, init_args, where: str, prior=None) -> None:
     try:
         params = inspect.signature(cls, eval_str=True).parameters
     except Exception:  # noqa: BLE001 - unresolvable annotations: nothing typed to resolve
         return
     for key, p in params.items():
         if key in init_args and init_args[key] is not None:
-            init_args[key] = _resolve(p.annotation, init_args[key], f"{where}.{key}")
+            init_args[key] = _resolve(p.annotation, init_args[key], f"{where}.{key}", prior)
 
 
-def _plain(v: Any) -> Any:
+def without_options(args: list[str], prefix: str) -> list[str]:
+    """``args`` without the options that start with ``prefix`` (``--data.tracker.``) and their values."""
+    out, i = [], 0
+    while i < len(args):
+        a = args[i]
+        if a.startswith(prefix):
+            i += 1 if "=" in a else 2
+            continue
+        out.append(a)
+        i += 1
+    return out
+
+
+def lookup(cfg, where: str) -> Any:
+    """The value at the dotted path ``where`` of ``cfg`` (Namespaces and dicts), or None."""
+    cur = cfg
+    for part in where.split("."):
+        try:
+            cur = cur[part]
+        except (KeyError, TypeError, AttributeError):
+            return None
+    return cur
+
+
+def plain(v: Any) -> Any:
+    """jsonargparse Namespaces -> dicts, recursively (``__path__`` entries dropped)."""
     from jsonargparse import Namespace
 
     if isinstance(v, Namespace):
         v = v.as_dict()
     if isinstance(v, dict):
-        return {k: _plain(x) for k, x in v.items() if k != "__path__"}
+        return {k: plain(x) for k, x in v.items() if k != "__path__"}
     if isinstance(v, list):
-        return [_plain(x) for x in v]
+        return [plain(x) for x in v]
     return v
 
 
