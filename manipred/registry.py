@@ -2,6 +2,8 @@
 
 ``register(kind, name)`` decorates a class or factory; ``build(kind, spec)`` makes one from a name, a
 ``{name: ..., **kwargs}`` dict, or a ``{class_path: ..., init_args: {...}}`` dict (anything importable).
+A signature takes a spec as ``Spec(kind)``; ``resolve(kind, spec)`` checks one against its factory's signature
+(names, argument names, types, through jsonargparse) and fills in every default, as the CLI does after parsing.
 """
 from __future__ import annotations
 
@@ -223,8 +225,6 @@ def _checked(kind: str, label: str, factory: Callable, kwargs: dict[str, Any], d
     parser = _signature_parser(factory, skip)
     if parser is None:
         return dict(kwargs)
-    from jsonargparse import Namespace
-
     try:
         ns = parser.parse_object(known, defaults=True)
     except Exception as e:  # noqa: BLE001 - jsonargparse's (multi-line) reason, turned into one line

@@ -54,7 +54,8 @@ def test_misspelled_component_is_one_line(tmp_path, feature_dataset, capsys):
     cfg.write_text(cfg.read_text().replace("name: lstm", "name: lstn"))
     assert main(["fit", "--config", str(cfg)]) == 2
     err = capsys.readouterr().err.strip().splitlines()
-    assert err[-1].startswith("manipred: error: unknown encoder 'lstn'; did you mean 'lstm'")
+    # the message names the config field first (model.init_args.encoder), then the registry's suggestion
+    assert err[-1].startswith("manipred: error: model.init_args.encoder: unknown encoder 'lstn'; did you mean 'lstm'")
     assert not any("Traceback" in line for line in err), err
 
 

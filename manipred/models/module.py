@@ -8,7 +8,6 @@ dict, its weights: the one file streams, exports and reloads even after the forc
 from __future__ import annotations
 
 from pathlib import Path
-from typing import Any
 
 import torch
 from lightning.pytorch.cli import OptimizerCallable
