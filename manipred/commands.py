@@ -87,9 +87,14 @@ def synth(argv: list[str]) -> int:
 def extract(argv: list[str]) -> int:
     from manipred.data.datamodule import SequenceDataModule
 
-    p = _config_parser("extract", "Track, crop and cache backbone features for the dataset of a config's data section.")
-    a = p.parse_args(argv)
-    dm = SequenceDataModule(**a.data)
+    from manipred.lightning_cli import parse_config
+    from manipred.typed_config import plain
+
+    if any(a in ("-h", "--help") for a in argv):
+        print("usage: manipred extract --config CFG [fit's options]\n\nTrack, crop and cache backbone features for "
+              "the dataset of a config's data section (the config is parsed and checked as fit parses it).")
+        return 0
+    dm = SequenceDataModule(**plain(parse_config(["fit", *argv]).data))
     dm.prepare_data()
     ex = dm.extracted
     print(f"{len(ex.paths)} feature sequences in {ex.folder} ({ex.computed} computed now, "

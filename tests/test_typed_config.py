@@ -71,9 +71,10 @@ TYPOS = [
 
 @pytest.mark.parametrize("case", TYPOS, ids=[c[0] for c in TYPOS])
 def test_typo_fails_at_parse_time_in_one_line(case, tmp_path, capsys):
-    """Broken on purpose: without ``resolve_specs`` in ``ManipredCLI.parse_arguments`` the encoder/tracker/
-    plugin cases got past parsing (the trainer made the run dir first, or the tracker typo reached the cache);
-    with ``allow_abbrev`` back to True, ``--trainer.max_epoch``/``--eval.stable_frame`` trained as prefixes."""
+    """Broken on purpose: without ``resolve_specs`` in ``ManipredCLI.parse_arguments`` the tracker-arg case
+    failed (the override lost the spec's name; the constructors' own checks still caught the others, later);
+    with ``allow_abbrev`` back to True, ``--trainer.max_epoch``/``--eval.stable_frame`` were taken as prefixes
+    of max_epochs/stable_frames and trained (both cases failed)."""
     name, extra, expected = case
     plugin = tmp_path / "plugin.py"
     plugin.write_text(PLUGIN)
@@ -129,8 +130,8 @@ def _check_resolved(out: dict) -> None:
 
 @pytest.mark.parametrize("cfg", PARSEABLE, ids=lambda p: p.relative_to(REPO / "configs").as_posix())
 def test_print_config_shows_resolved_components(cfg, capsys):
-    """Broken on purpose: skipping ``resolve_specs`` printed ``tracker: camshift`` and ``encoder: {name: lstm,
-    proj: 64, hidden: 64}`` as written (no defaults), and every config failed here."""
+    """Broken on purpose: skipping ``resolve_specs`` printed the specs as written (``dataset: {name: synth,
+    preset: quickstart, root: ...}``, no defaults): quickstart.yaml and mad_vf.yaml, the two tried, failed."""
     _check_resolved(_print_config(["--config", str(cfg)], capsys))
 
 
@@ -183,8 +184,8 @@ def test_parse_config_reads_args_not_sys_argv(tmp_path, monkeypatch):
 
 
 def test_crossval_typo_fails_before_the_first_fold(tmp_path, capsys):
-    """The old crossval parser declared --trainer/--model as opaque options: this ended in a traceback
-    (``dictionary update sequence element #0``), or trained before failing."""
+    """Broken on purpose (main's commands.py, whose crossval parser declared --trainer/--model as opaque
+    options): one line still, but only after the synthetic data had been generated (this test failed)."""
     rc = main(["crossval", "--config", str(_config(tmp_path)), "--out", str(tmp_path / "cv"),
                "--model.init_args.encoder.hiden", "3"])
     err = capsys.readouterr().err.strip().splitlines()
@@ -195,8 +196,9 @@ def test_crossval_typo_fails_before_the_first_fold(tmp_path, capsys):
 @pytest.mark.slow
 def test_crossval_takes_fits_dotted_overrides(tmp_path):
     """``crossval --trainer.max_epochs 1 --model.init_args.encoder.hidden 8``: each fold's fit ran with them.
-    Broken on purpose: with the old opaque ``--trainer``/``--model`` options this raised ``ValueError: dictionary
-    update sequence element #0 has length 10; 2 is required``."""
+    With main's commands.py (opaque ``--trainer``/``--model`` options), ``crossval --config
+    configs/quickstart.yaml --trainer.max_epochs 1`` ended in ``ValueError: dictionary update sequence element
+    #0 has length 10; 2 is required`` (checked by hand; this test then fails the same way)."""
     import torch
 
     from tests.conftest import make_feature_dataset
