@@ -113,8 +113,9 @@ def extract(argv: list[str]) -> int:
 def crossval(argv: list[str]) -> int:
     """Every fold of the config's split (leave-one-subject-out by default): fit + test, then aggregate.
     Everything but ``--out``/``--folds`` is ``fit``'s command line, parsed and checked by fit's own parser
-    (every dotted override ``fit`` takes), once, before the first fold."""
+    (every dotted override ``fit`` takes), once, before the first fold; ``--data.fold F`` means ``--folds [F]``."""
     from manipred.crossval import run_crossval
+    from manipred.errors import ConfigError
     from manipred.lightning_cli import parse_config
     from manipred.typed_config import plain
 
@@ -126,6 +127,11 @@ def crossval(argv: list[str]) -> int:
     if any(a in ("-h", "--help") for a in fit_args):
         own, fit_args = [*own, "--help"], []
     a = p.parse_args(own)
+    fold, fit_args = _split_options(fit_args, ("--data.fold",))
+    if fold:  # crossval sets data.fold per fold: given on the command line it means "only this fold"
+        if a.folds is not None:
+            raise ConfigError("crossval: give --folds or --data.fold, not both")
+        a.folds = [fold[-1].partition("=")[2] if "=" in fold[-1] else fold[-1]]
     cfg = parse_config(["fit", *fit_args])
     out = Path(a.out or cfg.trainer.get("default_root_dir") or "runs/crossval")
     run_crossval(argv=fit_args, data=plain(cfg.data), out=out, only=a.folds)

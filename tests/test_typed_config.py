@@ -195,7 +195,8 @@ def test_crossval_typo_fails_before_the_first_fold(tmp_path, capsys):
 
 @pytest.mark.slow
 def test_crossval_takes_fits_dotted_overrides(tmp_path):
-    """``crossval --trainer.max_epochs 1 --model.init_args.encoder.hidden 8``: each fold's fit ran with them.
+    """``crossval --trainer.max_epochs 1 --model.init_args.encoder.hidden 8 --data.fold s1``: the fold's fit ran
+    with them (``--data.fold`` on crossval's command line: only that fold).
     With main's commands.py (opaque ``--trainer``/``--model`` options), ``crossval --config
     configs/quickstart.yaml --trainer.max_epochs 1`` ended in ``ValueError: dictionary update sequence element
     #0 has length 10; 2 is required`` (checked by hand; this test then fails the same way)."""
@@ -212,10 +213,10 @@ def test_crossval_takes_fits_dotted_overrides(tmp_path):
     path = tmp_path / "cfg.yaml"
     path.write_text(yaml.safe_dump(cfg))
     out = tmp_path / "cv"
-    assert main(["crossval", "--config", str(path), "--out", str(out),
+    assert main(["crossval", "--config", str(path), "--out", str(out), "--data.fold", "s1",
                  "--trainer.max_epochs", "1", "--model.init_args.encoder.hidden", "8"]) == 0
     folds = sorted((out / "folds").iterdir())
-    assert [f.name for f in folds] == ["subject_s0", "subject_s1"]
+    assert [f.name for f in folds] == ["subject_s1"]
     for f in folds:
         saved = yaml.safe_load(sorted(f.glob("lightning_logs/version_*/config.yaml"))[-1].read_text())
         assert saved["trainer"]["max_epochs"] == 1
@@ -223,3 +224,16 @@ def test_crossval_takes_fits_dotted_overrides(tmp_path):
         ckpt = torch.load(f / "model.ckpt", map_location="cpu", weights_only=False)
         assert ckpt["epoch"] == 1 and ckpt["hyper_parameters"]["encoder"]["hidden"] == 8
     assert not (tmp_path / "run").exists()  # --out wins over the config's default_root_dir
+
+
+def test_crossval_data_fold_means_only_that_fold(tmp_path, feature_dataset, capsys):
+    cfg = {"trainer": {"default_root_dir": str(tmp_path / "run")},
+           "data": {"dataset": {"name": "manifest", "root": str(feature_dataset)}}}
+    path = tmp_path / "cfg.yaml"
+    path.write_text(yaml.safe_dump(cfg))
+    assert main(["crossval", "--config", str(path), "--data.fold=s9"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "unknown fold 's9'" in err[0], err
+    assert main(["crossval", "--config", str(path), "--data.fold", "s1", "--folds", "[s0]"]) == 2
+    assert "give --folds or --data.fold, not both" in capsys.readouterr().err
+    assert not (tmp_path / "run").exists()
