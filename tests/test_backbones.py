@@ -275,7 +275,7 @@ def test_hog_default_and_custom_geometry():
 
 # -- common --------------------------------------------------------------------------------------------------
 def test_bad_precision_and_device_are_config_errors():
-    with pytest.raises(ConfigError, match="precision must be one of"):
+    with pytest.raises(ConfigError, match="argument 'precision': expected one of 'fp32', 'bf16', 'bf16-autocast', got 'fp16'"):
         registry.build("backbone", {**R18, "pretrained": False, "precision": "fp16"})
     with pytest.raises(ConfigError, match="batch_size"):
         registry.build("backbone", {**R18, "pretrained": False, "batch_size": 0})

@@ -24,7 +24,7 @@ import torch
 from torch import nn
 
 from manipred.backbones.torch_common import (HALF_MEAN, HALF_STD, TorchBackbone, file_identity,
-                                             load_state_dict_file, seeded_init)
+                                             Precision, load_state_dict_file, seeded_init)
 from manipred.errors import ConfigError
 from manipred.registry import register
 
@@ -109,7 +109,7 @@ class EfficientNetLite0(TorchBackbone):
     """
 
     def __init__(self, pretrained: bool = True, weights_path: str | None = None, input_size: int = 224,
-                 precision: str = "fp32", batch_size: int = 32, device: str = "cpu", seed: int = 0) -> None:
+                 precision: Precision = "fp32", batch_size: int = 32, device: str = "cpu", seed: int = 0) -> None:
         if not isinstance(input_size, int) or input_size < 32:
             raise ConfigError(f"efficientnet_lite0: input_size must be an integer >= 32, got {input_size!r}")
         model, weights = build_efficientnet_lite0(pretrained=pretrained, weights_path=weights_path, seed=seed)

@@ -18,7 +18,7 @@ from pathlib import Path
 import torch
 
 from manipred.backbones.torch_common import (IMAGENET_MEAN, IMAGENET_STD, TorchBackbone, file_identity,
-                                             load_state_dict_file, seeded_init)
+                                             Precision, load_state_dict_file, seeded_init)
 from manipred.errors import ConfigError
 from manipred.registry import register
 
@@ -126,7 +126,7 @@ class TimmBackbone(TorchBackbone):
     """
 
     def __init__(self, model: str, pretrained: bool = True, weights_path: str | None = None,
-                 input_size: int | None = None, precision: str = "fp32", batch_size: int = 32,
+                 input_size: int | None = None, precision: Precision = "fp32", batch_size: int = 32,
                  device: str = "cpu", seed: int = 0, hf_cache_dir: str | None = None) -> None:
         import timm
 

@@ -20,7 +20,7 @@ from __future__ import annotations
 
 from contextlib import nullcontext
 from pathlib import Path
-from typing import Any, Callable, Sequence
+from typing import Any, Callable, Literal, Sequence
 
 import numpy as np
 import torch
@@ -30,6 +30,7 @@ from manipred.backbones.base import Backbone
 from manipred.errors import ConfigError
 
 PRECISIONS = ("fp32", "bf16", "bf16-autocast")
+Precision = Literal["fp32", "bf16", "bf16-autocast"]  # the type of a backbone's ``precision`` argument
 
 IMAGENET_MEAN = (0.485, 0.456, 0.406)
 IMAGENET_STD = (0.229, 0.224, 0.225)

@@ -17,7 +17,7 @@ import torch
 from torch import nn
 
 from manipred.backbones.torch_common import (IMAGENET_MEAN, IMAGENET_STD, TorchBackbone, file_identity,
-                                             load_state_dict_file, seeded_init)
+                                             Precision, load_state_dict_file, seeded_init)
 from manipred.errors import ConfigError
 from manipred.registry import register
 
@@ -66,7 +66,7 @@ class VGG16(TorchBackbone):
     precision: "fp32" | "bf16" | "bf16-autocast". batch_size: patches per forward. device: "cpu" or "cuda".
     """
 
-    def __init__(self, pretrained: bool = True, weights_path: str | None = None, precision: str = "fp32",
+    def __init__(self, pretrained: bool = True, weights_path: str | None = None, precision: Precision = "fp32",
                  batch_size: int = 32, device: str = "cpu", seed: int = 0) -> None:
         from torchvision.models import vgg16
 

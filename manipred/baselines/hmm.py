@@ -43,6 +43,7 @@ from __future__ import annotations
 import logging
 import re
 import warnings
+from typing import Literal
 
 import numpy as np
 from hmmlearn.hmm import GMMHMM
@@ -176,8 +177,8 @@ class HMMBaseline(SequenceBaseline):
 
     name = "hmm"
 
-    def __init__(self, n_states: int = 5, n_mix: int = 2, covariance_type: str = "diag", n_iter: int = 20,
-                 tol: float = 1e-2, min_covar: float = 1e-3, normalize: str = "none", temperature: float = 1.0,
+    def __init__(self, n_states: int = 5, n_mix: int = 2, covariance_type: Literal["diag", "spherical", "full", "tied"] = "diag", n_iter: int = 20,
+                 tol: float = 1e-2, min_covar: float = 1e-3, normalize: Literal["none", "length"] = "none", temperature: float = 1.0,
                  pca_components: int = 128, pca_max_frames: int | None = 20000, random_state: int = 0):
         super().__init__()
         lab = self.name

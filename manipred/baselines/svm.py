@@ -51,6 +51,8 @@ all classes; the restriction is applied at prediction time.
 """
 from __future__ import annotations
 
+from typing import Literal
+
 import numpy as np
 from sklearn.preprocessing import StandardScaler
 from sklearn.svm import SVC
@@ -72,9 +74,9 @@ class SVMBaseline(SequenceBaseline):
 
     name = "svm"
 
-    def __init__(self, window: int = 36, stride: int = 4, window_feature: str = "meanstd",
-                 concat_frames: int = 6, kernel: str = "rbf", C: float = 1.0, gamma: str | float = "scale",
-                 calibrate: bool = False, voting: str = "majority", partial_windows: bool = True,
+    def __init__(self, window: int = 36, stride: int = 4, window_feature: Literal["meanstd", "concat"] = "meanstd",
+                 concat_frames: int = 6, kernel: Literal["linear", "poly", "rbf", "sigmoid"] = "rbf", C: float = 1.0, gamma: Literal["scale", "auto"] | float = "scale",
+                 calibrate: bool = False, voting: Literal["majority", "soft"] = "majority", partial_windows: bool = True,
                  pca_components: int = 128, pca_max_frames: int | None = 20000, cache_size: float = 500.0,
                  random_state: int = 0):
         super().__init__()
