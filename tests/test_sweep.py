@@ -64,10 +64,12 @@ def test_grid_runs_every_trial_and_sorts_the_leaderboard(swept):
     assert all((out / "trials" / d / "log.txt").is_file() for d in dirs)
     grid = {(t["params"][HID], t["params"][LR]) for t in trials.values()}
     assert grid == {(8, .01), (8, .003), (16, .01), (16, .003)}
-    # the swept values reached the model with their types (an int inside the free-form encoder mapping)
+    # the swept values reached the model with their types (an int inside the encoder spec, which the saved
+    # config shows resolved: every argument of the lstm encoder, defaults included)
     tid = next(k for k, t in trials.items() if t["params"][HID] == 16)
     cfg = yaml.safe_load(next((out / "trials" / tid).glob("lightning_logs/version_*/config.yaml")).read_text())
-    assert cfg["model"]["init_args"]["encoder"] == {"name": "lstm", "hidden": 16, "proj": 8}
+    assert cfg["model"]["init_args"]["encoder"] == {"name": "lstm", "hidden": 16, "proj": 8, "layers": 1,
+                                                    "dropout": 0.0}
     assert cfg["trainer"]["default_root_dir"] == str(out / "trials" / tid)
     rows = list(csv.DictReader(open(out / "leaderboard.csv")))
     assert [r["trial"] for r in rows] and len(rows) == 4
