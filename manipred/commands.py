@@ -7,7 +7,6 @@ from pathlib import Path
 from typing import Optional
 
 from manipred import registry
-from manipred.parsing import config_parser as _config_parser
 from manipred.parsing import parser as _parser
 
 

@@ -40,7 +40,8 @@ LAYERS: list[tuple[str, list[tuple[str, ...]]]] = [
     ("evaluation", [("manipred.evaluation", "manipred.results")]),
     ("online", [("manipred.online",)]),
     ("commands", [("manipred.lightning_cli", "manipred.inner_cv", "manipred.crossval", "manipred.lockstep_cv",
-                   "manipred.sweep", "manipred.commands", "manipred.parsing", "manipred.cli", "manipred.components",
+                   "manipred.sweep", "manipred.commands", "manipred.parsing", "manipred.typed_config", "manipred.cli",
+                   "manipred.components",
                    "manipred.humanstudy", "manipred.annotate", "manipred.webpage", "manipred.tracking.export_boxes")]),
 ]
 
