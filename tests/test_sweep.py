@@ -12,6 +12,7 @@ import yaml
 
 from manipred.errors import ConfigError
 from manipred.sweep import expand, load_spec, main, parse_spec, short_names, to_wandb_spec, trial_id
+from manipred.sweep.overlay import check_overrides, split_overrides
 from tests.conftest import REPO, make_feature_dataset
 
 HID, LR = "model.init_args.encoder.hidden", "model.init_args.optimizer.init_args.lr"
@@ -124,6 +125,54 @@ def test_wandb_agent_trial_keeps_types(swept, tmp_path, capsys):
     assert (tmp_path / "t" / "metrics.json").is_file()
     cfg = yaml.safe_load(next((tmp_path / "t").glob("lightning_logs/version_*/config.yaml")).read_text())
     assert cfg["model"]["init_args"]["encoder"]["hidden"] == 12
+
+
+@pytest.mark.slow
+def test_fit_options_reach_every_trial(tmp_path):
+    """fit's dotted options on the sweep's command line reach the trial's fit, over both config files; the same
+    folder with other options is refused. Broken on purpose once: trial_command without ``*overrides`` ->
+    the trial's command lacked them and this failed."""
+    base = _base(tmp_path, make_feature_dataset(tmp_path / "d", subjects=2, reps=1))
+    spec = _write(tmp_path / "one.yaml", {"method": "grid", "parameters": {HID: [8]}})
+    out = tmp_path / "opts"
+    opts = ["--trainer.max_epochs", "2", "--model.init_args.encoder.proj", "4", "--data.fold=s0"]
+    r = _sweep("--config", base, "--sweep", spec, "--out", out, *opts)
+    assert r.returncode == 0, r.stdout + r.stderr
+    (t,) = _trials(out).values()
+    assert t["status"] == "done" and t["command"][-3:] == ["--trainer.max_epochs=2",
+                                                           "--model.init_args.encoder.proj=4", "--data.fold=s0"]
+    cfg = yaml.safe_load(next((out / "trials" / t["id"]).glob("lightning_logs/version_*/config.yaml")).read_text())
+    assert cfg["trainer"]["max_epochs"] == 2 and cfg["data"]["fold"] == "s0"
+    enc = cfg["model"]["init_args"]["encoder"]  # proj as fit keeps it (the registry types it when building)
+    assert enc["name"] == "lstm" and enc["hidden"] == 8 and int(enc["proj"]) == 4
+    r = _sweep("--config", base, "--sweep", spec, "--out", out, "--trainer.max_epochs", "3")
+    assert r.returncode == 2 and "swept before with other fit options" in r.stderr, r.stderr
+
+
+def test_fit_options_are_split_checked_and_passed(tmp_path, capsys):
+    """The sweep's own options and fit's are told apart; a fit option on a swept key is refused; the dry run
+    shows them on every trial's command. Broken on purpose once: trial_command without ``*overrides`` -> the
+    dry-run assertion failed."""
+    own, fit = split_overrides(["--config", "b.yaml", "--trainer.max_epochs", "5", "--workers", "2",
+                                "--model.init_args.encoder.hidden=32", "--seed_everything", "3", "--dry-run"])
+    assert own == ["--config", "b.yaml", "--workers", "2", "--dry-run"]
+    assert fit == ["--trainer.max_epochs=5", "--model.init_args.encoder.hidden=32", "--seed_everything=3"]
+    with pytest.raises(ConfigError, match="needs a value"):
+        split_overrides(["--data.fold", "--dry-run"])
+    for bad, msg in ((f"--{HID}=4", f"{HID} is swept"), ("--model.init_args.encoder={}", f"{HID} is swept"),
+                     ("--trainer.default_root_dir=x", "run directory")):
+        with pytest.raises(ConfigError, match=msg):
+            check_overrides([bad], [HID, LR])
+    base = _base(tmp_path, tmp_path / "no-data")
+    spec = _write(tmp_path / "g.yaml", {"method": "grid", "parameters": {HID: [8, 16]}})
+    assert main(["--config", str(base), "--sweep", str(spec), "--out", str(tmp_path / "o"), "--dry-run",
+                 "--trainer.max_epochs", "3", "--data.fold", "s1"]) == 0
+    lines = [ln for ln in capsys.readouterr().out.splitlines() if ln.startswith("[")]
+    assert len(lines) == 2 and all(ln.endswith("--trainer.max_epochs=3 --data.fold=s1") for ln in lines), lines
+    with pytest.raises(ConfigError, match="is swept"):
+        main(["--config", str(base), "--sweep", str(spec), "--dry-run", f"--{HID}", "4"])
+    w = to_wandb_spec(load_spec(spec), "b.yaml", overrides=["--trainer.max_epochs=3"])
+    assert w["command"][-1] == "--trainer.max_epochs=3"
 
 
 def test_random_search_is_reproducible(tmp_path):

@@ -5,6 +5,7 @@ Usage::
 
     manipred sweep --config BASE.yaml --sweep SWEEP.yaml [--out DIR] [--workers N]
                    [--metric acc_video] [--mode max|min] [--crossval] [--dry-run] [--top 5] [--no-prepare]
+                   [--trainer.max_epochs 5 --data.fold s02 ...]      # fit's options, passed to every trial
     manipred sweep --to-wandb SWEEP.yaml --config BASE.yaml [--crossval] [--out wandb_sweep.yaml]
 
 SWEEP.yaml
@@ -49,6 +50,12 @@ Trials run ``--workers`` at a time (default 1; each gets ``OMP_NUM_THREADS = cpu
 with more than one worker ``manipred extract`` runs once first (``--no-prepare``: not) so trials do not
 generate/track/cache the base config's data concurrently. A trial's stdout/stderr go to ``<trial>/log.txt``
 (appended, one header per attempt).
+Options of a fit config given to ``manipred sweep`` (``--trainer.max_epochs 5``,
+``--model.init_args.encoder.hidden 32``, ``--data.fold s02``, ``--seed_everything=3``: any ``--<section>...``
+option that ``fit`` accepts) are appended, as ``--key=value``, to every trial's command (and to the
+``--to-wandb`` command), so they override both config files; ``--data.fold`` applies to fit trials (crossval
+runs every fold). An option on a swept key, or ``--trainer.default_root_dir``, is a one-line error, and so is
+reusing DIR with other options than its ``trials.json`` records.
 A trial whose folder has ``metrics.json`` is skipped, so an interrupted sweep is resumed by running the same
 command again; a failed trial is recorded with its error line and retried on the next run; the sweep goes on.
 

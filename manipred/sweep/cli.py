@@ -9,6 +9,7 @@ import yaml
 
 from manipred.errors import ConfigError
 from manipred.io import write_text
+from manipred.sweep.overlay import check_overrides, split_overrides
 from manipred.sweep.runner import run_sweep
 from manipred.sweep.spec import load_spec
 from manipred.sweep.wandb_bridge import run_trial, to_wandb_spec
@@ -19,7 +20,9 @@ def main(argv: list[str]) -> int:
 
     p = ArgumentParser(prog="manipred sweep", exit_on_error=False,
                        description="Run a grid/random sweep of fit (or crossval) trials over a base config, "
-                                   "resumable, with a leaderboard. SWEEP.yaml format: see manipred/sweep/__init__.py.")
+                                   "resumable, with a leaderboard. SWEEP.yaml format: see manipred/sweep/__init__.py. "
+                                   "Options of fit's config (--trainer.max_epochs 5, "
+                                   "--model.init_args.encoder.hidden 32, --data.fold s02) go to every trial.")
     p.add_argument("--config", type=Optional[str], default=None, help="the base fit config (BASE.yaml)")
     p.add_argument("--sweep", type=Optional[str], default=None, help="the sweep spec (SWEEP.yaml)")
     p.add_argument("--out", type=Optional[str], default=None,
@@ -39,13 +42,16 @@ def main(argv: list[str]) -> int:
                    help="print SWEEP.yaml converted to a `wandb sweep` config (needs --config for its command)")
     p.add_argument("--trial", type=Optional[str], default=None,
                    help="run one trial from a JSON file of dotted key -> value (what wandb agent passes)")
+    argv, overrides = split_overrides(list(argv))
     a = p.parse_args(argv)
     if a.mode not in (None, "max", "min"):
         raise ConfigError(f"--mode must be max or min, got {a.mode!r}")
     if a.to_wandb:
         if not a.config:
             raise ConfigError("--to-wandb needs --config BASE.yaml (the base config the wandb command runs)")
-        text = yaml.safe_dump(to_wandb_spec(load_spec(a.to_wandb), a.config, a.crossval), sort_keys=False)
+        spec = load_spec(a.to_wandb)
+        check_overrides(overrides, [q.key for q in spec.params])
+        text = yaml.safe_dump(to_wandb_spec(spec, a.config, a.crossval, overrides=overrides), sort_keys=False)
         if a.out:
             write_text(a.out, text)
             print(f"wrote {a.out}; next: wandb sweep {a.out} && wandb agent ENTITY/PROJECT/SWEEP_ID")
@@ -55,12 +61,12 @@ def main(argv: list[str]) -> int:
     if not a.config:
         raise ConfigError("manipred sweep needs --config BASE.yaml (and --sweep SWEEP.yaml)")
     if a.trial:
-        return run_trial(a.config, a.trial, a.out, a.crossval)
+        return run_trial(a.config, a.trial, a.out, a.crossval, overrides)
     if not a.sweep:
         raise ConfigError("manipred sweep needs --sweep SWEEP.yaml (the parameters to sweep; see manipred/sweep/__init__.py)")
     trials = run_sweep(a.config, a.sweep, a.out, workers=a.workers, metric=a.metric, mode=a.mode,
                        crossval=a.crossval, dry_run=a.dry_run, top=a.top,
-                       prepare=False if a.no_prepare else None)
+                       prepare=False if a.no_prepare else None, overrides=overrides)
     return 0 if a.dry_run or all(t.status in ("done", "skipped") for t in trials) else 1
 
 

@@ -9,6 +9,7 @@ import yaml
 
 from manipred.errors import ConfigError
 from manipred.io import write_text
+from manipred.sweep.spec import SECTIONS
 
 
 def load_config(path: Path) -> dict:
@@ -63,3 +64,40 @@ def overlay(base: dict, params: dict) -> dict:
 def write_params(path: Path, base_cfg: dict, params: dict) -> None:
     write_text(path, "# written by manipred sweep: the swept values merged into the base config's sections\n"
                + yaml.safe_dump(overlay(base_cfg, params), sort_keys=False))
+
+
+def split_overrides(argv: list[str]) -> tuple[list[str], list[str]]:
+    """(the sweep's own arguments, fit's config options): every option under a fit config section
+    (``--trainer.max_epochs 5``, ``--model.init_args.encoder.hidden=32``, ``--data.fold s02``,
+    ``--seed_everything 3``) is taken out, as one ``--key=value`` token each, in the order given."""
+    own: list[str] = []
+    fit: list[str] = []
+    i = 0
+    while i < len(argv):
+        a = argv[i]
+        key = a[2:].split("=", 1)[0] if a.startswith("--") else ""
+        if key.split(".")[0] not in SECTIONS:
+            own.append(a)
+            i += 1
+        elif "=" in a:
+            fit.append(a)
+            i += 1
+        elif i + 1 < len(argv) and not argv[i + 1].startswith("--"):
+            fit.append(f"{a}={argv[i + 1]}")
+            i += 2
+        else:
+            raise ConfigError(f"{a}: needs a value ({a} VALUE or {a}=VALUE; passed to every trial)")
+    return own, fit
+
+
+def check_overrides(overrides: list[str], swept: list[str]) -> None:
+    """A fit option may not set what the sweep sets: a swept key (or a section around it / a key inside it)
+    or the trial's run directory."""
+    for o in overrides:
+        key = o[2:].split("=", 1)[0]
+        if key == "trainer.default_root_dir":
+            raise ConfigError(f"{o}: the sweep sets each trial's run directory itself")
+        clash = [k for k in swept if k == key or k.startswith(key + ".") or key.startswith(k + ".")]
+        if clash:
+            raise ConfigError(f"{o}: {clash[0]} is swept by the sweep spec; set it there "
+                              f"(a constant: '{clash[0]}: VALUE') or drop the option")

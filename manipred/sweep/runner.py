@@ -19,7 +19,7 @@ from manipred.errors import ConfigError
 from manipred.io import write_json, write_text
 from manipred.sweep.expand import expand, short_names, trial_id
 from manipred.sweep.leaderboard import metric_text, write_leaderboard
-from manipred.sweep.overlay import load_config, overlay, write_params
+from manipred.sweep.overlay import check_overrides, load_config, overlay, write_params
 from manipred.sweep.spec import default_goal, load_spec
 from manipred.sweep.trial import Trial, now, read_metrics, trial_command
 
@@ -106,9 +106,14 @@ def _trial_env(sweep_name: str, trial: Trial, workers: int) -> dict:
 
 def run_sweep(base: str | Path, sweep: str | Path, out: str | Path | None = None, workers: int = 1,
               metric: str | None = None, mode: str | None = None, crossval: bool = False,
-              dry_run: bool = False, top: int = 5, prepare: bool | None = None) -> list[Trial]:
+              dry_run: bool = False, top: int = 5, prepare: bool | None = None,
+              overrides: list[str] | None = None) -> list[Trial]:
+    """Run (or, with ``dry_run``, list) every trial of ``sweep`` over ``base``; ``overrides`` are fit's
+    ``--key=value`` options, passed to every trial (see :mod:`manipred.sweep`)."""
     base, sweep = Path(base), Path(sweep)
     spec = load_spec(sweep)
+    overrides = list(overrides or [])
+    check_overrides(overrides, [p.key for p in spec.params])
     base_cfg = load_config(base)
     if workers < 1:
         raise ConfigError(f"--workers must be >= 1, got {workers}")
@@ -126,7 +131,7 @@ def run_sweep(base: str | Path, sweep: str | Path, out: str | Path | None = None
         tid = trial_id(params, shown)
         tdir = out / "trials" / tid
         t = Trial(tid, params, tdir)
-        t.command = trial_command(base, tdir / "sweep_params.yaml", tdir, crossval)
+        t.command = trial_command(base, tdir / "sweep_params.yaml", tdir, crossval, overrides)
         trials.append(t)
     if len(combos) < (spec.n_trials or 0):
         print(f"note: {spec.n_trials - len(combos)} repeated draw(s) dropped: {len(combos)} distinct trials")
@@ -139,7 +144,7 @@ def run_sweep(base: str | Path, sweep: str | Path, out: str | Path | None = None
             print(f"    sweep_params.yaml: {json.dumps(overlay(base_cfg, t.params), default=str)}")
         return trials
 
-    _claim_dir(out, base, base_cfg, sweep)
+    _claim_dir(out, base, base_cfg, sweep, overrides)
     previous = _previous(out)
     todo = []
     for t in trials:
@@ -150,7 +155,7 @@ def run_sweep(base: str | Path, sweep: str | Path, out: str | Path | None = None
         else:
             todo.append(t)
     state = {"name": name, "method": spec.method, "metric": metric, "goal": goal, "base": str(base),
-             "sweep": str(sweep), "crossval": crossval, "workers": workers}
+             "sweep": str(sweep), "crossval": crossval, "workers": workers, "overrides": overrides}
 
     def save() -> None:
         write_json(out / "trials.json", {"sweep": state, "trials": [t.record() for t in trials]})
@@ -205,8 +210,15 @@ def run_sweep(base: str | Path, sweep: str | Path, out: str | Path | None = None
     return trials
 
 
-def _claim_dir(out: Path, base: Path, base_cfg: dict, sweep: Path) -> None:
+def _claim_dir(out: Path, base: Path, base_cfg: dict, sweep: Path, overrides: list[str]) -> None:
     saved = out / "base.yaml"
+    try:  # trials run with other fit options must not be reused as if they were these
+        before_opts = json.loads((out / "trials.json").read_text())["sweep"].get("overrides", [])
+    except (OSError, json.JSONDecodeError, KeyError, TypeError, AttributeError):
+        before_opts = None
+    if before_opts is not None and before_opts != overrides:
+        raise ConfigError(f"{out}: swept before with other fit options ({' '.join(before_opts) or 'none'}; now "
+                          f"{' '.join(overrides) or 'none'}); use another --out or the same options")
     if saved.is_file():
         try:
             before = yaml.safe_load(saved.read_text())

@@ -7,7 +7,7 @@ import sys
 from dataclasses import dataclass, field
 from datetime import datetime
 from pathlib import Path
-from typing import Any
+from typing import Any, Sequence
 
 from manipred.sweep.spec import MAIN_METRICS
 
@@ -68,9 +68,13 @@ def read_metrics(trial: Trial, metric: str) -> bool:
     return True
 
 
-def trial_command(base: Path, params_file: Path, trial_dir: Path, crossval: bool) -> list[str]:
+def trial_command(base: Path, params_file: Path, trial_dir: Path, crossval: bool,
+                  overrides: Sequence[str] = ()) -> list[str]:
+    """The trial's ``fit`` (or ``crossval``) command: the base config, the trial's values, its run directory,
+    then fit's options given to the sweep (``--trainer.max_epochs=5``, ...), which override both configs."""
     cmd = [sys.executable, "-m", "manipred.cli"]
     if crossval:
-        return [*cmd, "crossval", "--config", str(base), "--config", str(params_file), "--out", str(trial_dir)]
+        return [*cmd, "crossval", "--config", str(base), "--config", str(params_file), "--out", str(trial_dir),
+                *overrides]
     return [*cmd, "fit", "--config", str(base), "--config", str(params_file),
-            f"--trainer.default_root_dir={trial_dir}"]
+            f"--trainer.default_root_dir={trial_dir}", *overrides]

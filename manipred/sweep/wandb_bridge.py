@@ -5,11 +5,11 @@ import json
 import os
 import shlex
 from pathlib import Path
-from typing import Any
+from typing import Any, Sequence
 
 from manipred.errors import ConfigError
 from manipred.sweep.expand import short_names, trial_id
-from manipred.sweep.overlay import load_config, write_params
+from manipred.sweep.overlay import check_overrides, load_config, write_params
 from manipred.sweep.spec import Param, SweepSpec, parse_spec
 from manipred.sweep.trial import trial_command
 
@@ -24,8 +24,9 @@ def _wandb_param(p: Param) -> dict:
 
 
 def to_wandb_spec(spec: SweepSpec | dict, base_config: str = "BASE.yaml", crossval: bool = False,
-                  direct: bool = False) -> dict:
-    """Our SWEEP spec as a ``wandb sweep`` config (see the module docstring)."""
+                  direct: bool = False, overrides: Sequence[str] = ()) -> dict:
+    """Our SWEEP spec as a ``wandb sweep`` config (see :mod:`manipred.sweep`); ``overrides`` (fit's
+    ``--key=value`` options) go into its command."""
     if isinstance(spec, dict):
         spec = parse_spec(spec)
     out: dict[str, Any] = {}
@@ -40,16 +41,17 @@ def to_wandb_spec(spec: SweepSpec | dict, base_config: str = "BASE.yaml", crossv
     head = ["${env}", "${interpreter}", "-m", "manipred.cli"]
     if direct:
         sub = ["crossval", "--config", str(base_config)] if crossval else ["fit", "--config", str(base_config)]
-        out["command"] = [*head, *sub, "${args}"]
+        out["command"] = [*head, *sub, *overrides, "${args}"]
     else:
         out["command"] = [*head, "sweep", "--config", str(base_config), *(["--crossval"] if crossval else []),
-                          "--trial", "${args_json_file}"]
+                          "--trial", "${args_json_file}", *overrides]
     return out
 
 
-def run_trial(base: str | Path, params_file: str | Path, out: str | Path | None = None, crossval: bool = False) -> int:
+def run_trial(base: str | Path, params_file: str | Path, out: str | Path | None = None, crossval: bool = False,
+              overrides: Sequence[str] = ()) -> int:
     """One trial from a JSON file of dotted key -> value (what ``wandb agent`` writes for ``${args_json_file}``),
-    merged like a local trial and run in this process."""
+    merged like a local trial (``overrides``: fit's ``--key=value`` options) and run in this process."""
     from manipred.cli import main as cli_main
 
     base, params_file = Path(base), Path(params_file)
@@ -61,6 +63,7 @@ def run_trial(base: str | Path, params_file: str | Path, out: str | Path | None 
         raise ConfigError(f"{params_file}: not valid JSON ({e})") from None
     if not isinstance(params, dict):
         raise ConfigError(f"{params_file}: must be a JSON object of dotted config keys to values")
+    check_overrides(list(overrides), list(params))
     base_cfg = load_config(base)
     if out is None:
         tid = trial_id(params, short_names(list(params)))
@@ -69,6 +72,6 @@ def run_trial(base: str | Path, params_file: str | Path, out: str | Path | None 
             f"{tid}-{run_id}" if run_id else tid)
     out = Path(out)
     write_params(out / "sweep_params.yaml", base_cfg, params)
-    cmd = trial_command(base, out / "sweep_params.yaml", out, crossval)[3:]
+    cmd = trial_command(base, out / "sweep_params.yaml", out, crossval, overrides)[3:]
     print(f"trial {out}: manipred {shlex.join(cmd)}", flush=True)
     return cli_main(cmd)
