@@ -40,7 +40,8 @@ from manipred import synth
 from manipred.data.manifest import load_dataset, read_boxes
 from manipred.data.video import read_frames
 from manipred.errors import ConfigError
-from manipred.tracking.camshift import CamShiftTracker, box_iou
+from manipred.tracking.camshift import CamShiftTracker
+from manipred.tracking.evaluate import box_iou
 
 VARIANTS = {
     "previous (hand_refine=False)": dict(hand_refine=False),

@@ -27,7 +27,7 @@ from manipred.features.cache import CropConfig  # noqa: E402
 from manipred.data.video import iter_frames  # noqa: E402
 from manipred.models.network import ManipulationNet  # noqa: E402
 from manipred.online.predictor import NetStepper, OnlinePredictor  # noqa: E402
-from manipred.tracking.camshift import box_iou  # noqa: E402
+from manipred.tracking.evaluate import box_iou  # noqa: E402
 
 REPO = Path(__file__).resolve().parents[1]
 CLIP = REPO / "tests" / "data" / "box.mp4"

@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from manipred import registry
-from manipred.tracking.camshift import box_iou
+from manipred.tracking.evaluate import box_iou
 from manipred.tracking.landmarks import crop_roi, landmarks_roi, roi_matrix
 from manipred.tracking.palm import Palm, Roi, palm_roi, ssd_anchors, weighted_nms
 

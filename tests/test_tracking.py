@@ -9,7 +9,9 @@ import pytest
 
 from manipred import registry
 from manipred.errors import DataError
-from manipred.tracking.camshift import CamShiftTracker, box_iou, evaluate_iou, skin_mask
+from manipred.tracking.camshift import CamShiftTracker
+from manipred.tracking.evaluate import box_iou, evaluate_iou
+from manipred.tracking.skin import skin_mask
 from manipred.tracking.crop import crop_patch, crop_side
 
 from tests.conftest import BOX_MP4  # noqa: E402

@@ -97,7 +97,7 @@ class MediaPipeHandsTracker(Tracker):
         rois = [palm_roi(p) for p in palms]
         if near is None or len(rois) == 1:
             return rois[0]
-        from manipred.tracking.camshift import box_iou
+        from manipred.tracking.evaluate import box_iou
 
         ious = box_iou(np.stack([_roi_box(r) for r in rois]), _roi_box(near)[None])
         return rois[int(np.argmax(ious))] if ious.max() > 0 else rois[0]
@@ -116,7 +116,7 @@ class MediaPipeHandsTracker(Tracker):
             self.landmarks, self.credit = lm, self.vouch_frames
             return True
         if self.credit > 0 and self.last_box is not None:
-            from manipred.tracking.camshift import box_iou
+            from manipred.tracking.evaluate import box_iou
 
             if float(box_iou(landmark_box(lm, self.pad, frame.shape), self.last_box)) >= 0.3:
                 self.landmarks, self.credit = lm, self.credit - 1
