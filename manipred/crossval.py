@@ -33,7 +33,7 @@ def _fold_seconds(done: Path) -> float | None:
 
 
 def run_crossval(argv: list[str], data: dict, out: Path, only: list[str] | None = None) -> dict:
-    from manipred.evaluation.metrics import aggregate
+    from manipred.evaluation.folds import aggregate
     from manipred.evaluation.plots import plot_all
     from manipred.evaluation.report import render_report
     from manipred.lightning_cli import run_lightning

@@ -10,7 +10,7 @@ import pytest
 from manipred.contract import SequencePrediction
 from manipred.errors import ConfigError
 from manipred.evaluation import EvalConfig, aggregate, decision_frame, entropy, evaluate, video_scores
-from manipred.evaluation.metrics import aligned_axis, aligned_indices
+from manipred.evaluation.scores import aligned_axis, aligned_indices
 
 CLASSES = ["cup/drink", "cup/pound", "sponge/wash", "sponge/wipe"]
 

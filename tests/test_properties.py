@@ -9,7 +9,8 @@ from manipred.contract import SequencePrediction
 from manipred.data.manifest import SequenceRecord
 from manipred.data.splits import folds
 from manipred.errors import ConfigError
-from manipred.evaluation.metrics import aligned_indices, decision_frame, evaluate
+from manipred.evaluation.metrics import evaluate
+from manipred.evaluation.scores import aligned_indices, decision_frame
 
 FAST = settings(max_examples=40, deadline=None)
 

@@ -1,8 +1,9 @@
 """The one evaluator: metrics, plots and report tables from ``SequencePrediction`` lists."""
 from __future__ import annotations
 
-from manipred.evaluation.metrics import (EvalConfig, aggregate, decision_frame, entropy, evaluate,
-                                         video_scores)
+from manipred.evaluation.folds import aggregate
+from manipred.evaluation.metrics import EvalConfig, evaluate
+from manipred.evaluation.scores import decision_frame, entropy, video_scores
 from manipred.evaluation.report import compare_runs, render_report
 
 __all__ = ["EvalConfig", "evaluate", "decision_frame", "video_scores", "entropy", "aggregate",

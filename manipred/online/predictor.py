@@ -34,7 +34,7 @@ from manipred.features.cache import CropConfig
 from manipred.decision import UNTUNED_FALLBACK, DecisionRule, DecisionStream
 from manipred.decision import build as build_decision
 from manipred.errors import ConfigError, DataError
-from manipred.evaluation.metrics import entropy
+from manipred.evaluation.scores import entropy
 from manipred.tracking.crop import crop_patch, crop_side
 
 STAGES = ("track", "crop", "backbone", "model", "total")

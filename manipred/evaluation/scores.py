@@ -1,0 +1,64 @@
+"""Building blocks of the metrics on one sequence's per-frame probabilities: the stable decision frame, the
+whole-video scores, entropy, and the touch-aligned time axis."""
+from __future__ import annotations
+
+import numpy as np
+
+from manipred.errors import ConfigError, DataError
+
+
+def decision_frame(probs: np.ndarray, k: int, tau: float, mask: np.ndarray | None = None) -> int | None:
+    """The ``stable`` decision rule's frame (``manipred.decision.stable``, the one implementation, shared with
+    the streaming predictor): the first frame ``t`` at which the argmax label has been the same over the last
+    ``k`` valid frames (``t`` included) with top probability ``>= tau`` at each; ``None`` if that never happens.
+    Masked frames neither extend nor break a streak; only past frames are used (causal)."""
+    from manipred.decision.stable import StableRule
+
+    if k < 1:
+        raise ConfigError(f"decision_frame: k must be >= 1, got {k}")
+    return StableRule(k, tau).decide(probs, mask).frame
+
+
+def video_scores(probs: np.ndarray, mask: np.ndarray | None = None) -> np.ndarray:
+    """Whole-video class scores: linearly weighted average of the valid frames' scores.
+
+    Frame ``t`` (0-based, of T) gets weight ``t + 1`` -- largest at the last frame, 1 at the first --
+    and masked frames weight 0; weights are normalised to sum to 1, so the result is a distribution when
+    the rows are. Raises ``DataError`` if no frame is valid.
+    """
+    probs = np.asarray(probs, dtype=np.float64)
+    T = probs.shape[0]
+    valid = np.ones(T, bool) if mask is None else np.asarray(mask, bool)
+    w = np.arange(1, T + 1, dtype=np.float64) * valid
+    if w.sum() <= 0:
+        raise DataError("video_scores: no valid frame")
+    return (w[:, None] * probs).sum(0) / w.sum()
+
+
+def entropy(probs: np.ndarray) -> np.ndarray:
+    """Per-row Shannon entropy in nats, with ``0 log 0 = 0`` (exact zeros from baselines are fine)."""
+    p = np.clip(np.asarray(probs, dtype=np.float64), 0.0, None)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        terms = np.where(p > 0, -p * np.log(np.where(p > 0, p, 1.0)), 0.0)
+    return terms.sum(-1)
+
+
+def aligned_indices(n_frames: int, touch: int, n_before: int, n_after: int) -> np.ndarray:
+    """Frame index sampled at each point of the touch-aligned time axis (nearest-frame resampling).
+
+    Before part: ``floor(i * touch / n_before)``, ``i = 0..n_before-1`` (frame 0 .. just before contact;
+    ``-1`` = no frame when ``touch == 0``). After part: ``touch + floor(j * (T-1-touch) / (n_after-1) + 1/2)``,
+    ``j = 0..n_after-1``, so point ``n_before`` is exactly the touch frame and the last point the last frame.
+    """
+    if touch > 0:
+        before = np.floor(np.arange(n_before) * touch / n_before).astype(int)
+    else:
+        before = np.full(n_before, -1, int)
+    after = touch + np.floor(np.arange(n_after) * (n_frames - 1 - touch) / (n_after - 1) + 0.5).astype(int)
+    return np.concatenate([before, after])
+
+
+def aligned_axis(n_before: int, n_after: int) -> np.ndarray:
+    """x of the aligned axis: ``-1 + i/n_before`` before contact (in ``[-1, 0)``), ``j/(n_after-1)`` after
+    (``[0, 1]``); the touching point is x = 0 at index ``n_before``."""
+    return np.concatenate([-1.0 + np.arange(n_before) / n_before, np.arange(n_after) / (n_after - 1)])

@@ -1,0 +1,104 @@
+"""What the metrics derive once per sequence (``Seq``), and the helpers they share: grouping by object or
+class, NaN-aware means, plain-JSON conversion."""
+from __future__ import annotations
+
+import math
+from typing import Any, Iterable
+
+import numpy as np
+
+from manipred.contract import SequencePrediction
+from manipred.evaluation.scores import entropy
+
+
+def object_of(name: str) -> str:
+    return name.split("/", 1)[0] if "/" in name else ""
+
+
+class Seq:
+    """Per-sequence quantities derived once."""
+
+    def __init__(self, p: SequencePrediction) -> None:
+        self.p = p
+        self.T = p.n_frames
+        self.valid = p.mask
+        self.n_valid = int(self.valid.sum())
+        names = list(p.class_names)
+        self.labelled = 0 <= p.target < len(names)
+        meta = p.meta or {}
+        if self.labelled:
+            self.true_name = names[p.target]
+        elif meta.get("object") is not None and meta.get("action") is not None:
+            self.true_name = f"{meta['object']}/{meta['action']}"
+        else:
+            self.true_name = "unknown"
+        self.obj = object_of(self.true_name) or str(meta.get("object", "all"))
+        prefix = self.true_name.split("/", 1)[0] + "/" if "/" in self.true_name else None
+        self.obj_classes = [c for c in names if prefix and c.startswith(prefix)] or names
+        self.pred_names = np.asarray(names, dtype=object)[p.probs.argmax(1)]
+        self.correct = self.pred_names == self.true_name  # T bools (meaningful only if labelled)
+        self.ent = entropy(p.probs)
+        self.log_k = math.log(len(self.obj_classes)) if len(self.obj_classes) > 1 else 1.0
+        t = int(p.touch_frame)
+        self.touch = t if 0 <= t < self.T else None
+
+
+def mean_of(x: Iterable[float]) -> float | None:
+    a = np.asarray(list(x), dtype=np.float64)
+    a = a[~np.isnan(a)]
+    return float(a.mean()) if a.size else None
+
+
+def nanmean_rows(rows: list[np.ndarray]) -> tuple[list, list]:
+    """Point-wise mean over rows, ignoring NaN; returns (means with None, counts)."""
+    if not rows:
+        return [], []
+    a = np.vstack(rows)
+    cnt = (~np.isnan(a)).sum(0)
+    with np.errstate(invalid="ignore"):
+        m = np.where(cnt > 0, np.nansum(a, 0) / np.maximum(cnt, 1), np.nan)
+    return plain(m.tolist()), cnt.astype(int).tolist()
+
+
+def plain(o: Any) -> Any:
+    """NaN/inf -> None and numpy scalars -> Python, recursively (plain JSON)."""
+    if isinstance(o, dict):
+        return {str(k): plain(v) for k, v in o.items()}
+    if isinstance(o, (list, tuple)):
+        return [plain(v) for v in o]
+    if isinstance(o, np.ndarray):
+        return plain(o.tolist())
+    if isinstance(o, (np.integer,)):
+        return int(o)
+    if isinstance(o, (float, np.floating)):
+        f = float(o)
+        return f if math.isfinite(f) else None
+    if isinstance(o, np.bool_):
+        return bool(o)
+    return o
+
+
+def group_by(seqs: list[Seq], key: str) -> dict[str, list[Seq]]:
+    """Group by object or by true class name, in order of first appearance in the class lists."""
+    order: list[str] = []
+    for s in seqs:
+        for c in s.p.class_names:
+            k = object_of(c) or "all" if key == "obj" else c
+            if k not in order:
+                order.append(k)
+    out: dict[str, list[Seq]] = {}
+    for s in seqs:
+        k = s.obj if key == "obj" else s.true_name
+        out.setdefault(k, []).append(s)
+    ordered = {k: out[k] for k in order if k in out}
+    ordered.update({k: v for k, v in out.items() if k not in ordered})
+    return ordered
+
+
+def pearson(a: np.ndarray, b: np.ndarray) -> float | None:
+    if a.size < 2 or np.std(a) == 0 or np.std(b) == 0:
+        return None
+    import torch
+    from torchmetrics.functional import pearson_corrcoef
+
+    return float(pearson_corrcoef(torch.as_tensor(a), torch.as_tensor(b)))
