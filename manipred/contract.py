@@ -11,7 +11,18 @@ import numpy as np
 from manipred.errors import ManipredError
 from manipred.io import atomic_path
 
-FINGERS = ("ring", "middle", "pointer", "thumb")
+FINGERS = ("ring", "middle", "pointer", "thumb")  # the glove's finger order: force columns everywhere
+
+
+def class_name(obj: str, action: str) -> str:
+    """The name of ``obj``'s ``action`` as a class: ``"object/action"`` (unique over a dataset)."""
+    return f"{obj}/{action}"
+
+
+def split_class(name: str) -> tuple[str, str]:
+    """``(object, action)`` of a class name ``"object/action"``; ``("", name)`` for a name without an object."""
+    obj, sep, action = name.partition("/")
+    return (obj, action) if sep else ("", name)
 
 
 @dataclass

@@ -15,13 +15,9 @@ from pathlib import Path
 from manipred.contract import load_predictions, save_predictions
 from manipred.data.datamodule import SequenceDataModule
 from manipred.data.splits import select_fold
-from manipred.io import write_json, write_text
+from manipred.io import safe_filename, write_json, write_text
 
 SCALARS = ("acc_frame", "acc_video", "acc_video_macro", "auc_observed", "earliness", "hm", "force_mae", "force_rmse")
-
-
-def _fold_dir_name(name: str) -> str:
-    return "".join(c if c.isalnum() or c in "-_." else "_" for c in name)
 
 
 def _fold_seconds(done: Path) -> float | None:
@@ -44,7 +40,7 @@ def run_crossval(argv: list[str], data: dict, out: Path, only: list[str] | None 
     out = Path(out)
     per_fold, seconds, all_preds = {}, {}, []
     for i, fold in enumerate(folds, 1):
-        fdir = out / "folds" / _fold_dir_name(fold.name)
+        fdir = out / "folds" / safe_filename(fold.name)
         done = fdir / "fold.done"
         if done.is_file():
             print(f"[{i}/{len(folds)}] {fold.name}: done before, skipped")
@@ -62,7 +58,7 @@ def run_crossval(argv: list[str], data: dict, out: Path, only: list[str] | None 
     write_json(out / "metrics.json", agg)
     save_predictions(all_preds, out / "predictions.npz")
     plot_all(all_preds, agg, out / "plots")
-    first = out / "folds" / _fold_dir_name(folds[0].name)
+    first = out / "folds" / safe_filename(folds[0].name)
     cfgs = sorted(first.glob("lightning_logs/version_*/config.yaml"))
     if cfgs:
         shutil.copyfile(cfgs[-1], out / "config.yaml")

@@ -74,3 +74,9 @@ def read_checkpoint(path: str | Path) -> dict:
     if not isinstance(raw, dict) or "manipred_dims" not in raw:
         raise ConfigError(f"{path}: not a manipred model checkpoint (no manipred_dims)")
     return raw
+
+
+def safe_filename(text: str, keep: str = "-_.") -> str:
+    """``text`` usable as a file name: every character other than a letter, a digit or one of ``keep`` becomes
+    ``_`` (one for one, so distinct ids of the same length stay distinct)."""
+    return "".join(c if c.isalnum() or c in keep else "_" for c in text)

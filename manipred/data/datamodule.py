@@ -10,7 +10,7 @@ import numpy as np
 import torch
 
 from manipred import registry
-from manipred.contract import Dims
+from manipred.contract import FINGERS, Dims, split_class
 from manipred.data import splits
 from manipred.data.splits import Scheme
 from manipred.features.cache import CropArgs, CropConfig, extract
@@ -167,7 +167,7 @@ class SequenceDataModule(L.LightningDataModule):
         self.fold_name = fold.name
         names = ds.class_names
         finfo = ds.force_info
-        fingers = list(finfo.get("fingers") or ["ring", "middle", "pointer", "thumb"])
+        fingers = list(finfo.get("fingers") or FINGERS)
         items, dim = [], None
         for rec in ds.records:
             feats = np.load(self.feature_paths[rec.seq_id], mmap_mode="r")
@@ -180,7 +180,7 @@ class SequenceDataModule(L.LightningDataModule):
                 raise DataError(f"{self.feature_paths[rec.seq_id]}: feature dimension {feats.shape[1]}, "
                                 f"other sequences have {dim}")
             forces = read_forces(rec, ds.info) if rec.forces is not None else None
-            class_mask = np.array([n.split("/", 1)[0] == rec.object for n in names]) \
+            class_mask = np.array([split_class(n)[0] == rec.object for n in names]) \
                 if self.label_space == "object" else np.ones(len(names), bool)
             items.append({"features": feats, "raw_forces": forces, "target": names.index(rec.label),
                           "class_mask": class_mask, "has_forces": forces is not None,

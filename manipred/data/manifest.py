@@ -15,7 +15,7 @@ from pathlib import Path
 
 import numpy as np
 
-from manipred.contract import FINGERS
+from manipred.contract import FINGERS, class_name
 from manipred.errors import DataError
 
 SCHEMA = 1
@@ -49,7 +49,7 @@ class SequenceRecord:
     @property
     def label(self) -> str:
         """Class name ``object/action`` (unique over the whole dataset)."""
-        return f"{self.object}/{self.action}"
+        return class_name(self.object, self.action)
 
 
 @dataclass
@@ -61,7 +61,7 @@ class Dataset:
     @property
     def class_names(self) -> list[str]:
         """All ``object/action`` classes in the declared order."""
-        return [f"{o}/{a}" for o, acts in self.info["actions"].items() for a in acts]
+        return [class_name(o, a) for o, acts in self.info["actions"].items() for a in acts]
 
     @property
     def objects(self) -> list[str]:

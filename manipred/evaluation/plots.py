@@ -11,7 +11,7 @@ import numpy as np
 from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 
-from manipred.contract import FINGERS, SequencePrediction
+from manipred.contract import FINGERS, SequencePrediction, class_name, split_class
 from manipred.io import atomic_path
 
 FINGER_COLORS = ("tab:purple", "tab:green", "tab:blue", "tab:red")
@@ -38,7 +38,7 @@ def _arr(v: list) -> np.ndarray:
 
 
 def _action(name: str) -> str:
-    return name.split("/", 1)[1] if "/" in name else name
+    return split_class(name)[1]
 
 
 def _time_axis(ax, x: np.ndarray, title: str, ylabel: str = "accuracy", ylim: tuple | None = (-0.03, 1.03)) -> None:
@@ -71,7 +71,7 @@ def plot_accuracy_curves(metrics: dict, path: str | Path) -> Path:
     x = np.asarray(c["x"])
     by_obj: dict[str, list[str]] = {}
     for a in per_action:
-        by_obj.setdefault(a.split("/", 1)[0] if "/" in a else "all", []).append(a)
+        by_obj.setdefault(split_class(a)[0] or "all", []).append(a)
     fig, axes = _grid(len(by_obj))
     for ax, (obj, acts) in zip(axes, by_obj.items()):
         for a in acts:
@@ -160,7 +160,7 @@ def _true_label(p: SequencePrediction) -> str | None:
     if 0 <= p.target < len(p.class_names):
         return p.class_names[p.target]
     obj, act = p.meta.get("object"), p.meta.get("action")
-    return f"{obj}/{act}" if obj and act else None
+    return class_name(obj, act) if obj and act else None
 
 
 def plot_force_traces(preds: list[SequencePrediction], path: str | Path, n: int = 6) -> Path | None:

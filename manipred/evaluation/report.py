@@ -3,7 +3,7 @@ from __future__ import annotations
 
 from typing import Any
 
-from manipred.contract import FINGERS
+from manipred.contract import FINGERS, split_class
 
 DASH = "–"
 
@@ -47,10 +47,6 @@ def _get(d: Any, *path: str) -> Any:
 def _offset_label(o: Any) -> str:
     o = int(o)
     return f"{o:+d}" if o else "0"
-
-
-def _split(name: str) -> tuple[str, str]:
-    return tuple(name.split("/", 1)) if "/" in name else ("", name)  # type: ignore[return-value]
 
 
 def touch_coverage(m: dict) -> str | None:
@@ -113,7 +109,7 @@ def render_report(metrics: dict, title: str, config_text: str | None = None) -> 
         rows = []
         last_obj = None
         for name, v in pa.items():
-            obj = _split(name)[0]
+            obj = split_class(name)[0]
             if last_obj is not None and obj != last_obj:
                 rows.append(["", "", "", ""])
             last_obj = obj
@@ -189,7 +185,7 @@ def render_report(metrics: dict, title: str, config_text: str | None = None) -> 
                        [["Avg."] + [_num(v, 3, _get(sd, "force_mae_per_finger", f)) for f, v in fing.items()]]), ""]
         by_obj: dict[str, list[tuple[str, Any]]] = {}
         for name, v in (m.get("force_mae_per_action") or {}).items():
-            o, a = _split(name)
+            o, a = split_class(name)
             by_obj.setdefault(o, []).append((a, v))
         if by_obj:
             width = max(len(v) for v in by_obj.values())
@@ -218,7 +214,7 @@ def compare_runs(runs: list[tuple[str, dict]]) -> str:
     if actions:
         rows, last = [], None
         for a in actions:
-            obj = _split(a)[0]
+            obj = split_class(a)[0]
             if last is not None and obj != last:
                 rows.append([""] * len(hdr))
             last = obj

@@ -7,12 +7,8 @@ from typing import Any, Iterable
 
 import numpy as np
 
-from manipred.contract import SequencePrediction
+from manipred.contract import SequencePrediction, class_name, split_class
 from manipred.evaluation.scores import entropy
-
-
-def object_of(name: str) -> str:
-    return name.split("/", 1)[0] if "/" in name else ""
 
 
 class Seq:
@@ -29,12 +25,12 @@ class Seq:
         if self.labelled:
             self.true_name = names[p.target]
         elif meta.get("object") is not None and meta.get("action") is not None:
-            self.true_name = f"{meta['object']}/{meta['action']}"
+            self.true_name = class_name(meta["object"], meta["action"])
         else:
             self.true_name = "unknown"
-        self.obj = object_of(self.true_name) or str(meta.get("object", "all"))
-        prefix = self.true_name.split("/", 1)[0] + "/" if "/" in self.true_name else None
-        self.obj_classes = [c for c in names if prefix and c.startswith(prefix)] or names
+        true_obj = split_class(self.true_name)[0]
+        self.obj = true_obj or str(meta.get("object", "all"))
+        self.obj_classes = [c for c in names if true_obj and split_class(c)[0] == true_obj] or names
         self.pred_names = np.asarray(names, dtype=object)[p.probs.argmax(1)]
         self.correct = self.pred_names == self.true_name  # T bools (meaningful only if labelled)
         self.ent = entropy(p.probs)
@@ -83,7 +79,7 @@ def group_by(seqs: list[Seq], key: str) -> dict[str, list[Seq]]:
     order: list[str] = []
     for s in seqs:
         for c in s.p.class_names:
-            k = object_of(c) or "all" if key == "obj" else c
+            k = split_class(c)[0] or "all" if key == "obj" else c
             if k not in order:
                 order.append(k)
     out: dict[str, list[Seq]] = {}

@@ -21,7 +21,7 @@ import numpy as np
 from manipred import registry
 from manipred.data.manifest import Dataset, SequenceRecord, read_boxes
 from manipred.errors import DataError
-from manipred.io import save_npy, write_json
+from manipred.io import safe_filename, save_npy, write_json
 
 
 @dataclass(frozen=True)
@@ -70,7 +70,7 @@ def sequence_file(folder: Path, rec: SequenceRecord) -> Path:
     h = hashlib.sha1(_file_digest(rec.video).encode())
     if rec.boxes is not None:
         h.update(_file_digest(rec.boxes).encode())
-    return folder / f"{_safe(rec.seq_id)}-{h.hexdigest()[:10]}.npy"
+    return folder / f"{safe_filename(rec.seq_id)}-{h.hexdigest()[:10]}.npy"
 
 
 def feature_key(ds: Dataset, tracker, backbone, crop: CropConfig, dtype: str) -> str:
@@ -197,5 +197,3 @@ def extract(ds: Dataset, tracker_spec, backbone_spec, crop: CropConfig = CropCon
     return result
 
 
-def _safe(seq_id: str) -> str:
-    return "".join(c if c.isalnum() or c in "-_." else "_" for c in seq_id)

@@ -40,6 +40,7 @@ import cv2
 import numpy as np
 
 from manipred import registry
+from manipred.contract import class_name
 from manipred.features.cache import CropConfig, dataset_fingerprint
 from manipred.data.manifest import SequenceRecord, load_dataset, read_boxes
 from manipred.errors import ConfigError, DataError
@@ -126,7 +127,7 @@ def plan_study(ds, objects: Sequence[str] | None = None, participants: int | Non
         for act in actions:
             recs = sorted((r for r in ds.records if r.object == obj and r.action == act), key=lambda r: r.seq_id)
             if len(recs) < train_per_action:
-                raise DataError(f"{obj}/{act}: {len(recs)} sequence(s), fewer than --train-per-action "
+                raise DataError(f"{class_name(obj, act)}: {len(recs)} sequence(s), fewer than --train-per-action "
                                 f"{train_per_action}")
             demos = [recs[i] for i in sorted(rng.choice(len(recs), train_per_action, replace=False))] \
                 if train_per_action else []
@@ -138,8 +139,8 @@ def plan_study(ds, objects: Sequence[str] | None = None, participants: int | Non
                 pool = [r for r in test if r.has_touch and 0 <= r.touch_frame + off < r.n_frames]
                 if len(pool) < k:
                     raise DataError(
-                        f"{obj}/{act} at offset {off:+d}: {len(pool)} test sequence(s) with a known touch frame reach "
-                        f"frame touch{off:+d} "
+                        f"{class_name(obj, act)} at offset {off:+d}: {len(pool)} test sequence(s) with a known touch "
+                        f"frame reach frame touch{off:+d} "
                         f"(of {len(test)} after {train_per_action} training demo(s) per action); need {k} "
                         f"distinct ones per set for {segments_per_participant} segments per participant "
                         f"(lower --segments-per-participant, change --offsets or --train-per-action)")

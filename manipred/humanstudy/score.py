@@ -24,6 +24,7 @@ from typing import Sequence
 
 import numpy as np
 
+from manipred.contract import class_name, split_class
 from manipred.errors import DataError
 from manipred.humanstudy.make import load_study
 
@@ -143,12 +144,12 @@ def model_answers(study: dict, run: str | Path, segments: Sequence[str]) -> tupl
             continue
         if p.touch_frame >= 0 and p.touch_frame != seg["touch_frame"]:
             touch_diff.append(seg["seq_id"])
-        idx = [i for i, c in enumerate(p.class_names) if c.split("/", 1)[0] == seg["object"]]
+        idx = [i for i, c in enumerate(p.class_names) if split_class(c)[0] == seg["object"]]
         if not idx:
             raise DataError(f"{path}: the run has no class of object {seg['object']!r} "
                             f"(classes: {', '.join(p.class_names[:8])}...)")
         best = p.class_names[idx[int(np.argmax(p.probs[cut, idx]))]]
-        out[sid] = best == f"{seg['object']}/{seg['action']}"
+        out[sid] = best == class_name(seg["object"], seg["action"])
     cov = {"run": str(path), "segments": len(segments), "covered": len(out),
            "missing_sequences": sorted(set(missing)), "masked_cut_frames": len(masked),
            "touch_frame_differs": sorted(set(touch_diff))}

@@ -17,6 +17,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
+from manipred.contract import split_class
 from manipred.errors import DataError
 
 MIN_HEIGHT = 360
@@ -85,7 +86,7 @@ class OverlayRenderer:
             bw = int(round(p * (PANEL_W - 20)))
             cv2.rectangle(panel, (10, y - 14), (PANEL_W - 10, y + 4), (60, 60, 60), -1)
             cv2.rectangle(panel, (10, y - 14), (10 + bw, y + 4), self.colors[i], -1)
-            _text(panel, f"{name.split('/', 1)[-1]} {p:.2f}", (14, y), 0.5)
+            _text(panel, f"{split_class(name)[1]} {p:.2f}", (14, y), 0.5)
         y += 28
         _text(panel, f"entropy {pred.entropy:.2f} nats", (10, y), 0.45, GREY)
         if pred.confidence is not None and pred.threshold is not None:
@@ -94,7 +95,7 @@ class OverlayRenderer:
                   GREEN if pred.confidence >= pred.threshold else YELLOW)
         y += 26
         if pred.converged:
-            _text(panel, f"DECIDED {pred.decision_label.split('/', 1)[-1]} @ {pred.decision_frame}", (10, y), 0.55,
+            _text(panel, f"DECIDED {split_class(pred.decision_label)[1]} @ {pred.decision_frame}", (10, y), 0.55,
                   GREEN, 1)
         else:
             _text(panel, "deciding...", (10, y), 0.55, YELLOW)

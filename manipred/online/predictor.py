@@ -29,7 +29,7 @@ import numpy as np
 import torch
 
 from manipred import registry
-from manipred.contract import FINGERS, SequencePrediction
+from manipred.contract import FINGERS, SequencePrediction, split_class
 from manipred.features.cache import CropConfig
 from manipred.decision import UNTUNED_FALLBACK, DecisionRule, DecisionStream
 from manipred.decision import build as build_decision
@@ -189,7 +189,7 @@ class OnlinePredictor:
         self.rule = decision if decision is not None else build_decision(UNTUNED_FALLBACK)
         self.decision: DecisionStream = self.rule.stream()
         self.fps = float(fps)
-        self.objects = sorted({n.split("/", 1)[0] for n in self.class_names if "/" in n})
+        self.objects = sorted({split_class(n)[0] for n in self.class_names} - {""})
         self.input_dim = input_dim
         self.object: str | None = None
         self.reset()
@@ -260,7 +260,7 @@ class OnlinePredictor:
         if object is None or self.label_space != "object":
             self.class_mask = np.ones(n, bool)
         else:
-            self.class_mask = np.array([c.split("/", 1)[0] == object for c in self.class_names])
+            self.class_mask = np.array([split_class(c)[0] == object for c in self.class_names])
 
     def features(self, frame_bgr: np.ndarray, hint=None) -> tuple[np.ndarray, np.ndarray, dict[str, float]]:
         """Track + crop + backbone for one frame (the offline cache's path): (features D, box, stage ms)."""

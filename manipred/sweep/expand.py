@@ -9,6 +9,7 @@ import random
 from copy import deepcopy
 from typing import Any
 
+from manipred.io import safe_filename
 from manipred.sweep.spec import Param, SweepSpec
 
 
@@ -76,11 +77,8 @@ def fmt_value(v: Any) -> str:
     return str(v)
 
 
-def _safe(text: str) -> str:
-    return "".join(c if c.isalnum() or c in "-_.=,+" else "_" for c in text)
-
-
 def trial_id(params: dict, shown: dict[str, str]) -> str:
     """``name=value-...-<hash>``: readable from the keys in ``shown`` (key -> short name), unique by the hash."""
-    readable = _safe("-".join(f"{shown[k]}={fmt_value(v)}" for k, v in params.items() if k in shown))[:80]
+    readable = safe_filename("-".join(f"{shown[k]}={fmt_value(v)}" for k, v in params.items() if k in shown),
+                             keep="-_.=,+")[:80]
     return f"{readable}-{param_hash(params)}" if readable else f"t-{param_hash(params)}"

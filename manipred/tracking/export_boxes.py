@@ -18,7 +18,7 @@ from pathlib import Path
 import numpy as np
 
 from manipred import registry
-from manipred.io import write_text
+from manipred.io import safe_filename, write_text
 
 
 def box_rows(boxes: np.ndarray, visible: np.ndarray) -> str:
@@ -82,7 +82,7 @@ def main(argv: list[str]) -> int:
         if rec.video is None:
             raise DataError(f"{ds.root / 'manifest.csv'} row {rec.row}: no video for {rec.seq_id!r} "
                             f"(boxes need the frames)")
-        path = out / f"{''.join(c if c.isalnum() or c in '-_.' else '_' for c in rec.seq_id)}.csv"
+        path = out / f"{safe_filename(rec.seq_id)}.csv"
         files[rec.seq_id] = path
         if path.is_file() and not a.overwrite:
             continue
