@@ -2,15 +2,12 @@
 curves, accuracy at the touching point and over the fraction observed, and the confusion matrices."""
 from __future__ import annotations
 
-from typing import TYPE_CHECKING
+from typing import Sequence
 
 import numpy as np
 
 from manipred.evaluation.scores import aligned_axis, aligned_indices, video_scores
 from manipred.evaluation.sequences import Seq, group_by, mean_of, nanmean_rows, plain
-
-if TYPE_CHECKING:
-    from manipred.evaluation.metrics import EvalConfig
 
 
 def acc_frame(seqs: list[Seq]) -> tuple[float | None, float | None]:
@@ -37,8 +34,8 @@ def breakdown(seqs: list[Seq], vid_ok: dict[int, bool]) -> dict:
             "n_sequences": len(seqs), "n_frames": sum(s.n_valid for s in seqs)}
 
 
-def curves(seqs: list[Seq], cfg: EvalConfig) -> tuple[dict, dict]:
-    nb, na = cfg.curve_points_before, cfg.curve_points_after
+def curves(seqs: list[Seq], nb: int, na: int) -> tuple[dict, dict]:
+    """Touch-aligned accuracy and entropy curves, ``nb`` points before the touching point, ``na`` from it."""
     x = aligned_axis(nb, na)
     rows: dict[int, tuple[np.ndarray, np.ndarray, np.ndarray]] = {}
     for s in seqs:
@@ -70,8 +67,9 @@ def curves(seqs: list[Seq], cfg: EvalConfig) -> tuple[dict, dict]:
     return acc, ent
 
 
-def acc_at_touch(seqs: list[Seq], cfg: EvalConfig) -> dict:
-    keys = [str(o) for o in cfg.touch_offsets]
+def acc_at_touch(seqs: list[Seq], offsets: Sequence[int]) -> dict:
+    """Accuracy at frame touch + offset, for each offset."""
+    keys = [str(o) for o in offsets]
     vals: dict[int, dict[str, float]] = {}
     n_clamped = {k: 0 for k in keys}
     n_masked = {k: 0 for k in keys}
@@ -79,7 +77,7 @@ def acc_at_touch(seqs: list[Seq], cfg: EvalConfig) -> dict:
         if s.touch is None:
             continue
         v = {}
-        for o, k in zip(cfg.touch_offsets, keys):
+        for o, k in zip(offsets, keys):
             f = s.touch + o
             if f < 0 or f >= s.T:
                 n_clamped[k] += 1
@@ -98,15 +96,15 @@ def acc_at_touch(seqs: list[Seq], cfg: EvalConfig) -> dict:
     def counts(g: list[Seq]) -> dict:
         return {k: int(sum(not np.isnan(vals[id(s)][k]) for s in g)) for k in keys}
 
-    return {"offsets": list(cfg.touch_offsets), "all": summary(used), "n": counts(used),
+    return {"offsets": list(offsets), "all": summary(used), "n": counts(used),
             "n_clamped": n_clamped, "n_masked": n_masked, "n_excluded_no_touch": len(seqs) - len(used),
             "per_object": {o: summary(g) for o, g in group_by(used, "obj").items()},
             "per_object_n": {o: counts(g) for o, g in group_by(used, "obj").items()},
             "per_action": {a: summary(g) for a, g in group_by(used, "cls").items()}}
 
 
-def observed(seqs: list[Seq], cfg: EvalConfig) -> tuple[dict, dict]:
-    P = cfg.observed_points
+def observed(seqs: list[Seq], P: int) -> tuple[dict, dict]:
+    """Accuracy at the last observed frame for ``P`` equally spaced fractions observed, and its area."""
     q = np.arange(1, P + 1) / P
     rows = {}
     for s in seqs:

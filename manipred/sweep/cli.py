@@ -63,7 +63,8 @@ def main(argv: list[str]) -> int:
     if a.trial:
         return run_trial(a.config, a.trial, a.out, a.crossval, overrides)
     if not a.sweep:
-        raise ConfigError("manipred sweep needs --sweep SWEEP.yaml (the parameters to sweep; see manipred/sweep/__init__.py)")
+        raise ConfigError("manipred sweep needs --sweep SWEEP.yaml "
+                          "(the parameters to sweep; see manipred/sweep/__init__.py)")
     trials = run_sweep(a.config, a.sweep, a.out, workers=a.workers, metric=a.metric, mode=a.mode,
                        crossval=a.crossval, dry_run=a.dry_run, top=a.top,
                        prepare=False if a.no_prepare else None, overrides=overrides)
