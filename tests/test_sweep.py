@@ -143,8 +143,8 @@ def test_fit_options_reach_every_trial(tmp_path):
                                                            "--model.init_args.encoder.proj=4", "--data.fold=s0"]
     cfg = yaml.safe_load(next((out / "trials" / t["id"]).glob("lightning_logs/version_*/config.yaml")).read_text())
     assert cfg["trainer"]["max_epochs"] == 2 and cfg["data"]["fold"] == "s0"
-    enc = cfg["model"]["init_args"]["encoder"]  # proj as fit keeps it (the registry types it when building)
-    assert enc["name"] == "lstm" and enc["hidden"] == 8 and int(enc["proj"]) == 4
+    assert cfg["model"]["init_args"]["encoder"] == {"name": "lstm", "hidden": 8, "proj": 4, "layers": 1,
+                                                    "dropout": 0.0}  # typed by fit's parser
     r = _sweep("--config", base, "--sweep", spec, "--out", out, "--trainer.max_epochs", "3")
     assert r.returncode == 2 and "swept before with other fit options" in r.stderr, r.stderr
 

@@ -53,8 +53,8 @@ generate/track/cache the base config's data concurrently. A trial's stdout/stder
 Options of a fit config given to ``manipred sweep`` (``--trainer.max_epochs 5``,
 ``--model.init_args.encoder.hidden 32``, ``--data.fold s02``, ``--seed_everything=3``: any ``--<section>...``
 option that ``fit`` accepts) are appended, as ``--key=value``, to every trial's command (and to the
-``--to-wandb`` command), so they override both config files; ``--data.fold`` applies to fit trials (crossval
-runs every fold). An option on a swept key, or ``--trainer.default_root_dir``, is a one-line error, and so is
+``--to-wandb`` command), so they override both config files (on a crossval trial ``--data.fold F`` runs fold F
+only). An option on a swept key, or ``--trainer.default_root_dir``, is a one-line error, and so is
 reusing DIR with other options than its ``trials.json`` records.
 A trial whose folder has ``metrics.json`` is skipped, so an interrupted sweep is resumed by running the same
 command again; a failed trial is recorded with its error line and retried on the next run; the sweep goes on.
