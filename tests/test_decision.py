@@ -8,7 +8,7 @@ from manipred import registry
 from manipred.contract import SequencePrediction
 from manipred.decision import build
 from manipred.decision.calibration import fit_temperature
-from manipred.decision.outcomes import outcomes, summary
+from manipred.decision.outcomes import Precomputed, outcomes, summary
 from manipred.decision.tuning import TuningConfig, tune
 from manipred.errors import ConfigError
 from manipred.evaluation import evaluate
@@ -63,6 +63,23 @@ def test_threshold_top_margin_entropy_hand_computed():
     assert build({"name": "threshold", "confidence": "entropy", "k": 2, "threshold": 0.6}).decide(e).frame is None
 
 
+def test_time_gate_hand_computed():
+    """``min_frames``: commit only once that many frames (valid or not) have been seen; the streak builds up
+    before the gate. Broken on purpose once (gate compared with the frame index, ``t >= min_frames``): the
+    first assertion failed (frame 3 instead of 1), and so did the fast-path test below."""
+    p = rows(0.9, 0.9, 0.3, 0.9, 0.9, 0.9)
+    r = build({"name": "threshold", "k": 1, "threshold": 0.8, "min_frames": 2})
+    assert r.decide(p).frame == 1  # frame 1 is the 2nd frame seen
+    assert r.with_params(min_frames=3).decide(p).frame == 3  # frame 2 (0.3) is below the threshold
+    assert r.with_params(k=2, min_frames=5).decide(p).frame == 4  # streak 3, 4 (built before the gate)
+    assert r.with_params(min_frames=7).decide(p).frame is None  # the gate is past the end: never committed
+    assert r.with_params(min_frames=3).decide(p, mask=np.array([1, 1, 0, 0, 1, 1], bool)).frame == 4
+    assert build({"name": "stable", "k": 2, "threshold": 0.5, "min_frames": 4}).decide(p).frame == 4
+    # k and threshold given, min_frames left out (a checkpoint from before the gate): no gate, nothing to tune
+    old = build({"name": "threshold", "k": 1, "threshold": 0.8})
+    assert old.min_frames == 0 and not old.needs_tuning and build("threshold").min_frames is None
+
+
 def test_label_change_breaks_streak_and_mask_skips():
     p = np.vstack([rows(0.9, label=0), rows(0.9, 0.9, label=1)])
     r = build({"name": "threshold", "k": 2, "threshold": 0.8})
@@ -101,6 +118,7 @@ def test_untuned_rule_refuses_to_decide():
 
 # ------------------------------------------------------------------------------------- streaming == offline
 SPECS = [{"name": "stable", "k": 3, "threshold": 0.4},
+         {"name": "threshold", "confidence": "top", "k": 2, "threshold": 0.5, "min_frames": 9},
          {"name": "threshold", "confidence": "top", "k": 2, "threshold": 0.6, "temperature": 1.7},
          {"name": "threshold", "confidence": "margin", "k": 3, "threshold": 0.3},
          {"name": "threshold", "confidence": "entropy", "k": 1, "threshold": 0.35},
@@ -128,6 +146,32 @@ def test_streaming_equals_offline(spec):
         assert seen == [want.frame is not None and t >= want.frame for t in range(T)]  # sticky, on at the frame
         decided += want.frame is not None
     assert 10 < decided < 80  # both outcomes occur
+
+
+@pytest.mark.parametrize("spec", SPECS, ids=[f"{s['name']}-{i}" for i, s in enumerate(SPECS)])
+def test_tuning_fast_path_equals_decide(spec):
+    """``Precomputed`` (the vectorised streak the tuner and the curve use) == ``rule.decide`` (the streaming
+    code) for every (k, threshold, min_frames) on random sequences with masks. Broken on purpose once (a
+    below-threshold frame did not reset the streak's label, so an equal label after it continued the run):
+    every case failed."""
+    rule = build(spec)
+    rng = np.random.default_rng(3)
+    preds = []
+    for i in range(40):
+        T, C = int(rng.integers(1, 40)), 3
+        logits = rng.normal(scale=rng.uniform(0.5, 4), size=(T, C)) + rng.normal(scale=2, size=C)
+        mask = rng.random(T) > 0.25 if i % 3 else np.ones(T, bool)
+        preds.append(SequencePrediction(f"r{i}", np.exp(logits) / np.exp(logits).sum(1, keepdims=True),
+                                        int(rng.integers(0, 3)), NAMES, mask=mask))
+    pre = Precomputed(rule, preds)
+    for k in (1, 2, 4):
+        for th in (0.0, 0.45, 0.7, 0.95):
+            for gate in (0, 3, 12):
+                r = rule.with_params(k=k, threshold=th, min_frames=gate)
+                want = [(o.frame, o.label, o.correct, o.earliness) for o in outcomes(r, preds)]
+                assert [(o.frame, o.label, o.correct, o.earliness) for o in pre.outcomes(r)] == want
+                c, e, d = pre.arrays(r)
+                assert c.tolist() == [w[2] for w in want] and e.tolist() == pytest.approx([w[3] for w in want])
 
 
 # ------------------------------------------------------------------------------------- HM, curve, ECE
@@ -184,7 +228,7 @@ def test_tuning_picks_the_best_candidate(objective, alpha):
     """Brute force over the rule's candidates (each scored with ``decide``) agrees with ``tune``. Broken on
     purpose once (the cost sign flipped, so the worst setting won): the cost cases failed."""
     preds = _train_set()
-    cfg = TuningConfig(objective=objective, alpha=alpha)
+    cfg = TuningConfig(objective=objective, alpha=alpha, select="best")
     tuned, info = tune(build("threshold"), preds, cfg)
     def score(s):  # written out here, independent of TuningConfig.score
         return s["hm"] if objective == "hm" else -(alpha * (1 - s["acc"]) + (1 - alpha) * s["earliness"])
@@ -195,6 +239,28 @@ def test_tuning_picks_the_best_candidate(objective, alpha):
     assert score(info["on_tuning_data"]) == pytest.approx(max(scores))
     assert info["n_candidates"] == len(scores) and not tuned.needs_tuning
     assert tune(build("threshold"), preds, cfg)[0].spec() == tuned.spec()  # deterministic
+
+
+def test_conservative_selection_picks_the_latest_near_best():
+    """``select: conservative``: of the candidates within ``tolerance`` bootstrap standard errors of the best
+    objective, the one with the highest earliness (brute force with ``decide``). tolerance 0 keeps the best
+    (up to exact ties); a huge tolerance admits every candidate, so the latest of all wins (here: never
+    commit). Broken on purpose once (the earliest instead of the latest in the band): the band assertion
+    failed (earliness 0.279 instead of 0.327)."""
+    preds = _train_set(40)
+    rule = build("threshold")
+    outs = [(summary(outcomes(rule.with_params(**c), preds)), c) for c in rule.candidates(preds)]
+    best = max(s["hm"] for s, _ in outs)
+    for tol in (0.0, 1.0, 1e9):
+        tuned, info = tune(rule, preds, TuningConfig(select="conservative", tolerance=tol))
+        se = info["standard_error"]
+        assert se > 0 and info["best_on_tuning_data"]["hm"] == pytest.approx(best)
+        band = [s for s, _ in outs if s["hm"] >= best - tol * se - 1e-12]
+        got = summary(outcomes(tuned, preds))
+        assert got["hm"] >= best - tol * se - 1e-12 and got == info["on_tuning_data"]
+        assert got["earliness"] == pytest.approx(max(s["earliness"] for s in band))
+    assert tuned.threshold == 1.01 and got["earliness"] == 1.0
+    assert tune(rule, preds, TuningConfig(tolerance=0.0))[1]["on_tuning_data"]["hm"] == pytest.approx(best)
 
 
 def test_cost_alpha_trades_accuracy_for_earliness():
@@ -238,3 +304,7 @@ def test_tuning_config_rejects_bad_values():
         TuningConfig(objective="auc")
     with pytest.raises(ConfigError, match="alpha"):
         TuningConfig(alpha=2)
+    with pytest.raises(ConfigError, match="select"):
+        TuningConfig(select="latest")
+    with pytest.raises(ConfigError, match="tolerance"):
+        TuningConfig(tolerance=-1)

@@ -2,7 +2,9 @@
 
 Every rule is a *confidence streak*: at each valid frame it computes a label (the argmax) and a confidence
 from the rows seen so far; it commits at the first frame where the label has been the same, with confidence
-``>= threshold``, over the last ``k`` valid frames (that frame included). Rules differ only in the confidence
+``>= threshold``, over the last ``k`` valid frames (that frame included), and at least ``min_frames`` frames
+have been seen (the *time gate*, in frames: 0 = none; streaming does not know T, so the gate is in frames, tuned
+as a fraction of the typical training length). Rules differ only in the confidence
 (``stable``: top probability; ``threshold``: top probability, margin or 1 − normalised entropy; ``teaser``: a
 second-tier classifier's probability that the first tier is right) and in how their parameters are tuned.
 
@@ -80,10 +82,12 @@ class DecisionRule:
     tunable: tuple[str, ...] = ()
     curve_param = "threshold"
 
-    def __init__(self, k: int | None, threshold: float | None, temperature: float = 1.0) -> None:
+    def __init__(self, k: int | None, threshold: float | None, temperature: float = 1.0,
+                 min_frames: int | None = 0) -> None:
         self.k = None if k is None else _check_int("k", k)
         self.threshold = None if threshold is None else float(threshold)
         self.temperature = _check_float("temperature", temperature, 1e-3, 1e3)
+        self.min_frames = None if min_frames is None else _check_int("min_frames", min_frames, 0)
 
     # -- the contract ------------------------------------------------------------------------------
     def confidence(self, probs: np.ndarray, t0: int = 0) -> np.ndarray:
@@ -116,7 +120,8 @@ class DecisionRule:
     # -- parameters --------------------------------------------------------------------------------
     def params(self) -> dict[str, Any]:
         """Every parameter as plain JSON (what the checkpoint stores; ``build`` takes it back)."""
-        return {"k": self.k, "threshold": self.threshold, "temperature": self.temperature}
+        return {"k": self.k, "threshold": self.threshold, "temperature": self.temperature,
+                "min_frames": self.min_frames}
 
     def spec(self) -> dict[str, Any]:
         return {"name": self.name, **self.params()}
@@ -160,7 +165,7 @@ class DecisionStream:
 
     def __init__(self, rule: DecisionRule) -> None:
         self.rule = rule
-        self.k, self.threshold = int(rule.k), float(rule.threshold)
+        self.k, self.threshold, self.min_frames = int(rule.k), float(rule.threshold), int(rule.min_frames)
         self.reset()
 
     def reset(self) -> None:
@@ -195,7 +200,7 @@ class DecisionStream:
             self.last = label
         else:
             self.run, self.last = 0, -1
-        if self.run >= self.k:
+        if self.run >= self.k and self.t + 1 >= self.min_frames:
             self.frame, self.decision_label = self.t, label
         return self.converged
 

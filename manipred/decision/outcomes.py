@@ -12,7 +12,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from manipred.decision.base import DecisionRule, DecisionStream
+from manipred.decision.base import DecisionRule
 
 
 @dataclass(frozen=True)
@@ -60,30 +60,73 @@ def summary(outs: list[Outcome]) -> dict:
 
 class Precomputed:
     """Labels and confidences of many sequences under one rule's confidence, computed once, so that trying
-    many (k, threshold) settings only re-runs the streak (``DecisionStream.advance``, the same code as
-    ``decide`` and streaming)."""
+    many (k, threshold, min_frames) settings is cheap: the streak of ``DecisionStream.advance`` evaluated for
+    all sequences at once (valid frames packed left, padded rows never accepted). ``tests/test_decision.py``
+    checks it against ``rule.decide`` (the streaming code) on random sequences with masks."""
 
     def __init__(self, rule: DecisionRule, preds: list) -> None:
-        self.preds = preds
-        self.rows = []
-        for p in preds:
-            labels, conf = rule.scores(p.probs)
-            self.rows.append((labels.tolist(), conf.tolist(), p.mask.tolist()))
+        self.preds = list(preds)
+        n = len(self.preds)
+        packed = []
+        for p in self.preds:
+            labels, conf = rule.scores(p.probs) if len(p.probs) else (np.zeros(0, int), np.zeros(0))
+            v = np.flatnonzero(np.asarray(p.mask, bool))
+            packed.append((labels[v], conf[v], v))
+        m = max([len(v) for _, _, v in packed] + [1])
+        self.labels = np.zeros((n, m), int)
+        self.conf = np.full((n, m), -np.inf)
+        self.frames = np.full((n, m), np.iinfo(np.int64).max // 2, dtype=np.int64)
+        self.n_valid = np.array([len(v) for _, _, v in packed], int)
+        for i, (lab, c, v) in enumerate(packed):
+            self.labels[i, :len(v)], self.conf[i, :len(v)], self.frames[i, :len(v)] = lab, c, v
+        self.n_frames = np.array([p.n_frames for p in self.preds], float)
+        self.right = np.zeros((n, max([len(p.class_names) for p in self.preds] + [1])), bool)  # label j right?
+        for i, p in enumerate(self.preds):
+            if 0 <= p.target < len(p.class_names):
+                self.right[i, :len(p.class_names)] = [c == p.class_names[p.target] for c in p.class_names]
+        self._runs: dict[float, np.ndarray] = {}
 
     def subset(self, preds: list) -> "Precomputed":
         """The same precomputed rows for a subset of the sequences (e.g. one object's)."""
         index = {id(p): i for i, p in enumerate(self.preds)}
+        rows = np.array([index[id(p)] for p in preds], int)
         sub = object.__new__(Precomputed)
-        sub.preds, sub.rows = list(preds), [self.rows[index[id(p)]] for p in preds]
+        sub.preds = list(preds)
+        for name in ("labels", "conf", "frames", "n_valid", "n_frames", "right"):
+            setattr(sub, name, getattr(self, name)[rows])
+        sub._runs = {}
         return sub
 
+    def _run(self, threshold: float) -> np.ndarray:
+        """Streak length after each packed valid frame (0 where the confidence is below ``threshold``)."""
+        if threshold not in self._runs:
+            ok = self.conf >= threshold
+            cont = np.zeros_like(ok)
+            cont[:, 1:] = ok[:, 1:] & ok[:, :-1] & (self.labels[:, 1:] == self.labels[:, :-1])
+            j = np.broadcast_to(np.arange(ok.shape[1]), ok.shape)
+            last_start = np.maximum.accumulate(np.where(ok & ~cont, j, -1), axis=1)
+            self._runs[threshold] = np.where(ok, j - last_start + 1, 0).astype(np.int32)
+        return self._runs[threshold]
+
+    def decide(self, k: int, threshold: float, min_frames: int = 0) -> tuple[np.ndarray, np.ndarray]:
+        """(decision frame, -1 if never; label, -1 if no valid frame) of every sequence."""
+        cond = (self._run(float(threshold)) >= int(k)) & (self.frames + 1 >= int(min_frames))
+        hit = cond.any(1)
+        first = cond.argmax(1)
+        rows = np.arange(len(self.preds))
+        last = self.labels[rows, np.maximum(self.n_valid - 1, 0)]
+        frame = np.where(hit, self.frames[rows, first], -1)
+        label = np.where(hit, self.labels[rows, first], np.where(self.n_valid > 0, last, -1))
+        return frame, label
+
+    def arrays(self, rule: DecisionRule) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(correct, earliness, decided) per sequence under ``rule``'s k, threshold and min_frames."""
+        frame, label = self.decide(rule.k, rule.threshold, rule.min_frames)
+        rows = np.arange(len(self.preds))
+        correct = (label >= 0) & self.right[rows, np.maximum(label, 0)]
+        return correct, np.where(frame >= 0, (frame + 1) / self.n_frames, 1.0), frame >= 0
+
     def outcomes(self, rule: DecisionRule) -> list[Outcome]:
-        out = []
-        for p, (labels, conf, valid) in zip(self.preds, self.rows):
-            s = DecisionStream(rule)
-            for lab, c, v in zip(labels, conf, valid):
-                if s.advance(lab, c, v):
-                    break
-            d = s.result()
-            out.append(outcome(p, d.frame, d.label))
-        return out
+        frame, label = self.decide(rule.k, rule.threshold, rule.min_frames)
+        return [outcome(p, None if f < 0 else int(f), None if lab < 0 else int(lab))
+                for p, f, lab in zip(self.preds, frame, label)]

@@ -15,8 +15,8 @@ class StableRule(DecisionRule):
     tunable = ()
     curve_param = "threshold"
 
-    def __init__(self, k: int = 5, threshold: float = 0.5, temperature: float = 1.0) -> None:
-        super().__init__(k, _check_float("threshold", threshold, 0.0, 1.0), temperature)
+    def __init__(self, k: int = 5, threshold: float = 0.5, temperature: float = 1.0, min_frames: int = 0) -> None:
+        super().__init__(k, _check_float("threshold", threshold, 0.0, 1.0), temperature, min_frames)
 
     def confidence(self, probs: np.ndarray, t0: int = 0) -> np.ndarray:
         return probs.max(1)

@@ -5,8 +5,8 @@ fitted on out-of-fold training predictions, that reads per-frame *probability fe
 margin, 1 − normalised entropy and elapsed time ``min(t / t_ref, 1)`` (``t_ref``: the median training length,
 a constant, so the feature stays causal) — and gives the probability that the first tier's label at that
 frame is the true one. A frame is *accepted* when that probability is >= ``threshold``; the decision needs
-``k`` (TEASER's v) consecutive accepts with the same label. ``threshold`` and ``k`` are tuned on the same
-training predictions. (TEASER itself uses one one-class SVM per snapshot length; sequences here have
+``k`` (TEASER's v) consecutive accepts with the same label, and at least ``min_frames`` frames seen (the
+time gate). ``threshold``, ``k`` and ``min_frames`` are tuned on the same training predictions. (TEASER itself uses one one-class SVM per snapshot length; sequences here have
 different lengths, hence one classifier with elapsed time as a feature.)
 """
 from __future__ import annotations
@@ -16,7 +16,7 @@ from typing import Any
 import numpy as np
 
 from manipred.decision.base import DecisionRule, _check_float, _check_int
-from manipred.decision.threshold import confidence_of, threshold_candidates
+from manipred.decision.threshold import confidence_of, grid
 from manipred.errors import ConfigError, DataError
 from manipred.registry import register
 
@@ -37,14 +37,15 @@ class TeaserRule(DecisionRule):
     """Two-tier: a logistic regression on probability features says when the model is reliable; k consistent accepts commit."""
 
     name = "teaser"
-    tunable = ("k", "threshold", "weights")
+    tunable = ("k", "threshold", "min_frames", "weights")
     curve_param = "threshold"
 
     def __init__(self, k: int | None = None, threshold: float | None = None, weights: list[float] | None = None,
                  bias: float = 0.0, mean: list[float] | None = None, scale: list[float] | None = None,
-                 t_ref: float = 1.0, C: float = 1.0, temperature: float = 1.0) -> None:
+                 t_ref: float = 1.0, C: float = 1.0, temperature: float = 1.0, min_frames: int | None = None) -> None:
         super().__init__(None if k is None else _check_int("k", k),
-                         None if threshold is None else _check_float("threshold", threshold, 0.0, 1.01), temperature)
+                         None if threshold is None else _check_float("threshold", threshold, 0.0, 1.01), temperature,
+                         0 if min_frames is None and k is not None and threshold is not None else min_frames)
         n = len(FEATURES)
         for name, v in (("weights", weights), ("mean", mean), ("scale", scale)):
             if v is not None and len(v) != n:
@@ -87,11 +88,4 @@ class TeaserRule(DecisionRule):
         return fitted
 
     def candidates(self, preds: list) -> list[dict[str, Any]]:
-        conf = np.concatenate([self.scores(p.probs)[1][p.mask] for p in preds]) if preds else np.zeros(0)
-        ks = [self.k] if self.k is not None else list(V_GRID)
-        ths = [self.threshold] if self.threshold is not None else threshold_candidates(conf)
-        return [{"k": k, "threshold": th} for k in ks for th in ths]
-
-    @property
-    def needs_tuning(self) -> bool:
-        return self.k is None or self.threshold is None or self.weights is None
+        return grid(self, preds, V_GRID)

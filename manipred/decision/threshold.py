@@ -1,4 +1,5 @@
-"""``threshold``: commit when a (calibrated) confidence stays above a threshold for k frames; both tuned."""
+"""``threshold``: commit when a (calibrated) confidence stays above a threshold for k frames, after at least
+``min_frames`` frames (the time gate); all three tuned on training data."""
 from __future__ import annotations
 
 from typing import Any, Literal
@@ -11,6 +12,7 @@ from manipred.registry import register
 CONFIDENCES = ("top", "margin", "entropy")
 K_GRID = (1, 2, 3, 5, 8)
 QUANTILES = np.linspace(0.0, 0.995, 40)
+GATE_FRACTIONS = (0.0, 0.05, 0.1, 0.15, 0.2, 0.3, 0.4, 0.5)  # of the median training length (tuned in frames)
 
 
 def confidence_of(probs: np.ndarray, kind: str) -> np.ndarray:
@@ -41,23 +43,44 @@ def threshold_candidates(conf: np.ndarray) -> list[float]:
     return [float(q) for q in qs] + [1.01]
 
 
+def gate_candidates(preds: list) -> list[int]:
+    """Time gates (``min_frames``) the tuner tries: ``GATE_FRACTIONS`` of the median length of the tuning
+    sequences, rounded to whole frames, duplicates dropped (so the gate is in frames, as streaming needs)."""
+    if not preds:
+        return [0]
+    t_ref = float(np.median([p.n_frames for p in preds]))
+    return sorted({int(round(f * t_ref)) for f in GATE_FRACTIONS})
+
+
+def grid(rule, preds: list, ks: tuple[int, ...]) -> list[dict[str, Any]]:
+    """The (k, threshold, min_frames) candidates of a streak rule: only the parameters it leaves ``None``."""
+    conf = np.concatenate([rule.scores(p.probs)[1][p.mask] for p in preds]) if preds else np.zeros(0)
+    kk = [rule.k] if rule.k is not None else list(ks)
+    ths = [rule.threshold] if rule.threshold is not None else threshold_candidates(conf)
+    gates = [rule.min_frames] if rule.min_frames is not None else gate_candidates(preds)
+    return [{"k": k, "threshold": th, "min_frames": g} for k in kk for th in ths for g in gates]
+
+
 @register("decision", "threshold")
 class ThresholdRule(DecisionRule):
-    """Commit when the confidence (top | margin | entropy) is >= threshold for k frames; threshold and k tuned on training data."""
+    """Commit when the confidence (top | margin | entropy) is >= threshold for k frames and at least min_frames
+    frames have been seen; k, threshold and min_frames tuned on training data (a spec giving k and threshold but
+    no min_frames, e.g. a checkpoint from before the time gate, has no gate: min_frames 0)."""
 
     name = "threshold"
-    tunable = ("k", "threshold")
+    tunable = ("k", "threshold", "min_frames")
     curve_param = "threshold"
 
     def __init__(self, confidence: Literal["top", "margin", "entropy"] = "top", k: int | None = None,
-                 threshold: float | None = None, temperature: float = 1.0) -> None:
+                 threshold: float | None = None, temperature: float = 1.0, min_frames: int | None = None) -> None:
         from manipred.errors import ConfigError
 
         if confidence not in CONFIDENCES:
             raise ConfigError(f"decision rule threshold: confidence {confidence!r}, expected one of "
                               f"{', '.join(CONFIDENCES)}")
         super().__init__(None if k is None else _check_int("k", k),
-                         None if threshold is None else _check_float("threshold", threshold, 0.0, 1.01), temperature)
+                         None if threshold is None else _check_float("threshold", threshold, 0.0, 1.01), temperature,
+                         0 if min_frames is None and k is not None and threshold is not None else min_frames)
         self.kind = confidence
 
     def confidence(self, probs: np.ndarray, t0: int = 0) -> np.ndarray:
@@ -67,7 +90,4 @@ class ThresholdRule(DecisionRule):
         return {"confidence": self.kind, **super().params()}
 
     def candidates(self, preds: list) -> list[dict[str, Any]]:
-        conf = np.concatenate([self.scores(p.probs)[1][p.mask] for p in preds]) if preds else np.zeros(0)
-        ks = [self.k] if self.k is not None else list(K_GRID)
-        ths = [self.threshold] if self.threshold is not None else threshold_candidates(conf)
-        return [{"k": k, "threshold": th} for k in ks for th in ths]
+        return grid(self, preds, K_GRID)

@@ -2,9 +2,14 @@
 
 ``tune(rule, preds, cfg)``: optional temperature scaling (``cfg.calibration``), the rule's learnt part
 (``rule.fit``: the TEASER second tier), then every candidate setting of the parameters left ``None``
-(``rule.candidates``) is scored on ``preds`` and the best one kept: the highest ``hm``, or the lowest cost
-``alpha·(1 − acc) + (1 − alpha)·earliness`` (``objective: cost``); ties keep the first candidate in the rule's
-fixed order, so the result is deterministic. ``preds`` must never contain test sequences: the orchestration
+(``rule.candidates``) is scored on ``preds``: the highest ``hm``, or the lowest cost
+``alpha·(1 − acc) + (1 − alpha)·earliness`` (``objective: cost``). ``select: best`` keeps the best candidate;
+``select: conservative`` (the default) keeps, among the candidates scoring within ``tolerance`` standard errors
+of the best (the best's score bootstrapped over the tuning sequences, ``N_BOOT`` resamples, fixed seed), the one
+that decides *latest* on the tuning data (highest mean earliness): the inner models that produce the tuning
+predictions are trained on less data than the final model, the out-of-fold objective is noisy on small training
+sets, and of near-equal settings the later one fails more gracefully (a later decision is more accurate).
+Ties keep the first candidate in the rule's fixed order, so the result is deterministic. ``preds`` must never contain test sequences: the orchestration
 (``manipred.inner_cv``) passes the training fold's out-of-fold predictions, and the leakage test in
 ``tests/test_decision_fit.py`` records what arrives here.
 """
@@ -13,9 +18,11 @@ from __future__ import annotations
 from dataclasses import asdict, dataclass
 from typing import Literal
 
+import numpy as np
+
 from manipred.decision.base import DecisionRule
 from manipred.decision.calibration import fit_temperature
-from manipred.decision.outcomes import Precomputed, scorable, summary
+from manipred.decision.outcomes import Precomputed, hm, scorable
 from manipred.errors import ConfigError, DataError
 
 
@@ -30,6 +37,9 @@ class TuningConfig:
     calibration: ``none``, or ``temperature`` (temperature scaling fitted on the inner predictions, used by
         the rule's confidence).
     max_epochs: epochs of the inner models (default: the outer trainer's ``max_epochs``).
+    select: ``conservative`` (of the candidates within ``tolerance`` bootstrap standard errors of the best
+        objective, the one deciding latest) or ``best`` (the best objective on the tuning data).
+    tolerance: for ``select: conservative``, in standard errors of the best candidate's objective (>= 0).
     """
 
     k_inner: int = 3
@@ -37,6 +47,8 @@ class TuningConfig:
     alpha: float = 0.5
     calibration: Literal["none", "temperature"] = "none"
     max_epochs: int | None = None
+    select: Literal["conservative", "best"] = "conservative"
+    tolerance: float = 1.0
 
     def __post_init__(self) -> None:
         if isinstance(self.k_inner, bool) or not isinstance(self.k_inner, int) or self.k_inner < 2:
@@ -49,12 +61,31 @@ class TuningConfig:
             raise ConfigError(f"tuning.calibration {self.calibration!r}: expected 'none' or 'temperature'")
         if self.max_epochs is not None and (not isinstance(self.max_epochs, int) or self.max_epochs < 1):
             raise ConfigError(f"tuning.max_epochs must be an integer >= 1, got {self.max_epochs!r}")
+        if self.select not in ("conservative", "best"):
+            raise ConfigError(f"tuning.select {self.select!r}: expected 'conservative' or 'best'")
+        if not float(self.tolerance) >= 0.0:
+            raise ConfigError(f"tuning.tolerance must be a number >= 0, got {self.tolerance!r}")
 
     def score(self, s: dict) -> float:
         """Higher is better."""
+        return self.score_of(s["acc"], s["earliness"])
+
+    def score_of(self, acc, earliness):
+        """The objective of (arrays of) mean accuracy and mean earliness; higher is better."""
         if self.objective == "hm":
-            return float(s["hm"])
-        return -(self.alpha * (1.0 - s["acc"]) + (1.0 - self.alpha) * s["earliness"])
+            b = 1.0 - np.asarray(earliness, float)
+            a = np.asarray(acc, float)
+            return np.where(a + b > 0, 2 * a * b / np.where(a + b > 0, a + b, 1.0), 0.0)
+        return -(self.alpha * (1.0 - np.asarray(acc, float)) + (1.0 - self.alpha) * np.asarray(earliness, float))
+
+
+N_BOOT = 200  # bootstrap resamples of the tuning sequences for the standard error of ``select: conservative``
+
+
+def _summary(correct: np.ndarray, earliness: np.ndarray, decided: np.ndarray) -> dict:
+    acc, e = float(correct.mean()), float(earliness.mean())
+    return {"acc": acc, "earliness": e, "hm": hm(acc, e), "fraction_decided": float(decided.mean()),
+            "n_sequences": int(len(correct))}
 
 
 def tune(rule: DecisionRule, preds: list, cfg: TuningConfig = TuningConfig()) -> tuple[DecisionRule, dict]:
@@ -66,14 +97,19 @@ def tune(rule: DecisionRule, preds: list, cfg: TuningConfig = TuningConfig()) ->
     rule = rule.with_params(temperature=temperature).fit(preds)
     pre = Precomputed(rule, preds)
     cands = rule.candidates(preds)
-    best = None
-    for c in cands:
-        r = rule.with_params(**c)
-        s = summary(pre.outcomes(r))
-        score = cfg.score(s)
-        if best is None or score > best[0] + 1e-12:
-            best = (score, r, s)
-    _, tuned, s = best
+    rules = [rule.with_params(**c) for c in cands]
+    outs = [pre.arrays(r) for r in rules]
+    scores = np.array([float(cfg.score_of(c.mean(), e.mean())) for c, e, _ in outs])
+    best = int(np.argmax(scores))  # the first of equal scores
+    pick, se = best, None
+    if cfg.select == "conservative" and len(cands) > 1:
+        rows = np.random.default_rng(0).integers(0, len(preds), (N_BOOT, len(preds)))
+        c, e, _ = outs[best]
+        se = float(np.std(cfg.score_of(c[rows].mean(1), e[rows].mean(1))))
+        near = np.flatnonzero(scores >= scores[best] - cfg.tolerance * se - 1e-12)
+        late = np.array([outs[i][1].mean() for i in near])
+        pick = int(near[int(np.argmax(late >= late.max() - 1e-12))])
+    s = _summary(*outs[pick])
     info = {**asdict(cfg), "temperature": temperature, "n_sequences": len(preds), "n_candidates": len(cands),
-            "on_tuning_data": s}
-    return tuned, info
+            "on_tuning_data": s, "best_on_tuning_data": _summary(*outs[best]), "standard_error": se}
+    return rules[pick], info
