@@ -5,8 +5,12 @@
 For each OUT_DIR/runs/NAME/MODEL (a ``manipred fit`` run): the rules are tuned on the run's
 ``tuning_predictions.npz`` (out-of-fold predictions of its 3 inner models on the *training* split; checked to hold
 training sequences only) with objective ``hm``, then applied to its test ``predictions.npz`` with the one
-evaluator (``manipred.evaluation.evaluate``). ``default`` is the rule fit itself tuned and stored (it must equal
-``threshold/top``: checked). Full-length accuracy = argmax at the last frame; acc_video as metrics.json.
+evaluator (``manipred.evaluation.evaluate``). The inner models' predictions do not depend on the rule, so
+re-tuning here gives what ``fit`` with the current code gives; for a run whose fit stored a rule tuned with the
+current code (its stored rule has ``min_frames``; the .sh fits use the default tuning), the ``default`` row is checked to equal fit's
+``metrics.json``. Full-length accuracy = argmax at the last frame; acc_video as metrics.json.
+``--calibration`` also prints per-frame accuracy and mean top probability at 10 / 25 / 50 / 100 % observed,
+out-of-fold (inner models) against test (final model).
 """
 from __future__ import annotations
 
@@ -22,12 +26,15 @@ from manipred.decision import build
 from manipred.decision.tuning import TuningConfig, tune
 from manipred.evaluation import evaluate
 
-RULES = [("stable (k=5, τ=0.5)", {"name": "stable"}, "none"),
-         ("threshold/top", {"name": "threshold", "confidence": "top"}, "none"),
-         ("threshold/margin", {"name": "threshold", "confidence": "margin"}, "none"),
-         ("threshold/entropy", {"name": "threshold", "confidence": "entropy"}, "none"),
-         ("threshold/top + temperature", {"name": "threshold", "confidence": "top"}, "temperature"),
-         ("teaser", {"name": "teaser"}, "none")]
+DEFAULT = "**default**: threshold/top, gate, conservative"
+RULES = [("stable (k=5, τ=0.5)", {"name": "stable"}, None),
+         (DEFAULT, {"name": "threshold"}, TuningConfig()),
+         ("threshold/top, no gate, best (last round's default)", {"name": "threshold", "min_frames": 0},
+          TuningConfig(select="best")),
+         ("threshold/margin", {"name": "threshold", "confidence": "margin"}, TuningConfig()),
+         ("threshold/entropy", {"name": "threshold", "confidence": "entropy"}, TuningConfig()),
+         ("threshold/top + temperature", {"name": "threshold"}, TuningConfig(calibration="temperature")),
+         ("teaser", {"name": "teaser"}, TuningConfig())]
 
 
 def _fmt(v) -> str:
@@ -45,35 +52,40 @@ def rows_for(run: Path) -> list[dict]:
     m = json.loads((run / "metrics.json").read_text())
     base = {"full": last_frame_acc(test), "acc_video": m["acc_video"]}
     out = []
-    for label, spec, cal in RULES:
+    for label, spec, cfg in RULES:
         t0 = time.perf_counter()
         rule = build(spec)
         info = None
-        if rule.needs_tuning or cal != "none":
-            rule, info = tune(rule, oof, TuningConfig(calibration=cal))
+        if cfg is not None:
+            rule, info = tune(rule, oof, cfg)
         mm = evaluate(test, rule=rule)
         out.append({**base, "rule": label, "acc": mm["decision"]["acc"], "earliness": mm["earliness"],
                     "hm": mm["hm"], "auc": mm["decision_curve"]["auc"], "ece": mm["ece"],
-                    "params": {k: v for k, v in rule.params().items() if k in ("k", "threshold", "temperature")},
+                    "params": {k: v for k, v in rule.params().items()
+                               if k in ("k", "threshold", "min_frames", "temperature")},
                     "train_hm": None if info is None else info["on_tuning_data"]["hm"],
                     "seconds": time.perf_counter() - t0, "acc_video_after": mm["acc_video"]})
-        if label == "threshold/top":
+        assert mm["acc_video"] == m["acc_video"], f"{run}: the rule changed acc_video"
+        if label == DEFAULT and "min_frames" in m["decision"]["rule"]:
             assert abs(mm["hm"] - m["hm"]) < 1e-12, f"{run}: re-tuned default differs from fit's ({mm['hm']} vs {m['hm']})"
-            assert mm["acc_video"] == m["acc_video"]
     return out
 
 
 def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("out")
-    ap.add_argument("--aeon", default=None)
+    ap.add_argument("--aeon", nargs="*", default=[])
+    ap.add_argument("--calibration", action="store_true")
     a = ap.parse_args()
     out = Path(a.out)
-    ref = json.loads(Path(a.aeon).read_text()) if a.aeon else {}
+    ref: dict = {}
+    for f in a.aeon:
+        for name, v in json.loads(Path(f).read_text()).items():
+            ref.setdefault(name, {}).update(v)
     summary = {}
     for dset in sorted(p.name for p in (out / "runs").iterdir() if p.is_dir()):
         print(f"\n### {dset}\n")
-        print("| model | rule | full-length acc. | acc_video | decision acc. | earliness | HM | curve AUC | tuned (k, threshold, T) | HM on training OOF |")
+        print("| model | rule | full-length acc. | acc_video | decision acc. | earliness | HM | curve AUC | tuned (k, threshold, min_frames, T) | HM on training OOF |")
         print("|---|---|---|---|---|---|---|---|---|---|")
         for model in ("lstm", "gru", "tcn"):
             run = out / "runs" / dset / model
@@ -83,12 +95,32 @@ def main() -> None:
                 p = r["params"]
                 print(f"| {model} | {r['rule']} | {r['full']:.3f} | {r['acc_video']:.3f} | {r['acc']:.3f} | "
                       f"{r['earliness']:.3f} | **{r['hm']:.3f}** | {r['auc']:.3f} | {p['k']}, {p['threshold']:.3g}, "
-                      f"{p['temperature']:.3g} | {_fmt(r['train_hm'])} |")
+                      f"{p['min_frames']}, {p['temperature']:.3g} | {_fmt(r['train_hm'])} |")
                 summary.setdefault(dset, []).append({"model": model, **r})
         for label, v in (ref.get(dset) or {}).items():
             print(f"| aeon {label} (TSF 100 trees) | own | {v['acc_full_length']:.3f} | – | {v['acc']:.3f} | "
                   f"{v['earliness']:.3f} | **{v['hm']:.3f}** | – | fit {v['fit_s']} s, predict {v['predict_s']} s | – |")
     (out / "summary.json").write_text(json.dumps(summary, indent=1, default=float))
+    if a.calibration:
+        calibration_table(out)
+
+
+def _at(preds, frac: float) -> tuple[float, float]:
+    rows = [p.probs[max(0, int(np.ceil(frac * p.n_frames)) - 1)] for p in preds]
+    return (float(np.mean([r.argmax() == p.target for r, p in zip(rows, preds)])),
+            float(np.mean([r.max() for r in rows])))
+
+
+def calibration_table(out: Path) -> None:
+    """Do the inner models' out-of-fold predictions look like the final model's test predictions?"""
+    fracs = (0.1, 0.25, 0.5, 1.0)
+    print("\n| set | model | predictions | " + " | ".join(f"acc / mean top p at {f:.0%}" for f in fracs) + " |")
+    print("|---|---|---|" + "---|" * len(fracs))
+    for run in sorted(p for p in (out / "runs").glob("*/*") if (p / "predictions.npz").is_file()):
+        for name, file in (("inner, out-of-fold", "tuning_predictions.npz"), ("final, test", "predictions.npz")):
+            preds = load_predictions(run / file)
+            cells = [f"{a:.2f} / {c:.2f}" for a, c in (_at(preds, f) for f in fracs)]
+            print(f"| {run.parent.name} | {run.name} | {name} | " + " | ".join(cells) + " |")
 
 
 if __name__ == "__main__":

@@ -1,61 +1,89 @@
-"""SynthMAD before/after for benchmarks/early_decisions.md: the same test predictions of one fit, decided by
-today's fixed rule (stable, k=5, τ=0.5: "before") and by the rule fit tuned on the training fold ("after").
+"""SynthMAD before/after for benchmarks/early_decisions.md: the same test predictions of a leave-one-subject-out
+``manipred crossval`` (or of one ``fit``), decided by the old fixed rule (stable, k=5, τ=0.5: "before"), by the
+default rule tuned on each fold's training predictions ("after"), and by last round's default (threshold,
+no time gate, best objective).
 
     python benchmarks/early_decisions_synthmad.py RUN_DIR [--variants]
 
-Predictions do not depend on the rule, so "before" needs no second training run (acc_video is the same by
-construction, and printed to show it). Per object: decision accuracy, earliness, HM, and the median decision
-frame relative to the touching point (frames; time_to_reliable). ``--variants`` also re-tunes other rules and
-objectives on the run's ``tuning_predictions.npz`` (training fold only) and applies them to the same test
-predictions.
+RUN_DIR: a crossval directory (every RUN_DIR/folds/*/ with ``predictions.npz`` and ``tuning_predictions.npz``)
+or one fit run. "after" is re-tuned here on each fold's ``tuning_predictions.npz`` (out-of-fold predictions of
+its inner models on that fold's *training* subjects) with the current defaults: that is what ``fit`` does,
+and the inner models' predictions do not depend on the rule, so no retraining is needed. Predictions do not
+depend on the rule either, so acc_video is the same before and after (printed to show it). Per object, pooled
+over the folds: decision accuracy, earliness, HM, the median decision frame relative to the touching point,
+and the fraction of clips decided. ``--variants`` adds other rules and tuning settings.
 """
 from __future__ import annotations
 
-import json
 import sys
 from pathlib import Path
 
+import numpy as np
+
 from manipred.contract import load_predictions
 from manipred.decision import UNTUNED_FALLBACK, build
+from manipred.decision.outcomes import hm, outcomes
+from manipred.decision.tuning import TuningConfig, tune
 from manipred.evaluation import evaluate
 
+RULES = {"before (stable k=5, τ=0.5)": (UNTUNED_FALLBACK, None),
+         "after (default: threshold, gate, conservative)": ({"name": "threshold"}, TuningConfig()),
+         "last round's default (no gate, best)": ({"name": "threshold", "min_frames": 0},
+                                                  TuningConfig(select="best"))}
+VARIANTS = {"teaser (default tuning)": ({"name": "teaser"}, TuningConfig()),
+            "threshold/margin (default tuning)": ({"name": "threshold", "confidence": "margin"}, TuningConfig()),
+            "threshold + temperature": ({"name": "threshold"}, TuningConfig(calibration="temperature")),
+            "threshold, cost α=0.8": ({"name": "threshold"}, TuningConfig(objective="cost", alpha=0.8)),
+            "threshold, gate, best": ({"name": "threshold"}, TuningConfig(select="best"))}
 
-def main(run: Path) -> None:
-    preds = load_predictions(run / "predictions.npz")
-    after_rule = build(json.loads((run / "metrics.json").read_text())["decision"]["rule"])
-    res = {name: evaluate(preds, rule=r) for name, r in (("before", build(UNTUNED_FALLBACK)), ("after", after_rule))}
-    print(f"after = {after_rule!r}; acc_video before {res['before']['acc_video']:.3f}, after {res['after']['acc_video']:.3f}\n")
+
+def folds(run: Path) -> list[Path]:
+    return sorted(p for p in (run / "folds").glob("*") if (p / "predictions.npz").is_file()) or [run]
+
+
+def rows(run: Path, rules: dict) -> dict:
+    """rule label -> list of (object, correct, earliness, decision frame − touch or None, decided)."""
+    out: dict = {label: [] for label in rules}
+    acc_video = {label: [] for label in rules}
+    params = {label: [] for label in rules}
+    for fold in folds(run):
+        test = load_predictions(fold / "predictions.npz")
+        oof = load_predictions(fold / "tuning_predictions.npz")
+        assert not {p.meta.get("subject") for p in oof} & {p.meta.get("subject") for p in test}, fold
+        for label, (spec, cfg) in rules.items():
+            rule = build(spec) if cfg is None else tune(build(spec), oof, cfg)[0]
+            params[label].append((rule.k, round(rule.threshold, 3), rule.min_frames))
+            acc_video[label].append(evaluate(test, rule=rule)["acc_video"])
+            for p, o in zip(test, outcomes(rule, test)):
+                dt = None if o.frame is None or p.touch_frame < 0 else o.frame - p.touch_frame
+                out[label].append((p.meta.get("object"), o.correct, o.earliness, dt, o.frame is not None))
+    return {"rows": out, "acc_video": acc_video, "params": params}
+
+
+def table(res: dict) -> None:
+    objects = sorted({r[0] for rs in res["rows"].values() for r in rs}) + ["all"]
     print("| object | rule | decision acc. | earliness | HM | median decision frame − touch | decided |")
     print("|---|---|---|---|---|---|---|")
-    objects = list(res["after"]["decision"]["per_object"]) + ["all"]
     for o in objects:
-        for name in ("before", "after"):
-            m = res[name]
-            d = m["decision"] if o == "all" else m["decision"]["per_object"][o]
-            t = m["time_to_reliable"] if o == "all" else m["time_to_reliable"]["per_object"][o]
-            med = "–" if t.get("median") is None else f"{t['median']:+.0f}"
-            print(f"| {o} | {name} | {d['acc']:.3f} | {d['earliness']:.3f} | {d['hm']:.3f} | {med} | "
-                  f"{d['fraction_decided']:.2f} |")
+        for label, rs in res["rows"].items():
+            sel = [r for r in rs if o == "all" or r[0] == o]
+            acc, e = float(np.mean([r[1] for r in sel])), float(np.mean([r[2] for r in sel]))
+            dts = [r[3] for r in sel if r[3] is not None]
+            med = f"{np.median(dts):+.0f}" if dts else "–"
+            print(f"| {o} | {label} | {acc:.3f} | {e:.3f} | {hm(acc, e):.3f} | {med} | "
+                  f"{np.mean([r[4] for r in sel]):.2f} |")
+    for label in res["rows"]:
+        print(f"\n{label}: acc_video per fold {[round(a, 3) for a in res['acc_video'][label]]}; "
+              f"tuned (k, threshold, min_frames) per fold {res['params'][label]}")
 
 
-def variants(run: Path) -> None:
-    from manipred.decision.tuning import TuningConfig, tune
-
-    test, oof = load_predictions(run / "predictions.npz"), load_predictions(run / "tuning_predictions.npz")
-    print("\n| rule | tuning | tuned k, threshold | decision acc. | earliness | HM | per object (acc, earliness) |")
-    print("|---|---|---|---|---|---|---|")
-    for spec in ({"name": "threshold"}, {"name": "threshold", "confidence": "margin"}, {"name": "teaser"}):
-        for cfg in (TuningConfig(), TuningConfig(calibration="temperature"), TuningConfig(objective="cost", alpha=0.8)):
-            r, _ = tune(build(spec), oof, cfg)
-            m = evaluate(test, rule=r)
-            po = ", ".join(f"{o} {v['acc']:.2f} / {v['earliness']:.2f}" for o, v in m["decision"]["per_object"].items())
-            how = cfg.objective + (f" α={cfg.alpha}" if cfg.objective == "cost" else "") + \
-                (" + temperature" if cfg.calibration == "temperature" else "")
-            print(f"| {spec['name']}{'/' + spec['confidence'] if 'confidence' in spec else ''} | {how} | {r.k}, "
-                  f"{r.threshold:.3g} | {m['decision']['acc']:.3f} | {m['earliness']:.3f} | {m['hm']:.3f} | {po} |")
+def main(argv: list[str]) -> None:
+    run = Path(argv[0])
+    table(rows(run, RULES))
+    if "--variants" in argv[1:]:
+        print()
+        table(rows(run, VARIANTS))
 
 
 if __name__ == "__main__":
-    main(Path(sys.argv[1]))
-    if "--variants" in sys.argv[2:]:
-        variants(Path(sys.argv[1]))
+    main(sys.argv[1:])

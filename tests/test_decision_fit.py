@@ -126,7 +126,7 @@ def test_pinned_rule_trains_no_inner_models(tmp_path, monkeypatch):
     assert main(["fit", "--config", cfg]) == 0
     m = json.loads((tmp_path / "run" / "metrics.json").read_text())
     assert not calls and m["tuning"] is None and not (tmp_path / "run" / "tuning_predictions.npz").exists()
-    assert m["decision"]["rule"] == {"name": "stable", "k": 3, "threshold": 0.4, "temperature": 1.0}
+    assert m["decision"]["rule"] == {"name": "stable", "k": 3, "threshold": 0.4, "temperature": 1.0, "min_frames": 0}
 
 
 @pytest.mark.slow
