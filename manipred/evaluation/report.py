@@ -70,7 +70,9 @@ def rule_text(rule: Any) -> str:
     what = {"stable": "top prob.", "teaser": "2nd-tier P(right)"}.get(name, rule.get("confidence") or "confidence")
     temp = rule.get("temperature")
     t = f", T = {_num(temp, 2)}" if isinstance(temp, (int, float)) and temp != 1 else ""
-    return f"{name} ({what} ≥ {_num(th, 3)} for k = {_int(k)}{t})" if th is not None and k is not None else name
+    gate = rule.get("min_frames")
+    g = f", after >= {_int(gate)} frames" if isinstance(gate, int) and gate > 0 else ""
+    return f"{name} ({what} ≥ {_num(th, 3)} for k = {_int(k)}{g}{t})" if th is not None and k is not None else name
 
 
 def render_report(metrics: dict, title: str, config_text: str | None = None) -> str:
@@ -164,6 +166,8 @@ def render_report(metrics: dict, title: str, config_text: str | None = None) -> 
         how = (f" Tuned on out-of-fold predictions of {_int(tun.get('k_inner'))} inner models of the training fold "
                f"({_int(tun.get('n_sequences'))} sequences, objective {tun.get('objective')}"
                + (f", α = {_num(tun.get('alpha'), 2)}" if tun.get("objective") == "cost" else "")
+               + (f", the latest setting within {_num(tun.get('tolerance'), 2)} standard errors of the best"
+                  if tun.get("select") == "conservative" else "")
                + f"; there: HM {_num(_get(tun, 'on_tuning_data', 'hm'))})." if tun.get("k_inner") else "")
         out += ["## Early prediction", "",
                 f"Decision rule: {rule_text(dec.get('rule'))}.{how} The curve AUC is the area under decision "
