@@ -111,15 +111,32 @@ def _at(preds, frac: float) -> tuple[float, float]:
             float(np.mean([r.max() for r in rows])))
 
 
+def oracle_hm(preds) -> float:
+    """The best HM of threshold/top over its whole (k, threshold, min_frames) grid chosen *on these
+    predictions* (an upper bound for the rule family with this model; not a result)."""
+    from manipred.decision.outcomes import Precomputed
+
+    rule = build({"name": "threshold"})
+    pre = Precomputed(rule, preds)
+    best = 0.0
+    for c in rule.candidates(preds):
+        ok, e, _ = pre.arrays(rule.with_params(**c))
+        a, b = ok.mean(), 1 - e.mean()
+        best = max(best, 0.0 if a + b == 0 else 2 * a * b / (a + b))
+    return float(best)
+
+
 def calibration_table(out: Path) -> None:
-    """Do the inner models' out-of-fold predictions look like the final model's test predictions?"""
+    """Do the inner models' out-of-fold predictions look like the final model's test predictions? And the
+    best HM the threshold family could reach on each (its grid chosen on those very predictions)."""
     fracs = (0.1, 0.25, 0.5, 1.0)
-    print("\n| set | model | predictions | " + " | ".join(f"acc / mean top p at {f:.0%}" for f in fracs) + " |")
-    print("|---|---|---|" + "---|" * len(fracs))
+    print("\n| set | model | predictions | " + " | ".join(f"acc / mean top p at {f:.0%}" for f in fracs)
+          + " | threshold-family HM, grid chosen on these predictions (bound) |")
+    print("|---|---|---|" + "---|" * (len(fracs) + 1))
     for run in sorted(p for p in (out / "runs").glob("*/*") if (p / "predictions.npz").is_file()):
         for name, file in (("inner, out-of-fold", "tuning_predictions.npz"), ("final, test", "predictions.npz")):
             preds = load_predictions(run / file)
-            cells = [f"{a:.2f} / {c:.2f}" for a, c in (_at(preds, f) for f in fracs)]
+            cells = [f"{a:.2f} / {c:.2f}" for a, c in (_at(preds, f) for f in fracs)] + [f"{oracle_hm(preds):.3f}"]
             print(f"| {run.parent.name} | {run.name} | {name} | " + " | ".join(cells) + " |")
 
 
