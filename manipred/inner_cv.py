@@ -102,6 +102,7 @@ def tune_decision(spec: Any, template: L.LightningModule, datamodule, outer: L.T
     preds = out_of_fold_predictions(template, datamodule, outer, cfg, seed)
     tuned, info = tuning.tune(rule, preds, cfg)
     s = info["on_tuning_data"]
-    print(f"decision: {tuned.name} k={tuned.k} threshold={tuned.threshold:.4g} temperature={tuned.temperature:.4g} "
-          f"(training out-of-fold: acc {s['acc']:.3f}, earliness {s['earliness']:.3f}, hm {s['hm']:.3f})")
+    print(f"decision: {tuned.name} k={tuned.k} threshold={tuned.threshold:.4g} min_frames={tuned.min_frames} "
+          f"temperature={tuned.temperature:.4g} (training out-of-fold: acc {s['acc']:.3f}, earliness "
+          f"{s['earliness']:.3f}, hm {s['hm']:.3f})")
     return {"rule": tuned.spec(), "tuning": info}, preds
