@@ -31,8 +31,13 @@ VARIANTS = {
     "threshold, gate, conservative 0.5": ({"name": "threshold"}, TuningConfig(select="conservative", tolerance=0.5)),
     "threshold, gate, conservative 1": ({"name": "threshold"}, TuningConfig(select="conservative", tolerance=1.0)),
     "threshold/margin, gate, conservative 1": ({"name": "threshold", "confidence": "margin"}, TuningConfig()),
+    "threshold, gate, conservative 2": ({"name": "threshold"}, TuningConfig(select="conservative", tolerance=2.0)),
     "teaser, no gate, best": ({"name": "teaser", "min_frames": 0}, TuningConfig(select="best")),
+    "teaser, gate, best": ({"name": "teaser"}, TuningConfig(select="best")),
+    "teaser, no gate, conservative 1": ({"name": "teaser", "min_frames": 0}, TuningConfig()),
+    "teaser, gate, conservative 0.5": ({"name": "teaser"}, TuningConfig(select="conservative", tolerance=0.5)),
     "teaser, gate, conservative 1": ({"name": "teaser"}, TuningConfig()),
+    "teaser, gate, conservative 2": ({"name": "teaser"}, TuningConfig(select="conservative", tolerance=2.0)),
 }
 
 
@@ -62,6 +67,7 @@ def main() -> None:
     a = ap.parse_args()
     runs = [Path(r) for r in a.runs if any((f / "predictions.npz").is_file() for f in fold_dirs(Path(r)))]
     names = ["/".join(r.parts[-2:]) for r in runs]
+    names = [n if names.count(n) == 1 else f"{r.parts[-4]}:{n}" for n, r in zip(names, runs)]  # same set/model twice
     res = {v: {n: score(r, *VARIANTS[v]) for n, r in zip(names, runs)} for v in VARIANTS}
     print("| variant | " + " | ".join(names) + " | mean |")
     print("|---|" + "---|" * (len(names) + 1))
