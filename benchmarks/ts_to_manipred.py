@@ -1,12 +1,15 @@
 """Convert a UCR/UEA ``.ts`` train/test pair into a manipred features dataset (``split: predefined``).
 
-    python benchmarks/ts_to_manipred.py NAME_TRAIN.ts NAME_TEST.ts OUT_ROOT
+    python benchmarks/ts_to_manipred.py NAME_TRAIN.ts NAME_TEST.ts OUT_ROOT [--pool N]
 
 Each series becomes one sequence whose per-frame features are its channel values at that time step (T×D,
 D = channels), standardised per channel with the mean/std of the *training* series (so no test statistic
 leaks in). One object (the problem name, lower case) with the class labels as actions; ``subject`` is the
 split name (train/test: nothing to group by), ``split`` train/test, ``touch_frame`` 0 (a time series has no
 touching point; the touch-aligned metrics are then meaningless and the benchmark does not use them).
+``--pool N`` (for long series): frame b summarises raw steps bN .. bN+N−1 (after standardisation) by their mean,
+std, min and max (4·D features; a trailing partial block is kept), so a decision at frame b has seen exactly
+the first (b+1)N steps and earliness (b+1)/(T/N) is the fraction of the raw series seen (up to the last block).
 A small reader written for ``benchmarks/early_decisions.md``; equal- and unequal-length files, ``?`` = NaN is
 refused (the manifest checks reject NaN features).
 """
@@ -43,7 +46,13 @@ def read_ts(path: Path) -> tuple[str, list[np.ndarray], list[str]]:
     return name, series, labels
 
 
-def convert(train: Path, test: Path, out: Path) -> Path:
+def pool(x: np.ndarray, n: int) -> np.ndarray:
+    """T×D -> ceil(T/n)×4D: mean, std, min, max of each block of n steps (causal: block b ends at step bn+n−1)."""
+    blocks = [x[i:i + n] for i in range(0, len(x), n)]
+    return np.stack([np.concatenate([b.mean(0), b.std(0), b.min(0), b.max(0)]) for b in blocks])
+
+
+def convert(train: Path, test: Path, out: Path, pool_n: int = 1) -> Path:
     from manipred.data.manifest import write_dataset
 
     name, xtr, ytr = read_ts(Path(train))
@@ -58,14 +67,20 @@ def convert(train: Path, test: Path, out: Path) -> Path:
     for split, xs, ys in (("train", xtr, ytr), ("test", xte, yte)):
         for i, (x, y) in enumerate(zip(xs, ys)):
             sid = f"{split}{i:04d}"
-            np.save(out / "features" / f"{sid}.npy", ((x - mean) / std).astype(np.float32))
-            rows.append({"seq_id": sid, "subject": split, "object": obj, "action": y, "n_frames": len(x),
+            z = (x - mean) / std
+            z = pool(z, pool_n) if pool_n > 1 else z
+            np.save(out / "features" / f"{sid}.npy", z.astype(np.float32))
+            rows.append({"seq_id": sid, "subject": split, "object": obj, "action": y, "n_frames": len(z),
                          "touch_frame": 0, "fps": 30, "features": f"features/{sid}.npy", "split": split})
     write_dataset(out, {"name": name, "actions": {obj: classes}}, rows)
     return out
 
 
 if __name__ == "__main__":
-    if len(sys.argv) != 4:
-        sys.exit("usage: ts_to_manipred.py NAME_TRAIN.ts NAME_TEST.ts OUT_ROOT")
-    print(convert(Path(sys.argv[1]), Path(sys.argv[2]), Path(sys.argv[3])))
+    args = sys.argv[1:]
+    n = 1
+    if len(args) == 5 and args[3] == "--pool":
+        n, args = int(args[4]), args[:3]
+    if len(args) != 3 or n < 1:
+        sys.exit("usage: ts_to_manipred.py NAME_TRAIN.ts NAME_TEST.ts OUT_ROOT [--pool N]")
+    print(convert(Path(args[0]), Path(args[1]), Path(args[2]), n))
