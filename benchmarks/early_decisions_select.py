@@ -74,6 +74,13 @@ def main() -> None:
     for v, row in res.items():
         cells = [f"{row[n]['hm']:.3f} ({row[n]['acc']:.2f}, {row[n]['earliness']:.2f})" for n in names]
         print(f"| {v} | " + " | ".join(cells) + f" | **{np.mean([row[n]['hm'] for n in names]):.3f}** |")
+    sets = sorted({n.split(":")[-1].split("/")[0] for n in names})
+    print("\nBest model per set (the goal's \"manipred's best model\"), per variant:\n")
+    print("| variant | " + " | ".join(sets) + " |")
+    print("|---|" + "---|" * len(sets))
+    for v, row in res.items():
+        best = {s: max(row[n]["hm"] for n in names if n.split(":")[-1].split("/")[0] == s) for s in sets}
+        print(f"| {v} | " + " | ".join(f"{best[s]:.3f}" for s in sets) + " |")
     if a.json:
         Path(a.json).write_text(json.dumps(res, indent=1))
 
