@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import re
 import time
 from pathlib import Path
 
@@ -97,7 +98,7 @@ def main() -> None:
                       f"{r['earliness']:.3f} | **{r['hm']:.3f}** | {r['auc']:.3f} | {p['k']}, {p['threshold']:.3g}, "
                       f"{p['min_frames']}, {p['temperature']:.3g} | {_fmt(r['train_hm'])} |")
                 summary.setdefault(dset, []).append({"model": model, **r})
-        for label, v in (ref.get(dset) or {}).items():
+        for label, v in (ref.get(dset) or ref.get(re.sub(r"p\d+$", "", dset)) or {}).items():  # NAMEpN: NAME's
             print(f"| aeon {label} (TSF 100 trees) | own | {v['acc_full_length']:.3f} | – | {v['acc']:.3f} | "
                   f"{v['earliness']:.3f} | **{v['hm']:.3f}** | – | fit {v['fit_s']} s, predict {v['predict_s']} s | – |")
     (out / "summary.json").write_text(json.dumps(summary, indent=1, default=float))
