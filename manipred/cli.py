@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import os
 import sys
-from pathlib import Path
 
 # OpenMP's default busy-waiting makes 2-thread torch runs 3-10x slower when anything else shares the cores
 # (measured in benchmarks/stream_latency.md); it must be set before torch is imported.
@@ -14,7 +13,7 @@ os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
 os.environ.setdefault("OPENCV_FFMPEG_LOGLEVEL", "-8")
 os.environ.setdefault("OPENCV_LOG_LEVEL", "ERROR")
 
-from manipred.errors import ManipredError
+from manipred.errors import ManipredError, user_error
 
 LIGHTNING = ("fit", "validate", "test", "predict")
 USAGE = """usage: manipred <command> [options]
@@ -49,48 +48,10 @@ def _pop_flag(argv: list[str], flag: str) -> bool:
     return False
 
 
-def _plugin_paths(argv: list[str]) -> list[str]:
-    """``--plugins X`` / ``--plugins=X`` on the command line, plus ``plugins:`` in any ``--config`` YAML."""
-    paths, i = [], 0
-    while i < len(argv):
-        a = argv[i]
-        if a == "--plugins" and i + 1 < len(argv):
-            paths.append(argv[i + 1])
-            i += 2
-            continue
-        if a.startswith("--plugins="):
-            paths.append(a.split("=", 1)[1])
-        if a == "--config" and i + 1 < len(argv):
-            paths += _config_plugins(argv[i + 1])
-        i += 1
-    return paths
 
 
-def _config_plugins(cfg: str) -> list[str]:
-    import yaml
-
-    try:
-        data = yaml.safe_load(Path(cfg).read_text()) or {}
-    except (OSError, yaml.YAMLError):
-        return []  # the real parser reports the problem with the file
-    found = data.get("plugins") if isinstance(data, dict) else None
-    found = [found] if isinstance(found, str) else list(found or [])
-    return [str((Path(cfg).parent / p)) if not Path(p).is_absolute() and not Path(p).exists() else p for p in found]
 
 
-def _strip_plugins(argv: list[str]) -> list[str]:
-    out, skip = [], False
-    for a in argv:
-        if skip:
-            skip = False
-            continue
-        if a == "--plugins":
-            skip = True
-            continue
-        if a.startswith("--plugins="):
-            continue
-        out.append(a)
-    return out
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -99,7 +60,7 @@ def main(argv: list[str] | None = None) -> int:
     try:
         return _dispatch(argv)
     except Exception as e:  # noqa: BLE001 - user errors may arrive wrapped by jsonargparse/Lightning
-        user = _user_error(e)
+        user = user_error(e)
         if user is None or debug:
             raise
         print(f"manipred: error: {user}", file=sys.stderr)
@@ -109,33 +70,8 @@ def main(argv: list[str] | None = None) -> int:
         return 130
 
 
-def _one_line(text: str) -> str:
-    lines = [ln.strip() for ln in str(text).strip().splitlines() if ln.strip()]
-    first = lines[0] if lines else type(text).__name__
-    if first.endswith(":") and len(lines) > 1:
-        first = f"{first} {lines[1]}"
-    # jsonargparse nests the real reason under "Errors:" / "- ..." lines: keep the most specific one
-    detail = next((ln[2:] for ln in lines[1:] if ln.startswith("- ") and "Expected a <class 'NoneType'>" not in ln), "")
-    return f"{first} ({detail})" if detail and detail not in first else first
 
 
-def _user_error(e: BaseException) -> ManipredError | None:
-    """The ManipredError behind ``e`` (itself, or its cause/context chain), if any."""
-    import argparse
-
-    seen, chain = set(), []
-    while e is not None and id(e) not in seen:
-        if isinstance(e, ManipredError):
-            return e
-        seen.add(id(e))
-        chain.append(e)
-        e = e.__cause__ or e.__context__
-    top = chain[0]
-    if isinstance(top, argparse.ArgumentError) or type(top).__name__ == "ArgumentError":
-        return ManipredError(_one_line(str(top)) + "; see --help")
-    if isinstance(top, OSError) and top.filename:
-        return ManipredError(f"{top.filename}: {top.strerror or top}")
-    return None
 
 
 def _dispatch(argv: list[str]) -> int:
@@ -145,7 +81,7 @@ def _dispatch(argv: list[str]) -> int:
         print(USAGE)
         return 0
     cmd, rest = argv[0], argv[1:]
-    plugins.load(_plugin_paths(rest))
+    plugins.load(plugins.paths_in_argv(rest))
     if cmd == "validate" and rest and not rest[0].startswith("-"):
         from manipred.commands import validate_dataset
 
@@ -153,7 +89,7 @@ def _dispatch(argv: list[str]) -> int:
     if cmd in LIGHTNING:
         from manipred.lightning_cli import run_lightning
 
-        return run_lightning([cmd, *_strip_plugins(rest)])
+        return run_lightning([cmd, *plugins.without_plugin_options(rest)])
     from manipred import commands
 
     fn = commands.COMMANDS.get(cmd)
@@ -164,7 +100,7 @@ def _dispatch(argv: list[str]) -> int:
         close = difflib.get_close_matches(cmd, known, n=1)
         hint = f"; did you mean {close[0]!r}?" if close else ""
         raise ManipredError(f"unknown command {cmd!r}{hint} (commands: {', '.join(known)})")
-    return fn(_strip_plugins(rest))
+    return fn(plugins.without_plugin_options(rest))
 
 
 if __name__ == "__main__":

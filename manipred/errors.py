@@ -12,3 +12,31 @@ class ConfigError(ManipredError):
 
 class DataError(ManipredError):
     """A dataset file, row or field is wrong."""
+
+
+def one_line(text: str) -> str:
+    lines = [ln.strip() for ln in str(text).strip().splitlines() if ln.strip()]
+    first = lines[0] if lines else type(text).__name__
+    if first.endswith(":") and len(lines) > 1:
+        first = f"{first} {lines[1]}"
+    # jsonargparse nests the real reason under "Errors:" / "- ..." lines: keep the most specific one
+    detail = next((ln[2:] for ln in lines[1:] if ln.startswith("- ") and "Expected a <class 'NoneType'>" not in ln), "")
+    return f"{first} ({detail})" if detail and detail not in first else first
+
+def user_error(e: BaseException) -> ManipredError | None:
+    """The ManipredError behind ``e`` (itself, or its cause/context chain), if any."""
+    import argparse
+
+    seen, chain = set(), []
+    while e is not None and id(e) not in seen:
+        if isinstance(e, ManipredError):
+            return e
+        seen.add(id(e))
+        chain.append(e)
+        e = e.__cause__ or e.__context__
+    top = chain[0]
+    if isinstance(top, argparse.ArgumentError) or type(top).__name__ == "ArgumentError":
+        return ManipredError(one_line(str(top)) + "; see --help")
+    if isinstance(top, OSError) and top.filename:
+        return ManipredError(f"{top.filename}: {top.strerror or top}")
+    return None

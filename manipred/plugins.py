@@ -63,3 +63,45 @@ def load(paths: list[str] | None = None) -> list[str]:
     for p in paths or []:
         out += load_path(p)
     return out
+
+
+def paths_in_argv(argv: list[str]) -> list[str]:
+    """``--plugins X`` / ``--plugins=X`` on the command line, plus ``plugins:`` in any ``--config`` YAML."""
+    paths, i = [], 0
+    while i < len(argv):
+        a = argv[i]
+        if a == "--plugins" and i + 1 < len(argv):
+            paths.append(argv[i + 1])
+            i += 2
+            continue
+        if a.startswith("--plugins="):
+            paths.append(a.split("=", 1)[1])
+        if a == "--config" and i + 1 < len(argv):
+            paths += _config_plugins(argv[i + 1])
+        i += 1
+    return paths
+
+def _config_plugins(cfg: str) -> list[str]:
+    import yaml
+
+    try:
+        data = yaml.safe_load(Path(cfg).read_text()) or {}
+    except (OSError, yaml.YAMLError):
+        return []  # the real parser reports the problem with the file
+    found = data.get("plugins") if isinstance(data, dict) else None
+    found = [found] if isinstance(found, str) else list(found or [])
+    return [str((Path(cfg).parent / p)) if not Path(p).is_absolute() and not Path(p).exists() else p for p in found]
+
+def without_plugin_options(argv: list[str]) -> list[str]:
+    out, skip = [], False
+    for a in argv:
+        if skip:
+            skip = False
+            continue
+        if a == "--plugins":
+            skip = True
+            continue
+        if a.startswith("--plugins="):
+            continue
+        out.append(a)
+    return out

@@ -248,7 +248,7 @@ class HMMBaseline(SequenceBaseline):
         notes = [f"{S} states, {M} mixture component(s) (only {distinct} distinct frames)"] if (S, M) != (
             self.n_states, self.n_mix) else []
         tries = [(S, M, False), (S, M, True), (S, 1, True)]
-        reason = ""
+        reason = first = ""
         for S_, M_, reg in dict.fromkeys(tries):
             m = self._new_model(S_, M_, X, reg)
             events = _fit_recording(m, X, lengths)

@@ -73,7 +73,7 @@ def main(argv: list[str]) -> int:
 
 def standalone(argv: list[str]) -> int:
     """``python -m manipred.sweep ...``: the same as ``manipred sweep ...`` (one-line errors, exit 2)."""
-    from manipred.cli import _user_error
+    from manipred.errors import user_error
 
     try:
         return main(argv)
@@ -81,7 +81,7 @@ def standalone(argv: list[str]) -> int:
         print("manipred: interrupted", file=sys.stderr)
         return 130
     except Exception as e:  # noqa: BLE001
-        user = _user_error(e)
+        user = user_error(e)
         if user is None or os.environ.get("MANIPRED_DEBUG") == "1":
             raise
         print(f"manipred: error: {user}", file=sys.stderr)
