@@ -133,7 +133,7 @@ def crossval(argv: list[str]) -> int:
         a.folds = [fold[-1].partition("=")[2] if "=" in fold[-1] else fold[-1]]
     cfg = parse_config(["fit", *fit_args])
     out = Path(a.out or cfg.trainer.get("default_root_dir") or "runs/crossval")
-    run_crossval(argv=fit_args, data=plain(cfg.data), out=out, only=a.folds)
+    run_crossval(argv=fit_args, data=plain(cfg.data), out=out, only=a.folds, lockstep=cfg.get("lockstep"))
     return 0
 
 

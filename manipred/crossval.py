@@ -3,7 +3,8 @@
 Layout: OUT/folds/<fold>/ (a normal run directory each: metrics.json, report.md, plots/, model.ckpt,
 config) and OUT/metrics.json (the mean over folds, with ``std`` and per-fold scalars), OUT/report.md,
 OUT/plots/, OUT/predictions.npz (all folds' test predictions). A fold with ``fold.done`` (JSON: fold name and
-wall seconds of its fit + test) is never redone.
+wall seconds of its fit + test) is never redone. With ``lockstep`` (default: when the model supports it) the
+folds' models are first trained all at once (``manipred.lockstep_cv``); each fold's fit then loads its weights.
 """
 from __future__ import annotations
 
@@ -28,7 +29,8 @@ def _fold_seconds(done: Path) -> float | None:
         return None
 
 
-def run_crossval(argv: list[str], data: dict, out: Path, only: list[str] | None = None) -> dict:
+def run_crossval(argv: list[str], data: dict, out: Path, only: list[str] | None = None,
+                 lockstep: bool | None = None) -> dict:
     from manipred.evaluation.folds import aggregate
     from manipred.evaluation.plots import plot_all
     from manipred.evaluation.report import render_report
@@ -39,16 +41,27 @@ def run_crossval(argv: list[str], data: dict, out: Path, only: list[str] | None 
         folds = [select_fold(folds, int(x) if str(x).lstrip("-").isdigit() else x) for x in only]
     out = Path(out)
     per_fold, seconds, all_preds = {}, {}, []
+    todo = [(f.name, out / "folds" / safe_filename(f.name)) for f in folds]
+    todo = [(name, fdir) for name, fdir in todo if not (fdir / "fold.done").is_file()]
+    t_lock, per = time.perf_counter(), 0.0
+    if todo and lockstep is not False:
+        from manipred.lockstep_cv import pretrain
+
+        if pretrain(argv, todo, lockstep):
+            per = (time.perf_counter() - t_lock) / len(todo)  # the shared training, split evenly over its folds
     for i, fold in enumerate(folds, 1):
         fdir = out / "folds" / safe_filename(fold.name)
         done = fdir / "fold.done"
         if done.is_file():
             print(f"[{i}/{len(folds)}] {fold.name}: done before, skipped")
         else:
-            print(f"[{i}/{len(folds)}] {fold.name}: fit + test")
+            weights = fdir / "lockstep.pt"
+            extra = [f"--lockstep_weights={weights}"] if per and weights.is_file() else []
+            print(f"[{i}/{len(folds)}] {fold.name}: {'tune + test (trained in lockstep)' if extra else 'fit + test'}")
             t0 = time.perf_counter()
-            run_lightning(["fit", *argv, f"--data.fold={fold.name}", f"--trainer.default_root_dir={fdir}"])
-            write_json(done, {"fold": fold.name, "seconds": round(time.perf_counter() - t0, 1)})
+            run_lightning(["fit", *argv, f"--data.fold={fold.name}", f"--trainer.default_root_dir={fdir}", *extra])
+            write_json(done, {"fold": fold.name, "seconds": round(time.perf_counter() - t0 + per, 1)})
+            weights.unlink(missing_ok=True)
         per_fold[fold.name] = json.loads((fdir / "metrics.json").read_text())
         seconds[fold.name] = _fold_seconds(done)
         all_preds += load_predictions(fdir / "predictions.npz")

@@ -61,22 +61,64 @@ class InnerData(L.LightningDataModule):
 
 def out_of_fold_predictions(template: L.LightningModule, datamodule, outer: L.Trainer, cfg: TuningConfig,
                             seed: int) -> list:
-    """Predictions for every training sequence by an inner model that did not train on it."""
+    """Predictions for every training sequence by an inner model that did not train on it. The inner models
+    train in lockstep (``manipred.models.lockstep``: one process, stacked weights, the same math as separate
+    fits) when the model supports it and ``--lockstep`` is not false, else one Lightning fit each."""
     items = datamodule.train_items
+    splits = inner_folds(items, cfg.k_inner, seed)
+    trained = _lockstep_models(template, datamodule, outer, cfg, splits)
     preds: list = []
-    for i, (tr, te) in enumerate(inner_folds(items, cfg.k_inner, seed)):
+    for i, (tr, te) in enumerate(splits):
         L.seed_everything(seed + 1 + i, verbose=False)
-        model = copy.deepcopy(template)
         data = InnerData(datamodule, [items[j] for j in tr], [items[j] for j in te])
         trainer = L.Trainer(max_epochs=cfg.max_epochs or outer.max_epochs, accelerator=type(outer.accelerator)(),
                             devices=1, precision=outer.precision, gradient_clip_val=outer.gradient_clip_val,
                             deterministic=torch.are_deterministic_algorithms_enabled(), logger=False,
                             enable_checkpointing=False, enable_progress_bar=False, enable_model_summary=False,
                             num_sanity_val_steps=0, limit_val_batches=0)
-        trainer.fit(model, datamodule=data)
+        if trained is None:
+            model = copy.deepcopy(template)
+            trainer.fit(model, datamodule=data)
+        else:
+            model = trained[i]
         trainer.test(model, datamodule=data, verbose=False)
         preds += list(model.test_predictions)
     return preds
+
+
+def _lockstep_models(template, datamodule, outer, cfg: TuningConfig, splits) -> list | None:
+    """The k_inner inner models trained in lockstep (or loaded: ``template.manipred_lockstep["inner"]``, trained
+    by crossval's lockstep run), or None: train them one by one (unsupported model, or ``--lockstep false``)."""
+    from manipred.models import lockstep
+
+    plan = getattr(template, "manipred_lockstep", None) or {}
+    if plan.get("inner") is None and not lockstep.wanted(plan.get("mode"), lockstep.device_of(outer)):
+        return None
+    if not hasattr(template, "build") or getattr(datamodule, "dims", None) is None:
+        return None
+    models = []
+    for _ in splits:
+        m = copy.deepcopy(template)
+        m.manipred_lockstep = None
+        m.build(datamodule.dims)
+        models.append(m)
+    items = datamodule.train_items
+    if plan.get("inner") is not None:
+        ids = [[items[j]["meta"]["seq_id"] for j in tr] for tr, _ in splits]
+        if ids != plan["inner_ids"]:
+            raise RuntimeError("lockstep weights: the inner folds differ from the ones they were trained on")
+        for m, state in zip(models, plan["inner"]):
+            m.net.load_state_dict(state)
+        return models
+    reason = lockstep.why_not(models[0], outer, datamodule, callbacks=False)
+    if reason:
+        if plan.get("mode") is True:
+            print(f"lockstep: not possible here ({reason}): the inner models train one by one")
+        return None
+    epochs = cfg.max_epochs or outer.max_epochs
+    lockstep.train([lockstep.Job(m, [items[j] for j in tr], datamodule.seed, epochs, datamodule.batch_size)
+                    for m, (tr, _) in zip(models, splits)], lockstep.device_of(outer))
+    return models
 
 
 def tune_decision(spec: Any, template: L.LightningModule, datamodule, outer: L.Trainer, cfg: TuningConfig,

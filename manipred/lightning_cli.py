@@ -13,7 +13,14 @@ from manipred.data.datamodule import SequenceDataModule
 
 
 class ConfigToLoggers(SaveConfigCallback):
-    """Saves config.yaml (as Lightning does) and logs the resolved config once, as ``config``, to each logger."""
+    """Saves config.yaml (as Lightning does) and logs the resolved config once, as ``config``, to each logger.
+    ``lockstep_weights`` (crossval's temporary file) is left out: the saved config refits the run."""
+
+    def setup(self, trainer, pl_module, stage: str) -> None:
+        if self.config.get("lockstep_weights"):
+            self.config = self.config.clone()
+            self.config.lockstep_weights = None
+        super().setup(trainer, pl_module, stage)
 
     def save_config(self, trainer, pl_module, stage: str) -> None:
         text = self.parser.dump(self.config, skip_none=False)
@@ -38,6 +45,12 @@ class ManipredCLI(LightningCLI):
 
         parser.add_dataclass_arguments(TuningConfig, "tuning", default=TuningConfig(),
                                        help="how fit tunes the decision rule (inner folds, objective, calibration)")
+        parser.add_argument("--lockstep", type=Optional[bool], default=None,
+                            help="train the inner tuning models (crossval: every fold's models) in lockstep, one "
+                                 "process with stacked weights (manipred.models.lockstep); default: on a GPU when "
+                                 "the model supports it; false: one Lightning fit each")
+        parser.add_argument("--lockstep_weights", type=Optional[str], default=None,
+                            help="(set by crossval) the fold's weights trained in lockstep: fit trains nothing")
         parser.set_defaults({"model": {"class_path": "manipred.models.module.ManipulationModule"}})
 
     def before_instantiate_classes(self) -> None:
@@ -127,12 +140,32 @@ class ManipredCLI(LightningCLI):
 
     def before_fit(self) -> None:
         self._untrained = _detached_copy(self.model, self.trainer)  # inner-fold models for tuning the decision rule start from it
+        cfg = self.config_init["fit"]
+        self._untrained.manipred_lockstep = {"mode": cfg.get("lockstep")}
+        if cfg.get("lockstep_weights"):
+            self._load_lockstep(cfg["lockstep_weights"])
+            return
         run = self._run_dir()
         last = run / "checkpoints" / "last.ckpt"
-        cfg = self.config_init["fit"]
         if cfg.get("ckpt_path") is None and last.is_file() and not (run / "metrics.json").is_file():
             print(f"resuming the unfinished fit from {last}")
             cfg["ckpt_path"] = str(last)
+
+    def _load_lockstep(self, path: str) -> None:
+        """Crossval trained this fold's model (and its inner tuning models) in lockstep: load them, train nothing."""
+        from manipred.models.lockstep import read_weights
+
+        state = read_weights(path)
+        dm = self.datamodule
+        dm.setup("fit")
+        if [it["meta"]["seq_id"] for it in dm.train_items] != state["final_ids"]:
+            raise RuntimeError(f"{path}: trained on other sequences than this fold's training set")
+        self.model.build(dm.dims)
+        self.model.net.load_state_dict(state["final"])
+        self._max_epochs = self.trainer.fit_loop.max_epochs  # restored in after_fit (the inner fits read it)
+        self.trainer.fit_loop.max_epochs = 0  # the weights are trained: the fit loop only sets up
+        if state.get("inner") is not None:
+            self._untrained.manipred_lockstep.update(inner=state["inner"], inner_ids=state["inner_ids"])
 
     def _run_dir(self) -> Path:
         return Path(self.trainer.default_root_dir)
@@ -200,6 +233,8 @@ class ManipredCLI(LightningCLI):
         if self.trainer.interrupted:
             return
         run = self._run_dir()
+        if getattr(self, "_max_epochs", None) is not None:  # trained in lockstep by crossval
+            self.trainer.fit_loop.max_epochs = self._max_epochs
         self._tune_decision()  # on the training fold only; stored in model.ckpt with the model
         self.trainer.save_checkpoint(run / "model.ckpt", weights_only=False)  # said, so Lightning does not log it
         self.trainer.test(self.model, datamodule=self.datamodule, verbose=False)
@@ -325,7 +360,13 @@ def parse_config(args: list[str]):
     raise AssertionError("_ParseOnly always stops after parsing")
 
 
-def _cli(args: list[str], cls: type = None) -> "ManipredCLI":
+def instantiate(args: list[str]) -> "ManipredCLI":
+    """The model, data module and trainer a ``fit`` with ``args`` would use, built but not run (no subcommand)."""
+    _quiet_lightning()
+    return _cli(list(args), run=False)
+
+
+def _cli(args: list[str], cls: type = None, **kwargs) -> "ManipredCLI":
     return (cls or ManipredCLI)(
         args=args,
         datamodule_class=SequenceDataModule,
@@ -342,4 +383,5 @@ def _cli(args: list[str], cls: type = None) -> "ManipredCLI":
         # not silently another option
         parser_kwargs={"exit_on_error": False, "allow_abbrev": False,
                        **{c: {"exit_on_error": False, "allow_abbrev": False} for c in ("fit", "validate", "test", "predict")}},
+        **kwargs,
     )

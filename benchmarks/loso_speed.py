@@ -1,0 +1,193 @@
+"""Leave-one-subject-out training time: today's round-by-round path vs lockstep, in the same run.
+
+Both run ``manipred crossval`` on the same cached features (``--lockstep false`` / ``--lockstep true``, each
+in its own subprocess, one after the other, fresh output folders), so each includes what a user waits for:
+every fold's final model + its ``tuning.k_inner`` inner tuning models, decision tuning, test and results.
+Reported: wall seconds of both and their ratio, s/epoch (wall ÷ max_epochs), peak RSS of each subprocess,
+the share of the arithmetic limit (the training FLOPs on valid frames ÷ an fp32 matmul rate measured in this
+run with the same threads, ÷ wall), the mean video accuracy of both and the largest difference between the
+two paths' test probabilities (they compute the same thing, so it should be float noise).
+
+    nice -n 10 python benchmarks/loso_speed.py --config configs/mad_hog_lstm.yaml --epochs 100 [--seeds 0 1 2]
+    nice -n 10 python benchmarks/loso_speed.py --micro 20     # training steps only, three model kinds
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import torch
+
+
+def matmul_rate(D: int, P: int, rows: int = 1000, repeats: int = 20) -> float:
+    """fp32 GFLOP/s of the projection's matmul (rows × D @ D × P), best of ``repeats``."""
+    x, w = torch.randn(rows, D), torch.randn(D, P)
+    best = float("inf")
+    for _ in range(repeats):
+        t = time.perf_counter()
+        x @ w
+        best = min(best, time.perf_counter() - t)
+    return 2 * rows * D * P / best / 1e9
+
+
+def run(args: list[str], log: Path) -> tuple[float, float]:
+    """(wall seconds, peak RSS MiB) of ``manipred`` with ``args`` in a subprocess."""
+    log.parent.mkdir(parents=True, exist_ok=True)
+    t = time.perf_counter()
+    with open(log, "w") as f:
+        p = subprocess.Popen([sys.executable, "-m", "manipred.cli", *args], stdout=f, stderr=subprocess.STDOUT)
+        _, status, usage = os.wait4(p.pid, 0)
+    wall = time.perf_counter() - t
+    if status != 0:
+        raise SystemExit(f"{' '.join(args)} failed (exit {status}), see {log}")
+    return wall, usage.ru_maxrss / 1024
+
+
+def step_times(D: int, H: int, heads: dict, N: int, T: int = 100, B: int = 10, repeats: int = 5) -> tuple[float, float]:
+    """(seconds per training step of one model through ``ManipulationNet`` + torch Adam, seconds per model-step
+    of N models in lockstep), random data of the given sizes, medians of interleaved repeats."""
+    from manipred.models import lockstep
+    from manipred.models.network import ManipulationNet
+    from manipred.models.stacked import stacked_forward, stacked_loss
+
+    torch.manual_seed(0)
+    net = ManipulationNet(D, 5, 4, {"name": "lstm", "hidden": H, "proj": 64}, heads)
+    opt = torch.optim.Adam(net.parameters(), 1e-3)
+    x, cm = torch.randn(B, T, D), torch.ones(B, 5, dtype=torch.bool)
+    batch = {"mask": torch.ones(B, T, dtype=torch.bool), "target": torch.randint(0, 5, (B,)),
+             "forces": torch.rand(B, T, 4), "has_forces": torch.ones(B, dtype=torch.bool)}
+
+    def single():
+        out = net(x, cm)
+        loss = sum(net.heads[n].weight * net.heads[n].loss(out[n], batch) for n in out)
+        opt.zero_grad()
+        loss.backward()
+        opt.step()
+
+    P = {n: torch.stack([p.detach()] * N).requires_grad_(True) for n, p in net.named_parameters()}
+    hd = dict(net.heads.items())
+    adam = lockstep._Adam(P, {"lr": 1e-3, "betas": (0.9, 0.999), "eps": 1e-8, "weight_decay": 0.0, "decoupled": False})
+    sb = {"features": torch.randn(N, B, T, D), "class_mask": torch.ones(N, B, 5, dtype=torch.bool),
+          **{k: torch.stack([v] * N) for k, v in batch.items()}}
+
+    def stacked():
+        out = stacked_forward("lstm", hd, P, sb["features"], sb["class_mask"])
+        loss = stacked_loss(hd, out, sb)
+        for p in P.values():
+            p.grad = None
+        loss.sum().backward()
+        adam(P, torch.ones(N, dtype=torch.bool))
+
+    a, b = [], []
+    single(), stacked()
+    for _ in range(repeats):
+        t = time.perf_counter()
+        single()
+        a.append(time.perf_counter() - t)
+        t = time.perf_counter()
+        stacked()
+        b.append((time.perf_counter() - t) / N)
+    return float(np.median(a)), float(np.median(b))
+
+
+def micro(N: int) -> None:
+    D = 1764
+    for name, H, heads in (("action LSTM 64 (mad_hog_lstm)", 64, {"action": "action"}),
+                           ("force LSTM 128 (haf_force_lstm)", 128, {"force": "force"}),
+                           ("joint LSTM 128, action + force (joint_vf)", 128, {"action": "action", "force": "force"})):
+        one, many = step_times(D, H, heads, N)
+        print(f"{name}: one model {one * 1e3:.1f} ms/step, {N} in lockstep {many * 1e3:.1f} ms per model-step "
+              f"-> {one / many:.2f}x", flush=True)
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--config", default="configs/mad_hog_lstm.yaml")
+    ap.add_argument("--epochs", type=int, default=100)
+    ap.add_argument("--seeds", type=int, nargs="+", default=[0])
+    ap.add_argument("--out", default="runs/loso_speed")
+    ap.add_argument("--paths", nargs="+", default=["false", "true"], help="lockstep values to time (false = today)")
+    ap.add_argument("--micro", type=int, default=0, metavar="N",
+                    help="only time training steps (random data, D=1764, B=10, T=100): one model vs N in lockstep")
+    a = ap.parse_args()
+    if a.micro:
+        print(f"threads {torch.get_num_threads()}, load {os.getloadavg()[0]:.1f}")
+        micro(a.micro)
+        return
+    import yaml
+
+    from manipred.contract import load_predictions
+    from manipred.data.datamodule import SequenceDataModule
+    from manipred.data.splits import select_fold
+
+    cfg = yaml.safe_load(Path(a.config).read_text())
+    dm = SequenceDataModule(**cfg["data"])
+    dm.prepare_data()  # the cache is filled before anything is timed
+    folds = dm.all_folds()
+    enc = cfg["model"]["init_args"]["encoder"]
+    H, P = int(enc.get("hidden", 64)), int(enc.get("proj", 64))
+    gates = 4 if enc.get("name", "lstm") == "lstm" else 3
+    D = int(np.load(next(iter(dm.feature_paths.values())), mmap_mode="r").shape[1])
+    C = len(dm.load().class_names)
+    per_frame = 2 * D * P * 2 + 2 * P * gates * H * 3 + 2 * H * gates * H * 3 + 2 * H * C * 3
+    k_inner = int((cfg.get("tuning") or {}).get("k_inner", 3))
+    frames = 0  # valid training frames per epoch, all models (final + inner)
+    from manipred.inner_cv import inner_folds
+
+    for f in folds:
+        sel = select_fold(folds, f.name)
+        recs = [dm.load().records[i] for i in sel.train]
+        frames += sum(r.n_frames for r in recs)
+        items = [{"meta": {"subject": r.subject}, "target": 0} for r in recs]
+        for tr, _ in inner_folds(items, k_inner, int(cfg.get("seed_everything", 0))):
+            frames += sum(recs[j].n_frames for j in tr)
+    flops = frames * a.epochs * per_frame
+    rate = matmul_rate(D, P)
+    print(f"threads {torch.get_num_threads()}, matmul {rate:.1f} GFLOP/s; {len(folds)} folds × (1 + {k_inner}) models, "
+          f"{a.epochs} epochs, {flops / 1e12:.2f} TFLOP of training arithmetic -> limit {flops / rate / 1e9:.1f} s",
+          flush=True)
+    rows = []
+    for seed in a.seeds:
+        res = {}
+        for path in a.paths:
+            out = Path(a.out) / f"seed{seed}_lockstep_{path}"
+            if out.exists():
+                import shutil
+
+                shutil.rmtree(out)
+            run_cfg = Path(str(out) + ".yaml")  # the config with this run's epochs and seed
+            run_cfg.parent.mkdir(parents=True, exist_ok=True)
+            run_cfg.write_text(yaml.safe_dump({**cfg, "seed_everything": seed,
+                                               "trainer": {**cfg["trainer"], "max_epochs": a.epochs}}))
+            load0 = os.getloadavg()[0]
+            wall, rss = run(["crossval", "--config", str(run_cfg), "--out", str(out), f"--lockstep={path}"],
+                            Path(str(out) + ".log"))
+            m = json.loads((out / "metrics.json").read_text())
+            res[path] = {"wall": wall, "rss": rss, "acc_video": m["acc_video"], "acc_frame": m["acc_frame"],
+                         "out": out, "load": (load0, os.getloadavg()[0])}
+            print(f"seed {seed} lockstep={path}: {wall:.1f} s ({wall / a.epochs:.2f} s/epoch), peak RSS {rss:.0f} MiB, "
+                  f"acc_video {m['acc_video']:.4f}, acc_frame {m['acc_frame']:.4f}, load {load0:.1f}->{os.getloadavg()[0]:.1f}",
+                  flush=True)
+        if len(res) == 2:
+            old, new = res[a.paths[0]], res[a.paths[1]]
+            pa, pb = load_predictions(old["out"] / "predictions.npz"), load_predictions(new["out"] / "predictions.npz")
+            diff = max(float(np.abs(x.probs - y.probs).max()) for x, y in zip(pa, pb))
+            print(f"seed {seed}: ratio {old['wall'] / new['wall']:.2f}x; share of the arithmetic limit "
+                  f"{flops / rate / 1e9 / old['wall']:.3f} -> {flops / rate / 1e9 / new['wall']:.3f}; "
+                  f"max |probs difference| {diff:.2e}", flush=True)
+            rows.append((seed, old, new, diff))
+    if rows:
+        for k in ("acc_video", "acc_frame"):
+            o, n = [r[1][k] for r in rows], [r[2][k] for r in rows]
+            print(f"{k}: round-by-round {np.mean(o):.4f} ± {np.std(o):.4f}, lockstep {np.mean(n):.4f} ± {np.std(n):.4f} "
+                  f"({len(rows)} seeds)")
+
+
+if __name__ == "__main__":
+    main()

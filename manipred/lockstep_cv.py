@@ -1,0 +1,114 @@
+"""Crossval's fast path: every fold's final model and its inner tuning models trained in lockstep, at once.
+
+``pretrain`` builds, for each fold still to do, exactly what ``manipred fit`` would build (the same CLI, config,
+seed and data module), adds the inner models the decision tuning would train (same inner folds, same epochs),
+trains them all with ``manipred.models.lockstep.train`` and writes ``FOLD/lockstep.pt`` (atomically) per fold.
+The per-fold ``fit`` then loads it (``--lockstep_weights``), trains nothing, and runs the usual pipeline:
+decision tuning on the inner models' out-of-fold predictions, model.ckpt, the test, results and ``fold.done``.
+
+Killed while the lockstep models train: nothing of it is kept; the next run trains the folds without
+``fold.done`` again (every model's result depends on its seed and data only, so it is the same). Killed
+after: the folds with ``lockstep.pt`` (written for the same arguments) are not trained again, only fitted
+from it. ``lockstep.pt`` is removed once the fold is done, so a finished fold looks exactly as before.
+"""
+from __future__ import annotations
+
+import copy
+import time
+from pathlib import Path
+
+import torch
+
+from manipred.io import atomic_path
+
+from manipred.models.lockstep import FORMAT, read_weights
+
+WEIGHTS = "lockstep.pt"
+
+
+def _valid(path: Path, argv: list[str]) -> bool:
+    try:
+        return read_weights(path).get("argv") == list(argv)
+    except Exception:
+        return False
+
+
+def _inner_plan(cli, model, dm) -> tuple[list, int] | None:
+    """The inner folds (and their epochs) fit's decision tuning will train, or None when it trains none."""
+    from manipred.decision import DEFAULT, build
+    from manipred.decision.tuning import TuningConfig
+    from manipred.inner_cv import inner_folds
+    from manipred.lightning_cli import _plain
+
+    cfg = cli.config
+    spec = _plain(cfg.get("decision")) if cfg.get("decision") is not None else DEFAULT
+    tcfg = cfg.get("tuning")
+    tcfg = tcfg if isinstance(tcfg, TuningConfig) else TuningConfig(**_plain(tcfg or {}))
+    rule = build(spec)
+    if not rule.needs_tuning and tcfg.calibration == "none":
+        return None
+    if "action" not in (model.heads_spec or {}) or len(dm.train_items) < tcfg.k_inner:
+        return None
+    seed = cfg.get("seed_everything")
+    seed = int(seed) if isinstance(seed, int) and not isinstance(seed, bool) else 0
+    return inner_folds(dm.train_items, tcfg.k_inner, seed), tcfg.max_epochs or cli.trainer.max_epochs
+
+
+def pretrain(argv: list[str], todo: list[tuple[str, Path]], mode: bool | None) -> bool:
+    """Train the folds ``todo`` ((name, run dir)) in lockstep and write their ``lockstep.pt``. False (nothing
+    trained) when the model cannot train in lockstep: the folds then train round by round, as before."""
+    from manipred.lightning_cli import instantiate
+    from manipred.models import lockstep
+
+    todo = [(name, fdir) for name, fdir in todo if not _valid(fdir / WEIGHTS, argv)]
+    if not todo:
+        return True
+    folds, jobs, device = [], [], None
+    for name, fdir in todo:
+        cli = instantiate([*argv, f"--data.fold={name}", f"--trainer.default_root_dir={fdir}", "--trainer.logger=false"])
+        model, dm, trainer = cli.model, cli.datamodule, cli.trainer
+        if not hasattr(model, "build"):
+            return _no(mode, f"{type(model).__name__} is not a ManipulationModule")
+        dm.prepare_data()
+        dm.setup("fit")
+        # a copy without the trainer and data (a deep copy of the data module would read every feature file)
+        untrained = copy.deepcopy(model, {id(x): None for x in (trainer, *trainer.loggers, dm)})
+        model.build(dm.dims)
+        device = device or lockstep.device_of(trainer)
+        if not lockstep.wanted(mode, device):
+            return False
+        reason = lockstep.why_not(model, trainer, dm)
+        if reason:
+            return _no(mode, reason)
+        fold_jobs = [lockstep.Job(model, dm.train_items, dm.seed, trainer.max_epochs, dm.batch_size)]
+        plan = _inner_plan(cli, model, dm)
+        inner_ids = None
+        if plan is not None:
+            splits, epochs = plan
+            inner_ids = [[dm.train_items[j]["meta"]["seq_id"] for j in tr] for tr, _ in splits]
+            for tr, _ in splits:
+                m = copy.deepcopy(untrained)
+                m.build(dm.dims)
+                fold_jobs.append(lockstep.Job(m, [dm.train_items[j] for j in tr], dm.seed, epochs, dm.batch_size))
+        folds.append((fdir, [it["meta"]["seq_id"] for it in dm.train_items], fold_jobs, inner_ids))
+        jobs += fold_jobs
+    steps = sum(len(lockstep.schedule(j)) for j in jobs)
+    print(f"lockstep: training {len(jobs)} models at once ({len(folds)} folds, final + inner tuning models; "
+          f"{steps} model-steps)")
+    t0 = time.perf_counter()
+    lockstep.train(jobs, device)
+    print(f"lockstep: trained in {time.perf_counter() - t0:.1f} s")
+    for fdir, ids, fold_jobs, inner_ids in folds:
+        state = {"format": FORMAT, "argv": list(argv), "final_ids": ids,
+                 "final": fold_jobs[0].module.net.state_dict(),
+                 "inner": [j.module.net.state_dict() for j in fold_jobs[1:]] if inner_ids is not None else None,
+                 "inner_ids": inner_ids}
+        with atomic_path(fdir / WEIGHTS) as tmp:
+            torch.save(state, tmp)
+    return True
+
+
+def _no(mode: bool | None, reason: str) -> bool:
+    if mode is True:
+        print(f"crossval: lockstep not possible ({reason}): round by round")
+    return False

@@ -1,0 +1,353 @@
+"""Lockstep training: N independent ``ManipulationModule`` copies trained in one process as stacked weights.
+
+Each model keeps its own items, its own ``EpochShuffle(n, seed)`` order per epoch, its own batches of
+``batch_size`` sequences, its own loss (every valid frame, the head losses' weighted sum) and its own Adam
+state and step count. What is shared is the arithmetic: every weight is held as one ``N × …`` tensor, the
+projection and heads are one batched matmul (``bmm``) for all models, and the recurrent loop runs its 150-odd
+small time steps once for all N models instead of once per model; the per-time-step overhead that dominates
+a hidden-64 LSTM with batch 10 is paid once. The models never mix: model i's loss depends only on its own
+slice of each stacked weight, so the gradient of the summed loss is each model's own gradient, and the
+optimiser (Adam/AdamW written out per model, with a per-model step count) is elementwise.
+
+When the models have different numbers of batches (training folds of different sizes, inner folds, other
+epoch counts), each walks through its own (epoch, batch) sequence; a model whose sequence has ended is
+taken out of the stack (its weights written back), so it neither computes nor steps.
+
+Used (``wanted``): with ``--lockstep true``, or by default on a GPU. Supported (``why_not``): ``ManipulationModule`` itself with an ``lstm``/``gru`` encoder of one layer and no
+dropout, ``action``/``force`` heads, Adam or AdamW (no amsgrad), and a plain single-device fp32 Lightning
+loop (no gradient clipping, accumulation, step limits or extra callbacks). Anything else trains round by round.
+"""
+from __future__ import annotations
+
+import warnings
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+from manipred.data.datamodule import EpochShuffle
+from manipred.models.encoders import GRUEncoder, LSTMEncoder
+from manipred.models.heads import ActionHead, ForceHead
+from manipred.models.stacked import stacked_forward, stacked_loss
+
+_CALLBACKS_OK = {"ModelCheckpoint", "TQDMProgressBar", "RichProgressBar", "ModelSummary", "RichModelSummary",
+                 "ConfigToLoggers", "SaveConfigCallback", "LearningRateMonitor"}
+
+
+@dataclass
+class Job:
+    """One model to train: a built (``module.net`` not None), untrained module and what its fit would see."""
+
+    module: object
+    items: list[dict]
+    seed: int  # the EpochShuffle seed (``data.seed``)
+    epochs: int
+    batch_size: int
+
+
+# -- what is supported ----------------------------------------------------------------------------------
+def optimizer_settings(module) -> dict | None:
+    """The module's optimiser as plain settings, or None when it is not a supported Adam/AdamW."""
+    try:
+        opt = module.optimizer_fn([torch.nn.Parameter(torch.zeros(1))])
+    except Exception:
+        return None
+    if type(opt) not in (torch.optim.Adam, torch.optim.AdamW) or len(opt.param_groups) != 1:
+        return None
+    g = opt.param_groups[0]
+    if g.get("amsgrad") or g.get("maximize") or g.get("differentiable") or isinstance(g["lr"], torch.Tensor):
+        return None
+    decoupled = type(opt) is torch.optim.AdamW or bool(g.get("decoupled_weight_decay", False))
+    return {"lr": float(g["lr"]), "betas": tuple(float(b) for b in g["betas"]), "eps": float(g["eps"]),
+            "weight_decay": float(g["weight_decay"]), "decoupled": decoupled}
+
+
+def why_not(module, trainer=None, datamodule=None, callbacks: bool = True) -> str | None:
+    """Why ``module`` (with ``trainer``'s settings and ``datamodule``'s batching) cannot train in lockstep; None
+    when it can. ``callbacks``: the trainer's callbacks matter (not for inner fits, which use none)."""
+    from manipred.data.datamodule import SequenceDataModule
+    from manipred.models.module import ManipulationModule
+
+    if type(module) is not ManipulationModule:
+        return f"{type(module).__name__} is not a ManipulationModule"
+    net = module.net
+    if net is None:
+        return "the network is not built"
+    enc = net.encoder
+    if type(enc) not in (LSTMEncoder, GRUEncoder):
+        return f"encoder {type(enc).__name__} (lockstep: lstm, gru)"
+    if enc.layers != 1 or enc.drop.p != 0:
+        return "encoder with several layers or dropout"
+    if not isinstance(enc.proj, (torch.nn.Linear, torch.nn.Identity)):
+        return "encoder projection"
+    if getattr(net, "force_stage", None) is not None and not hasattr(net, "inputs"):
+        return "force stage without net.inputs"
+    for head in net.heads.values():
+        if type(head) not in (ActionHead, ForceHead):
+            return f"head {type(head).__name__} (lockstep: action, force)"
+    if optimizer_settings(module) is None:
+        return "optimizer (lockstep: Adam/AdamW without amsgrad)"
+    if trainer is not None:
+        if trainer.world_size != 1 or trainer.num_devices != 1:
+            return "several devices"
+        if trainer.accelerator.__class__.__name__ not in ("CPUAccelerator", "CUDAAccelerator"):
+            return f"accelerator {trainer.accelerator.__class__.__name__}"
+        if str(trainer.precision) not in ("32-true", "32"):
+            return f"precision {trainer.precision}"
+        if trainer.gradient_clip_val not in (None, 0, 0.0) or trainer.accumulate_grad_batches != 1:
+            return "gradient clipping or accumulation"
+        if trainer.max_steps not in (-1, None) or trainer.max_epochs is None or trainer.max_epochs < 0:
+            return "max_steps or no max_epochs"
+        if trainer.limit_train_batches not in (1.0, None):  # (max_time is a Timer callback: refused below)
+            return "limit_train_batches"
+        for cb in trainer.callbacks if callbacks else ():
+            if type(cb).__name__ not in _CALLBACKS_OK:
+                return f"callback {type(cb).__name__}"
+    if datamodule is not None:
+        if type(datamodule) is not SequenceDataModule:
+            return f"data module {type(datamodule).__name__}"
+        if datamodule.monitor_test_fold:
+            return "data.monitor_test_fold (per-epoch validation)"
+    return None
+
+
+def device_of(trainer) -> torch.device:
+    return trainer.strategy.root_device if trainer is not None else torch.device("cpu")
+
+
+def wanted(mode: bool | None, device: torch.device) -> bool:
+    """``--lockstep``: true/false as given; unset (auto): on a GPU only. On the 2-core CPU crossval was 2.19×
+    faster at 10 epochs but 0.63× at 1 (benchmarks/RESULTS.md), and the suite's spies on inner fits'
+    ``training_step`` check the Lightning path: on CPU it is asked for explicitly."""
+    return mode is True or (mode is None and torch.device(device).type == "cuda")
+
+
+# -- the stacked network (manipred.models.stacked) -------------------------------------------------------
+def _names(net) -> list[str]:
+    return [n for n, p in net.named_parameters() if p.requires_grad and not n.startswith("force_stage.")]
+
+
+def _signature(module) -> tuple:
+    net = module.net
+    return (repr(module.encoder_spec), repr(module.heads_spec), repr(optimizer_settings(module)),
+            type(net.encoder).__name__, tuple((n, tuple(p.shape)) for n, p in net.named_parameters()
+                                              if n in _names(net)))
+
+
+# -- data: every sequence once, as one tensor -------------------------------------------------------------
+class _Frames:
+    """All jobs' sequences as one flat frame tensor (row 0 is the padding row) and per-job index arrays."""
+
+    def __init__(self, jobs: list[Job], inputs, device) -> None:
+        rows, forces, keys = [np.zeros((1, 0), np.float32)], [np.zeros((1, 0), np.float32)], {}
+        n_rows, n_force = 1, 1
+        self.off, self.len, self.foff, self.target, self.cmask, self.hasf = [], [], [], [], [], []
+        dim = m = None
+        for j, job in enumerate(jobs):
+            off, ln, foff = [], [], []
+            for it in job.items:
+                f = it["features"]
+                key = (getattr(f, "filename", None) or id(f), f.shape, inputs.key(j))
+                if key not in keys:
+                    arr = inputs(j, it)
+                    dim = arr.shape[1] if dim is None else dim
+                    if arr.shape[1] != dim:
+                        raise ValueError(f"sequence {it['meta'].get('seq_id')}: {arr.shape[1]}-d inputs, others {dim}-d")
+                    keys[key] = n_rows
+                    rows.append(arr)
+                    n_rows += len(arr)
+                fr = np.asarray(it["forces"], np.float32)
+                m = fr.shape[1] if m is None else m
+                off.append(keys[key])
+                ln.append(len(f))
+                foff.append(n_force)
+                forces.append(fr)
+                n_force += len(fr)
+            self.off.append(torch.tensor(off))
+            self.len.append(torch.tensor(ln))
+            self.foff.append(torch.tensor(foff))
+            self.target.append(torch.tensor([int(it["target"]) for it in job.items]))
+            self.cmask.append(torch.from_numpy(np.stack([np.asarray(it["class_mask"], bool) for it in job.items])))
+            self.hasf.append(torch.tensor([bool(it["has_forces"]) for it in job.items]))
+        rows[0] = np.zeros((1, dim), np.float32)
+        forces[0] = np.zeros((1, m), np.float32)
+        self.x = torch.from_numpy(np.concatenate(rows)).to(device)
+        self.f = torch.from_numpy(np.concatenate(forces)).to(device)
+        self.device = device
+
+    def batch(self, models: list[int], picks: list[np.ndarray | None], B: int) -> dict:
+        """Model ``models[k]``'s batch is its items ``picks[k]`` (None: an empty batch), padded to B rows."""
+        N = len(models)
+        off = torch.zeros(N, B, dtype=torch.long)
+        ln = torch.zeros(N, B, dtype=torch.long)
+        foff = torch.zeros(N, B, dtype=torch.long)
+        tgt = torch.zeros(N, B, dtype=torch.long)
+        cm = torch.ones(N, B, self.cmask[0].shape[1], dtype=torch.bool)
+        hf = torch.zeros(N, B, dtype=torch.bool)
+        for k, (j, p) in enumerate(zip(models, picks)):
+            if p is None:
+                continue
+            idx = torch.from_numpy(p)
+            b = len(p)
+            off[k, :b], ln[k, :b], foff[k, :b] = self.off[j][idx], self.len[j][idx], self.foff[j][idx]
+            tgt[k, :b], cm[k, :b], hf[k, :b] = self.target[j][idx], self.cmask[j][idx], self.hasf[j][idx]
+        T = max(int(ln.max()), 1)
+        t = torch.arange(T)
+        mask = t[None, None, :] < ln[:, :, None]
+        fidx = torch.where(mask, off[:, :, None] + t, 0)
+        gidx = torch.where(mask, foff[:, :, None] + t, 0)
+        d = self.device
+        return {"features": self.x[fidx.to(d)], "forces": self.f[gidx.to(d)], "mask": mask.to(d),
+                "target": tgt.to(d), "class_mask": cm.to(d), "has_forces": hf.to(d)}
+
+
+class _Inputs:
+    """The encoder's input per job: the features, or ``net.inputs(features)`` (V+F: + frozen forces)."""
+
+    def __init__(self, jobs: list[Job]) -> None:
+        self.jobs = jobs
+        self._keys = {}
+        for j, job in enumerate(jobs):
+            stage = getattr(job.module.net, "force_stage", None)
+            if stage is None or not hasattr(job.module.net, "inputs"):
+                self._keys[j] = None
+            else:  # same frozen stage (same weights) -> same inputs: kept once
+                sd = stage.state_dict()
+                self._keys[j] = tuple((k, float(v.double().sum()), tuple(v.shape)) for k, v in sd.items())
+
+    def key(self, j: int):
+        return self._keys[j]
+
+    def __call__(self, j: int, it: dict) -> np.ndarray:
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", UserWarning)
+            x = np.asarray(it["features"], dtype=np.float32)
+        if self._keys[j] is None:
+            return np.ascontiguousarray(x)
+        net = self.jobs[j].module.net
+        with torch.inference_mode():
+            return net.inputs(torch.from_numpy(x)[None])[0].float().numpy()
+
+
+# -- weights trained for another process (crossval -> fit) ------------------------------------------------
+FORMAT = "manipred-lockstep-1"
+
+
+def read_weights(path) -> dict:
+    """A ``lockstep.pt`` written by ``manipred.lockstep_cv`` (final and inner models' state dicts, their items)."""
+    state = torch.load(path, map_location="cpu", weights_only=False)
+    if not isinstance(state, dict) or state.get("format") != FORMAT:
+        raise RuntimeError(f"{path}: not a manipred lockstep weights file")
+    return state
+
+
+# -- the schedule and the optimiser -------------------------------------------------------------------
+def schedule(job: Job) -> list[np.ndarray]:
+    """Job's batches in order, all epochs: what its Lightning DataLoader (EpochShuffle, no drop_last) yields."""
+    sampler = EpochShuffle(len(job.items), job.seed)
+    out = []
+    for e in range(job.epochs):
+        sampler.set_epoch(e)
+        order = np.asarray(list(sampler), dtype=np.int64)
+        out += [order[i:i + job.batch_size] for i in range(0, len(order), job.batch_size)]
+    return out
+
+
+class _Adam:
+    """torch.optim.Adam/AdamW's update written for stacked weights, with one step count per model."""
+
+    def __init__(self, params: dict[str, torch.Tensor], s: dict) -> None:
+        self.s = s
+        self.m = {k: torch.zeros_like(p) for k, p in params.items()}
+        self.v = {k: torch.zeros_like(p) for k, p in params.items()}
+        N = next(iter(params.values())).shape[0]
+        self.step = torch.zeros(N, dtype=torch.float64)
+
+    def select(self, keep: torch.Tensor) -> None:
+        self.m = {k: v[keep] for k, v in self.m.items()}
+        self.v = {k: v[keep] for k, v in self.v.items()}
+        self.step = self.step[keep.cpu()]
+
+    @torch.no_grad()
+    def __call__(self, params: dict[str, torch.Tensor], active: torch.Tensor) -> None:
+        """Step the models where ``active`` (bool N, on CPU) is True; the others are left exactly as they are."""
+        s = self.s
+        b1, b2 = s["betas"]
+        self.step += active.double()
+        st = self.step.clamp(min=1)
+        bc1 = 1 - b1 ** st
+        bc2_sqrt = (1 - b2 ** st).sqrt()
+        dev = next(iter(params.values())).device
+        step_size = (s["lr"] / bc1).float().to(dev)
+        bc2_sqrt = bc2_sqrt.float().to(dev)
+        act = active.to(dev)
+        for k, p in params.items():
+            shape = (-1,) + (1,) * (p.dim() - 1)
+            a = act.view(shape)
+            g = p.grad
+            if s["weight_decay"] and not s["decoupled"]:
+                g = g.add(p, alpha=s["weight_decay"])
+            m = torch.where(a, self.m[k].lerp(g, 1 - b1), self.m[k])
+            v = torch.where(a, self.v[k].mul(b2).addcmul_(g, g, value=1 - b2), self.v[k])
+            self.m[k], self.v[k] = m, v
+            new = p
+            if s["weight_decay"] and s["decoupled"]:
+                new = new.mul(1 - s["lr"] * s["weight_decay"])
+            denom = (v.sqrt() / bc2_sqrt.view(shape)).add_(s["eps"])
+            new = new - step_size.view(shape) * (m / denom)
+            p.copy_(torch.where(a, new, p))
+
+
+# -- training -------------------------------------------------------------------------------------------
+def train(jobs: list[Job], device: torch.device | str = "cpu", progress=None) -> None:
+    """Train every job's module in place (``module.net``'s parameters), as N separate Lightning fits would."""
+    if not jobs:
+        return
+    device = torch.device(device)
+    sig = _signature(jobs[0].module)
+    for job in jobs:
+        reason = why_not(job.module)
+        if reason:
+            raise ValueError(f"lockstep: {reason}")
+        if _signature(job.module) != sig:
+            raise ValueError("lockstep: the models differ in encoder, heads, optimiser or shapes")
+    net0 = jobs[0].module.net
+    kind = "lstm" if type(net0.encoder) is LSTMEncoder else "gru"
+    heads = dict(net0.heads.items())
+    names = _names(net0)
+    settings = optimizer_settings(jobs[0].module)
+    data = _Frames(jobs, _Inputs(jobs), device)
+    plans = [schedule(job) for job in jobs]
+    totals = np.array([len(p) for p in plans])
+    live = [j for j in range(len(jobs)) if totals[j] > 0]
+    P = {n: torch.stack([dict(job.module.net.named_parameters())[n].detach() for job in jobs])[live].to(device)
+         .requires_grad_(True) for n in names}
+    opt = _Adam(P, settings)
+    B = max(job.batch_size for job in jobs)
+    step = 0
+    while live:
+        picks = [plans[j][step] if step < totals[j] else None for j in live]
+        batch = data.batch(live, picks, B)
+        out = stacked_forward(kind, heads, P, batch["features"], batch["class_mask"])
+        loss = stacked_loss(heads, out, batch)
+        for p in P.values():
+            p.grad = None
+        loss.sum().backward()
+        opt(P, torch.tensor([p is not None for p in picks]))
+        step += 1
+        if progress is not None:
+            progress(step, int(totals.max()))
+        done = [k for k, j in enumerate(live) if totals[j] <= step]
+        if done:
+            _write_back(jobs, live, done, P)
+            keep = torch.tensor([k not in done for k in range(len(live))])
+            P = {n: p.detach()[keep.to(device)].requires_grad_(True) for n, p in P.items()}
+            opt.select(keep.to(device))
+            live = [j for k, j in enumerate(live) if k not in done]
+
+
+def _write_back(jobs: list[Job], live: list[int], which: list[int], P: dict) -> None:
+    with torch.no_grad():
+        for k in which:
+            params = dict(jobs[live[k]].module.net.named_parameters())
+            for n, p in P.items():
+                params[n].copy_(p[k].to(params[n].device))

@@ -1,0 +1,139 @@
+"""Stacked (batched) forward and loss of N ``ManipulationNet``s with the same architecture: every weight is
+one ``N × …`` tensor (``manipred.models.lockstep`` trains them). The same math as ``ManipulationNet.forward``
+and the heads' losses, model by model; nothing mixes models.
+"""
+from __future__ import annotations
+
+import torch
+from torch.nn import functional as F
+
+from manipred.models.heads import ActionHead
+
+
+def _linear(x: torch.Tensor, w: torch.Tensor, b: torch.Tensor | None) -> torch.Tensor:
+    """x N×R×I, w N×O×I, b N×O -> N×R×O."""
+    if b is None:
+        return torch.bmm(x, w.transpose(1, 2))
+    return torch.baddbmm(b[:, None, :], x, w.transpose(1, 2))
+
+
+class _LSTM(torch.autograd.Function):
+    """The LSTM recurrence for stacked models with a hand-written backward: per time step 6 small ops (one
+    bmm) instead of autograd's ~25 nodes; the weight gradient is one einsum over all steps at the end."""
+
+    @staticmethod
+    def forward(ctx, gi: torch.Tensor, w_hh: torch.Tensor) -> torch.Tensor:
+        N, B, T, G = gi.shape
+        H = G // 4
+        A = gi.new_empty(T, N, B, G)  # sigmoid of every gate pre-activation (the g part is unused)
+        GG = gi.new_empty(T, N, B, H)  # tanh of the g gate
+        C = gi.new_empty(T, N, B, H)
+        Hs = gi.new_empty(T + 1, N, B, H)
+        Hs[0].zero_()
+        c = gi.new_zeros(N, B, H)
+        wt = w_hh.transpose(1, 2)
+        for t, x in enumerate(gi.unbind(2)):
+            g = torch.baddbmm(x, Hs[t], wt)
+            a = A[t]
+            a.copy_(torch.sigmoid(g))
+            gg = GG[t]
+            gg.copy_(torch.tanh(g[..., 2 * H:3 * H]))
+            c = torch.addcmul(a[..., H:2 * H] * c, a[..., :H], gg)
+            C[t] = c
+            Hs[t + 1] = a[..., 3 * H:] * torch.tanh(c)
+        ctx.save_for_backward(w_hh, A, GG, C, Hs)
+        return Hs[1:].permute(1, 2, 0, 3)
+
+    @staticmethod
+    def backward(ctx, dout: torch.Tensor):
+        # Everything per time step (N×B×4H, in cache); whole-sequence elementwise passes over N×B×T×4H
+        # tensors were memory-bound and slower than the loop itself.
+        w_hh, A, GG, C, Hs = ctx.saved_tensors
+        T, N, B, G = A.shape
+        H = G // 4
+        dH = dout.permute(2, 0, 1, 3)
+        dG = torch.empty_like(A)
+        dh_next = torch.zeros_like(C[0])
+        dc = torch.zeros_like(C[0])
+        zero = torch.zeros_like(C[0])
+        for t in range(T - 1, -1, -1):
+            a, gg = A[t], GG[t]
+            i, f, o = a[..., :H], a[..., H:2 * H], a[..., 3 * H:]
+            tc = torch.tanh(C[t])
+            dh = dH[t] + dh_next
+            do = dh * tc
+            dc = dc + dh * o * (1 - tc * tc)
+            da = a * (1 - a)  # sigmoid'
+            d = torch.cat([dc * gg * da[..., :H], dc * (C[t - 1] if t else zero) * da[..., H:2 * H],
+                           dc * i * (1 - gg * gg), do * da[..., 3 * H:]], -1, out=dG[t])
+            dc = dc * f
+            dh_next = torch.bmm(d, w_hh)
+        dw = torch.einsum("tnbg,tnbh->ngh", dG, Hs[:-1])
+        return dG.permute(1, 2, 0, 3), dw
+
+
+def _lstm(gi: torch.Tensor, w_hh: torch.Tensor) -> torch.Tensor:
+    """gi N×B×T×4H (input part and both biases), w_hh N×4H×H -> h N×B×T×H (PyTorch's gate order i, f, g, o)."""
+    return _LSTM.apply(gi, w_hh)
+
+
+def _gru(gi: torch.Tensor, w_hh: torch.Tensor, b_hh: torch.Tensor) -> torch.Tensor:
+    """gi N×B×T×3H (input part + b_ih), PyTorch's gate order r, z, n; b_hh's n part stays inside r·(…)."""
+    N, B, T, G = gi.shape
+    H = G // 3
+    h = gi.new_zeros(N, B, H)
+    wt = w_hh.transpose(1, 2)
+    bh = b_hh[:, None, :]
+    out = []
+    for x in gi.unbind(2):
+        gh = torch.baddbmm(bh, h, wt)
+        rz = torch.sigmoid(x[..., :2 * H] + gh[..., :2 * H])
+        n = torch.tanh(x[..., 2 * H:] + rz[..., :H] * gh[..., 2 * H:])
+        z = rz[..., H:]
+        h = n + z * (h - n)
+        out.append(h)
+    return torch.stack(out, 2)
+
+
+def stacked_forward(kind: str, heads: dict, P: dict[str, torch.Tensor], x: torch.Tensor,
+                    class_mask: torch.Tensor) -> dict[str, torch.Tensor]:
+    """x N×B×T×D, class_mask N×B×C -> {head: N×B×T×out}; the same math as ``ManipulationNet.forward``."""
+    N, B, T, D = x.shape
+    z = x.reshape(N, B * T, D)
+    if "encoder.proj.weight" in P:
+        z = _linear(z, P["encoder.proj.weight"], P.get("encoder.proj.bias"))
+    if kind == "lstm":
+        gi = _linear(z, P["encoder.rnn.weight_ih_l0"], P["encoder.rnn.bias_ih_l0"] + P["encoder.rnn.bias_hh_l0"])
+        h = _lstm(gi.view(N, B, T, -1), P["encoder.rnn.weight_hh_l0"])
+    else:
+        gi = _linear(z, P["encoder.rnn.weight_ih_l0"], P["encoder.rnn.bias_ih_l0"])
+        h = _gru(gi.view(N, B, T, -1), P["encoder.rnn.weight_hh_l0"], P["encoder.rnn.bias_hh_l0"])
+    hf = h.reshape(N, B * T, -1)
+    out = {}
+    for name in heads:
+        y = _linear(hf, P[f"heads.{name}.fc.weight"], P[f"heads.{name}.fc.bias"]).view(N, B, T, -1)
+        if name == "action" or isinstance(heads[name], ActionHead):
+            y = y.masked_fill(~class_mask[:, :, None, :], torch.finfo(y.dtype).min)
+        out[name] = y
+    return out
+
+
+def stacked_loss(heads: dict, out: dict, batch: dict) -> torch.Tensor:
+    """Per-model loss N (the weighted sum of the head losses over each model's valid frames)."""
+    valid = batch["mask"]  # N×B×T
+    total = 0.0
+    for name, head in heads.items():
+        y = out[name]
+        if isinstance(head, ActionHead):
+            tgt = batch["target"][:, :, None].expand(valid.shape)
+            ce = F.cross_entropy(y.reshape(-1, y.shape[-1]), tgt.reshape(-1), reduction="none",
+                                 label_smoothing=head.label_smoothing).view(valid.shape)
+            n = valid.sum((1, 2))
+            loss = torch.where(valid, ce, 0.0).sum((1, 2)) / n.clamp(min=1)
+        else:
+            w = valid & batch["has_forces"][:, :, None]
+            se = ((y - batch["forces"]) ** 2).sum(-1)
+            n = w.sum((1, 2)) * y.shape[-1]
+            loss = torch.where(w, se, 0.0).sum((1, 2)) / n.clamp(min=1)
+        total = total + head.weight * loss
+    return total

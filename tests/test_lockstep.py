@@ -1,0 +1,225 @@
+"""Lockstep training (manipred.models.lockstep): N models at once give what N separate Lightning fits give.
+
+The guarantees: the same trained weights and predictions per model (float tolerance), each model keeping its
+own shuffle order and its own Adam step count when the models have different numbers of steps; crossval on
+the lockstep path gives the per-fold results of the round-by-round path and resumes after a kill inside
+the lockstep training and after one between folds; a baseline falls back to round by round.
+"""
+import json
+
+import lightning as L
+import numpy as np
+import pytest
+import torch
+import yaml
+
+from manipred.contract import load_predictions
+from manipred.data.datamodule import SequenceDataModule
+from manipred.models import lockstep
+from manipred.models.module import ManipulationModule
+
+HEADS = {"action": "action", "force": {"name": "force", "weight": 0.5}}
+
+
+def _module(enc: str, lr: float = 0.01, opt=torch.optim.Adam) -> ManipulationModule:
+    torch.manual_seed(0)
+    return ManipulationModule(encoder={"name": enc, "hidden": 8, "proj": 6}, heads=HEADS,
+                              optimizer=lambda p: opt(p, lr=lr, weight_decay=0.01))
+
+
+def _folds(root, n=3):
+    out = []
+    for fold in range(n):
+        dm = SequenceDataModule(dataset={"name": "manifest", "root": str(root)}, fold=fold, batch_size=4,
+                                seed=fold, cache_dir=str(root / "cache"))
+        dm.setup("fit")
+        out.append(dm)
+    return out
+
+
+@pytest.mark.parametrize("enc,opt", [("lstm", torch.optim.Adam), ("gru", torch.optim.AdamW)])
+def test_lockstep_equals_separate_fits(feature_dataset, enc, opt):
+    """Three models with different items, shuffle seeds and epoch counts (so different step counts):
+    lockstep weights and test probabilities equal three Lightning fits'. Broken once each: (1) ``schedule``
+    ignoring the epoch (the same order every epoch): the test failed (weights differ); (2) a finished model
+    kept in the stack until every model ends (empty batches) with ``_Adam`` stepping every model at every
+    lockstep step: both cases failed (Adam's momentum and step count moved the idle models); with the step
+    mask alone (still kept in the stack) they passed, as they should."""
+    dms = _folds(feature_dataset)
+    fits, jobs = [], []
+    for i, dm in enumerate(dms):
+        m = _module(enc, opt=opt)
+        L.Trainer(max_epochs=2 + i, logger=False, enable_checkpointing=False, enable_progress_bar=False,
+                  enable_model_summary=False, num_sanity_val_steps=0, limit_val_batches=0).fit(m, datamodule=dm)
+        fits.append(m)
+        j = _module(enc, opt=opt)
+        j.build(dm.dims)
+        jobs.append(lockstep.Job(j, dm.train_items, dm.seed, 2 + i, dm.batch_size))
+    lockstep.train(jobs)
+    for a, job, dm in zip(fits, jobs, dms):
+        sa, sb = a.net.state_dict(), job.module.net.state_dict()
+        for k in sa:
+            torch.testing.assert_close(sb[k], sa[k], rtol=1e-4, atol=1e-5, msg=k)
+        batch = next(iter(dm.test_dataloader()))
+        with torch.no_grad():
+            pa, pb = a.predict_batch(batch), job.module.predict_batch(batch)
+        for x, y in zip(pa, pb):
+            np.testing.assert_allclose(y.probs, x.probs, atol=1e-5)
+            np.testing.assert_allclose(y.forces, x.forces, atol=1e-5)
+
+
+def test_unsupported_models_are_named():
+    """What lockstep does not do is refused with a reason (the caller then trains round by round)."""
+    m = ManipulationModule(encoder={"name": "tcn", "hidden": 8, "proj": 6})
+    from manipred.data.datamodule import Dims
+
+    m.build(Dims(5, ["a/x", "a/y"], 4, ["r", "m", "p", "t"]))
+    assert "TCNEncoder" in lockstep.why_not(m)
+    m = ManipulationModule(encoder={"name": "lstm", "hidden": 8, "proj": 6},
+                           optimizer=lambda p: torch.optim.SGD(p, lr=0.1))
+    m.build(Dims(5, ["a/x", "a/y"], 4, ["r", "m", "p", "t"]))
+    assert "optimizer" in lockstep.why_not(m)
+    assert not lockstep.wanted(None, torch.device("cpu")) and lockstep.wanted(True, torch.device("cpu"))
+
+
+def _cfg(tmp_path, root, run, model=None, epochs=3):
+    c = {"seed_everything": 3, "trainer": {"max_epochs": epochs, "default_root_dir": str(tmp_path / run),
+                                           "accelerator": "cpu"},
+         "data": {"dataset": {"name": "manifest", "root": str(root)}, "batch_size": 4,
+                  "cache_dir": str(tmp_path / "cache")},
+         "model": model or {"class_path": "manipred.models.module.ManipulationModule",
+                            "init_args": {"encoder": {"name": "lstm", "hidden": 8, "proj": 6}, "heads": HEADS}}}
+    p = tmp_path / f"{run}.yaml"
+    p.write_text(yaml.safe_dump(c))
+    return p
+
+
+def _same(a, b):
+    for fold in sorted(p.name for p in (a / "folds").iterdir()):
+        ma, mb = (json.loads((d / "folds" / fold / "metrics.json").read_text()) for d in (a, b))
+        for k in ("acc_video", "acc_frame", "hm", "earliness"):  # hm/earliness: the tuned decision rule's
+            assert ma[k] == pytest.approx(mb[k], abs=1e-6), (fold, k)
+        pa, pb = (load_predictions(d / "folds" / fold / "predictions.npz") for d in (a, b))
+        for x, y in zip(pa, pb):
+            assert x.seq_id == y.seq_id
+            np.testing.assert_allclose(x.probs, y.probs, atol=1e-5)
+
+
+@pytest.mark.slow
+def test_crossval_lockstep_equals_round_by_round_and_resumes(feature_dataset, tmp_path, monkeypatch, capsys):
+    """crossval --lockstep true: every fold's final and inner models trained at once; per-fold predictions and
+    tuned rules equal --lockstep false. Killed inside the lockstep training: nothing is kept and the rerun
+    trains again; killed after (between folds): the rerun skips the done folds and fits the others from their
+    lockstep.pt without training anything. Broken once by not removing lockstep.pt after a done fold and
+    writing the weights before training (an untrained fold): the resumed predictions differed."""
+    from manipred.cli import main
+
+    cfg = _cfg(tmp_path, feature_dataset, "cv")
+    assert main(["crossval", "--config", str(cfg), "--out", str(tmp_path / "old"), "--lockstep", "false"]) == 0
+    assert "lockstep: training" not in capsys.readouterr().out
+
+    real_train = lockstep.train
+
+    def killed(jobs, device="cpu", progress=None):
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(lockstep, "train", killed)
+    assert main(["crossval", "--config", str(cfg), "--out", str(tmp_path / "new"), "--lockstep", "true"]) == 130
+    assert not list((tmp_path / "new").glob("folds/*/fold.done")) and not list((tmp_path / "new").glob("**/lockstep.pt"))
+
+    import manipred.lightning_cli as lcli
+
+    real_run, calls = lcli.run_lightning, []
+
+    def dies_on_second_fold(args):
+        calls.append(args)
+        if len(calls) == 2:
+            raise KeyboardInterrupt
+        return real_run(args)
+
+    monkeypatch.setattr(lockstep, "train", real_train)
+    monkeypatch.setattr(lcli, "run_lightning", dies_on_second_fold)
+    assert main(["crossval", "--config", str(cfg), "--out", str(tmp_path / "new"), "--lockstep", "true"]) == 130
+    assert len(list((tmp_path / "new").glob("folds/*/fold.done"))) == 1
+    assert len(list((tmp_path / "new").glob("folds/*/lockstep.pt"))) == 2
+    monkeypatch.setattr(lcli, "run_lightning", real_run)
+    monkeypatch.setattr(lockstep, "train", killed)  # everything left is trained: nothing may train again
+    capsys.readouterr()
+    assert main(["crossval", "--config", str(cfg), "--out", str(tmp_path / "new"), "--lockstep", "true"]) == 0
+    out = capsys.readouterr().out
+    assert "done before, skipped" in out and "trained in lockstep" in out
+    assert not list((tmp_path / "new").glob("**/lockstep.pt"))
+    _same(tmp_path / "old", tmp_path / "new")
+    agg_old, agg_new = (json.loads((tmp_path / d / "metrics.json").read_text()) for d in ("old", "new"))
+    assert agg_old["acc_video"] == agg_new["acc_video"] and set(agg_old["folds"]) == set(agg_new["folds"])
+    ckpt = next((tmp_path / "new" / "folds").glob("*/model.ckpt"))
+    assert main(["test", "--config", str(cfg), "--ckpt_path", str(ckpt),
+                 f"--trainer.default_root_dir={tmp_path / 'tested'}", f"--data.fold={ckpt.parent.name.replace('_', '=', 1)}"]) == 0
+
+
+@pytest.mark.slow
+def test_baseline_falls_back_to_round_by_round(feature_dataset, tmp_path, capsys):
+    """A baseline cannot train in lockstep: --lockstep true says so in one line and crossval runs fold by fold."""
+    from manipred.cli import main
+
+    model = {"class_path": "manipred.baselines.module.BaselineModule",
+             "init_args": {"baseline": {"name": "svm", "window": 4}}}
+    cfg = _cfg(tmp_path, feature_dataset, "svm", model=model, epochs=1)
+    assert main(["crossval", "--config", str(cfg), "--out", str(tmp_path / "svm"), "--lockstep", "true",
+                 "--folds", "[s0]"]) == 0
+    out = capsys.readouterr().out
+    assert out.count("lockstep not possible") == 1 and "fit + test" in out
+    assert (tmp_path / "svm" / "metrics.json").is_file()
+
+
+@pytest.mark.slow
+def test_fit_inner_models_in_lockstep(feature_dataset, tmp_path, capsys):
+    """fit --lockstep true trains the k_inner inner tuning models at once: the out-of-fold predictions the rule
+    is tuned on, the tuned rule and the test metrics equal --lockstep false's. Broken once by giving every
+    inner job the outer training items (``items`` instead of the inner fold's): the out-of-fold predictions
+    differed (the inner models had seen the sequences they predict)."""
+    from manipred.cli import main
+
+    runs = {}
+    for flag in ("false", "true"):
+        cfg = _cfg(tmp_path, feature_dataset, f"fit_{flag}")
+        assert main(["fit", "--config", str(cfg), "--lockstep", flag]) == 0
+        runs[flag] = tmp_path / f"fit_{flag}"
+    a, b = (load_predictions(runs[f] / "tuning_predictions.npz") for f in ("false", "true"))
+    assert [p.seq_id for p in a] == [p.seq_id for p in b]
+    for x, y in zip(a, b):
+        np.testing.assert_allclose(y.probs, x.probs, atol=1e-5)
+    ma, mb = (json.loads((runs[f] / "metrics.json").read_text()) for f in ("false", "true"))
+    for k in ("acc_video", "acc_frame", "hm", "earliness"):
+        assert ma[k] == pytest.approx(mb[k], abs=1e-6), k
+
+
+def test_lockstep_vf_force_stage(feature_dataset):
+    """V+F: a frozen force stage inside the network; lockstep trains on ``net.inputs`` (features + the stage's
+    forces, computed once per sequence) and gives the Lightning fit's weights (the stage's untouched)."""
+    import copy
+
+    from manipred.models.network import ManipulationNet
+
+    dm = _folds(feature_dataset, 1)[0]
+    d = dm.dims
+    torch.manual_seed(5)
+    stage = ManipulationNet(d.input_dim, d.n_classes, d.n_forces, {"name": "lstm", "hidden": 8, "proj": 6},
+                            {"force": "force"})
+
+    def make():
+        m = _module("lstm")
+        m.dims = d
+        torch.manual_seed(1)
+        m.net = ManipulationNet(d.input_dim, d.n_classes, d.n_forces, {"name": "lstm", "hidden": 8, "proj": 6},
+                                {"action": "action"}, force_stage=copy.deepcopy(stage))
+        return m
+
+    a, b = make(), make()
+    L.Trainer(max_epochs=2, logger=False, enable_checkpointing=False, enable_progress_bar=False,
+              enable_model_summary=False, limit_val_batches=0).fit(a, datamodule=dm)
+    assert lockstep.why_not(b) is None
+    lockstep.train([lockstep.Job(b, dm.train_items, dm.seed, 2, dm.batch_size)])
+    sa, sb = a.net.state_dict(), b.net.state_dict()
+    for k in sa:
+        torch.testing.assert_close(sb[k], sa[k], rtol=1e-4, atol=1e-5, msg=k)
