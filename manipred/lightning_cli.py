@@ -88,8 +88,9 @@ class ManipredCLI(LightningCLI):
         args = [str(a) for a in args]
         printing = [a for a in args if a == "--print_config" or a.startswith("--print_config=")]
         args = [a for a in args if a not in printing]
-        sub = args[0] if args and args[0] in parser._subcommands_action._name_parser_map else None
-        subparser = parser._subcommands_action._name_parser_map[sub] if sub else parser
+        subs = parser._subcommands_action._name_parser_map if parser._subcommands_action else {}  # none: instantiate()
+        sub = args[0] if args and args[0] in subs else None
+        subparser = subs[sub] if sub else parser
         try:
             self.config = parser.parse_args(args)
         except ArgumentError as e:
