@@ -67,6 +67,9 @@ def pretrain(argv: list[str], todo: list[tuple[str, Path]], mode: bool | None) -
     for name, fdir in todo:
         cli = instantiate([*argv, f"--data.fold={name}", f"--trainer.default_root_dir={fdir}", "--trainer.logger=false"])
         model, dm, trainer = cli.model, cli.datamodule, cli.trainer
+        device = device or lockstep.device_of(trainer)
+        if not lockstep.wanted(mode, device):  # before any data is read
+            return False
         if not hasattr(model, "build"):
             return _no(mode, f"{type(model).__name__} is not a ManipulationModule")
         dm.prepare_data()
@@ -74,9 +77,6 @@ def pretrain(argv: list[str], todo: list[tuple[str, Path]], mode: bool | None) -
         # a copy without the trainer and data (a deep copy of the data module would read every feature file)
         untrained = copy.deepcopy(model, {id(x): None for x in (trainer, *trainer.loggers, dm)})
         model.build(dm.dims)
-        device = device or lockstep.device_of(trainer)
-        if not lockstep.wanted(mode, device):
-            return False
         reason = lockstep.why_not(model, trainer, dm)
         if reason:
             return _no(mode, reason)
