@@ -12,6 +12,7 @@ import json
 import shutil
 import time
 from pathlib import Path
+from typing import Optional
 
 from manipred.contract import load_predictions, save_predictions
 from manipred.data.datamodule import SequenceDataModule
@@ -81,3 +82,45 @@ def run_crossval(argv: list[str], data: dict, out: Path, only: list[str] | None 
 
     print(summary_line(agg, out))
     return agg
+
+
+def main(argv: list[str]) -> int:
+    """Every fold of the config's split (leave-one-subject-out by default): fit + test, then aggregate.
+    Everything but ``--out``/``--folds`` is ``fit``'s command line, parsed and checked by fit's own parser
+    (every dotted override ``fit`` takes), once, before the first fold; ``--data.fold F`` means ``--folds [F]``."""
+    from manipred.errors import ConfigError
+    from manipred.lightning_cli import parse_config
+    from manipred.typed_config import plain
+
+    from manipred.parsing import parser
+
+    p = parser("crossval", "Fit and test every fold of the config's split, then aggregate the metrics. Every other "
+                            "option is fit's (--config, --trainer.max_epochs 5, --model.init_args.encoder.hidden 32, ...).")
+    p.add_argument("--out", default=None, help="run directory (default: the config's trainer.default_root_dir)")
+    p.add_argument("--folds", type=Optional[list[str]], default=None, help="only these folds (names or indices)")
+    own, fit_args = _split_options(argv, ("--out", "--folds"))
+    if any(a in ("-h", "--help") for a in fit_args):
+        own, fit_args = [*own, "--help"], []
+    a = p.parse_args(own)
+    fold, fit_args = _split_options(fit_args, ("--data.fold",))
+    if fold:  # crossval sets data.fold per fold: given on the command line it means "only this fold"
+        if a.folds is not None:
+            raise ConfigError("crossval: give --folds or --data.fold, not both")
+        a.folds = [fold[-1].partition("=")[2] if "=" in fold[-1] else fold[-1]]
+    cfg = parse_config(["fit", *fit_args])
+    out = Path(a.out or cfg.trainer.get("default_root_dir") or "runs/crossval")
+    run_crossval(argv=fit_args, data=plain(cfg.data), out=out, only=a.folds, lockstep=cfg.get("lockstep"))
+    return 0
+
+def _split_options(argv: list[str], flags: tuple[str, ...]) -> tuple[list[str], list[str]]:
+    """(``flags`` with their values, everything else) of ``argv``."""
+    own, rest, i = [], [], 0
+    while i < len(argv):
+        x = argv[i]
+        if x in flags:
+            own += argv[i:i + 2]
+            i += 2
+            continue
+        (own if any(x.startswith(f + "=") for f in flags) else rest).append(x)
+        i += 1
+    return own, rest

@@ -59,7 +59,8 @@ class ManipredCLI(LightningCLI):
         from jsonargparse import Namespace
 
         cfg = self.config[self.subcommand] if self.subcommand else self.config
-        if self.subcommand == "fit":  # V+F: stage 1 (the force network) is trained first when its checkpoint is missing
+        if self.subcommand in ("fit", None):  # fit and lockstep's instantiate. V+F: stage 1 (the force network)
+            # is trained first when its checkpoint is missing
             init = cfg.model.get("init_args") if isinstance(cfg.model, Namespace) else None
             stage = init.get("force_stage") if isinstance(init, Namespace) else None
             if stage is not None:
@@ -83,7 +84,7 @@ class ManipredCLI(LightningCLI):
         from jsonargparse import ArgumentError
 
         from manipred.errors import ConfigError
-        from manipred.typed_config import explain, resolve_specs
+        from manipred.typed_config import explain
 
         args = [str(a) for a in args]
         printing = [a for a in args if a == "--print_config" or a.startswith("--print_config=")]

@@ -49,9 +49,6 @@ LAYERS: list[tuple[str, list[tuple[str, ...]]]] = [
 ALLOWED = {
     ("manipred.registry", "manipred.components"):
         "the registry loads the list of registering modules by name on first use (components names every layer)",
-    ("manipred.sweep", "manipred.cli"):
-        "a W&B agent trial runs in-process through the CLI entry point (the one its subprocess trials use); "
-        "the only cycle left (cli -> commands -> sweep -> cli), to go when sweep calls fit/crossval directly",
 }
 
 

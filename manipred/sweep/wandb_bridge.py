@@ -52,8 +52,6 @@ def run_trial(base: str | Path, params_file: str | Path, out: str | Path | None 
               overrides: Sequence[str] = ()) -> int:
     """One trial from a JSON file of dotted key -> value (what ``wandb agent`` writes for ``${args_json_file}``),
     merged like a local trial (``overrides``: fit's ``--key=value`` options) and run in this process."""
-    from manipred.cli import main as cli_main
-
     base, params_file = Path(base), Path(params_file)
     try:
         params = json.loads(params_file.read_text())
@@ -74,4 +72,20 @@ def run_trial(base: str | Path, params_file: str | Path, out: str | Path | None 
     write_params(out / "sweep_params.yaml", base_cfg, params)
     cmd = trial_command(base, out / "sweep_params.yaml", out, crossval, overrides)[3:]
     print(f"trial {out}: manipred {shlex.join(cmd)}", flush=True)
-    return cli_main(cmd)
+    return run_command(cmd)
+
+
+def run_command(cmd: list[str]) -> int:
+    """``manipred fit ...`` or ``manipred crossval ...`` in this process (a W&B agent's trial logs into the
+    agent's run): the sweep calls the commands below it directly, never the CLI entry point above it."""
+    from manipred import plugins
+
+    plugins.load(plugins.paths_in_argv(cmd[1:]))
+    args = plugins.without_plugin_options(cmd[1:])
+    if cmd[0] == "crossval":
+        from manipred.crossval import main
+
+        return main(args)
+    from manipred.lightning_cli import run_lightning
+
+    return run_lightning([cmd[0], *args])
