@@ -62,7 +62,7 @@ import numpy as np
 
 from manipred.registry import register
 from manipred.tracking.base import Tracker
-from manipred.tracking.hand_refine import HandRefine
+from manipred.tracking.hand_refine import HandRefine, downscaled_hsv
 from manipred.tracking.skin import hand_end, skin_mask
 
 _TYPES = {"int": int, "float": float, "bool": bool, "str": str}
@@ -272,12 +272,7 @@ class CamShiftTracker(CamShiftSettings, HandRefine, Tracker):
             hint = None  # a box-file row with no hand: start from the skin detector instead
         if self.hand_refine:
             return self._step_hand(frame, hint)
-        H, W = frame.shape[:2]
-        scale = min(1.0, self.work_width / float(W)) if self.work_width > 0 else 1.0
-        small = frame if scale == 1.0 else cv2.resize(frame, (max(1, round(W * scale)), max(1, round(H * scale))),
-                                                      interpolation=cv2.INTER_AREA)
-        hsv = cv2.cvtColor(small, cv2.COLOR_BGR2HSV)
-        valid = cv2.inRange(hsv, (0, self.s_min, self.v_min), (180, 255, self.v_max))
+        scale, small, hsv, valid = downscaled_hsv(frame, self.work_width, self.s_min, self.v_min, self.v_max)
         lo, hi = self._size_bounds(small.shape)
         first = self._t == 0
         self._t += 1

@@ -38,6 +38,17 @@ import numpy as np
 from manipred.tracking.skin import hand_end
 
 
+def downscaled_hsv(frame: np.ndarray, work_width: int, s_min: int, v_min: int, v_max: int):
+    """(scale, the frame shrunk to ``work_width`` (never enlarged), its HSV, the mask of pixels bright and
+    saturated enough to hold hue) — the first step of both algorithms."""
+    H, W = frame.shape[:2]
+    scale = min(1.0, work_width / float(W)) if work_width > 0 else 1.0
+    small = frame if scale == 1.0 else cv2.resize(frame, (max(1, round(W * scale)), max(1, round(H * scale))),
+                                                  interpolation=cv2.INTER_AREA)
+    hsv = cv2.cvtColor(small, cv2.COLOR_BGR2HSV)
+    return scale, small, hsv, cv2.inRange(hsv, (0, s_min, v_min), (180, 255, v_max))
+
+
 class HandRefine:
     """The hand_refine steps of the camshift tracker (mixed into ``CamShiftTracker``, whose settings,
     colour model and window helpers they use)."""
@@ -178,12 +189,7 @@ class HandRefine:
         return np.clip(box, [0, 0, 0, 0], [W, H, W, H]).astype(np.float64)
 
     def _step_hand(self, frame: np.ndarray, hint: np.ndarray | None) -> np.ndarray:
-        H, W = frame.shape[:2]
-        scale = min(1.0, self.work_width / float(W)) if self.work_width > 0 else 1.0
-        small = frame if scale == 1.0 else cv2.resize(frame, (max(1, round(W * scale)), max(1, round(H * scale))),
-                                                      interpolation=cv2.INTER_AREA)
-        hsv = cv2.cvtColor(small, cv2.COLOR_BGR2HSV)
-        valid = cv2.inRange(hsv, (0, self.s_min, self.v_min), (180, 255, self.v_max))
+        scale, small, hsv, valid = downscaled_hsv(frame, self.work_width, self.s_min, self.v_min, self.v_max)
         Hs, Ws = small.shape[:2]
         self._small_shape = small.shape
         blob_hi = self.blob_max * min(Hs, Ws)  # the blob window's largest side (more for a large hint box)
