@@ -21,9 +21,9 @@ step extract_mad_effnet extract --config configs/mad_effnet_lstm.yaml
 step lstm_effnet crossval --config configs/mad_effnet_lstm.yaml --out runs/loso/lstm_effnet
 step force_lstm crossval --config configs/haf_force_lstm.yaml --out runs/loso/force_lstm
 # V+F: the force model is the HAF force LSTM trained on HAF subjects s01-s04 (its s05 fold above); it
-# predicts forces for every MAD clip, which are appended to the HOG features in each MAD round.
+# is the frozen force stage of every MAD round's V+F model (its forces are appended to the HOG features).
 step vf_hog crossval --config configs/mad_vf.yaml --out runs/loso/vf_hog \
-  --data.force_model '{config: configs/haf_force_lstm.yaml, ckpt: runs/loso/force_lstm/folds/subject_s05/model.ckpt}'
+  --model.init_args.force_stage '{config: configs/haf_force_lstm.yaml, ckpt: runs/loso/force_lstm/folds/subject_s05/model.ckpt}'
 step joint_vf crossval --config configs/joint_vf.yaml --out runs/loso/joint_vf
 manipred report SVM=runs/loso/svm_hog HMM=runs/loso/hmm_hog LSTM-HOG=runs/loso/lstm_hog \
   LSTM-EffNet=runs/loso/lstm_effnet V+F=runs/loso/vf_hog \
