@@ -86,7 +86,7 @@ def extract(argv: list[str]) -> int:
     from manipred.data.datamodule import SequenceDataModule
 
     from manipred.lightning_cli import parse_config
-    from manipred.typed_config import plain
+    from manipred.registry import plain
 
     if any(a in ("-h", "--help") for a in argv):
         print("usage: manipred extract --config CFG [fit's options]\n\nTrack, crop and cache backbone features for "

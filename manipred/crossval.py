@@ -90,7 +90,7 @@ def main(argv: list[str]) -> int:
     (every dotted override ``fit`` takes), once, before the first fold; ``--data.fold F`` means ``--folds [F]``."""
     from manipred.errors import ConfigError
     from manipred.lightning_cli import parse_config
-    from manipred.typed_config import plain
+    from manipred.registry import plain
 
     from manipred.parsing import parser
 

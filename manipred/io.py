@@ -10,6 +10,7 @@ from typing import Any, Iterator
 
 import numpy as np
 
+from manipred.errors import ConfigError
 
 _UMASK = os.umask(0)
 os.umask(_UMASK)
@@ -61,8 +62,6 @@ def read_checkpoint(path: str | Path) -> dict:
     missing, unreadable (corrupt, truncated, not a torch file) or not from ``manipred fit``."""
     import torch
 
-    from manipred.errors import ConfigError
-
     path = Path(path)
     if not path.is_file():
         raise ConfigError(f"{path}: checkpoint does not exist")
@@ -80,3 +79,16 @@ def safe_filename(text: str, keep: str = "-_.") -> str:
     """``text`` usable as a file name: every character other than a letter, a digit or one of ``keep`` becomes
     ``_`` (one for one, so distinct ids of the same length stay distinct)."""
     return "".join(c if c.isalnum() or c in keep else "_" for c in text)
+
+
+def read_yaml(path: str | Path) -> Any:
+    """A YAML file's content; an unreadable file or invalid YAML fails in one line naming the file."""
+    import yaml
+
+    path = Path(path)
+    try:
+        return yaml.safe_load(path.read_text())
+    except OSError as e:
+        raise ConfigError(f"{path}: {e.strerror or e}") from None
+    except yaml.YAMLError as e:
+        raise ConfigError(f"{path}: not valid YAML ({' '.join(str(e).split())})") from None

@@ -9,6 +9,8 @@ from typing import Optional, Union
 
 from lightning.pytorch.cli import LightningCLI, SaveConfigCallback
 
+from manipred.registry import plain as _plain
+
 from manipred.data.datamodule import SequenceDataModule
 
 
@@ -201,16 +203,10 @@ class ManipredCLI(LightningCLI):
         return getattr(self.model, "manipred_decision", None) or {"rule": dict(UNTUNED_FALLBACK), "tuning": None}
 
     def _tune_decision(self) -> None:
-        from manipred.decision import DEFAULT
-        from manipred.decision.tuning import TuningConfig
         from manipred.inner_cv import tune_decision
 
         cfg = self._cfg()
-        spec = _plain(cfg.get("decision")) if cfg.get("decision") is not None else DEFAULT
-        tcfg = cfg.get("tuning")
-        tcfg = tcfg if isinstance(tcfg, TuningConfig) else TuningConfig(**_plain(tcfg or {}))
-        seed = cfg.get("seed_everything")
-        seed = int(seed) if isinstance(seed, int) and not isinstance(seed, bool) else 0
+        spec, tcfg, seed = tuning_settings(cfg)
         record, oof = tune_decision(spec, self._untrained, self.datamodule, self.trainer, tcfg, seed)
         self.model.manipred_decision = record
         if oof and self.trainer.is_global_zero:  # what the rule was tuned on (training fold only), for re-tuning
@@ -277,18 +273,6 @@ def train_force_stage(spec: dict) -> None:
     if not ckpt.is_file():
         raise ConfigError(f"model.init_args.force_stage: training {cfg} did not produce {ckpt} (name it model.ckpt)")
 
-
-def _plain(v):
-    """jsonargparse Namespaces -> dicts (a component spec as the registry takes it)."""
-    from jsonargparse import Namespace
-
-    if isinstance(v, Namespace):
-        v = v.as_dict()
-    if isinstance(v, dict):
-        return {k: _plain(x) for k, x in v.items()}
-    if isinstance(v, list):
-        return [_plain(x) for x in v]
-    return v
 
 
 def _cfg_of(config, sub):
@@ -387,3 +371,16 @@ def _cli(args: list[str], cls: type = None, **kwargs) -> "ManipredCLI":
                        **{c: {"exit_on_error": False, "allow_abbrev": False} for c in ("fit", "validate", "test", "predict")}},
         **kwargs,
     )
+
+
+def tuning_settings(cfg) -> tuple:
+    """(the decision spec fit tunes — the config's ``decision`` or the default rule —, its TuningConfig, the
+    run's seed), as fit's tuning and lockstep's plan of the same inner folds both read them."""
+    from manipred.decision import DEFAULT
+    from manipred.decision.tuning import TuningConfig
+
+    spec = _plain(cfg.get("decision")) if cfg.get("decision") is not None else DEFAULT
+    tcfg = cfg.get("tuning")
+    tcfg = tcfg if isinstance(tcfg, TuningConfig) else TuningConfig(**_plain(tcfg or {}))
+    seed = cfg.get("seed_everything")
+    return spec, tcfg, int(seed) if isinstance(seed, int) and not isinstance(seed, bool) else 0

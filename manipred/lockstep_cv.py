@@ -35,22 +35,16 @@ def _valid(path: Path, argv: list[str]) -> bool:
 
 def _inner_plan(cli, model, dm) -> tuple[list, int] | None:
     """The inner folds (and their epochs) fit's decision tuning will train, or None when it trains none."""
-    from manipred.decision import DEFAULT, build
-    from manipred.decision.tuning import TuningConfig
+    from manipred.decision import build
     from manipred.inner_cv import inner_folds
-    from manipred.lightning_cli import _plain
+    from manipred.lightning_cli import tuning_settings
 
-    cfg = cli.config
-    spec = _plain(cfg.get("decision")) if cfg.get("decision") is not None else DEFAULT
-    tcfg = cfg.get("tuning")
-    tcfg = tcfg if isinstance(tcfg, TuningConfig) else TuningConfig(**_plain(tcfg or {}))
+    spec, tcfg, seed = tuning_settings(cli.config)
     rule = build(spec)
     if not rule.needs_tuning and tcfg.calibration == "none":
         return None
     if "action" not in (model.heads_spec or {}) or len(dm.train_items) < tcfg.k_inner:
         return None
-    seed = cfg.get("seed_everything")
-    seed = int(seed) if isinstance(seed, int) and not isinstance(seed, bool) else 0
     return inner_folds(dm.train_items, tcfg.k_inner, seed), tcfg.max_epochs or cli.trainer.max_epochs
 
 

@@ -229,7 +229,7 @@ def _checked(kind: str, label: str, factory: Callable, kwargs: dict[str, Any], d
         ns = parser.parse_object(known, defaults=True)
     except Exception as e:  # noqa: BLE001 - jsonargparse's (multi-line) reason, turned into one line
         raise ConfigError(_type_error(kind, label, named, known, e)) from None
-    out = {k: v for k, v in _plain(ns).items() if k in named and (defaults or k in known)}
+    out = {k: v for k, v in plain(ns).items() if k in named and (defaults or k in known)}
     for k, v in out.items():  # specs inside a component's arguments (e.g. a backbone of a tracker)
         sub = spec_kind(named[k].annotation)
         if sub is not None and v is not None:
@@ -237,15 +237,17 @@ def _checked(kind: str, label: str, factory: Callable, kwargs: dict[str, Any], d
     return {**out, **extra}
 
 
-def _plain(v: Any) -> Any:
+def plain(v: Any) -> Any:
+    """jsonargparse Namespaces -> dicts, recursively (``__path__`` entries dropped): a spec as the registry
+    takes it."""
     from jsonargparse import Namespace
 
     if isinstance(v, Namespace):
         v = v.as_dict()
     if isinstance(v, dict):
-        return {k: _plain(x) for k, x in v.items() if k != "__path__"}
+        return {k: plain(x) for k, x in v.items() if k != "__path__"}
     if isinstance(v, list):
-        return [_plain(x) for x in v]
+        return [plain(x) for x in v]
     return v
 
 

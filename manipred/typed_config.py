@@ -11,6 +11,7 @@ import re
 from typing import Any, Union
 
 from manipred import registry
+from manipred.registry import plain
 from manipred.errors import ConfigError
 
 
@@ -115,18 +116,6 @@ def lookup(cfg, where: str) -> Any:
             return None
     return cur
 
-
-def plain(v: Any) -> Any:
-    """jsonargparse Namespaces -> dicts, recursively (``__path__`` entries dropped)."""
-    from jsonargparse import Namespace
-
-    if isinstance(v, Namespace):
-        v = v.as_dict()
-    if isinstance(v, dict):
-        return {k: plain(x) for k, x in v.items() if k != "__path__"}
-    if isinstance(v, list):
-        return [plain(x) for x in v]
-    return v
 
 
 def _option_keys(parser, cfg, prefix: str = "") -> list[str]:

@@ -56,6 +56,25 @@ def make_feature_dataset(root: Path, subjects: int = 3, reps: int = 3, dim: int 
     return root
 
 
+def vf_configs(tmp_path: Path, data: dict, epochs: int, lstm: dict | None = None,
+               action_data: dict | None = None) -> tuple[dict, Path]:
+    """(a V+F fit config, its force stage's checkpoint path): a tiny force-LSTM config written to
+    ``tmp_path/force.yaml`` (trained into ``tmp_path/force`` by the V+F fit) and the action model that uses it."""
+    import yaml
+
+    lstm = lstm or {"name": "lstm", "hidden": 8, "proj": 8}
+    module = "manipred.models.module.ManipulationModule"
+    force = {"trainer": {"max_epochs": epochs, "default_root_dir": str(tmp_path / "force"), "accelerator": "cpu"},
+             "data": data, "model": {"class_path": module,
+                                     "init_args": {"encoder": lstm, "heads": {"force": {"name": "force"}}}}}
+    (tmp_path / "force.yaml").write_text(yaml.safe_dump(force))
+    fckpt = tmp_path / "force" / "model.ckpt"
+    cfg = {"trainer": {"max_epochs": epochs, "default_root_dir": str(tmp_path / "run"), "accelerator": "cpu"},
+           "data": action_data or data, "model": {"class_path": module, "init_args": {
+               "encoder": lstm, "force_stage": {"config": str(tmp_path / "force.yaml"), "ckpt": str(fckpt)}}}}
+    return cfg, fckpt
+
+
 @pytest.fixture
 def feature_dataset(tmp_path) -> Path:
     return make_feature_dataset(tmp_path / "feats")

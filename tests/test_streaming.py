@@ -12,6 +12,7 @@ from manipred.contract import load_predictions
 from manipred import synth
 from manipred.data.manifest import load_dataset
 from manipred.online.predictor import OnlinePredictor
+from tests.conftest import vf_configs
 
 pytestmark = pytest.mark.slow
 
@@ -74,16 +75,7 @@ def test_vf_stream_equals_offline(noboxes, tmp_path):
     clip failed the same way ("Mismatched elements: 35 / 140 (25%)", max absolute difference 7.6e-05)."""
     data = {"dataset": {"name": "manifest", "root": str(noboxes)}, "tracker": "camshift",
             "backbone": {"name": "hog", "input_size": 64}, "cache_dir": str(tmp_path / "cache"), "batch_size": 4}
-    lstm = {"name": "lstm", "hidden": 8, "proj": 8}
-    force_cfg = {"trainer": {"max_epochs": 2, "default_root_dir": str(tmp_path / "force"), "accelerator": "cpu"},
-                 "data": data, "model": {"class_path": "manipred.models.module.ManipulationModule",
-                                         "init_args": {"encoder": lstm, "heads": {"force": {"name": "force"}}}}}
-    (tmp_path / "force.yaml").write_text(yaml.safe_dump(force_cfg))
-    fckpt = tmp_path / "force" / "model.ckpt"
-    cfg = {"trainer": {"max_epochs": 2, "default_root_dir": str(tmp_path / "run"), "accelerator": "cpu"},
-           "data": {**data, "label_space": "object"},
-           "model": {"class_path": "manipred.models.module.ManipulationModule", "init_args": {
-               "encoder": lstm, "force_stage": {"config": str(tmp_path / "force.yaml"), "ckpt": str(fckpt)}}}}
+    cfg, fckpt = vf_configs(tmp_path, data, epochs=2, action_data={**data, "label_space": "object"})
     (tmp_path / "cfg.yaml").write_text(yaml.safe_dump(cfg))
     assert main(["fit", "--config", str(tmp_path / "cfg.yaml")]) == 0  # trains the force model first
     assert fckpt.is_file()

@@ -103,19 +103,11 @@ def test_vf_checkpoint_is_self_contained(tmp_path, capsys):
     from manipred.contract import load_predictions
     from manipred.data.datamodule import SequenceDataModule, collate
     from manipred.models.module import ManipulationModule
-    from tests.conftest import make_feature_dataset
+    from tests.conftest import make_feature_dataset, vf_configs
 
     root = make_feature_dataset(tmp_path / "d", subjects=2, reps=2)
     data = {"dataset": {"name": "manifest", "root": str(root)}, "batch_size": 4}
-    lstm = {"name": "lstm", "hidden": 8, "proj": 8}
-    force = {"trainer": {"max_epochs": 1, "default_root_dir": str(tmp_path / "force"), "accelerator": "cpu"},
-             "data": data, "model": {"class_path": "manipred.models.module.ManipulationModule",
-                                     "init_args": {"encoder": lstm, "heads": {"force": {"name": "force"}}}}}
-    (tmp_path / "force.yaml").write_text(yaml.safe_dump(force))
-    fckpt = tmp_path / "force" / "model.ckpt"
-    cfg = {"trainer": {"max_epochs": 1, "default_root_dir": str(tmp_path / "run"), "accelerator": "cpu"},
-           "data": data, "model": {"class_path": "manipred.models.module.ManipulationModule", "init_args": {
-               "encoder": lstm, "force_stage": {"config": str(tmp_path / "force.yaml"), "ckpt": str(fckpt)}}}}
+    cfg, fckpt = vf_configs(tmp_path, data, epochs=1)
     (tmp_path / "cfg.yaml").write_text(yaml.safe_dump(cfg))
     assert main(["fit", "--config", str(tmp_path / "cfg.yaml")]) == 0
     assert "V+F: training the force stage" in capsys.readouterr().out

@@ -8,17 +8,12 @@ from pathlib import Path
 import yaml
 
 from manipred.errors import ConfigError
-from manipred.io import write_text
+from manipred.io import read_yaml, write_text
 from manipred.sweep.spec import SECTIONS
 
 
 def load_config(path: Path) -> dict:
-    try:
-        data = yaml.safe_load(path.read_text())
-    except OSError as e:
-        raise ConfigError(f"{path}: {e.strerror or e}") from None
-    except yaml.YAMLError as e:
-        raise ConfigError(f"{path}: not valid YAML ({' '.join(str(e).split())})") from None
+    data = read_yaml(path)
     if data is None:
         return {}
     if not isinstance(data, dict):

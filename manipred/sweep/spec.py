@@ -6,9 +6,9 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-import yaml
 
 from manipred.errors import ConfigError
+from manipred.io import read_yaml
 
 SPEC_KEYS = ("name", "description", "method", "n_trials", "seed", "metric", "parameters")
 PARAM_KEYS = ("distribution", "min", "max", "values", "value")
@@ -150,10 +150,5 @@ def _parse_param(key: str, v: Any, method: str, bad) -> Param:
 
 def load_spec(path: str | Path) -> SweepSpec:
     path = Path(path)
-    try:
-        raw = yaml.safe_load(path.read_text())
-    except OSError as e:
-        raise ConfigError(f"{path}: {e.strerror or e}") from None
-    except yaml.YAMLError as e:
-        raise ConfigError(f"{path}: not valid YAML ({' '.join(str(e).split())})") from None
+    raw = read_yaml(path)
     return parse_spec(raw, str(path))
