@@ -54,7 +54,7 @@ def step_times(D: int, H: int, heads: dict, N: int, T: int = 100, B: int = 10, r
     of N models in lockstep), random data of the given sizes, medians of interleaved repeats."""
     from manipred.models import lockstep
     from manipred.models.network import ManipulationNet
-    from manipred.models.stacked import stacked_forward, stacked_loss
+    from manipred.models.stacked import Rows, stacked_forward, stacked_loss
 
     torch.manual_seed(0)
     net = ManipulationNet(D, 5, 4, {"name": "lstm", "hidden": H, "proj": 64}, heads)
@@ -72,17 +72,17 @@ def step_times(D: int, H: int, heads: dict, N: int, T: int = 100, B: int = 10, r
 
     P = {n: torch.stack([p.detach()] * N).requires_grad_(True) for n, p in net.named_parameters()}
     hd = dict(net.heads.items())
-    adam = lockstep._Adam(P, {"lr": 1e-3, "betas": (0.9, 0.999), "eps": 1e-8, "weight_decay": 0.0, "decoupled": False})
-    sb = {"features": torch.randn(N, B, T, D), "class_mask": torch.ones(N, B, 5, dtype=torch.bool),
+    adam = lockstep._optimizer(P, {"lr": 1e-3, "betas": (0.9, 0.999), "eps": 1e-8, "weight_decay": 0.0, "decoupled": False})
+    rows = Rows(torch.randn(N * B * T, D), [[(n * B + k) * T for k in range(B)] for n in range(N)], [[T] * B] * N, T)
+    sb = {"features": rows, "class_mask": torch.ones(N, B, 5, dtype=torch.bool),
           **{k: torch.stack([v] * N) for k, v in batch.items()}}
 
     def stacked():
         out = stacked_forward("lstm", hd, P, sb["features"], sb["class_mask"])
         loss = stacked_loss(hd, out, sb)
-        for p in P.values():
-            p.grad = None
+        adam.zero_grad(set_to_none=True)
         loss.sum().backward()
-        adam(P, torch.ones(N, dtype=torch.bool))
+        adam.step()
 
     a, b = [], []
     single(), stacked()

@@ -48,9 +48,10 @@ class ManipredCLI(LightningCLI):
         parser.add_dataclass_arguments(TuningConfig, "tuning", default=TuningConfig(),
                                        help="how fit tunes the decision rule (inner folds, objective, calibration)")
         parser.add_argument("--lockstep", type=Optional[bool], default=None,
-                            help="train the inner tuning models (crossval: every fold's models) in lockstep, one "
-                                 "process with stacked weights (manipred.models.lockstep); default: on a GPU when "
-                                 "the model supports it; false: one Lightning fit each")
+                            help="train the models in lockstep, in one process as stacked weights "
+                                 "(manipred.models.lockstep), when the model supports it. crossval: every fold's "
+                                 "final and inner tuning models, by default. fit: its inner tuning models, by "
+                                 "default on a GPU only. false: one Lightning fit each")
         parser.add_argument("--lockstep_weights", type=Optional[str], default=None,
                             help="(set by crossval) the fold's weights trained in lockstep: fit trains nothing")
         parser.set_defaults({"model": {"class_path": "manipred.models.module.ManipulationModule"}})

@@ -50,7 +50,8 @@ def _inner_plan(cli, model, dm) -> tuple[list, int] | None:
 
 def pretrain(argv: list[str], todo: list[tuple[str, Path]], mode: bool | None) -> bool:
     """Train the folds ``todo`` ((name, run dir)) in lockstep and write their ``lockstep.pt``. False (nothing
-    trained) when the model cannot train in lockstep: the folds then train round by round, as before."""
+    trained) when the model cannot train in lockstep: the folds then train round by round, as before (said
+    when ``mode`` is True, i.e. ``--lockstep true`` asked for it; silent by default)."""
     from manipred.lightning_cli import instantiate
     from manipred.models import lockstep
 
@@ -62,8 +63,6 @@ def pretrain(argv: list[str], todo: list[tuple[str, Path]], mode: bool | None) -
         cli = instantiate([*argv, f"--data.fold={name}", f"--trainer.default_root_dir={fdir}", "--trainer.logger=false"])
         model, dm, trainer = cli.model, cli.datamodule, cli.trainer
         device = device or lockstep.device_of(trainer)
-        if not lockstep.wanted(mode, device):  # before any data is read
-            return False
         if not hasattr(model, "build"):
             return _no(mode, f"{type(model).__name__} is not a ManipulationModule")
         dm.prepare_data()
@@ -74,16 +73,17 @@ def pretrain(argv: list[str], todo: list[tuple[str, Path]], mode: bool | None) -
         reason = lockstep.why_not(model, trainer, dm)
         if reason:
             return _no(mode, reason)
-        fold_jobs = [lockstep.Job(model, dm.train_items, dm.seed, trainer.max_epochs, dm.batch_size)]
+        fold_jobs = [lockstep.Job(model, dm.train_items, dm.seed, trainer.max_epochs, dm.batch_size, f"{name}: final")]
         plan = _inner_plan(cli, model, dm)
         inner_ids = None
         if plan is not None:
             splits, epochs = plan
             inner_ids = [[dm.train_items[j]["meta"]["seq_id"] for j in tr] for tr, _ in splits]
-            for tr, _ in splits:
+            for i, (tr, _) in enumerate(splits):
                 m = copy.deepcopy(untrained)
                 m.build(dm.dims)
-                fold_jobs.append(lockstep.Job(m, [dm.train_items[j] for j in tr], dm.seed, epochs, dm.batch_size))
+                fold_jobs.append(lockstep.Job(m, [dm.train_items[j] for j in tr], dm.seed, epochs, dm.batch_size,
+                                              f"{name}: inner {i}"))
         folds.append((fdir, [it["meta"]["seq_id"] for it in dm.train_items], fold_jobs, inner_ids))
         jobs += fold_jobs
     steps = sum(len(lockstep.schedule(j)) for j in jobs)

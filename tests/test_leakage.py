@@ -42,12 +42,15 @@ def test_force_scale_comes_from_the_training_fold_only(tmp_path):
 
 
 @pytest.mark.slow
-def test_crossval_trains_without_the_held_out_subject_and_folds_cover_the_dataset(tmp_path, monkeypatch):
-    """A spy on ManipulationModule.training_step records every training sequence's subject, per fold, in a
-    real crossval (3 subjects, the Lightning loop as run by the CLI): the held-out subject never reaches it,
-    each fold's predictions.npz holds exactly the held-out subject's sequences, and the folds' predictions
-    together are every sequence of the dataset, once. Broken once by making setup() train on every sequence
-    (``self.train_items = items``): the spy saw the held-out subject in every fold."""
+@pytest.mark.parametrize("path", ["lightning", "lockstep"])
+def test_crossval_trains_without_the_held_out_subject_and_folds_cover_the_dataset(tmp_path, monkeypatch, path):
+    """A spy records every training sequence's subject, per fold, in a real crossval (3 subjects, as run by
+    the CLI): on ManipulationModule.training_step for the Lightning loop (``--lockstep false``), on the
+    sequences of each model handed to ``lockstep.train`` for the default path. The held-out subject never
+    reaches training, each fold's predictions.npz holds exactly the held-out subject's sequences, and the
+    folds' predictions together are every sequence of the dataset, once. Broken once by making setup() train
+    on every sequence (``self.train_items = items``): the spy saw the held-out subject in every fold, on both
+    paths."""
     root = make_feature_dataset(tmp_path / "d", subjects=3, reps=1)
     cfg = {"trainer": {"max_epochs": 2, "accelerator": "cpu"},
            "data": {"dataset": {"name": "manifest", "root": str(root)}, "batch_size": 4},
@@ -57,14 +60,30 @@ def test_crossval_trains_without_the_held_out_subject_and_folds_cover_the_datase
     seen: dict[str, set] = {}
     real = ManipulationModule.training_step
 
+    used = set()
+
     def spy(self, batch, batch_idx):
+        used.add("lightning")
         dm = self.trainer.datamodule  # the decision rule's inner fits train on an InnerData of the outer fold
         fold = getattr(dm, "parent", dm).fold_name
         seen.setdefault(fold, set()).update(m["subject"] for m in batch["meta"])
         return real(self, batch, batch_idx)
 
+    from manipred.models import lockstep
+
+    real_train = lockstep.train
+
+    def spy_train(jobs, *a, **k):
+        used.add("lockstep")
+        for job in jobs:
+            seen.setdefault(job.name.split(":")[0], set()).update(it["meta"]["subject"] for it in job.items)
+        return real_train(jobs, *a, **k)
+
     monkeypatch.setattr(ManipulationModule, "training_step", spy)
-    assert main(["crossval", "--config", str(tmp_path / "cfg.yaml"), "--out", str(tmp_path / "cv")]) == 0
+    monkeypatch.setattr(lockstep, "train", spy_train)
+    extra = ["--lockstep", "false"] if path == "lightning" else []
+    assert main(["crossval", "--config", str(tmp_path / "cfg.yaml"), "--out", str(tmp_path / "cv"), *extra]) == 0
+    assert used == {path}
     subjects = {"s0", "s1", "s2"}
     assert set(seen) == {f"subject={s}" for s in subjects}
     for s in subjects:

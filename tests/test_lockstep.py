@@ -223,3 +223,60 @@ def test_lockstep_vf_force_stage(feature_dataset):
     sa, sb = a.net.state_dict(), b.net.state_dict()
     for k in sa:
         torch.testing.assert_close(sb[k], sa[k], rtol=1e-4, atol=1e-5, msg=k)
+
+
+def test_compiled_lstm_kernel_equals_the_python_loop(monkeypatch):
+    """The compiled recurrence (manipred/models/lstm_kernel.cpp) gives the Python loop's outputs and
+    gradients. Where a C++ compiler is on the machine it must build. Broken once (the forget gate's
+    gradient without the previous cell, ``dcv * f * (1 - f)``): failed on ``gi``'s gradient."""
+    import shutil
+
+    from manipred.models import stacked
+    from manipred.models.lstm_kernel import kernel
+
+    k = kernel()
+    if k is None:
+        assert shutil.which("c++") is None and shutil.which("g++") is None, "a compiler is here: the kernel must build"
+        pytest.skip("no C++ compiler: only the Python loop runs here")
+    torch.manual_seed(0)
+    gi = torch.randn(3, 4, 7, 20, requires_grad=True)
+    w = (0.3 * torch.randn(3, 20, 5)).requires_grad_(True)
+    dout = torch.randn(3, 4, 7, 5)
+    out = []
+    for compiled in (True, False):
+        if not compiled:
+            monkeypatch.setattr(stacked, "_kernel", lambda x: None)
+        gi.grad = w.grad = None
+        h = stacked._lstm(gi, w)
+        h.backward(dout)
+        out.append((h.detach(), gi.grad.clone(), w.grad.clone()))
+    for a, b in zip(*out):
+        torch.testing.assert_close(a, b, rtol=1e-5, atol=1e-5)
+
+
+def test_rows_first_layer_equals_the_gathered_batch():
+    """The first layer reading each sequence where it lies (``Rows``) equals the matmul on the gathered,
+    padded batch on every valid frame, and so do the weight and bias gradients; an empty slot (length 0)
+    contributes nothing."""
+    from manipred.models.stacked import Rows, _first
+
+    torch.manual_seed(0)
+    x = torch.randn(40, 6)
+    off, ln, T = [[0, 10, 25], [3, 30, 0]], [[5, 8, 3], [7, 2, 0]], 8
+    w = torch.randn(2, 4, 6, requires_grad=True)
+    b = torch.randn(2, 4, requires_grad=True)
+    dense = torch.zeros(2, 3, T, 6)
+    mask = torch.zeros(2, 3, T, dtype=torch.bool)
+    for n in range(2):
+        for k in range(3):
+            dense[n, k, :ln[n][k]] = x[off[n][k]:off[n][k] + ln[n][k]]
+            mask[n, k, :ln[n][k]] = True
+    grads = []
+    for inp in (Rows(x, off, ln, T), dense):
+        w.grad = b.grad = None
+        y = _first(inp, w, b).view(2, 3, T, 4)
+        y = torch.where(mask[..., None], y, 0.0)
+        (y * torch.arange(1.0, 5.0)).sum().backward()
+        grads.append((y.detach(), w.grad.clone(), b.grad.clone()))
+    for a, c in zip(*grads):
+        torch.testing.assert_close(a, c)

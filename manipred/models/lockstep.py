@@ -13,7 +13,7 @@ When the models have different numbers of batches (training folds of different s
 epoch counts), each walks through its own (epoch, batch) sequence; a model whose sequence has ended is
 taken out of the stack (its weights written back), so it neither computes nor steps.
 
-Used (``wanted``): with ``--lockstep true``, or by default on a GPU. Supported (``why_not``): ``ManipulationModule`` itself with an ``lstm``/``gru`` encoder of one layer and no
+Used by ``crossval`` unless ``--lockstep false``, and by ``fit``'s inner models as ``wanted`` says. Supported (``why_not``): ``ManipulationModule`` itself with an ``lstm``/``gru`` encoder of one layer and no
 dropout, ``action``/``force`` heads, Adam or AdamW (no amsgrad), and a plain single-device fp32 Lightning
 loop (no gradient clipping, accumulation, step limits or extra callbacks). Anything else trains round by round.
 """
@@ -27,7 +27,7 @@ import torch
 from manipred.data.datamodule import EpochShuffle
 from manipred.models.encoders import GRUEncoder, LSTMEncoder
 from manipred.models.heads import ActionHead, ForceHead
-from manipred.models.stacked import stacked_forward, stacked_loss
+from manipred.models.stacked import Rows, stacked_forward, stacked_loss
 
 _CALLBACKS_OK = {"ModelCheckpoint", "TQDMProgressBar", "RichProgressBar", "ModelSummary", "RichModelSummary",
                  "ConfigToLoggers", "SaveConfigCallback", "LearningRateMonitor"}
@@ -42,6 +42,7 @@ class Job:
     seed: int  # the EpochShuffle seed (``data.seed``)
     epochs: int
     batch_size: int
+    name: str = ""  # what it is, for messages and tests (crossval: "FOLD: final", "FOLD: inner I")
 
 
 # -- what is supported ----------------------------------------------------------------------------------
@@ -115,9 +116,9 @@ def device_of(trainer) -> torch.device:
 
 
 def wanted(mode: bool | None, device: torch.device) -> bool:
-    """``--lockstep``: true/false as given; unset (auto): on a GPU only. On the 2-core CPU crossval was 2.19×
-    faster at 10 epochs but 0.63× at 1 (benchmarks/RESULTS.md), and the suite's spies on inner fits'
-    ``training_step`` check the Lightning path: on CPU it is asked for explicitly."""
+    """``fit``'s inner tuning models with ``--lockstep``: true/false as given; unset: on a GPU only (on the CPU
+    three models gain little over the first build of the LSTM kernel; the suite's spies on inner fits'
+    ``training_step`` check the Lightning path). ``crossval`` trains in lockstep unless ``--lockstep false``."""
     return mode is True or (mode is None and torch.device(device).type == "cuda")
 
 
@@ -193,10 +194,10 @@ class _Frames:
         T = max(int(ln.max()), 1)
         t = torch.arange(T)
         mask = t[None, None, :] < ln[:, :, None]
-        fidx = torch.where(mask, off[:, :, None] + t, 0)
         gidx = torch.where(mask, foff[:, :, None] + t, 0)
         d = self.device
-        return {"features": self.x[fidx.to(d)], "forces": self.f[gidx.to(d)], "mask": mask.to(d),
+        rows = Rows(self.x, off.tolist(), ln.tolist(), T)
+        return {"features": rows, "forces": self.f[gidx.to(d)], "mask": mask.to(d),
                 "target": tgt.to(d), "class_mask": cm.to(d), "has_forces": hf.to(d)}
 
 
@@ -252,49 +253,28 @@ def schedule(job: Job) -> list[np.ndarray]:
     return out
 
 
-class _Adam:
-    """torch.optim.Adam/AdamW's update written for stacked weights, with one step count per model."""
+def _optimizer(params: dict[str, torch.Tensor], s: dict, state: dict | None = None) -> torch.optim.Optimizer:
+    """torch's own Adam/AdamW over the stacked weights. It is elementwise and every live model steps at every
+    step (a model leaves the stack after its last batch), so each model's update is exactly its own Adam's.
+    ``state``: the per-weight state to start from (models taken out of the stack: sliced)."""
+    cls = torch.optim.AdamW if s["decoupled"] else torch.optim.Adam
+    dev = next(iter(params.values())).device
+    fused = dev.type in ("cpu", "cuda")
+    opt = cls(list(params.values()), lr=s["lr"], betas=s["betas"], eps=s["eps"], weight_decay=s["weight_decay"],
+              fused=fused)
+    if state:
+        for name, p in params.items():
+            opt.state[p] = state[name]
+    return opt
 
-    def __init__(self, params: dict[str, torch.Tensor], s: dict) -> None:
-        self.s = s
-        self.m = {k: torch.zeros_like(p) for k, p in params.items()}
-        self.v = {k: torch.zeros_like(p) for k, p in params.items()}
-        N = next(iter(params.values())).shape[0]
-        self.step = torch.zeros(N, dtype=torch.float64)
 
-    def select(self, keep: torch.Tensor) -> None:
-        self.m = {k: v[keep] for k, v in self.m.items()}
-        self.v = {k: v[keep] for k, v in self.v.items()}
-        self.step = self.step[keep.cpu()]
-
-    @torch.no_grad()
-    def __call__(self, params: dict[str, torch.Tensor], active: torch.Tensor) -> None:
-        """Step the models where ``active`` (bool N, on CPU) is True; the others are left exactly as they are."""
-        s = self.s
-        b1, b2 = s["betas"]
-        self.step += active.double()
-        st = self.step.clamp(min=1)
-        bc1 = 1 - b1 ** st
-        bc2_sqrt = (1 - b2 ** st).sqrt()
-        dev = next(iter(params.values())).device
-        step_size = (s["lr"] / bc1).float().to(dev)
-        bc2_sqrt = bc2_sqrt.float().to(dev)
-        act = active.to(dev)
-        for k, p in params.items():
-            shape = (-1,) + (1,) * (p.dim() - 1)
-            a = act.view(shape)
-            g = p.grad
-            if s["weight_decay"] and not s["decoupled"]:
-                g = g.add(p, alpha=s["weight_decay"])
-            m = torch.where(a, self.m[k].lerp(g, 1 - b1), self.m[k])
-            v = torch.where(a, self.v[k].mul(b2).addcmul_(g, g, value=1 - b2), self.v[k])
-            self.m[k], self.v[k] = m, v
-            new = p
-            if s["weight_decay"] and s["decoupled"]:
-                new = new.mul(1 - s["lr"] * s["weight_decay"])
-            denom = (v.sqrt() / bc2_sqrt.view(shape)).add_(s["eps"])
-            new = new - step_size.view(shape) * (m / denom)
-            p.copy_(torch.where(a, new, p))
+def _sliced_state(opt: torch.optim.Optimizer, params: dict[str, torch.Tensor], keep: torch.Tensor) -> dict:
+    out = {}
+    for name, p in params.items():
+        st = opt.state.get(p)
+        if st:
+            out[name] = {k: (v if k == "step" else v[keep]) for k, v in st.items()}
+    return out
 
 
 # -- training -------------------------------------------------------------------------------------------
@@ -321,7 +301,7 @@ def train(jobs: list[Job], device: torch.device | str = "cpu", progress=None) ->
     live = [j for j in range(len(jobs)) if totals[j] > 0]
     P = {n: torch.stack([dict(job.module.net.named_parameters())[n].detach() for job in jobs])[live].to(device)
          .requires_grad_(True) for n in names}
-    opt = _Adam(P, settings)
+    opt = _optimizer(P, settings)
     B = max(job.batch_size for job in jobs)
     step = 0
     while live:
@@ -329,19 +309,19 @@ def train(jobs: list[Job], device: torch.device | str = "cpu", progress=None) ->
         batch = data.batch(live, picks, B)
         out = stacked_forward(kind, heads, P, batch["features"], batch["class_mask"])
         loss = stacked_loss(heads, out, batch)
-        for p in P.values():
-            p.grad = None
+        opt.zero_grad(set_to_none=True)
         loss.sum().backward()
-        opt(P, torch.tensor([p is not None for p in picks]))
+        opt.step()
         step += 1
         if progress is not None:
             progress(step, int(totals.max()))
         done = [k for k, j in enumerate(live) if totals[j] <= step]
         if done:
             _write_back(jobs, live, done, P)
-            keep = torch.tensor([k not in done for k in range(len(live))])
-            P = {n: p.detach()[keep.to(device)].requires_grad_(True) for n, p in P.items()}
-            opt.select(keep.to(device))
+            keep = torch.tensor([k not in done for k in range(len(live))]).to(device)
+            state = _sliced_state(opt, P, keep)
+            P = {n: p.detach()[keep].requires_grad_(True) for n, p in P.items()}
+            opt = _optimizer(P, settings, state)
             live = [j for k, j in enumerate(live) if k not in done]
 
 

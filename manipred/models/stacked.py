@@ -4,6 +4,8 @@ and the heads' losses, model by model; nothing mixes models.
 """
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 import torch
 from torch.nn import functional as F
 
@@ -17,12 +19,78 @@ def _linear(x: torch.Tensor, w: torch.Tensor, b: torch.Tensor | None) -> torch.T
     return torch.baddbmm(b[:, None, :], x, w.transpose(1, 2))
 
 
+@dataclass
+class Rows:
+    """A stacked batch's inputs left where they are: model n's sequence b is ``x[off[n, b] : off[n, b] + length[n, b]]``
+    (length 0: an empty slot), padded to T frames. The first layer reads them in place, one matmul per
+    sequence, instead of a gathered N×B×T×D copy (141 MB per step for 20 HOG models, slower than the matmul)."""
+
+    x: torch.Tensor  # rows × D
+    off: list[list[int]]
+    length: list[list[int]]
+    T: int
+
+    @property
+    def shape(self) -> tuple[int, int, int, int]:
+        return len(self.off), len(self.off[0]), self.T, self.x.shape[1]
+
+
+class _RowsLinear(torch.autograd.Function):
+    """``_linear`` of ``Rows`` (N×B×T×O out; padded frames 0, which no valid output depends on: the
+    recurrence is causal and the losses mask them); the gradient is for the weight and bias only."""
+
+    @staticmethod
+    def forward(ctx, w: torch.Tensor, b: torch.Tensor | None, rows: Rows) -> torch.Tensor:
+        N, B, T, _ = rows.shape
+        out = w.new_zeros(N, B, T, w.shape[1])
+        for n in range(N):
+            wt = w[n].t()
+            for k in range(B):
+                o, ln = rows.off[n][k], rows.length[n][k]
+                if ln:
+                    seq = rows.x[o:o + ln]
+                    if b is None:
+                        torch.mm(seq, wt, out=out[n, k, :ln])
+                    else:
+                        torch.addmm(b[n], seq, wt, out=out[n, k, :ln])
+        ctx.rows, ctx.has_bias = rows, b is not None
+        return out
+
+    @staticmethod
+    def backward(ctx, dout: torch.Tensor):
+        rows = ctx.rows
+        N, B, T, D = rows.shape
+        dw = dout.new_zeros(N, dout.shape[-1], D)
+        for n in range(N):
+            for k in range(B):
+                o, ln = rows.off[n][k], rows.length[n][k]
+                if ln:
+                    dw[n].addmm_(dout[n, k, :ln].t(), rows.x[o:o + ln])
+        db = dout.sum((1, 2)) if ctx.has_bias else None
+        return dw, db, None
+
+
+def _first(x: "torch.Tensor | Rows", w: torch.Tensor, b: torch.Tensor | None) -> torch.Tensor:
+    """The first layer on the stacked inputs (a tensor N×B×T×D or ``Rows``) -> N×(B·T)×O."""
+    N, B, T, _ = x.shape
+    if isinstance(x, Rows):
+        return _RowsLinear.apply(w, b, x).view(N, B * T, -1)
+    return _linear(x.reshape(N, B * T, -1), w, b)
+
+
 class _LSTM(torch.autograd.Function):
     """The LSTM recurrence for stacked models with a hand-written backward: per time step 6 small ops (one
     bmm) instead of autograd's ~25 nodes; the weight gradient is one einsum over all steps at the end."""
 
     @staticmethod
     def forward(ctx, gi: torch.Tensor, w_hh: torch.Tensor) -> torch.Tensor:
+        k = _kernel(gi)
+        if k is not None:  # the same loop, compiled (manipred/models/lstm_kernel.cpp)
+            Hs, A, C, TC = k.forward(gi.permute(2, 0, 1, 3).contiguous(), w_hh.contiguous())
+            ctx.save_for_backward(w_hh, A, C, TC, Hs)
+            ctx.compiled = k
+            return Hs[1:].permute(1, 2, 0, 3)
+        ctx.compiled = None
         N, B, T, G = gi.shape
         H = G // 4
         A = gi.new_empty(T, N, B, G)  # sigmoid of every gate pre-activation (the g part is unused)
@@ -48,6 +116,10 @@ class _LSTM(torch.autograd.Function):
     def backward(ctx, dout: torch.Tensor):
         # Everything per time step (N×B×4H, in cache); whole-sequence elementwise passes over N×B×T×4H
         # tensors were memory-bound and slower than the loop itself.
+        if ctx.compiled is not None:
+            w_hh, A, C, TC, Hs = ctx.saved_tensors
+            dG, dw = ctx.compiled.backward(dout.permute(2, 0, 1, 3).contiguous(), w_hh.contiguous(), A, C, TC, Hs)
+            return dG.permute(1, 2, 0, 3), dw
         w_hh, A, GG, C, Hs = ctx.saved_tensors
         T, N, B, G = A.shape
         H = G // 4
@@ -70,6 +142,15 @@ class _LSTM(torch.autograd.Function):
             dh_next = torch.bmm(d, w_hh)
         dw = torch.einsum("tnbg,tnbh->ngh", dG, Hs[:-1])
         return dG.permute(1, 2, 0, 3), dw
+
+
+def _kernel(gi: torch.Tensor):
+    """The compiled recurrence for fp32 CPU tensors (None: the Python loop)."""
+    if gi.device.type != "cpu" or gi.dtype != torch.float32:
+        return None
+    from manipred.models.lstm_kernel import kernel
+
+    return kernel()
 
 
 def _lstm(gi: torch.Tensor, w_hh: torch.Tensor) -> torch.Tensor:
@@ -95,18 +176,20 @@ def _gru(gi: torch.Tensor, w_hh: torch.Tensor, b_hh: torch.Tensor) -> torch.Tens
     return torch.stack(out, 2)
 
 
-def stacked_forward(kind: str, heads: dict, P: dict[str, torch.Tensor], x: torch.Tensor,
+def stacked_forward(kind: str, heads: dict, P: dict[str, torch.Tensor], x: "torch.Tensor | Rows",
                     class_mask: torch.Tensor) -> dict[str, torch.Tensor]:
-    """x N×B×T×D, class_mask N×B×C -> {head: N×B×T×out}; the same math as ``ManipulationNet.forward``."""
+    """x N×B×T×D (or ``Rows``), class_mask N×B×C -> {head: N×B×T×out}; the same math as
+    ``ManipulationNet.forward`` on every valid frame."""
     N, B, T, D = x.shape
-    z = x.reshape(N, B * T, D)
+    b_in = P["encoder.rnn.bias_ih_l0"] + P["encoder.rnn.bias_hh_l0"] if kind == "lstm" else P["encoder.rnn.bias_ih_l0"]
     if "encoder.proj.weight" in P:
-        z = _linear(z, P["encoder.proj.weight"], P.get("encoder.proj.bias"))
+        z = _first(x, P["encoder.proj.weight"], P.get("encoder.proj.bias"))
+        gi = _linear(z, P["encoder.rnn.weight_ih_l0"], b_in)
+    else:
+        gi = _first(x, P["encoder.rnn.weight_ih_l0"], b_in)
     if kind == "lstm":
-        gi = _linear(z, P["encoder.rnn.weight_ih_l0"], P["encoder.rnn.bias_ih_l0"] + P["encoder.rnn.bias_hh_l0"])
         h = _lstm(gi.view(N, B, T, -1), P["encoder.rnn.weight_hh_l0"])
     else:
-        gi = _linear(z, P["encoder.rnn.weight_ih_l0"], P["encoder.rnn.bias_ih_l0"])
         h = _gru(gi.view(N, B, T, -1), P["encoder.rnn.weight_hh_l0"], P["encoder.rnn.bias_hh_l0"])
     hf = h.reshape(N, B * T, -1)
     out = {}

@@ -1,0 +1,56 @@
+"""The compiled stacked LSTM recurrence (``lstm_kernel.cpp``), built once per machine at first use.
+
+``kernel()`` returns the module, or None when it cannot be built (no C++ compiler, a build error) or
+``MANIPRED_LSTM_KERNEL=0`` is set; ``manipred.models.stacked`` then runs the same recurrence as a Python loop
+(the reference the tests compare the kernel against). The build (~1 min: torch's headers) goes to torch's
+extension folder (``TORCH_EXTENSIONS_DIR``, default ``~/.cache/torch_extensions``), keyed by the source, the
+torch version and this CPU's instruction set (``-march=native``), and is reused from then on.
+"""
+from __future__ import annotations
+
+import hashlib
+import os
+import platform
+import sys
+from pathlib import Path
+
+SOURCE = Path(__file__).with_name("lstm_kernel.cpp")
+_state: dict = {}
+
+
+def _name() -> str:
+    import torch
+
+    flags = ""
+    try:
+        flags = next((ln for ln in Path("/proc/cpuinfo").read_text().splitlines() if ln.startswith("flags")), "")
+    except OSError:
+        pass
+    key = "|".join([SOURCE.read_text(), torch.__version__, platform.machine(), flags])
+    return "manipred_lstm_" + hashlib.sha1(key.encode()).hexdigest()[:12]
+
+
+def kernel():
+    """The built extension (``forward``, ``backward``), or None: use the Python loop."""
+    if "mod" in _state:
+        return _state["mod"]
+    _state["mod"] = None
+    if os.environ.get("MANIPRED_LSTM_KERNEL", "1") == "0":
+        return None
+    try:
+        import warnings
+
+        from torch.utils import cpp_extension
+
+        build = Path(cpp_extension._get_build_directory(_name(), verbose=False))
+        if not any(build.glob("*.so")):
+            print("lockstep: building the LSTM kernel for this machine (once, about a minute)", file=sys.stderr, flush=True)
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            _state["mod"] = cpp_extension.load(name=_name(), sources=[str(SOURCE)], verbose=False,
+                                               extra_cflags=["-O3", "-ffast-math", "-march=native", "-fopenmp"])
+    except Exception as e:  # no compiler, no headers, a build error: the Python loop computes the same
+        msg = " ".join(str(e).split())[:200]
+        print(f"lockstep: the LSTM kernel could not be built ({type(e).__name__}: {msg}); using the Python loop",
+              file=sys.stderr, flush=True)
+    return _state["mod"]
