@@ -280,3 +280,28 @@ def test_rows_first_layer_equals_the_gathered_batch():
         grads.append((y.detach(), w.grad.clone(), b.grad.clone()))
     for a, c in zip(*grads):
         torch.testing.assert_close(a, c)
+
+
+def test_compiled_lstm_kernel_saturated_gates_stay_finite(monkeypatch):
+    """Gate pre-activations far beyond exp's range (|x| up to ~250, as a diverging or long fit reaches) give
+    the Python loop's saturated outputs, not NaN. Broken once: without the clamp in ``sig`` (the kernel is
+    built with -ffast-math) the outputs and gradients were NaN, and a 10-epoch crossval failed on NaN probs."""
+    from manipred.models import stacked
+    from manipred.models.lstm_kernel import kernel
+
+    if kernel() is None:
+        pytest.skip("no C++ compiler: only the Python loop runs here")
+    torch.manual_seed(0)
+    gi = (60 * torch.randn(2, 3, 5, 16)).requires_grad_(True)
+    w = torch.randn(2, 16, 4).requires_grad_(True)
+    out = []
+    for compiled in (True, False):
+        if not compiled:
+            monkeypatch.setattr(stacked, "_kernel", lambda x: None)
+        gi.grad = w.grad = None
+        h = stacked._lstm(gi, w)
+        h.sum().backward()
+        out.append((h.detach(), gi.grad.clone(), w.grad.clone()))
+    assert all(torch.isfinite(t).all() for t in out[0])
+    for a, b in zip(*out):
+        torch.testing.assert_close(a, b, rtol=1e-5, atol=1e-5)

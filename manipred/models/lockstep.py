@@ -278,11 +278,30 @@ def _sliced_state(opt: torch.optim.Optimizer, params: dict[str, torch.Tensor], k
 
 
 # -- training -------------------------------------------------------------------------------------------
+def _keep_freed_memory() -> None:
+    """glibc: serve the step's 5–30 MB temporaries from the heap and keep freed memory instead of returning it
+    to the system, so each step does not pay page faults to map its buffers afresh (on the 2-core dev VM a
+    fresh 30 MB buffer cost ~2.5× a reused one; a lockstep step of 20 HOG LSTMs 287 vs 349 ms). Process-wide,
+    memory stays at its peak; elsewhere (not glibc) nothing happens."""
+    import ctypes
+    import sys
+
+    if not sys.platform.startswith("linux"):
+        return
+    try:
+        libc = ctypes.CDLL("libc.so.6")
+        libc.mallopt(-3, 32 << 20)  # M_MMAP_THRESHOLD: glibc's maximum
+        libc.mallopt(-1, 1 << 30)  # M_TRIM_THRESHOLD
+    except (OSError, AttributeError):
+        pass
+
+
 def train(jobs: list[Job], device: torch.device | str = "cpu", progress=None) -> None:
     """Train every job's module in place (``module.net``'s parameters), as N separate Lightning fits would."""
     if not jobs:
         return
     device = torch.device(device)
+    _keep_freed_memory()
     sig = _signature(jobs[0].module)
     for job in jobs:
         reason = why_not(job.module)

@@ -9,7 +9,8 @@
 #include <vector>
 
 namespace {
-inline float sig(float x) { return 1.f / (1.f + std::exp(-x)); }
+// -ffast-math assumes no inf: exp's argument is clamped (sigmoid(±30) is 1 and 1e-13, fp32's own answer)
+inline float sig(float x) { return 1.f / (1.f + std::exp(-std::fmin(std::fmax(x, -30.f), 30.f))); }
 inline float tanh_(float x) { return 2.f * sig(2.f * x) - 1.f; }
 constexpr int64_t GRAIN = 40;  // rows per thread chunk (B = 10 rows per model)
 }  // namespace
