@@ -86,10 +86,10 @@ class _LSTM(torch.autograd.Function):
     def forward(ctx, gi: torch.Tensor, w_hh: torch.Tensor) -> torch.Tensor:
         k = _kernel(gi)
         if k is not None:  # the same loop, compiled (manipred/models/lstm_kernel.cpp)
-            Hs, A, C, TC = k.forward(gi.permute(2, 0, 1, 3).contiguous(), w_hh.contiguous())
-            ctx.save_for_backward(w_hh, A, C, TC, Hs)
+            h, hprev, A, C, TC = k.forward(gi, w_hh)
+            ctx.save_for_backward(w_hh, A, C, TC, hprev)
             ctx.compiled = k
-            return Hs[1:].permute(1, 2, 0, 3)
+            return h
         ctx.compiled = None
         N, B, T, G = gi.shape
         H = G // 4
@@ -117,9 +117,8 @@ class _LSTM(torch.autograd.Function):
         # Everything per time step (N×B×4H, in cache); whole-sequence elementwise passes over N×B×T×4H
         # tensors were memory-bound and slower than the loop itself.
         if ctx.compiled is not None:
-            w_hh, A, C, TC, Hs = ctx.saved_tensors
-            dG, dw = ctx.compiled.backward(dout.permute(2, 0, 1, 3).contiguous(), w_hh.contiguous(), A, C, TC, Hs)
-            return dG.permute(1, 2, 0, 3), dw
+            w_hh, A, C, TC, hprev = ctx.saved_tensors
+            return tuple(ctx.compiled.backward(dout, w_hh, A, C, TC, hprev))
         w_hh, A, GG, C, Hs = ctx.saved_tensors
         T, N, B, G = A.shape
         H = G // 4
