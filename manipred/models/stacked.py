@@ -80,7 +80,8 @@ def _first(x: "torch.Tensor | Rows", w: torch.Tensor, b: torch.Tensor | None) ->
 
 class _LSTM(torch.autograd.Function):
     """The LSTM recurrence for stacked models with a hand-written backward: per time step 6 small ops (one
-    bmm) instead of autograd's ~25 nodes; the weight gradient is one einsum over all steps at the end."""
+    bmm) instead of autograd's ~25 nodes; the weight gradient is one einsum over all steps at the end. On
+    the CPU in fp32 the same loop runs compiled (``lstm_kernel.cpp``) when it builds."""
 
     @staticmethod
     def forward(ctx, gi: torch.Tensor, w_hh: torch.Tensor) -> torch.Tensor:
