@@ -215,8 +215,9 @@ def test_crossval_takes_fits_dotted_overrides(tmp_path):
     path = tmp_path / "cfg.yaml"
     path.write_text(yaml.safe_dump(cfg))
     out = tmp_path / "cv"
+    # --lockstep false: the Lightning fit, whose model.ckpt records the epochs it trained (lockstep's records 0)
     assert main(["crossval", "--config", str(path), "--out", str(out), "--data.fold", "s1",
-                 "--trainer.max_epochs", "1", "--model.init_args.encoder.hidden", "8"]) == 0
+                 "--trainer.max_epochs", "1", "--model.init_args.encoder.hidden", "8", "--lockstep", "false"]) == 0
     folds = sorted((out / "folds").iterdir())
     assert [f.name for f in folds] == ["subject_s1"]
     for f in folds:
