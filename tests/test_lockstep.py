@@ -225,21 +225,24 @@ def test_lockstep_vf_force_stage(feature_dataset):
         torch.testing.assert_close(sb[k], sa[k], rtol=1e-4, atol=1e-5, msg=k)
 
 
-def test_compiled_lstm_kernel_equals_the_python_loop(monkeypatch):
+@pytest.mark.parametrize("scale", [1.0, 60.0])
+def test_compiled_lstm_kernel_equals_the_python_loop(monkeypatch, scale):
     """The compiled recurrence (manipred/models/lstm_kernel.cpp) gives the Python loop's outputs and
-    gradients. Where a C++ compiler is on the machine it must build. Broken once (the forget gate's
-    gradient without the previous cell, ``dcv * f * (1 - f)``): failed on ``gi``'s gradient."""
+    gradients, also with gate pre-activations far beyond exp's range (scale 60: |x| up to ~250, as a
+    diverging or long fit reaches), where both saturate and stay finite. Where a C++ compiler is on the
+    machine it must build. Broken once each: (1) the forget gate's gradient without the previous cell
+    (``dcv * f * (1 - f)``): failed on ``gi``'s gradient; (2) no clamp in ``sig`` (the kernel is built with
+    -ffast-math): NaN at scale 60, and a 10-epoch crossval had failed on NaN probabilities."""
     import shutil
 
     from manipred.models import stacked
     from manipred.models.lstm_kernel import kernel
 
-    k = kernel()
-    if k is None:
+    if kernel() is None:
         assert shutil.which("c++") is None and shutil.which("g++") is None, "a compiler is here: the kernel must build"
         pytest.skip("no C++ compiler: only the Python loop runs here")
     torch.manual_seed(0)
-    gi = torch.randn(3, 4, 7, 20, requires_grad=True)
+    gi = (scale * torch.randn(3, 4, 7, 20)).requires_grad_(True)
     w = (0.3 * torch.randn(3, 20, 5)).requires_grad_(True)
     dout = torch.randn(3, 4, 7, 5)
     out = []
@@ -250,6 +253,7 @@ def test_compiled_lstm_kernel_equals_the_python_loop(monkeypatch):
         h = stacked._lstm(gi, w)
         h.backward(dout)
         out.append((h.detach(), gi.grad.clone(), w.grad.clone()))
+    assert all(torch.isfinite(t).all() for t in out[0])
     for a, b in zip(*out):
         torch.testing.assert_close(a, b, rtol=1e-5, atol=1e-5)
 
@@ -280,28 +284,3 @@ def test_rows_first_layer_equals_the_gathered_batch():
         grads.append((y.detach(), w.grad.clone(), b.grad.clone()))
     for a, c in zip(*grads):
         torch.testing.assert_close(a, c)
-
-
-def test_compiled_lstm_kernel_saturated_gates_stay_finite(monkeypatch):
-    """Gate pre-activations far beyond exp's range (|x| up to ~250, as a diverging or long fit reaches) give
-    the Python loop's saturated outputs, not NaN. Broken once: without the clamp in ``sig`` (the kernel is
-    built with -ffast-math) the outputs and gradients were NaN, and a 10-epoch crossval failed on NaN probs."""
-    from manipred.models import stacked
-    from manipred.models.lstm_kernel import kernel
-
-    if kernel() is None:
-        pytest.skip("no C++ compiler: only the Python loop runs here")
-    torch.manual_seed(0)
-    gi = (60 * torch.randn(2, 3, 5, 16)).requires_grad_(True)
-    w = torch.randn(2, 16, 4).requires_grad_(True)
-    out = []
-    for compiled in (True, False):
-        if not compiled:
-            monkeypatch.setattr(stacked, "_kernel", lambda x: None)
-        gi.grad = w.grad = None
-        h = stacked._lstm(gi, w)
-        h.sum().backward()
-        out.append((h.detach(), gi.grad.clone(), w.grad.clone()))
-    assert all(torch.isfinite(t).all() for t in out[0])
-    for a, b in zip(*out):
-        torch.testing.assert_close(a, b, rtol=1e-5, atol=1e-5)
