@@ -4,17 +4,18 @@
 # split. Usage: bash benchmarks/early_decisions.sh TS_DIR OUT_DIR [NAME ...]   (TS_DIR/NAME/NAME_{TRAIN,TEST}.ts)
 # Then: python benchmarks/early_decisions.py OUT_DIR  (every rule, tuned on the saved out-of-fold predictions).
 # MODELS="tcn gru" restricts the encoders (default: lstm gru tcn); a finished run is never redone.
-# NAMEpN (e.g. ACSF1p10): NAME converted with `ts_to_manipred.py --pool N` (frames = blocks of N steps).
+# NAMEpN (e.g. ACSF1p10): NAME converted with `ts_to_manipred.py --pool N` (frames = blocks of N steps, 8 statistics
+# each); STATS=mean,std,min,max gives the previous round's 4 (passed as --stats).
 set -euo pipefail
 TS=${1:?TS_DIR}; OUT=${2:?OUT_DIR}; shift 2
 NAMES=${*:-ItalyPowerDemand ArrowHead OSULeaf ACSF1}
 PY=${PY:-python}
 export MANIPRED_WANDB=0
-declare -A EPOCHS=([ItalyPowerDemand]=60 [ArrowHead]=100 [OSULeaf]=40 [ACSF1]=30 [ACSF1p10]=60)
+declare -A EPOCHS=([ItalyPowerDemand]=60 [ArrowHead]=100 [OSULeaf]=40 [ACSF1]=30 [ACSF1p10]=150)
 declare -A LEVELS=([ItalyPowerDemand]=4 [ArrowHead]=7 [OSULeaf]=8 [ACSF1]=9 [ACSF1p10]=7)   # TCN receptive field > length/2
 for n in $NAMES; do
   base=$n; pool=()
-  if [[ $n =~ ^(.+)p([0-9]+)$ ]]; then base=${BASH_REMATCH[1]}; pool=(--pool "${BASH_REMATCH[2]}"); fi
+  if [[ $n =~ ^(.+)p([0-9]+)$ ]]; then base=${BASH_REMATCH[1]}; pool=(--pool "${BASH_REMATCH[2]}" ${STATS:+--stats "$STATS"}); fi
   [ -f "$OUT/data/$n/manifest.csv" ] || $PY benchmarks/ts_to_manipred.py "$TS/$base/${base}_TRAIN.ts" "$TS/$base/${base}_TEST.ts" "$OUT/data/$n" "${pool[@]}"
   for m in ${MODELS:-lstm gru tcn}; do
     run="$OUT/runs/$n/$m"

@@ -1,15 +1,18 @@
 """Convert a UCR/UEA ``.ts`` train/test pair into a manipred features dataset (``split: predefined``).
 
-    python benchmarks/ts_to_manipred.py NAME_TRAIN.ts NAME_TEST.ts OUT_ROOT [--pool N]
+    python benchmarks/ts_to_manipred.py NAME_TRAIN.ts NAME_TEST.ts OUT_ROOT [--pool N] [--stats S,S,...]
 
 Each series becomes one sequence whose per-frame features are its channel values at that time step (T×D,
 D = channels), standardised per channel with the mean/std of the *training* series (so no test statistic
 leaks in). One object (the problem name, lower case) with the class labels as actions; ``subject`` is the
 split name (train/test: nothing to group by), ``split`` train/test, ``touch_frame`` 0 (a time series has no
 touching point; the touch-aligned metrics are then meaningless and the benchmark does not use them).
-``--pool N`` (for long series): frame b summarises raw steps bN .. bN+N−1 (after standardisation) by their mean,
-std, min and max (4·D features; a trailing partial block is kept), so a decision at frame b has seen exactly
-the first (b+1)N steps and earliness (b+1)/(T/N) is the fraction of the raw series seen (up to the last block).
+``--pool N`` (for long series): frame b summarises raw steps bN .. bN+N−1 (after standardisation) by the
+statistics of ``--stats`` (default all of ``STATS``: mean, std, min, max, first, last, slope = least-squares
+slope per step, absdiff = mean absolute step-to-step change; S·D features, statistic-major; a trailing partial
+block is kept), so a decision at frame b has seen exactly the first (b+1)N steps and earliness (b+1)/(T/N) is the
+fraction of the raw series seen (up to the last block). ``--stats mean,std,min,max`` gives the converter of the
+previous round. Each statistic of a block uses that block's steps only: nothing is normalised by later data.
 A small reader written for ``benchmarks/early_decisions.md``; equal- and unequal-length files, ``?`` = NaN is
 refused (the manifest checks reject NaN features).
 """
@@ -46,13 +49,33 @@ def read_ts(path: Path) -> tuple[str, list[np.ndarray], list[str]]:
     return name, series, labels
 
 
-def pool(x: np.ndarray, n: int) -> np.ndarray:
-    """T×D -> ceil(T/n)×4D: mean, std, min, max of each block of n steps (causal: block b ends at step bn+n−1)."""
-    blocks = [x[i:i + n] for i in range(0, len(x), n)]
-    return np.stack([np.concatenate([b.mean(0), b.std(0), b.min(0), b.max(0)]) for b in blocks])
+STATS = ("mean", "std", "min", "max", "first", "last", "slope", "absdiff")
 
 
-def convert(train: Path, test: Path, out: Path, pool_n: int = 1) -> Path:
+def block_stats(b: np.ndarray, stats=STATS) -> np.ndarray:
+    """n×D block -> S·D: the statistics ``stats`` (names from ``STATS``) of each channel, statistic-major."""
+    t = np.arange(len(b)) - (len(b) - 1) / 2
+    fns = {"mean": lambda: b.mean(0), "std": lambda: b.std(0), "min": lambda: b.min(0), "max": lambda: b.max(0),
+           "first": lambda: b[0], "last": lambda: b[-1],
+           "slope": lambda: (t[:, None] * (b - b.mean(0))).sum(0) / max(float((t ** 2).sum()), 1e-12),
+           "absdiff": lambda: np.abs(np.diff(b, axis=0)).mean(0) if len(b) > 1 else np.zeros(b.shape[1])}
+    return np.concatenate([fns[s]() for s in stats])
+
+
+def pool(x: np.ndarray, n: int, stats=STATS) -> np.ndarray:
+    """T×D -> ceil(T/n)×(S·D): ``block_stats`` of each block of n steps (causal: block b ends at step bn+n−1)."""
+    return np.stack([block_stats(x[i:i + n], stats) for i in range(0, len(x), n)])
+
+
+def parse_stats(text: str) -> tuple[str, ...]:
+    stats = tuple(s.strip() for s in text.split(",") if s.strip())
+    bad = [s for s in stats if s not in STATS]
+    if not stats or bad or len(set(stats)) != len(stats):
+        raise ValueError(f"--stats {text!r}: expected distinct names from {','.join(STATS)}")
+    return stats
+
+
+def convert(train: Path, test: Path, out: Path, pool_n: int = 1, stats=STATS) -> Path:
     from manipred.data.manifest import write_dataset
 
     name, xtr, ytr = read_ts(Path(train))
@@ -68,7 +91,7 @@ def convert(train: Path, test: Path, out: Path, pool_n: int = 1) -> Path:
         for i, (x, y) in enumerate(zip(xs, ys)):
             sid = f"{split}{i:04d}"
             z = (x - mean) / std
-            z = pool(z, pool_n) if pool_n > 1 else z
+            z = pool(z, pool_n, stats) if pool_n > 1 else z
             np.save(out / "features" / f"{sid}.npy", z.astype(np.float32))
             rows.append({"seq_id": sid, "subject": split, "object": obj, "action": y, "n_frames": len(z),
                          "touch_frame": 0, "fps": 30, "features": f"features/{sid}.npy", "split": split})
@@ -76,11 +99,24 @@ def convert(train: Path, test: Path, out: Path, pool_n: int = 1) -> Path:
     return out
 
 
+def main(argv: list[str]) -> Path:
+    import argparse
+
+    p = argparse.ArgumentParser(prog="ts_to_manipred.py", description=__doc__.split("\n\n")[0])
+    p.add_argument("train", type=Path)
+    p.add_argument("test", type=Path)
+    p.add_argument("out", type=Path)
+    p.add_argument("--pool", type=int, default=1, help="steps per frame (long series); 1: every step a frame")
+    p.add_argument("--stats", default=",".join(STATS), help=f"per-block statistics with --pool (from {','.join(STATS)})")
+    a = p.parse_args(argv)
+    if a.pool < 1:
+        p.error(f"--pool must be >= 1, got {a.pool}")
+    try:
+        stats = parse_stats(a.stats)
+    except ValueError as e:
+        p.error(str(e))
+    return convert(a.train, a.test, a.out, a.pool, stats)
+
+
 if __name__ == "__main__":
-    args = sys.argv[1:]
-    n = 1
-    if len(args) == 5 and args[3] == "--pool":
-        n, args = int(args[4]), args[:3]
-    if len(args) != 3 or n < 1:
-        sys.exit("usage: ts_to_manipred.py NAME_TRAIN.ts NAME_TEST.ts OUT_ROOT [--pool N]")
-    print(convert(Path(args[0]), Path(args[1]), Path(args[2]), n))
+    print(main(sys.argv[1:]))
