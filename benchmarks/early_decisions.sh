@@ -6,6 +6,8 @@
 # MODELS="tcn gru" restricts the encoders (default: lstm gru tcn); a finished run is never redone.
 # NAMEpN (e.g. ACSF1p10): NAME converted with `ts_to_manipred.py --pool N` (frames = blocks of N steps, 8 statistics
 # each); STATS=mean,std,min,max gives the previous round's 4 (passed as --stats).
+# INNER=steps: the 3 inner tuning models train ceil(epochs·3/2) epochs (tuning.max_epochs), as many training
+# examples (optimizer steps, batch 10) as the final model sees on the whole training split; default: same epochs.
 set -euo pipefail
 TS=${1:?TS_DIR}; OUT=${2:?OUT_DIR}; shift 2
 NAMES=${*:-ItalyPowerDemand ArrowHead OSULeaf ACSF1}
@@ -32,6 +34,8 @@ model:
     encoder: $enc
     optimizer: {class_path: torch.optim.Adam, init_args: {lr: 0.003}}
 YAML
+    if [ "${INNER:-}" = steps ]; then echo "tuning: {max_epochs: $(( (EPOCHS[$n] * 3 + 1) / 2 ))}" >> "$run.yaml"; fi
+
     start=$(date +%s)
     $PY -m manipred.cli fit --config "$run.yaml" > "$run.log" 2>&1
     echo "$n $m: $(( $(date +%s) - start )) s  $(tail -1 "$run.log")" | tee -a "$OUT/times.txt"
