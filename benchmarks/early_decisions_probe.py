@@ -1,0 +1,70 @@
+"""Diagnostics for benchmarks/early_decisions.md (not results of manipred's rules):
+
+    python benchmarks/early_decisions_probe.py prefix RUN_DIR ...      # per-frame test accuracy at % observed
+    python benchmarks/early_decisions_probe.py forest TS_DIR NAME      # how much class information prefixes hold
+
+``prefix``: the final model's argmax accuracy on the test predictions (``RUN_DIR/predictions.npz``) at 5, 10, 15,
+20, 25, 30, 50 and 100 % of each series observed — what any rule can build on (used to screen converter and
+training settings with a cheap untuned ``fit``, ``--decision '{name: stable, k: 5, threshold: 0.5}'``).
+``forest``: a random forest (300 trees, seed 0; scikit-learn) trained on summary statistics of the first
+f % of each training series (mean, std, min, max, 10/25/50/75/90 % quantiles, mean and max |step change|) and
+scored on the test series' first f %, for f = 10, 20, 30, 50, 100 %: an estimate of how separable the classes are
+from prefixes alone, by a method that needs little data.
+"""
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+
+import numpy as np
+
+FRACS = (0.05, 0.1, 0.15, 0.2, 0.25, 0.3, 0.5, 1.0)
+
+
+def prefix_acc(preds, fracs=FRACS) -> list[float]:
+    out = []
+    for f in fracs:
+        ok = [p.probs[max(0, int(np.ceil(f * p.n_frames)) - 1)].argmax() == p.target for p in preds]
+        out.append(float(np.mean(ok)))
+    return out
+
+
+def prefix_stats(x: np.ndarray, n: int) -> np.ndarray:
+    s = x[:n, 0]
+    d = np.abs(np.diff(s)) if n > 1 else np.zeros(1)
+    return np.r_[s.mean(), s.std(), s.min(), s.max(), np.percentile(s, [10, 25, 50, 75, 90]), d.mean(), d.max()]
+
+
+def forest(ts_dir: Path, name: str) -> None:
+    from sklearn.ensemble import RandomForestClassifier
+
+    sys.path.insert(0, str(Path(__file__).parent))
+    from ts_to_manipred import read_ts
+
+    _, xtr, ytr = read_ts(ts_dir / name / f"{name}_TRAIN.ts")
+    _, xte, yte = read_ts(ts_dir / name / f"{name}_TEST.ts")
+    cells = []
+    for f in (0.1, 0.2, 0.3, 0.5, 1.0):
+        a = np.array([prefix_stats(x, max(2, int(len(x) * f))) for x in xtr])
+        b = np.array([prefix_stats(x, max(2, int(len(x) * f))) for x in xte])
+        rf = RandomForestClassifier(300, random_state=0).fit(a, ytr)
+        cells.append(f"{f:.0%}: {np.mean(rf.predict(b) == np.array(yte)):.2f}")
+    print(name, "forest on prefix statistics, test accuracy", " ".join(cells))
+
+
+def main(argv: list[str]) -> None:
+    if argv[:1] == ["prefix"] and len(argv) > 1:
+        from manipred.contract import load_predictions
+
+        print("run | " + " | ".join(f"{f:.0%}" for f in FRACS))
+        for run in argv[1:]:
+            acc = prefix_acc(load_predictions(Path(run) / "predictions.npz"))
+            print(f"{run} | " + " | ".join(f"{a:.2f}" for a in acc))
+    elif argv[:1] == ["forest"] and len(argv) == 3:
+        forest(Path(argv[1]), argv[2])
+    else:
+        sys.exit(__doc__)
+
+
+if __name__ == "__main__":
+    main(sys.argv[1:])
