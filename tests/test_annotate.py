@@ -328,7 +328,7 @@ def test_command_serves_and_stops_on_ctrl_c(root):
         with urllib.request.urlopen(url.replace("index.html", "api/frame?seq=b&t=3"), timeout=30) as r:
             assert r.headers["Content-Type"] == "image/jpeg"
         proc.send_signal(signal.SIGINT)
-        out, err = proc.communicate(timeout=30)
+        out, err = proc.communicate(timeout=120)  # a loaded CI machine: 30 s once ran out
     finally:
         if proc.poll() is None:
             proc.kill()
