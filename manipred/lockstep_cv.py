@@ -66,8 +66,8 @@ def pretrain(argv: list[str], todo: list[tuple[str, Path]], mode: bool | None) -
         if not hasattr(model, "build"):
             return _no(mode, f"{type(model).__name__} is not a ManipulationModule")
         enc = model.encoder_spec.get("name") if isinstance(model.encoder_spec, dict) else None
-        if enc not in ("lstm", "gru"):  # before any data is read
-            return _no(mode, f"encoder {enc} (lockstep: lstm, gru)")
+        if enc not in lockstep.ENCODERS:  # before any data is read
+            return _no(mode, f"encoder {enc} (lockstep: {', '.join(lockstep.ENCODERS)})")
         dm.prepare_data()
         dm.setup("fit")
         # a copy without the trainer and data (a deep copy of the data module would read every feature file)

@@ -42,8 +42,8 @@ def test_lockstep_equals_separate_fits(feature_dataset, enc, opt):
     """Three models with different items, shuffle seeds and epoch counts (so different step counts):
     lockstep weights and test probabilities equal three Lightning fits'. Broken once each: (1) ``schedule``
     ignoring the epoch (the same order every epoch): the test failed (weights differ); (2) a finished model
-    kept in the stack until every model ends (empty batches) with ``_Adam`` stepping every model at every
-    lockstep step: both cases failed (Adam's momentum and step count moved the idle models); with the step
+    kept in the stack until every model ends (empty batches) with the (then hand-written) Adam stepping every
+    model at every lockstep step: both cases failed (Adam's momentum and step count moved the idle models); with the step
     mask alone (still kept in the stack) they passed, as they should."""
     dms = _folds(feature_dataset)
     fits, jobs = [], []

@@ -29,6 +29,7 @@ from manipred.models.encoders import GRUEncoder, LSTMEncoder
 from manipred.models.heads import ActionHead, ForceHead
 from manipred.models.stacked import Rows, stacked_forward, stacked_loss
 
+ENCODERS = ("lstm", "gru")  # the encoder names lockstep trains (LSTMEncoder, GRUEncoder)
 _CALLBACKS_OK = {"ModelCheckpoint", "TQDMProgressBar", "RichProgressBar", "ModelSummary", "RichModelSummary",
                  "ConfigToLoggers", "SaveConfigCallback", "LearningRateMonitor"}
 
@@ -75,7 +76,7 @@ def why_not(module, trainer=None, datamodule=None, callbacks: bool = True) -> st
         return "the network is not built"
     enc = net.encoder
     if type(enc) not in (LSTMEncoder, GRUEncoder):
-        return f"encoder {type(enc).__name__} (lockstep: lstm, gru)"
+        return f"encoder {type(enc).__name__} (lockstep: {', '.join(ENCODERS)})"
     if enc.layers != 1 or enc.drop.p != 0:
         return "encoder with several layers or dropout"
     if not isinstance(enc.proj, (torch.nn.Linear, torch.nn.Identity)):
