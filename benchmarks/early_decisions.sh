@@ -6,6 +6,7 @@
 # MODELS="tcn gru" restricts the encoders (default: lstm gru tcn); a finished run is never redone.
 # NAMEpN (e.g. ACSF1p10): NAME converted with `ts_to_manipred.py --pool N` (frames = blocks of N steps, 8 statistics
 # each); STATS=mean,std,min,max gives the previous round's 4 (passed as --stats).
+# SEED=N: the run's seed (seed_everything; default 0); give each seed its own OUT_DIR.
 # INNER=steps: the 3 inner tuning models train ceil(epochs·3/2) epochs (tuning.max_epochs), as many training
 # examples (optimizer steps, batch 10) as the final model sees on the whole training split; default: same epochs.
 set -euo pipefail
@@ -25,7 +26,7 @@ for n in $NAMES; do
     if [ $m = tcn ]; then enc="{name: tcn, proj: 32, hidden: 64, levels: ${LEVELS[$n]}}"; else enc="{name: $m, proj: 32, hidden: 64}"; fi
     mkdir -p "$run"
     cat > "$run.yaml" <<YAML
-seed_everything: 0
+seed_everything: ${SEED:-0}
 trainer: {max_epochs: ${EPOCHS[$n]}, default_root_dir: $run, accelerator: cpu}
 data: {dataset: {name: manifest, root: $OUT/data/$n}, split: predefined, cache_dir: $OUT/cache, batch_size: 10}
 model:

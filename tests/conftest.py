@@ -14,6 +14,14 @@ REPO = Path(__file__).resolve().parents[1]
 # The real 640x480 hand clip (OpenCV sample data, Apache-2.0/BSD-3; see tests/data/NOTICE.md), kept in the
 # repository so the tests that decode, track and stream a real video run on any checkout.
 BOX_MP4 = REPO / "tests" / "data" / "box.mp4"
+if os.environ.get("PYTEST_XDIST_WORKER"):
+    # `pytest -n N` (the README's test command): N workers share the cores, so each computes on one thread
+    # (its CLI subprocesses too); two threads per worker would oversubscribe the cores and spin
+    for _var in ("OMP_NUM_THREADS", "MKL_NUM_THREADS"):
+        os.environ[_var] = "1"
+    import torch
+
+    torch.set_num_threads(1)
 os.environ.setdefault("WANDB_MODE", "offline")
 os.environ.setdefault("MANIPRED_WANDB", "0")  # W&B costs seconds a run; tests that check it turn it back on
 os.environ.setdefault("WANDB_SILENT", "true")
@@ -78,3 +86,16 @@ def vf_configs(tmp_path: Path, data: dict, epochs: int, lstm: dict | None = None
 @pytest.fixture
 def feature_dataset(tmp_path) -> Path:
     return make_feature_dataset(tmp_path / "feats")
+
+
+# The files that take longest (``pytest --durations``), collected first: under ``pytest -n 2 --dist loadfile``
+# each file runs on one worker, and a long file picked up last would run alone at the end while the other
+# worker idles. Only the order changes; every test still runs.
+LONGEST_FIRST = ("test_configs.py", "test_sweep.py", "test_lockstep.py", "test_roundtrip.py", "test_resume.py",
+                 "test_quickstart.py", "test_cli.py", "test_loggers.py", "test_walkthrough.py", "test_leakage.py",
+                 "test_determinism.py", "test_baselines_loop.py", "test_val_accuracy.py", "test_degenerate_fits.py")
+
+
+def pytest_collection_modifyitems(session, config, items) -> None:
+    rank = {name: i for i, name in enumerate(LONGEST_FIRST)}
+    items.sort(key=lambda item: rank.get(item.path.name, len(rank)))  # stable: the rest keeps its order

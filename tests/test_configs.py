@@ -29,11 +29,18 @@ def shrink(cfg_path: Path, shared: Path, out: Path) -> Path:
     data["cache_dir"] = str(shared / "cache")
     bb = data.get("backbone")
     if isinstance(bb, dict) and bb.get("name") == "vgg16":
-        data["backbone"] = {**bb, "pretrained": False}  # the test has no ImageNet VGG16 weights
+        # the test has no ImageNet VGG16 weights; fp32: 15.5 GFLOP a patch in bf16 takes minutes on a CPU without
+        # AMX (bf16 is checked against fp32 in test_backbones)
+        data["backbone"] = {**bb, "pretrained": False, "precision": "fp32"}
     if isinstance(bb, dict) and bb.get("name") in ("vgg16", "efficientnet_lite0", "timm") and not haf:
         # CNNs cost 0.4-15 GFLOP a patch: a smaller clip set keeps these tests to seconds
         data["dataset"] = {**MAD_TINY, "root": str(shared / "mad-cnn"),
                            "overrides": {"subjects": 2, "reps": 1, "frames": [12, 16]}}
+    if isinstance(bb, dict) and bb.get("name") == "vgg16" and not haf:
+        # VGG16 is 15.5 GFLOP a patch: fewer, shorter clips
+        data["dataset"] = {**MAD_TINY, "root": str(shared / "mad-vgg"),
+                           "overrides": {"subjects": 2, "reps": 1, "frames": [12, 12],
+                                         "actions": {"cup": ["drink", "pound"]}}}
     init = cfg["model"].get("init_args") or {}
     if "force_stage" in init:
         force_cfg = shrink(REPO / init["force_stage"]["config"], shared, out / "force")

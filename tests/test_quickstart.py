@@ -13,6 +13,9 @@ from tests.conftest import REPO
 
 def fit(cwd, run_dir):
     env = {k: v for k, v in os.environ.items() if not k.startswith(("WANDB_", "MANIPRED_WANDB"))}
+    # the README's figures are from 2 compute threads (the 2-core machine); another thread count sums in another
+    # order and trains to other figures (1 thread: acc_frame 0.326, not 0.367), so pin it, also under pytest -n
+    env.update(OMP_NUM_THREADS="2", MKL_NUM_THREADS="2")
     out = subprocess.run([sys.executable, "-m", "manipred.cli", "fit", "--config",
                           str(REPO / "configs" / "quickstart.yaml"), f"--trainer.default_root_dir={run_dir}"],
                          cwd=cwd, env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, timeout=900)
