@@ -106,15 +106,16 @@ def _same(a, b):
 
 
 @pytest.mark.slow
-def test_crossval_lockstep_equals_round_by_round_and_resumes(feature_dataset, tmp_path, monkeypatch, capsys):
+def test_crossval_lockstep_equals_round_by_round_and_resumes(tmp_path, monkeypatch, capsys):
     """crossval --lockstep true: every fold's final and inner models trained at once; per-fold predictions and
     tuned rules equal --lockstep false. Killed inside the lockstep training: nothing is kept and the rerun
     trains again; killed after (between folds): the rerun skips the done folds and fits the others from their
     lockstep.pt without training anything. Broken once by not removing lockstep.pt after a done fold and
     writing the weights before training (an untrained fold): the resumed predictions differed."""
     from manipred.cli import main
+    from tests.conftest import make_feature_dataset
 
-    cfg = _cfg(tmp_path, feature_dataset, "cv")
+    cfg = _cfg(tmp_path, make_feature_dataset(tmp_path / "d", subjects=2), "cv")  # 2 folds: one done, one left
     assert main(["crossval", "--config", str(cfg), "--out", str(tmp_path / "old"), "--lockstep", "false"]) == 0
     assert "lockstep: training" not in capsys.readouterr().out
 
@@ -141,7 +142,7 @@ def test_crossval_lockstep_equals_round_by_round_and_resumes(feature_dataset, tm
     monkeypatch.setattr(lcli, "run_lightning", dies_on_second_fold)
     assert main(["crossval", "--config", str(cfg), "--out", str(tmp_path / "new"), "--lockstep", "true"]) == 130
     assert len(list((tmp_path / "new").glob("folds/*/fold.done"))) == 1
-    assert len(list((tmp_path / "new").glob("folds/*/lockstep.pt"))) == 2
+    assert len(list((tmp_path / "new").glob("folds/*/lockstep.pt"))) == 1
     monkeypatch.setattr(lcli, "run_lightning", real_run)
     monkeypatch.setattr(lockstep, "train", killed)  # everything left is trained: nothing may train again
     capsys.readouterr()

@@ -35,11 +35,13 @@ def kill_when(proc, cond, timeout=120):
     return False
 
 
-def cfg(tmp_path, root, epochs, run="run", batch_size=4, encoder=None):
+def cfg(tmp_path, root, epochs, run="run", batch_size=4, encoder=None, decision=None):
     c = {"trainer": {"max_epochs": epochs, "default_root_dir": str(tmp_path / run), "accelerator": "cpu"},
          "data": {"dataset": {"name": "manifest", "root": str(root)}, "batch_size": batch_size},
          "model": {"class_path": "manipred.models.module.ManipulationModule",
                    "init_args": {"encoder": encoder or {"name": "lstm", "hidden": 8, "proj": 8}}}}
+    if decision is not None:
+        c["decision"] = decision
     p = tmp_path / f"{run}.yaml"
     p.write_text(yaml.safe_dump(c))
     return p
@@ -65,7 +67,8 @@ def test_fit_killed_resumes_where_it_stopped_and_ends_as_an_uninterrupted_fit(tm
     root = make_feature_dataset(tmp_path / "d", subjects=3, reps=2)
     E = 40
     tcn = {"name": "tcn", "hidden": 8, "proj": 8, "levels": 2, "dropout": 0.3}
-    c = cfg(tmp_path, root, epochs=E, batch_size=8, encoder=tcn)
+    pinned = {"name": "stable", "k": 5, "threshold": 0.5}  # what resumes is the training: no inner tuning models
+    c = cfg(tmp_path, root, epochs=E, batch_size=8, encoder=tcn, decision=pinned)
     run, last = tmp_path / "run", tmp_path / "run" / "checkpoints" / "last.ckpt"
     assert kill_when(start("fit", "--config", str(c)), last.is_file), "the fit should be killed mid-training"
     epoch_at_kill = torch.load(last, weights_only=False)["epoch"]
@@ -77,7 +80,7 @@ def test_fit_killed_resumes_where_it_stopped_and_ends_as_an_uninterrupted_fit(tm
     logs = train_rows(run)
     rerun = logs[max(logs, key=lambda v: int(v.split("_")[1]))]
     assert [e for e, _ in rerun] == list(range(epoch_at_kill + 1, E)), "continues at the next epoch, no duplicates"
-    ref = cfg(tmp_path, root, epochs=E, run="ref", batch_size=8, encoder=tcn)
+    ref = cfg(tmp_path, root, epochs=E, run="ref", batch_size=8, encoder=tcn, decision=pinned)
     assert subprocess.run([sys.executable, "-m", "manipred.cli", "fit", "--config", str(ref)], capture_output=True,
                           env={**os.environ, "MANIPRED_WANDB": "0"}).returncode == 0
     (uninterrupted,) = train_rows(tmp_path / "ref").values()

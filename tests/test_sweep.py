@@ -28,7 +28,9 @@ def _base(tmp, root):
         "trainer": {"max_epochs": 1, "default_root_dir": str(tmp / "run"), "accelerator": "cpu"},
         "data": {"dataset": {"name": "manifest", "root": str(root)}, "batch_size": 4},
         "model": {"class_path": "manipred.models.module.ManipulationModule",
-                  "init_args": {"encoder": {"name": "lstm", "hidden": 8, "proj": 8}}}})
+                  "init_args": {"encoder": {"name": "lstm", "hidden": 8, "proj": 8}}},
+        # a pinned rule: no inner tuning models in the trials (the sweep is under test, not fit's tuning)
+        "decision": {"name": "stable", "k": 5, "threshold": 0.5}})
 
 
 def _grid(tmp, hidden=(8, 16)):
