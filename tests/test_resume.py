@@ -90,7 +90,7 @@ def test_fit_killed_resumes_where_it_stopped_and_ends_as_an_uninterrupted_fit(tm
 
 def test_crossval_killed_keeps_finished_folds(tmp_path):
     root = make_feature_dataset(tmp_path / "d", subjects=3, reps=1)
-    c = cfg(tmp_path, root, epochs=2)
+    c = cfg(tmp_path, root, epochs=2, decision={"name": "stable", "k": 5, "threshold": 0.5})  # no inner tuning fits
     out = tmp_path / "cv"
     first_done = lambda: any(out.glob("folds/*/fold.done"))  # noqa: E731
     assert kill_when(start("crossval", "--config", str(c), "--out", str(out)), first_done)
