@@ -26,6 +26,10 @@ os.environ.setdefault("WANDB_MODE", "offline")
 os.environ.setdefault("MANIPRED_WANDB", "0")  # W&B costs seconds a run; tests that check it turn it back on
 os.environ.setdefault("WANDB_SILENT", "true")
 
+# A fixed decision rule (today's untuned one): a fit with it trains no inner tuning models, for tests of
+# something else (resuming, sweeping)
+PINNED_RULE = {"name": "stable", "k": 5, "threshold": 0.5}
+
 ACTIONS = {"cup": ["drink", "pound", "shake"], "sponge": ["squeeze", "wash", "wipe"]}
 
 

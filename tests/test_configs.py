@@ -33,14 +33,12 @@ def shrink(cfg_path: Path, shared: Path, out: Path) -> Path:
         # AMX (bf16 is checked against fp32 in test_backbones)
         data["backbone"] = {**bb, "pretrained": False, "precision": "fp32"}
     if isinstance(bb, dict) and bb.get("name") in ("vgg16", "efficientnet_lite0", "timm") and not haf:
-        # CNNs cost 0.4-15 GFLOP a patch: a smaller clip set keeps these tests to seconds
-        data["dataset"] = {**MAD_TINY, "root": str(shared / "mad-cnn"),
-                           "overrides": {"subjects": 2, "reps": 1, "frames": [12, 16]}}
-    if isinstance(bb, dict) and bb.get("name") == "vgg16" and not haf:
-        # VGG16 is 15.5 GFLOP a patch: fewer, shorter clips
-        data["dataset"] = {**MAD_TINY, "root": str(shared / "mad-vgg"),
-                           "overrides": {"subjects": 2, "reps": 1, "frames": [12, 12],
-                                         "actions": {"cup": ["drink", "pound"]}}}
+        # CNNs cost 0.4-15 GFLOP a patch: a smaller clip set keeps these tests to seconds (VGG16, 15.5: smaller still)
+        vgg = bb["name"] == "vgg16"
+        small = {"subjects": 2, "reps": 1, "frames": [12, 12] if vgg else [12, 16]}
+        if vgg:
+            small["actions"] = {"cup": ["drink", "pound"]}
+        data["dataset"] = {**MAD_TINY, "root": str(shared / ("mad-vgg" if vgg else "mad-cnn")), "overrides": small}
     init = cfg["model"].get("init_args") or {}
     if "force_stage" in init:
         force_cfg = shrink(REPO / init["force_stage"]["config"], shared, out / "force")

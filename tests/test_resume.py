@@ -13,7 +13,7 @@ import yaml
 
 from manipred import synth
 from manipred.data.manifest import load_dataset
-from tests.conftest import make_feature_dataset
+from tests.conftest import PINNED_RULE, make_feature_dataset
 
 pytestmark = pytest.mark.slow
 
@@ -67,8 +67,7 @@ def test_fit_killed_resumes_where_it_stopped_and_ends_as_an_uninterrupted_fit(tm
     root = make_feature_dataset(tmp_path / "d", subjects=3, reps=2)
     E = 40
     tcn = {"name": "tcn", "hidden": 8, "proj": 8, "levels": 2, "dropout": 0.3}
-    pinned = {"name": "stable", "k": 5, "threshold": 0.5}  # what resumes is the training: no inner tuning models
-    c = cfg(tmp_path, root, epochs=E, batch_size=8, encoder=tcn, decision=pinned)
+    c = cfg(tmp_path, root, epochs=E, batch_size=8, encoder=tcn, decision=PINNED_RULE)  # what resumes is the training
     run, last = tmp_path / "run", tmp_path / "run" / "checkpoints" / "last.ckpt"
     assert kill_when(start("fit", "--config", str(c)), last.is_file), "the fit should be killed mid-training"
     epoch_at_kill = torch.load(last, weights_only=False)["epoch"]
@@ -80,7 +79,7 @@ def test_fit_killed_resumes_where_it_stopped_and_ends_as_an_uninterrupted_fit(tm
     logs = train_rows(run)
     rerun = logs[max(logs, key=lambda v: int(v.split("_")[1]))]
     assert [e for e, _ in rerun] == list(range(epoch_at_kill + 1, E)), "continues at the next epoch, no duplicates"
-    ref = cfg(tmp_path, root, epochs=E, run="ref", batch_size=8, encoder=tcn, decision=pinned)
+    ref = cfg(tmp_path, root, epochs=E, run="ref", batch_size=8, encoder=tcn, decision=PINNED_RULE)
     assert subprocess.run([sys.executable, "-m", "manipred.cli", "fit", "--config", str(ref)], capture_output=True,
                           env={**os.environ, "MANIPRED_WANDB": "0"}).returncode == 0
     (uninterrupted,) = train_rows(tmp_path / "ref").values()
@@ -90,7 +89,7 @@ def test_fit_killed_resumes_where_it_stopped_and_ends_as_an_uninterrupted_fit(tm
 
 def test_crossval_killed_keeps_finished_folds(tmp_path):
     root = make_feature_dataset(tmp_path / "d", subjects=3, reps=1)
-    c = cfg(tmp_path, root, epochs=2, decision={"name": "stable", "k": 5, "threshold": 0.5})  # no inner tuning fits
+    c = cfg(tmp_path, root, epochs=2, decision=PINNED_RULE)
     out = tmp_path / "cv"
     first_done = lambda: any(out.glob("folds/*/fold.done"))  # noqa: E731
     assert kill_when(start("crossval", "--config", str(c), "--out", str(out)), first_done)

@@ -13,7 +13,7 @@ import yaml
 from manipred.errors import ConfigError
 from manipred.sweep import expand, load_spec, main, parse_spec, short_names, to_wandb_spec, trial_id
 from manipred.sweep.overlay import check_overrides, split_overrides
-from tests.conftest import REPO, make_feature_dataset
+from tests.conftest import PINNED_RULE, REPO, make_feature_dataset
 
 HID, LR = "model.init_args.encoder.hidden", "model.init_args.optimizer.init_args.lr"
 
@@ -29,8 +29,7 @@ def _base(tmp, root):
         "data": {"dataset": {"name": "manifest", "root": str(root)}, "batch_size": 4},
         "model": {"class_path": "manipred.models.module.ManipulationModule",
                   "init_args": {"encoder": {"name": "lstm", "hidden": 8, "proj": 8}}},
-        # a pinned rule: no inner tuning models in the trials (the sweep is under test, not fit's tuning)
-        "decision": {"name": "stable", "k": 5, "threshold": 0.5}})
+        "decision": PINNED_RULE})  # the sweep is under test, not fit's tuning
 
 
 def _grid(tmp, hidden=(8, 16)):
