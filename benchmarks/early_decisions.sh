@@ -7,6 +7,8 @@
 # NAMEpN (e.g. ACSF1p10): NAME converted with `ts_to_manipred.py --pool N` (frames = blocks of N steps, 8 statistics
 # each); STATS=mean,std,min,max gives the previous round's 4 (passed as --stats).
 # SEED=N: the run's seed (seed_everything; default 0); give each seed its own OUT_DIR.
+# CLIP=V: trainer.gradient_clip_val (default 1.0; the inner tuning models clip alike); CLIP=null: no clipping
+# (the rounds before 2026-12-16, when OSULeaf's tcn stalled on some seeds).
 # INNER=steps: the 3 inner tuning models train ceil(epochs·3/2) epochs (tuning.max_epochs), as many training
 # examples (optimizer steps, batch 10) as the final model sees on the whole training split; default: same epochs.
 set -euo pipefail
@@ -27,7 +29,7 @@ for n in $NAMES; do
     mkdir -p "$run"
     cat > "$run.yaml" <<YAML
 seed_everything: ${SEED:-0}
-trainer: {max_epochs: ${EPOCHS[$n]}, default_root_dir: $run, accelerator: cpu}
+trainer: {max_epochs: ${EPOCHS[$n]}, default_root_dir: $run, accelerator: cpu, gradient_clip_val: ${CLIP:-1.0}}
 data: {dataset: {name: manifest, root: $OUT/data/$n}, split: predefined, cache_dir: $OUT/cache, batch_size: 10}
 model:
   class_path: manipred.models.module.ManipulationModule
