@@ -7,8 +7,8 @@
 # NAMEpN (e.g. ACSF1p10): NAME converted with `ts_to_manipred.py --pool N` (frames = blocks of N steps, 8 statistics
 # each); STATS=mean,std,min,max gives the previous round's 4 (passed as --stats).
 # SEED=N: the run's seed (seed_everything; default 0); give each seed its own OUT_DIR.
-# CLIP=V: trainer.gradient_clip_val (default 1.0; the inner tuning models clip alike); CLIP=null: no clipping
-# (the rounds before 2026-12-16, when OSULeaf's tcn stalled on some seeds).
+# LR=V (Adam's learning rate, default 0.001) and CLIP=V (trainer.gradient_clip_val, default 1.0; the inner tuning
+# models clip alike): LR=0.003 CLIP=null are the rounds before 2026-12-16, whose tcn stalled on some seeds.
 # INNER=steps: the 3 inner tuning models train ceil(epochs·3/2) epochs (tuning.max_epochs), as many training
 # examples (optimizer steps, batch 10) as the final model sees on the whole training split; default: same epochs.
 set -euo pipefail
@@ -35,7 +35,7 @@ model:
   class_path: manipred.models.module.ManipulationModule
   init_args:
     encoder: $enc
-    optimizer: {class_path: torch.optim.Adam, init_args: {lr: 0.003}}
+    optimizer: {class_path: torch.optim.Adam, init_args: {lr: ${LR:-0.001}}}
 YAML
     if [ "${INNER:-}" = steps ]; then echo "tuning: {max_epochs: $(( (EPOCHS[$n] * 3 + 1) / 2 ))}" >> "$run.yaml"; fi
 

@@ -16,7 +16,7 @@ import yaml
 from manipred.cli import main
 from manipred.contract import load_predictions
 from manipred.data.manifest import write_dataset
-from tests.conftest import make_feature_dataset
+from tests.conftest import PINNED_RULE, make_feature_dataset
 
 
 def _odd_dataset(root):
@@ -93,8 +93,7 @@ def test_no_held_out_subject_reaches_the_baseline(tmp_path, monkeypatch):
     monkeypatch.setattr(SVMBaseline, "fit", fit_spy)
     # a pinned rule trains no inner models, so every step and fit seen is the outer fit's (what the inner
     # models see is checked by tests/test_decision_fit.py's leakage test)
-    pinned = {"name": "stable", "k": 5, "threshold": 0.5}
-    assert main(["fit", "--config", str(_config(tmp_path, root, "spy", decision=pinned))]) == 0
+    assert main(["fit", "--config", str(_config(tmp_path, root, "spy", decision=PINNED_RULE))]) == 0
     records = load_dataset(root).records
     train = [r for r in records if r.subject != "s2"]  # loso, last fold: s2 held out
     assert set(steps) == {"s0", "s1"} and len(steps) == len(train)
