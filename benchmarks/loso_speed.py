@@ -10,6 +10,7 @@ two paths' test probabilities (they compute the same thing, so it should be floa
 
     nice -n 10 python benchmarks/loso_speed.py --config configs/mad_hog_lstm.yaml --epochs 100 [--seeds 0 1 2]
     nice -n 10 python benchmarks/loso_speed.py --micro 20     # training steps only, three model kinds
+    python benchmarks/loso_speed.py --first-layer 20         # the HOG projection alone: in place vs gathered
 """
 from __future__ import annotations
 
@@ -106,6 +107,53 @@ def micro(N: int) -> None:
               f"-> {one / many:.2f}x", flush=True)
 
 
+def first_layer(N: int, B: int = 10, D: int = 1764, O: int = 64, repeats: int = 5) -> None:
+    """The first layer of N lockstep models (forward + weight gradient; HOG D → O, B sequences of 100–150 frames
+    each from a 93 750-row frame tensor, as SynthMAD's): read in place, one matmul per sequence (``stacked.Rows``,
+    what lockstep does), against the rows gathered into one N×(B·T)×D buffer and one batched matmul each way."""
+    from manipred.models.stacked import Rows, _RowsLinear
+
+    torch.manual_seed(0)
+    rng = np.random.default_rng(0)
+    x = torch.randn(93_750, D)
+    lens, offs = rng.integers(100, 151, size=(N, B)), rng.integers(1, 93_750 - 150, size=(N, B))
+    T = int(lens.max())
+    rows = Rows(x, offs.tolist(), lens.tolist(), T)
+    w, b = (torch.randn(N, O, D) * 0.01).requires_grad_(True), torch.zeros(N, O, requires_grad=True)
+    idx = torch.zeros(N, B, T, dtype=torch.long)  # row 0 stands for padding
+    for n in range(N):
+        for k in range(B):
+            idx[n, k, :lens[n, k]] = torch.arange(offs[n, k], offs[n, k] + lens[n, k])
+    idx, G = idx.view(N, B * T), torch.empty(N, B * T, D)
+
+    def in_place():
+        _RowsLinear.apply(w, b, rows).sum().backward()
+
+    def gather():
+        for n in range(N):
+            torch.index_select(x, 0, idx[n], out=G[n])
+
+    def batched():
+        with torch.no_grad():
+            out = torch.baddbmm(b[:, None], G, w.transpose(1, 2))
+            torch.bmm(torch.ones_like(out).transpose(1, 2), G)
+
+    flops = 2 * 2 * float(lens.sum()) * D * O
+    times = {f.__name__: [] for f in (in_place, gather, batched)}
+    in_place(), gather(), batched()  # warm-up
+    for _ in range(repeats):
+        for f in (in_place, gather, batched):
+            t = time.perf_counter()
+            f()
+            times[f.__name__].append(time.perf_counter() - t)
+    med = {k: float(np.median(v)) for k, v in times.items()}
+    print(f"threads {torch.get_num_threads()}, load {os.getloadavg()[0]:.1f}, matmul rate "
+          f"{matmul_rate(D, O, rows=1500):.1f} GFLOP/s, first layer of {N} models: {flops / 1e9:.1f} GFLOP on valid frames")
+    print(f"in place (per sequence): {med['in_place'] * 1e3:.1f} ms = {flops / med['in_place'] / 1e9:.1f} GFLOP/s; "
+          f"gathered: copy {med['gather'] * 1e3:.1f} ms + batched matmuls {med['batched'] * 1e3:.1f} ms = "
+          f"{(med['gather'] + med['batched']) * 1e3:.1f} ms -> {med['in_place'] / (med['gather'] + med['batched']):.2f}x")
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--config", default="configs/mad_hog_lstm.yaml")
@@ -115,7 +163,12 @@ def main() -> None:
     ap.add_argument("--paths", nargs="+", default=["false", "true"], help="lockstep values to time (false = today)")
     ap.add_argument("--micro", type=int, default=0, metavar="N",
                     help="only time training steps (random data, D=1764, B=10, T=100): one model vs N in lockstep")
+    ap.add_argument("--first-layer", type=int, default=0, metavar="N",
+                    help="only time the first layer of N lockstep models: in place (today) vs gathered + bmm")
     a = ap.parse_args()
+    if a.first_layer:
+        first_layer(a.first_layer)
+        return
     if a.micro:
         print(f"threads {torch.get_num_threads()}, load {os.getloadavg()[0]:.1f}")
         micro(a.micro)
