@@ -16,7 +16,7 @@ TS=${1:?TS_DIR}; OUT=${2:?OUT_DIR}; shift 2
 NAMES=${*:-ItalyPowerDemand ArrowHead OSULeaf ACSF1}
 PY=${PY:-python}
 export MANIPRED_WANDB=0
-declare -A EPOCHS=([ItalyPowerDemand]=60 [ArrowHead]=100 [OSULeaf]=40 [ACSF1]=30 [ACSF1p10]=150)
+declare -A EPOCHS=([ItalyPowerDemand]=60 [ArrowHead]=100 [OSULeaf]=40 [ACSF1]=30 [ACSF1p10]=300)
 declare -A LEVELS=([ItalyPowerDemand]=4 [ArrowHead]=7 [OSULeaf]=8 [ACSF1]=9 [ACSF1p10]=7)   # TCN receptive field > length/2
 for n in $NAMES; do
   base=$n; pool=()
