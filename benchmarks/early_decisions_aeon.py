@@ -1,13 +1,13 @@
 """Reference early classifiers from aeon on the same train/test split as manipred (run in a separate venv).
 
     python -m venv /work/venvs/aeon && /work/venvs/aeon/bin/pip install aeon
-    nice -n 10 /work/venvs/aeon/bin/python benchmarks/early_decisions_aeon.py DATA_DIR OUT.json [NAME ...]
+    nice -n 10 /work/venvs/aeon/bin/python benchmarks/early_decisions_aeon.py DATA_DIR OUT.json [NAME ...] [--seed S]
 
 DATA_DIR holds NAME/NAME_TRAIN.ts and NAME/NAME_TEST.ts (the UCR/UEA files bundled in the aeon wheel under
 aeon/datasets/data/). For every NAME: aeon's ProbabilityThresholdEarlyClassifier and TEASER, both with a
 TimeSeriesForestClassifier (100 trees) as the base classifier at aeon's default 20 classification points,
-random_state 0; fitted on TRAIN, scored on TEST with aeon's own ``score`` (harmonic mean, accuracy,
-earliness) and timed (fit and predict wall seconds).
+random_state 0 (``--seed S``: S, for the spread over seeds); fitted on TRAIN, scored on TEST with aeon's own
+``score`` (harmonic mean, accuracy, earliness) and timed (fit and predict wall seconds).
 """
 from __future__ import annotations
 
@@ -24,6 +24,10 @@ def main(argv: list[str]) -> int:
     from aeon.classification.interval_based import TimeSeriesForestClassifier
     from aeon.datasets import load_from_ts_file
 
+    seed = 0
+    if "--seed" in argv:
+        i = argv.index("--seed")
+        seed, argv = int(argv[i + 1]), argv[:i] + argv[i + 2:]
     data, out = Path(argv[0]), Path(argv[1])
     names = argv[2:] or ["ArrowHead", "ItalyPowerDemand", "OSULeaf", "ACSF1"]
     results = json.loads(out.read_text()) if out.is_file() else {}
@@ -33,21 +37,21 @@ def main(argv: list[str]) -> int:
         for label, make in (
                 ("ProbabilityThresholdEarlyClassifier",
                  lambda: ProbabilityThresholdEarlyClassifier(
-                     estimator=TimeSeriesForestClassifier(n_estimators=100, random_state=0), random_state=0)),
-                ("TEASER", lambda: TEASER(estimator=TimeSeriesForestClassifier(n_estimators=100, random_state=0),
-                                          random_state=0))):
+                     estimator=TimeSeriesForestClassifier(n_estimators=100, random_state=seed), random_state=seed)),
+                ("TEASER", lambda: TEASER(estimator=TimeSeriesForestClassifier(n_estimators=100, random_state=seed),
+                                          random_state=seed))):
             clf = make()
             t0 = time.perf_counter()
             clf.fit(Xtr, ytr)
             t1 = time.perf_counter()
             hm, acc, earl = clf.score(Xte, yte)
             t2 = time.perf_counter()
-            full = TimeSeriesForestClassifier(n_estimators=100, random_state=0).fit(Xtr, ytr)
+            full = TimeSeriesForestClassifier(n_estimators=100, random_state=seed).fit(Xtr, ytr)
             acc_full = float(np.mean(full.predict(Xte) == yte))
             results.setdefault(name, {})[label] = {
                 "hm": float(hm), "acc": float(acc), "earliness": float(earl), "acc_full_length": acc_full,
                 "fit_s": round(t1 - t0, 1), "predict_s": round(t2 - t1, 1),
-                "n_train": int(len(ytr)), "n_test": int(len(yte)), "length": int(Xtr.shape[-1])}
+                "seed": seed, "n_train": int(len(ytr)), "n_test": int(len(yte)), "length": int(Xtr.shape[-1])}
             print(name, label, results[name][label], flush=True)
             out.write_text(json.dumps(results, indent=1))
     return 0
