@@ -6,7 +6,8 @@
 DATA_DIR holds NAME/NAME_TRAIN.ts and NAME/NAME_TEST.ts (the UCR/UEA files bundled in the aeon wheel under
 aeon/datasets/data/). For every NAME: aeon's ProbabilityThresholdEarlyClassifier and TEASER, both with a
 TimeSeriesForestClassifier (100 trees) as the base classifier at aeon's default 20 classification points,
-random_state 0 (``--seed S``: S, for the spread over seeds); fitted on TRAIN, scored on TEST with aeon's own
+random_state 0 (``--seed S``: S, for the spread over seeds; give each seed its own OUT.json, whose entries
+are keyed by NAME and classifier only); fitted on TRAIN, scored on TEST with aeon's own
 ``score`` (harmonic mean, accuracy, earliness) and timed (fit and predict wall seconds).
 """
 from __future__ import annotations
