@@ -11,6 +11,7 @@
 # models clip alike): LR=0.003 CLIP=null are the rounds before 2026-12-16, whose tcn stalled on some seeds.
 # INNER=steps: the 3 inner tuning models train ceil(epochs·3/2) epochs (tuning.max_epochs), as many training
 # examples (optimizer steps, batch 10) as the final model sees on the whole training split; default: same epochs.
+# K_INNER=N: N inner tuning models instead of 3 (tuning.k_inner; each trains on (N-1)/N of the training split).
 set -euo pipefail
 TS=${1:?TS_DIR}; OUT=${2:?OUT_DIR}; shift 2
 NAMES=${*:-ItalyPowerDemand ArrowHead OSULeaf ACSF1}
@@ -37,7 +38,10 @@ model:
     encoder: $enc
     optimizer: {class_path: torch.optim.Adam, init_args: {lr: ${LR:-0.001}}}
 YAML
-    if [ "${INNER:-}" = steps ]; then echo "tuning: {max_epochs: $(( (EPOCHS[$n] * 3 + 1) / 2 ))}" >> "$run.yaml"; fi
+    tuning=()
+    if [ "${INNER:-}" = steps ]; then tuning+=("max_epochs: $(( (EPOCHS[$n] * 3 + 1) / 2 ))"); fi
+    if [ -n "${K_INNER:-}" ]; then tuning+=("k_inner: $K_INNER"); fi
+    if [ ${#tuning[@]} -gt 0 ]; then t=$(printf ', %s' "${tuning[@]}"); echo "tuning: {${t:2}}" >> "$run.yaml"; fi
 
     start=$(date +%s)
     $PY -m manipred.cli fit --config "$run.yaml" > "$run.log" 2>&1

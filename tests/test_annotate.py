@@ -316,8 +316,12 @@ def test_command_errors(tmp_path, capsys):
 
 @pytest.mark.slow
 def test_command_serves_and_stops_on_ctrl_c(root):
+    """Started with SIGINT ignored, as any command started with ``&`` from a script is (and as this test was
+    whenever the suite itself ran that way): Ctrl-C must still stop the server. Broken on purpose: without
+    ``webpage.serve.run`` setting the handler, the command never stops."""
     proc = subprocess.Popen([sys.executable, "-m", "manipred.cli", "annotate", str(root), "--port", "0",
-                             "--no-browser"], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=REPO)
+                             "--no-browser"], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=REPO,
+                            preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_IGN))
     try:
         line = proc.stdout.readline()
         assert "4 clips, 3 still missing labels" in line, line + proc.stderr.read()
@@ -328,7 +332,7 @@ def test_command_serves_and_stops_on_ctrl_c(root):
         with urllib.request.urlopen(url.replace("index.html", "api/frame?seq=b&t=3"), timeout=30) as r:
             assert r.headers["Content-Type"] == "image/jpeg"
         proc.send_signal(signal.SIGINT)
-        out, err = proc.communicate(timeout=120)  # a loaded CI machine: 30 s once ran out
+        out, err = proc.communicate(timeout=120)  # a loaded CI machine is slow to start, not to stop
     finally:
         if proc.poll() is None:
             proc.kill()

@@ -15,6 +15,7 @@ import functools
 import http.server
 import ipaddress
 import json
+import signal
 import threading
 import urllib.parse
 from dataclasses import dataclass, field
@@ -167,13 +168,21 @@ def url_of(srv: http.server.HTTPServer, page: str = "") -> str:
 
 
 def run(srv: http.server.HTTPServer, message: str, on_stop: Callable[[], None] | None = None) -> None:
-    """Serve until Ctrl-C (or until ``srv.shutdown()`` from another thread), then close everything."""
+    """Serve until Ctrl-C (or until ``srv.shutdown()`` from another thread), then close everything.
+
+    Ctrl-C works even when the process started with SIGINT ignored (any command started with ``&`` from a
+    script inherits that, and Python then never raises ``KeyboardInterrupt``): the handler is set while serving."""
+    old = None
+    if threading.current_thread() is threading.main_thread():
+        old = signal.signal(signal.SIGINT, signal.default_int_handler)
     print(message, flush=True)
     try:
         srv.serve_forever()
     except KeyboardInterrupt:
         print("stopped", flush=True)
     finally:
+        if old is not None:
+            signal.signal(signal.SIGINT, old)
         srv.server_close()
         if on_stop is not None:
             on_stop()
