@@ -226,8 +226,9 @@ def _train_set(n=30, seed=0):
 @pytest.mark.parametrize("objective,alpha", [("hm", 0.5), ("cost", 0.8), ("cost", 0.2)])
 def test_tuning_picks_the_best_candidate(objective, alpha):
     """Brute force over the rule's candidates (each scored with ``decide``) agrees with ``tune``. Broken on
-    purpose once (the cost sign flipped, so the worst setting won): the cost cases failed."""
-    preds = _train_set()
+    purpose once (the cost sign flipped, so the worst setting won): the cost cases failed. 12 sequences: the
+    brute force scores each of the ~1600 candidates sequence by sequence."""
+    preds = _train_set(12)
     cfg = TuningConfig(objective=objective, alpha=alpha, select="best")
     tuned, info = tune(build("threshold"), preds, cfg)
     def score(s):  # written out here, independent of TuningConfig.score
