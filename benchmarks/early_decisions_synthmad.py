@@ -28,6 +28,7 @@ from manipred.evaluation import evaluate
 
 RULES = {"before (stable k=5, τ=0.5)": (UNTUNED_FALLBACK, None),
          "after (default: threshold, gate, conservative)": ({"name": "threshold"}, TuningConfig()),
+         "conservative 0.5 (candidate default, session 8)": ({"name": "threshold"}, TuningConfig(tolerance=0.5)),
          "last round's default (no gate, best)": ({"name": "threshold", "min_frames": 0},
                                                   TuningConfig(select="best"))}
 VARIANTS = {"teaser (default tuning)": ({"name": "teaser"}, TuningConfig()),
