@@ -12,6 +12,7 @@ are keyed by NAME and classifier only); fitted on TRAIN, scored on TEST with aeo
 """
 from __future__ import annotations
 
+import argparse
 import json
 import sys
 import time
@@ -20,17 +21,23 @@ from pathlib import Path
 import numpy as np
 
 
+def parse(argv: list[str]) -> argparse.Namespace:
+    p = argparse.ArgumentParser(prog="early_decisions_aeon.py", description=__doc__.splitlines()[0])
+    p.add_argument("data", type=Path, help="folder with NAME/NAME_TRAIN.ts and NAME/NAME_TEST.ts")
+    p.add_argument("out", type=Path, help="results JSON (extended in place, one per seed)")
+    p.add_argument("names", nargs="*", help="data sets (default: the four development sets)")
+    p.add_argument("--seed", type=int, default=0, help="random_state of both classifiers and their forests")
+    return p.parse_args(argv)
+
+
 def main(argv: list[str]) -> int:
     from aeon.classification.early_classification import TEASER, ProbabilityThresholdEarlyClassifier
     from aeon.classification.interval_based import TimeSeriesForestClassifier
     from aeon.datasets import load_from_ts_file
 
-    seed = 0
-    if "--seed" in argv:
-        i = argv.index("--seed")
-        seed, argv = int(argv[i + 1]), argv[:i] + argv[i + 2:]
-    data, out = Path(argv[0]), Path(argv[1])
-    names = argv[2:] or ["ArrowHead", "ItalyPowerDemand", "OSULeaf", "ACSF1"]
+    a = parse(argv)
+    seed, data, out = a.seed, a.data, a.out
+    names = a.names or ["ArrowHead", "ItalyPowerDemand", "OSULeaf", "ACSF1"]
     results = json.loads(out.read_text()) if out.is_file() else {}
     for name in names:
         Xtr, ytr = load_from_ts_file(str(data / name / f"{name}_TRAIN.ts"))
