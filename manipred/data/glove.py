@@ -3,7 +3,6 @@ to video frame times, and normalisation to [0, 1]."""
 from __future__ import annotations
 
 import numpy as np
-from scipy import signal
 
 LBF_TO_N = 4.448  # the paper's factor: sensor calibration is in pounds-force
 
@@ -28,6 +27,8 @@ def notch(x: np.ndarray, fs: float, mains_hz: float = 50.0, quality: float = 30.
     x = np.asarray(x, dtype=np.float64)
     if mains_hz <= 0 or mains_hz >= fs / 2 or x.shape[0] < 16:
         return x
+    from scipy import signal  # here, not at the top: scipy.signal costs seconds to import, and only this needs it
+
     b, a = signal.iirnotch(mains_hz, quality, fs)
     return signal.filtfilt(b, a, x, axis=0, padlen=min(3 * max(len(a), len(b)), x.shape[0] - 1))
 

@@ -188,6 +188,8 @@ def run(preset: str = "quickstart", out: str | Path | None = None, seed: int = 0
     if workers > 1:
         # forkserver: a fork of a process that already runs torch/OpenCV thread pools can deadlock in the child
         ctx = mp.get_context("forkserver" if "forkserver" in mp.get_all_start_methods() else "spawn")
+        if ctx.get_start_method() == "forkserver":  # the server imports the renderer once; its children inherit it
+            ctx.set_forkserver_preload(["manipred.synth.generate"])
         with ctx.Pool(workers) as pool:
             for sid in pool.imap_unordered(_job, jobs, chunksize=1):
                 rendered.append(sid)
