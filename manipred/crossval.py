@@ -31,9 +31,9 @@ def _fold_seconds(done: Path) -> float | None:
 
 
 def run_crossval(argv: list[str], data: dict, out: Path, only: list[str] | None = None,
-                 lockstep: bool | None = None) -> dict:
+                 lockstep: bool | None = None, plots: bool = True) -> dict:
     from manipred.evaluation.folds import aggregate
-    from manipred.evaluation.plots import plot_all
+    from manipred.evaluation.plots import clear_figures, plot_all
     from manipred.evaluation.report import render_report
     from manipred.lightning_cli import run_lightning
 
@@ -71,7 +71,10 @@ def run_crossval(argv: list[str], data: dict, out: Path, only: list[str] | None 
                     for name, m in per_fold.items()}
     write_json(out / "metrics.json", agg)
     save_predictions(all_preds, out / "predictions.npz")
-    plot_all(all_preds, agg, out / "plots")
+    if plots:
+        plot_all(all_preds, agg, out / "plots")
+    else:
+        clear_figures(out / "plots")
     first = out / "folds" / safe_filename(folds[0].name)
     cfgs = sorted(first.glob("lightning_logs/version_*/config.yaml"))
     if cfgs:
@@ -109,7 +112,8 @@ def main(argv: list[str]) -> int:
         a.folds = [fold[-1].partition("=")[2] if "=" in fold[-1] else fold[-1]]
     cfg = parse_config(["fit", *fit_args])
     out = Path(a.out or cfg.trainer.get("default_root_dir") or "runs/crossval")
-    run_crossval(argv=fit_args, data=plain(cfg.data), out=out, only=a.folds, lockstep=cfg.get("lockstep"))
+    run_crossval(argv=fit_args, data=plain(cfg.data), out=out, only=a.folds, lockstep=cfg.get("lockstep"),
+                 plots=cfg.get("plots", True))
     return 0
 
 def _split_options(argv: list[str], flags: tuple[str, ...]) -> tuple[list[str], list[str]]:

@@ -52,6 +52,9 @@ class ManipredCLI(LightningCLI):
                                  "(manipred.models.lockstep), when the model supports it. crossval: every fold's "
                                  "final and inner tuning models, by default. fit: its inner tuning models, by "
                                  "default on a GPU only. false: one Lightning fit each")
+        parser.add_argument("--plots", type=bool, default=True,
+                            help="write the figures (plots/) after testing; false: metrics.json, report.md and "
+                                 "predictions.npz only, and no stale figure is left (quicker sweeps and checks)")
         parser.add_argument("--lockstep_weights", type=Optional[str], default=None,
                             help="(set by crossval) the fold's weights trained in lockstep: fit trains nothing")
         parser.set_defaults({"model": {"class_path": "manipred.models.module.ManipulationModule"}})
@@ -224,7 +227,7 @@ class ManipredCLI(LightningCLI):
             return
         metrics = write_results(self.model.test_predictions, self._run_dir(), self._eval_settings(),
                                 title=f"manipred {stage}: {self._run_dir().name}", config_text=self._config_text(),
-                                decision=self._decision_record())
+                                decision=self._decision_record(), plots=self._cfg().get("plots", True))
         log_final_metrics(self.trainer, metrics)
         print(summary_line(metrics, self._run_dir()))
 

@@ -9,12 +9,13 @@ from manipred.io import write_json, write_text
 
 
 def write_results(preds: list[SequencePrediction], run_dir: str | Path, eval_settings: dict | None = None,
-                  title: str = "manipred run", config_text: str | None = None, decision: dict | None = None) -> dict:
-    """``decision``: the run's decision record ``{"rule": {name, **params}, "tuning": {...} | None}`` (as stored
+                  title: str = "manipred run", config_text: str | None = None, decision: dict | None = None,
+                  plots: bool = True) -> dict:
+    """``plots=False`` writes no figures (and removes any left in ``plots/`` by an earlier run). ``decision``: the run's decision record ``{"rule": {name, **params}, "tuning": {...} | None}`` (as stored
     in the checkpoint); the metrics' decision block uses that rule and ``metrics["tuning"]`` records how it
     was tuned. Without it the evaluator's default (the stable rule of ``eval_settings``) is used."""
     from manipred.evaluation.metrics import EvalConfig, evaluate
-    from manipred.evaluation.plots import plot_all
+    from manipred.evaluation.plots import clear_figures, plot_all
     from manipred.evaluation.report import render_report
 
     if not preds:
@@ -34,6 +35,9 @@ def write_results(preds: list[SequencePrediction], run_dir: str | Path, eval_set
         metrics["tuning"] = decision.get("tuning")
     save_predictions(preds, run_dir / "predictions.npz")
     write_json(run_dir / "metrics.json", metrics)
-    plot_all(preds, metrics, run_dir / "plots")
+    if plots:
+        plot_all(preds, metrics, run_dir / "plots")
+    else:
+        clear_figures(run_dir / "plots")
     write_text(run_dir / "report.md", render_report(metrics, title, config_text))
     return metrics

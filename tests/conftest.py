@@ -76,12 +76,12 @@ def vf_configs(tmp_path: Path, data: dict, epochs: int, lstm: dict | None = None
 
     lstm = lstm or {"name": "lstm", "hidden": 8, "proj": 8}
     module = "manipred.models.module.ManipulationModule"
-    force = {"trainer": {"max_epochs": epochs, "default_root_dir": str(tmp_path / "force"), "accelerator": "cpu"},
+    force = {"plots": False, "trainer": {"max_epochs": epochs, "default_root_dir": str(tmp_path / "force"), "accelerator": "cpu"},
              "data": data, "model": {"class_path": module,
                                      "init_args": {"encoder": lstm, "heads": {"force": {"name": "force"}}}}}
     (tmp_path / "force.yaml").write_text(yaml.safe_dump(force))
     fckpt = tmp_path / "force" / "model.ckpt"
-    cfg = {"trainer": {"max_epochs": epochs, "default_root_dir": str(tmp_path / "run"), "accelerator": "cpu"},
+    cfg = {"plots": False, "trainer": {"max_epochs": epochs, "default_root_dir": str(tmp_path / "run"), "accelerator": "cpu"},
            "data": action_data or data, "model": {"class_path": module, "init_args": {
                "encoder": lstm, "force_stage": {"config": str(tmp_path / "force.yaml"), "ckpt": str(fckpt)}}}}
     return cfg, fckpt

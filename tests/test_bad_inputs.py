@@ -31,7 +31,7 @@ def rewrite(root: Path, fn) -> None:
 
 
 def config(tmp: Path, root: Path, **data) -> Path:
-    cfg = {"trainer": {"max_epochs": 1, "default_root_dir": str(tmp / "run"), "accelerator": "cpu"},
+    cfg = {"plots": False, "trainer": {"max_epochs": 1, "default_root_dir": str(tmp / "run"), "accelerator": "cpu"},
            "data": {"dataset": {"name": "manifest", "root": str(root)}, "tracker": "boxes",
                     "cache_dir": str(tmp / "cache"), **data},
            "model": {"class_path": "manipred.models.module.ManipulationModule",

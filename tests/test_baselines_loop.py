@@ -31,7 +31,7 @@ def _odd_dataset(root):
 
 
 def _config(tmp, root, name, decision=None, **trainer):
-    cfg = {"trainer": {"max_epochs": 1, "default_root_dir": str(tmp / name), "accelerator": "cpu", **trainer},
+    cfg = {"plots": False, "trainer": {"max_epochs": 1, "default_root_dir": str(tmp / name), "accelerator": "cpu", **trainer},
            "data": {"dataset": {"name": "manifest", "root": str(root)}, "batch_size": 4},
            "model": {"class_path": "manipred.baselines.module.BaselineModule",
                      "init_args": {"baseline": {"name": "svm", "window": 8, "stride": 2, "pca_components": 8}}}}

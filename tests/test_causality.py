@@ -35,7 +35,7 @@ def test_prediction_on_a_cut_clip_is_a_prefix_of_the_full_clips(kind, data, tmp_
     features (frame t then saw frames after t): the lstm's cut-clip rows differed from the full clip's.
     V+F has its own test below."""
     class_path, init = MODELS[kind]
-    cfg = {"trainer": {"max_epochs": 1, "default_root_dir": str(tmp_path / "fit"), "accelerator": "cpu"},
+    cfg = {"plots": False, "trainer": {"max_epochs": 1, "default_root_dir": str(tmp_path / "fit"), "accelerator": "cpu"},
            "data": {"dataset": {"name": "manifest", "root": str(data)}, "batch_size": 4},
            "model": {"class_path": class_path, "init_args": init}}
     (tmp_path / "cfg.yaml").write_text(yaml.safe_dump(cfg))
@@ -69,7 +69,7 @@ def test_vf_prediction_on_a_cut_clip_is_a_prefix_of_the_full_clips(data, tmp_pat
     difference 2.4e-04 against atol 1e-06). Broken again the same way in ``ManipulationNet.inputs`` (forces
     divided by their maximum over the padded time axis) after V+F moved into the model: failed at t=0 too."""
     root = {"name": "manifest", "root": str(data)}
-    force_cfg = {"trainer": {"max_epochs": 1, "default_root_dir": str(tmp_path / "force"), "accelerator": "cpu"},
+    force_cfg = {"plots": False, "trainer": {"max_epochs": 1, "default_root_dir": str(tmp_path / "force"), "accelerator": "cpu"},
                  "data": {"dataset": root, "batch_size": 4},
                  "model": {"class_path": "manipred.models.module.ManipulationModule",
                            "init_args": {"encoder": {"name": "lstm", "hidden": 8, "proj": 8},
@@ -78,7 +78,7 @@ def test_vf_prediction_on_a_cut_clip_is_a_prefix_of_the_full_clips(data, tmp_pat
     fckpt = tmp_path / "force" / "model.ckpt"
     vf = {"dataset": root, "batch_size": 4}
     stage = {"config": str(tmp_path / "force.yaml"), "ckpt": str(fckpt)}
-    cfg = {"trainer": {"max_epochs": 1, "default_root_dir": str(tmp_path / "fit"), "accelerator": "cpu"},
+    cfg = {"plots": False, "trainer": {"max_epochs": 1, "default_root_dir": str(tmp_path / "fit"), "accelerator": "cpu"},
            "data": vf, "model": {"class_path": "manipred.models.module.ManipulationModule",
                                  "init_args": {"encoder": {"name": "lstm", "hidden": 8, "proj": 8},
                                                "force_stage": stage}}}

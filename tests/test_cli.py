@@ -10,8 +10,8 @@ from manipred.cli import main
 from tests.conftest import REPO
 
 
-def _cfg(tmp_path, root, encoder=None, **model):
-    cfg = {"trainer": {"max_epochs": 3, "default_root_dir": str(tmp_path / "run"), "accelerator": "cpu"},
+def _cfg(tmp_path, root, encoder=None, plots=False, **model):
+    cfg = {"plots": plots, "trainer": {"max_epochs": 3, "default_root_dir": str(tmp_path / "run"), "accelerator": "cpu"},
            "data": {"dataset": {"name": "manifest", "root": str(root)}, "batch_size": 4},
            "model": {"class_path": "manipred.models.module.ManipulationModule",
                      "init_args": {"encoder": encoder or {"name": "lstm", "hidden": 8, "proj": 8}, **model}}}
@@ -22,7 +22,7 @@ def _cfg(tmp_path, root, encoder=None, **model):
 
 @pytest.mark.slow
 def test_fit_writes_metrics_report_plots_and_checkpoint(tmp_path, feature_dataset, capsys):
-    cfg = _cfg(tmp_path, feature_dataset)
+    cfg = _cfg(tmp_path, feature_dataset, plots=True)
     assert main(["fit", "--config", str(cfg)]) == 0
     run = tmp_path / "run"
     m = json.loads((run / "metrics.json").read_text())
@@ -37,6 +37,11 @@ def test_fit_writes_metrics_report_plots_and_checkpoint(tmp_path, feature_datase
     assert main(["test", "--config", str(cfg), "--ckpt_path", str(run / "model.ckpt")]) == 0
     m2 = json.loads((run / "metrics.json").read_text())
     assert m2["acc_frame"] == pytest.approx(m["acc_frame"])
+    # --plots false: results as always, and no figure left from the run before
+    (run / "metrics.json").unlink()
+    assert main(["test", "--config", str(cfg), "--ckpt_path", str(run / "model.ckpt"), "--plots", "false"]) == 0
+    assert json.loads((run / "metrics.json").read_text())["acc_frame"] == pytest.approx(m["acc_frame"])
+    assert not any(p.suffix == ".png" for p in (run / "plots").iterdir())
 
 
 def test_print_config_is_complete(tmp_path, feature_dataset, capsys):
@@ -94,6 +99,7 @@ def test_crossval_two_folds_resumes(tmp_path, capsys):
     mean = sum(f["acc_frame"] for f in folds.values()) / 2
     assert agg["acc_frame"] == pytest.approx(mean)
     assert (out / "report.md").is_file() and (out / "predictions.npz").is_file()
+    assert not list(out.rglob("*.png"))  # plots: false reaches every fold and the aggregate
     capsys.readouterr()
     assert main(["crossval", "--config", str(cfg), "--out", str(out)]) == 0
     assert capsys.readouterr().out.count("done before, skipped") == 2

@@ -16,7 +16,7 @@ from tests.conftest import make_feature_dataset
 
 
 def _config(tmp, root, run, **extra) -> str:
-    cfg = {"seed_everything": 0,
+    cfg = {"seed_everything": 0, "plots": False,
            "trainer": {"max_epochs": 2, "default_root_dir": str(run), "accelerator": "cpu"},
            "data": {"dataset": {"name": "manifest", "root": str(root)}, "cache_dir": str(tmp / "cache")},
            "model": {"class_path": "manipred.models.module.ManipulationModule",
@@ -50,7 +50,7 @@ def tuned(tmp_path_factory):
     mp.setattr(tuning, "tune", spy_tune)
     mp.setattr(inner_cv.InnerData, "__init__", spy_init)
     try:
-        cfg = _config(tmp, root, tmp / "run")
+        cfg = _config(tmp, root, tmp / "run", plots=True)  # the decision curve figure is checked
         assert main(["fit", "--config", cfg]) == 0
     finally:
         mp.undo()
@@ -132,7 +132,7 @@ def test_pinned_rule_trains_no_inner_models(tmp_path, monkeypatch):
 @pytest.mark.slow
 def test_baseline_is_tuned_through_the_same_loop(tmp_path):
     root = make_feature_dataset(tmp_path / "feats", subjects=3, reps=2)
-    cfg = {"seed_everything": 0, "trainer": {"max_epochs": 1, "default_root_dir": str(tmp_path / "run"),
+    cfg = {"seed_everything": 0, "plots": False, "trainer": {"max_epochs": 1, "default_root_dir": str(tmp_path / "run"),
                                              "accelerator": "cpu"},
            "data": {"dataset": {"name": "manifest", "root": str(root)}, "cache_dir": str(tmp_path / "cache")},
            "model": {"class_path": "manipred.baselines.module.BaselineModule",

@@ -126,7 +126,7 @@ def test_small_sensor_set_through_fit(tmp_path):
     check disabled: the NaN probabilities stop the run (SequencePrediction); with the old uniform rule for NaN
     rows in ``restricted_softmax`` back as well, metrics.json says acc_video 0.10, the issue's silent answer."""
     root = _sensor_dataset(tmp_path / "sensor")
-    cfg = {"trainer": {"max_epochs": 1, "default_root_dir": str(tmp_path / "run"), "accelerator": "cpu"},
+    cfg = {"plots": False, "trainer": {"max_epochs": 1, "default_root_dir": str(tmp_path / "run"), "accelerator": "cpu"},
            "data": {"dataset": {"name": "manifest", "root": str(root)}, "fold": "s5", "batch_size": 10},
            "model": {"class_path": "manipred.baselines.module.BaselineModule", "init_args": {"baseline": "hmm"}}}
     (tmp_path / "cfg.yaml").write_text(yaml.safe_dump(cfg))

@@ -25,7 +25,7 @@ def tiny(tmp_path_factory):
 
 def write_cfg(tmp_path, root, cache, run="run", workers=0):
     c = {"seed_everything": 3,
-         "trainer": {"max_epochs": 3, "default_root_dir": str(tmp_path / run), "accelerator": "cpu"},
+         "plots": False, "trainer": {"max_epochs": 3, "default_root_dir": str(tmp_path / run), "accelerator": "cpu"},
          "data": {"dataset": {"name": "manifest", "root": str(root)}, "tracker": "camshift",
                   "backbone": {"name": "hog", "input_size": 64}, "cache_dir": str(cache), "batch_size": 4,
                   "num_workers": workers},

@@ -131,7 +131,7 @@ def test_ts_pair_imports_and_fits_predefined(tmp_path):
     assert main(["import", "ts", str(tr), str(te), "--out", str(out)]) == 0
     assert main(["validate", str(out)]) == 0
     cfg = {"seed_everything": 0,
-           "trainer": {"max_epochs": 3, "default_root_dir": str(tmp_path / "run"), "accelerator": "cpu"},
+           "plots": False, "trainer": {"max_epochs": 3, "default_root_dir": str(tmp_path / "run"), "accelerator": "cpu"},
            "data": {"dataset": {"name": "manifest", "root": str(out)}, "split": "predefined",
                     "cache_dir": str(tmp_path / "cache"), "batch_size": 4},
            "model": {"class_path": "manipred.models.module.ManipulationModule",

@@ -52,7 +52,7 @@ def test_crossval_trains_without_the_held_out_subject_and_folds_cover_the_datase
     on every sequence (``self.train_items = items``): the spy saw the held-out subject in every fold, on both
     paths."""
     root = make_feature_dataset(tmp_path / "d", subjects=3, reps=1)
-    cfg = {"trainer": {"max_epochs": 2, "accelerator": "cpu"},
+    cfg = {"plots": False, "trainer": {"max_epochs": 2, "accelerator": "cpu"},
            "data": {"dataset": {"name": "manifest", "root": str(root)}, "batch_size": 4},
            "model": {"class_path": "manipred.models.module.ManipulationModule",
                      "init_args": {"encoder": {"name": "lstm", "hidden": 8, "proj": 8}}}}

@@ -83,7 +83,7 @@ def test_unsupported_models_are_named():
 
 
 def _cfg(tmp_path, root, run, model=None, epochs=3):
-    c = {"seed_everything": 3, "trainer": {"max_epochs": epochs, "default_root_dir": str(tmp_path / run),
+    c = {"seed_everything": 3, "plots": False, "trainer": {"max_epochs": epochs, "default_root_dir": str(tmp_path / run),
                                            "accelerator": "cpu"},
          "data": {"dataset": {"name": "manifest", "root": str(root)}, "batch_size": 4,
                   "cache_dir": str(tmp_path / "cache")},

@@ -13,7 +13,7 @@ from manipred.cli import main
 def test_fit_logs_csv_and_offline_wandb(tmp_path, feature_dataset, monkeypatch):
     monkeypatch.delenv("MANIPRED_WANDB", raising=False)
     monkeypatch.setenv("WANDB_MODE", "offline")
-    cfg = {"trainer": {"max_epochs": 2, "default_root_dir": str(tmp_path / "run"), "accelerator": "cpu"},
+    cfg = {"plots": False, "trainer": {"max_epochs": 2, "default_root_dir": str(tmp_path / "run"), "accelerator": "cpu"},
            "data": {"dataset": {"name": "manifest", "root": str(feature_dataset)}, "batch_size": 4},
            "model": {"class_path": "manipred.models.module.ManipulationModule",
                      "init_args": {"encoder": {"name": "lstm", "hidden": 8, "proj": 8}}}}
@@ -49,7 +49,7 @@ def test_ddp_two_cpu_processes_aggregate_metrics_and_log_once(tmp_path, feature_
 
     from manipred.data.manifest import load_dataset
 
-    cfg = {"trainer": {"max_epochs": 1, "default_root_dir": str(tmp_path / "run"), "accelerator": "cpu",
+    cfg = {"plots": False, "trainer": {"max_epochs": 1, "default_root_dir": str(tmp_path / "run"), "accelerator": "cpu",
                        "strategy": "ddp", "devices": 2},
            "data": {"dataset": {"name": "manifest", "root": str(feature_dataset)}, "batch_size": 4},
            "model": {"class_path": "manipred.models.module.ManipulationModule",
@@ -70,7 +70,7 @@ def test_ddp_two_cpu_processes_aggregate_metrics_and_log_once(tmp_path, feature_
 
 
 def _cfg(tmp_path, feature_dataset, run="run"):
-    cfg = {"trainer": {"max_epochs": 1, "default_root_dir": str(tmp_path / run), "accelerator": "cpu"},
+    cfg = {"plots": False, "trainer": {"max_epochs": 1, "default_root_dir": str(tmp_path / run), "accelerator": "cpu"},
            "data": {"dataset": {"name": "manifest", "root": str(feature_dataset)}, "batch_size": 4},
            "model": {"class_path": "manipred.models.module.ManipulationModule",
                      "init_args": {"encoder": {"name": "lstm", "hidden": 8, "proj": 8}}}}

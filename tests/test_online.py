@@ -29,7 +29,7 @@ def trained(tmp_path_factory):
     tmp = tmp_path_factory.mktemp("online")
     root = synth.generate("tiny", tmp / "d", progress=False)
     cfg = {"seed_everything": 0,
-           "trainer": {"max_epochs": 2, "default_root_dir": str(tmp / "run"), "accelerator": "cpu"},
+           "plots": False, "trainer": {"max_epochs": 2, "default_root_dir": str(tmp / "run"), "accelerator": "cpu"},
            "data": {"dataset": {"name": "manifest", "root": str(root)}, "tracker": "camshift", "backbone": "hog",
                     "cache_dir": str(tmp / "cache")},
            "model": {"class_path": "manipred.models.module.ManipulationModule",

@@ -36,7 +36,7 @@ def kill_when(proc, cond, timeout=120):
 
 
 def cfg(tmp_path, root, epochs, run="run", batch_size=4, encoder=None, decision=None):
-    c = {"trainer": {"max_epochs": epochs, "default_root_dir": str(tmp_path / run), "accelerator": "cpu"},
+    c = {"plots": False, "trainer": {"max_epochs": epochs, "default_root_dir": str(tmp_path / run), "accelerator": "cpu"},
          "data": {"dataset": {"name": "manifest", "root": str(root)}, "batch_size": batch_size},
          "model": {"class_path": "manipred.models.module.ManipulationModule",
                    "init_args": {"encoder": encoder or {"name": "lstm", "hidden": 8, "proj": 8}}}}

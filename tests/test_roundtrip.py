@@ -65,7 +65,7 @@ def test_predict_and_test_in_a_new_process_equal_the_fit(kind, data, tmp_path):
     The plugin part was seen failing before a frames folder replaced box.mp4 as the source (the decoder's
     own warning made it two lines)."""
     class_path, init = MODELS[kind]
-    cfg = {"trainer": {"max_epochs": 1, "default_root_dir": str(tmp_path / "fit"), "accelerator": "cpu"},
+    cfg = {"plots": False, "trainer": {"max_epochs": 1, "default_root_dir": str(tmp_path / "fit"), "accelerator": "cpu"},
            "data": {"dataset": {"name": "manifest", "root": str(data)}, "batch_size": 4},
            "model": {"class_path": class_path, "init_args": init}}
     (tmp_path / "cfg.yaml").write_text(yaml.safe_dump(cfg))

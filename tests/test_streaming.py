@@ -44,7 +44,7 @@ def test_stream_equals_offline_without_boxes_and_all_classes(kind, noboxes, tmp_
     both cases failed on that clip (assert_allclose: svm "Mismatched elements: 138 / 140 (98.6%)", max absolute
     difference 0.82; lstm "137 / 140 (97.9%)", max absolute difference 2.0e-03)."""
     class_path, init = MODELS[kind]
-    cfg = {"trainer": {"max_epochs": 2, "default_root_dir": str(tmp_path / "run"), "accelerator": "cpu"},
+    cfg = {"plots": False, "trainer": {"max_epochs": 2, "default_root_dir": str(tmp_path / "run"), "accelerator": "cpu"},
            "data": {"dataset": {"name": "manifest", "root": str(noboxes)}, "tracker": "camshift",
                     "backbone": {"name": "hog", "input_size": 64}, "cache_dir": str(tmp_path / "cache"),
                     "label_space": "all", "batch_size": 4},

@@ -25,7 +25,7 @@ def _write(path, obj):
 
 def _base(tmp, root):
     return _write(tmp / "base.yaml", {
-        "trainer": {"max_epochs": 1, "default_root_dir": str(tmp / "run"), "accelerator": "cpu"},
+        "plots": False, "trainer": {"max_epochs": 1, "default_root_dir": str(tmp / "run"), "accelerator": "cpu"},
         "data": {"dataset": {"name": "manifest", "root": str(root)}, "batch_size": 4},
         "model": {"class_path": "manipred.models.module.ManipulationModule",
                   "init_args": {"encoder": {"name": "lstm", "hidden": 8, "proj": 8}}},

@@ -20,7 +20,7 @@ SWEEPS = sorted((REPO / "configs" / "sweeps").glob("*.yaml"))
 
 def _config(tmp_path, **extra):
     """A config whose data would be generated under tmp/synth and cached under tmp/cache if anything read it."""
-    cfg = {"trainer": {"max_epochs": 1, "default_root_dir": str(tmp_path / "run"), "accelerator": "cpu"},
+    cfg = {"plots": False, "trainer": {"max_epochs": 1, "default_root_dir": str(tmp_path / "run"), "accelerator": "cpu"},
            "data": {"dataset": {"name": "synth", "preset": "tiny", "root": str(tmp_path / "synth")},
                     "tracker": "camshift", "cache_dir": str(tmp_path / "cache")},
            "model": {"class_path": "manipred.models.module.ManipulationModule",
@@ -207,7 +207,7 @@ def test_crossval_takes_fits_dotted_overrides(tmp_path):
     from tests.conftest import make_feature_dataset
 
     root = make_feature_dataset(tmp_path / "d", subjects=2, reps=2)
-    cfg = {"trainer": {"max_epochs": 3, "default_root_dir": str(tmp_path / "run"), "accelerator": "cpu"},
+    cfg = {"plots": False, "trainer": {"max_epochs": 3, "default_root_dir": str(tmp_path / "run"), "accelerator": "cpu"},
            "data": {"dataset": {"name": "manifest", "root": str(root)}, "batch_size": 4},
            "model": {"class_path": "manipred.models.module.ManipulationModule",
                      "init_args": {"encoder": {"name": "lstm", "hidden": 4, "proj": 8}}},

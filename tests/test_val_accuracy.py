@@ -58,7 +58,7 @@ def test_val_acc_frame_under_ddp_counts_every_frame_once(tmp_path):
     rows = list(csv.DictReader(open(root / "manifest.csv")))
     rows = [r for r in rows if r["seq_id"] != next(r["seq_id"] for r in rows if r["subject"] == "s2")]
     write_dataset(root, json.loads((root / "dataset.json").read_text()), rows)
-    cfg = {"trainer": {"max_epochs": 1, "default_root_dir": str(tmp_path / "fit"), "accelerator": "cpu"},
+    cfg = {"plots": False, "trainer": {"max_epochs": 1, "default_root_dir": str(tmp_path / "fit"), "accelerator": "cpu"},
            "data": {"dataset": {"name": "manifest", "root": str(root)}, "batch_size": 4},
            "model": {"class_path": "manipred.models.module.ManipulationModule",
                      "init_args": {"encoder": {"name": "lstm", "hidden": 8, "proj": 8}}}}

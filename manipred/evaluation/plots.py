@@ -299,7 +299,12 @@ def plot_all(preds: list[SequencePrediction] | None, metrics: dict, out_dir: str
         f = plot_force_traces(preds, out / "force_traces.png")
         if f is not None:
             paths.append(f)
-    for name in FIGURES:
-        if out / name not in paths:
-            (out / name).unlink(missing_ok=True)
+    clear_figures(out, keep=paths)
     return paths
+
+
+def clear_figures(out_dir: str | Path, keep: list[Path] = ()) -> None:
+    """Remove this module's figures from ``out_dir`` except ``keep``: none is left from an earlier run."""
+    for name in FIGURES:
+        if Path(out_dir) / name not in keep:
+            (Path(out_dir) / name).unlink(missing_ok=True)
