@@ -28,10 +28,12 @@ def shrink(cfg_path: Path, shared: Path, out: Path) -> Path:
     data["dataset"] = {**(HAF_TINY if haf else MAD_TINY), "root": str(shared / ("haf-tiny" if haf else "mad-tiny"))}
     data["cache_dir"] = str(shared / "cache")
     bb = data.get("backbone")
+    if isinstance(bb, dict) and bb.get("precision") == "bf16":
+        # fp32: bf16 convolutions run about 4x slower than fp32 on a CPU without AMX (VGG16's 15.5 GFLOP a patch
+        # took minutes); bf16 is checked against fp32 in test_backbones
+        data["backbone"] = bb = {**bb, "precision": "fp32"}
     if isinstance(bb, dict) and bb.get("name") == "vgg16":
-        # the test has no ImageNet VGG16 weights; fp32: 15.5 GFLOP a patch in bf16 takes minutes on a CPU without
-        # AMX (bf16 is checked against fp32 in test_backbones)
-        data["backbone"] = {**bb, "pretrained": False, "precision": "fp32"}
+        data["backbone"] = {**bb, "pretrained": False}  # the test has no ImageNet VGG16 weights
     if isinstance(bb, dict) and bb.get("name") in ("vgg16", "efficientnet_lite0", "timm") and not haf:
         # CNNs cost 0.4-15 GFLOP a patch: a smaller clip set keeps these tests to seconds (VGG16, 15.5: smaller still)
         vgg = bb["name"] == "vgg16"

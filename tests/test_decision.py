@@ -223,19 +223,26 @@ def _train_set(n=30, seed=0):
     return out
 
 
-@pytest.mark.parametrize("objective,alpha", [("hm", 0.5), ("cost", 0.8), ("cost", 0.2)])
-def test_tuning_picks_the_best_candidate(objective, alpha):
-    """Brute force over the rule's candidates (each scored with ``decide``) agrees with ``tune``. Broken on
-    purpose once (the cost sign flipped, so the worst setting won): the cost cases failed. 12 sequences: the
-    brute force scores each of the ~1600 candidates sequence by sequence."""
+@pytest.fixture(scope="module")
+def brute_force():
+    """12 training sequences and the summary of every candidate of the threshold rule, each scored with
+    ``decide`` sequence by sequence (~1600 candidates: computed once for the objectives below)."""
     preds = _train_set(12)
+    rule = build("threshold")
+    return preds, [summary(outcomes(rule.with_params(**c), preds)) for c in rule.candidates(preds)]
+
+
+@pytest.mark.parametrize("objective,alpha", [("hm", 0.5), ("cost", 0.8), ("cost", 0.2)])
+def test_tuning_picks_the_best_candidate(brute_force, objective, alpha):
+    """Brute force over the rule's candidates (each scored with ``decide``) agrees with ``tune``. Broken on
+    purpose once (the cost sign flipped, so the worst setting won): the cost cases failed."""
+    preds, summaries = brute_force
     cfg = TuningConfig(objective=objective, alpha=alpha, select="best")
     tuned, info = tune(build("threshold"), preds, cfg)
     def score(s):  # written out here, independent of TuningConfig.score
         return s["hm"] if objective == "hm" else -(alpha * (1 - s["acc"]) + (1 - alpha) * s["earliness"])
 
-    scores = [score(summary(outcomes(build("threshold").with_params(**c), preds)))
-              for c in build("threshold").candidates(preds)]
+    scores = [score(s) for s in summaries]
     assert score(summary(outcomes(tuned, preds))) == pytest.approx(max(scores))
     assert score(info["on_tuning_data"]) == pytest.approx(max(scores))
     assert info["n_candidates"] == len(scores) and not tuned.needs_tuning

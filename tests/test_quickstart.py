@@ -24,19 +24,18 @@ def fit(cwd, run_dir):
 
 
 @pytest.mark.slow
-def test_quickstart_cold_and_warm_cache_agree_with_the_readme(tmp_path):
-    """Cold cache (the first run: data rendered, features extracted) and warm cache (a second run into a
-    fresh run directory) give identical metrics, and they are the figures the README quotes.
-    Broken once by dropping the dedicated generators (features/cache.py's extraction DataLoader, the seeded
-    init in ManipulationModule.build): cold 0.396/0.467, warm 0.411/0.400 -- the reported defect.
-    The first run prints at most 15 lines, the result line last; broken once by going back to Lightning's
-    WandbLogger (43 lines). Wall time is measured in benchmarks/wallclock.py, not asserted here."""
+def test_quickstart_agrees_with_the_readme(tmp_path):
+    """The first run (cold cache: data rendered, features extracted) gives the figures the README quotes.
+    That a warm cache (a rerun) gives identical metrics is checked on tiny data in
+    ``test_determinism.py::test_cold_warm_and_workers_give_identical_metrics`` (broken there by dropping the
+    dedicated generators; here, before that test existed, the same break gave cold 0.396/0.467, warm
+    0.411/0.400 -- the reported defect). The first run prints at most 15 lines, the result line last; broken
+    once by going back to Lightning's WandbLogger (43 lines). Wall time is measured in benchmarks/wallclock.py,
+    not asserted here."""
     lines, cold = fit(tmp_path, "runs/quickstart")
     assert len(lines) <= 15, lines
     assert lines[-1].startswith("acc_frame=") and lines[-1].endswith("runs/quickstart/metrics.json")
     assert list((tmp_path / ".cache" / "manipred").glob("*/*.npy")), "the first run fills the feature cache"
-    _, warm = fit(tmp_path, "runs/quickstart-warm")
-    assert cold == warm
     assert cold["chance"] == pytest.approx(0.2)
     assert (tmp_path / "runs" / "quickstart" / "plots" / "acc_curves.png").stat().st_size > 10_000
     quoted = re.search(r"scores `acc_frame=([\d.]+) acc_video=([\d.]+) \(chance 0\.200\)`",
