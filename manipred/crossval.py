@@ -80,7 +80,8 @@ def run_crossval(argv: list[str], data: dict, out: Path, only: list[str] | None 
     if cfgs:
         shutil.copyfile(cfgs[-1], out / "config.yaml")
     config_text = (out / "config.yaml").read_text() if (out / "config.yaml").is_file() else None
-    write_text(out / "report.md", render_report(agg, f"manipred crossval: {len(folds)} folds ({out.name})", config_text))
+    title = f"manipred crossval: {len(folds)} folds ({out.name})"
+    write_text(out / "report.md", render_report(agg, title, config_text, plots))
     from manipred.lightning_cli import summary_line
 
     print(summary_line(agg, out))

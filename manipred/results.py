@@ -39,5 +39,5 @@ def write_results(preds: list[SequencePrediction], run_dir: str | Path, eval_set
         plot_all(preds, metrics, run_dir / "plots")
     else:
         clear_figures(run_dir / "plots")
-    write_text(run_dir / "report.md", render_report(metrics, title, config_text))
+    write_text(run_dir / "report.md", render_report(metrics, title, config_text, plots))
     return metrics

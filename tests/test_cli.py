@@ -29,6 +29,7 @@ def test_fit_writes_metrics_report_plots_and_checkpoint(tmp_path, feature_datase
     assert 0 <= m["acc_frame"] <= 1 and 0 <= m["acc_video"] <= 1
     assert (run / "report.md").is_file() and (run / "model.ckpt").is_file()
     assert any(p.suffix == ".png" for p in (run / "plots").iterdir())
+    assert "`plots/decision_curve.png`" in (run / "report.md").read_text()
     assert "acc_frame=" in capsys.readouterr().out
     # Lightning's validation loop scores the held-out fold with the checkpoint
     assert main(["validate", "--config", str(cfg), "--ckpt_path", str(run / "model.ckpt")]) == 0
@@ -42,6 +43,7 @@ def test_fit_writes_metrics_report_plots_and_checkpoint(tmp_path, feature_datase
     assert main(["test", "--config", str(cfg), "--ckpt_path", str(run / "model.ckpt"), "--plots", "false"]) == 0
     assert json.loads((run / "metrics.json").read_text())["acc_frame"] == pytest.approx(m["acc_frame"])
     assert not any(p.suffix == ".png" for p in (run / "plots").iterdir())
+    assert "plots/" not in (run / "report.md").read_text()  # it points at no figure
 
 
 def test_print_config_is_complete(tmp_path, feature_dataset, capsys):

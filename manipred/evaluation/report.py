@@ -75,10 +75,11 @@ def rule_text(rule: Any) -> str:
     return f"{name} ({what} ≥ {_num(th, 3)} for k = {_int(k)}{g}{t})" if th is not None and k is not None else name
 
 
-def render_report(metrics: dict, title: str, config_text: str | None = None) -> str:
+def render_report(metrics: dict, title: str, config_text: str | None = None, plots: bool = True) -> str:
     """One run (or an ``aggregate``) as Markdown: summary, accuracy per object/action (the paper's
     classification table), per object, accuracy at the touching point, early prediction, forces.
-    Values of an aggregate get "± std" over folds."""
+    Values of an aggregate get "± std" over folds. ``plots``: whether the run wrote ``plots/`` (the text
+    points at a figure only if it exists)."""
     m, sd = metrics, metrics.get("std") or {}
     out = [f"# {title}", ""]
     if "n_folds" in m:
@@ -172,7 +173,8 @@ def render_report(metrics: dict, title: str, config_text: str | None = None) -> 
         out += ["## Early prediction", "",
                 f"Decision rule: {rule_text(dec.get('rule'))}.{how} The curve AUC is the area under decision "
                 f"accuracy vs earliness when the rule's {cur.get('param', 'threshold')} is swept on these test "
-                f"predictions (display only; the operating point above is the tuned one; `plots/decision_curve.png`). "
+                f"predictions (display only; the operating point above is the tuned one"
+                f"{'; `plots/decision_curve.png`' if plots else ''}). "
                 f"Time to reliable = decision frame − touching point (frames); "
                 f"quantiles 10/25/75/90%: {_num(ttr.get('q10'), 1)} / {_num(ttr.get('q25'), 1)} / "
                 f"{_num(ttr.get('q75'), 1)} / {_num(ttr.get('q90'), 1)}; never decided: "
