@@ -30,14 +30,9 @@ def test_fit_logs_csv_and_offline_wandb(tmp_path, feature_dataset, monkeypatch):
     assert all(float(r["train/loss_action"]) == float(r["train/loss"]) for r in train)  # one head, weight 1
     offline = list((run / "wandb").glob("offline-run-*"))
     assert len(offline) == 1, "exactly one W&B run, offline"
-    record = next(offline[0].glob("*.wandb")).read_bytes()  # offline runs keep config and metrics here
-    assert b"default_root_dir" in record and b"class_path: manipred.models.module.ManipulationModule" in record
-    import time
-    for _ in range(50):
-        if b"acc_video" in next(offline[0].glob("*.wandb")).read_bytes():
-            break
-        time.sleep(0.2)
-    assert b"acc_video" in next(offline[0].glob("*.wandb")).read_bytes()
+    record = next(offline[0].glob("*.wandb"))  # offline runs keep config and metrics here, written asynchronously
+    for needle in (b"default_root_dir", b"class_path: manipred.models.module.ManipulationModule", b"acc_video"):
+        assert _wait_for(needle, record), needle
 
 
 @pytest.mark.slow
