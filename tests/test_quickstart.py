@@ -27,9 +27,9 @@ def fit(cwd, run_dir):
 def test_quickstart_agrees_with_the_readme(tmp_path):
     """The first run (cold cache: data rendered, features extracted) gives the figures the README quotes.
     That a warm cache (a rerun) gives identical metrics is checked on tiny data in
-    ``test_determinism.py::test_cold_warm_and_workers_give_identical_metrics`` (broken there by dropping the
-    dedicated generators; here, before that test existed, the same break gave cold 0.396/0.467, warm
-    0.411/0.400 -- the reported defect). The first run prints at most 15 lines, the result line last; broken
+    ``test_determinism.py::test_cold_warm_and_workers_give_identical_metrics``, which fails when the dedicated
+    generators are dropped (this test, when it also ran the warm rerun, failed on the same break with cold
+    0.396/0.467, warm 0.411/0.400 -- the reported defect). The first run prints at most 15 lines, the result line last; broken
     once by going back to Lightning's WandbLogger (43 lines). Wall time is measured in benchmarks/wallclock.py,
     not asserted here."""
     lines, cold = fit(tmp_path, "runs/quickstart")
