@@ -237,11 +237,13 @@ def test_compiled_lstm_kernel_equals_the_python_loop(monkeypatch, scale):
     import shutil
 
     from manipred.models import stacked
-    from manipred.models.lstm_kernel import kernel
+    from manipred.models.lstm_kernel import kernel, why
 
     if kernel() is None:
-        assert shutil.which("c++") is None and shutil.which("g++") is None, "a compiler is here: the kernel must build"
-        pytest.skip("no C++ compiler: only the Python loop runs here")
+        no_blas = "no BLAS" in (why() or "")
+        assert no_blas or (shutil.which("c++") is None and shutil.which("g++") is None), \
+            f"a compiler is here: the kernel must build ({why()})"
+        pytest.skip(f"only the Python code runs here: {why()}")
     torch.manual_seed(0)
     gi = (scale * torch.randn(3, 4, 7, 20)).requires_grad_(True)
     w = (0.3 * torch.randn(3, 20, 5)).requires_grad_(True)
@@ -259,29 +261,43 @@ def test_compiled_lstm_kernel_equals_the_python_loop(monkeypatch, scale):
         torch.testing.assert_close(a, b, rtol=1e-5, atol=1e-5)
 
 
-def test_rows_first_layer_equals_the_gathered_batch():
-    """The first layer reading each sequence where it lies (``Rows``) equals the matmul on the gathered,
-    padded batch on every valid frame, and so do the weight and bias gradients; an empty slot (length 0)
-    contributes nothing."""
+@pytest.mark.parametrize("compiled", [True, False])
+@pytest.mark.parametrize("bias", [True, False])
+def test_rows_first_layer_equals_the_gathered_batch(monkeypatch, compiled, bias):
+    """The first layer reading each sequence where it lies (``Rows``; compiled in lstm_kernel.cpp, one model
+    per thread, or the Python loop) equals the matmul on the gathered, padded batch on every valid frame, and
+    so do the weight and bias gradients; padded frames are 0 and an empty slot (length 0) contributes nothing.
+    Broken once: the compiled forward with the bias on every frame (also padded ones): failed on the output."""
+    from manipred.models import stacked
+    from manipred.models.lstm_kernel import kernel
     from manipred.models.stacked import Rows, _first
 
+    if compiled and kernel() is None:
+        pytest.skip("no compiled kernel here")
+    if not compiled:
+        monkeypatch.setattr(stacked, "_kernel", lambda x: None)
     torch.manual_seed(0)
-    x = torch.randn(40, 6)
-    off, ln, T = [[0, 10, 25], [3, 30, 0]], [[5, 8, 3], [7, 2, 0]], 8
-    w = torch.randn(2, 4, 6, requires_grad=True)
-    b = torch.randn(2, 4, requires_grad=True)
-    dense = torch.zeros(2, 3, T, 6)
-    mask = torch.zeros(2, 3, T, dtype=torch.bool)
-    for n in range(2):
-        for k in range(3):
+    N, B, T, D, O = 3, 3, 8, 37, 5
+    x = torch.randn(60, D)
+    off, ln = [[0, 10, 25], [3, 30, 0], [50, 41, 7]], [[5, 8, 3], [7, 2, 0], [8, 1, 6]]
+    w = torch.randn(N, O, D, requires_grad=True)
+    b = torch.randn(N, O, requires_grad=True) if bias else None
+    dense = torch.zeros(N, B, T, D)
+    for n in range(N):
+        for k in range(B):
             dense[n, k, :ln[n][k]] = x[off[n][k]:off[n][k] + ln[n][k]]
-            mask[n, k, :ln[n][k]] = True
     grads = []
     for inp in (Rows(x, off, ln, T), dense):
-        w.grad = b.grad = None
-        y = _first(inp, w, b).view(2, 3, T, 4)
-        y = torch.where(mask[..., None], y, 0.0)
-        (y * torch.arange(1.0, 5.0)).sum().backward()
-        grads.append((y.detach(), w.grad.clone(), b.grad.clone()))
+        w.grad = None
+        if bias:
+            b.grad = None
+        y = _first(inp, w, b).view(N, B, T, O)
+        if isinstance(inp, Rows):
+            pad = torch.tensor([[[t >= ln[n][k] for t in range(T)] for k in range(B)] for n in range(N)])
+            assert (y[pad] == 0).all(), "padded frames must be 0"
+        else:
+            y = torch.where(dense.abs().sum(-1, keepdim=True) > 0, y, 0.0)
+        (y * torch.arange(1.0, O + 1.0)).sum().backward()
+        grads.append((y.detach(), w.grad.clone(), *((b.grad.clone(),) if bias else ())))
     for a, c in zip(*grads):
         torch.testing.assert_close(a, c)

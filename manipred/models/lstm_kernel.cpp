@@ -1,9 +1,12 @@
-// The stacked LSTM recurrence of manipred.models.stacked (N models x B rows each, PyTorch's gate order
-// i, f, g, o), forward and backward: per time step one batched matmul (MKL) and one fused pass over the
-// rows for the gate arithmetic, instead of ~30 small tensor ops dispatched from Python. Inputs and outputs
-// keep the stacked net's N x B x T x . layout (no permute copies); what only the backward reads is kept
-// time-major. Built at first use by manipred/models/lstm_kernel.py (torch.utils.cpp_extension); the Python
-// loop in stacked.py is the fallback and the reference the tests compare against.
+// The stacked LSTM recurrence and first layer of manipred.models.stacked (N models x B rows each, PyTorch's
+// gate order i, f, g, o), forward and backward, compiled. The models are independent, so each thread owns
+// whole models: the recurrence runs every time step of its models with no synchronisation between threads
+// (one parallel region per call instead of two per time step), the small h_{t-1} W_hh^T products are written
+// out here (kept in cache, no dispatcher), and the first layer's per-sequence matmuls run single-threaded,
+// one model per thread, which on small blocks beats one multi-threaded matmul after another. Inputs and
+// outputs keep the stacked net's N x B x T x . layout; what only the backward reads is kept time-major.
+// Built at first use by manipred/models/lstm_kernel.py (torch.utils.cpp_extension); the Python code in
+// stacked.py is the fallback and the reference the tests compare against.
 #include <torch/extension.h>
 #include <ATen/Parallel.h>
 #include <cmath>
@@ -13,7 +16,24 @@ namespace {
 // -ffast-math assumes no inf: exp's argument is clamped (sigmoid(±30) is 1 and 1e-13, fp32's own answer)
 inline float sig(float x) { return 1.f / (1.f + std::exp(-std::fmin(std::fmax(x, -30.f), 30.f))); }
 inline float tanh_(float x) { return 2.f * sig(2.f * x) - 1.f; }
-constexpr int64_t GRAIN = 40;  // rows per thread chunk (B = 10 rows per model)
+}  // namespace
+
+// The BLAS sgemm that torch itself calls (MKL's, exported by libtorch_cpu). Weak, so that this module still
+// loads under a torch without it; has_blas() then says so and manipred uses the Python code instead.
+extern "C" void sgemm_(const char* ta, const char* tb, const int* m, const int* n, const int* k, const float* alpha,
+                       const float* a, const int* lda, const float* b, const int* ldb, const float* beta, float* c,
+                       const int* ldc) __attribute__((weak));
+
+namespace {
+// Row-major C (m x n, row stride ldc) = op(A) B + beta C, op(A) = A (m x k, row stride lda) or, with ta, A^T
+// (A k x m), single-threaded (BLAS called inside a parallel region runs on the calling thread only).
+// Column-major BLAS computes C^T = B^T op(A)^T.
+inline void mm(int64_t m, int64_t n, int64_t k, const float* a, int64_t lda, const float* b, int64_t ldb, float beta,
+               float* c, int64_t ldc, bool ta = false) {
+  const int M = n, Nn = m, K = k, la = ldb, lb = lda, lc = ldc;
+  const float one = 1.f;
+  sgemm_("N", ta ? "T" : "N", &M, &Nn, &K, &one, b, &la, a, &lb, &beta, c, &lc);
+}
 }  // namespace
 
 // gi: N x B x T x 4H (input part + both biases), w: N x 4H x H (weight_hh per model).
@@ -22,46 +42,54 @@ constexpr int64_t GRAIN = 40;  // rows per thread chunk (B = 10 rows per model)
 std::vector<at::Tensor> forward(at::Tensor gi, at::Tensor w) {
   gi = gi.contiguous();
   const int64_t N = gi.size(0), B = gi.size(1), T = gi.size(2), G = gi.size(3), H = G / 4, R = N * B;
-  auto wt = w.transpose(1, 2);  // N x H x 4H
+  auto wt = w.transpose(1, 2).contiguous();  // N x H x 4H: row k holds h_k's weight in every gate
   auto opts = gi.options();
   auto A = at::empty({T, N, B, G}, opts);
   auto C = at::empty({T, N, B, H}, opts);
   auto TC = at::empty({T, N, B, H}, opts);
   auto h = at::empty({N, B, T, H}, opts);
   auto hprev = at::empty({N, B, T, H}, opts);
-  auto hcur = at::zeros({N, B, H}, opts);  // h_{t-1}, time-major for the matmul
-  auto g = at::empty({N, B, G}, opts);
+  auto hcur = at::zeros({N, B, H}, opts);  // h_{t-1}
+  auto gbuf = at::empty({N, B, G}, opts);  // the step's gate pre-activations, per model
   float *ap = A.data_ptr<float>(), *cp = C.data_ptr<float>(), *tcp = TC.data_ptr<float>();
   float *hp = h.data_ptr<float>(), *hpp = hprev.data_ptr<float>(), *hcp = hcur.data_ptr<float>();
-  const float *gp = g.data_ptr<float>(), *gip = gi.data_ptr<float>();
-  for (int64_t t = 0; t < T; ++t) {
-    at::bmm_out(g, hcur, wt);  // h_{t-1} W_hh^T, per model
-    at::parallel_for(0, R, GRAIN, [&](int64_t r0, int64_t r1) {
-      for (int64_t r = r0; r < r1; ++r) {
-        const float* x = gp + r * G;
-        const float* xi = gip + (r * T + t) * G;
-        float* a = ap + (t * R + r) * G;
-        float* c = cp + (t * R + r) * H;
-        float* tc = tcp + (t * R + r) * H;
-        float* hc = hcp + r * H;
-        float* ho = hp + (r * T + t) * H;
-        float* hq = hpp + (r * T + t) * H;
-        const float* c0 = t ? cp + ((t - 1) * R + r) * H : nullptr;
+  const float *gip = gi.data_ptr<float>(), *wtp = wt.data_ptr<float>();
+  float* gbp = gbuf.data_ptr<float>();
+  at::parallel_for(0, N, 1, [&](int64_t n0, int64_t n1) {
+    for (int64_t n = n0; n < n1; ++n) {
+      const float* W = wtp + n * H * G;
+      float* xb = gbp + n * B * G;
+      for (int64_t t = 0; t < T; ++t) {
+        for (int64_t b = 0; b < B; ++b) {  // this step's input part, then += h_{t-1} W_hh^T (B x 4H)
+          const float* xi = gip + ((n * B + b) * T + t) * G;
+          for (int64_t j = 0; j < G; ++j) xb[b * G + j] = xi[j];
+        }
+        mm(B, G, H, hcp + n * B * H, H, W, G, 1.f, xb, G);
+        for (int64_t r = n * B; r < (n + 1) * B; ++r) {
+          const float* x = xb + (r - n * B) * G;
+          float* hc = hcp + r * H;
+          float* a = ap + (t * R + r) * G;
+          float* c = cp + (t * R + r) * H;
+          float* tc = tcp + (t * R + r) * H;
+          float* ho = hp + (r * T + t) * H;
+          float* hq = hpp + (r * T + t) * H;
+          const float* c0 = t ? cp + ((t - 1) * R + r) * H : nullptr;
 #pragma omp simd
-        for (int64_t j = 0; j < H; ++j) {
-          const float i = sig(x[j] + xi[j]), f = sig(x[H + j] + xi[H + j]);
-          const float gg = tanh_(x[2 * H + j] + xi[2 * H + j]), o = sig(x[3 * H + j] + xi[3 * H + j]);
-          const float cv = i * gg + (c0 ? f * c0[j] : 0.f);
-          const float tv = tanh_(cv);
-          a[j] = i; a[H + j] = f; a[2 * H + j] = gg; a[3 * H + j] = o;
-          c[j] = cv; tc[j] = tv;
-          hq[j] = hc[j];
-          hc[j] = o * tv;
-          ho[j] = hc[j];
+          for (int64_t j = 0; j < H; ++j) {
+            const float i = sig(x[j]), f = sig(x[H + j]);
+            const float gg = tanh_(x[2 * H + j]), o = sig(x[3 * H + j]);
+            const float cv = i * gg + (c0 ? f * c0[j] : 0.f);
+            const float tv = tanh_(cv);
+            a[j] = i; a[H + j] = f; a[2 * H + j] = gg; a[3 * H + j] = o;
+            c[j] = cv; tc[j] = tv;
+            hq[j] = hc[j];
+            hc[j] = o * tv;
+            ho[j] = hc[j];
+          }
         }
       }
-    });
-  }
+    }
+  });
   return {h, hprev, A, C, TC};
 }
 
@@ -69,49 +97,110 @@ std::vector<at::Tensor> forward(at::Tensor gi, at::Tensor w) {
 std::vector<at::Tensor> backward(at::Tensor dH, at::Tensor w, at::Tensor A, at::Tensor C, at::Tensor TC,
                                  at::Tensor hprev) {
   dH = dH.contiguous();
-  w = w.contiguous();
+  w = w.contiguous();  // N x 4H x H
   const int64_t T = A.size(0), N = A.size(1), B = A.size(2), G = A.size(3), H = G / 4, R = N * B;
   auto dG = at::empty({N, B, T, G}, A.options());
-  auto dGt = at::empty({N, B, G}, A.options());  // step t's dG, contiguous for the matmul
   auto dh_next = at::zeros({N, B, H}, A.options());
   auto dc = at::zeros({R, H}, A.options());
   const float *ap = A.data_ptr<float>(), *cp = C.data_ptr<float>(), *tcp = TC.data_ptr<float>();
-  const float* dhp = dH.data_ptr<float>();
-  float *dgp = dG.data_ptr<float>(), *dtp = dGt.data_ptr<float>(), *dnp = dh_next.data_ptr<float>();
-  float* dcp = dc.data_ptr<float>();
-  for (int64_t t = T - 1; t >= 0; --t) {
-    at::parallel_for(0, R, GRAIN, [&](int64_t r0, int64_t r1) {
-      for (int64_t r = r0; r < r1; ++r) {
-        const float* a = ap + (t * R + r) * G;
-        const float* tc = tcp + (t * R + r) * H;
-        const float* c0 = t ? cp + ((t - 1) * R + r) * H : nullptr;
-        const float* dh0 = dhp + (r * T + t) * H;
-        const float* dn = dnp + r * H;
-        float* dcr = dcp + r * H;
-        float* d = dgp + (r * T + t) * G;
-        float* dt = dtp + r * G;
+  const float *dhp = dH.data_ptr<float>(), *wp = w.data_ptr<float>();
+  float *dgp = dG.data_ptr<float>(), *dnp = dh_next.data_ptr<float>(), *dcp = dc.data_ptr<float>();
+  at::parallel_for(0, N, 1, [&](int64_t n0, int64_t n1) {
+    for (int64_t n = n0; n < n1; ++n) {
+      const float* W = wp + n * G * H;
+      for (int64_t t = T - 1; t >= 0; --t) {
+        for (int64_t r = n * B; r < (n + 1) * B; ++r) {
+          const float* a = ap + (t * R + r) * G;
+          const float* tc = tcp + (t * R + r) * H;
+          const float* c0 = t ? cp + ((t - 1) * R + r) * H : nullptr;
+          const float* dh0 = dhp + (r * T + t) * H;
+          float* dn = dnp + r * H;
+          float* dcr = dcp + r * H;
+          float* d = dgp + (r * T + t) * G;
 #pragma omp simd
-        for (int64_t j = 0; j < H; ++j) {
-          const float i = a[j], f = a[H + j], gg = a[2 * H + j], o = a[3 * H + j];
-          const float dh = dh0[j] + dn[j];
-          const float tv = tc[j];
-          const float dcv = dcr[j] + dh * o * (1.f - tv * tv);
-          dt[j] = d[j] = dcv * gg * i * (1.f - i);
-          dt[H + j] = d[H + j] = c0 ? dcv * c0[j] * f * (1.f - f) : 0.f;
-          dt[2 * H + j] = d[2 * H + j] = dcv * i * (1.f - gg * gg);
-          dt[3 * H + j] = d[3 * H + j] = dh * tv * o * (1.f - o);
-          dcr[j] = dcv * f;
+          for (int64_t j = 0; j < H; ++j) {
+            const float i = a[j], f = a[H + j], gg = a[2 * H + j], o = a[3 * H + j];
+            const float dh = dh0[j] + dn[j];
+            const float tv = tc[j];
+            const float dcv = dcr[j] + dh * o * (1.f - tv * tv);
+            d[j] = dcv * gg * i * (1.f - i);
+            d[H + j] = c0 ? dcv * c0[j] * f * (1.f - f) : 0.f;
+            d[2 * H + j] = dcv * i * (1.f - gg * gg);
+            d[3 * H + j] = dh * tv * o * (1.f - o);
+            dcr[j] = dcv * f;
+          }
         }
+        // dh for step t-1: dG_t W_hh (B x H), dG_t's rows T x 4H apart in dG
+        mm(B, H, G, dgp + (n * B * T + t) * G, T * G, W, H, 0.f, dnp + n * B * H, H);
       }
-    });
-    at::bmm_out(dh_next, dGt, w);  // dh for step t-1: dG_t (B x 4H) @ W_hh (4H x H), per model
-  }
+    }
+  });
   // dW[n] = sum over b, t of dG[n, b, t]^T h_{t-1}[n, b]
   auto dW = at::bmm(dG.view({N, B * T, G}).transpose(1, 2), hprev.view({N, B * T, H}));
   return {dG, dW};
 }
 
+// The first layer on sequences left where they lie: model n's sequence k is x[off[n, k] : + len[n, k]]
+// (len 0: an empty slot). w: N x O x D, b: N x O or undefined. Returns N x B x T x O, padded frames 0.
+at::Tensor rows_forward(at::Tensor x, at::Tensor off, at::Tensor len, at::Tensor w, c10::optional<at::Tensor> b,
+                        int64_t T) {
+  x = x.contiguous();
+  const int64_t N = off.size(0), B = off.size(1), O = w.size(1), D = x.size(1);
+  auto wt = w.transpose(1, 2).contiguous();  // N x D x O: a plain (not transposed) operand is faster here
+  auto bd = b.has_value() && b->defined() ? b->contiguous() : at::Tensor();
+  auto out = at::zeros({N, B, T, O}, x.options());
+  auto offa = off.accessor<int64_t, 2>();
+  auto lena = len.accessor<int64_t, 2>();
+  const float *xp = x.data_ptr<float>(), *wp = wt.data_ptr<float>();
+  const float* bp = bd.defined() ? bd.data_ptr<float>() : nullptr;
+  float* op = out.data_ptr<float>();
+  at::parallel_for(0, N, 1, [&](int64_t n0, int64_t n1) {
+    for (int64_t n = n0; n < n1; ++n) {
+      for (int64_t k = 0; k < B; ++k) {
+        const int64_t o = offa[n][k], ln = lena[n][k];
+        float* dst = op + (n * B + k) * T * O;
+        if (bp)
+          for (int64_t r = 0; r < ln; ++r)
+            for (int64_t j = 0; j < O; ++j) dst[r * O + j] = bp[n * O + j];
+        if (ln) mm(ln, O, D, xp + o * D, D, wp + n * D * O, O, bp ? 1.f : 0.f, dst, O);
+      }
+    }
+  });
+  return out;
+}
+
+// The gradient of rows_forward on its valid frames: dW[n] = sum over k of dout[n, k, :len]^T x[off : off + len]
+// (N x O x D) and, with bias, db[n] = the sum of dout[n, k, :len] over k (N x O; padded frames take no bias).
+std::vector<at::Tensor> rows_backward(at::Tensor dout, at::Tensor x, at::Tensor off, at::Tensor len, bool bias) {
+  dout = dout.contiguous();
+  x = x.contiguous();
+  const int64_t N = off.size(0), B = off.size(1), T = dout.size(2), O = dout.size(3), D = x.size(1);
+  auto dw = at::zeros({N, O, D}, x.options());
+  auto db = bias ? at::zeros({N, O}, x.options()) : at::Tensor();
+  auto offa = off.accessor<int64_t, 2>();
+  auto lena = len.accessor<int64_t, 2>();
+  const float *xp = x.data_ptr<float>(), *dp = dout.data_ptr<float>();
+  float* wp = dw.data_ptr<float>();
+  float* bp = bias ? db.data_ptr<float>() : nullptr;
+  at::parallel_for(0, N, 1, [&](int64_t n0, int64_t n1) {
+    for (int64_t n = n0; n < n1; ++n) {
+      for (int64_t k = 0; k < B; ++k) {
+        const int64_t o = offa[n][k], ln = lena[n][k];
+        const float* d = dp + (n * B + k) * T * O;
+        if (ln) mm(O, D, ln, d, O, xp + o * D, D, 1.f, wp + n * O * D, D, true);
+        if (bp)
+          for (int64_t r = 0; r < ln; ++r)
+            for (int64_t j = 0; j < O; ++j) bp[n * O + j] += d[r * O + j];
+      }
+    }
+  });
+  return {dw, db};
+}
+
 PYBIND11_MODULE(TORCH_EXTENSION_NAME, m) {
+  m.def("has_blas", [] { return sgemm_ != nullptr; }, "whether torch's BLAS sgemm was found");
   m.def("forward", &forward, "stacked LSTM recurrence, forward");
   m.def("backward", &backward, "stacked LSTM recurrence, backward");
+  m.def("rows_forward", &rows_forward, "stacked first layer on sequences in place, forward");
+  m.def("rows_backward", &rows_backward, "stacked first layer on sequences in place, weight gradient");
 }

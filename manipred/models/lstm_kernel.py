@@ -1,8 +1,9 @@
-"""The compiled stacked LSTM recurrence (``lstm_kernel.cpp``), built once per machine at first use.
+"""The compiled stacked LSTM recurrence and first layer (``lstm_kernel.cpp``), built once per machine at first use.
 
-``kernel()`` returns the module, or None when it cannot be built (no C++ compiler, a build error) or
-``MANIPRED_LSTM_KERNEL=0`` is set; ``manipred.models.stacked`` then runs the same recurrence as a Python loop
-(the reference the tests compare the kernel against). The build (~1 min: torch's headers) goes to torch's
+``kernel()`` returns the module, or None when it cannot be built (no C++ compiler, a build error), torch
+exports no BLAS ``sgemm_`` for it to call, or ``MANIPRED_LSTM_KERNEL=0`` is set; ``manipred.models.stacked``
+then runs the same math in Python (the reference the tests compare the kernel against; ``why()`` says
+which case). The build (~1 min: torch's headers) goes to torch's
 extension folder (``TORCH_EXTENSIONS_DIR``, default ``~/.cache/torch_extensions``), keyed by the source, the
 torch version and this CPU's instruction set (``-march=native``), and is reused from then on.
 """
@@ -31,11 +32,13 @@ def _name() -> str:
 
 
 def kernel():
-    """The built extension (``forward``, ``backward``), or None: use the Python loop."""
+    """The built extension (``forward``, ``backward``, ``rows_forward``, ``rows_backward``), or None: use the
+    Python code."""
     if "mod" in _state:
         return _state["mod"]
     _state["mod"] = None
     if os.environ.get("MANIPRED_LSTM_KERNEL", "1") == "0":
+        _state["why"] = "MANIPRED_LSTM_KERNEL=0"
         return None
     try:
         import warnings
@@ -47,10 +50,20 @@ def kernel():
             print("lockstep: building the LSTM kernel for this machine (once, about a minute)", file=sys.stderr, flush=True)
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")
-            _state["mod"] = cpp_extension.load(name=_name(), sources=[str(SOURCE)], verbose=False,
-                                               extra_cflags=["-O3", "-ffast-math", "-march=native", "-fopenmp"])
+            mod = cpp_extension.load(name=_name(), sources=[str(SOURCE)], verbose=False,
+                                     extra_cflags=["-O3", "-ffast-math", "-march=native", "-fopenmp"])
+        if mod.has_blas():
+            _state["mod"] = mod
+        else:
+            _state["why"] = "this torch exports no BLAS sgemm_ for the kernel"
+            print(f"lockstep: {_state['why']}; using the Python loop", file=sys.stderr, flush=True)
     except Exception as e:  # no compiler, no headers, a build error: the Python loop computes the same
         msg = " ".join(str(e).split())[:200]
-        print(f"lockstep: the LSTM kernel could not be built ({type(e).__name__}: {msg}); using the Python loop",
-              file=sys.stderr, flush=True)
+        _state["why"] = f"the LSTM kernel could not be built ({type(e).__name__}: {msg})"
+        print(f"lockstep: {_state['why']}; using the Python loop", file=sys.stderr, flush=True)
     return _state["mod"]
+
+
+def why() -> str | None:
+    """Why ``kernel()`` is None (after it was called), or None when it is not."""
+    return _state.get("why")

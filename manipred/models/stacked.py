@@ -37,10 +37,16 @@ class Rows:
 
 class _RowsLinear(torch.autograd.Function):
     """``_linear`` of ``Rows`` (N×B×T×O out; padded frames 0, which no valid output depends on: the
-    recurrence is causal and the losses mask them); the gradient is for the weight and bias only."""
+    recurrence is causal and the losses mask them); the gradient is for the weight and bias only, from
+    the valid frames. Compiled (``lstm_kernel.cpp``, one model per thread) for fp32 CPU tensors."""
 
     @staticmethod
     def forward(ctx, w: torch.Tensor, b: torch.Tensor | None, rows: Rows) -> torch.Tensor:
+        ctx.rows, ctx.has_bias = rows, b is not None
+        ctx.compiled = k = _kernel(rows.x) if w.dtype == rows.x.dtype else None
+        if k is not None:  # the same matmuls, one model per thread (manipred/models/lstm_kernel.cpp)
+            ctx.index = torch.tensor(rows.off), torch.tensor(rows.length)
+            return k.rows_forward(rows.x, *ctx.index, w, b, rows.T)
         N, B, T, _ = rows.shape
         out = w.new_zeros(N, B, T, w.shape[1])
         for n in range(N):
@@ -53,20 +59,24 @@ class _RowsLinear(torch.autograd.Function):
                         torch.mm(seq, wt, out=out[n, k, :ln])
                     else:
                         torch.addmm(b[n], seq, wt, out=out[n, k, :ln])
-        ctx.rows, ctx.has_bias = rows, b is not None
         return out
 
     @staticmethod
     def backward(ctx, dout: torch.Tensor):
         rows = ctx.rows
+        if ctx.compiled is not None:
+            dw, db = ctx.compiled.rows_backward(dout, rows.x, *ctx.index, ctx.has_bias)
+            return dw, db if ctx.has_bias else None, None
         N, B, T, D = rows.shape
         dw = dout.new_zeros(N, dout.shape[-1], D)
+        db = dout.new_zeros(N, dout.shape[-1]) if ctx.has_bias else None
         for n in range(N):
             for k in range(B):
                 o, ln = rows.off[n][k], rows.length[n][k]
                 if ln:
                     dw[n].addmm_(dout[n, k, :ln].t(), rows.x[o:o + ln])
-        db = dout.sum((1, 2)) if ctx.has_bias else None
+                    if db is not None:
+                        db[n] += dout[n, k, :ln].sum(0)
         return dw, db, None
 
 
@@ -145,7 +155,7 @@ class _LSTM(torch.autograd.Function):
 
 
 def _kernel(gi: torch.Tensor):
-    """The compiled recurrence for fp32 CPU tensors (None: the Python loop)."""
+    """The compiled kernels for fp32 CPU tensors (None: the Python code)."""
     if gi.device.type != "cpu" or gi.dtype != torch.float32:
         return None
     from manipred.models.lstm_kernel import kernel
