@@ -41,8 +41,11 @@ def kernel():
         _state["why"] = "MANIPRED_LSTM_KERNEL=0"
         return None
     try:
+        import logging
         import warnings
 
+        # its import logs "No CUDA runtime is found, using CUDA_HOME=..." on a CPU machine: not the user's concern
+        logging.getLogger("torch.utils.cpp_extension").setLevel(logging.ERROR)
         from torch.utils import cpp_extension
 
         build = Path(cpp_extension._get_build_directory(_name(), verbose=False))
