@@ -11,6 +11,7 @@ two paths' test probabilities (they compute the same thing, so it should be floa
     nice -n 10 python benchmarks/loso_speed.py --config configs/mad_hog_lstm.yaml --epochs 100 [--seeds 0 1 2]
     nice -n 10 python benchmarks/loso_speed.py --micro 20     # training steps only, three model kinds
     python benchmarks/loso_speed.py --first-layer 20         # the HOG projection alone: in place vs gathered
+    python benchmarks/loso_speed.py --real-step 20           # a lockstep step: SynthMAD-shaped vs fixed-size batches
 """
 from __future__ import annotations
 
@@ -50,12 +51,41 @@ def run(args: list[str], log: Path) -> tuple[float, float]:
     return wall, usage.ru_maxrss / 1024
 
 
+def _lockstep_step(net, N: int):
+    """A training step of N lockstep copies of ``net`` (stacked weights, torch's fused Adam) on a stacked batch."""
+    from manipred.models import lockstep
+    from manipred.models.stacked import stacked_forward, stacked_loss
+
+    P = {n: torch.stack([p.detach()] * N).requires_grad_(True) for n, p in net.named_parameters()}
+    hd = dict(net.heads.items())
+    adam = lockstep._optimizer(P, {"lr": 1e-3, "betas": (0.9, 0.999), "eps": 1e-8, "weight_decay": 0.0, "decoupled": False})
+
+    def step(sb: dict) -> None:
+        out = stacked_forward("lstm", hd, P, sb["features"], sb["class_mask"])
+        loss = stacked_loss(hd, out, sb)
+        adam.zero_grad(set_to_none=True)
+        loss.sum().backward()
+        adam.step()
+
+    return step
+
+
+def _stacked_batch(x: torch.Tensor, offs: np.ndarray, lens: np.ndarray) -> dict:
+    """N × B sequences read in place from the frame tensor ``x`` (rows ``offs`` on, ``lens`` long), random labels."""
+    from manipred.models.stacked import Rows
+
+    N, B = lens.shape
+    T = int(lens.max())
+    return {"features": Rows(x, offs.tolist(), lens.tolist(), T), "class_mask": torch.ones(N, B, 5, dtype=torch.bool),
+            "mask": torch.arange(T)[None, None] < torch.from_numpy(lens)[:, :, None],
+            "target": torch.randint(0, 5, (N, B)), "forces": torch.rand(N, B, T, 4),
+            "has_forces": torch.ones(N, B, dtype=torch.bool)}
+
+
 def step_times(D: int, H: int, heads: dict, N: int, T: int = 100, B: int = 10, repeats: int = 5) -> tuple[float, float]:
     """(seconds per training step of one model through ``ManipulationNet`` + torch Adam, seconds per model-step
     of N models in lockstep), random data of the given sizes, medians of interleaved repeats."""
-    from manipred.models import lockstep
     from manipred.models.network import ManipulationNet
-    from manipred.models.stacked import Rows, stacked_forward, stacked_loss
 
     torch.manual_seed(0)
     net = ManipulationNet(D, 5, 4, {"name": "lstm", "hidden": H, "proj": 64}, heads)
@@ -71,30 +101,50 @@ def step_times(D: int, H: int, heads: dict, N: int, T: int = 100, B: int = 10, r
         loss.backward()
         opt.step()
 
-    P = {n: torch.stack([p.detach()] * N).requires_grad_(True) for n, p in net.named_parameters()}
-    hd = dict(net.heads.items())
-    adam = lockstep._optimizer(P, {"lr": 1e-3, "betas": (0.9, 0.999), "eps": 1e-8, "weight_decay": 0.0, "decoupled": False})
-    rows = Rows(torch.randn(N * B * T, D), [[(n * B + k) * T for k in range(B)] for n in range(N)], [[T] * B] * N, T)
-    sb = {"features": rows, "class_mask": torch.ones(N, B, 5, dtype=torch.bool),
+    step = _lockstep_step(net, N)
+    offs = np.arange(N * B).reshape(N, B) * T
+    sb = {**_stacked_batch(torch.randn(N * B * T, D), offs, np.full((N, B), T)),
           **{k: torch.stack([v] * N) for k, v in batch.items()}}
 
-    def stacked():
-        out = stacked_forward("lstm", hd, P, sb["features"], sb["class_mask"])
-        loss = stacked_loss(hd, out, sb)
-        adam.zero_grad(set_to_none=True)
-        loss.sum().backward()
-        adam.step()
-
     a, b = [], []
-    single(), stacked()
+    single(), step(sb)
     for _ in range(repeats):
         t = time.perf_counter()
         single()
         a.append(time.perf_counter() - t)
         t = time.perf_counter()
-        stacked()
+        step(sb)
         b.append((time.perf_counter() - t) / N)
     return float(np.median(a)), float(np.median(b))
+
+
+def real_step(N: int, B: int = 10, D: int = 1764, rows: int = 56_525, repeats: int = 12) -> None:
+    """One lockstep step of N HOG LSTM-64 models on SynthMAD-shaped batches (lengths 70–110, rows scattered
+    through a ``rows``-row frame tensor, as SynthMAD's 625 sequences) vs the fixed-size step of ``--micro``
+    (T 100, contiguous rows), interleaved, medians of ``repeats``, fresh batches every step."""
+    from manipred.models.network import ManipulationNet
+
+    torch.manual_seed(0)
+    rng = np.random.default_rng(0)
+    step = _lockstep_step(ManipulationNet(D, 5, 4, {"name": "lstm", "hidden": 64, "proj": 64}, {"action": "action"}), N)
+    x = torch.randn(rows, D)
+
+    def batch(shaped: bool) -> dict:
+        if shaped:
+            return _stacked_batch(x, rng.integers(1, rows - 110, size=(N, B)), rng.integers(70, 111, size=(N, B)))
+        return _stacked_batch(x, 1 + np.arange(N * B).reshape(N, B) * 100, np.full((N, B), 100))
+
+    times = {True: [], False: []}
+    step(batch(True)), step(batch(False))
+    for _ in range(repeats):
+        for shaped in (True, False):
+            sb = batch(shaped)
+            t = time.perf_counter()
+            step(sb)
+            times[shaped].append(time.perf_counter() - t)
+    a, b = (float(np.median(times[k])) for k in (True, False))
+    print(f"threads {torch.get_num_threads()}, load {os.getloadavg()[0]:.1f}; step of {N} models: SynthMAD-shaped "
+          f"batches {a * 1e3:.0f} ms, fixed T 100 {b * 1e3:.0f} ms -> {a / b:.2f}x")
 
 
 def micro(N: int) -> None:
@@ -163,11 +213,16 @@ def main() -> None:
     ap.add_argument("--paths", nargs="+", default=["false", "true"], help="lockstep values to time (false = today)")
     ap.add_argument("--micro", type=int, default=0, metavar="N",
                     help="only time training steps (random data, D=1764, B=10, T=100): one model vs N in lockstep")
+    ap.add_argument("--real-step", type=int, default=0, metavar="N",
+                    help="only time one step of N lockstep models: SynthMAD-shaped batches vs the fixed-size step")
     ap.add_argument("--first-layer", type=int, default=0, metavar="N",
                     help="only time the first layer of N lockstep models: in place (today) vs gathered + bmm")
     a = ap.parse_args()
     if a.first_layer:
         first_layer(a.first_layer)
+        return
+    if a.real_step:
+        real_step(a.real_step)
         return
     if a.micro:
         print(f"threads {torch.get_num_threads()}, load {os.getloadavg()[0]:.1f}")

@@ -14,7 +14,7 @@ from tests.conftest import REPO
 def fit(cwd, run_dir):
     env = {k: v for k, v in os.environ.items() if not k.startswith(("WANDB_", "MANIPRED_WANDB"))}
     # the README's figures are from 2 compute threads (the 2-core machine); another thread count sums in another
-    # order and trains to other figures (1 thread: acc_frame 0.326, not 0.367), so pin it, also under pytest -n.
+    # order and trains to other figures (1 thread: acc_frame 0.326, not 0.367), so pin it, also under pytest -n
     env.update(OMP_NUM_THREADS="2", MKL_NUM_THREADS="2")
     out = subprocess.run([sys.executable, "-m", "manipred.cli", "fit", "--config",
                           str(REPO / "configs" / "quickstart.yaml"), f"--trainer.default_root_dir={run_dir}"],
@@ -41,9 +41,9 @@ def test_quickstart_agrees_with_the_readme(tmp_path):
     quoted = re.search(r"scores `acc_frame=([\d.]+) acc_video=([\d.]+) \(chance 0\.200\)`",
                        " ".join((REPO / "README.md").read_text().split()))
     assert quoted, "README: the quickstart's figure line moved"
-    # Exact on the CPU the README names; another CPU's vector width sums floats in another order and trains to
-    # other figures (measured: Intel Xeon AVX-512 0.367 / 0.400, AMD EPYC AVX2 0.436 / 0.333), so the check is a
-    # band: 0.1 per frame, 2 of the 15 held-out clips per video; a pipeline at chance (0.2) fails it
+    # The README's figures are from the CPU it names; another CPU's vector width sums floats in another order and
+    # trains to other figures (measured: Intel Xeon AVX-512 0.367 / 0.400, AMD EPYC AVX2 0.436 / 0.333), so the
+    # check is a band: 0.1 per frame, 2 of the 15 held-out clips per video; a pipeline at chance (0.2) fails it
     frame, video = (float(q) for q in quoted.groups())
     assert abs(cold["acc_frame"] - frame) <= 0.1, (cold["acc_frame"], frame)
     assert abs(cold["acc_video"] - video) <= 2 / 15 + 1e-9, (cold["acc_video"], video)

@@ -45,8 +45,13 @@ def kernel():
         import warnings
 
         # its import logs "No CUDA runtime is found, using CUDA_HOME=..." on a CPU machine: not the user's concern
-        logging.getLogger("torch.utils.cpp_extension").setLevel(logging.ERROR)
-        from torch.utils import cpp_extension
+        log = logging.getLogger("torch.utils.cpp_extension")
+        level = log.level
+        log.setLevel(logging.ERROR)
+        try:
+            from torch.utils import cpp_extension
+        finally:
+            log.setLevel(level)
 
         build = Path(cpp_extension._get_build_directory(_name(), verbose=False))
         if not any(build.glob("*.so")):
