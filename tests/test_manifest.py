@@ -99,3 +99,28 @@ def test_loso_folds_never_share_subjects(feature_dataset):
         select_fold(fs, "s9")
     kf = folds(recs, "kfold", k=3)
     assert len(kf) == 3 and sorted(sum((f.test for f in kf), ())) == list(range(len(recs)))
+
+
+def test_repeated_loads_reuse_reads_but_see_changed_files(tmp_path):
+    """Loading the same dataset again (crossval's folds, a sweep's runs) reuses what was read from unchanged
+    files, and reads a file again once it changes: a corrupted force or feature file fails the next load."""
+    import os
+
+    root = make_feature_dataset(tmp_path / "d", subjects=2, reps=1)
+    rec = load_dataset(root).records[0]
+    first = read_forces(rec, {})
+    first[:] = -1  # a caller's copy: what is kept stays as read
+    assert (read_forces(rec, {}) >= 0).all()
+    lines = rec.forces.read_text().splitlines()
+    lines[3] = "nan,1,1,1"
+    rec.forces.write_text("\n".join(lines) + "\n")
+    os.utime(rec.forces, ns=(1, 1))  # a new modification time even on a coarse clock
+    with pytest.raises(DataError, match="NaN or inf force"):
+        load_dataset(root)
+    root = make_feature_dataset(tmp_path / "e", subjects=2, reps=1)
+    f = load_dataset(root).records[0].features
+    arr = np.load(f)
+    arr[2, 0] = np.inf
+    np.save(f, arr)
+    with pytest.raises(DataError, match="contains NaN or inf"):
+        load_dataset(root)

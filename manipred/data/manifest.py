@@ -10,6 +10,7 @@ from __future__ import annotations
 import csv
 import json
 import math
+import os
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -23,6 +24,8 @@ REQUIRED = ("seq_id", "subject", "object", "action", "n_frames")
 OPTIONAL = ("touch_frame", "video", "features", "fps", "forces", "boxes", "split", "force_offset")
 COLUMNS = REQUIRED + OPTIONAL
 UNKNOWN_TOUCH = -1  # touch_frame of a sequence whose contact frame is not known (empty in manifest.csv)
+_READ: dict[tuple, object] = {}  # what _once read from a file, by the file's identity (see there)
+_READ_MAX = 50_000
 
 
 @dataclass
@@ -230,15 +233,9 @@ def _check_files(rec: SequenceRecord, where: str, info: dict | None, problems: P
             problems.add(f"{where} field {k}: file {path} does not exist")
             setattr(rec, k, None)
     if rec.features is not None:
-        try:
-            arr = np.load(rec.features, mmap_mode="r")
-        except (ValueError, OSError) as e:
-            problems.add(f"{rec.features}: not a readable .npy ({e})")
-        else:
-            if arr.ndim != 2 or arr.shape[0] != rec.n_frames:
-                problems.add(f"{rec.features}: shape {arr.shape}, expected (n_frames={rec.n_frames}, D)")
-            elif not np.isfinite(np.asarray(arr)).all():
-                problems.add(f"{rec.features}: contains NaN or inf")
+        bad = _once("features", rec.features, rec.n_frames, lambda: _features_problem(rec))
+        if bad:
+            problems.add(bad)
     if rec.forces is not None:
         try:
             read_forces(rec, info or {})
@@ -249,6 +246,37 @@ def _check_files(rec: SequenceRecord, where: str, info: dict | None, problems: P
             read_boxes(rec)
         except DataError as e:
             problems.add(str(e))
+
+
+def _features_problem(rec: SequenceRecord) -> str | None:
+    try:
+        arr = np.load(rec.features, mmap_mode="r")
+    except (ValueError, OSError) as e:
+        return f"{rec.features}: not a readable .npy ({e})"
+    if arr.ndim != 2 or arr.shape[0] != rec.n_frames:
+        return f"{rec.features}: shape {arr.shape}, expected (n_frames={rec.n_frames}, D)"
+    if not np.isfinite(np.asarray(arr)).all():
+        return f"{rec.features}: contains NaN or inf"
+    return None
+
+
+def _once(kind: str, path: Path, extra, read):
+    """``read()``, computed once per process for the same file (path, inode, size and modification time) and
+    ``extra`` (what else the result depends on): crossval's folds and a sweep's runs load the same dataset
+    again and again, and validating every box and force file took ~3 s a load on SynthMAD's 625 sequences.
+    A file that changes is read again; errors are not kept. Arrays come back as copies."""
+    try:
+        st = os.stat(path)
+    except OSError:
+        return read()  # the reader says what is wrong
+    key = (kind, os.path.abspath(path), st.st_ino, st.st_size, st.st_mtime_ns, extra)
+    if key not in _READ:
+        value = read()
+        if len(_READ) >= _READ_MAX:
+            _READ.clear()
+        _READ[key] = value
+    value = _READ[key]
+    return value.copy() if isinstance(value, np.ndarray) else value
 
 
 def _read_table(path: Path) -> tuple[list[str], np.ndarray]:
@@ -277,6 +305,11 @@ def read_forces(rec: SequenceRecord, info: dict) -> np.ndarray:
     A ``time`` column (seconds, sensor clock) marks a log at the sensor's own rate: it is notch-filtered at
     that rate, then resampled onto frame times ``force_offset + i / fps``. Without it rows are frames.
     """
+    extra = (rec.n_frames, rec.fps, rec.force_offset, json.dumps(info.get("forces"), sort_keys=True, default=str))
+    return _once("forces", rec.forces, extra, lambda: _read_forces(rec, info))
+
+
+def _read_forces(rec: SequenceRecord, info: dict) -> np.ndarray:
     from manipred.data import glove
 
     header, data = _read_table(rec.forces)
@@ -319,7 +352,7 @@ def read_boxes(rec: SequenceRecord) -> np.ndarray:
     (format and tolerance of missing rows: ``manipred.data.boxes``)."""
     from manipred.data.boxes import read_boxes_file
 
-    return read_boxes_file(rec.boxes, rec.n_frames)
+    return _once("boxes", rec.boxes, rec.n_frames, lambda: read_boxes_file(rec.boxes, rec.n_frames))
 
 
 def write_dataset(root: str | Path, info: dict, rows: list[dict]) -> None:
