@@ -226,8 +226,18 @@ def test_lockstep_vf_force_stage(feature_dataset):
         torch.testing.assert_close(sb[k], sa[k], rtol=1e-4, atol=1e-5, msg=k)
 
 
+@pytest.fixture(params=[1, 2], ids=["1thread", "2threads"])
+def threads(request):
+    """torch's thread count for the test: with 2, 3 models do not split evenly, so the first layer's weight
+    gradient runs each model in two parts (``units`` in lstm_kernel.cpp, weight columns)."""
+    old = torch.get_num_threads()
+    torch.set_num_threads(request.param)
+    yield request.param
+    torch.set_num_threads(old)
+
+
 @pytest.mark.parametrize("scale", [1.0, 60.0])
-def test_compiled_lstm_kernel_equals_the_python_loop(monkeypatch, scale):
+def test_compiled_lstm_kernel_equals_the_python_loop(monkeypatch, scale, threads):
     """The compiled recurrence (manipred/models/lstm_kernel.cpp) gives the Python loop's outputs and
     gradients, also with gate pre-activations far beyond exp's range (scale 60: |x| up to ~250, as a
     diverging or long fit reaches), where both saturate and stay finite. Where a C++ compiler is on the
@@ -263,11 +273,12 @@ def test_compiled_lstm_kernel_equals_the_python_loop(monkeypatch, scale):
 
 @pytest.mark.parametrize("compiled", [True, False])
 @pytest.mark.parametrize("bias", [True, False])
-def test_rows_first_layer_equals_the_gathered_batch(monkeypatch, compiled, bias):
+def test_rows_first_layer_equals_the_gathered_batch(monkeypatch, compiled, bias, threads):
     """The first layer reading each sequence where it lies (``Rows``; compiled in lstm_kernel.cpp, one model
     per thread, or the Python loop) equals the matmul on the gathered, padded batch on every valid frame, and
     so do the weight and bias gradients; padded frames are 0 and an empty slot (length 0) contributes nothing.
-    Broken once: the compiled forward with the bias on every frame (also padded ones): failed on the output."""
+    Broken once each: the compiled forward with the bias on every frame (also padded ones): failed on the
+    output; with 2 threads (weight columns in two parts), the bias gradient summed by every part: failed."""
     from manipred.models import stacked
     from manipred.models.lstm_kernel import kernel
     from manipred.models.stacked import Rows, _first

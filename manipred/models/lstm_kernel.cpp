@@ -9,7 +9,9 @@
 // stacked.py is the fallback and the reference the tests compare against.
 #include <torch/extension.h>
 #include <ATen/Parallel.h>
+#include <algorithm>
 #include <cmath>
+#include <numeric>
 #include <vector>
 
 namespace {
@@ -33,6 +35,23 @@ inline void mm(int64_t m, int64_t n, int64_t k, const float* a, int64_t lda, con
   const int M = n, Nn = m, K = k, la = ldb, lb = lda, lc = ldc;
   const float one = 1.f;
   sgemm_("N", ta ? "T" : "N", &M, &Nn, &K, &one, b, &la, a, &lb, &beta, c, &lc);
+}
+
+// rows_backward's work in parts that split evenly over the threads: model n's weight columns [b0, b1) of D.
+// Whole models when their number divides evenly; otherwise each model in s parts, s = threads / gcd(N,
+// threads), so that 5 models on 2 threads run as 10 half-models (5 + 5) instead of 3 + 2 whole ones
+// (lockstep's last 1600 of 5000 steps on SynthMAD train the 5 final models only: 59 -> 55 ms per step of
+// the compiled parts). The recurrence stays one model per thread: split in halves of 5 rows it was no
+// faster (MKL's small products cost about the same for 5 rows as for 10).
+struct Unit { int64_t n, b0, b1; };
+inline std::vector<Unit> units(int64_t N, int64_t B) {
+  const int64_t th = std::max<int64_t>(1, at::get_num_threads());
+  int64_t s = std::min<int64_t>(B, th / std::gcd(N, th));
+  s = std::max<int64_t>(s, 1);
+  std::vector<Unit> u;
+  for (int64_t n = 0; n < N; ++n)
+    for (int64_t g = 0; g < s; ++g) u.push_back({n, B * g / s, B * (g + 1) / s});
+  return u;
 }
 }  // namespace
 
@@ -154,16 +173,14 @@ at::Tensor rows_forward(at::Tensor x, at::Tensor off, at::Tensor len, at::Tensor
   const float *xp = x.data_ptr<float>(), *wp = wt.data_ptr<float>();
   const float* bp = bd.defined() ? bd.data_ptr<float>() : nullptr;
   float* op = out.data_ptr<float>();
-  at::parallel_for(0, N, 1, [&](int64_t n0, int64_t n1) {
-    for (int64_t n = n0; n < n1; ++n) {
-      for (int64_t k = 0; k < B; ++k) {
-        const int64_t o = offa[n][k], ln = lena[n][k];
-        float* dst = op + (n * B + k) * T * O;
-        if (bp)
-          for (int64_t r = 0; r < ln; ++r)
-            for (int64_t j = 0; j < O; ++j) dst[r * O + j] = bp[n * O + j];
-        if (ln) mm(ln, O, D, xp + o * D, D, wp + n * D * O, O, bp ? 1.f : 0.f, dst, O);
-      }
+  at::parallel_for(0, N * B, 1, [&](int64_t s0, int64_t s1) {  // per sequence: even over the threads for any N
+    for (int64_t q = s0; q < s1; ++q) {
+      const int64_t n = q / B, k = q % B, o = offa[n][k], ln = lena[n][k];
+      float* dst = op + q * T * O;
+      if (bp)
+        for (int64_t r = 0; r < ln; ++r)
+          for (int64_t j = 0; j < O; ++j) dst[r * O + j] = bp[n * O + j];
+      if (ln) mm(ln, O, D, xp + o * D, D, wp + n * D * O, O, bp ? 1.f : 0.f, dst, O);
     }
   });
   return out;
@@ -182,13 +199,15 @@ std::vector<at::Tensor> rows_backward(at::Tensor dout, at::Tensor x, at::Tensor 
   const float *xp = x.data_ptr<float>(), *dp = dout.data_ptr<float>();
   float* wp = dw.data_ptr<float>();
   float* bp = bias ? db.data_ptr<float>() : nullptr;
-  at::parallel_for(0, N, 1, [&](int64_t n0, int64_t n1) {
-    for (int64_t n = n0; n < n1; ++n) {
+  const auto U = units(N, D);  // model n's columns [b0, b1) of dW: no two threads write the same weight
+  at::parallel_for(0, (int64_t)U.size(), 1, [&](int64_t u0, int64_t u1) {
+    for (int64_t u = u0; u < u1; ++u) {
+      const int64_t n = U[u].n, d0 = U[u].b0, d1 = U[u].b1;
       for (int64_t k = 0; k < B; ++k) {
         const int64_t o = offa[n][k], ln = lena[n][k];
         const float* d = dp + (n * B + k) * T * O;
-        if (ln) mm(O, D, ln, d, O, xp + o * D, D, 1.f, wp + n * O * D, D, true);
-        if (bp)
+        if (ln) mm(O, d1 - d0, ln, d, O, xp + o * D + d0, D, 1.f, wp + n * O * D + d0, D, true);
+        if (bp && d0 == 0)
           for (int64_t r = 0; r < ln; ++r)
             for (int64_t j = 0; j < O; ++j) bp[n * O + j] += d[r * O + j];
       }
