@@ -10,13 +10,13 @@ from __future__ import annotations
 import csv
 import json
 import math
-import os
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 
 from manipred.contract import FINGERS, class_name
+from manipred.data.reads import once
 from manipred.errors import DataError
 
 SCHEMA = 1
@@ -24,8 +24,6 @@ REQUIRED = ("seq_id", "subject", "object", "action", "n_frames")
 OPTIONAL = ("touch_frame", "video", "features", "fps", "forces", "boxes", "split", "force_offset")
 COLUMNS = REQUIRED + OPTIONAL
 UNKNOWN_TOUCH = -1  # touch_frame of a sequence whose contact frame is not known (empty in manifest.csv)
-_READ: dict[tuple, object] = {}  # what _once read from a file, by the file's identity (see there)
-_READ_MAX = 50_000
 
 
 @dataclass
@@ -233,7 +231,7 @@ def _check_files(rec: SequenceRecord, where: str, info: dict | None, problems: P
             problems.add(f"{where} field {k}: file {path} does not exist")
             setattr(rec, k, None)
     if rec.features is not None:
-        bad = _once("features", rec.features, rec.n_frames, lambda: _features_problem(rec))
+        bad = once("features", rec.features, rec.n_frames, lambda: _features_problem(rec))
         if bad:
             problems.add(bad)
     if rec.forces is not None:
@@ -260,25 +258,6 @@ def _features_problem(rec: SequenceRecord) -> str | None:
     return None
 
 
-def _once(kind: str, path: Path, extra, read):
-    """``read()``, computed once per process for the same file (path, inode, size and modification time) and
-    ``extra`` (what else the result depends on): crossval's folds and a sweep's runs load the same dataset
-    again and again, and validating every box and force file took ~3 s a load on SynthMAD's 625 sequences.
-    A file that changes is read again; errors are not kept. Arrays come back as copies."""
-    try:
-        st = os.stat(path)
-    except OSError:
-        return read()  # the reader says what is wrong
-    key = (kind, os.path.abspath(path), st.st_ino, st.st_size, st.st_mtime_ns, extra)
-    if key not in _READ:
-        value = read()
-        if len(_READ) >= _READ_MAX:
-            _READ.clear()
-        _READ[key] = value
-    value = _READ[key]
-    return value.copy() if isinstance(value, np.ndarray) else value
-
-
 def _read_table(path: Path) -> tuple[list[str], np.ndarray]:
     try:
         with open(path, newline="") as f:
@@ -300,13 +279,14 @@ def _read_table(path: Path) -> tuple[list[str], np.ndarray]:
 
 
 def read_forces(rec: SequenceRecord, info: dict) -> np.ndarray:
-    """Forces in newtons, one row per video frame (n_frames × 4, order ``FINGERS``).
+    """Forces in newtons, one row per video frame (n_frames × 4, order ``FINGERS``); read once per unchanged file
+    (``manipred.data.reads``).
 
     A ``time`` column (seconds, sensor clock) marks a log at the sensor's own rate: it is notch-filtered at
     that rate, then resampled onto frame times ``force_offset + i / fps``. Without it rows are frames.
     """
     extra = (rec.n_frames, rec.fps, rec.force_offset, json.dumps(info.get("forces"), sort_keys=True, default=str))
-    return _once("forces", rec.forces, extra, lambda: _read_forces(rec, info))
+    return once("forces", rec.forces, extra, lambda: _read_forces(rec, info))
 
 
 def _read_forces(rec: SequenceRecord, info: dict) -> np.ndarray:
@@ -352,7 +332,7 @@ def read_boxes(rec: SequenceRecord) -> np.ndarray:
     (format and tolerance of missing rows: ``manipred.data.boxes``)."""
     from manipred.data.boxes import read_boxes_file
 
-    return _once("boxes", rec.boxes, rec.n_frames, lambda: read_boxes_file(rec.boxes, rec.n_frames))
+    return once("boxes", rec.boxes, rec.n_frames, lambda: read_boxes_file(rec.boxes, rec.n_frames))
 
 
 def write_dataset(root: str | Path, info: dict, rows: list[dict]) -> None:

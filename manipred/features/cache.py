@@ -20,6 +20,7 @@ import numpy as np
 
 from manipred import registry
 from manipred.data.manifest import Dataset, SequenceRecord, read_boxes
+from manipred.data.reads import once
 from manipred.errors import DataError
 from manipred.io import safe_filename, save_npy, write_json
 
@@ -46,6 +47,11 @@ def _file_digest(path: Path, chunk: int = 1 << 20) -> str:
         for p in sorted(path.iterdir()):
             h.update(f"{p.name}:{p.stat().st_size};".encode())
         return h.hexdigest()
+    return once("digest", path, chunk, lambda: _digest(path, chunk))
+
+
+def _digest(path: Path, chunk: int) -> str:
+    h = hashlib.sha1()
     size = path.stat().st_size
     h.update(str(size).encode())
     with open(path, "rb") as f:
