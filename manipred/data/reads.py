@@ -3,7 +3,8 @@
 crossval's folds and a sweep's runs load the same dataset again and again in one process; validating every
 box and force file and fingerprinting every video took ~3.5 s a load on SynthMAD's 625 sequences (10 loads
 per lockstep crossval). A file is known by its path, inode, size and modification time: one that changes is
-read again. Errors are not kept (the next load reads and fails again).
+read again. A read that raises is not kept (the next load reads and fails again); a value it returns,
+such as a problem message, is.
 """
 from __future__ import annotations
 

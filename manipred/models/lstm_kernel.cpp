@@ -40,14 +40,13 @@ inline void mm(int64_t m, int64_t n, int64_t k, const float* a, int64_t lda, con
 // rows_backward's work in parts that split evenly over the threads: model n's weight columns [b0, b1) of D.
 // Whole models when their number divides evenly; otherwise each model in s parts, s = threads / gcd(N,
 // threads), so that 5 models on 2 threads run as 10 half-models (5 + 5) instead of 3 + 2 whole ones
-// (lockstep's last 1600 of 5000 steps on SynthMAD train the 5 final models only: 59 -> 55 ms per step of
-// the compiled parts). The recurrence stays one model per thread: split in halves of 5 rows it was no
-// faster (MKL's small products cost about the same for 5 rows as for 10).
+// (lockstep's last 1600 of 5000 steps on SynthMAD train the 5 final models only). The recurrence stays one
+// model per thread: split in halves of 5 rows it was no faster (MKL's small products cost about the same
+// for 5 rows as for 10).
 struct Unit { int64_t n, b0, b1; };
 inline std::vector<Unit> units(int64_t N, int64_t B) {
   const int64_t th = std::max<int64_t>(1, at::get_num_threads());
-  int64_t s = std::min<int64_t>(B, th / std::gcd(N, th));
-  s = std::max<int64_t>(s, 1);
+  const int64_t s = std::max<int64_t>(1, std::min<int64_t>(B, th / std::gcd(N, th)));
   std::vector<Unit> u;
   for (int64_t n = 0; n < N; ++n)
     for (int64_t g = 0; g < s; ++g) u.push_back({n, B * g / s, B * (g + 1) / s});
