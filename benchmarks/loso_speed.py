@@ -9,6 +9,10 @@ run with the same threads, ÷ wall), the mean video accuracy of both and the lar
 two paths' test probabilities (they compute the same thing, so it should be float noise).
 
     nice -n 10 python benchmarks/loso_speed.py --config configs/mad_hog_lstm.yaml --epochs 100 [--seeds 0 1 2]
+    python benchmarks/loso_speed.py --config configs/haf_force_lstm.yaml --epochs 100     # force LSTM (SynthHAF)
+    python benchmarks/loso_speed.py --config configs/joint_vf.yaml --epochs 100           # joint action + force
+    python benchmarks/loso_speed.py --config configs/mad_vf.yaml --epochs 100 \
+        -- --model.init_args.force_stage '{config: configs/haf_force_lstm.yaml, ckpt: FORCE.ckpt}'   # V+F
     nice -n 10 python benchmarks/loso_speed.py --micro 20     # training steps only, three model kinds
     python benchmarks/loso_speed.py --first-layer 20         # the HOG projection alone: in place vs gathered
     python benchmarks/loso_speed.py --real-step 20           # a lockstep step: SynthMAD-shaped vs fixed-size batches
@@ -217,6 +221,7 @@ def main() -> None:
                     help="only time one step of N lockstep models: SynthMAD-shaped batches vs the fixed-size step")
     ap.add_argument("--first-layer", type=int, default=0, metavar="N",
                     help="only time the first layer of N lockstep models: in place (today) vs gathered + bmm")
+    ap.add_argument("extra", nargs="*", help="after --: more crossval arguments for both paths (V+F's force_stage)")
     a = ap.parse_args()
     if a.first_layer:
         first_layer(a.first_layer)
@@ -238,13 +243,17 @@ def main() -> None:
     dm = SequenceDataModule(**cfg["data"])
     dm.prepare_data()  # the cache is filled before anything is timed
     folds = dm.all_folds()
-    enc = cfg["model"]["init_args"]["encoder"]
+    init = cfg["model"]["init_args"]
+    enc, heads = init["encoder"], init.get("heads") or {"action": {"name": "action"}}
     H, P = int(enc.get("hidden", 64)), int(enc.get("proj", 64))
     gates = 4 if enc.get("name", "lstm") == "lstm" else 3
     D = int(np.load(next(iter(dm.feature_paths.values())), mmap_mode="r").shape[1])
-    C = len(dm.load().class_names)
-    per_frame = 2 * D * P * 2 + 2 * P * gates * H * 3 + 2 * H * gates * H * 3 + 2 * H * C * 3
-    k_inner = int((cfg.get("tuning") or {}).get("k_inner", 3))
+    if init.get("force_stage") or any("force_stage" in x for x in a.extra):
+        D += 4  # V+F: the frozen stage's 4 forces are appended (its own forward is not counted)
+    out_dim = (len(dm.load().class_names) if "action" in heads else 0) + (4 if "force" in heads else 0)
+    per_frame = 2 * D * P * 2 + 2 * P * gates * H * 3 + 2 * H * gates * H * 3 + 2 * H * out_dim * 3
+    # inner tuning models only where there is an action decision to tune (a force-only model has none)
+    k_inner = int((cfg.get("tuning") or {}).get("k_inner", 3)) if "action" in heads else 0
     frames = 0  # valid training frames per epoch, all models (final + inner)
     from manipred.inner_cv import inner_folds
 
@@ -253,13 +262,14 @@ def main() -> None:
         recs = [dm.load().records[i] for i in sel.train]
         frames += sum(r.n_frames for r in recs)
         items = [{"meta": {"subject": r.subject}, "target": 0} for r in recs]
-        for tr, _ in inner_folds(items, k_inner, int(cfg.get("seed_everything", 0))):
+        for tr, _ in (inner_folds(items, k_inner, int(cfg.get("seed_everything", 0))) if k_inner else ()):
             frames += sum(recs[j].n_frames for j in tr)
     flops = frames * a.epochs * per_frame
     rate = matmul_rate(D, P)
     print(f"threads {torch.get_num_threads()}, matmul {rate:.1f} GFLOP/s; {len(folds)} folds × (1 + {k_inner}) models, "
           f"{a.epochs} epochs, {flops / 1e12:.2f} TFLOP of training arithmetic -> limit {flops / rate / 1e9:.1f} s",
           flush=True)
+    scores = (["acc_video", "acc_frame"] if "action" in heads else []) + (["force_mae", "force_rmse"] if "force" in heads else [])
     rows = []
     for seed in a.seeds:
         res = {}
@@ -274,24 +284,25 @@ def main() -> None:
             run_cfg.write_text(yaml.safe_dump({**cfg, "seed_everything": seed,
                                                "trainer": {**cfg["trainer"], "max_epochs": a.epochs}}))
             load0 = os.getloadavg()[0]
-            wall, rss = run(["crossval", "--config", str(run_cfg), "--out", str(out), f"--lockstep={path}"],
+            wall, rss = run(["crossval", "--config", str(run_cfg), "--out", str(out), f"--lockstep={path}", *a.extra],
                             Path(str(out) + ".log"))
             m = json.loads((out / "metrics.json").read_text())
-            res[path] = {"wall": wall, "rss": rss, "acc_video": m["acc_video"], "acc_frame": m["acc_frame"],
-                         "out": out, "load": (load0, os.getloadavg()[0])}
+            res[path] = {"wall": wall, "rss": rss, **{k: m[k] for k in scores}, "out": out,
+                         "load": (load0, os.getloadavg()[0])}
             print(f"seed {seed} lockstep={path}: {wall:.1f} s ({wall / a.epochs:.2f} s/epoch), peak RSS {rss:.0f} MiB, "
-                  f"acc_video {m['acc_video']:.4f}, acc_frame {m['acc_frame']:.4f}, load {load0:.1f}->{os.getloadavg()[0]:.1f}",
+                  + ", ".join(f"{k} {m[k]:.4f}" for k in scores) + f", load {load0:.1f}->{os.getloadavg()[0]:.1f}",
                   flush=True)
         if len(res) == 2:
             old, new = res[a.paths[0]], res[a.paths[1]]
             pa, pb = load_predictions(old["out"] / "predictions.npz"), load_predictions(new["out"] / "predictions.npz")
-            diff = max(float(np.abs(x.probs - y.probs).max()) for x, y in zip(pa, pb))
+            what = "probs" if "action" in heads else "forces"
+            diff = max(float(np.abs(getattr(x, what) - getattr(y, what)).max()) for x, y in zip(pa, pb))
             print(f"seed {seed}: ratio {old['wall'] / new['wall']:.2f}x; share of the arithmetic limit "
                   f"{flops / rate / 1e9 / old['wall']:.3f} -> {flops / rate / 1e9 / new['wall']:.3f}; "
-                  f"max |probs difference| {diff:.2e}", flush=True)
+                  f"max |{what} difference| {diff:.2e}", flush=True)
             rows.append((seed, old, new, diff))
     if rows:
-        for k in ("acc_video", "acc_frame"):
+        for k in scores:
             o, n = [r[1][k] for r in rows], [r[2][k] for r in rows]
             print(f"{k}: round-by-round {np.mean(o):.4f} ± {np.std(o):.4f}, lockstep {np.mean(n):.4f} ± {np.std(n):.4f} "
                   f"({len(rows)} seeds)")
