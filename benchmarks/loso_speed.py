@@ -239,6 +239,10 @@ def main() -> None:
     from manipred.data.datamodule import SequenceDataModule
     from manipred.data.splits import select_fold
 
+    from manipred.models.lstm_kernel import kernel, why
+
+    if kernel() is None:  # built (once per machine and source) before anything is timed
+        print(f"lockstep runs the Python loop: {why()}", flush=True)
     cfg = yaml.safe_load(Path(a.config).read_text())
     dm = SequenceDataModule(**cfg["data"])
     dm.prepare_data()  # the cache is filled before anything is timed

@@ -6,6 +6,7 @@ the lockstep path gives the per-fold results of the round-by-round path and resu
 the lockstep training and after one between folds; a baseline falls back to round by round.
 """
 import json
+from pathlib import Path
 
 import lightning as L
 import numpy as np
@@ -269,6 +270,42 @@ def test_compiled_lstm_kernel_equals_the_python_loop(monkeypatch, scale, threads
     assert all(torch.isfinite(t).all() for t in out[0])
     for a, b in zip(*out):
         torch.testing.assert_close(a, b, rtol=1e-5, atol=1e-5)
+
+
+def test_kernel_builds_from_a_source_path_every_checkout_shares(monkeypatch, tmp_path):
+    """The kernel compiles a copy of its source inside its content-named build folder, so two checkouts (two
+    worktrees, an install beside a clone) hand ninja the same path and reuse one build. Broken once: compiled
+    from the checkout's own path, the two checkouts below gave two paths (ninja rebuilt, ~45 s, whenever the
+    other checkout had built last; a 1-epoch benchmark had read that as a 60 s stall in training)."""
+    from torch.utils import cpp_extension
+
+    from manipred.models import lstm_kernel
+
+    monkeypatch.setenv("TORCH_EXTENSIONS_DIR", str(tmp_path / "ext"))
+    seen = []
+
+    class Built:
+        @staticmethod
+        def has_blas():
+            return True
+
+    def load(name, sources, **kw):
+        seen.append(sources)
+        return Built()
+
+    monkeypatch.setattr(cpp_extension, "load", load)
+    text = lstm_kernel.SOURCE.read_text()
+    for checkout in ("a", "b"):
+        src = tmp_path / checkout / "lstm_kernel.cpp"
+        src.parent.mkdir()
+        src.write_text(text)
+        monkeypatch.setattr(lstm_kernel, "SOURCE", src)
+        monkeypatch.setattr(lstm_kernel, "_state", {})
+        assert lstm_kernel.kernel() is not None
+    assert len(seen) == 2 and seen[0] == seen[1], seen
+    (built,) = seen[0]
+    assert Path(built).parent == Path(cpp_extension._get_build_directory(lstm_kernel._name(), verbose=False))
+    assert Path(built).read_text() == text
 
 
 @pytest.mark.parametrize("compiled", [True, False])

@@ -31,6 +31,20 @@ def _name() -> str:
     return "manipred_lstm_" + hashlib.sha1(key.encode()).hexdigest()[:12]
 
 
+def _source_in(build: Path) -> Path:
+    """The kernel's source copied into its build folder, and compiled from there. The folder is named by the
+    source's content (``_name``), so every checkout and install of the same source builds the same file: the
+    build is reused. Compiled from each checkout's own path, ninja rebuilt it (about 45 s) whenever a process
+    from another checkout had built it last."""
+    source = build / SOURCE.name
+    text = SOURCE.read_text()
+    if not source.exists() or source.read_text() != text:
+        tmp = source.with_name(f"{source.name}.{os.getpid()}.tmp")
+        tmp.write_text(text)
+        os.replace(tmp, source)
+    return source
+
+
 def kernel():
     """The built extension (``forward``, ``backward``, ``rows_forward``, ``rows_backward``), or None: use the
     Python code."""
@@ -56,9 +70,10 @@ def kernel():
         build = Path(cpp_extension._get_build_directory(_name(), verbose=False))
         if not any(build.glob("*.so")):
             print("lockstep: building the LSTM kernel for this machine (once, about a minute)", file=sys.stderr, flush=True)
+        source = _source_in(build)
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")
-            mod = cpp_extension.load(name=_name(), sources=[str(SOURCE)], verbose=False,
+            mod = cpp_extension.load(name=_name(), sources=[str(source)], verbose=False,
                                      extra_cflags=["-O3", "-ffast-math", "-march=native", "-fopenmp"])
         if mod.has_blas():
             _state["mod"] = mod
