@@ -294,7 +294,7 @@ def main() -> None:
             res[path] = {"wall": wall, "rss": rss, **{k: m[k] for k in scores}, "out": out,
                          "load": (load0, os.getloadavg()[0])}
             print(f"seed {seed} lockstep={path}: {wall:.1f} s ({wall / a.epochs:.2f} s/epoch), peak RSS {rss:.0f} MiB, "
-                  + ", ".join(f"{k} {m[k]:.4f}" for k in scores) + f", load {load0:.1f}->{os.getloadavg()[0]:.1f}",
+                  + ", ".join(f"{k} {m[k]:.4f}" if m[k] is not None else f"{k} none" for k in scores) + f", load {load0:.1f}->{os.getloadavg()[0]:.1f}",
                   flush=True)
         if len(res) == 2:
             old, new = res[a.paths[0]], res[a.paths[1]]
