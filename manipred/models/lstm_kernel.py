@@ -37,10 +37,9 @@ def _source_in(build: Path) -> Path:
     build is reused. Compiled from each checkout's own path, ninja rebuilt it (about 45 s) whenever a process
     from another checkout had built it last."""
     source = build / SOURCE.name
-    text = SOURCE.read_text()
-    if not source.exists() or source.read_text() != text:
+    if not source.exists():  # same folder name = same content; written whole (temp file, then rename)
         tmp = source.with_name(f"{source.name}.{os.getpid()}.tmp")
-        tmp.write_text(text)
+        tmp.write_text(SOURCE.read_text())
         os.replace(tmp, source)
     return source
 
@@ -67,13 +66,14 @@ def kernel():
         finally:
             log.setLevel(level)
 
-        build = Path(cpp_extension._get_build_directory(_name(), verbose=False))
+        name = _name()
+        build = Path(cpp_extension._get_build_directory(name, verbose=False))
         if not any(build.glob("*.so")):
             print("lockstep: building the LSTM kernel for this machine (once, about a minute)", file=sys.stderr, flush=True)
         source = _source_in(build)
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")
-            mod = cpp_extension.load(name=_name(), sources=[str(source)], verbose=False,
+            mod = cpp_extension.load(name=name, sources=[str(source)], verbose=False,
                                      extra_cflags=["-O3", "-ffast-math", "-march=native", "-fopenmp"])
         if mod.has_blas():
             _state["mod"] = mod
