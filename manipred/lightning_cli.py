@@ -170,6 +170,7 @@ class ManipredCLI(LightningCLI):
             raise RuntimeError(f"{path}: trained on other sequences than this fold's training set")
         self.model.build(dm.dims)
         self.model.net.load_state_dict(state["final"])
+        self._lockstep_state = state
         self._max_epochs = self.trainer.fit_loop.max_epochs  # restored in after_fit (the inner fits read it)
         self.trainer.fit_loop.max_epochs = 0  # the weights are trained: the fit loop only sets up
         if state.get("inner") is not None:
@@ -236,7 +237,10 @@ class ManipredCLI(LightningCLI):
             return
         run = self._run_dir()
         if getattr(self, "_max_epochs", None) is not None:  # trained in lockstep by crossval
+            from manipred.lockstep_fit import as_trained
+
             self.trainer.fit_loop.max_epochs = self._max_epochs
+            as_trained(self.trainer, self.model, self._lockstep_state)
         self._tune_decision()  # on the training fold only; stored in model.ckpt with the model
         self.trainer.save_checkpoint(run / "model.ckpt", weights_only=False)  # said, so Lightning does not log it
         self.trainer.test(self.model, datamodule=self.datamodule, verbose=False)

@@ -96,8 +96,12 @@ def pretrain(argv: list[str], todo: list[tuple[str, Path]], mode: bool | None) -
     lockstep.train(jobs, device)
     print(f"lockstep: trained in {time.perf_counter() - t0:.1f} s")
     for fdir, ids, fold_jobs, inner_ids in folds:
+        final = fold_jobs[0]
         state = {"format": FORMAT, "argv": list(argv), "final_ids": ids,
-                 "final": fold_jobs[0].module.net.state_dict(),
+                 "final": final.module.net.state_dict(),
+                 # what its own fit would have logged and kept (manipred.lockstep_fit.as_trained)
+                 "epochs": final.epochs, "batches": -(-len(final.items) // final.batch_size),
+                 "history": final.history, "optimizer": final.optimizer_state,
                  "inner": [j.module.net.state_dict() for j in fold_jobs[1:]] if inner_ids is not None else None,
                  "inner_ids": inner_ids}
         with atomic_path(fdir / WEIGHTS) as tmp:

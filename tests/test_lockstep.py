@@ -5,10 +5,12 @@ own shuffle order and its own Adam step count when the models have different num
 the lockstep path gives the per-fold results of the round-by-round path and resumes after a kill inside
 the lockstep training and after one between folds; a baseline falls back to round by round.
 """
+import csv
 import json
 from pathlib import Path
 
 import lightning as L
+from lightning.pytorch.loggers import Logger
 import numpy as np
 import pytest
 import torch
@@ -38,6 +40,22 @@ def _folds(root, n=3):
     return out
 
 
+class _Recorder(Logger):
+    """Every log_metrics call of a fit."""
+
+    name, version = "recorder", 0
+
+    def __init__(self):
+        super().__init__()
+        self.rows = []
+
+    def log_hyperparams(self, *args, **kwargs):
+        pass
+
+    def log_metrics(self, metrics, step=None):
+        self.rows.append((dict(metrics), step))
+
+
 @pytest.mark.parametrize("enc,opt", [("lstm", torch.optim.Adam), ("gru", torch.optim.AdamW)])
 def test_lockstep_equals_separate_fits(feature_dataset, enc, opt):
     """Three models with different items, shuffle seeds and epoch counts (so different step counts):
@@ -45,22 +63,38 @@ def test_lockstep_equals_separate_fits(feature_dataset, enc, opt):
     ignoring the epoch (the same order every epoch): the test failed (weights differ); (2) a finished model
     kept in the stack until every model ends (empty batches) with the (then hand-written) Adam stepping every
     model at every lockstep step: both cases failed (Adam's momentum and step count moved the idle models); with the step
-    mask alone (still kept in the stack) they passed, as they should."""
+    mask alone (still kept in the stack) they passed, as they should. The per-epoch training means and the
+    final Adam state equal the fits' too; broken once by not dividing the loss sum by the sequence count: it failed."""
     dms = _folds(feature_dataset)
-    fits, jobs = [], []
+    fits, jobs, logs, optims = [], [], [], []
     for i, dm in enumerate(dms):
         m = _module(enc, opt=opt)
-        L.Trainer(max_epochs=2 + i, logger=False, enable_checkpointing=False, enable_progress_bar=False,
-                  enable_model_summary=False, num_sanity_val_steps=0, limit_val_batches=0).fit(m, datamodule=dm)
+        rec = _Recorder()
+        tr = L.Trainer(max_epochs=2 + i, logger=rec, enable_checkpointing=False, enable_progress_bar=False,
+                       enable_model_summary=False, num_sanity_val_steps=0, limit_val_batches=0)
+        tr.fit(m, datamodule=dm)
         fits.append(m)
+        logs.append([metrics for metrics, _ in rec.rows if "train/loss" in metrics])
+        names = {id(p): n for n, p in m.net.named_parameters()}
+        optims.append({names[id(p)]: st for p, st in tr.optimizers[0].state.items()})
         j = _module(enc, opt=opt)
         j.build(dm.dims)
         jobs.append(lockstep.Job(j, dm.train_items, dm.seed, 2 + i, dm.batch_size))
     lockstep.train(jobs)
-    for a, job, dm in zip(fits, jobs, dms):
+    for a, job, dm, log, optim in zip(fits, jobs, dms, logs, optims):
         sa, sb = a.net.state_dict(), job.module.net.state_dict()
         for k in sa:
             torch.testing.assert_close(sb[k], sa[k], rtol=1e-4, atol=1e-5, msg=k)
+        # what the fit logged per epoch and its Adam state at the end (model.ckpt of a lockstep fold keeps them)
+        assert [m["epoch"] for m in log] == list(range(job.epochs)) and len(job.history) == job.epochs
+        for m, h in zip(log, job.history):
+            assert h.keys() == {k for k in m if k.startswith("train/")}
+            for k, v in h.items():
+                assert v == pytest.approx(float(m[k]), abs=1e-5), k
+        assert job.optimizer_state.keys() == optim.keys()
+        for n, st in optim.items():
+            for k, v in st.items():
+                torch.testing.assert_close(job.optimizer_state[n][k], v, rtol=1e-3, atol=1e-6, msg=f"{n} {k}")
         batch = next(iter(dm.test_dataloader()))
         with torch.no_grad():
             pa, pb = a.predict_batch(batch), job.module.predict_batch(batch)
@@ -81,6 +115,18 @@ def test_unsupported_models_are_named():
     m.build(Dims(5, ["a/x", "a/y"], 4, ["r", "m", "p", "t"]))
     assert "optimizer" in lockstep.why_not(m)
     assert not lockstep.wanted(None, torch.device("cpu")) and lockstep.wanted(True, torch.device("cpu"))
+    # callbacks whose effect needs the training itself: a lockstep fold's fit could not leave what they would
+    from lightning.pytorch.callbacks import LearningRateMonitor, ModelCheckpoint
+
+    m = ManipulationModule(encoder={"name": "lstm", "hidden": 8, "proj": 6})
+    m.build(Dims(5, ["a/x", "a/y"], 4, ["r", "m", "p", "t"]))
+    trainer = lambda *cbs: L.Trainer(max_epochs=4, callbacks=list(cbs), logger=False, accelerator="cpu")  # noqa: E731
+    assert lockstep.why_not(m, trainer(ModelCheckpoint(save_last=True))) is None
+    assert lockstep.why_not(m, trainer(ModelCheckpoint(every_n_epochs=2))) is None  # saves after epoch 4 too
+    for cb in (ModelCheckpoint(monitor="train/loss"), ModelCheckpoint(save_top_k=-1),
+               ModelCheckpoint(every_n_train_steps=3), ModelCheckpoint(every_n_epochs=3)):
+        assert "ModelCheckpoint" in lockstep.why_not(m, trainer(cb))
+    assert "LearningRateMonitor" in lockstep.why_not(m, trainer(LearningRateMonitor()))
 
 
 def _cfg(tmp_path, root, run, model=None, epochs=3):
@@ -104,6 +150,27 @@ def _same(a, b):
         for x, y in zip(pa, pb):
             assert x.seq_id == y.seq_id
             np.testing.assert_allclose(x.probs, y.probs, atol=1e-5)
+        _same_fit(a / "folds" / fold, b / "folds" / fold)
+
+
+def _same_fit(a, b):
+    """What a fold's fit leaves besides its results: model.ckpt's counters and Adam state, the checkpoints/
+    files and the per-epoch training logs."""
+    assert sorted(p.name for p in (a / "checkpoints").iterdir()) == sorted(p.name for p in (b / "checkpoints").iterdir())
+    ca, cb = (torch.load(d / "model.ckpt", map_location="cpu", weights_only=False) for d in (a, b))
+    assert (ca["epoch"], ca["global_step"], ca["loops"]) == (cb["epoch"], cb["global_step"], cb["loops"])
+    sa, sb = ca["optimizer_states"][0], cb["optimizer_states"][0]
+    assert sa["param_groups"] == sb["param_groups"] and sa["state"].keys() == sb["state"].keys()
+    for i, st in sa["state"].items():
+        assert st.keys() == sb["state"][i].keys()
+        for k, v in st.items():
+            torch.testing.assert_close(v, sb["state"][i][k], atol=1e-6, rtol=1e-4)
+    la, lb = (list(csv.DictReader(open(d / "lightning_logs" / "version_0" / "metrics.csv"))) for d in (a, b))
+    train = [(r["epoch"], r["step"]) for r in la if r.get("train/loss")]
+    assert train and train == [(r["epoch"], r["step"]) for r in lb if r.get("train/loss")]
+    for ra, rb in zip(la, lb):
+        for k in (k for k in ra if k.startswith("train/") and ra[k]):
+            assert float(ra[k]) == pytest.approx(float(rb[k]), abs=1e-5), k
 
 
 @pytest.mark.slow
@@ -112,7 +179,9 @@ def test_crossval_lockstep_equals_round_by_round_and_resumes(tmp_path, monkeypat
     tuned rules equal --lockstep false. Killed inside the lockstep training: nothing is kept and the rerun
     trains again; killed after (between folds): the rerun skips the done folds and fits the others from their
     lockstep.pt without training anything. Broken once by not removing lockstep.pt after a done fold and
-    writing the weights before training (an untrained fold): the resumed predictions differed."""
+    writing the weights before training (an untrained fold): the resumed predictions differed. Each fold also
+    leaves what its own fit leaves (``_same_fit``: model.ckpt's epoch/step counters and Adam state, checkpoints/,
+    the per-epoch training logs); broken once by not restoring the Adam state: it failed."""
     from manipred.cli import main
     from tests.conftest import make_feature_dataset
 

@@ -20,7 +20,7 @@ loop (no gradient clipping, accumulation, step limits or extra callbacks). Anyth
 from __future__ import annotations
 
 import warnings
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 import torch
@@ -31,7 +31,7 @@ from manipred.models.stacked import Rows, stacked_forward, stacked_loss
 
 ENCODERS = ("lstm", "gru")  # the encoder names lockstep trains (LSTMEncoder, GRUEncoder)
 _CALLBACKS_OK = {"ModelCheckpoint", "TQDMProgressBar", "RichProgressBar", "ModelSummary", "RichModelSummary",
-                 "ConfigToLoggers", "SaveConfigCallback", "LearningRateMonitor"}
+                 "ConfigToLoggers", "SaveConfigCallback"}  # ModelCheckpoint: as _checkpoint_ok says
 
 
 @dataclass
@@ -44,6 +44,9 @@ class Job:
     epochs: int
     batch_size: int
     name: str = ""  # what it is, for messages and tests (crossval: "FOLD: final", "FOLD: inner I")
+    # filled by train(): what the model's Lightning fit would have logged and kept
+    history: list[dict] = field(default_factory=list)  # per epoch: train/loss, train/loss_HEAD, train/acc_frame
+    optimizer_state: dict | None = None  # per weight name: its Adam state (step, exp_avg, exp_avg_sq) at the end
 
 
 # -- what is supported ----------------------------------------------------------------------------------
@@ -104,12 +107,23 @@ def why_not(module, trainer=None, datamodule=None, callbacks: bool = True) -> st
         for cb in trainer.callbacks if callbacks else ():
             if type(cb).__name__ not in _CALLBACKS_OK:
                 return f"callback {type(cb).__name__}"
+            if type(cb).__name__ == "ModelCheckpoint" and not _checkpoint_ok(cb, trainer.max_epochs):
+                return "ModelCheckpoint other than the last epoch's (lockstep: monitor null, save_top_k ≤ 1, by epoch)"
     if datamodule is not None:
         if type(datamodule) is not SequenceDataModule:
             return f"data module {type(datamodule).__name__}"
         if datamodule.monitor_test_fold:
             return "data.monitor_test_fold (per-epoch validation)"
     return None
+
+
+def _checkpoint_ok(cb, epochs: int) -> bool:
+    """A ModelCheckpoint whose files after the fit are the last epoch's only, which the lockstep fold's fit
+    writes (``manipred.lockstep_fit``); one keeping the best by a metric, several epochs' or by steps/time
+    would need checkpoints from inside the training."""
+    every = cb._every_n_epochs
+    return (cb.monitor is None and cb.save_top_k in (0, 1) and not cb._every_n_train_steps
+            and cb._train_time_interval is None and (every == 0 or epochs % every == 0))
 
 
 def device_of(trainer) -> torch.device:
@@ -231,7 +245,7 @@ class _Inputs:
 
 
 # -- weights trained for another process (crossval -> fit) ------------------------------------------------
-FORMAT = "manipred-lockstep-1"
+FORMAT = "manipred-lockstep-2"  # 2: + epochs, batches, history, optimizer
 
 
 def read_weights(path) -> dict:
@@ -279,6 +293,44 @@ def _sliced_state(opt: torch.optim.Optimizer, params: dict[str, torch.Tensor], k
 
 
 # -- training -------------------------------------------------------------------------------------------
+class _EpochMeans:
+    """Each model's training means per epoch, as ``ManipulationModule`` logs them in ``on_train_epoch_end``
+    (losses averaged over the epoch's sequences, frame accuracy over its valid frames), into ``Job.history``.
+    Summed as tensors; read once per model-epoch, so a step does not wait for them."""
+
+    def __init__(self, jobs: list[Job], heads: dict, device) -> None:
+        self.jobs, self.heads = jobs, list(heads)
+        self.batches = [-(-len(job.items) // job.batch_size) for job in jobs]  # per epoch
+        self.sums = torch.zeros(len(jobs), len(self.heads) + 4, device=device)  # loss, heads, n, ok, frames
+
+    def add(self, step: int, live: list[int], picks: list, loss, parts: dict, out: dict, batch: dict) -> None:
+        n = torch.tensor([0 if p is None else len(p) for p in picks], dtype=torch.float32, device=loss.device)
+        mask = batch["mask"]
+        cols = [loss.detach() * n, *(parts[h] * n for h in self.heads), n]
+        if "action" in out:
+            # the target's logit is the largest: argmax == target unless another class ties it exactly; 10x faster
+            # than argmax over a last dimension of a few classes (7 ms a step for 20 HOG models)
+            y = out["action"].detach()
+            tgt = batch["target"][:, :, None, None].expand(*mask.shape, 1)
+            ok = (y.gather(-1, tgt)[..., 0] >= y.amax(-1)) & mask
+            cols += [ok.sum((1, 2)).float(), mask.sum((1, 2)).float()]
+        else:
+            cols += [torch.zeros_like(n), torch.zeros_like(n)]
+        self.sums[live] += torch.stack(cols, 1)
+        for k, j in enumerate(live):
+            if picks[k] is not None and (step + 1) % self.batches[j] == 0:
+                self._close(j)
+
+    def _close(self, j: int) -> None:
+        v = self.sums[j].tolist()
+        self.sums[j] = 0
+        H = len(self.heads)
+        logs = {"train/loss": v[0] / v[H + 1], **{f"train/loss_{h}": v[1 + i] / v[H + 1] for i, h in enumerate(self.heads)}}
+        if v[H + 3]:
+            logs["train/acc_frame"] = v[H + 2] / v[H + 3]
+        self.jobs[j].history.append(logs)
+
+
 def _keep_freed_memory() -> None:
     """glibc: serve the step's 5–30 MB temporaries from the heap and keep freed memory instead of returning it
     to the system, so each step does not pay page faults to map its buffers afresh (on the 2-core dev VM a
@@ -323,21 +375,26 @@ def train(jobs: list[Job], device: torch.device | str = "cpu", progress=None) ->
          .requires_grad_(True) for n in names}
     opt = _optimizer(P, settings)
     B = max(job.batch_size for job in jobs)
+    means = _EpochMeans(jobs, heads, device)
+    for job in jobs:
+        job.history, job.optimizer_state = [], None
     step = 0
     while live:
         picks = [plans[j][step] if step < totals[j] else None for j in live]
         batch = data.batch(live, picks, B)
         out = stacked_forward(kind, heads, P, batch["features"], batch["class_mask"])
-        loss = stacked_loss(heads, out, batch)
+        parts = {}
+        loss = stacked_loss(heads, out, batch, parts)
         opt.zero_grad(set_to_none=True)
         loss.sum().backward()
         opt.step()
+        means.add(step, live, picks, loss, parts, out, batch)
         step += 1
         if progress is not None:
             progress(step, int(totals.max()))
         done = [k for k, j in enumerate(live) if totals[j] <= step]
         if done:
-            _write_back(jobs, live, done, P)
+            _write_back(jobs, live, done, P, opt)
             keep = torch.tensor([k not in done for k in range(len(live))]).to(device)
             state = _sliced_state(opt, P, keep)
             P = {n: p.detach()[keep].requires_grad_(True) for n, p in P.items()}
@@ -345,9 +402,14 @@ def train(jobs: list[Job], device: torch.device | str = "cpu", progress=None) ->
             live = [j for k, j in enumerate(live) if k not in done]
 
 
-def _write_back(jobs: list[Job], live: list[int], which: list[int], P: dict) -> None:
+def _write_back(jobs: list[Job], live: list[int], which: list[int], P: dict, opt: torch.optim.Optimizer) -> None:
+    """Models ``live[k]``, k in ``which``, have finished: their weights into their modules, their Adam state
+    (the stack's step count is every live model's: all start together and step at every step) into the job."""
     with torch.no_grad():
         for k in which:
-            params = dict(jobs[live[k]].module.net.named_parameters())
+            job = jobs[live[k]]
+            params = dict(job.module.net.named_parameters())
             for n, p in P.items():
                 params[n].copy_(p[k].to(params[n].device))
+            job.optimizer_state = {n: {key: (v if key == "step" else v[k]).detach().cpu().clone()
+                                       for key, v in opt.state[p].items()} for n, p in P.items() if opt.state.get(p)}

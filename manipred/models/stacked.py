@@ -211,8 +211,9 @@ def stacked_forward(kind: str, heads: dict, P: dict[str, torch.Tensor], x: "torc
     return out
 
 
-def stacked_loss(heads: dict, out: dict, batch: dict) -> torch.Tensor:
-    """Per-model loss N (the weighted sum of the head losses over each model's valid frames)."""
+def stacked_loss(heads: dict, out: dict, batch: dict, parts: dict | None = None) -> torch.Tensor:
+    """Per-model loss N (the weighted sum of the head losses over each model's valid frames). ``parts``: filled
+    with each head's own per-model loss (N, detached), what ``ManipulationModule`` logs as ``train/loss_HEAD``."""
     valid = batch["mask"]  # N×B×T
     total = 0.0
     for name, head in heads.items():
@@ -228,5 +229,7 @@ def stacked_loss(heads: dict, out: dict, batch: dict) -> torch.Tensor:
             se = ((y - batch["forces"]) ** 2).sum(-1)
             n = w.sum((1, 2)) * y.shape[-1]
             loss = torch.where(w, se, 0.0).sum((1, 2)) / n.clamp(min=1)
+        if parts is not None:
+            parts[name] = loss.detach()
         total = total + head.weight * loss
     return total
