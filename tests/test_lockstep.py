@@ -181,7 +181,8 @@ def test_crossval_lockstep_equals_round_by_round_and_resumes(tmp_path, monkeypat
     lockstep.pt without training anything. Broken once by not removing lockstep.pt after a done fold and
     writing the weights before training (an untrained fold): the resumed predictions differed. Each fold also
     leaves what its own fit leaves (``_same_fit``: model.ckpt's epoch/step counters and Adam state, checkpoints/,
-    the per-epoch training logs); broken once by not restoring the Adam state: it failed."""
+    the per-epoch training logs), and fitted one epoch further from its model.ckpt it predicts what the
+    round-by-round fold does; broken once by not restoring the Adam state: each of the two checks failed."""
     from manipred.cli import main
     from tests.conftest import make_feature_dataset
 
@@ -226,6 +227,14 @@ def test_crossval_lockstep_equals_round_by_round_and_resumes(tmp_path, monkeypat
     ckpt = next((tmp_path / "new" / "folds").glob("*/model.ckpt"))
     assert main(["test", "--config", str(cfg), "--ckpt_path", str(ckpt),
                  f"--trainer.default_root_dir={tmp_path / 'tested'}", f"--data.fold={ckpt.parent.name.replace('_', '=', 1)}"]) == 0
+    # fine-tuned one epoch further from its model.ckpt, a lockstep fold continues as a round-by-round one does
+    fold = f"--data.fold={ckpt.parent.name.replace('_', '=', 1)}"
+    for d in ("old", "new"):
+        assert main(["fit", "--config", str(cfg), fold, "--ckpt_path", str(tmp_path / d / "folds" / ckpt.parent.name / "model.ckpt"),
+                     "--trainer.max_epochs", "4", f"--trainer.default_root_dir={tmp_path / ('more_' + d)}"]) == 0
+    pa, pb = (load_predictions(tmp_path / f"more_{d}" / "predictions.npz") for d in ("old", "new"))
+    for x, y in zip(pa, pb):
+        np.testing.assert_allclose(x.probs, y.probs, atol=1e-5)
 
 
 @pytest.mark.slow
