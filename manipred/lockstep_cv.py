@@ -93,7 +93,7 @@ def pretrain(argv: list[str], todo: list[tuple[str, Path]], mode: bool | None) -
     print(f"lockstep: training {len(jobs)} models at once ({len(folds)} folds, final + inner tuning models; "
           f"{steps} model-steps)")
     t0 = time.perf_counter()
-    lockstep.train(jobs, device)
+    lockstep.train(jobs, device, progress=Progress([f[2][0] for f in folds], t0))
     print(f"lockstep: trained in {time.perf_counter() - t0:.1f} s")
     for fdir, ids, fold_jobs, inner_ids in folds:
         final = fold_jobs[0]
@@ -107,6 +107,33 @@ def pretrain(argv: list[str], todo: list[tuple[str, Path]], mode: bool | None) -
         with atomic_path(fdir / WEIGHTS) as tmp:
             torch.save(state, tmp)
     return True
+
+
+class Progress:
+    """One line per tenth of the model-steps after the first 5 s (the training is minutes long): the share done,
+    the time so far and an estimate of the rest, and the final models' mean training loss at the last epoch
+    they have all finished."""
+
+    def __init__(self, finals: list, t0: float, parts: int = 10) -> None:
+        self.finals, self.t0, self.parts, self.next = finals, t0, parts, 1  # next: the next line's tenth
+
+    def __call__(self, done: int, total: int) -> None:
+        if done * self.parts < self.next * total or done >= total:
+            return
+        while self.next * total <= done * self.parts:
+            self.next += 1
+        spent = time.perf_counter() - self.t0
+        if spent < 5:  # a short training needs no report
+            return
+        epoch = min(len(j.history) for j in self.finals)  # every final model has finished it
+        loss = (f"; final models' mean train/loss {sum(j.history[epoch - 1]['train/loss'] for j in self.finals) / len(self.finals):.4f}"
+                f" at epoch {epoch}/{self.finals[0].epochs}") if epoch else ""
+        print(f"lockstep: {done / total:.0%} of {total} model-steps in {_clock(spent)}, about "
+              f"{_clock(spent * (total - done) / done)} left{loss}", flush=True)
+
+
+def _clock(s: float) -> str:
+    return f"{s:.0f} s" if s < 90 else f"{s / 60:.0f} min"
 
 
 def _no(mode: bool | None, reason: str) -> bool:

@@ -427,3 +427,26 @@ def test_rows_first_layer_equals_the_gathered_batch(monkeypatch, compiled, bias,
         grads.append((y.detach(), w.grad.clone(), *((b.grad.clone(),) if bias else ())))
     for a, c in zip(*grads):
         torch.testing.assert_close(a, c)
+
+
+def test_lockstep_progress_lines(capsys):
+    """crossval's lockstep training reports a line per tenth of its model-steps (none in its first 5 s), with
+    the final models' mean training loss at the last epoch they have all finished."""
+    import time
+
+    from manipred.lockstep_cv import Progress
+
+    a, b = (lockstep.Job(None, [], 0, 4, 1) for _ in range(2))
+    a.history = [{"train/loss": 1.0}, {"train/loss": 0.5}]
+    b.history = [{"train/loss": 3.0}]
+    Progress([a, b], time.perf_counter())(50, 100)
+    assert capsys.readouterr().out == ""  # under 5 s
+    p = Progress([a, b], time.perf_counter() - 60)
+    for done in range(0, 101):
+        p(done, 100)
+    lines = capsys.readouterr().out.splitlines()
+    assert [ln.split("%")[0] for ln in lines] == ["lockstep: " + str(k) for k in range(10, 100, 10)]
+    assert lines[0].endswith("final models' mean train/loss 2.0000 at epoch 1/4")  # (1.0 + 3.0) / 2
+    b.history = []
+    Progress([a, b], time.perf_counter() - 60)(20, 100)
+    assert "train/loss" not in capsys.readouterr().out

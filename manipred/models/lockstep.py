@@ -350,7 +350,8 @@ def _keep_freed_memory() -> None:
 
 
 def train(jobs: list[Job], device: torch.device | str = "cpu", progress=None) -> None:
-    """Train every job's module in place (``module.net``'s parameters), as N separate Lightning fits would."""
+    """Train every job's module in place (``module.net``'s parameters), as N separate Lightning fits would.
+    ``progress(done, total)``: called after every step with the model-steps done and to do."""
     if not jobs:
         return
     device = torch.device(device)
@@ -391,7 +392,7 @@ def train(jobs: list[Job], device: torch.device | str = "cpu", progress=None) ->
         means.add(step, live, picks, loss, parts, out, batch)
         step += 1
         if progress is not None:
-            progress(step, int(totals.max()))
+            progress(int(np.minimum(totals, step).sum()), int(totals.sum()))
         done = [k for k, j in enumerate(live) if totals[j] <= step]
         if done:
             _write_back(jobs, live, done, P, opt)
