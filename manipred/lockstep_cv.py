@@ -100,7 +100,7 @@ def pretrain(argv: list[str], todo: list[tuple[str, Path]], mode: bool | None) -
         state = {"format": FORMAT, "argv": list(argv), "final_ids": ids,
                  "final": final.module.net.state_dict(),
                  # what its own fit would have logged and kept (manipred.lockstep_fit.as_trained)
-                 "epochs": final.epochs, "batches": -(-len(final.items) // final.batch_size),
+                 "epochs": final.epochs, "batches": final.batches,
                  "history": final.history, "optimizer": final.optimizer_state,
                  "inner": [j.module.net.state_dict() for j in fold_jobs[1:]] if inner_ids is not None else None,
                  "inner_ids": inner_ids}

@@ -34,11 +34,12 @@ def as_trained(trainer, module, state: dict) -> None:
     loop._batches_that_stepped = steps
 
     names = {id(p): n for n, p in module.net.named_parameters()}
+    adam = state.get("optimizer") or {}
     for opt in trainer.optimizers[:1]:
         for group in opt.param_groups:
             on_device = bool(group.get("fused") or group.get("capturable"))
             for p in group["params"]:
-                st = (state.get("optimizer") or {}).get(names.get(id(p)))
+                st = adam.get(names.get(id(p)))
                 if st:
                     opt.state[p] = {k: (torch.tensor(float(v), dtype=torch.float32,
                                                      device=p.device if on_device else "cpu") if k == "step"

@@ -48,6 +48,11 @@ class Job:
     history: list[dict] = field(default_factory=list)  # per epoch: train/loss, train/loss_HEAD, train/acc_frame
     optimizer_state: dict | None = None  # per weight name: its Adam state (step, exp_avg, exp_avg_sq) at the end
 
+    @property
+    def batches(self) -> int:
+        """Batches (= optimiser steps) per epoch: the DataLoader's, no drop_last."""
+        return -(-len(self.items) // self.batch_size)
+
 
 # -- what is supported ----------------------------------------------------------------------------------
 def optimizer_settings(module) -> dict | None:
@@ -300,7 +305,7 @@ class _EpochMeans:
 
     def __init__(self, jobs: list[Job], heads: dict, device) -> None:
         self.jobs, self.heads = jobs, list(heads)
-        self.batches = [-(-len(job.items) // job.batch_size) for job in jobs]  # per epoch
+        self.batches = [job.batches for job in jobs]
         self.sums = torch.zeros(len(jobs), len(self.heads) + 4, device=device)  # loss, heads, n, ok, frames
 
     def add(self, step: int, live: list[int], picks: list, loss, parts: dict, out: dict, batch: dict) -> None:
