@@ -19,6 +19,9 @@ INSTALL_HINT = "Chromium is not installed (Debian: apt-get install -y chromium; 
 FLAGS = ("--headless", "--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run",
          "--disable-background-networking", "--disable-component-update", "--disable-sync",
          "--disable-dev-shm-usage")
+# what Chromium answers to an evaluation whose document is replaced while it runs (navigation, reload)
+_NAVIGATION_ERRORS = ("Inspected target navigated or closed", "Execution context was destroyed",
+                      "Cannot find context with specified id")
 
 
 def chromium_command(profile: Path, *extra: str) -> list[str]:
@@ -131,11 +134,17 @@ class Browser:
             raise BrowserError(f"{expression[:80]}: {d.get('exception', {}).get('description') or d.get('text')}")
         return res["result"].get("value")
 
-    def wait_for(self, expression: str, timeout: float | None = None, poll: float = 0.05):
-        """Poll until the expression is truthy; return its value."""
+    def wait_for(self, expression: str, timeout: float | None = None, poll: float = 0.05, navigating: bool = False):
+        """Poll until the expression is truthy; return its value. ``navigating``: the page is being (re)loaded, so an
+        evaluation that Chromium drops because the old document went away (a race with the navigation) is retried."""
         deadline = time.monotonic() + (timeout or self.timeout)
         while True:
-            value = self.eval(expression)
+            try:
+                value = self.eval(expression)
+            except BrowserError as e:
+                if not (navigating and any(m in str(e) for m in _NAVIGATION_ERRORS)):
+                    raise
+                value = None
             if value:
                 return value
             if time.monotonic() > deadline:
@@ -145,12 +154,12 @@ class Browser:
     # ------------------------------------------------------------------------------------------ a user
     def goto(self, url: str) -> None:
         self.send("Page.navigate", {"url": url}, session=True)
-        self.wait_for("document.readyState === 'complete'")
+        self.wait_for("document.readyState === 'complete'", navigating=True)
 
     def reload(self) -> None:
         self.eval("window.__before_reload = 1")
         self.send("Page.reload", {"ignoreCache": True}, session=True)
-        self.wait_for("document.readyState === 'complete' && window.__before_reload === undefined")
+        self.wait_for("document.readyState === 'complete' && window.__before_reload === undefined", navigating=True)
 
     def key(self, key: str, code: str | None = None, keycode: int = 0, modifiers: int = 0, text: str = "") -> None:
         """Press and release one key (``modifiers``: 1 Alt, 2 Ctrl, 4 Meta, 8 Shift)."""

@@ -22,7 +22,7 @@ from manipred.annotate.boxfile import BoxFile
 from manipred.cli import main
 from manipred.data.boxes import read_boxes_file
 from manipred.webpage.serve import background
-from tests.browser import CHROMIUM, INSTALL_HINT, Browser
+from tests.browser import CHROMIUM, INSTALL_HINT, Browser, BrowserError
 from tests.conftest import BOX_MP4, REPO
 
 ACTIONS = {"box": ["push", "lift", "open"], "cup": ["drink", "pour"]}
@@ -349,6 +349,30 @@ RIGHT, LEFT, SHIFT = dict(key="ArrowRight", keycode=39), dict(key="ArrowLeft", k
 
 def press(b: Browser, ch: str) -> None:
     b.key(ch, f"Key{ch.upper()}" if ch.isalpha() else f"Digit{ch}", ord(ch.upper()), text=ch)
+
+
+def test_wait_for_retries_only_a_navigation_race():
+    """An evaluation Chromium drops because a reload replaced the document is retried while navigating, and only
+    then (CI once failed the page test on exactly this race). Broken on purpose: ignoring ``navigating`` fails it."""
+    b = object.__new__(Browser)
+    b.timeout = 5.0
+    answers = iter([BrowserError("Runtime.evaluate: {'code': -32000, 'message': 'Inspected target navigated or "
+                                 "closed'}"), False, True])
+
+    def fake_eval(expression):
+        a = next(answers)
+        if isinstance(a, Exception):
+            raise a
+        return a
+    b.eval = fake_eval
+    assert b.wait_for("x", poll=0, navigating=True) is True
+    answers = iter([BrowserError("Runtime.evaluate: {'code': -32000, 'message': 'Inspected target navigated or "
+                                 "closed'}")])
+    with pytest.raises(BrowserError, match="navigated"):
+        b.wait_for("x", poll=0)
+    answers = iter([BrowserError("x: ReferenceError: y is not defined")])
+    with pytest.raises(BrowserError, match="ReferenceError"):
+        b.wait_for("x", poll=0, navigating=True)
 
 
 @pytest.mark.slow
