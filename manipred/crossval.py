@@ -36,6 +36,7 @@ def run_crossval(argv: list[str], data: dict, out: Path, only: list[str] | None 
     from manipred.evaluation.plots import clear_figures, plot_all
     from manipred.evaluation.report import render_report
     from manipred.lightning_cli import run_lightning
+    from manipred.loggers import crossval_group, crossval_group_name, log_crossval_metrics
 
     folds = SequenceDataModule(**data).all_folds()
     if only:
@@ -60,7 +61,9 @@ def run_crossval(argv: list[str], data: dict, out: Path, only: list[str] | None 
             extra = [f"--lockstep_weights={weights}"] if per and weights.is_file() else []
             print(f"[{i}/{len(folds)}] {fold.name}: {'tune + test (trained in lockstep)' if extra else 'fit + test'}")
             t0 = time.perf_counter()
-            run_lightning(["fit", *argv, f"--data.fold={fold.name}", f"--trainer.default_root_dir={fdir}", *extra])
+            with crossval_group(crossval_group_name(out)):
+                run_lightning(["fit", *argv, f"--data.fold={fold.name}", f"--trainer.default_root_dir={fdir}",
+                               *extra])
             write_json(done, {"fold": fold.name, "seconds": round(time.perf_counter() - t0 + per, 1)})
             weights.unlink(missing_ok=True)
         per_fold[fold.name] = json.loads((fdir / "metrics.json").read_text())
@@ -82,6 +85,7 @@ def run_crossval(argv: list[str], data: dict, out: Path, only: list[str] | None 
     config_text = (out / "config.yaml").read_text() if (out / "config.yaml").is_file() else None
     title = f"manipred crossval: {len(folds)} folds ({out.name})"
     write_text(out / "report.md", render_report(agg, title, config_text, plots))
+    log_crossval_metrics(agg, out)
     from manipred.lightning_cli import summary_line
 
     print(summary_line(agg, out))

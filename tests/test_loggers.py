@@ -155,3 +155,73 @@ def test_export_without_onnx_names_the_extra(tmp_path, monkeypatch, capsys):
     assert main(["export", "--ckpt", str(ckpt), "--out", str(tmp_path / "m.onnx")]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "manipred[onnx]" in err[0], err
+
+
+def _capturing_init(monkeypatch):
+    """wandb.init wrapped: its keyword arguments and every dict logged to the run go to the returned lists; the
+    run itself is written offline (no network here)."""
+    import wandb
+
+    calls, logged, real_init = [], [], wandb.init
+
+    def fake_init(**kw):
+        calls.append(dict(kw))
+        run = real_init(**{**kw, "mode": "offline"})
+        real_log = run.log
+        run.log = lambda data, *a, **k: (logged.append((kw.get("name"), dict(data))), real_log(data, *a, **k))[1]
+        return run
+
+    monkeypatch.setattr(wandb, "init", fake_init)
+    return calls, logged
+
+
+@pytest.mark.slow
+def test_crossval_under_wandb_agent_logs_the_mean_over_folds_into_the_agents_run(tmp_path, feature_dataset,
+                                                                                 monkeypatch):
+    """A crossval trial of a (fake) ``wandb agent``: one W&B run, the agent's, and its acc_video is the crossval's
+    mean over the folds (metrics.json), with each fold's under folds/NAME/; the folds log to CSV only. Broken
+    on purpose: letting the folds log into the agent's run (the old code) gives 3 + 1 inits, and the run's
+    last acc_video is whichever fold finished last."""
+    from manipred.sweep import run_trial
+
+    for k in ("MANIPRED_WANDB", "WANDB_MODE"):
+        monkeypatch.delenv(k, raising=False)
+    monkeypatch.setenv("WANDB_SWEEP_ID", "fakesweep")
+    monkeypatch.setenv("WANDB_RUN_ID", "agentrun2")
+    monkeypatch.setenv("WANDB_NAME", "agent-trial")
+    calls, logged = _capturing_init(monkeypatch)
+    args = tmp_path / "args.json"
+    args.write_text(json.dumps({"trainer.max_epochs": 1}))
+    out = tmp_path / "t"
+    assert run_trial(_cfg(tmp_path, feature_dataset, "base"), args, out=out, crossval=True) == 0
+    m = json.loads((out / "metrics.json").read_text())
+    assert len(m["folds"]) == 3
+    assert [(c.get("id"), c["mode"], c.get("job_type")) for c in calls] == [("agentrun2", "online", "crossval")]
+    [(_, values)] = logged
+    assert values["acc_video"] == pytest.approx(m["acc_video"])
+    for fold, scalars in m["folds"].items():
+        assert values[f"folds/{fold}/acc_video"] == pytest.approx(scalars["acc_video"])
+    assert not list(out.glob("folds/*/wandb")), "a fold logged to W&B under the agent"
+    assert all(list(f.glob("lightning_logs/version_*/metrics.csv")) for f in out.glob("folds/*"))
+    assert _wait_for(b"acc_video", next(next((out / "wandb").glob("offline-run-*-agentrun2")).glob("*.wandb")))
+
+
+@pytest.mark.slow
+def test_crossval_is_one_wandb_group_with_the_mean_in_its_own_run(tmp_path, feature_dataset, monkeypatch):
+    """Outside an agent (W&B offline, the default): a run per fold, named after it, and a ``crossval`` run with
+    the mean over the folds, all in the group named after the crossval's directory. Broken on purpose: not
+    logging the aggregate (the old code) leaves no crossval run."""
+    for k in ("MANIPRED_WANDB", "WANDB_MODE", "WANDB_SWEEP_ID", "WANDB_RUN_ID", "WANDB_NAME"):
+        monkeypatch.delenv(k, raising=False)
+    calls, logged = _capturing_init(monkeypatch)
+    monkeypatch.chdir(tmp_path)
+    assert main(["crossval", "--config", str(_cfg(tmp_path, feature_dataset)), "--out", "cv"]) == 0
+    m = json.loads((tmp_path / "cv" / "metrics.json").read_text())
+    from manipred.io import safe_filename
+
+    assert [(c["name"], c["group"]) for c in calls] == [*((safe_filename(f), "cv") for f in m["folds"]),
+                                                        ("crossval", "cv")]
+    assert calls[-1]["job_type"] == "crossval" and calls[-1]["mode"] == "offline"
+    assert logged[-1][0] == "crossval" and logged[-1][1]["acc_video"] == pytest.approx(m["acc_video"])
+    assert len(list((tmp_path / "cv" / "wandb").glob("offline-run-*"))) == 1
+    assert all(len(list(f.glob("wandb/offline-run-*"))) == 1 for f in (tmp_path / "cv" / "folds").iterdir())
