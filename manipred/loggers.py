@@ -97,6 +97,11 @@ def crossval_group_name(out: str | Path) -> str:
         return str(out)
 
 
+def _scalars(d: dict, prefix: str = "") -> dict[str, float]:
+    """The numeric (not bool) top-level values of ``d`` as floats, keys prefixed."""
+    return {prefix + k: float(v) for k, v in d.items() if isinstance(v, (int, float)) and not isinstance(v, bool)}
+
+
 def _project() -> str:
     return os.environ.get("WANDB_PROJECT", "manipred")
 
@@ -110,10 +115,9 @@ def log_crossval_metrics(metrics: dict, out: str | Path) -> None:
     import wandb
 
     out = Path(out)
-    flat = {k: float(v) for k, v in metrics.items() if isinstance(v, (int, float)) and not isinstance(v, bool)}
+    flat = _scalars(metrics)
     for fold, scalars in (metrics.get("folds") or {}).items():
-        flat.update({f"folds/{fold}/{k}": float(v) for k, v in scalars.items()
-                     if isinstance(v, (int, float)) and not isinstance(v, bool)})
+        flat.update(_scalars(scalars, f"folds/{fold}/"))
     kw = dict(project=_project(), dir=str(out), mode="online" if mode == "online" else "offline",
               job_type="crossval", settings=_quiet_settings())
     if under_wandb_agent():
@@ -134,7 +138,7 @@ def log_crossval_metrics(metrics: dict, out: str | Path) -> None:
 def log_final_metrics(trainer, metrics: dict) -> None:
     """The scalar top-level metrics, under the same names as in metrics.json, to every logger; then close
     the W&B run so the next run in this process (crossval, sweeps) gets its own."""
-    flat = {k: float(v) for k, v in metrics.items() if isinstance(v, (int, float)) and not isinstance(v, bool)}
+    flat = _scalars(metrics)
     for logger in trainer.loggers:
         logger.log_metrics(flat, step=trainer.global_step)
         logger.save()
