@@ -9,7 +9,7 @@ trainer:
 data:
   dataset: {name: synth, preset: mad, root: data/synth-mad}
   tracker: camshift
-  backbone: {name: vgg16, precision: bf16}
+  backbone: {name: vgg16, precision: auto}
   crop: {scale: 1.6}
   split: loso
   fold: -1

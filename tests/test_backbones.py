@@ -274,8 +274,31 @@ def test_hog_default_and_custom_geometry():
 
 
 # -- common --------------------------------------------------------------------------------------------------
+def test_auto_precision_is_bf16_only_where_the_device_computes_it_natively(monkeypatch):
+    """``precision: auto`` resolves at construction (so the cache key says which one ran); bf16 asked for on a
+    CPU without native bf16 warns. Broken on purpose: resolving auto to bf16 always fails the second half."""
+    from pathlib import Path
+
+    from manipred.backbones import torch_common
+
+    flags = Path("/proc/cpuinfo").read_text().split() if Path("/proc/cpuinfo").is_file() else None
+    if flags is not None:
+        assert torch_common.native_bf16(torch.device("cpu")) == ("amx_bf16" in flags or "avx512_bf16" in flags)
+    spec = {**R18, "pretrained": False, "precision": "auto"}
+    monkeypatch.setattr(torch_common, "native_bf16", lambda device: True)
+    b = registry.build("backbone", spec)
+    assert b.precision == b.cache_key()["precision"] == "bf16"
+    assert next(b.model.parameters()).dtype == torch.bfloat16
+    monkeypatch.setattr(torch_common, "native_bf16", lambda device: False)
+    b = registry.build("backbone", spec)
+    assert b.precision == b.cache_key()["precision"] == "fp32"
+    assert next(b.model.parameters()).dtype == torch.float32
+    with pytest.warns(UserWarning, match="without AMX or AVX512-BF16 is emulated"):
+        assert registry.build("backbone", {**spec, "precision": "bf16"}).precision == "bf16"
+
+
 def test_bad_precision_and_device_are_config_errors():
-    with pytest.raises(ConfigError, match="argument 'precision': expected one of 'fp32', 'bf16', 'bf16-autocast', got 'fp16'"):
+    with pytest.raises(ConfigError, match="argument 'precision': expected one of 'fp32', 'bf16', 'bf16-autocast', 'auto', got 'fp16'"):
         registry.build("backbone", {**R18, "pretrained": False, "precision": "fp16"})
     with pytest.raises(ConfigError, match="batch_size"):
         registry.build("backbone", {**R18, "pretrained": False, "batch_size": 0})

@@ -28,9 +28,9 @@ def shrink(cfg_path: Path, shared: Path, out: Path) -> Path:
     data["dataset"] = {**(HAF_TINY if haf else MAD_TINY), "root": str(shared / ("haf-tiny" if haf else "mad-tiny"))}
     data["cache_dir"] = str(shared / "cache")
     bb = data.get("backbone")
-    if isinstance(bb, dict) and bb.get("precision") == "bf16":
-        # fp32: bf16 convolutions run about 4x slower than fp32 on a CPU without AMX (VGG16's 15.5 GFLOP a patch
-        # took minutes); bf16 is checked against fp32 in test_backbones
+    if isinstance(bb, dict) and bb.get("precision") in ("bf16", "auto"):
+        # fp32 (auto is bf16 on an AMX CPU): bf16 convolutions run 4-19x slower than fp32 on a CPU without AMX
+        # (VGG16's 15.5 GFLOP a patch took minutes); bf16 is checked against fp32 in test_backbones
         data["backbone"] = bb = {**bb, "precision": "fp32"}
     if isinstance(bb, dict) and bb.get("name") == "vgg16":
         data["backbone"] = {**bb, "pretrained": False}  # the test has no ImageNet VGG16 weights

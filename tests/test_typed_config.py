@@ -58,7 +58,7 @@ TYPOS = [
     ("tracker-name", ["--data.tracker", "camshfit"], "unknown tracker 'camshfit'; did you mean 'camshift'"),
     ("tracker-arg", ["--data.tracker.h_binz", "8"], "tracker 'camshift' has no argument 'h_binz'; did you mean 'h_bins'?"),
     ("backbone-choice", ["--data.backbone", "{name: vgg16, precision: bf61}"],
-     "backbone 'vgg16' argument 'precision': expected one of 'fp32', 'bf16', 'bf16-autocast', got 'bf61'; did you mean 'bf16'?"),
+     "backbone 'vgg16' argument 'precision': expected one of 'fp32', 'bf16', 'bf16-autocast', 'auto', got 'bf61'; did you mean 'bf16'?"),
     ("eval-key", ["--eval.stable_frame", "3"], "does not accept option 'eval.stable_frame'; did you mean 'eval.stable_frames'?"),
     ("decision-arg", ["--decision", "{name: threshold, confidense: top}"], "no argument 'confidense'; did you mean 'confidence'?"),
     ("decision-choice", ["--decision", "{name: threshold, confidence: margn}"], "got 'margn'; did you mean 'margin'?"),

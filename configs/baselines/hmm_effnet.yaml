@@ -9,7 +9,7 @@ trainer:
 data:
   dataset: {name: synth, preset: mad, root: data/synth-mad}
   tracker: camshift
-  backbone: {name: efficientnet_lite0, precision: bf16}
+  backbone: {name: efficientnet_lite0, precision: auto}
   crop: {scale: 1.6}
   split: loso
   fold: -1

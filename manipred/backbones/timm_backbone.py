@@ -122,7 +122,7 @@ class TimmBackbone(TorchBackbone):
 
     pretrained: true (default) needs ``weights_path`` or an existing HF/torch-hub cache entry; false gives an
       explicit random init from ``seed``. input_size: default from the model's pretrained config (else 224).
-    precision: "fp32" | "bf16" | "bf16-autocast". batch_size: patches per forward. device: "cpu" or "cuda".
+    precision: "fp32" | "bf16" | "bf16-autocast" | "auto" (bf16 where native). batch_size: patches per forward. device: "cpu" or "cuda".
     """
 
     def __init__(self, model: str, pretrained: bool = True, weights_path: str | None = None,

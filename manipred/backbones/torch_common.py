@@ -15,9 +15,15 @@ Precision (``precision``):
 * ``"bf16-autocast"``: fp32 model run under ``torch.autocast(device, dtype=torch.bfloat16)`` (convs/linears
   in bf16, norms in fp32): slower than ``"bf16"``, kept for comparison; with all BatchNorms folded (as in
   EfficientNet-Lite0) its features equal ``"bf16"``'s.
+* ``"auto"``: ``"bf16"`` where the device computes bf16 natively (a CPU with AMX or AVX512-BF16, a CUDA
+  device with bf16), else ``"fp32"``. Without them bf16 is emulated and far slower: EfficientNet-Lite0, batch
+  32, on a 2-core AVX2-only AMD EPYC ran 40.6-45.1 img/s in fp32 and 2.4 in bf16 (17-19×, 2026-12-18). The
+  backbone's ``precision`` (and so its cache key) is the resolved one, so the two never share a cache.
+  Asking for a bf16 precision on a CPU without native bf16 warns.
 """
 from __future__ import annotations
 
+import warnings
 from contextlib import nullcontext
 from pathlib import Path
 from typing import Any, Callable, Literal, Sequence
@@ -29,8 +35,8 @@ from torch import nn
 from manipred.backbones.base import Backbone
 from manipred.errors import ConfigError
 
-PRECISIONS = ("fp32", "bf16", "bf16-autocast")
-Precision = Literal["fp32", "bf16", "bf16-autocast"]  # the type of a backbone's ``precision`` argument
+PRECISIONS = ("fp32", "bf16", "bf16-autocast", "auto")
+Precision = Literal["fp32", "bf16", "bf16-autocast", "auto"]  # the type of a backbone's ``precision`` argument
 
 IMAGENET_MEAN = (0.485, 0.456, 0.406)
 IMAGENET_STD = (0.229, 0.224, 0.225)
@@ -41,6 +47,25 @@ HALF_STD = (0.5, 0.5, 0.5)
 def check_precision(precision: str) -> str:
     if precision not in PRECISIONS:
         raise ConfigError(f"precision must be one of {', '.join(PRECISIONS)}, got {precision!r}")
+    return precision
+
+
+def native_bf16(device: torch.device) -> bool:
+    """Whether ``device`` computes bf16 natively: AMX or AVX512-BF16 on a CPU, bf16 support on CUDA."""
+    if device.type == "cuda":
+        return bool(torch.cuda.is_bf16_supported())
+    return any(getattr(torch.cpu, f, lambda: False)() for f in ("_is_amx_tile_supported", "_is_avx512_bf16_supported"))
+
+
+def resolve_precision(precision: str, device: torch.device, name: str = "backbone") -> str:
+    """``precision`` checked, with ``"auto"`` resolved for ``device`` (see the module docstring)."""
+    precision = check_precision(precision)
+    if precision == "auto":
+        return "bf16" if native_bf16(device) else "fp32"
+    if precision.startswith("bf16") and device.type == "cpu" and not native_bf16(device):
+        warnings.warn(f"backbone {name!r}: precision {precision} on a CPU without AMX or AVX512-BF16 is emulated and "
+                      f"many times slower than fp32 (EfficientNet-Lite0: 17x); precision: auto picks fp32 here",
+                      stacklevel=3)
     return precision
 
 
@@ -220,9 +245,9 @@ class TorchBackbone(Backbone):
         self.name = name
         self.input_size = int(input_size)
         self.feature_dim = int(feature_dim)
-        self.precision = check_precision(precision)
         self.batch_size = check_batch_size(batch_size)
         self.device = resolve_device(device)
+        self.precision = resolve_precision(precision, self.device, name)
         self.weights = weights
         self.mean = tuple(float(m) for m in mean)
         self.std = tuple(float(s) for s in std)

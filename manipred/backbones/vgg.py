@@ -63,7 +63,7 @@ class VGG16(TorchBackbone):
 
     pretrained: true (default) loads ``weights_path`` or torch.hub.get_dir()/checkpoints/vgg16-397923af.pth
       (ConfigError naming both if absent); false gives an explicit random init from ``seed``.
-    precision: "fp32" | "bf16" | "bf16-autocast". batch_size: patches per forward. device: "cpu" or "cuda".
+    precision: "fp32" | "bf16" | "bf16-autocast" | "auto" (bf16 where native). batch_size: patches per forward. device: "cpu" or "cuda".
     """
 
     def __init__(self, pretrained: bool = True, weights_path: str | None = None, precision: Precision = "fp32",

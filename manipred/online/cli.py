@@ -229,7 +229,7 @@ def stream(argv: list[str]) -> int:
     p.add_argument("--max-frames", "--max_frames", type=Optional[int], default=None, help="stop after N frames")
     p.add_argument("--boxes", default=None, help="hint boxes CSV (x0,y0,x1,y1 per frame) for the tracker")
     p.add_argument("--device", default="cpu", help="cpu or cuda[:N] for the backbone and model")
-    p.add_argument("--precision", default=None, help="backbone precision: fp32, bf16, bf16-autocast")
+    p.add_argument("--precision", default=None, help="backbone precision: fp32, bf16, bf16-autocast, auto (bf16 where the device computes it natively)")
     p.add_argument("--decision", type=Optional[Union[str, dict]], default=None,
                    help="a decision rule with every parameter given, e.g. '{name: stable, k: 5, threshold: 0.5}' "
                         "(default: the rule tuned by fit and stored in the checkpoint)")

@@ -202,7 +202,7 @@ class OnlinePredictor:
 
         tracker / backbone: a registered spec (name or ``{name: ..., **args}``) or a built object, instead of
         the checkpoint's (the backbone must give the feature size the model was trained on).
-        precision: the backbone's precision ("fp32", "bf16", "bf16-autocast"; torch backbones only).
+        precision: the backbone's precision ("fp32", "bf16", "bf16-autocast", "auto"; torch backbones only).
         device: where the backbone (torch backbones) and the network run.
         decision: a decision rule spec (``{name: stable, k: 3, threshold: 0.4}``; every parameter given) or a
         built rule, instead of the checkpoint's tuned one.
