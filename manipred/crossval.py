@@ -45,7 +45,7 @@ def run_crossval(argv: list[str], data: dict, out: Path, only: list[str] | None 
     per_fold, seconds, all_preds = {}, {}, []
     todo = [(f.name, out / "folds" / safe_filename(f.name)) for f in folds]
     todo = [(name, fdir) for name, fdir in todo if not (fdir / "fold.done").is_file()]
-    t_lock, per = time.perf_counter(), 0.0
+    t_lock, per, group = time.perf_counter(), 0.0, crossval_group_name(out)
     if todo and lockstep is not False:
         from manipred.lockstep_cv import pretrain
 
@@ -61,7 +61,7 @@ def run_crossval(argv: list[str], data: dict, out: Path, only: list[str] | None 
             extra = [f"--lockstep_weights={weights}"] if per and weights.is_file() else []
             print(f"[{i}/{len(folds)}] {fold.name}: {'tune + test (trained in lockstep)' if extra else 'fit + test'}")
             t0 = time.perf_counter()
-            with crossval_group(crossval_group_name(out)):
+            with crossval_group(group):
                 run_lightning(["fit", *argv, f"--data.fold={fold.name}", f"--trainer.default_root_dir={fdir}",
                                *extra])
             write_json(done, {"fold": fold.name, "seconds": round(time.perf_counter() - t0 + per, 1)})

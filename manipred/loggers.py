@@ -124,7 +124,6 @@ def log_crossval_metrics(metrics: dict, out: str | Path) -> None:
         kw.update(id=os.environ.get("WANDB_RUN_ID"), name=os.environ.get("WANDB_NAME"))
     else:
         kw.update(name="crossval", group=crossval_group_name(out))
-    out.mkdir(parents=True, exist_ok=True)
     run = wandb.init(**kw)
     try:
         run.log(flat)
