@@ -129,6 +129,25 @@ def test_hmm_equals_hmmlearn(hmm, data):
         np.testing.assert_allclose(hmm.predict_sequence(seq), softmax(scores), atol=1e-12)
 
 
+def test_hmm_class_models_do_not_depend_on_the_worker_processes(hmm, data):
+    """The class models are fitted side by side in worker processes (n_jobs); each is seeded alone, so one
+    process gives the same models, bit for bit."""
+    tr, ytr, te, _ = data
+    assert hmm.n_jobs == -1  # the fixture used the default: workers
+    alone = HMMBaseline(**HMM_KW, n_jobs=1).fit(tr, ytr, C)
+    two = HMMBaseline(**HMM_KW, n_jobs=2).fit(tr, ytr, C)
+    for other in (alone, two):
+        np.testing.assert_equal(other.state_dict()["models"], hmm.state_dict()["models"])  # exact, nested
+        np.testing.assert_array_equal(other.predict_frames(te[0]), hmm.predict_frames(te[0]))
+
+
+def test_degenerate_fit_error_crosses_from_a_worker_process_intact():
+    from manipred.baselines.base import DegenerateFitError
+    e = DegenerateFitError("hmm", "a variance collapsed", 2, ["a", "b", "c"])
+    back = pickle.loads(pickle.dumps(e))
+    assert type(back) is DegenerateFitError and str(back) == str(e) and back.class_index == 2
+
+
 def test_hmm_length_normalisation_keeps_argmax(hmm, data):
     _, _, te, _ = data
     soft = HMMBaseline(**{**HMM_KW, "normalize": "length"})
@@ -253,6 +272,10 @@ def test_config_errors_and_registry():
         SVMBaseline(window=0)
     with pytest.raises(ConfigError):
         HMMBaseline(normalize="softmax")
+    with pytest.raises(ConfigError, match="n_jobs"):
+        HMMBaseline(n_jobs=0)
+    with pytest.raises(ConfigError, match="gram_max_mb"):
+        SVMBaseline(gram_max_mb=-1)
     from manipred import registry
     assert registry._REGISTRY["baseline"]["svm"].factory is SVMBaseline
     assert registry._REGISTRY["baseline"]["hmm"].factory is HMMBaseline

@@ -65,7 +65,7 @@ def test_still_degenerate_fails_in_one_line_naming_the_class(monkeypatch):
     tr, ytr = quantised_set(0, n_classes=3, per_class=2)
     monkeypatch.setattr(hmm_mod, "_degenerate", lambda *a, **k: "NaN or inf in covars")
     with pytest.raises(DegenerateFitError) as e:
-        HMMBaseline(n_iter=2).fit(tr, ytr, 3)
+        HMMBaseline(n_iter=2, n_jobs=1).fit(tr, ytr, 3)  # the patch lives in this process
     msg = str(e.value)
     assert "\n" not in msg and "baseline 'hmm'" in msg and "class 0" in msg and "NaN or inf in covars" in msg
     assert "class 'cup/drink'" in str(e.value.named(["cup/drink", "cup/pound", "cup/shake"]))

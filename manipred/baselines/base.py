@@ -45,12 +45,15 @@ class DegenerateFitError(ManipredError):
 
     def __init__(self, baseline: str, reason: str, class_index: int | None = None,
                  class_names: list[str] | None = None) -> None:
-        self.baseline, self.reason, self.class_index = baseline, reason, class_index
+        self.baseline, self.reason, self.class_index, self.class_names = baseline, reason, class_index, class_names
         what = "the fit"
         if class_index is not None:
             name = class_names[class_index] if class_names and class_index < len(class_names) else class_index
             what = f"the model of class {name!r}" if isinstance(name, str) else f"the model of class {name}"
         super().__init__(f"baseline {baseline!r}: {what} is degenerate ({reason})")
+
+    def __reduce__(self):  # picklable, so it crosses from a worker process (the HMM's parallel class fits)
+        return DegenerateFitError, (self.baseline, self.reason, self.class_index, self.class_names)
 
     def named(self, class_names: list[str]) -> "DegenerateFitError":
         """The same error, naming the class by its label."""

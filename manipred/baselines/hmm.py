@@ -8,8 +8,10 @@ Fit: the shared PCA step (``manipred.baselines.base``), then for every class c w
 on that class's training sequences (ergodic topology, hmmlearn's k-means initialisation; fixed
 ``random_state`` -> deterministic). The fit runs with OpenMP limited to one thread: hmmlearn's k-means
 initialisation (scikit-learn KMeans, OpenMP) was 4-5x *slower* with 2 threads on a loaded 2-core machine,
-and with the limit always on, results do not depend on the machine's thread count. Classes without training sequences have no model
-and get probability 0.
+and with the limit always on, results do not depend on the machine's thread count. The class models are
+independent, so they are fitted side by side in ``n_jobs`` worker processes (joblib; default -1: one per core,
+at most one per class; 1: in this process); each is seeded alone, so the models do not depend on ``n_jobs``
+(``tests/test_baselines.py`` checks it). Classes without training sequences have no model and get probability 0.
 
 Degenerate fits. hmmlearn's ``GMMHMM`` uses ``min_covar`` only to initialise: plain maximum-likelihood EM
 lets a variance fall to 0 (a state whose frames all hold one value, common in quantised sensor data) or a
@@ -45,6 +47,7 @@ import re
 import warnings
 from typing import Literal
 
+import joblib
 import numpy as np
 from hmmlearn.hmm import GMMHMM
 from threadpoolctl import threadpool_limits
@@ -179,7 +182,8 @@ class HMMBaseline(SequenceBaseline):
 
     def __init__(self, n_states: int = 5, n_mix: int = 2, covariance_type: Literal["diag", "spherical", "full", "tied"] = "diag", n_iter: int = 20,
                  tol: float = 1e-2, min_covar: float = 1e-3, normalize: Literal["none", "length"] = "none", temperature: float = 1.0,
-                 pca_components: int = 128, pca_max_frames: int | None = 20000, random_state: int = 0):
+                 pca_components: int = 128, pca_max_frames: int | None = 20000, n_jobs: int = -1,
+                 random_state: int = 0):
         super().__init__()
         lab = self.name
         self.n_states = check_positive_int(lab, "n_states", n_states)
@@ -201,6 +205,9 @@ class HMMBaseline(SequenceBaseline):
         self.min_covar = float(min_covar)
         self.normalize = normalize
         self.temperature = float(temperature)
+        if isinstance(n_jobs, bool) or not isinstance(n_jobs, int) or n_jobs == 0 or n_jobs < -1:
+            raise ConfigError(f"baseline 'hmm': n_jobs must be a positive integer or -1 (every core), got {n_jobs!r}")
+        self.n_jobs = n_jobs
         self.random_state = int(random_state)
         self.pca_: PCAStep | None = None
         self.models_: dict[int, GMMHMM] = {}
@@ -208,7 +215,7 @@ class HMMBaseline(SequenceBaseline):
     def get_params(self) -> dict:
         return {k: getattr(self, k) for k in (
             "n_states", "n_mix", "covariance_type", "n_iter", "tol", "min_covar", "normalize", "temperature",
-            "pca_components", "pca_max_frames", "random_state")}
+            "pca_components", "pca_max_frames", "n_jobs", "random_state")}
 
     def _new_model(self, n_states: int | None = None, n_mix: int | None = None, X: np.ndarray | None = None,
                    regularise: bool = False) -> GMMHMM:
@@ -224,9 +231,14 @@ class HMMBaseline(SequenceBaseline):
         seqs, y, n_classes = self._check_fit_inputs(sequences, targets, n_classes, allowed)
         pca = PCAStep(self.pca_components, self.pca_max_frames, self.random_state).fit(seqs, self.name)
         Z = [pca.transform(s) for s in seqs]
+        self.models_ = {}  # not shipped to the worker processes
+        classes = [int(c) for c in np.unique(y)]
+        workers = min(len(classes), joblib.cpu_count() if self.n_jobs == -1 else self.n_jobs)
+        fitted = joblib.Parallel(n_jobs=workers)(
+            joblib.delayed(self._fit_class)([Z[i] for i in np.flatnonzero(y == c)], c) for c in classes)
         models, notes = {}, []
-        for c in np.unique(y):
-            models[int(c)], note = self._fit_class([Z[i] for i in np.flatnonzero(y == c)], int(c))
+        for c, (model, note) in zip(classes, fitted):
+            models[c] = model
             if note:
                 notes.append(f"class {c}: {note}")
         if notes:

@@ -17,7 +17,10 @@ Window feature (``window_feature``):
 
 The window features are standardised (``StandardScaler`` fitted on the training windows), then
 classified by ``SVC(kernel, C, gamma, break_ties=True, decision_function_shape="ovr")``.
-(``SVC(probability=True)`` is deprecated in scikit-learn 1.9, so it is not used.) With ``calibrate=True``
+(``SVC(probability=True)`` is deprecated in scikit-learn 1.9, so it is not used.) The SVC is fitted on its Gram
+matrix and evaluated from kernel matrices that BLAS computes (``manipred.baselines.kernel_svc``): the same
+model and decision values as libsvm's own kernel evaluation, several times faster. ``gram_max_mb`` (default
+4096) caps the Gram matrix's size; a larger training set, or ``calibrate=True``, fits through libsvm's kernel. With ``calibrate=True``
 the SVC is wrapped in ``CalibratedClassifierCV(method="sigmoid", ensemble=False)`` whose folds are split
 by *sequence* (``StratifiedGroupKFold``, up to 3 folds; windows of one sequence never straddle a fold);
 its final SVC (fitted on all windows) and its per-class sigmoids (a, b) are kept, and probabilities are
@@ -57,6 +60,7 @@ import numpy as np
 from sklearn.preprocessing import StandardScaler
 from sklearn.svm import SVC
 
+from manipred.baselines import kernel_svc
 from manipred.baselines.base import (STATE_VERSION, DegenerateFitError, PCAStep, SequenceBaseline, canonicalize,
                                      check_positive_int, estimator_from_state, estimator_state,
                                      restricted_softmax)
@@ -78,7 +82,7 @@ class SVMBaseline(SequenceBaseline):
                  concat_frames: int = 6, kernel: Literal["linear", "poly", "rbf", "sigmoid"] = "rbf", C: float = 1.0, gamma: Literal["scale", "auto"] | float = "scale",
                  calibrate: bool = False, voting: Literal["majority", "soft"] = "majority", partial_windows: bool = True,
                  pca_components: int = 128, pca_max_frames: int | None = 20000, cache_size: float = 500.0,
-                 random_state: int = 0):
+                 gram_max_mb: float = 4096.0, random_state: int = 0):
         super().__init__()
         lab = self.name
         self.window = check_positive_int(lab, "window", window)
@@ -106,6 +110,9 @@ class SVMBaseline(SequenceBaseline):
         self.voting = voting
         self.partial_windows = bool(partial_windows)
         self.cache_size = float(cache_size)
+        if not float(gram_max_mb) >= 0:
+            raise ConfigError(f"baseline 'svm': gram_max_mb must be >= 0, got {gram_max_mb!r}")
+        self.gram_max_mb = float(gram_max_mb)
         self.random_state = int(random_state)
         self.pca_: PCAStep | None = None
         self.scaler_: StandardScaler | None = None
@@ -117,7 +124,7 @@ class SVMBaseline(SequenceBaseline):
     def get_params(self) -> dict:
         return {k: getattr(self, k) for k in (
             "window", "stride", "window_feature", "concat_frames", "kernel", "C", "gamma", "calibrate",
-            "voting", "partial_windows", "pca_components", "pca_max_frames", "cache_size", "random_state")}
+            "voting", "partial_windows", "pca_components", "pca_max_frames", "cache_size", "gram_max_mb", "random_state")}
 
     # ---------------------------------------------------------------- features
     def window_indices(self, ends: np.ndarray) -> np.ndarray:
@@ -172,7 +179,7 @@ class SVMBaseline(SequenceBaseline):
         if self.calibrate:
             svc, self.sigmoid_a_, self.sigmoid_b_ = self._fit_calibrated(svc, Xs, Y, groups, y)
         else:
-            svc.fit(Xs, Y)
+            svc = kernel_svc.fit(svc, Xs, Y, self.gram_max_mb)
         if not all(np.isfinite(a).all() for a in (svc.dual_coef_, svc.intercept_, scaler.mean_, scaler.scale_)):
             raise DegenerateFitError(self.name, "the SVC or its window scaling has NaN or inf coefficients")
         self.pca_, self.scaler_, self.svc_ = pca, canonicalize(scaler), canonicalize(svc)
@@ -198,8 +205,7 @@ class SVMBaseline(SequenceBaseline):
 
     def _calibrated_proba(self, F: np.ndarray) -> np.ndarray:
         """CalibratedClassifierCV.predict_proba (sigmoid) from the kept SVC and sigmoids; n×len(classes_)."""
-        d = self.svc_.decision_function(F)
-        d = d.reshape(len(F), -1)
+        d = kernel_svc.decision_function(self.svc_, F).reshape(len(F), -1)
         with np.errstate(over="ignore"):
             q = 1.0 / (1.0 + np.exp(self.sigmoid_a_[None, :] * d + self.sigmoid_b_[None, :]))
         if len(self.svc_.classes_) == 2:
@@ -210,7 +216,7 @@ class SVMBaseline(SequenceBaseline):
     # ---------------------------------------------------------------- predict
     def _decision_full(self, F: np.ndarray) -> np.ndarray:
         """n×C ovr decision values in global class columns (-inf for classes the SVC never saw)."""
-        d = self.svc_.decision_function(F)
+        d = kernel_svc.decision_function(self.svc_, F)
         cls = self.svc_.classes_
         if d.ndim == 1:  # binary: decision > 0 means classes_[1]
             d = np.stack([-d, d], axis=1)
