@@ -2,9 +2,9 @@
 
 Previous (``--before``, reproduced in the subprocess by restoring the old calls): the SVC fitted and evaluated
 through libsvm's own kernel (``SVC.fit``, ``SVC.decision_function``), the GMM-HMM's class models fitted one after
-another in this process. Today: the SVC fitted on its BLAS-computed Gram matrix and evaluated from BLAS kernel
+another in this process and its emission densities computed one hmmlearn call per class model. Today: the SVC fitted on its BLAS-computed Gram matrix and evaluated from BLAS kernel
 matrices (``manipred.baselines.kernel_svc``), the class models fitted side by side in worker processes
-(``n_jobs=-1``). Both run the same ``manipred`` command on the same cached features, one after the other, in
+(``n_jobs=-1``), the emission densities of all class models at once (``hmm.emission_loglik``). Both run the same ``manipred`` command on the same cached features, one after the other, in
 their own subprocesses with fresh output folders, so each includes what a user waits for: the final fit, the
 3 inner tuning fits, the decision tuning, the test, metrics, report and figures. Reported per baseline: wall
 seconds of both, their ratio, peak RSS, both runs' acc_video and the largest difference between their test
@@ -37,6 +37,14 @@ def as_before() -> None:
     kernel_svc.fit = lambda svc, X, y, gram_max_mb: svc.fit(X, y)
     kernel_svc.decision_function = lambda svc, X: svc.decision_function(X)
     hmm.joblib.cpu_count = lambda: 1  # one worker: Parallel(n_jobs=1) fits the classes in this process, in turn
+
+    def emissions_one_by_one(models, Z):  # one hmmlearn call per class model (and, inside it, per state)
+        out = np.full((len(Z), len(models), max(m.n_components for m in models)), -np.inf)
+        for k, m in enumerate(models):
+            out[:, k, :m.n_components] = m._compute_log_likelihood(Z)
+        return out
+
+    hmm.emission_loglik = emissions_one_by_one
     from manipred.cli import main
 
     sys.argv = ["manipred", *sys.argv[2:]]

@@ -284,3 +284,24 @@ def test_config_errors_and_registry():
         registry.check_kwargs("baseline", "hmm", HMMBaseline, {"n_state": 5})
     with pytest.raises(RuntimeError, match="not fitted"):
         HMMBaseline().predict_frames(np.zeros((3, 4)))
+
+
+@pytest.mark.parametrize("cov", ["diag", "spherical", "full"])
+def test_hmm_emissions_of_every_class_at_once_are_hmmlearns(cov, monkeypatch):
+    """``emission_loglik`` computes all class models together; each model's own ``_compute_log_likelihood`` is
+    the reference, also for models of different sizes (padded with -inf) and in chunks of frames."""
+    from manipred.baselines import hmm as hmm_mod
+
+    rng = np.random.default_rng(7)
+    seqs = [rng.normal(size=(30, 4)) + c for c in range(3) for _ in range(3)]
+    models = [HMMBaseline(n_states=s, n_mix=m, covariance_type=cov, n_iter=3, pca_components=4, n_jobs=1)
+              ._new_model(s, m, np.concatenate(seqs[3 * c:3 * c + 3]))
+              .fit(np.concatenate(seqs[3 * c:3 * c + 3]), [30] * 3) for c, (s, m) in enumerate([(3, 2), (2, 2), (3, 1)])]
+    Z = rng.normal(size=(23, 4))
+    for chunk in (64, 1e-3):  # one chunk; a frame or so per chunk
+        monkeypatch.setattr(hmm_mod, "_CHUNK_MB", chunk)
+        got = hmm_mod.emission_loglik(models, Z)
+        assert got.shape == (23, 3, 3)
+        for k, m in enumerate(models):
+            np.testing.assert_allclose(got[:, k, :m.n_components], m._compute_log_likelihood(Z), rtol=1e-14, atol=0)
+            assert np.isneginf(got[:, k, m.n_components:]).all()

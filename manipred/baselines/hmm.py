@@ -87,6 +87,46 @@ def forward_prefix_loglik(log_start: np.ndarray, log_trans: np.ndarray, log_b: n
     return out
 
 
+_CHUNK_MB = 64
+
+
+def emission_loglik(models: list[GMMHMM], Z: np.ndarray) -> np.ndarray:
+    """T×K×S emission log-densities of K class models (S = the most states; -inf pads smaller models):
+    ``[t, k, s] = log p(z_t | state s of model k)``, what each model's ``_compute_log_likelihood(Z)`` gives.
+
+    Diagonal and spherical models of one shape are computed together, over every state and mixture component
+    at once and in chunks of frames, with hmmlearn's own elementwise arithmetic
+    (``_log_multivariate_normal_density_diag``, then scipy's ``logsumexp`` over the components), so the values
+    are the same; one call per model and state made the SynthMAD fold's predictions cost 14 s. Full and
+    tied covariances are left to hmmlearn."""
+    from scipy.special import logsumexp
+
+    T, F = Z.shape
+    out = np.full((T, len(models), max(m.n_components for m in models)), -np.inf)
+    groups: dict[tuple[int, int], list[int]] = {}
+    for k, m in enumerate(models):
+        if m.covariance_type in ("diag", "spherical"):
+            groups.setdefault((m.n_components, m.n_mix), []).append(k)
+        else:
+            out[:, k, :m.n_components] = m._compute_log_likelihood(Z)
+    for (S, M), ks in groups.items():
+        means = np.stack([models[k].means_ for k in ks])  # G×S×M×F
+        covs = np.stack([np.broadcast_to(models[k].covars_[..., None] if models[k].covariance_type == "spherical"
+                                         else models[k].covars_, (S, M, F)) for k in ks])
+        covs = np.maximum(covs, np.finfo(float).tiny)
+        const = F * np.log(2 * np.pi) + np.log(covs).sum(axis=-1)  # G×S×M
+        with np.errstate(divide="ignore"):
+            log_w = np.log(np.stack([models[k].weights_ for k in ks]))
+        rows = max(1, int(_CHUNK_MB * 2 ** 20 // (8 * means.size)))
+        for a in range(0, T, rows):
+            X = Z[a:a + rows, None, None, None, :]
+            with np.errstate(over="ignore"):
+                dens = -0.5 * (const + ((X - means) ** 2 / covs).sum(axis=-1)) + log_w  # t×G×S×M
+            with np.errstate(under="ignore"):
+                out[a:a + rows, ks, :S] = logsumexp(dens, axis=-1)
+    return out
+
+
 def _regularising_priors(covariance_type: str, min_covar: float, n_frames: int, n_mix: int, n_features: int) -> dict:
     """MAP priors of ``GMMHMM`` that keep EM away from the degenerate corners, for features of unit average
     variance (the PCA step's scaling): kappa pseudo-frames of variance v0 at the origin for every mixture
@@ -292,14 +332,12 @@ class HMMBaseline(SequenceBaseline):
         S = max(m.n_components for m in ms)
         log_start = np.full((len(ms), S), -np.inf)
         log_trans = np.full((len(ms), S, S), -np.inf)
-        log_b = np.full((T, len(ms), S), -np.inf)  # T×K×S
         with np.errstate(divide="ignore"):
             for k, m in enumerate(ms):
                 n = m.n_components
                 log_start[k, :n] = np.log(m.startprob_)
                 log_trans[k, :n, :n] = np.log(m.transmat_)
-                log_b[:, k, :n] = m._compute_log_likelihood(Z)
-        out[:, cls] = forward_prefix_loglik(log_start, log_trans, log_b)
+        out[:, cls] = forward_prefix_loglik(log_start, log_trans, emission_loglik(ms, Z))
         return out
 
     def predict_frames(self, seq, allowed=None) -> np.ndarray:
