@@ -1,14 +1,16 @@
 """The paper's baselines through the CLI: the previous implementation vs today's, in the same run.
 
 Previous (``--before``, reproduced in the subprocess by restoring the old calls): the SVC fitted and evaluated
-through libsvm's own kernel (``SVC.fit``, ``SVC.decision_function``), the GMM-HMM's class models fitted one after
-another in this process and its emission densities computed one hmmlearn call per class model. Today: the SVC fitted on its BLAS-computed Gram matrix and evaluated from BLAS kernel
-matrices (``manipred.baselines.kernel_svc``), the class models fitted side by side in worker processes
-(``n_jobs=-1``), the emission densities of all class models at once (``hmm.emission_loglik``). Both run the same ``manipred`` command on the same cached features, one after the other, in
-their own subprocesses with fresh output folders, so each includes what a user waits for: the final fit, the
-3 inner tuning fits, the decision tuning, the test, metrics, report and figures. Reported per baseline: wall
-seconds of both, their ratio, peak RSS, both runs' acc_video and the largest difference between their test
-probabilities (the same models, so float noise or zero).
+through libsvm's own kernel (``SVC.fit``, ``SVC.decision_function``); the GMM-HMM's class models fitted one after
+another in this process, and its emission densities computed with one hmmlearn call per class model. Today: the
+SVC fitted on its BLAS-computed Gram matrix and evaluated from BLAS kernel matrices
+(``manipred.baselines.kernel_svc``); the class models fitted side by side in worker processes (``n_jobs=-1``),
+and the emission densities of all class models computed at once (``hmm.emission_loglik``). Both run the same
+``manipred`` command on the same cached features, one after the other, in their own subprocesses with fresh
+output folders, so each includes what a user waits for: the final fit, the 3 inner tuning fits, the decision
+tuning, the test, metrics, report and figures. Reported per baseline: wall seconds of both, their ratio, peak
+RSS, both runs' acc_video and the largest difference between their test probabilities (the same models, so
+float noise or zero).
 
     python benchmarks/baseline_speed.py                      # one fold (`manipred fit`), svm_hog and hmm_hog
     python benchmarks/baseline_speed.py --crossval           # all five LOSO folds (`manipred crossval`)
