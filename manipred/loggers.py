@@ -7,10 +7,10 @@ silenced, and one line says where the run's files are and how to upload them. Un
 (``WANDB_SWEEP_ID`` set) a trial logs online into the agent's run (``WANDB_RUN_ID``), so the sweep
 controller receives the metric.
 
-A crossval is one W&B group named after its run directory: a run per fold (named after the fold) and a
-``crossval`` run holding the aggregate, under the same names as the crossval's metrics.json. Under ``wandb
-agent`` the aggregate goes into the agent's run and the folds log to CSV only: the sweep's metric is the mean
-over the folds, never the value of whichever fold finished last.
+A crossval is one W&B group named after its run directory: a run per fold (named after the fold's folder,
+e.g. ``subject_s01``) and a ``crossval`` run holding the aggregate, under the same names as the crossval's
+metrics.json. Under ``wandb agent`` the aggregate goes into the agent's run and the folds log to CSV only: the
+sweep's metric is the mean over the folds, never the value of whichever fold finished last.
 """
 from __future__ import annotations
 
