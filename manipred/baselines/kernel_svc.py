@@ -3,12 +3,12 @@
 libsvm evaluates its kernel one pair of vectors at a time in scalar code. At the SVM baseline's sizes (10–20 k
 training windows of 256 values, most of them support vectors) that was most of a SynthMAD fold's time: the
 decision function of 12 466 windows took 53 s, the same values from ``pairwise_kernels`` and the dual
-coefficients 4.6 s (``benchmarks/baseline_fit_time.py``).
+coefficients 4.6 s (MAD-sized random features; ``benchmarks/RESULTS.md``, session 16).
 
 * ``fit``: when the training Gram matrix takes at most ``gram_max_mb``, the SVC is fitted on it
-  (``kernel="precomputed"``). libsvm then solves the same dual problem on the same kernel values, so the support
-  vectors, dual coefficients and intercepts come out identical to its own fit (``tests/test_kernel_svc.py``
-  checks it). The result is turned back into an ordinary SVC of the configured kernel, with its support vectors
+  (``kernel="precomputed"``). libsvm then solves the same dual problem on the same kernel values, so it finds
+  the same support vectors, and the same dual coefficients and intercepts: identical for rbf, equal to about
+  1e-14 for the other kernels, whose kernel values BLAS rounds differently (``tests/test_kernel_svc.py``). The result is turned back into an ordinary SVC of the configured kernel, with its support vectors
   filled in: it predicts, saves and loads like one. A larger problem, or an unknown kernel, uses libsvm's fit.
 * ``decision_function``: ``SVC.decision_function`` for dense input, computed from the kernel between the inputs
   and the support vectors and the one-vs-one dual coefficients, in row chunks of bounded memory. The ovr shape is

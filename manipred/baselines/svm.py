@@ -17,13 +17,13 @@ Window feature (``window_feature``):
 
 The window features are standardised (``StandardScaler`` fitted on the training windows), then
 classified by ``SVC(kernel, C, gamma, break_ties=True, decision_function_shape="ovr")``.
-(``SVC(probability=True)`` is deprecated in scikit-learn 1.9, so it is not used.) The SVC is fitted on its Gram
-matrix and evaluated from kernel matrices that BLAS computes (``manipred.baselines.kernel_svc``): the same
-model and decision values as libsvm's own kernel evaluation, several times faster. ``gram_max_mb`` (default
-4096) caps the Gram matrix's size; a larger training set, or ``calibrate=True``, fits through libsvm's kernel. With ``calibrate=True``
-the SVC is wrapped in ``CalibratedClassifierCV(method="sigmoid", ensemble=False)`` whose folds are split
-by *sequence* (``StratifiedGroupKFold``, up to 3 folds; windows of one sequence never straddle a fold);
-its final SVC (fitted on all windows) and its per-class sigmoids (a, b) are kept, and probabilities are
+(``SVC(probability=True)`` is deprecated in scikit-learn 1.9, so it is not used.) The SVC is fitted on
+its Gram matrix and evaluated from kernel matrices that BLAS computes (``manipred.baselines.kernel_svc``):
+the same model and decision values as libsvm's own kernel evaluation, several times faster.
+``gram_max_mb`` (default 4096) caps the Gram matrix's size; a larger training set, or ``calibrate=True``,
+fits through libsvm's kernel. With ``calibrate=True`` the SVC is wrapped in
+``CalibratedClassifierCV(method="sigmoid", ensemble=False)`` whose folds are split by *sequence*
+(``StratifiedGroupKFold``, up to 3 folds; windows of one sequence never straddle a fold); its final SVC (fitted on all windows) and its per-class sigmoids (a, b) are kept, and probabilities are
 computed from them exactly as ``CalibratedClassifierCV.predict_proba`` does.
 
 Training windows: from every training sequence (length T), the windows ending at T-1, T-1-s, T-1-2s, ...
