@@ -23,8 +23,9 @@ the same model and decision values as libsvm's own kernel evaluation, several ti
 ``gram_max_mb`` (default 4096) caps the Gram matrix's size; a larger training set, or ``calibrate=True``,
 fits through libsvm's kernel. With ``calibrate=True`` the SVC is wrapped in
 ``CalibratedClassifierCV(method="sigmoid", ensemble=False)`` whose folds are split by *sequence*
-(``StratifiedGroupKFold``, up to 3 folds; windows of one sequence never straddle a fold); its final SVC (fitted on all windows) and its per-class sigmoids (a, b) are kept, and probabilities are
-computed from them exactly as ``CalibratedClassifierCV.predict_proba`` does.
+(``StratifiedGroupKFold``, up to 3 folds; windows of one sequence never straddle a fold); its final SVC
+(fitted on all windows) and its per-class sigmoids (a, b) are kept, and probabilities are computed from them
+exactly as ``CalibratedClassifierCV.predict_proba`` does.
 
 Training windows: from every training sequence (length T), the windows ending at T-1, T-1-s, T-1-2s, ...
 (s = ``stride``), labelled with the sequence's class. With ``partial_windows=True`` (default) windows
