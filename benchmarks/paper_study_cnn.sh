@@ -1,6 +1,6 @@
 #!/usr/bin/env bash
 # The CNN column of the paper study, on a subset for time: objects cup and spoon of SynthMAD (250 clips), LSTM on
-# EfficientNet-Lite0 features (bf16, shipped ImageNet weights) vs LSTM on HOG, leave-one-subject-out (5 rounds).
+# EfficientNet-Lite0 features (precision auto, shipped ImageNet weights) vs LSTM on HOG, leave-one-subject-out (5 rounds).
 # Run from the repository root: bash benchmarks/paper_study_cnn.sh   (reuses data/synth-mad and the HOG cache
 # of benchmarks/paper_study_loso.sh when they exist; writes benchmarks/paper_study_cnn.md, times appended to
 # benchmarks/paper_study_loso.times)

@@ -16,7 +16,7 @@ step extract_haf_hog extract --config configs/haf_force_lstm.yaml
 step svm_hog crossval --config configs/baselines/svm_hog.yaml --out runs/loso/svm_hog
 step hmm_hog crossval --config configs/baselines/hmm_hog.yaml --out runs/loso/hmm_hog
 step lstm_hog crossval --config configs/mad_hog_lstm.yaml --out runs/loso/lstm_hog
-# LSTM-CNN: EfficientNet-Lite0 (shipped ImageNet weights, bf16), the offline stand-in for the paper's VGG16
+# LSTM-CNN: EfficientNet-Lite0 (shipped ImageNet weights; precision auto: bf16 where the CPU or GPU computes it natively, else fp32), the offline stand-in for the paper's VGG16
 step extract_mad_effnet extract --config configs/mad_effnet_lstm.yaml
 step lstm_effnet crossval --config configs/mad_effnet_lstm.yaml --out runs/loso/lstm_effnet
 step force_lstm crossval --config configs/haf_force_lstm.yaml --out runs/loso/force_lstm
