@@ -103,10 +103,13 @@ def main() -> None:
         print(f"{Path(cfg).stem}: ratio {ratio:.2f}x, max |probs difference| {diff:.2e}", flush=True)
         rows.append((Path(cfg).stem, res, ratio, diff))
     if a.write:
-        cpu = next((ln.split(":", 1)[1].strip() for ln in open("/proc/cpuinfo") if ln.startswith("model name")),
+        info = Path("/proc/cpuinfo").read_text() if Path("/proc/cpuinfo").exists() else ""
+        cpu = next((ln.split(":", 1)[1].strip() for ln in info.splitlines() if ln.startswith("model name")),
                    platform.processor())
+        flags = next((ln.split(":", 1)[1].split() for ln in info.splitlines() if ln.startswith("flags")), [])
+        isa = " ".join(f for f in ("avx2", "avx512f", "avx512_bf16", "amx_bf16") if f in flags) or "none"
         lines = [f"\n## `python benchmarks/baseline_speed.py{' --crossval' if a.crossval else ''}` "
-                 f"({datetime.date.today()}, {cpu}, {os.cpu_count()} cores)\n",
+                 f"({datetime.date.today()}, {cpu}, {os.cpu_count()} cores, flags {isa})\n",
                  "| config | command | before (s) | today (s) | ratio | peak RSS before / today (MiB) "
                  "| acc_video before / today | max abs probs difference |",
                  "|---|---|---:|---:|---:|---:|---|---:|"]
