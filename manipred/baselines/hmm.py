@@ -50,6 +50,7 @@ from typing import Literal
 import joblib
 import numpy as np
 from hmmlearn.hmm import GMMHMM
+from scipy.special import logsumexp
 from threadpoolctl import threadpool_limits
 
 from manipred.baselines.base import (STATE_VERSION, DegenerateFitError, PCAStep, SequenceBaseline, canonicalize,
@@ -99,8 +100,6 @@ def emission_loglik(models: list[GMMHMM], Z: np.ndarray) -> np.ndarray:
     (``_log_multivariate_normal_density_diag``, then scipy's ``logsumexp`` over the components), so the values
     are the same; one call per model and state made the SynthMAD fold's predictions cost 14 s. Full and
     tied covariances are left to hmmlearn."""
-    from scipy.special import logsumexp
-
     T, F = Z.shape
     out = np.full((T, len(models), max(m.n_components for m in models)), -np.inf)
     groups: dict[tuple[int, int], list[int]] = {}
@@ -271,7 +270,7 @@ class HMMBaseline(SequenceBaseline):
         seqs, y, n_classes = self._check_fit_inputs(sequences, targets, n_classes, allowed)
         pca = PCAStep(self.pca_components, self.pca_max_frames, self.random_state).fit(seqs, self.name)
         Z = [pca.transform(s) for s in seqs]
-        self.models_ = {}  # not shipped to the worker processes
+        self.pca_, self.models_ = None, {}  # a refit ships no earlier fit to the worker processes
         classes = [int(c) for c in np.unique(y)]
         workers = min(len(classes), joblib.cpu_count() if self.n_jobs == -1 else self.n_jobs)
         fitted = joblib.Parallel(n_jobs=workers)(
