@@ -107,3 +107,29 @@ def test_force_trace_labels_come_from_meta_for_force_only_models():
     q = SequencePrediction(**{**vars(p), "target": -1, "meta": {"object": "cup", "action": "pour"}})
     assert _true_label(q) == "cup/pour"
     assert _true_label(SequencePrediction(**{**vars(p), "target": -1, "meta": {}})) is None
+
+
+def test_compare_figure_puts_entropy_and_decision_curves_on_their_own_panels(metrics):
+    """``manipred report --plot``: the entropy lines and the accuracy-earliness curves each have their own
+    panel (no panel left empty), and a run has the same colour on every panel."""
+    from manipred.evaluation.plots import compare_figure
+
+    other = evaluate(make_preds(1, forces=False))
+    assert other["decision_curve"].get("acc") and metrics["decision_curve"].get("acc")
+    fig = compare_figure([("A", metrics), ("B", other)])
+    by_title = {ax.get_title(): ax for ax in fig.axes}
+    assert all(ax.get_lines() for ax in fig.axes)  # nothing drawn on the wrong panel, leaving one empty
+    entropy, decision = by_title["prediction entropy (all sequences)"], by_title["accuracy vs earliness (★ tuned)"]
+
+    def runs_lines(ax):  # the runs' lines, not the touch marker or the stars
+        return [line for line in ax.get_lines() if not line.get_label().startswith("_") and line.get_marker() != "*"]
+
+    assert [line.get_label() for line in runs_lines(entropy)] == ["A", "B"]
+    assert all(line.get_xdata()[0] == -1.0 for line in runs_lines(entropy))  # touch-aligned time, not earliness
+    assert [line.get_label() for line in runs_lines(decision)] == ["A", "B"]
+    colour = {line.get_label(): line.get_color() for line in runs_lines(by_title["all sequences"])}
+    for ax in (entropy, decision):
+        for line in runs_lines(ax):
+            assert line.get_color() == colour[line.get_label()]
+    stars = [line for line in decision.get_lines() if line.get_marker() == "*"]
+    assert [s.get_color() for s in stars] == [colour["A"], colour["B"]]

@@ -240,41 +240,49 @@ def plot_decision_curve(metrics: dict, path: str | Path) -> Path:
 
 def plot_compare(runs: list[tuple[str, dict]], path: str | Path) -> Path | None:
     """Several runs on one figure (``manipred report --plot``): accuracy over touch-aligned time, all
-    sequences and then one panel per object, plus the normalised prediction entropy; one line per run.
+    sequences and then one panel per object, the normalised prediction entropy, and the accuracy-earliness
+    curves with each tuned point; one line per run, in the same colour on every panel.
     Runs without action predictions (force-only) are left out; ``None`` if none is left."""
+    fig = compare_figure(runs)
+    return None if fig is None else _save(fig, path)
+
+
+def compare_figure(runs: list[tuple[str, dict]]) -> Figure | None:
+    """The figure of :func:`plot_compare`, not saved."""
     runs = [(n, m) for n, m in runs if m.get("acc_frame") is not None and (m.get("acc_curve") or {}).get("mean")]
     if not runs:
         return None
+    color = {name: f"C{i % 10}" for i, (name, _) in enumerate(runs)}
     objects: list[str] = []
     for _, m in runs:
         objects += [o for o in (m["acc_curve"].get("per_object") or {}) if o not in objects]
     panels = [("all sequences", "mean", None)] + [(o, "per_object", o) for o in objects]
     fig, axes = _grid(len(panels) + 2)
+    x0 = np.asarray(runs[0][1]["acc_curve"]["x"])
     for ax, (title, key, obj) in zip(axes, panels):
         for name, m in runs:
             c = m["acc_curve"]
             y = c.get(key) if obj is None else (c.get(key) or {}).get(obj)
             if y:
-                ax.plot(np.asarray(c["x"]), _arr(y), label=name, lw=1.6)
-        _time_axis(ax, np.asarray(runs[0][1]["acc_curve"]["x"]), title)
+                ax.plot(np.asarray(c["x"]), _arr(y), label=name, lw=1.6, color=color[name])
+        _time_axis(ax, x0, title)
     axes[0].legend(fontsize=7, loc="upper left")
-    ax = axes[-1]
+    ax = axes[-2]
     for name, m in runs:
         e = m.get("entropy_curve") or {}
         if e.get("mean_norm"):
-            ax.plot(np.asarray(e["x"]), _arr(e["mean_norm"]), label=name, lw=1.6)
-    _time_axis(ax, np.asarray(runs[0][1]["acc_curve"]["x"]), "prediction entropy (all sequences)",
-               "entropy / log(#actions)")
+            ax.plot(np.asarray(e["x"]), _arr(e["mean_norm"]), label=name, lw=1.6, color=color[name])
+    _time_axis(ax, x0, "prediction entropy (all sequences)", "entropy / log(#actions)")
     ax = axes[-1]  # the accuracy-earliness curves (decision rule swept on each run's test predictions)
-    for i, (name, m) in enumerate(runs):
+    for name, m in runs:
         c, dec = m.get("decision_curve") or {}, m.get("decision") or {}
         if c.get("acc"):
-            line, = ax.plot(_arr(c["earliness"]), _arr(c["acc"]), lw=1.4, label=name)
+            ax.plot(_arr(c["earliness"]), _arr(c["acc"]), lw=1.4, label=name, color=color[name])
             if dec.get("earliness") is not None:
-                ax.plot([dec["earliness"]], [dec["acc"]], "*", ms=11, color=line.get_color())
+                ax.plot([dec["earliness"]], [dec["acc"]], "*", ms=11, color=color[name])
     _decision_axes(ax, "accuracy vs earliness (★ tuned)")
     fig.suptitle("Prediction accuracy over time, runs compared")
-    return _save(fig, path)
+    return fig
 
 
 FIGURES = ("acc_curves.png", "entropy_curves.png", "confusion.png", "acc_at_touch.png", "decision_curve.png",
