@@ -13,8 +13,9 @@ two paths' test probabilities (they compute the same thing, so it should be floa
     python benchmarks/loso_speed.py --config configs/joint_vf.yaml --epochs 100           # joint action + force
     python benchmarks/loso_speed.py --config configs/mad_vf.yaml --epochs 100 \
         -- --model.init_args.force_stage '{config: configs/haf_force_lstm.yaml, ckpt: FORCE.ckpt}'   # V+F
+    python benchmarks/loso_speed.py --paths true bf16 --epochs 100   # lockstep fp32 vs lockstep bf16-mixed
     nice -n 10 python benchmarks/loso_speed.py --micro 20     # training steps only, three model kinds
-    python benchmarks/loso_speed.py --first-layer 20         # the HOG projection alone: in place vs gathered
+    python benchmarks/loso_speed.py --first-layer 20         # the HOG projection alone: in place vs gathered vs bf16
     python benchmarks/loso_speed.py --real-step 20           # a lockstep step: SynthMAD-shaped vs fixed-size batches
 """
 from __future__ import annotations
@@ -29,6 +30,10 @@ from pathlib import Path
 
 import numpy as np
 import torch
+
+
+PATHS = {"false": ["--lockstep=false"], "true": ["--lockstep=true"],
+         "bf16": ["--lockstep=true", "--trainer.precision=bf16-mixed"]}  # --paths: crossval's arguments for each
 
 
 def matmul_rate(D: int, P: int, rows: int = 1000, repeats: int = 20) -> float:
@@ -173,6 +178,7 @@ def first_layer(N: int, B: int = 10, D: int = 1764, O: int = 64, repeats: int = 
     lens, offs = rng.integers(100, 151, size=(N, B)), rng.integers(1, 93_750 - 150, size=(N, B))
     T = int(lens.max())
     rows = Rows(x, offs.tolist(), lens.tolist(), T)
+    rows16 = Rows(x.bfloat16(), offs.tolist(), lens.tolist(), T, torch.empty(N * B * T * D, dtype=torch.bfloat16))
     w, b = (torch.randn(N, O, D) * 0.01).requires_grad_(True), torch.zeros(N, O, requires_grad=True)
     idx = torch.zeros(N, B, T, dtype=torch.long)  # row 0 stands for padding
     for n in range(N):
@@ -182,6 +188,9 @@ def first_layer(N: int, B: int = 10, D: int = 1764, O: int = 64, repeats: int = 
 
     def in_place():
         _RowsLinear.apply(w, b, rows).sum().backward()
+
+    def bf16():
+        _RowsLinear.apply(w, b, rows16).sum().backward()
 
     def gather():
         for n in range(N):
@@ -193,10 +202,10 @@ def first_layer(N: int, B: int = 10, D: int = 1764, O: int = 64, repeats: int = 
             torch.bmm(torch.ones_like(out).transpose(1, 2), G)
 
     flops = 2 * 2 * float(lens.sum()) * D * O
-    times = {f.__name__: [] for f in (in_place, gather, batched)}
-    in_place(), gather(), batched()  # warm-up
+    times = {f.__name__: [] for f in (in_place, gather, batched, bf16)}
+    in_place(), gather(), batched(), bf16()  # warm-up
     for _ in range(repeats):
-        for f in (in_place, gather, batched):
+        for f in (in_place, gather, batched, bf16):
             t = time.perf_counter()
             f()
             times[f.__name__].append(time.perf_counter() - t)
@@ -206,6 +215,8 @@ def first_layer(N: int, B: int = 10, D: int = 1764, O: int = 64, repeats: int = 
     print(f"in place (per sequence): {med['in_place'] * 1e3:.1f} ms = {flops / med['in_place'] / 1e9:.1f} GFLOP/s; "
           f"gathered: copy {med['gather'] * 1e3:.1f} ms + batched matmuls {med['batched'] * 1e3:.1f} ms = "
           f"{(med['gather'] + med['batched']) * 1e3:.1f} ms -> {med['in_place'] / (med['gather'] + med['batched']):.2f}x")
+    print(f"bf16 (precision bf16-mixed: gathered bf16 rows, bf16 bmm each way): {med['bf16'] * 1e3:.1f} ms = "
+          f"{flops / med['bf16'] / 1e9:.1f} GFLOP/s -> {med['in_place'] / med['bf16']:.2f}x the fp32 in-place layer")
 
 
 def main() -> None:
@@ -214,7 +225,9 @@ def main() -> None:
     ap.add_argument("--epochs", type=int, default=100)
     ap.add_argument("--seeds", type=int, nargs="+", default=[0])
     ap.add_argument("--out", default="runs/loso_speed")
-    ap.add_argument("--paths", nargs="+", default=["false", "true"], help="lockstep values to time (false = today)")
+    ap.add_argument("--paths", nargs="+", default=["false", "true"], choices=sorted(PATHS),
+                    help="what to time, each against the first: false = round by round, true = lockstep, "
+                         "bf16 = lockstep with trainer.precision bf16-mixed")
     ap.add_argument("--micro", type=int, default=0, metavar="N",
                     help="only time training steps (random data, D=1764, B=10, T=100): one model vs N in lockstep")
     ap.add_argument("--real-step", type=int, default=0, metavar="N",
@@ -288,7 +301,7 @@ def main() -> None:
             run_cfg.write_text(yaml.safe_dump({**cfg, "seed_everything": seed,
                                                "trainer": {**cfg["trainer"], "max_epochs": a.epochs}}))
             load0 = os.getloadavg()[0]
-            wall, rss = run(["crossval", "--config", str(run_cfg), "--out", str(out), f"--lockstep={path}", *a.extra],
+            wall, rss = run(["crossval", "--config", str(run_cfg), "--out", str(out), *PATHS[path], *a.extra],
                             Path(str(out) + ".log"))
             m = json.loads((out / "metrics.json").read_text())
             res[path] = {"wall": wall, "rss": rss, **{k: m[k] for k in scores}, "out": out,
@@ -296,20 +309,20 @@ def main() -> None:
             print(f"seed {seed} lockstep={path}: {wall:.1f} s ({wall / a.epochs:.2f} s/epoch), peak RSS {rss:.0f} MiB, "
                   + ", ".join(f"{k} {m[k]:.4f}" if m[k] is not None else f"{k} none" for k in scores) + f", load {load0:.1f}->{os.getloadavg()[0]:.1f}",
                   flush=True)
-        if len(res) == 2:
-            old, new = res[a.paths[0]], res[a.paths[1]]
+        old = res[a.paths[0]]
+        for path in a.paths[1:]:
+            new = res[path]
             pa, pb = load_predictions(old["out"] / "predictions.npz"), load_predictions(new["out"] / "predictions.npz")
             what = "probs" if "action" in heads else "forces"
             diff = max(float(np.abs(getattr(x, what) - getattr(y, what)).max()) for x, y in zip(pa, pb))
-            print(f"seed {seed}: ratio {old['wall'] / new['wall']:.2f}x; share of the arithmetic limit "
-                  f"{flops / rate / 1e9 / old['wall']:.3f} -> {flops / rate / 1e9 / new['wall']:.3f}; "
+            print(f"seed {seed}: {path} against {a.paths[0]}: ratio {old['wall'] / new['wall']:.2f}x; share of the "
+                  f"fp32 arithmetic limit {flops / rate / 1e9 / old['wall']:.3f} -> {flops / rate / 1e9 / new['wall']:.3f}; "
                   f"max |{what} difference| {diff:.2e}", flush=True)
-            rows.append((seed, old, new, diff))
-    if rows:
+        rows.append(res)
+    if rows and len(a.paths) > 1:
         for k in scores:
-            o, n = [r[1][k] for r in rows], [r[2][k] for r in rows]
-            print(f"{k}: round-by-round {np.mean(o):.4f} ± {np.std(o):.4f}, lockstep {np.mean(n):.4f} ± {np.std(n):.4f} "
-                  f"({len(rows)} seeds)")
+            print(f"{k}: " + ", ".join(f"{p} {np.mean([r[p][k] for r in rows]):.4f} ± {np.std([r[p][k] for r in rows]):.4f}"
+                                       for p in a.paths) + f" ({len(rows)} seeds)")
 
 
 if __name__ == "__main__":

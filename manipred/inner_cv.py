@@ -117,7 +117,7 @@ def _lockstep_models(template, datamodule, outer, cfg: TuningConfig, splits) -> 
         return None
     epochs = cfg.max_epochs or outer.max_epochs
     lockstep.train([lockstep.Job(m, [items[j] for j in tr], datamodule.seed, epochs, datamodule.batch_size)
-                    for m, (tr, _) in zip(models, splits)], lockstep.device_of(outer))
+                    for m, (tr, _) in zip(models, splits)], lockstep.device_of(outer), precision=str(outer.precision))
     return models
 
 

@@ -93,7 +93,7 @@ def pretrain(argv: list[str], todo: list[tuple[str, Path]], mode: bool | None) -
     print(f"lockstep: training {len(jobs)} models at once ({len(folds)} folds, final + inner tuning models; "
           f"{steps} model-steps)")
     t0 = time.perf_counter()
-    lockstep.train(jobs, device, progress=Progress([f[2][0] for f in folds], t0))
+    lockstep.train(jobs, device, progress=Progress([f[2][0] for f in folds], t0), precision=str(trainer.precision))
     print(f"lockstep: trained in {time.perf_counter() - t0:.1f} s")
     for fdir, ids, fold_jobs, inner_ids in folds:
         final = fold_jobs[0]

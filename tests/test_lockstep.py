@@ -192,7 +192,7 @@ def test_crossval_lockstep_equals_round_by_round_and_resumes(tmp_path, monkeypat
 
     real_train = lockstep.train
 
-    def killed(jobs, device="cpu", progress=None):
+    def killed(jobs, device="cpu", progress=None, precision="32-true"):
         raise KeyboardInterrupt
 
     monkeypatch.setattr(lockstep, "train", killed)
@@ -427,6 +427,78 @@ def test_rows_first_layer_equals_the_gathered_batch(monkeypatch, compiled, bias,
         grads.append((y.detach(), w.grad.clone(), *((b.grad.clone(),) if bias else ())))
     for a, c in zip(*grads):
         torch.testing.assert_close(a, c)
+
+
+@pytest.mark.parametrize("bias,buffered", [(True, False), (False, False), (True, True)])
+def test_rows_first_layer_in_bf16(bias, buffered):
+    """bf16 rows (``precision: bf16-mixed``): the first layer and its weight and bias gradients equal the fp32
+    matmul of the bf16-rounded operands (as autocast's Linear: bf16 operands, the output rounded to bf16) on
+    every valid frame, and the padded frames read as zero rows, also in a reused buffer holding an earlier
+    step's rows. Broken once each: the bias left out of the bf16 forward; the padded tails not zeroed: failed."""
+    from manipred.models.stacked import Rows, _first
+
+    torch.manual_seed(0)
+    N, B, T, D, O = 3, 3, 8, 37, 5
+    x = torch.randn(60, D)
+    off, ln = [[0, 10, 25], [3, 30, 0], [50, 41, 7]], [[5, 8, 3], [7, 2, 0], [8, 1, 6]]
+    w = torch.randn(N, O, D, requires_grad=True)
+    b = torch.randn(N, O, requires_grad=True) if bias else None
+    xr, wr = x.bfloat16().float(), w.detach().bfloat16().float()
+    valid = torch.tensor([[[t < ln[n][k] for t in range(T)] for k in range(B)] for n in range(N)])
+    stale = torch.full((N * B * T * D + 3,), 7.0, dtype=torch.bfloat16) if buffered else None  # a step's leftovers
+    y = _first(Rows(x.bfloat16(), off, ln, T, stale), w, b).view(N, B, T, O)
+    assert y.dtype == torch.float32
+    pad = y[~valid]  # padded frames: the zero rows' output (the bias), which no valid output depends on
+    torch.testing.assert_close(pad, (b[:, None, None, :].expand(N, B, T, O)[~valid] if bias else torch.zeros_like(pad)).detach(),
+                               rtol=1e-2, atol=1e-2)
+    g = torch.randn(N, B, T, O) * valid[..., None]  # the gradient reaching the first layer: 0 on padded frames
+    (y * g).sum().backward()
+    for n in range(N):
+        for k in range(B):
+            o, L_ = off[n][k], ln[n][k]
+            ref = xr[o:o + L_] @ wr[n].t() + (b[n].detach() if bias else 0)
+            torch.testing.assert_close(y[n, k, :L_].detach(), ref, rtol=2e-2, atol=2e-2)
+    dw = torch.zeros(N, O, D)
+    for n in range(N):
+        for k in range(B):
+            o, L_ = off[n][k], ln[n][k]
+            dw[n] += g[n, k, :L_].bfloat16().float().t() @ xr[o:o + L_]
+    torch.testing.assert_close(w.grad, dw, rtol=2e-2, atol=5e-2)
+    if bias:
+        torch.testing.assert_close(b.grad, g.sum((1, 2)))
+
+
+@pytest.mark.slow
+def test_crossval_bf16_mixed_trains_in_lockstep(tmp_path, capsys, monkeypatch):
+    """``trainer.precision: bf16-mixed`` keeps crossval on the lockstep path (it used to fall back to round by
+    round), with the features held in bf16 for the first layer; its per-fold predictions stay near the fp32
+    lockstep run's (bf16 rounds the first layer's operands and nothing else). Broken once by dropping the bf16
+    first layer's weight gradient (zeros): the predictions moved past the tolerance."""
+    from manipred.cli import main
+    from tests.conftest import make_feature_dataset
+
+    dtypes = []
+    real = lockstep._Frames.__init__
+
+    def spy(self, jobs, inputs, device, dtype=torch.float32):
+        dtypes.append(dtype)
+        real(self, jobs, inputs, device, dtype)
+
+    monkeypatch.setattr(lockstep._Frames, "__init__", spy)
+    cfg = _cfg(tmp_path, make_feature_dataset(tmp_path / "d", subjects=2), "cv", epochs=4)
+    assert main(["crossval", "--config", str(cfg), "--out", str(tmp_path / "fp32"), "--lockstep", "true"]) == 0
+    assert main(["crossval", "--config", str(cfg), "--out", str(tmp_path / "bf16"), "--lockstep", "true",
+                 "--trainer.precision", "bf16-mixed"]) == 0
+    out = capsys.readouterr().out
+    assert out.count("lockstep: training") == 2 and "lockstep not possible" not in out
+    assert dtypes == [torch.float32, torch.bfloat16]
+    worst = 0.0
+    for fold in sorted(p.name for p in (tmp_path / "fp32" / "folds").iterdir()):
+        pa, pb = (load_predictions(tmp_path / d / "folds" / fold / "predictions.npz") for d in ("fp32", "bf16"))
+        for x, y in zip(pa, pb):
+            assert x.seq_id == y.seq_id
+            worst = max(worst, float(np.abs(x.probs - y.probs).max()))
+    assert 0 < worst < 5e-3, worst  # 6.5e-4 here; 1.7e-2 with the bf16 weight gradient zeroed
 
 
 def test_lockstep_progress_lines(capsys):

@@ -14,8 +14,11 @@ epoch counts), each walks through its own (epoch, batch) sequence; a model whose
 taken out of the stack (its weights written back), so it neither computes nor steps.
 
 Used by ``crossval`` unless ``--lockstep false``, and by ``fit``'s inner models as ``wanted`` says. Supported (``why_not``): ``ManipulationModule`` itself with an ``lstm``/``gru`` encoder of one layer and no
-dropout, ``action``/``force`` heads, Adam or AdamW (no amsgrad), and a plain single-device fp32 Lightning
-loop (no gradient clipping, accumulation, step limits or extra callbacks). Anything else trains round by round.
+dropout, ``action``/``force`` heads, Adam or AdamW (no amsgrad), and a plain single-device Lightning loop in
+fp32 or ``bf16-mixed`` (no gradient clipping, accumulation, step limits or extra callbacks). Anything else trains
+round by round. ``bf16-mixed`` (``train(precision=...)``): the features are held in bf16 and the first layer (the
+projection of the 1764-d HOG rows, most of the arithmetic) runs in bf16 as autocast would run it; the recurrence,
+the heads, the losses, the weights and Adam stay fp32.
 """
 from __future__ import annotations
 
@@ -30,6 +33,7 @@ from manipred.models.heads import ActionHead, ForceHead
 from manipred.models.stacked import Rows, stacked_forward, stacked_loss
 
 ENCODERS = ("lstm", "gru")  # the encoder names lockstep trains (LSTMEncoder, GRUEncoder)
+PRECISIONS = {"32-true": torch.float32, "32": torch.float32, "bf16-mixed": torch.bfloat16}  # -> the features' dtype
 _CALLBACKS_OK = {"ModelCheckpoint", "TQDMProgressBar", "RichProgressBar", "ModelSummary", "RichModelSummary",
                  "ConfigToLoggers", "SaveConfigCallback"}  # ModelCheckpoint: as _checkpoint_ok says
 
@@ -101,7 +105,7 @@ def why_not(module, trainer=None, datamodule=None, callbacks: bool = True) -> st
             return "several devices"
         if trainer.accelerator.__class__.__name__ not in ("CPUAccelerator", "CUDAAccelerator"):
             return f"accelerator {trainer.accelerator.__class__.__name__}"
-        if str(trainer.precision) not in ("32-true", "32"):
+        if str(trainer.precision) not in PRECISIONS:
             return f"precision {trainer.precision}"
         if trainer.gradient_clip_val not in (None, 0, 0.0) or trainer.accumulate_grad_batches != 1:
             return "gradient clipping or accumulation"
@@ -158,7 +162,7 @@ def _signature(module) -> tuple:
 class _Frames:
     """All jobs' sequences as one flat frame tensor (row 0 is the padding row) and per-job index arrays."""
 
-    def __init__(self, jobs: list[Job], inputs, device) -> None:
+    def __init__(self, jobs: list[Job], inputs, device, dtype: torch.dtype = torch.float32) -> None:
         rows, forces, keys = [np.zeros((1, 0), np.float32)], [np.zeros((1, 0), np.float32)], {}
         n_rows, n_force = 1, 1
         self.off, self.len, self.foff, self.target, self.cmask, self.hasf = [], [], [], [], [], []
@@ -191,9 +195,10 @@ class _Frames:
             self.hasf.append(torch.tensor([bool(it["has_forces"]) for it in job.items]))
         rows[0] = np.zeros((1, dim), np.float32)
         forces[0] = np.zeros((1, m), np.float32)
-        self.x = torch.from_numpy(np.concatenate(rows)).to(device)
+        self.x = torch.from_numpy(np.concatenate(rows)).to(device, dtype)
         self.f = torch.from_numpy(np.concatenate(forces)).to(device)
         self.device = device
+        self.buffer = None  # bf16: the first layer's gathered rows (stacked.Rows.buffer), grown as needed
 
     def batch(self, models: list[int], picks: list[np.ndarray | None], B: int) -> dict:
         """Model ``models[k]``'s batch is its items ``picks[k]`` (None: an empty batch), padded to B rows."""
@@ -216,7 +221,11 @@ class _Frames:
         mask = t[None, None, :] < ln[:, :, None]
         gidx = torch.where(mask, foff[:, :, None] + t, 0)
         d = self.device
-        rows = Rows(self.x, off.tolist(), ln.tolist(), T)
+        if self.x.dtype == torch.bfloat16:
+            need = N * B * T * self.x.shape[1]
+            if self.buffer is None or self.buffer.numel() < need:
+                self.buffer = self.x.new_empty(need + need // 4)
+        rows = Rows(self.x, off.tolist(), ln.tolist(), T, self.buffer)
         return {"features": rows, "forces": self.f[gidx.to(d)], "mask": mask.to(d),
                 "target": tgt.to(d), "class_mask": cm.to(d), "has_forces": hf.to(d)}
 
@@ -354,11 +363,14 @@ def _keep_freed_memory() -> None:
         pass
 
 
-def train(jobs: list[Job], device: torch.device | str = "cpu", progress=None) -> None:
+def train(jobs: list[Job], device: torch.device | str = "cpu", progress=None, precision: str = "32-true") -> None:
     """Train every job's module in place (``module.net``'s parameters), as N separate Lightning fits would.
-    ``progress(done, total)``: called after every step with the model-steps done and to do."""
+    ``progress(done, total)``: called after every step with the model-steps done and to do. ``precision``:
+    the trainer's (``32-true`` or ``bf16-mixed``)."""
     if not jobs:
         return
+    if str(precision) not in PRECISIONS:
+        raise ValueError(f"lockstep: precision {precision} (lockstep: {', '.join(PRECISIONS)})")
     device = torch.device(device)
     _keep_freed_memory()
     sig = _signature(jobs[0].module)
@@ -373,7 +385,7 @@ def train(jobs: list[Job], device: torch.device | str = "cpu", progress=None) ->
     heads = dict(net0.heads.items())
     names = _names(net0)
     settings = optimizer_settings(jobs[0].module)
-    data = _Frames(jobs, _Inputs(jobs), device)
+    data = _Frames(jobs, _Inputs(jobs), device, PRECISIONS[str(precision)])
     plans = [schedule(job) for job in jobs]
     totals = np.array([len(p) for p in plans])
     live = [j for j in range(len(jobs)) if totals[j] > 0]

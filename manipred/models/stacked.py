@@ -29,6 +29,9 @@ class Rows:
     off: list[list[int]]
     length: list[list[int]]
     T: int
+    # bf16 rows: where the gathered copy goes when it fits (reused step after step by lockstep's loop, which runs one
+    # forward and backward at a time; a fresh 100 MB buffer per step cost more page faults than the copy itself)
+    buffer: torch.Tensor | None = None
 
     @property
     def shape(self) -> tuple[int, int, int, int]:
@@ -37,12 +40,23 @@ class Rows:
 
 class _RowsLinear(torch.autograd.Function):
     """``_linear`` of ``Rows`` (N×B×T×O out; padded frames 0, which no valid output depends on: the
-    recurrence is causal and the losses mask them); the gradient is for the weight and bias only, from
-    the valid frames. Compiled (``lstm_kernel.cpp``, one model per thread) for fp32 CPU tensors."""
+    recurrence is causal and the losses mask them; bf16 rows: the bias there), the gradient is for the weight
+    and bias only, from the valid frames. Compiled (``lstm_kernel.cpp``, one model per thread) for fp32 CPU
+    tensors. bf16 rows (``precision: bf16-mixed``): the matmuls in bf16 as autocast runs a Linear, whose
+    operands the first layer's HOG rows are (3–4× torch's fp32 rate on a CPU with AVX512-BF16 or AMX), from a
+    gathered copy."""
 
     @staticmethod
     def forward(ctx, w: torch.Tensor, b: torch.Tensor | None, rows: Rows) -> torch.Tensor:
         ctx.rows, ctx.has_bias = rows, b is not None
+        if rows.x.dtype == torch.bfloat16:  # bf16-mixed: the rows gathered, one bf16 bmm each way (as autocast)
+            ctx.compiled, ctx.G = None, _gathered(rows)
+            out = torch.bmm(ctx.G, w.to(torch.bfloat16).transpose(1, 2)).float()
+            if b is not None:
+                out += b[:, None, :]
+            N, B, T, _ = rows.shape
+            return out.view(N, B, T, -1)
+        ctx.G = None
         ctx.compiled = k = _kernel(rows.x) if w.dtype == rows.x.dtype else None
         if k is not None:  # the same matmuls, one model per thread (manipred/models/lstm_kernel.cpp)
             ctx.index = torch.tensor(rows.off), torch.tensor(rows.length)
@@ -64,6 +78,10 @@ class _RowsLinear(torch.autograd.Function):
     @staticmethod
     def backward(ctx, dout: torch.Tensor):
         rows = ctx.rows
+        if ctx.G is not None:  # bf16-mixed: the weight gradient from bf16 operands, accumulated in fp32
+            N, B, T, O = dout.shape
+            dw = torch.bmm(dout.reshape(N, B * T, O).to(torch.bfloat16).transpose(1, 2), ctx.G).float()
+            return dw, dout.sum((1, 2)) if ctx.has_bias else None, None
         if ctx.compiled is not None:
             dw, db = ctx.compiled.rows_backward(dout, rows.x, *ctx.index, ctx.has_bias)
             return dw, db if ctx.has_bias else None, None
@@ -78,6 +96,26 @@ class _RowsLinear(torch.autograd.Function):
                     if db is not None:
                         db[n] += dout[n, k, :ln].sum(0)
         return dw, db, None
+
+
+def _gathered(rows: Rows) -> torch.Tensor:
+    """The rows of every model's sequences as one N×(B·T)×D copy, padded frames 0. Each sequence is a contiguous
+    slice of ``rows.x``: one copy per sequence (10 ms for 20 HOG models' bf16 batch; ``index_select`` of the
+    same rows took 88 ms)."""
+    N, B, T, D = rows.shape
+    buf = rows.buffer
+    if buf is not None and buf.dtype == rows.x.dtype and buf.numel() >= N * B * T * D:
+        out = buf[:N * B * T * D].view(N, B, T, D)
+    else:
+        out = rows.x.new_empty(N, B, T, D)
+    for n in range(N):
+        for k in range(B):
+            o, ln = rows.off[n][k], rows.length[n][k]
+            if ln:
+                out[n, k, :ln].copy_(rows.x[o:o + ln])
+            if ln < T:
+                out[n, k, ln:].zero_()
+    return out.view(N, B * T, D)
 
 
 def _first(x: "torch.Tensor | Rows", w: torch.Tensor, b: torch.Tensor | None) -> torch.Tensor:
