@@ -386,6 +386,17 @@ def test_kernel_builds_from_a_source_path_every_checkout_shares(monkeypatch, tmp
     assert Path(built).read_text() == text
 
 
+def _rows_case(bias: bool):
+    """A first layer's inputs: 3 models × 3 sequences of 0–8 frames (one empty slot) in a 60-row frame tensor."""
+    torch.manual_seed(0)
+    N, B, T, D, O = 3, 3, 8, 37, 5
+    x = torch.randn(60, D)
+    off, ln = [[0, 10, 25], [3, 30, 0], [50, 41, 7]], [[5, 8, 3], [7, 2, 0], [8, 1, 6]]
+    w = torch.randn(N, O, D, requires_grad=True)
+    b = torch.randn(N, O, requires_grad=True) if bias else None
+    return N, B, T, D, O, x, off, ln, w, b
+
+
 @pytest.mark.parametrize("compiled", [True, False])
 @pytest.mark.parametrize("bias", [True, False])
 def test_rows_first_layer_equals_the_gathered_batch(monkeypatch, compiled, bias, threads):
@@ -402,12 +413,7 @@ def test_rows_first_layer_equals_the_gathered_batch(monkeypatch, compiled, bias,
         pytest.skip("no compiled kernel here")
     if not compiled:
         monkeypatch.setattr(stacked, "_kernel", lambda x: None)
-    torch.manual_seed(0)
-    N, B, T, D, O = 3, 3, 8, 37, 5
-    x = torch.randn(60, D)
-    off, ln = [[0, 10, 25], [3, 30, 0], [50, 41, 7]], [[5, 8, 3], [7, 2, 0], [8, 1, 6]]
-    w = torch.randn(N, O, D, requires_grad=True)
-    b = torch.randn(N, O, requires_grad=True) if bias else None
+    N, B, T, D, O, x, off, ln, w, b = _rows_case(bias)
     dense = torch.zeros(N, B, T, D)
     for n in range(N):
         for k in range(B):
@@ -437,12 +443,7 @@ def test_rows_first_layer_in_bf16(bias, buffered):
     step's rows. Broken once each: the bias left out of the bf16 forward; the padded tails not zeroed: failed."""
     from manipred.models.stacked import Rows, _first
 
-    torch.manual_seed(0)
-    N, B, T, D, O = 3, 3, 8, 37, 5
-    x = torch.randn(60, D)
-    off, ln = [[0, 10, 25], [3, 30, 0], [50, 41, 7]], [[5, 8, 3], [7, 2, 0], [8, 1, 6]]
-    w = torch.randn(N, O, D, requires_grad=True)
-    b = torch.randn(N, O, requires_grad=True) if bias else None
+    N, B, T, D, O, x, off, ln, w, b = _rows_case(bias)
     xr, wr = x.bfloat16().float(), w.detach().bfloat16().float()
     valid = torch.tensor([[[t < ln[n][k] for t in range(T)] for k in range(B)] for n in range(N)])
     stale = torch.full((N * B * T * D + 3,), 7.0, dtype=torch.bfloat16) if buffered else None  # a step's leftovers
