@@ -170,7 +170,7 @@ def first_layer(N: int, B: int = 10, D: int = 1764, O: int = 64, repeats: int = 
     """The first layer of N lockstep models (forward + weight gradient; HOG D → O, B sequences of 100–150 frames
     each from a 93 750-row frame tensor, as SynthMAD's): read in place, one matmul per sequence (``stacked.Rows``,
     what lockstep does), against the rows gathered into one N×(B·T)×D buffer and one batched matmul each way."""
-    from manipred.models.stacked import Rows, _RowsLinear
+    from manipred.models.stacked import Rows, _first, _RowsLinear
 
     torch.manual_seed(0)
     rng = np.random.default_rng(0)
@@ -190,7 +190,7 @@ def first_layer(N: int, B: int = 10, D: int = 1764, O: int = 64, repeats: int = 
         _RowsLinear.apply(w, b, rows).sum().backward()
 
     def bf16():
-        _RowsLinear.apply(w, b, rows16).sum().backward()
+        _first(rows16, w, b).sum().backward()
 
     def gather():
         for n in range(N):

@@ -40,23 +40,12 @@ class Rows:
 
 class _RowsLinear(torch.autograd.Function):
     """``_linear`` of ``Rows`` (N×B×T×O out; padded frames 0, which no valid output depends on: the
-    recurrence is causal and the losses mask them; bf16 rows: the bias there), the gradient is for the weight
-    and bias only, from the valid frames. Compiled (``lstm_kernel.cpp``, one model per thread) for fp32 CPU
-    tensors. bf16 rows (``precision: bf16-mixed``): the matmuls in bf16 as autocast runs a Linear, whose
-    operands the first layer's HOG rows are (3–4× torch's fp32 rate on a CPU with AVX512-BF16 or AMX), from a
-    gathered copy."""
+    recurrence is causal and the losses mask them); the gradient is for the weight and bias only, from
+    the valid frames. Compiled (``lstm_kernel.cpp``, one model per thread) for fp32 CPU tensors."""
 
     @staticmethod
     def forward(ctx, w: torch.Tensor, b: torch.Tensor | None, rows: Rows) -> torch.Tensor:
         ctx.rows, ctx.has_bias = rows, b is not None
-        if rows.x.dtype == torch.bfloat16:  # bf16-mixed: the rows gathered, one bf16 bmm each way (as autocast)
-            ctx.compiled, ctx.G = None, _gathered(rows)
-            out = torch.bmm(ctx.G, w.to(torch.bfloat16).transpose(1, 2)).float()
-            if b is not None:
-                out += b[:, None, :]
-            N, B, T, _ = rows.shape
-            return out.view(N, B, T, -1)
-        ctx.G = None
         ctx.compiled = k = _kernel(rows.x) if w.dtype == rows.x.dtype else None
         if k is not None:  # the same matmuls, one model per thread (manipred/models/lstm_kernel.cpp)
             ctx.index = torch.tensor(rows.off), torch.tensor(rows.length)
@@ -78,10 +67,6 @@ class _RowsLinear(torch.autograd.Function):
     @staticmethod
     def backward(ctx, dout: torch.Tensor):
         rows = ctx.rows
-        if ctx.G is not None:  # bf16-mixed: the weight gradient from bf16 operands, accumulated in fp32
-            N, B, T, O = dout.shape
-            dw = torch.bmm(dout.reshape(N, B * T, O).to(torch.bfloat16).transpose(1, 2), ctx.G).float()
-            return dw, dout.sum((1, 2)) if ctx.has_bias else None, None
         if ctx.compiled is not None:
             dw, db = ctx.compiled.rows_backward(dout, rows.x, *ctx.index, ctx.has_bias)
             return dw, db if ctx.has_bias else None, None
@@ -121,6 +106,11 @@ def _gathered(rows: Rows) -> torch.Tensor:
 def _first(x: "torch.Tensor | Rows", w: torch.Tensor, b: torch.Tensor | None) -> torch.Tensor:
     """The first layer on the stacked inputs (a tensor N×B×T×D or ``Rows``) -> N×(B·T)×O."""
     N, B, T, _ = x.shape
+    if isinstance(x, Rows) and x.x.dtype == torch.bfloat16:
+        # bf16-mixed: the rows gathered, then one bf16 bmm each way, as autocast runs a Linear (for these shapes
+        # 3–4x torch's fp32 rate on the Zen 4's AVX512-BF16); padded frames get the bias, which nothing reads
+        y = torch.bmm(_gathered(x), w.to(torch.bfloat16).transpose(1, 2)).float()
+        return y if b is None else y + b[:, None, :]
     if isinstance(x, Rows):
         return _RowsLinear.apply(w, b, x).view(N, B * T, -1)
     return _linear(x.reshape(N, B * T, -1), w, b)
