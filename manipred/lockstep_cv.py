@@ -7,7 +7,11 @@ The per-fold ``fit`` then loads it (``--lockstep_weights``), trains nothing, and
 decision tuning on the inner models' out-of-fold predictions, model.ckpt, the test, results and ``fold.done``.
 
 Killed while the lockstep models train: nothing of it is kept; the next run trains the folds without
-``fold.done`` again (every model's result depends on its seed and data only, so it is the same). Killed
+``fold.done`` again (every model's result depends on its seed and data only, so it is the same up to float
+rounding: the models trained together share each step's padded length and the threads' split of the work,
+which can order some sums differently; on SynthMAD at 100 epochs, 5 models in lockstep instead of 20 (no inner
+models) moved the folds' video accuracy by up to 7 points, and their mean by 1.8, as between lockstep and
+round by round: float noise grown over the epochs, ``benchmarks/RESULTS.md``). Killed
 after: the folds with ``lockstep.pt`` (written for the same arguments) are not trained again, only fitted
 from it. ``lockstep.pt`` is removed once the fold is done, so a finished fold looks exactly as before.
 """
