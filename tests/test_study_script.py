@@ -1,0 +1,72 @@
+"""benchmarks/paper_study_loso.sh's options, with a stand-in ``manipred`` that only records its arguments: the
+default run writes the shipped tables, a variant (an output folder, ``DECISION=``) writes everything into its
+folder and gives every crossval the rule, and never touches the shipped files."""
+import os
+import shlex
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def _study(tmp_path: Path, *args: str, decision: str | None = None) -> list[list[str]]:
+    """Run the study script in a copy of benchmarks/ under tmp_path; the manipred commands it ran."""
+    bench = tmp_path / "benchmarks"
+    bench.mkdir(exist_ok=True)
+    for name in ("paper_study_loso.sh", "study_step.sh"):
+        shutil.copy(ROOT / "benchmarks" / name, bench / name)
+    (bench / "summarise_study.py").write_text("")  # the tables' summary reads runs the stand-in did not write
+    shim = tmp_path / "bin"
+    shim.mkdir(exist_ok=True)
+    calls = tmp_path / "calls.txt"
+    calls.write_text("")
+    (shim / "manipred").write_text(f'#!/bin/sh\nprintf "%s\\0" "$@" >> {calls}\nprintf "\\n" >> {calls}\n')
+    (shim / "manipred").chmod(0o755)
+    (shim / "python").symlink_to(sys.executable)
+    env = {**os.environ, "PATH": f"{shim}{os.pathsep}{os.environ['PATH']}"}
+    env.pop("DECISION", None)
+    if decision is not None:
+        env["DECISION"] = decision
+    subprocess.run(["bash", "benchmarks/paper_study_loso.sh", *args], cwd=tmp_path, env=env, check=True,
+                   capture_output=True)
+    return [line.split("\0")[:-1] for line in calls.read_text().splitlines() if line]
+
+
+@pytest.mark.skipif(shutil.which("bash") is None, reason="needs bash")
+def test_default_study_writes_the_shipped_tables(tmp_path):
+    calls = _study(tmp_path)
+    crossvals = [c for c in calls if c[0] == "crossval"]
+    assert len(crossvals) == 7
+    assert all("--decision" not in c for c in crossvals)
+    assert [c[c.index("--out") + 1] for c in crossvals][0] == "runs/loso/svm_hog"
+    reports = [c for c in calls if c[0] == "report"]
+    assert [r[r.index("--out") + 1] for r in reports] == ["benchmarks/paper_study_loso_mad.md",
+                                                         "benchmarks/paper_study_loso_haf.md"]
+    assert "docs/paper_study_acc_over_time.png" in reports[0]
+    assert (tmp_path / "benchmarks" / "paper_study_loso.times").read_text().splitlines()[0].startswith("extract_mad_hog ")
+
+
+@pytest.mark.skipif(shutil.which("bash") is None, reason="needs bash")
+def test_variant_study_writes_only_into_its_folder(tmp_path):
+    rule = "{name: stable, k: 5, threshold: 0.5}"
+    calls = _study(tmp_path, "runs/fixed", decision=rule)
+    crossvals = [c for c in calls if c[0] == "crossval"]
+    assert len(crossvals) == 7
+    for c in crossvals:
+        assert "--decision" in c and c[c.index("--decision") + 1] == rule, shlex.join(c)
+        assert c[c.index("--out") + 1].startswith("runs/fixed/"), shlex.join(c)
+    vf = next(c for c in crossvals if "configs/mad_vf.yaml" in c)
+    assert "runs/fixed/force_lstm/folds/subject_s05/model.ckpt" in vf[-1]  # its force stage: this study's
+    reports = [c for c in calls if c[0] == "report"]
+    assert [r[r.index("--out") + 1] for r in reports] == ["runs/fixed/paper_study_loso_mad.md",
+                                                         "runs/fixed/paper_study_loso_haf.md"]
+    assert all(a.split("=", 1)[1].startswith("runs/fixed/") for r in reports for a in r if "=" in a)
+    assert "runs/fixed/paper_study_acc_over_time.png" in reports[0]
+    assert (tmp_path / "runs/fixed/paper_study_loso.times").exists()
+    assert sorted(p.name for p in (tmp_path / "benchmarks").iterdir()) == [
+        "paper_study_loso.sh", "study_step.sh", "summarise_study.py"]  # no shipped table, log or times written
+    assert not (tmp_path / "docs").exists()
