@@ -16,6 +16,7 @@ two paths' test probabilities (they compute the same thing, so it should be floa
     python benchmarks/loso_speed.py --paths true bf16 --epochs 100   # lockstep fp32 vs lockstep bf16-mixed
     nice -n 10 python benchmarks/loso_speed.py --micro 20     # training steps only, three model kinds
     python benchmarks/loso_speed.py --first-layer 20         # the HOG projection alone: in place vs gathered vs bf16
+    python benchmarks/loso_speed.py --recurrence 20          # the recurrence alone, LSTM and GRU: kernel vs Python loop
     python benchmarks/loso_speed.py --real-step 20           # a lockstep step: SynthMAD-shaped vs fixed-size batches
 """
 from __future__ import annotations
@@ -33,7 +34,9 @@ import torch
 
 
 PATHS = {"false": ["--lockstep=false"], "true": ["--lockstep=true"],
-         "bf16": ["--lockstep=true", "--trainer.precision=bf16-mixed"]}  # --paths: crossval's arguments for each
+         "bf16": ["--lockstep=true", "--trainer.precision=bf16-mixed"],
+         "loop": ["--lockstep=true"]}  # --paths: crossval's arguments for each
+ENV = {"loop": {"MANIPRED_LSTM_KERNEL": "0"}}  # and its environment: "loop" = lockstep without the compiled kernel
 
 
 def matmul_rate(D: int, P: int, rows: int = 1000, repeats: int = 20) -> float:
@@ -47,12 +50,13 @@ def matmul_rate(D: int, P: int, rows: int = 1000, repeats: int = 20) -> float:
     return 2 * rows * D * P / best / 1e9
 
 
-def run(args: list[str], log: Path) -> tuple[float, float]:
-    """(wall seconds, peak RSS MiB) of ``manipred`` with ``args`` in a subprocess."""
+def run(args: list[str], log: Path, env: dict | None = None) -> tuple[float, float]:
+    """(wall seconds, peak RSS MiB) of ``manipred`` with ``args`` (and ``env`` added) in a subprocess."""
     log.parent.mkdir(parents=True, exist_ok=True)
     t = time.perf_counter()
     with open(log, "w") as f:
-        p = subprocess.Popen([sys.executable, "-m", "manipred.cli", *args], stdout=f, stderr=subprocess.STDOUT)
+        p = subprocess.Popen([sys.executable, "-m", "manipred.cli", *args], stdout=f, stderr=subprocess.STDOUT,
+                             env={**os.environ, **(env or {})})
         _, status, usage = os.wait4(p.pid, 0)
     wall = time.perf_counter() - t
     if status != 0:
@@ -60,8 +64,9 @@ def run(args: list[str], log: Path) -> tuple[float, float]:
     return wall, usage.ru_maxrss / 1024
 
 
-def _lockstep_step(net, N: int):
-    """A training step of N lockstep copies of ``net`` (stacked weights, torch's fused Adam) on a stacked batch."""
+def _lockstep_step(net, N: int, kind: str = "lstm"):
+    """A training step of N lockstep copies of ``net`` (a ``kind`` encoder; stacked weights, lockstep's Adam) on a
+    stacked batch."""
     from manipred.models import lockstep
     from manipred.models.stacked import stacked_forward, stacked_loss
 
@@ -70,7 +75,7 @@ def _lockstep_step(net, N: int):
     adam = lockstep._optimizer(P, {"lr": 1e-3, "betas": (0.9, 0.999), "eps": 1e-8, "weight_decay": 0.0, "decoupled": False})
 
     def step(sb: dict) -> None:
-        out = stacked_forward("lstm", hd, P, sb["features"], sb["class_mask"])
+        out = stacked_forward(kind, hd, P, sb["features"], sb["class_mask"])
         loss = stacked_loss(hd, out, sb)
         adam.zero_grad(set_to_none=True)
         loss.sum().backward()
@@ -91,13 +96,14 @@ def _stacked_batch(x: torch.Tensor, offs: np.ndarray, lens: np.ndarray) -> dict:
             "has_forces": torch.ones(N, B, dtype=torch.bool)}
 
 
-def step_times(D: int, H: int, heads: dict, N: int, T: int = 100, B: int = 10, repeats: int = 5) -> tuple[float, float]:
+def step_times(D: int, H: int, heads: dict, N: int, T: int = 100, B: int = 10, repeats: int = 5,
+               kind: str = "lstm") -> tuple[float, float]:
     """(seconds per training step of one model through ``ManipulationNet`` + torch Adam, seconds per model-step
     of N models in lockstep), random data of the given sizes, medians of interleaved repeats."""
     from manipred.models.network import ManipulationNet
 
     torch.manual_seed(0)
-    net = ManipulationNet(D, 5, 4, {"name": "lstm", "hidden": H, "proj": 64}, heads)
+    net = ManipulationNet(D, 5, 4, {"name": kind, "hidden": H, "proj": 64}, heads)
     opt = torch.optim.Adam(net.parameters(), 1e-3)
     x, cm = torch.randn(B, T, D), torch.ones(B, 5, dtype=torch.bool)
     batch = {"mask": torch.ones(B, T, dtype=torch.bool), "target": torch.randint(0, 5, (B,)),
@@ -110,7 +116,7 @@ def step_times(D: int, H: int, heads: dict, N: int, T: int = 100, B: int = 10, r
         loss.backward()
         opt.step()
 
-    step = _lockstep_step(net, N)
+    step = _lockstep_step(net, N, kind)
     offs = np.arange(N * B).reshape(N, B) * T
     sb = {**_stacked_batch(torch.randn(N * B * T, D), offs, np.full((N, B), T)),
           **{k: torch.stack([v] * N) for k, v in batch.items()}}
@@ -158,12 +164,43 @@ def real_step(N: int, B: int = 10, D: int = 1764, rows: int = 56_525, repeats: i
 
 def micro(N: int) -> None:
     D = 1764
-    for name, H, heads in (("action LSTM 64 (mad_hog_lstm)", 64, {"action": "action"}),
-                           ("force LSTM 128 (haf_force_lstm)", 128, {"force": "force"}),
-                           ("joint LSTM 128, action + force (joint_vf)", 128, {"action": "action", "force": "force"})):
-        one, many = step_times(D, H, heads, N)
+    for name, H, heads, kind in (("action LSTM 64 (mad_hog_lstm)", 64, {"action": "action"}, "lstm"),
+                                 ("force LSTM 128 (haf_force_lstm)", 128, {"force": "force"}, "lstm"),
+                                 ("joint LSTM 128, action + force (joint_vf)", 128, {"action": "action", "force": "force"}, "lstm"),
+                                 ("action GRU 64 (mad_hog_lstm with encoder gru)", 64, {"action": "action"}, "gru")):
+        one, many = step_times(D, H, heads, N, kind=kind)
         print(f"{name}: one model {one * 1e3:.1f} ms/step, {N} in lockstep {many * 1e3:.1f} ms per model-step "
               f"-> {one / many:.2f}x", flush=True)
+
+
+def recurrence(N: int, B: int = 10, T: int = 150, H: int = 64, repeats: int = 7) -> None:
+    """The stacked recurrence alone (forward + backward of N models, B × T, hidden H), LSTM and GRU: the compiled
+    kernel (``lstm_kernel.cpp``, what lockstep runs) against the Python loop it falls back to, interleaved,
+    medians of ``repeats``."""
+    from manipred.models import stacked
+
+    compiled = stacked._kernel
+    if compiled(torch.zeros(1)) is None:
+        raise SystemExit("the kernel is not built here: nothing to compare")
+    torch.manual_seed(0)
+    for kind, gates, fn in (("lstm", 4, stacked._lstm), ("gru", 3, stacked._gru)):
+        gi = torch.randn(N, B, T, gates * H, requires_grad=True)
+        args = [gi, (0.1 * torch.randn(N, gates * H, H)).requires_grad_(True)]
+        if kind == "gru":
+            args.append(torch.zeros(N, gates * H, requires_grad=True))
+        dout = torch.randn(N, B, T, H)
+        times = {"kernel": [], "loop": []}
+        for rep in range(repeats + 1):
+            for path in times:
+                stacked._kernel = compiled if path == "kernel" else (lambda x: None)
+                t = time.perf_counter()
+                fn(*args).backward(dout)
+                if rep:  # the first round warms up
+                    times[path].append(time.perf_counter() - t)
+        stacked._kernel = compiled
+        k, p = (float(np.median(times[x])) for x in ("kernel", "loop"))
+        print(f"{kind} recurrence, {N} models × {B} × {T} frames, hidden {H}, forward + backward: kernel {k * 1e3:.0f} ms, "
+              f"Python loop {p * 1e3:.0f} ms -> {p / k:.2f}x", flush=True)
 
 
 def first_layer(N: int, B: int = 10, D: int = 1764, O: int = 64, repeats: int = 5) -> None:
@@ -227,15 +264,22 @@ def main() -> None:
     ap.add_argument("--out", default="runs/loso_speed")
     ap.add_argument("--paths", nargs="+", default=["false", "true"], choices=sorted(PATHS),
                     help="what to time, each against the first: false = round by round, true = lockstep, "
-                         "bf16 = lockstep with trainer.precision bf16-mixed")
+                         "bf16 = lockstep with trainer.precision bf16-mixed, loop = lockstep with the Python code "
+                         "instead of the compiled kernel (MANIPRED_LSTM_KERNEL=0)")
     ap.add_argument("--micro", type=int, default=0, metavar="N",
                     help="only time training steps (random data, D=1764, B=10, T=100): one model vs N in lockstep")
     ap.add_argument("--real-step", type=int, default=0, metavar="N",
                     help="only time one step of N lockstep models: SynthMAD-shaped batches vs the fixed-size step")
+    ap.add_argument("--recurrence", type=int, default=0, metavar="N",
+                    help="only time the recurrence of N lockstep models, LSTM and GRU: compiled kernel vs Python loop")
     ap.add_argument("--first-layer", type=int, default=0, metavar="N",
                     help="only time the first layer of N lockstep models: in place (today) vs gathered + bmm")
     ap.add_argument("extra", nargs="*", help="after --: more crossval arguments for both paths (V+F's force_stage)")
     a = ap.parse_args()
+    if a.recurrence:
+        print(f"threads {torch.get_num_threads()}, load {os.getloadavg()[0]:.1f}")
+        recurrence(a.recurrence)
+        return
     if a.first_layer:
         first_layer(a.first_layer)
         return
@@ -302,7 +346,7 @@ def main() -> None:
                                                "trainer": {**cfg["trainer"], "max_epochs": a.epochs}}))
             load0 = os.getloadavg()[0]
             wall, rss = run(["crossval", "--config", str(run_cfg), "--out", str(out), *PATHS[path], *a.extra],
-                            Path(str(out) + ".log"))
+                            Path(str(out) + ".log"), ENV.get(path))
             m = json.loads((out / "metrics.json").read_text())
             res[path] = {"wall": wall, "rss": rss, **{k: m[k] for k in scores}, "out": out,
                          "load": (load0, os.getloadavg()[0])}

@@ -350,6 +350,35 @@ def test_compiled_lstm_kernel_equals_the_python_loop(monkeypatch, scale, threads
         torch.testing.assert_close(a, b, rtol=1e-5, atol=1e-5)
 
 
+@pytest.mark.parametrize("scale", [1.0, 60.0])
+def test_compiled_gru_kernel_equals_the_python_loop(monkeypatch, scale, threads):
+    """The compiled GRU recurrence (``gru_forward``/``gru_backward`` in lstm_kernel.cpp) gives the Python loop's
+    outputs and the gradients of gi, w_hh and b_hh (whose n part sits inside r·(…)), also far beyond exp's
+    range (scale 60). 3 models on 2 threads: one thread runs two of them."""
+    from manipred.models import stacked
+    from manipred.models.lstm_kernel import kernel, why
+
+    if kernel() is None:
+        pytest.skip(f"only the Python code runs here: {why()}")
+    torch.manual_seed(0)
+    gi = (scale * torch.randn(3, 4, 7, 15)).requires_grad_(True)
+    w = (0.3 * torch.randn(3, 15, 5)).requires_grad_(True)
+    bh = torch.randn(3, 15).requires_grad_(True)
+    dout = torch.randn(3, 4, 7, 5)
+    out = []
+    for compiled in (True, False):
+        if not compiled:
+            monkeypatch.setattr(stacked, "_kernel", lambda x: None)
+        gi.grad = w.grad = bh.grad = None
+        h = stacked._gru(gi, w, bh)
+        assert (h.grad_fn.name() == "_GRUBackward") is compiled  # the path under test is the one that ran
+        h.backward(dout)
+        out.append((h.detach(), gi.grad.clone(), w.grad.clone(), bh.grad.clone()))
+    assert all(torch.isfinite(t).all() for t in out[0])
+    for a, b in zip(*out):
+        torch.testing.assert_close(a, b, rtol=1e-5, atol=1e-5)
+
+
 def test_kernel_builds_from_a_source_path_every_checkout_shares(monkeypatch, tmp_path):
     """The kernel compiles a copy of its source inside its content-named build folder, so two checkouts (two
     worktrees, an install beside a clone) hand ninja the same path and reuse one build. Broken once: compiled

@@ -1,5 +1,5 @@
-// The stacked LSTM recurrence and first layer of manipred.models.stacked (N models x B rows each, PyTorch's
-// gate order i, f, g, o), forward and backward, compiled. The models are independent, so each thread owns
+// The stacked LSTM and GRU recurrences and first layer of manipred.models.stacked (N models x B rows each,
+// PyTorch's gate orders), forward and backward, compiled. The models are independent, so each thread owns
 // whole models: the recurrence runs every time step of its models with no synchronisation between threads
 // (one parallel region per call instead of two per time step), the small h_{t-1} W_hh^T products are written
 // out here (kept in cache, no dispatcher), and the first layer's per-sequence matmuls run single-threaded,
@@ -158,6 +158,99 @@ std::vector<at::Tensor> backward(at::Tensor dH, at::Tensor w, at::Tensor A, at::
   return {dG, dW};
 }
 
+// The stacked GRU recurrence (PyTorch's gate order r, z, n; h' = n + z (h - n), n = tanh(x_n + r (h W_n^T + b_n))),
+// one model per thread as the LSTM's. gi: N x B x T x 3H (input part + b_ih), w: N x 3H x H, bh: N x 3H (b_hh,
+// whose n part stays inside r (...)). Returns h and hprev (N, B, T, H) and, for the backward, S (T, N, B, 4H:
+// r, z, n and the n gate's recurrent part h W_n^T + b_n).
+std::vector<at::Tensor> gru_forward(at::Tensor gi, at::Tensor w, at::Tensor bh) {
+  gi = gi.contiguous();
+  bh = bh.contiguous();
+  const int64_t N = gi.size(0), B = gi.size(1), T = gi.size(2), G = gi.size(3), H = G / 3, R = N * B;
+  auto wt = w.transpose(1, 2).contiguous();  // N x H x 3H
+  auto opts = gi.options();
+  auto S = at::empty({T, N, B, 4 * H}, opts);
+  auto h = at::empty({N, B, T, H}, opts);
+  auto hprev = at::empty({N, B, T, H}, opts);
+  auto hcur = at::zeros({N, B, H}, opts);  // h_{t-1}
+  auto gbuf = at::empty({N, B, G}, opts);  // the step's h_{t-1} W_hh^T + b_hh, per model
+  float *sp = S.data_ptr<float>(), *hp = h.data_ptr<float>(), *hpp = hprev.data_ptr<float>();
+  float *hcp = hcur.data_ptr<float>(), *gbp = gbuf.data_ptr<float>();
+  const float *gip = gi.data_ptr<float>(), *wtp = wt.data_ptr<float>(), *bp = bh.data_ptr<float>();
+  at::parallel_for(0, N, 1, [&](int64_t n0, int64_t n1) {
+    for (int64_t n = n0; n < n1; ++n) {
+      const float* W = wtp + n * H * G;
+      float* gb = gbp + n * B * G;
+      for (int64_t t = 0; t < T; ++t) {
+        for (int64_t b = 0; b < B; ++b)
+          for (int64_t j = 0; j < G; ++j) gb[b * G + j] = bp[n * G + j];
+        mm(B, G, H, hcp + n * B * H, H, W, G, 1.f, gb, G);
+        for (int64_t r = n * B; r < (n + 1) * B; ++r) {
+          const float* x = gip + (r * T + t) * G;
+          const float* g = gb + (r - n * B) * G;
+          float* hc = hcp + r * H;
+          float* s = sp + (t * R + r) * 4 * H;
+          float* ho = hp + (r * T + t) * H;
+          float* hq = hpp + (r * T + t) * H;
+#pragma omp simd
+          for (int64_t j = 0; j < H; ++j) {
+            const float rr = sig(x[j] + g[j]), z = sig(x[H + j] + g[H + j]);
+            const float gn = g[2 * H + j], nv = tanh_(x[2 * H + j] + rr * gn);
+            s[j] = rr; s[H + j] = z; s[2 * H + j] = nv; s[3 * H + j] = gn;
+            hq[j] = hc[j];
+            hc[j] = nv + z * (hc[j] - nv);
+            ho[j] = hc[j];
+          }
+        }
+      }
+    }
+  });
+  return {h, hprev, S};
+}
+
+// dH: N x B x T x H, the gradient of h. Returns dGI (N, B, T, 3H: the gradient of gi), dW (N, 3H, H) and dbh (N, 3H).
+std::vector<at::Tensor> gru_backward(at::Tensor dH, at::Tensor w, at::Tensor S, at::Tensor hprev) {
+  dH = dH.contiguous();
+  w = w.contiguous();  // N x 3H x H
+  const int64_t T = S.size(0), N = S.size(1), B = S.size(2), H = S.size(3) / 4, G = 3 * H, R = N * B;
+  auto dGI = at::empty({N, B, T, G}, S.options());
+  auto dGH = at::empty({N, B, T, G}, S.options());  // the gradient of h_{t-1} W_hh^T + b_hh
+  auto dh_next = at::zeros({N, B, H}, S.options());
+  const float *sp = S.data_ptr<float>(), *hpp = hprev.data_ptr<float>(), *dhp = dH.data_ptr<float>();
+  const float* wp = w.data_ptr<float>();
+  float *dip = dGI.data_ptr<float>(), *dgp = dGH.data_ptr<float>(), *dnp = dh_next.data_ptr<float>();
+  at::parallel_for(0, N, 1, [&](int64_t n0, int64_t n1) {
+    for (int64_t n = n0; n < n1; ++n) {
+      const float* W = wp + n * G * H;
+      for (int64_t t = T - 1; t >= 0; --t) {
+        for (int64_t r = n * B; r < (n + 1) * B; ++r) {
+          const float* s = sp + (t * R + r) * 4 * H;
+          const float* hq = hpp + (r * T + t) * H;
+          const float* dh0 = dhp + (r * T + t) * H;
+          float* dn = dnp + r * H;
+          float* di = dip + (r * T + t) * G;
+          float* dg = dgp + (r * T + t) * G;
+#pragma omp simd
+          for (int64_t j = 0; j < H; ++j) {
+            const float rr = s[j], z = s[H + j], nv = s[2 * H + j], gn = s[3 * H + j];
+            const float dh = dh0[j] + dn[j];
+            const float dan = dh * (1.f - z) * (1.f - nv * nv);
+            const float dar = dan * gn * rr * (1.f - rr);
+            const float daz = dh * (hq[j] - nv) * z * (1.f - z);
+            di[j] = dar; di[H + j] = daz; di[2 * H + j] = dan;
+            dg[j] = dar; dg[H + j] = daz; dg[2 * H + j] = dan * rr;
+            dn[j] = dh * z;
+          }
+        }
+        // dh for step t-1 += dGH_t W_hh (B x H), dGH_t's rows T x 3H apart
+        mm(B, H, G, dgp + (n * B * T + t) * G, T * G, W, H, 1.f, dnp + n * B * H, H);
+      }
+    }
+  });
+  auto dW = at::bmm(dGH.view({N, B * T, G}).transpose(1, 2), hprev.view({N, B * T, H}));
+  auto db = dGH.view({N, B * T, G}).sum(1);
+  return {dGI, dW, db};
+}
+
 // The first layer on sequences left where they lie: model n's sequence k is x[off[n, k] : + len[n, k]]
 // (len 0: an empty slot). w: N x O x D, b: N x O or undefined. Returns N x B x T x O, padded frames 0.
 at::Tensor rows_forward(at::Tensor x, at::Tensor off, at::Tensor len, at::Tensor w, c10::optional<at::Tensor> b,
@@ -219,6 +312,8 @@ PYBIND11_MODULE(TORCH_EXTENSION_NAME, m) {
   m.def("has_blas", [] { return sgemm_ != nullptr; }, "whether torch's BLAS sgemm was found");
   m.def("forward", &forward, "stacked LSTM recurrence, forward");
   m.def("backward", &backward, "stacked LSTM recurrence, backward");
+  m.def("gru_forward", &gru_forward, "stacked GRU recurrence, forward");
+  m.def("gru_backward", &gru_backward, "stacked GRU recurrence, backward");
   m.def("rows_forward", &rows_forward, "stacked first layer on sequences in place, forward");
   m.def("rows_backward", &rows_backward, "stacked first layer on sequences in place, weight gradient");
 }

@@ -1,4 +1,5 @@
-"""The compiled stacked LSTM recurrence and first layer (``lstm_kernel.cpp``), built once per machine at first use.
+"""The compiled stacked LSTM and GRU recurrences and first layer (``lstm_kernel.cpp``), built once per machine at
+first use.
 
 ``kernel()`` returns the module, or None when it cannot be built (no C++ compiler, a build error), torch
 exports no BLAS ``sgemm_`` for it to call, or ``MANIPRED_LSTM_KERNEL=0`` is set; ``manipred.models.stacked``
@@ -45,8 +46,8 @@ def _source_in(build: Path) -> Path:
 
 
 def kernel():
-    """The built extension (``forward``, ``backward``, ``rows_forward``, ``rows_backward``), or None: use the
-    Python code."""
+    """The built extension (``forward``, ``backward``, ``gru_forward``, ``gru_backward``, ``rows_forward``,
+    ``rows_backward``), or None: use the Python code."""
     if "mod" in _state:
         return _state["mod"]
     _state["mod"] = None

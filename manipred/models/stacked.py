@@ -196,8 +196,27 @@ def _lstm(gi: torch.Tensor, w_hh: torch.Tensor) -> torch.Tensor:
     return _LSTM.apply(gi, w_hh)
 
 
-def _gru(gi: torch.Tensor, w_hh: torch.Tensor, b_hh: torch.Tensor) -> torch.Tensor:
-    """gi N×B×T×3H (input part + b_ih), PyTorch's gate order r, z, n; b_hh's n part stays inside r·(…)."""
+class _GRU(torch.autograd.Function):
+    """The GRU recurrence for stacked models, compiled (``lstm_kernel.cpp``: ``gru_forward``/``gru_backward``, one
+    model per thread, the weight and bias gradients one bmm and one sum over all steps at the end). For fp32 CPU
+    tensors when the kernel builds; otherwise ``_gru_loop``."""
+
+    @staticmethod
+    def forward(ctx, gi: torch.Tensor, w_hh: torch.Tensor, b_hh: torch.Tensor, k) -> torch.Tensor:
+        h, hprev, S = k.gru_forward(gi, w_hh, b_hh)
+        ctx.save_for_backward(w_hh, S, hprev)
+        ctx.compiled = k
+        return h
+
+    @staticmethod
+    def backward(ctx, dout: torch.Tensor):
+        w_hh, S, hprev = ctx.saved_tensors
+        dgi, dw, db = ctx.compiled.gru_backward(dout, w_hh, S, hprev)
+        return dgi, dw, db, None
+
+
+def _gru_loop(gi: torch.Tensor, w_hh: torch.Tensor, b_hh: torch.Tensor) -> torch.Tensor:
+    """``_gru`` in Python (autograd through every step): the fallback, and the reference the kernel is tested on."""
     N, B, T, G = gi.shape
     H = G // 3
     h = gi.new_zeros(N, B, H)
@@ -212,6 +231,14 @@ def _gru(gi: torch.Tensor, w_hh: torch.Tensor, b_hh: torch.Tensor) -> torch.Tens
         h = n + z * (h - n)
         out.append(h)
     return torch.stack(out, 2)
+
+
+def _gru(gi: torch.Tensor, w_hh: torch.Tensor, b_hh: torch.Tensor) -> torch.Tensor:
+    """gi N×B×T×3H (input part + b_ih), PyTorch's gate order r, z, n; b_hh's n part stays inside r·(…)."""
+    k = _kernel(gi)
+    if k is None or w_hh.dtype != torch.float32 or b_hh.dtype != torch.float32:
+        return _gru_loop(gi, w_hh, b_hh)
+    return _GRU.apply(gi, w_hh, b_hh, k)
 
 
 def stacked_forward(kind: str, heads: dict, P: dict[str, torch.Tensor], x: "torch.Tensor | Rows",
