@@ -35,8 +35,9 @@ import torch
 
 PATHS = {"false": ["--lockstep=false"], "true": ["--lockstep=true"],
          "bf16": ["--lockstep=true", "--trainer.precision=bf16-mixed"],
-         "loop": ["--lockstep=true"]}  # --paths: crossval's arguments for each
-ENV = {"loop": {"MANIPRED_LSTM_KERNEL": "0"}}  # and its environment: "loop" = lockstep without the compiled kernel
+         "loop": ["--lockstep=true"], "false_python": ["--lockstep=false"]}  # --paths: crossval's arguments for each
+# and their environment: without the compiled kernel (lockstep's Python loop; round by round, nn.GRU for a GRU)
+ENV = {"loop": {"MANIPRED_LSTM_KERNEL": "0"}, "false_python": {"MANIPRED_LSTM_KERNEL": "0"}}
 
 
 def matmul_rate(D: int, P: int, rows: int = 1000, repeats: int = 20) -> float:
@@ -173,17 +174,17 @@ def micro(N: int) -> None:
               f"-> {one / many:.2f}x", flush=True)
 
 
-def recurrence(N: int, B: int = 10, T: int = 150, H: int = 64, repeats: int = 7) -> None:
+def recurrence_times(N: int, B: int = 10, T: int = 150, H: int = 64, repeats: int = 7) -> None:
     """The stacked recurrence alone (forward + backward of N models, B × T, hidden H), LSTM and GRU: the compiled
     kernel (``lstm_kernel.cpp``, what lockstep runs) against the Python loop it falls back to, interleaved,
     medians of ``repeats``."""
-    from manipred.models import stacked
+    from manipred.models import recurrence
 
-    compiled = stacked._kernel
+    compiled = recurrence.compiled
     if compiled(torch.zeros(1)) is None:
         raise SystemExit("the kernel is not built here: nothing to compare")
     torch.manual_seed(0)
-    for kind, gates, fn in (("lstm", 4, stacked._lstm), ("gru", 3, stacked._gru)):
+    for kind, gates, fn in (("lstm", 4, recurrence.lstm), ("gru", 3, recurrence.gru)):
         gi = torch.randn(N, B, T, gates * H, requires_grad=True)
         args = [gi, (0.1 * torch.randn(N, gates * H, H)).requires_grad_(True)]
         if kind == "gru":
@@ -192,12 +193,12 @@ def recurrence(N: int, B: int = 10, T: int = 150, H: int = 64, repeats: int = 7)
         times = {"kernel": [], "loop": []}
         for rep in range(repeats + 1):
             for path in times:
-                stacked._kernel = compiled if path == "kernel" else (lambda x: None)
+                recurrence.compiled = compiled if path == "kernel" else (lambda x: None)
                 t = time.perf_counter()
                 fn(*args).backward(dout)
                 if rep:  # the first round warms up
                     times[path].append(time.perf_counter() - t)
-        stacked._kernel = compiled
+        recurrence.compiled = compiled
         k, p = (float(np.median(times[x])) for x in ("kernel", "loop"))
         print(f"{kind} recurrence, {N} models × {B} × {T} frames, hidden {H}, forward + backward: kernel {k * 1e3:.0f} ms, "
               f"Python loop {p * 1e3:.0f} ms -> {p / k:.2f}x", flush=True)
@@ -265,7 +266,8 @@ def main() -> None:
     ap.add_argument("--paths", nargs="+", default=["false", "true"], choices=sorted(PATHS),
                     help="what to time, each against the first: false = round by round, true = lockstep, "
                          "bf16 = lockstep with trainer.precision bf16-mixed, loop = lockstep with the Python code "
-                         "instead of the compiled kernel (MANIPRED_LSTM_KERNEL=0)")
+                         "instead of the compiled kernel (MANIPRED_LSTM_KERNEL=0), false_python = round by round without it "
+                         "(a GRU encoder then trains through nn.GRU)")
     ap.add_argument("--micro", type=int, default=0, metavar="N",
                     help="only time training steps (random data, D=1764, B=10, T=100): one model vs N in lockstep")
     ap.add_argument("--real-step", type=int, default=0, metavar="N",
@@ -278,7 +280,7 @@ def main() -> None:
     a = ap.parse_args()
     if a.recurrence:
         print(f"threads {torch.get_num_threads()}, load {os.getloadavg()[0]:.1f}")
-        recurrence(a.recurrence)
+        recurrence_times(a.recurrence)
         return
     if a.first_layer:
         first_layer(a.first_layer)

@@ -325,7 +325,7 @@ def test_compiled_lstm_kernel_equals_the_python_loop(monkeypatch, scale, threads
     -ffast-math): NaN at scale 60, and a 10-epoch crossval had failed on NaN probabilities."""
     import shutil
 
-    from manipred.models import stacked
+    from manipred.models import recurrence
     from manipred.models.lstm_kernel import kernel, why
 
     if kernel() is None:
@@ -340,9 +340,9 @@ def test_compiled_lstm_kernel_equals_the_python_loop(monkeypatch, scale, threads
     out = []
     for compiled in (True, False):
         if not compiled:
-            monkeypatch.setattr(stacked, "_kernel", lambda x: None)
+            monkeypatch.setattr(recurrence, "compiled", lambda x: None)
         gi.grad = w.grad = None
-        h = stacked._lstm(gi, w)
+        h = recurrence.lstm(gi, w)
         h.backward(dout)
         out.append((h.detach(), gi.grad.clone(), w.grad.clone()))
     assert all(torch.isfinite(t).all() for t in out[0])
@@ -355,7 +355,7 @@ def test_compiled_gru_kernel_equals_the_python_loop(monkeypatch, scale, threads)
     """The compiled GRU recurrence (``gru_forward``/``gru_backward`` in lstm_kernel.cpp) gives the Python loop's
     outputs and the gradients of gi, w_hh and b_hh (whose n part sits inside r·(…)), also far beyond exp's
     range (scale 60). 3 models on 2 threads: one thread runs two of them."""
-    from manipred.models import stacked
+    from manipred.models import recurrence
     from manipred.models.lstm_kernel import kernel, why
 
     if kernel() is None:
@@ -368,15 +368,50 @@ def test_compiled_gru_kernel_equals_the_python_loop(monkeypatch, scale, threads)
     out = []
     for compiled in (True, False):
         if not compiled:
-            monkeypatch.setattr(stacked, "_kernel", lambda x: None)
+            monkeypatch.setattr(recurrence, "compiled", lambda x: None)
         gi.grad = w.grad = bh.grad = None
-        h = stacked._gru(gi, w, bh)
+        h = recurrence.gru(gi, w, bh)
         assert (h.grad_fn.name() == "_GRUBackward") is compiled  # the path under test is the one that ran
         h.backward(dout)
         out.append((h.detach(), gi.grad.clone(), w.grad.clone(), bh.grad.clone()))
     assert all(torch.isfinite(t).all() for t in out[0])
     for a, b in zip(*out):
         torch.testing.assert_close(a, b, rtol=1e-5, atol=1e-5)
+
+
+def test_gru_encoder_trains_through_the_kernel_as_nn_gru(monkeypatch):
+    """``GRUEncoder`` in training (CPU, fp32) runs the compiled recurrence with one model; its output and the
+    gradients of every weight equal ``nn.GRU``'s (the module it holds, which eval mode and streaming use).
+    Broken once: the kernel path fed without ``b_ih`` (``F.linear(z, weight_ih_l0)``): failed on the output."""
+    from manipred.models import recurrence
+    from manipred.models.encoders import GRUEncoder
+    from manipred.models.lstm_kernel import kernel, why
+
+    if kernel() is None:
+        pytest.skip(f"only the Python code runs here: {why()}")
+    torch.manual_seed(0)
+    enc = GRUEncoder(6, hidden=5, proj=4)
+    with torch.no_grad():
+        for p in enc.parameters():
+            p.normal_(0, 0.5)  # biases far from nn.GRU's small init, so a missing one shows
+    x = torch.randn(3, 9, 6)
+    dout = torch.randn(3, 9, 5)
+    calls = []
+    real = recurrence.gru
+    monkeypatch.setattr(recurrence, "gru", lambda *a: calls.append(1) or real(*a))
+    out = []
+    for kernel_path in (True, False):
+        enc.zero_grad()
+        h = enc(x) if kernel_path else enc.rnn(enc.proj(x))[0]
+        h.backward(dout)
+        out.append((h.detach(), *(p.grad.clone() for p in enc.parameters())))
+    assert calls == [1], "training on the CPU in fp32 must run the kernel"
+    for a, b in zip(*out):
+        torch.testing.assert_close(a, b, rtol=1e-5, atol=1e-6)
+    enc.eval()
+    with torch.no_grad():
+        torch.testing.assert_close(enc(x), out[0][0], rtol=1e-5, atol=1e-6)
+    assert calls == [1], "eval mode runs nn.GRU"
 
 
 def test_kernel_builds_from_a_source_path_every_checkout_shares(monkeypatch, tmp_path):
@@ -434,14 +469,14 @@ def test_rows_first_layer_equals_the_gathered_batch(monkeypatch, compiled, bias,
     so do the weight and bias gradients; padded frames are 0 and an empty slot (length 0) contributes nothing.
     Broken once each: the compiled forward with the bias on every frame (also padded ones): failed on the
     output; with 2 threads (weight columns in two parts), the bias gradient summed by every part: failed."""
-    from manipred.models import stacked
+    from manipred.models import recurrence
     from manipred.models.lstm_kernel import kernel
     from manipred.models.stacked import Rows, _first
 
     if compiled and kernel() is None:
         pytest.skip("no compiled kernel here")
     if not compiled:
-        monkeypatch.setattr(stacked, "_kernel", lambda x: None)
+        monkeypatch.setattr(recurrence, "compiled", lambda x: None)
     N, B, T, D, O, x, off, ln, w, b = _rows_case(bias)
     dense = torch.zeros(N, B, T, D)
     for n in range(N):

@@ -6,7 +6,9 @@ from __future__ import annotations
 
 import torch
 from torch import nn
+from torch.nn import functional as F
 
+from manipred.models import recurrence
 from manipred.registry import register
 
 
@@ -61,9 +63,24 @@ class LSTMEncoder(_Recurrent):
 
 @register("encoder", "gru")
 class GRUEncoder(_Recurrent):
-    """Linear projection D->proj then a GRU."""
+    """Linear projection D->proj then a GRU.
+
+    Training on the CPU in fp32 (one layer) runs the recurrence through the compiled kernel of lockstep
+    (``recurrence.gru`` with one model: the same math as ``nn.GRU``, tested equal within float rounding), because
+    PyTorch's CPU GRU backward is slow: forward + backward of 10 sequences × 100 frames, hidden 64, took 24.1 ms
+    in ``nn.GRU`` and 4.6 ms in the kernel. Inference, export, other devices and dtypes use ``nn.GRU``."""
 
     cell = nn.GRU
+
+    def forward(self, x: torch.Tensor, lengths: torch.Tensor | None = None) -> torch.Tensor:
+        z = self.drop(self.proj(x))
+        r = self.rnn
+        if (self.layers == 1 and self.training and torch.is_grad_enabled() and not torch.jit.is_tracing()
+                and not torch.onnx.is_in_onnx_export() and r.weight_hh_l0.dtype == z.dtype
+                and recurrence.compiled(z) is not None):
+            gi = F.linear(z, r.weight_ih_l0, r.bias_ih_l0)
+            return recurrence.gru(gi[None], r.weight_hh_l0[None], r.bias_hh_l0[None])[0]
+        return r(z)[0]
 
     def initial_state(self, batch, device=None):
         return (torch.zeros(self.layers, batch, self.hidden, device=device),)
