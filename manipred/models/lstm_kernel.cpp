@@ -1,12 +1,12 @@
-// The stacked LSTM and GRU recurrences and first layer of manipred.models.stacked (N models x B rows each,
-// PyTorch's gate orders), forward and backward, compiled. The models are independent, so each thread owns
-// whole models: the recurrence runs every time step of its models with no synchronisation between threads
+// The stacked LSTM and GRU recurrences (manipred.models.recurrence) and first layer (manipred.models.stacked) of N
+// models x B rows each, PyTorch's gate orders, forward and backward, compiled. The models are independent, so
+// each thread owns whole models: the recurrence runs every time step of its models with no synchronisation between threads
 // (one parallel region per call instead of two per time step), the small h_{t-1} W_hh^T products are written
 // out here (kept in cache, no dispatcher), and the first layer's per-sequence matmuls run single-threaded,
 // one model per thread, which on small blocks beats one multi-threaded matmul after another. Inputs and
 // outputs keep the stacked net's N x B x T x . layout; what only the backward reads is kept time-major.
 // Built at first use by manipred/models/lstm_kernel.py (torch.utils.cpp_extension); the Python code in
-// stacked.py is the fallback and the reference the tests compare against.
+// recurrence.py and stacked.py are the fallback and the reference the tests compare against.
 #include <torch/extension.h>
 #include <ATen/Parallel.h>
 #include <algorithm>

@@ -2,9 +2,9 @@
 first use.
 
 ``kernel()`` returns the module, or None when it cannot be built (no C++ compiler, a build error), torch
-exports no BLAS ``sgemm_`` for it to call, or ``MANIPRED_LSTM_KERNEL=0`` is set; ``manipred.models.stacked``
-then runs the same math in Python (the reference the tests compare the kernel against; ``why()`` says
-which case). The build (~1 min: torch's headers) goes to torch's
+exports no BLAS ``sgemm_`` for it to call, or ``MANIPRED_LSTM_KERNEL=0`` is set; ``manipred.models.recurrence``
+and ``stacked`` then run the same math in Python (the reference the tests compare the kernel against; ``why()``
+says which case). The build (~1 min: torch's headers) goes to torch's
 extension folder (``TORCH_EXTENSIONS_DIR``, default ``~/.cache/torch_extensions``), keyed by the source, the
 torch version and this CPU's instruction set (``-march=native``), and is reused from then on.
 """
