@@ -16,7 +16,9 @@ two paths' test probabilities (they compute the same thing, so it should be floa
     python benchmarks/loso_speed.py --paths true bf16 --epochs 100   # lockstep fp32 vs lockstep bf16-mixed
     nice -n 10 python benchmarks/loso_speed.py --micro 20     # training steps only, three model kinds
     python benchmarks/loso_speed.py --first-layer 20         # the HOG projection alone: in place vs gathered vs bf16
-    python benchmarks/loso_speed.py --recurrence 20          # the recurrence alone, LSTM and GRU: kernel vs Python loop
+    python benchmarks/loso_speed.py --recurrence 20          # the recurrence alone, LSTM and GRU: kernel vs Python loop,
+                                                             # and one model: nn.LSTM / nn.GRU vs the kernel
+    python benchmarks/loso_speed.py --micro 1                # one model's whole step: ManipulationNet vs lockstep of 1
     python benchmarks/loso_speed.py --real-step 20           # a lockstep step: SynthMAD-shaped vs fixed-size batches
 """
 from __future__ import annotations
@@ -33,11 +35,11 @@ import numpy as np
 import torch
 
 
-PATHS = {"false": ["--lockstep=false"], "true": ["--lockstep=true"],
-         "bf16": ["--lockstep=true", "--trainer.precision=bf16-mixed"],
-         "loop": ["--lockstep=true"], "false_python": ["--lockstep=false"]}  # --paths: crossval's arguments for each
-# and their environment: without the compiled kernel (lockstep's Python loop; round by round, nn.GRU for a GRU)
-ENV = {"loop": {"MANIPRED_LSTM_KERNEL": "0"}, "false_python": {"MANIPRED_LSTM_KERNEL": "0"}}
+_NO_KERNEL = {"MANIPRED_LSTM_KERNEL": "0"}  # lockstep's Python loop; round by round, nn.GRU for a GRU
+PATHS = {"false": (["--lockstep=false"], {}), "true": (["--lockstep=true"], {}),
+         "bf16": (["--lockstep=true", "--trainer.precision=bf16-mixed"], {}),
+         "loop": (["--lockstep=true"], _NO_KERNEL),
+         "false_python": (["--lockstep=false"], _NO_KERNEL)}  # --paths: crossval's arguments and environment
 
 
 def matmul_rate(D: int, P: int, rows: int = 1000, repeats: int = 20) -> float:
@@ -202,6 +204,31 @@ def recurrence_times(N: int, B: int = 10, T: int = 150, H: int = 64, repeats: in
         k, p = (float(np.median(times[x])) for x in ("kernel", "loop"))
         print(f"{kind} recurrence, {N} models × {B} × {T} frames, hidden {H}, forward + backward: kernel {k * 1e3:.0f} ms, "
               f"Python loop {p * 1e3:.0f} ms -> {p / k:.2f}x", flush=True)
+    # one model (what a GRUEncoder fit runs): torch's nn module against the kernel with N = 1, 64-d input, T 100
+    import torch.nn.functional as F
+
+    for kind, cell, fn in (("lstm", torch.nn.LSTM, recurrence.lstm), ("gru", torch.nn.GRU, recurrence.gru)):
+        m = cell(64, H, batch_first=True)
+        x, dout = torch.randn(B, 100, 64, requires_grad=True), torch.randn(B, 100, H)
+
+        def module():
+            m(x)[0].backward(dout)
+
+        def kernel():
+            b = m.bias_ih_l0 + m.bias_hh_l0 if kind == "lstm" else m.bias_ih_l0
+            args = [F.linear(x, m.weight_ih_l0, b)[None], m.weight_hh_l0[None]]
+            fn(*args, *([m.bias_hh_l0[None]] if kind == "gru" else []))[0].backward(dout)
+
+        times = {module: [], kernel: []}
+        for rep in range(3 * repeats + 1):
+            for f in times:
+                t = time.perf_counter()
+                f()
+                if rep:
+                    times[f].append(time.perf_counter() - t)
+        a, b = (float(np.median(times[f])) for f in (module, kernel))
+        print(f"{kind}, one model × {B} × 100 frames, hidden {H}, forward + backward: nn.{cell.__name__} {a * 1e3:.1f} ms, "
+              f"kernel {b * 1e3:.1f} ms -> {a / b:.2f}x", flush=True)
 
 
 def first_layer(N: int, B: int = 10, D: int = 1764, O: int = 64, repeats: int = 5) -> None:
@@ -347,8 +374,9 @@ def main() -> None:
             run_cfg.write_text(yaml.safe_dump({**cfg, "seed_everything": seed,
                                                "trainer": {**cfg["trainer"], "max_epochs": a.epochs}}))
             load0 = os.getloadavg()[0]
-            wall, rss = run(["crossval", "--config", str(run_cfg), "--out", str(out), *PATHS[path], *a.extra],
-                            Path(str(out) + ".log"), ENV.get(path))
+            args, env = PATHS[path]
+            wall, rss = run(["crossval", "--config", str(run_cfg), "--out", str(out), *args, *a.extra],
+                            Path(str(out) + ".log"), env)
             m = json.loads((out / "metrics.json").read_text())
             res[path] = {"wall": wall, "rss": rss, **{k: m[k] for k in scores}, "out": out,
                          "load": (load0, os.getloadavg()[0])}

@@ -67,8 +67,9 @@ class GRUEncoder(_Recurrent):
 
     Training on the CPU in fp32 (one layer) runs the recurrence through the compiled kernel of lockstep
     (``recurrence.gru`` with one model: the same math as ``nn.GRU``, tested equal within float rounding), because
-    PyTorch's CPU GRU backward is slow: forward + backward of 10 sequences × 100 frames, hidden 64, took 24.1 ms
-    in ``nn.GRU`` and 4.6 ms in the kernel. Inference, export, other devices and dtypes use ``nn.GRU``."""
+    PyTorch's CPU GRU backward is slow: forward + backward of 10 sequences × 100 frames, hidden 64, took 18.7 ms
+    in ``nn.GRU`` and 3.7 ms in the kernel (``python benchmarks/loso_speed.py --recurrence 20``). Inference, export,
+    other devices and dtypes use ``nn.GRU``."""
 
     cell = nn.GRU
 
@@ -76,8 +77,7 @@ class GRUEncoder(_Recurrent):
         z = self.drop(self.proj(x))
         r = self.rnn
         if (self.layers == 1 and self.training and torch.is_grad_enabled() and not torch.jit.is_tracing()
-                and not torch.onnx.is_in_onnx_export() and r.weight_hh_l0.dtype == z.dtype
-                and recurrence.compiled(z) is not None):
+                and not torch.onnx.is_in_onnx_export() and recurrence.compiled(z) is not None):
             gi = F.linear(z, r.weight_ih_l0, r.bias_ih_l0)
             return recurrence.gru(gi[None], r.weight_hh_l0[None], r.bias_hh_l0[None])[0]
         return r(z)[0]
