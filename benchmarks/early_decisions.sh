@@ -12,12 +12,16 @@
 # INNER=steps: the 3 inner tuning models train ceil(epochs·3/2) epochs (tuning.max_epochs), as many training
 # examples (optimizer steps, batch 10) as the final model sees on the whole training split; default: same epochs.
 # K_INNER=N: N inner tuning models instead of 3 (tuning.k_inner; each trains on (N-1)/N of the training split).
+# Epochs (since 2026-12-21): 3x each set's count from the rounds at lr 0.003 (60 / 100 / 40 / 150 for
+# ItalyPowerDemand / ArrowHead / OSULeaf / ACSF1p10), so that lr x optimizer steps is what those counts were
+# chosen for; at lr 0.001 the old counts left the models under-trained on short prefixes (early_decisions.md,
+# "Epochs at lr 0.001"). ACSF1 (raw length, not in the tables since) keeps 30.
 set -euo pipefail
 TS=${1:?TS_DIR}; OUT=${2:?OUT_DIR}; shift 2
 NAMES=${*:-ItalyPowerDemand ArrowHead OSULeaf ACSF1}
 PY=${PY:-python}
 export MANIPRED_WANDB=0
-declare -A EPOCHS=([ItalyPowerDemand]=60 [ArrowHead]=100 [OSULeaf]=40 [ACSF1]=30 [ACSF1p10]=300)
+declare -A EPOCHS=([ItalyPowerDemand]=180 [ArrowHead]=300 [OSULeaf]=120 [ACSF1]=30 [ACSF1p10]=450)
 declare -A LEVELS=([ItalyPowerDemand]=4 [ArrowHead]=7 [OSULeaf]=8 [ACSF1]=9 [ACSF1p10]=7)   # TCN receptive field > length/2
 for n in $NAMES; do
   base=$n; pool=()

@@ -2,6 +2,7 @@
 
     python benchmarks/early_decisions_probe.py prefix RUN_DIR ...      # per-frame test accuracy at % observed
     python benchmarks/early_decisions_probe.py forest TS_DIR NAME      # how much class information prefixes hold
+    python benchmarks/early_decisions_probe.py curve RUN_DIR ...       # training per-frame accuracy over epochs
 
 ``prefix``: the final model's argmax accuracy on the test predictions (``RUN_DIR/predictions.npz``) at 5, 10, 15,
 20, 25, 30, 50 and 100 % of each series observed — what any rule can build on (used to screen converter and
@@ -10,6 +11,9 @@ training settings with a cheap untuned ``fit``, ``--decision '{name: stable, k: 
 f % of each training series (mean, std, min, max, 10/25/50/75/90 % quantiles, mean and max |step change|) and
 scored on the test series' first f %, for f = 10, 20, 30, 50, 100 %: an estimate of how separable the classes are
 from prefixes alone, by a method that needs little data.
+``curve``: the final model's training per-frame accuracy (``train/acc_frame`` of the run's CSV log, mean over an
+epoch's logged steps, then over the n/16 epochs up to each point) at 1/8, 1/4, 1/2, 3/4 and all of its epochs — the criterion for a set's epoch count: a curve
+still rising by more than 0.02 over the last quarter means under-fitted.
 """
 from __future__ import annotations
 
@@ -52,6 +56,23 @@ def forest(ts_dir: Path, name: str) -> None:
     print(name, "forest on prefix statistics, test accuracy", " ".join(cells))
 
 
+def train_curve(run: Path) -> tuple[int, dict[int, float]]:
+    """(epochs, {epoch: mean training per-frame accuracy}) from ``RUN/lightning_logs/version_*/metrics.csv``."""
+    import csv
+
+    logs = sorted(run.glob("lightning_logs/version_*/metrics.csv"))
+    if not logs:
+        sys.exit(f"{run}: no lightning_logs/version_*/metrics.csv (a manipred fit run with its CSV log expected)")
+    acc: dict[int, list[float]] = {}
+    with open(logs[-1]) as f:
+        for row in csv.DictReader(f):
+            if row.get("train/acc_frame"):
+                acc.setdefault(int(row["epoch"]), []).append(float(row["train/acc_frame"]))
+    if not acc:
+        sys.exit(f"{logs[-1]}: no train/acc_frame rows")
+    return max(acc) + 1, {e: float(np.mean(v)) for e, v in acc.items()}
+
+
 def main(argv: list[str]) -> None:
     if argv[:1] == ["prefix"] and len(argv) > 1:
         from manipred.contract import load_predictions
@@ -60,6 +81,13 @@ def main(argv: list[str]) -> None:
         for run in argv[1:]:
             acc = prefix_acc(load_predictions(Path(run) / "predictions.npz"))
             print(f"{run} | " + " | ".join(f"{a:.2f}" for a in acc))
+    elif argv[:1] == ["curve"] and len(argv) > 1:
+        print("run | epochs | training acc_frame at 1/8 | 1/4 | 1/2 | 3/4 | end | rise over the last quarter")
+        for run in argv[1:]:
+            n, acc = train_curve(Path(run))
+            at = [float(np.mean([a for e, a in acc.items() if n * f - max(1, n // 16) <= e < n * f]))
+                  for f in (0.125, 0.25, 0.5, 0.75, 1.0)]
+            print(f"{run} | {n} | " + " | ".join(f"{a:.3f}" for a in at) + f" | {at[-1] - at[-2]:+.3f}")
     elif argv[:1] == ["forest"] and len(argv) == 3:
         forest(Path(argv[1]), argv[2])
     else:
