@@ -2,6 +2,7 @@
 
     python benchmarks/early_decisions_probe.py prefix RUN_DIR ...      # per-frame test accuracy at % observed
     python benchmarks/early_decisions_probe.py forest TS_DIR NAME      # how much class information prefixes hold
+    python benchmarks/early_decisions_probe.py raw TS_DIR NAME         # linear vs forest on the first L values
     python benchmarks/early_decisions_probe.py curve RUN_DIR ...       # training per-frame accuracy over epochs
 
 ``prefix``: the final model's argmax accuracy on the test predictions (``RUN_DIR/predictions.npz``) at 5, 10, 15,
@@ -11,6 +12,10 @@ training settings with a cheap untuned ``fit``, ``--decision '{name: stable, k: 
 f % of each training series (mean, std, min, max, 10/25/50/75/90 % quantiles, mean and max |step change|) and
 scored on the test series' first f %, for f = 10, 20, 30, 50, 100 %: an estimate of how separable the classes are
 from prefixes alone, by a method that needs little data.
+``raw``: a logistic regression (C 1) and a random forest (300 trees, seed 0) on the raw first L values of each
+training series, scored on the test series' first L, for L = 1, 2, 3, 4, 6, 8, 12 and the full length: whether the
+class information in short prefixes is linear in the values (a model that is still near-linear in its input,
+as a net early in training is, gets only the logistic regression's share).
 ``curve``: the final model's training per-frame accuracy (``train/acc_frame`` of the run's CSV log, mean over an
 epoch's logged steps, then over the n/16 epochs up to each point) at 1/8, 1/4, 1/2, 3/4 and all of its epochs — the criterion for a set's epoch count: a curve
 still rising by more than 0.02 over the last quarter means under-fitted.
@@ -56,6 +61,24 @@ def forest(ts_dir: Path, name: str) -> None:
     print(name, "forest on prefix statistics, test accuracy", " ".join(cells))
 
 
+def raw(ts_dir: Path, name: str) -> None:
+    from sklearn.ensemble import RandomForestClassifier
+    from sklearn.linear_model import LogisticRegression
+
+    sys.path.insert(0, str(Path(__file__).parent))
+    from ts_to_manipred import read_ts
+
+    _, xtr, ytr = read_ts(ts_dir / name / f"{name}_TRAIN.ts")
+    _, xte, yte = read_ts(ts_dir / name / f"{name}_TEST.ts")
+    n = min(len(x) for x in xtr + xte)
+    print(f"{name}: test accuracy on the first L raw values, logistic regression / random forest")
+    for L in sorted({min(L, n) for L in (1, 2, 3, 4, 6, 8, 12, n)}):
+        a, b = np.array([x[:L, 0] for x in xtr]), np.array([x[:L, 0] for x in xte])
+        lr = LogisticRegression(C=1.0, max_iter=2000).fit(a, ytr)
+        rf = RandomForestClassifier(300, random_state=0).fit(a, ytr)
+        print(f"L={L}: {np.mean(lr.predict(b) == np.array(yte)):.3f} / {np.mean(rf.predict(b) == np.array(yte)):.3f}")
+
+
 def train_curve(run: Path) -> tuple[int, dict[int, float]]:
     """(epochs, {epoch: mean training per-frame accuracy}) from ``RUN/lightning_logs/version_*/metrics.csv``."""
     import csv
@@ -88,6 +111,8 @@ def main(argv: list[str]) -> None:
             at = [float(np.mean([a for e, a in acc.items() if n * f - max(1, n // 16) <= e < n * f]))
                   for f in (0.125, 0.25, 0.5, 0.75, 1.0)]
             print(f"{run} | {n} | " + " | ".join(f"{a:.3f}" for a in at) + f" | {at[-1] - at[-2]:+.3f}")
+    elif argv[:1] == ["raw"] and len(argv) == 3:
+        raw(Path(argv[1]), argv[2])
     elif argv[:1] == ["forest"] and len(argv) == 3:
         forest(Path(argv[1]), argv[2])
     else:
