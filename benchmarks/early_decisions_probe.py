@@ -17,8 +17,9 @@ training series, scored on the test series' first L, for L = 1, 2, 3, 4, 6, 8, 1
 class information in short prefixes is linear in the values (a model that is still near-linear in its input,
 as a net early in training is, gets only the logistic regression's share).
 ``curve``: the final model's training per-frame accuracy (``train/acc_frame`` of the run's CSV log, mean over an
-epoch's logged steps, then over the n/16 epochs up to each point) at 1/8, 1/4, 1/2, 3/4 and all of its epochs — the criterion for a set's epoch count: a curve
-still rising by more than 0.02 over the last quarter means under-fitted.
+epoch's logged steps, then over the n/16 epochs up to each point) at 1/8, 1/4, 1/2, 3/4 and all of its epochs, and
+its rise over the last quarter: whether a run ended under-fitted. It is noisy on small sets (seeds of one setting
+differ by ±0.01), so it supports an epoch count rather than setting one.
 """
 from __future__ import annotations
 
