@@ -16,25 +16,42 @@
 # ItalyPowerDemand / ArrowHead / OSULeaf / ACSF1p10), so that lr x optimizer steps is what those counts were
 # chosen for; at lr 0.001 the old counts left the models under-trained on short prefixes (early_decisions.md,
 # "Epochs at lr 0.001"). ACSF1 (raw length, not in the tables since) keeps 30.
+# Another data set: EPOCHS=N is required (one count for every NAME given; it also overrides the table above);
+# the tcn's depth is the smallest whose receptive field covers the longest training series (at most 9, the
+# rule behind the table), or LEVELS=N.
 set -euo pipefail
 TS=${1:?TS_DIR}; OUT=${2:?OUT_DIR}; shift 2
 NAMES=${*:-ItalyPowerDemand ArrowHead OSULeaf ACSF1}
 PY=${PY:-python}
 export MANIPRED_WANDB=0
-declare -A EPOCHS=([ItalyPowerDemand]=180 [ArrowHead]=300 [OSULeaf]=120 [ACSF1]=30 [ACSF1p10]=450)
-declare -A LEVELS=([ItalyPowerDemand]=4 [ArrowHead]=7 [OSULeaf]=8 [ACSF1]=9 [ACSF1p10]=7)   # TCN receptive field > length/2
+declare -A EPOCHS_OF=([ItalyPowerDemand]=180 [ArrowHead]=300 [OSULeaf]=120 [ACSF1]=30 [ACSF1p10]=450)
+declare -A LEVELS_OF=([ItalyPowerDemand]=4 [ArrowHead]=7 [OSULeaf]=8 [ACSF1]=9 [ACSF1p10]=7)
+for n in $NAMES; do  # every name needs an epoch count before anything runs
+  [ -n "${EPOCHS:-}${EPOCHS_OF[$n]:-}" ] || { echo "early_decisions.sh: no epoch count for $n (this script has" \
+    "${!EPOCHS_OF[*]}); give one with EPOCHS=N: the sets here train 1200-4500 optimizer steps of batch 10, and" \
+    "'python benchmarks/early_decisions_probe.py curve RUN' shows whether a run ended under-fitted" >&2; exit 2; }
+done
+levels_for() {  # smallest TCN depth (kernel 3: 2^(L+1)-1 frames) covering the longest training series, at most 9
+  local t l=1
+  t=$(awk -F, 'NR == 1 {for (i = 1; i <= NF; i++) c[$i] = i; next}
+               $c["split"] == "train" && $c["n_frames"] + 0 > m {m = $c["n_frames"] + 0} END {print m + 0}' "$1")
+  while [ $(( (1 << (l + 1)) - 1 )) -lt "$t" ] && [ $l -lt 9 ]; do l=$((l + 1)); done
+  echo $l
+}
 for n in $NAMES; do
   base=$n; pool=()
   if [[ $n =~ ^(.+)p([0-9]+)$ ]]; then base=${BASH_REMATCH[1]}; pool=(--pool "${BASH_REMATCH[2]}" ${STATS:+--stats "$STATS"}); fi
   [ -f "$OUT/data/$n/manifest.csv" ] || $PY benchmarks/ts_to_manipred.py "$TS/$base/${base}_TRAIN.ts" "$TS/$base/${base}_TEST.ts" "$OUT/data/$n" "${pool[@]}"
+  epochs=${EPOCHS:-${EPOCHS_OF[$n]}}
+  levels=${LEVELS:-${LEVELS_OF[$n]:-$(levels_for "$OUT/data/$n/manifest.csv")}}
   for m in ${MODELS:-lstm gru tcn}; do
     run="$OUT/runs/$n/$m"
     [ -f "$run/metrics.json" ] && { echo "$n $m: done before"; continue; }
-    if [ $m = tcn ]; then enc="{name: tcn, proj: 32, hidden: 64, levels: ${LEVELS[$n]}}"; else enc="{name: $m, proj: 32, hidden: 64}"; fi
+    if [ $m = tcn ]; then enc="{name: tcn, proj: 32, hidden: 64, levels: $levels}"; else enc="{name: $m, proj: 32, hidden: 64}"; fi
     mkdir -p "$run"
     cat > "$run.yaml" <<YAML
 seed_everything: ${SEED:-0}
-trainer: {max_epochs: ${EPOCHS[$n]}, default_root_dir: $run, accelerator: cpu, gradient_clip_val: ${CLIP:-1.0}}
+trainer: {max_epochs: $epochs, default_root_dir: $run, accelerator: cpu, gradient_clip_val: ${CLIP:-1.0}}
 data: {dataset: {name: manifest, root: $OUT/data/$n}, split: predefined, cache_dir: $OUT/cache, batch_size: 10}
 model:
   class_path: manipred.models.module.ManipulationModule
@@ -43,7 +60,7 @@ model:
     optimizer: {class_path: torch.optim.Adam, init_args: {lr: ${LR:-0.001}}}
 YAML
     tuning=()
-    if [ "${INNER:-}" = steps ]; then tuning+=("max_epochs: $(( (EPOCHS[$n] * 3 + 1) / 2 ))"); fi
+    if [ "${INNER:-}" = steps ]; then tuning+=("max_epochs: $(( (epochs * 3 + 1) / 2 ))"); fi
     if [ -n "${K_INNER:-}" ]; then tuning+=("k_inner: $K_INNER"); fi
     if [ ${#tuning[@]} -gt 0 ]; then t=$(printf ', %s' "${tuning[@]}"); echo "tuning: {${t:2}}" >> "$run.yaml"; fi
 
