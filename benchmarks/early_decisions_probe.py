@@ -45,14 +45,20 @@ def prefix_stats(x: np.ndarray, n: int) -> np.ndarray:
     return np.r_[s.mean(), s.std(), s.min(), s.max(), np.percentile(s, [10, 25, 50, 75, 90]), d.mean(), d.max()]
 
 
-def forest(ts_dir: Path, name: str) -> None:
-    from sklearn.ensemble import RandomForestClassifier
-
+def read_split(ts_dir: Path, name: str) -> tuple[list, list, list, list]:
+    """(train series, train labels, test series, test labels) of TS_DIR/NAME/NAME_{TRAIN,TEST}.ts."""
     sys.path.insert(0, str(Path(__file__).parent))
     from ts_to_manipred import read_ts
 
     _, xtr, ytr = read_ts(ts_dir / name / f"{name}_TRAIN.ts")
     _, xte, yte = read_ts(ts_dir / name / f"{name}_TEST.ts")
+    return xtr, ytr, xte, yte
+
+
+def forest(ts_dir: Path, name: str) -> None:
+    from sklearn.ensemble import RandomForestClassifier
+
+    xtr, ytr, xte, yte = read_split(ts_dir, name)
     cells = []
     for f in (0.1, 0.2, 0.3, 0.5, 1.0):
         a = np.array([prefix_stats(x, max(2, int(len(x) * f))) for x in xtr])
@@ -66,11 +72,7 @@ def raw(ts_dir: Path, name: str) -> None:
     from sklearn.ensemble import RandomForestClassifier
     from sklearn.linear_model import LogisticRegression
 
-    sys.path.insert(0, str(Path(__file__).parent))
-    from ts_to_manipred import read_ts
-
-    _, xtr, ytr = read_ts(ts_dir / name / f"{name}_TRAIN.ts")
-    _, xte, yte = read_ts(ts_dir / name / f"{name}_TEST.ts")
+    xtr, ytr, xte, yte = read_split(ts_dir, name)
     n = min(len(x) for x in xtr + xte)
     print(f"{name}: test accuracy on the first L raw values, logistic regression / random forest")
     for L in sorted({min(L, n) for L in (1, 2, 3, 4, 6, 8, 12, n)}):
