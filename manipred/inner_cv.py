@@ -92,7 +92,7 @@ def _lockstep_models(template, datamodule, outer, cfg: TuningConfig, splits) -> 
     from manipred.models import lockstep
 
     plan = getattr(template, "manipred_lockstep", None) or {}
-    if plan.get("inner") is None and not lockstep.wanted(plan.get("mode"), lockstep.device_of(outer)):
+    if plan.get("inner") is None and not lockstep.wanted(plan.get("mode")):
         return None
     if not hasattr(template, "build") or getattr(datamodule, "dims", None) is None:
         return None
@@ -110,14 +110,14 @@ def _lockstep_models(template, datamodule, outer, cfg: TuningConfig, splits) -> 
         for m, state in zip(models, plan["inner"]):
             m.net.load_state_dict(state)
         return models
-    reason = lockstep.why_not(models[0], outer, datamodule, callbacks=False)
+    reason = lockstep.why_not(models[0], outer, datamodule)
     if reason:
         if plan.get("mode") is True:
             print(f"lockstep: not possible here ({reason}): the inner models train one by one")
         return None
     epochs = cfg.max_epochs or outer.max_epochs
     lockstep.train([lockstep.Job(m, [items[j] for j in tr], datamodule.seed, epochs, datamodule.batch_size)
-                    for m, (tr, _) in zip(models, splits)], lockstep.device_of(outer), precision=str(outer.precision))
+                    for m, (tr, _) in zip(models, splits)])
     return models
 
 

@@ -62,16 +62,12 @@ def pretrain(argv: list[str], todo: list[tuple[str, Path]], mode: bool | None) -
     todo = [(name, fdir) for name, fdir in todo if not _valid(fdir / WEIGHTS, argv)]
     if not todo:
         return True
-    folds, jobs, device = [], [], None
+    folds, jobs = [], []
     for name, fdir in todo:
         cli = instantiate([*argv, f"--data.fold={name}", f"--trainer.default_root_dir={fdir}", "--trainer.logger=false"])
         model, dm, trainer = cli.model, cli.datamodule, cli.trainer
-        device = device or lockstep.device_of(trainer)
-        if not hasattr(model, "build"):
-            return _no(mode, f"{type(model).__name__} is not a ManipulationModule")
-        enc = model.encoder_spec.get("name") if isinstance(model.encoder_spec, dict) else None
-        if enc not in lockstep.ENCODERS:  # before any data is read
-            return _no(mode, f"encoder {enc} (lockstep: {', '.join(lockstep.ENCODERS)})")
+        if not hasattr(model, "build") or not hasattr(model, "lockstep_reason"):
+            return _no(mode, f"{type(model).__name__} declares no lockstep training")
         dm.prepare_data()
         dm.setup("fit")
         # a copy without the trainer and data (a deep copy of the data module would read every feature file)
@@ -97,7 +93,7 @@ def pretrain(argv: list[str], todo: list[tuple[str, Path]], mode: bool | None) -
     print(f"lockstep: training {len(jobs)} models at once ({len(folds)} folds, final + inner tuning models; "
           f"{steps} model-steps)")
     t0 = time.perf_counter()
-    lockstep.train(jobs, device, progress=Progress([f[2][0] for f in folds], t0), precision=str(trainer.precision))
+    lockstep.train(jobs, progress=Progress([f[2][0] for f in folds], t0))
     print(f"lockstep: trained in {time.perf_counter() - t0:.1f} s")
     for fdir, ids, fold_jobs, inner_ids in folds:
         final = fold_jobs[0]
@@ -105,7 +101,7 @@ def pretrain(argv: list[str], todo: list[tuple[str, Path]], mode: bool | None) -
                  "final": final.module.net.state_dict(),
                  # what its own fit would have logged and kept (manipred.lockstep_fit.as_trained)
                  "epochs": final.epochs, "batches": final.batches,
-                 "history": final.history, "optimizer": final.optimizer_state,
+                 "history": final.history, "optimizer": final.optimizer.state_dict(),
                  "inner": [j.module.net.state_dict() for j in fold_jobs[1:]] if inner_ids is not None else None,
                  "inner_ids": inner_ids}
         with atomic_path(fdir / WEIGHTS) as tmp:

@@ -6,7 +6,6 @@ model trained, and resuming or fine-tuning it continues as from a round-by-round
 """
 from __future__ import annotations
 
-import torch
 
 
 def _count(tracker, n: int, completed: int | None = None) -> None:
@@ -33,17 +32,8 @@ def as_trained(trainer, module, state: dict) -> None:
         _count(tracker, n)
     loop._batches_that_stepped = steps
 
-    names = {id(p): n for n, p in module.net.named_parameters()}
-    adam = state.get("optimizer") or {}
-    for opt in trainer.optimizers[:1]:
-        for group in opt.param_groups:
-            on_device = bool(group.get("fused") or group.get("capturable"))
-            for p in group["params"]:
-                st = adam.get(names.get(id(p)))
-                if st:
-                    opt.state[p] = {k: (torch.tensor(float(v), dtype=torch.float32,
-                                                     device=p.device if on_device else "cpu") if k == "step"
-                                        else v.to(p.device, p.dtype)) for k, v in st.items()}
+    if state.get("optimizer") and trainer.optimizers:
+        trainer.optimizers[0].load_state_dict(state["optimizer"])
 
     for epoch, logs in enumerate(state.get("history") or []):
         for logger in trainer.loggers:

@@ -1,7 +1,8 @@
 """Lockstep training (manipred.models.lockstep): N models at once give what N separate Lightning fits give.
 
-The guarantees: the same trained weights and predictions per model (float tolerance), each model keeping its
-own shuffle order and its own Adam step count when the models have different numbers of steps; crossval on
+The guarantees: each model trains to exactly the same weights whatever it is trained with (bit for bit); the
+same trained weights and predictions as separate Lightning fits (float tolerance), each model keeping its
+own shuffle order and its own optimiser when the models have different numbers of steps; crossval on
 the lockstep path gives the per-fold results of the round-by-round path and resumes after a kill inside
 the lockstep training and after one between folds; a baseline falls back to round by round.
 """
@@ -91,16 +92,43 @@ def test_lockstep_equals_separate_fits(feature_dataset, enc, opt):
             assert h.keys() == {k for k in m if k.startswith("train/")}
             for k, v in h.items():
                 assert v == pytest.approx(float(m[k]), abs=1e-5), k
-        assert job.optimizer_state.keys() == optim.keys()
+        names = {id(p): n for n, p in job.module.net.named_parameters()}
+        state = {names[id(p)]: st for p, st in job.optimizer.state.items()}
+        assert state.keys() == optim.keys()
         for n, st in optim.items():
             for k, v in st.items():
-                torch.testing.assert_close(job.optimizer_state[n][k], v, rtol=1e-3, atol=1e-6, msg=f"{n} {k}")
+                torch.testing.assert_close(state[n][k], v, rtol=1e-3, atol=1e-6, msg=f"{n} {k}")
         batch = next(iter(dm.test_dataloader()))
         with torch.no_grad():
             pa, pb = a.predict_batch(batch), job.module.predict_batch(batch)
         for x, y in zip(pa, pb):
             np.testing.assert_allclose(y.probs, x.probs, atol=1e-5)
             np.testing.assert_allclose(y.forces, x.forces, atol=1e-5)
+
+
+@pytest.mark.parametrize("enc,size", [("lstm", (8, 6)), ("gru", (8, 6)), ("lstm", (16, 16))])
+def test_a_model_trains_the_same_whatever_it_is_trained_with(feature_dataset, enc, size, threads):
+    """A model's weights after lockstep training are bit for bit the same alone, twice over, and beside models
+    with other items, seeds, lengths and epoch counts, first or last in the stack. Broken once each: (1) the
+    heads on a strided view of the stack's output (another matmul path whose sums depend on the stack's T):
+    failed; (2) T not rounded for 64-byte-aligned sequences (hidden 8, proj 6): failed; (3) the recurrent
+    weight gradient as one product over every padded frame (the earlier kernel): failed."""
+    dms = _folds(feature_dataset)
+    hidden, proj = size
+
+    def job(i, epochs):
+        torch.manual_seed(0)
+        m = ManipulationModule(encoder={"name": enc, "hidden": hidden, "proj": proj}, heads=HEADS,
+                               optimizer=lambda p: torch.optim.Adam(p, lr=0.01))
+        m.build(dms[i].dims)
+        return lockstep.Job(m, dms[i].train_items, dms[i].seed, epochs, dms[i].batch_size)
+
+    alone = job(0, 3)
+    lockstep.train([alone])
+    for group, k in (([job(0, 3), job(0, 3)], 0), ([job(1, 2), job(0, 3), job(2, 4)], 1), ([job(2, 1), job(0, 3)], 1)):
+        lockstep.train(group)
+        a, b = alone.module.net.state_dict(), group[k].module.net.state_dict()
+        assert all(torch.equal(a[n], b[n]) for n in a), [n for n in a if not torch.equal(a[n], b[n])]
 
 
 def test_unsupported_models_are_named():
@@ -110,11 +138,10 @@ def test_unsupported_models_are_named():
 
     m.build(Dims(5, ["a/x", "a/y"], 4, ["r", "m", "p", "t"]))
     assert "TCNEncoder" in lockstep.why_not(m)
-    m = ManipulationModule(encoder={"name": "lstm", "hidden": 8, "proj": 6},
-                           optimizer=lambda p: torch.optim.SGD(p, lr=0.1))
+    m = ManipulationModule(encoder={"name": "lstm", "hidden": 8, "proj": 6, "layers": 2})
     m.build(Dims(5, ["a/x", "a/y"], 4, ["r", "m", "p", "t"]))
-    assert "optimizer" in lockstep.why_not(m)
-    assert not lockstep.wanted(None, torch.device("cpu")) and lockstep.wanted(True, torch.device("cpu"))
+    assert "several layers" in lockstep.why_not(m)
+    assert not lockstep.wanted(None) and lockstep.wanted(True)
     # callbacks whose effect needs the training itself: a lockstep fold's fit could not leave what they would
     from lightning.pytorch.callbacks import LearningRateMonitor, ModelCheckpoint
 
@@ -122,11 +149,11 @@ def test_unsupported_models_are_named():
     m.build(Dims(5, ["a/x", "a/y"], 4, ["r", "m", "p", "t"]))
     trainer = lambda *cbs: L.Trainer(max_epochs=4, callbacks=list(cbs), logger=False, accelerator="cpu")  # noqa: E731
     assert lockstep.why_not(m, trainer(ModelCheckpoint(save_last=True))) is None
-    assert lockstep.why_not(m, trainer(ModelCheckpoint(every_n_epochs=2))) is None  # saves after epoch 4 too
-    for cb in (ModelCheckpoint(monitor="train/loss"), ModelCheckpoint(save_top_k=-1),
-               ModelCheckpoint(every_n_train_steps=3), ModelCheckpoint(every_n_epochs=3)):
-        assert "ModelCheckpoint" in lockstep.why_not(m, trainer(cb))
-    assert "LearningRateMonitor" in lockstep.why_not(m, trainer(LearningRateMonitor()))
+    assert "ModelCheckpoint" in lockstep.why_not(m, trainer(ModelCheckpoint(monitor="train/loss")))
+    from lightning.pytorch.callbacks import EarlyStopping
+
+    assert "EarlyStopping" in lockstep.why_not(m, trainer(EarlyStopping(monitor="train/loss")))
+    assert lockstep.why_not(m, trainer(LearningRateMonitor())) is None
 
 
 def _cfg(tmp_path, root, run, model=None, epochs=3):
@@ -192,7 +219,7 @@ def test_crossval_lockstep_equals_round_by_round_and_resumes(tmp_path, monkeypat
 
     real_train = lockstep.train
 
-    def killed(jobs, device="cpu", progress=None, precision="32-true"):
+    def killed(jobs, progress=None):
         raise KeyboardInterrupt
 
     monkeypatch.setattr(lockstep, "train", killed)
@@ -315,68 +342,62 @@ def threads(request):
     torch.set_num_threads(old)
 
 
-@pytest.mark.parametrize("scale", [1.0, 60.0])
-def test_compiled_lstm_kernel_equals_the_python_loop(monkeypatch, scale, threads):
-    """The compiled recurrence (manipred/models/lstm_kernel.cpp) gives the Python loop's outputs and
-    gradients, also with gate pre-activations far beyond exp's range (scale 60: |x| up to ~250, as a
-    diverging or long fit reaches), where both saturate and stay finite. Where a C++ compiler is on the
-    machine it must build. Broken once each: (1) the forget gate's gradient without the previous cell
-    (``dcv * f * (1 - f)``): failed on ``gi``'s gradient; (2) no clamp in ``sig`` (the kernel is built with
-    -ffast-math): NaN at scale 60, and a 10-epoch crossval had failed on NaN probabilities."""
+def _kernel_or_skip():
     import shutil
 
-    from manipred.models import recurrence
     from manipred.models.lstm_kernel import kernel, why
 
     if kernel() is None:
         no_blas = "no BLAS" in (why() or "")
         assert no_blas or (shutil.which("c++") is None and shutil.which("g++") is None), \
             f"a compiler is here: the kernel must build ({why()})"
-        pytest.skip(f"only the Python code runs here: {why()}")
-    torch.manual_seed(0)
-    gi = (scale * torch.randn(3, 4, 7, 20)).requires_grad_(True)
-    w = (0.3 * torch.randn(3, 20, 5)).requires_grad_(True)
-    dout = torch.randn(3, 4, 7, 5)
-    out = []
-    for compiled in (True, False):
-        if not compiled:
-            monkeypatch.setattr(recurrence, "compiled", lambda x: None)
-        gi.grad = w.grad = None
-        h = recurrence.lstm(gi, w)
-        h.backward(dout)
-        out.append((h.detach(), gi.grad.clone(), w.grad.clone()))
-    assert all(torch.isfinite(t).all() for t in out[0])
-    for a, b in zip(*out):
-        torch.testing.assert_close(a, b, rtol=1e-5, atol=1e-5)
+        pytest.skip(f"no compiled kernel here: {why()}")
 
 
+@pytest.mark.parametrize("cell", ["lstm", "gru"])
 @pytest.mark.parametrize("scale", [1.0, 60.0])
-def test_compiled_gru_kernel_equals_the_python_loop(monkeypatch, scale, threads):
-    """The compiled GRU recurrence (``gru_forward``/``gru_backward`` in lstm_kernel.cpp) gives the Python loop's
-    outputs and the gradients of gi, w_hh and b_hh (whose n part sits inside r·(…)), also far beyond exp's
-    range (scale 60). 3 models on 2 threads: one thread runs two of them."""
+def test_compiled_recurrence_equals_torch(cell, scale, threads):
+    """The compiled recurrences (manipred/models/lstm_kernel.cpp) of 3 stacked models give, model by model,
+    ``nn.LSTM``'s/``nn.GRU``'s outputs and the gradients of the gate inputs and recurrent weights (and the GRU's
+    b_hh), also far beyond exp's range (scale 60), where both saturate and stay finite. Sequences shorter than
+    the stack sum their weight gradients over their own frames. Broken once each: (1) the forget gate's
+    gradient without the previous cell: failed; (2) no clamp in ``sig`` (-ffast-math): NaN at scale 60."""
     from manipred.models import recurrence
-    from manipred.models.lstm_kernel import kernel, why
 
-    if kernel() is None:
-        pytest.skip(f"only the Python code runs here: {why()}")
+    _kernel_or_skip()
     torch.manual_seed(0)
-    gi = (scale * torch.randn(3, 4, 7, 15)).requires_grad_(True)
-    w = (0.3 * torch.randn(3, 15, 5)).requires_grad_(True)
-    bh = torch.randn(3, 15).requires_grad_(True)
-    dout = torch.randn(3, 4, 7, 5)
-    out = []
-    for compiled in (True, False):
-        if not compiled:
-            monkeypatch.setattr(recurrence, "compiled", lambda x: None)
-        gi.grad = w.grad = bh.grad = None
-        h = recurrence.gru(gi, w, bh)
-        assert (h.grad_fn.name() == "_GRUBackward") is compiled  # the path under test is the one that ran
-        h.backward(dout)
-        out.append((h.detach(), gi.grad.clone(), w.grad.clone(), bh.grad.clone()))
-    assert all(torch.isfinite(t).all() for t in out[0])
-    for a, b in zip(*out):
-        torch.testing.assert_close(a, b, rtol=1e-5, atol=1e-5)
+    N, B, T, H = 3, 4, 7, 5
+    G = (4 if cell == "lstm" else 3) * H
+    gi = (scale * torch.randn(N, B, T, G)).requires_grad_(True)
+    w = (0.3 * torch.randn(N, G, H)).requires_grad_(True)
+    bh = torch.randn(N, G).requires_grad_(True)
+    dout = torch.randn(N, B, T, H)
+    h = recurrence.lstm(gi, w) if cell == "lstm" else recurrence.gru(gi, w, bh)
+    h.backward(dout)
+    assert torch.isfinite(h).all() and torch.isfinite(gi.grad).all()
+    for n in range(N):
+        rnn = (torch.nn.LSTM if cell == "lstm" else torch.nn.GRU)(1, H, batch_first=True)
+        with torch.no_grad():
+            rnn.weight_ih_l0.zero_()
+            rnn.weight_hh_l0.copy_(w[n])
+            rnn.bias_ih_l0.zero_()
+            rnn.bias_hh_l0.copy_(bh[n] if cell == "gru" else torch.zeros(G))
+        x = gi[n].detach().clone().requires_grad_(True)
+        # nn.LSTM/GRU's gate inputs are x W_ih^T + b_ih: feed gi through b_ih per frame by a hook-free trick,
+        # an identity input layer of width G
+        rnn2 = (torch.nn.LSTM if cell == "lstm" else torch.nn.GRU)(G, H, batch_first=True)
+        with torch.no_grad():
+            rnn2.weight_ih_l0.copy_(torch.eye(G))
+            rnn2.bias_ih_l0.zero_()
+            rnn2.weight_hh_l0.copy_(rnn.weight_hh_l0)
+            rnn2.bias_hh_l0.copy_(rnn.bias_hh_l0)
+        ref = rnn2(x)[0]
+        ref.backward(dout[n])
+        torch.testing.assert_close(h[n].detach(), ref.detach(), rtol=1e-5, atol=1e-5)
+        torch.testing.assert_close(gi.grad[n], x.grad, rtol=1e-4, atol=1e-4)
+        torch.testing.assert_close(w.grad[n], rnn2.weight_hh_l0.grad, rtol=1e-4, atol=1e-4)
+        if cell == "gru":
+            torch.testing.assert_close(bh.grad[n], rnn2.bias_hh_l0.grad, rtol=1e-4, atol=1e-4)
 
 
 def test_gru_encoder_trains_through_the_kernel_as_nn_gru(monkeypatch):
@@ -385,10 +406,7 @@ def test_gru_encoder_trains_through_the_kernel_as_nn_gru(monkeypatch):
     Broken once: the kernel path fed without ``b_ih`` (``F.linear(z, weight_ih_l0)``): failed on the output."""
     from manipred.models import recurrence
     from manipred.models.encoders import GRUEncoder
-    from manipred.models.lstm_kernel import kernel, why
-
-    if kernel() is None:
-        pytest.skip(f"only the Python code runs here: {why()}")
+    _kernel_or_skip()
     torch.manual_seed(0)
     enc = GRUEncoder(6, hidden=5, proj=4)
     with torch.no_grad():
@@ -448,122 +466,6 @@ def test_kernel_builds_from_a_source_path_every_checkout_shares(monkeypatch, tmp
     (built,) = seen[0]
     assert Path(built).parent == Path(cpp_extension._get_build_directory(lstm_kernel._name(), verbose=False))
     assert Path(built).read_text() == text
-
-
-def _rows_case(bias: bool):
-    """A first layer's inputs: 3 models × 3 sequences of 0–8 frames (one empty slot) in a 60-row frame tensor."""
-    torch.manual_seed(0)
-    N, B, T, D, O = 3, 3, 8, 37, 5
-    x = torch.randn(60, D)
-    off, ln = [[0, 10, 25], [3, 30, 0], [50, 41, 7]], [[5, 8, 3], [7, 2, 0], [8, 1, 6]]
-    w = torch.randn(N, O, D, requires_grad=True)
-    b = torch.randn(N, O, requires_grad=True) if bias else None
-    return N, B, T, D, O, x, off, ln, w, b
-
-
-@pytest.mark.parametrize("compiled", [True, False])
-@pytest.mark.parametrize("bias", [True, False])
-def test_rows_first_layer_equals_the_gathered_batch(monkeypatch, compiled, bias, threads):
-    """The first layer reading each sequence where it lies (``Rows``; compiled in lstm_kernel.cpp, one model
-    per thread, or the Python loop) equals the matmul on the gathered, padded batch on every valid frame, and
-    so do the weight and bias gradients; padded frames are 0 and an empty slot (length 0) contributes nothing.
-    Broken once each: the compiled forward with the bias on every frame (also padded ones): failed on the
-    output; with 2 threads (weight columns in two parts), the bias gradient summed by every part: failed."""
-    from manipred.models import recurrence
-    from manipred.models.lstm_kernel import kernel
-    from manipred.models.stacked import Rows, _first
-
-    if compiled and kernel() is None:
-        pytest.skip("no compiled kernel here")
-    if not compiled:
-        monkeypatch.setattr(recurrence, "compiled", lambda x: None)
-    N, B, T, D, O, x, off, ln, w, b = _rows_case(bias)
-    dense = torch.zeros(N, B, T, D)
-    for n in range(N):
-        for k in range(B):
-            dense[n, k, :ln[n][k]] = x[off[n][k]:off[n][k] + ln[n][k]]
-    grads = []
-    for inp in (Rows(x, off, ln, T), dense):
-        w.grad = None
-        if bias:
-            b.grad = None
-        y = _first(inp, w, b).view(N, B, T, O)
-        if isinstance(inp, Rows):
-            pad = torch.tensor([[[t >= ln[n][k] for t in range(T)] for k in range(B)] for n in range(N)])
-            assert (y[pad] == 0).all(), "padded frames must be 0"
-        else:
-            y = torch.where(dense.abs().sum(-1, keepdim=True) > 0, y, 0.0)
-        (y * torch.arange(1.0, O + 1.0)).sum().backward()
-        grads.append((y.detach(), w.grad.clone(), *((b.grad.clone(),) if bias else ())))
-    for a, c in zip(*grads):
-        torch.testing.assert_close(a, c)
-
-
-@pytest.mark.parametrize("bias,buffered", [(True, False), (False, False), (True, True)])
-def test_rows_first_layer_in_bf16(bias, buffered):
-    """bf16 rows (``precision: bf16-mixed``): the first layer and its weight and bias gradients equal the fp32
-    matmul of the bf16-rounded operands (as autocast's Linear: bf16 operands, the output rounded to bf16) on
-    every valid frame, and the padded frames read as zero rows, also in a reused buffer holding an earlier
-    step's rows. Broken once each: the bias left out of the bf16 forward; the padded tails not zeroed: failed."""
-    from manipred.models.stacked import Rows, _first
-
-    N, B, T, D, O, x, off, ln, w, b = _rows_case(bias)
-    xr, wr = x.bfloat16().float(), w.detach().bfloat16().float()
-    valid = torch.tensor([[[t < ln[n][k] for t in range(T)] for k in range(B)] for n in range(N)])
-    stale = torch.full((N * B * T * D + 3,), 7.0, dtype=torch.bfloat16) if buffered else None  # a step's leftovers
-    y = _first(Rows(x.bfloat16(), off, ln, T, stale), w, b).view(N, B, T, O)
-    assert y.dtype == torch.float32
-    pad = y[~valid]  # padded frames: the zero rows' output (the bias), which no valid output depends on
-    torch.testing.assert_close(pad, (b[:, None, None, :].expand(N, B, T, O)[~valid] if bias else torch.zeros_like(pad)).detach(),
-                               rtol=1e-2, atol=1e-2)
-    g = torch.randn(N, B, T, O) * valid[..., None]  # the gradient reaching the first layer: 0 on padded frames
-    (y * g).sum().backward()
-    for n in range(N):
-        for k in range(B):
-            o, L_ = off[n][k], ln[n][k]
-            ref = xr[o:o + L_] @ wr[n].t() + (b[n].detach() if bias else 0)
-            torch.testing.assert_close(y[n, k, :L_].detach(), ref, rtol=2e-2, atol=2e-2)
-    dw = torch.zeros(N, O, D)
-    for n in range(N):
-        for k in range(B):
-            o, L_ = off[n][k], ln[n][k]
-            dw[n] += g[n, k, :L_].bfloat16().float().t() @ xr[o:o + L_]
-    torch.testing.assert_close(w.grad, dw, rtol=2e-2, atol=5e-2)
-    if bias:
-        torch.testing.assert_close(b.grad, g.sum((1, 2)))
-
-
-@pytest.mark.slow
-def test_crossval_bf16_mixed_trains_in_lockstep(tmp_path, capsys, monkeypatch):
-    """``trainer.precision: bf16-mixed`` keeps crossval on the lockstep path (it used to fall back to round by
-    round), with the features held in bf16 for the first layer; its per-fold predictions stay near the fp32
-    lockstep run's (bf16 rounds the first layer's operands and nothing else). Broken once by dropping the bf16
-    first layer's weight gradient (zeros): the predictions moved past the tolerance."""
-    from manipred.cli import main
-    from tests.conftest import make_feature_dataset
-
-    dtypes = []
-    real = lockstep._Frames.__init__
-
-    def spy(self, jobs, inputs, device, dtype=torch.float32):
-        dtypes.append(dtype)
-        real(self, jobs, inputs, device, dtype)
-
-    monkeypatch.setattr(lockstep._Frames, "__init__", spy)
-    cfg = _cfg(tmp_path, make_feature_dataset(tmp_path / "d", subjects=2), "cv", epochs=4)
-    assert main(["crossval", "--config", str(cfg), "--out", str(tmp_path / "fp32"), "--lockstep", "true"]) == 0
-    assert main(["crossval", "--config", str(cfg), "--out", str(tmp_path / "bf16"), "--lockstep", "true",
-                 "--trainer.precision", "bf16-mixed"]) == 0
-    out = capsys.readouterr().out
-    assert out.count("lockstep: training") == 2 and "lockstep not possible" not in out
-    assert dtypes == [torch.float32, torch.bfloat16]
-    worst = 0.0
-    for fold in sorted(p.name for p in (tmp_path / "fp32" / "folds").iterdir()):
-        pa, pb = (load_predictions(tmp_path / d / "folds" / fold / "predictions.npz") for d in ("fp32", "bf16"))
-        for x, y in zip(pa, pb):
-            assert x.seq_id == y.seq_id
-            worst = max(worst, float(np.abs(x.probs - y.probs).max()))
-    assert 0 < worst < 5e-3, worst  # 6.5e-4 here; 1.7e-2 with the bf16 weight gradient zeroed
 
 
 def test_lockstep_progress_lines(capsys):

@@ -4,6 +4,8 @@ Each encoder also supports streaming: ``step(x_t, state) -> (h_t, state)`` with 
 """
 from __future__ import annotations
 
+import math
+
 import torch
 from torch import nn
 from torch.nn import functional as F
@@ -13,9 +15,26 @@ from manipred.registry import register
 
 
 class Encoder(nn.Module):
-    """Base: ``forward(x, lengths)`` over a padded batch; ``step`` for one frame at a time."""
+    """Base: ``forward(x, lengths)`` over a padded batch; ``step`` for one frame at a time.
+
+    Capabilities an encoder declares (the training engine and export read them, never its class):
+    ``lockstep_reason()`` (None: it trains in lockstep through ``stacked_forward``).
+    """
 
     out_dim: int
+
+    def lockstep_reason(self) -> str | None:
+        """Why this encoder cannot train in lockstep (None: it can)."""
+        return f"encoder {type(self).__name__} has no stacked_forward"
+
+    @staticmethod
+    def stacked_forward(encoders: list["Encoder"], x: torch.Tensor, off: torch.Tensor,
+                        lengths: torch.Tensor, T: int) -> list[torch.Tensor]:
+        """N encoders of one architecture on their own sequences, which lie in ``x`` (rows × D) at ``off``
+        with ``lengths`` (N×B): model n's output B×T_n×H, T_n its own longest sequence. Each model's
+        arithmetic must be its own (never a function of the other models or of T), so that a model trained
+        in lockstep trains the same whatever it is trained with."""
+        raise NotImplementedError
 
     def initial_state(self, batch: int, device: torch.device | None = None) -> tuple[torch.Tensor, ...]:
         raise NotImplementedError
@@ -23,6 +42,22 @@ class Encoder(nn.Module):
     def step(self, x: torch.Tensor, state: tuple[torch.Tensor, ...]) -> tuple[torch.Tensor, tuple[torch.Tensor, ...]]:
         """x: B×D one frame -> (B×H, new state)."""
         raise NotImplementedError
+
+
+class _ContiguousGrad(torch.autograd.Function):
+    """Identity whose gradient is made contiguous: a strided gradient (a slice of the stack's padded T) would
+    take another matmul path in the layer below, whose sums would then depend on the stack."""
+
+    @staticmethod
+    def forward(ctx, x):
+        return x.view_as(x)
+
+    @staticmethod
+    def backward(ctx, g):
+        return g.contiguous()
+
+
+_contiguous_grad = _ContiguousGrad.apply
 
 
 class _Recurrent(Encoder):
@@ -49,6 +84,39 @@ class _Recurrent(Encoder):
         out, new = self.rnn(self.proj(x).unsqueeze(1), state if len(state) > 1 else state[0])
         return out[:, 0], (new if isinstance(new, tuple) else (new,))
 
+    def lockstep_reason(self) -> str | None:
+        if self.layers != 1 or self.drop.p != 0:
+            return f"encoder {type(self).__name__} with several layers or dropout"
+        if recurrence.compiled() is None:
+            from manipred.models.lstm_kernel import why
+
+            return f"the compiled recurrence is not available ({why()})"
+        return None
+
+    @classmethod
+    def stacked_forward(cls, encoders, x, off, lengths, T):
+        """The first layer reads each sequence where it lies (one product per sequence), then each model's
+        input-to-gate product on its own frames, then the compiled recurrence, one model per thread."""
+        rnns = [e.rnn for e in encoders]
+        own = [max(int(ln), 1) for ln in lengths.max(1).values]
+        # T rounded so that every sequence's rows start 64-byte aligned in the stacked tensors: BLAS takes
+        # alignment-dependent paths, and a sequence's sums must not depend on where the stack's T puts it
+        widths = math.gcd(16, encoders[0].hidden, encoders[0].proj.out_features if isinstance(encoders[0].proj, nn.Linear) else 16)
+        T = -(-T // (16 // widths)) * (16 // widths)
+        if isinstance(encoders[0].proj, nn.Linear):
+            projs = [e.proj for e in encoders]
+            z = recurrence.rows_linear(torch.stack([p.weight for p in projs]), torch.stack([p.bias for p in projs]),
+                                       x, off, lengths, T)
+            gi = torch.stack([F.pad(_contiguous_grad(F.linear(z[n, :, :own[n]].contiguous(), r.weight_ih_l0,
+                                                              cls._input_bias(r))), (0, 0, 0, T - own[n]))
+                              for n, r in enumerate(rnns)])
+        else:
+            gi = recurrence.rows_linear(torch.stack([r.weight_ih_l0 for r in rnns]),
+                                        torch.stack([cls._input_bias(r) for r in rnns]), x, off, lengths, T)
+        h = cls._recurrence(gi, rnns, lengths)
+        # contiguous copies: a strided view would take another matmul path, whose sums depend on the stack's T
+        return [h[n, :, :own[n]].contiguous() for n in range(len(encoders))]
+
 
 @register("encoder", "lstm")
 class LSTMEncoder(_Recurrent):
@@ -60,18 +128,34 @@ class LSTMEncoder(_Recurrent):
         z = torch.zeros(self.layers, batch, self.hidden, device=device)
         return (z, z.clone())
 
+    @staticmethod
+    def _input_bias(r):
+        return r.bias_ih_l0 + r.bias_hh_l0
+
+    @staticmethod
+    def _recurrence(gi, rnns, lengths):
+        return recurrence.lstm(gi, torch.stack([r.weight_hh_l0 for r in rnns]), lengths)
+
 
 @register("encoder", "gru")
 class GRUEncoder(_Recurrent):
     """Linear projection D->proj then a GRU.
 
-    Training on the CPU in fp32 (one layer) runs the recurrence through the compiled kernel of lockstep
-    (``recurrence.gru`` with one model: the same math as ``nn.GRU``, tested equal within float rounding), because
-    PyTorch's CPU GRU backward is slow: forward + backward of 10 sequences × 100 frames, hidden 64, took 18.7 ms
-    in ``nn.GRU`` and 3.7 ms in the kernel (``python benchmarks/loso_speed.py --recurrence 20``). Inference, export,
+    Training on the CPU in fp32 (one layer) runs the recurrence through the compiled kernel (``recurrence.gru``
+    with one model: the same math as ``nn.GRU``, tested equal within float rounding), because PyTorch's CPU GRU
+    backward is several times slower (``python benchmarks/loso_speed.py --recurrence 20``). Inference, export,
     other devices and dtypes use ``nn.GRU``."""
 
     cell = nn.GRU
+
+    @staticmethod
+    def _input_bias(r):
+        return r.bias_ih_l0
+
+    @staticmethod
+    def _recurrence(gi, rnns, lengths):
+        return recurrence.gru(gi, torch.stack([r.weight_hh_l0 for r in rnns]),
+                              torch.stack([r.bias_hh_l0 for r in rnns]), lengths)
 
     def forward(self, x: torch.Tensor, lengths: torch.Tensor | None = None) -> torch.Tensor:
         z = self.drop(self.proj(x))

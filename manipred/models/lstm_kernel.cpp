@@ -37,20 +37,26 @@ inline void mm(int64_t m, int64_t n, int64_t k, const float* a, int64_t lda, con
   sgemm_("N", ta ? "T" : "N", &M, &Nn, &K, &one, b, &la, a, &lb, &beta, c, &lc);
 }
 
-// rows_backward's work in parts that split evenly over the threads: model n's weight columns [b0, b1) of D.
-// Whole models when their number divides evenly; otherwise each model in s parts, s = threads / gcd(N,
-// threads), so that 5 models on 2 threads run as 10 half-models (5 + 5) instead of 3 + 2 whole ones
-// (lockstep's last 1600 of 5000 steps on SynthMAD train the 5 final models only). The recurrence stays one
-// model per thread: split in halves of 5 rows it was no faster (MKL's small products cost about the same
-// for 5 rows as for 10).
+// rows_backward's work in parts that split evenly over the threads: model n's weight columns [b0, b1) of D,
+// each model in as many parts as there are threads. The split depends on the thread count only, never on how
+// many models are stacked, so a model's gradient is summed in the same order whatever it is trained with.
 struct Unit { int64_t n, b0, b1; };
 inline std::vector<Unit> units(int64_t N, int64_t B) {
-  const int64_t th = std::max<int64_t>(1, at::get_num_threads());
-  const int64_t s = std::max<int64_t>(1, std::min<int64_t>(B, th / std::gcd(N, th)));
+  const int64_t s = std::max<int64_t>(1, std::min<int64_t>(B, at::get_num_threads()));
   std::vector<Unit> u;
   for (int64_t n = 0; n < N; ++n)
     for (int64_t g = 0; g < s; ++g) u.push_back({n, B * g / s, B * (g + 1) / s});
   return u;
+}
+
+// dW[n] (m x k) += sum over model n's sequences b of D[n, b, :len]^T X[n, b, :len]: each sequence's own frames,
+// one product each, in order, so the sum does not depend on the stack's padded length T.
+inline void seq_weight_grad(int64_t n, int64_t B, int64_t T, int64_t m, int64_t k, const float* d, const float* x,
+                            const int64_t* len, float* dw) {
+  for (int64_t b = 0; b < B; ++b) {
+    const int64_t ln = len[n * B + b];
+    if (ln) mm(m, k, ln, d + (n * B + b) * T * m, m, x + (n * B + b) * T * k, k, 1.f, dw, k, true);
+  }
 }
 }  // namespace
 
@@ -113,13 +119,18 @@ std::vector<at::Tensor> forward(at::Tensor gi, at::Tensor w) {
 
 // dH: N x B x T x H, the gradient of h. Returns dG (N, B, T, 4H: the gradient of gi) and dW (N, 4H, H).
 std::vector<at::Tensor> backward(at::Tensor dH, at::Tensor w, at::Tensor A, at::Tensor C, at::Tensor TC,
-                                 at::Tensor hprev) {
+                                 at::Tensor hprev, at::Tensor len) {
   dH = dH.contiguous();
   w = w.contiguous();  // N x 4H x H
   const int64_t T = A.size(0), N = A.size(1), B = A.size(2), G = A.size(3), H = G / 4, R = N * B;
   auto dG = at::empty({N, B, T, G}, A.options());
+  auto dW = at::zeros({N, G, H}, A.options());
   auto dh_next = at::zeros({N, B, H}, A.options());
   auto dc = at::zeros({R, H}, A.options());
+  len = len.contiguous();
+  const int64_t* lp = len.data_ptr<int64_t>();
+  const float* hpp = hprev.data_ptr<float>();
+  float* dwp = dW.data_ptr<float>();
   const float *ap = A.data_ptr<float>(), *cp = C.data_ptr<float>(), *tcp = TC.data_ptr<float>();
   const float *dhp = dH.data_ptr<float>(), *wp = w.data_ptr<float>();
   float *dgp = dG.data_ptr<float>(), *dnp = dh_next.data_ptr<float>(), *dcp = dc.data_ptr<float>();
@@ -151,10 +162,9 @@ std::vector<at::Tensor> backward(at::Tensor dH, at::Tensor w, at::Tensor A, at::
         // dh for step t-1: dG_t W_hh (B x H), dG_t's rows T x 4H apart in dG
         mm(B, H, G, dgp + (n * B * T + t) * G, T * G, W, H, 0.f, dnp + n * B * H, H);
       }
+      seq_weight_grad(n, B, T, G, H, dgp, hpp, lp, dwp + n * G * H);  // dW[n] = sum of dG^T h_{t-1}
     }
   });
-  // dW[n] = sum over b, t of dG[n, b, t]^T h_{t-1}[n, b]
-  auto dW = at::bmm(dG.view({N, B * T, G}).transpose(1, 2), hprev.view({N, B * T, H}));
   return {dG, dW};
 }
 
@@ -208,13 +218,18 @@ std::vector<at::Tensor> gru_forward(at::Tensor gi, at::Tensor w, at::Tensor bh) 
 }
 
 // dH: N x B x T x H, the gradient of h. Returns dGI (N, B, T, 3H: the gradient of gi), dW (N, 3H, H) and dbh (N, 3H).
-std::vector<at::Tensor> gru_backward(at::Tensor dH, at::Tensor w, at::Tensor S, at::Tensor hprev) {
+std::vector<at::Tensor> gru_backward(at::Tensor dH, at::Tensor w, at::Tensor S, at::Tensor hprev, at::Tensor len) {
   dH = dH.contiguous();
   w = w.contiguous();  // N x 3H x H
   const int64_t T = S.size(0), N = S.size(1), B = S.size(2), H = S.size(3) / 4, G = 3 * H, R = N * B;
   auto dGI = at::empty({N, B, T, G}, S.options());
   auto dGH = at::empty({N, B, T, G}, S.options());  // the gradient of h_{t-1} W_hh^T + b_hh
   auto dh_next = at::zeros({N, B, H}, S.options());
+  auto dW = at::zeros({N, G, H}, S.options());
+  auto db = at::zeros({N, G}, S.options());
+  len = len.contiguous();
+  const int64_t* lp = len.data_ptr<int64_t>();
+  float *dwp = dW.data_ptr<float>(), *dbp = db.data_ptr<float>();
   const float *sp = S.data_ptr<float>(), *hpp = hprev.data_ptr<float>(), *dhp = dH.data_ptr<float>();
   const float* wp = w.data_ptr<float>();
   float *dip = dGI.data_ptr<float>(), *dgp = dGH.data_ptr<float>(), *dnp = dh_next.data_ptr<float>();
@@ -244,10 +259,14 @@ std::vector<at::Tensor> gru_backward(at::Tensor dH, at::Tensor w, at::Tensor S, 
         // dh for step t-1 += dGH_t W_hh (B x H), dGH_t's rows T x 3H apart
         mm(B, H, G, dgp + (n * B * T + t) * G, T * G, W, H, 1.f, dnp + n * B * H, H);
       }
+      seq_weight_grad(n, B, T, G, H, dgp, hpp, lp, dwp + n * G * H);
+      for (int64_t b = 0; b < B; ++b)  // db[n]: the same frames, in the same order
+        for (int64_t t = 0; t < lp[n * B + b]; ++t) {
+          const float* dg = dgp + ((n * B + b) * T + t) * G;
+          for (int64_t j = 0; j < G; ++j) dbp[n * G + j] += dg[j];
+        }
     }
   });
-  auto dW = at::bmm(dGH.view({N, B * T, G}).transpose(1, 2), hprev.view({N, B * T, H}));
-  auto db = dGH.view({N, B * T, G}).sum(1);
   return {dGI, dW, db};
 }
 

@@ -2,9 +2,8 @@
 first use.
 
 ``kernel()`` returns the module, or None when it cannot be built (no C++ compiler, a build error), torch
-exports no BLAS ``sgemm_`` for it to call, or ``MANIPRED_LSTM_KERNEL=0`` is set; ``manipred.models.recurrence``
-and ``stacked`` then run the same math in Python (the reference the tests compare the kernel against; ``why()``
-says which case). The build (~1 min: torch's headers) goes to torch's
+exports no BLAS ``sgemm_`` for it to call, or ``MANIPRED_LSTM_KERNEL=0`` is set; then no model trains in
+lockstep and the encoders train through ``nn.LSTM``/``nn.GRU`` (``why()`` says which case). The build (~1 min: torch's headers) goes to torch's
 extension folder (``TORCH_EXTENSIONS_DIR``, default ``~/.cache/torch_extensions``), keyed by the source, the
 torch version and this CPU's instruction set (``-march=native``), and is reused from then on.
 """
@@ -80,11 +79,11 @@ def kernel():
             _state["mod"] = mod
         else:
             _state["why"] = "this torch exports no BLAS sgemm_ for the kernel"
-            print(f"lockstep: {_state['why']}; using the Python loop", file=sys.stderr, flush=True)
+            print(f"lockstep: {_state['why']}: lockstep is off and the encoders train through nn.LSTM/nn.GRU", file=sys.stderr, flush=True)
     except Exception as e:  # no compiler, no headers, a build error: the Python loop computes the same
         msg = " ".join(str(e).split())[:200]
         _state["why"] = f"the LSTM kernel could not be built ({type(e).__name__}: {msg})"
-        print(f"lockstep: {_state['why']}; using the Python loop", file=sys.stderr, flush=True)
+        print(f"lockstep: {_state['why']}: lockstep is off and the encoders train through nn.LSTM/nn.GRU", file=sys.stderr, flush=True)
     return _state["mod"]
 
 

@@ -110,10 +110,19 @@ class ManipulationModule(SequenceTask):
                               f"no checkpoint (--ckpt_path) holds the force stage")
         return self.net(batch["features"], batch["class_mask"], batch["lengths"])
 
+    def loss(self, out: dict, batch: dict) -> tuple[torch.Tensor, dict]:
+        """(the weighted sum of the head losses, each head's own loss): what training minimises, in a Lightning
+        fit and in lockstep alike."""
+        losses = {name: head.loss(out[name], batch) for name, head in self.net.heads.items()}
+        return sum(self.net.heads[n].weight * l for n, l in losses.items()), losses
+
+    def lockstep_reason(self) -> str | None:
+        """Why this model cannot train in lockstep (``manipred.models.lockstep``); None: it can."""
+        return self.net.encoder.lockstep_reason() if self.net is not None else "the network is not built"
+
     def training_step(self, batch: dict, batch_idx: int) -> torch.Tensor:
         out = self(batch)
-        losses = {name: head.loss(out[name], batch) for name, head in self.net.heads.items()}
-        loss = sum(self.net.heads[n].weight * l for n, l in losses.items())
+        loss, losses = self.loss(out, batch)
         # Epoch means, logged once in on_train_epoch_end: a ``self.log`` per step costs ~1 ms each in
         # Lightning's bookkeeping, ~12% of an epoch of the paper's LSTM on CPU (benchmarks/RESULTS.md).
         bs = batch["features"].shape[0]
