@@ -30,7 +30,7 @@ from manipred.evaluation import evaluate
 DEFAULT = "**default**: threshold/top, gate, conservative"
 RULES = [("stable (k=5, τ=0.5)", {"name": "stable"}, None),
          (DEFAULT, {"name": "threshold"}, TuningConfig()),
-         ("threshold/top, no gate, best (last round's default)", {"name": "threshold", "min_frames": 0},
+         ("threshold/top, no gate, best (the previous default)", {"name": "threshold", "min_frames": 0},
           TuningConfig(select="best")),
          ("threshold/margin", {"name": "threshold", "confidence": "margin"}, TuningConfig()),
          ("threshold/entropy", {"name": "threshold", "confidence": "entropy"}, TuningConfig()),

@@ -1,6 +1,6 @@
 """SynthMAD before/after for benchmarks/early_decisions.md: the same test predictions of a leave-one-subject-out
 ``manipred crossval`` (or of one ``fit``), decided by the old fixed rule (stable, k=5, τ=0.5: "before"), by the
-default rule tuned on each fold's training predictions ("after"), and by last round's default (threshold,
+default rule tuned on each fold's training predictions ("after"), and by the previous default (threshold,
 no time gate, best objective).
 
     python benchmarks/early_decisions_synthmad.py RUN_DIR [--variants]
@@ -28,8 +28,8 @@ from manipred.evaluation import evaluate
 
 RULES = {"before (stable k=5, τ=0.5)": (UNTUNED_FALLBACK, None),
          "after (default: threshold, gate, conservative)": ({"name": "threshold"}, TuningConfig()),
-         "conservative 0.5 (candidate default, session 8)": ({"name": "threshold"}, TuningConfig(tolerance=0.5)),
-         "last round's default (no gate, best)": ({"name": "threshold", "min_frames": 0},
+         "conservative, tolerance 0.5": ({"name": "threshold"}, TuningConfig(tolerance=0.5)),
+         "threshold, no gate, best": ({"name": "threshold", "min_frames": 0},
                                                   TuningConfig(select="best"))}
 VARIANTS = {"teaser (default tuning)": ({"name": "teaser"}, TuningConfig()),
             "threshold/margin (default tuning)": ({"name": "threshold", "confidence": "margin"}, TuningConfig()),

@@ -1,6 +1,6 @@
 """Feature extraction throughput: ``manipred.features.cache.extract`` end to end vs the bare backbone forward.
 
-    nice -n 10 python benchmarks/extract_bench.py [--repeats 3] [--out benchmarks/RESULTS.md] [--json FILE]
+    nice -n 10 python benchmarks/extract_bench.py [--repeats 3] [--out benchmarks/extract_speed.md] [--json FILE]
 
 What is measured, all in one process, on the synth ``quickstart`` set (60 clips, 160×120, ~3000 frames)
 generated into a temp folder by this run:
@@ -225,7 +225,7 @@ def report(info: dict, syn: dict, ext: list[dict], args, runtime: float, load0: 
              f"({info['torch_threads']} threads), OpenCV {info['opencv']}, numpy {info['numpy']}, "
              f"python {info['python']}")
     L.append(f"- date {info['date']}, runtime {runtime:.0f} s; load average (1 min) at start {load0:.2f}, at end "
-             f"{load1:.2f}, per row below. **The 2 cores were shared with another engineer's training run**: "
+             f"{load1:.2f}, per row below. **The 2 cores were shared with other jobs**: "
              f"wall-clock figures are pessimistic and noisy; ratios are within one run, variants interleaved.")
     L.append(f"- every figure: median of {args.repeats} runs\n")
     s = syn
@@ -292,7 +292,7 @@ def splice(path: Path, section: str) -> None:
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--repeats", type=int, default=3)
-    ap.add_argument("--out", default=str(REPO / "benchmarks" / "RESULTS.md"),
+    ap.add_argument("--out", default=str(REPO / "benchmarks" / "extract_speed.md"),
                     help="markdown file whose extract_bench section is replaced ('-' = print only)")
     ap.add_argument("--json", default=None, help="also write the raw figures here")
     ap.add_argument("--only", default=None, help="comma-separated labels (substring match) of the backbones to run")

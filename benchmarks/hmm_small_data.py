@@ -1,4 +1,4 @@
-"""The issue-16 small-data HMM case: 10 classes x 5 training sequences of 1-channel quantised sensor counts,
+"""The small-data HMM case: 10 classes x 5 training sequences of 1-channel quantised sensor counts,
 lengths 30-360 (``tests/test_degenerate_fits.quantised_set``), held-out set of the same shape (seed 1).
 
 Prints the held-out whole-sequence accuracy of the default ``HMMBaseline`` with the degenerate-fit handling,

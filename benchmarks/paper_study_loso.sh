@@ -7,7 +7,7 @@
 # and the wall times in benchmarks/paper_study_loso.times; with another OUT the tables, figure, log and times
 # go into OUT instead, so that a variant never overwrites the shipped ones.
 # DECISION='{name: stable, k: 5, threshold: 0.5}' gives every crossval that decision rule (--decision): nothing
-# to tune, so no inner tuning models, which is what the study computed before decision tuning (#15).
+# to tune, so no inner tuning models, which is what the study computed before decision tuning.
 # Resumable: rerunning skips finished folds (and the feature cache is reused).
 set -euo pipefail
 export MANIPRED_WANDB=${MANIPRED_WANDB:-0}

@@ -1,6 +1,6 @@
 """Training overhead: the paper's LSTM trained through ``manipred fit`` vs a bare PyTorch loop doing the same.
 
-    nice -n 10 python benchmarks/train_overhead.py [--epochs 5] [--repeats 3] [--profile] [--out benchmarks/RESULTS.md]
+    nice -n 10 python benchmarks/train_overhead.py [--epochs 5] [--repeats 3] [--profile] [--out benchmarks/train_overhead.md]
 
 Data (generated once into ``--data``, default /tmp/manipred_train_overhead, reused while its parameters match):
 625 features-only sequences in the manipred layout (dataset.json + manifest.csv + features/*.npy, as
@@ -372,8 +372,8 @@ def report(info, args, fw, bare, runtime, load0, load1, prof_text, dp=None) -> s
              f"threads), lightning {info['lightning']}, python {info['python']}")
     L.append(f"- date {info['date']}, runtime {runtime:.0f} s; load average (1 min) at start {load0:.2f}, at end "
              f"{load1:.2f}, after each run: framework {', '.join(format(r['load'], '.2f') for r in fw)}; bare "
-             f"{', '.join(format(r['load'], '.2f') for r in bare)}. **The 2 cores were shared with another engineer's "
-             f"training run**: absolute times are pessimistic; the ratio compares runs interleaved in time.")
+             f"{', '.join(format(r['load'], '.2f') for r in bare)}. **The 2 cores were shared with other jobs"
+             f"**: absolute times are pessimistic; the ratio compares runs interleaved in time.")
     L.append(f"- data: 625 sequences × 80–120 frames × 4096-d float32 (5 subjects, 25 classes), one LOSO fold "
              f"(500 train sequences = 50 batches of 10 an epoch, 125 test); {E} epochs per run, median of "
              f"{args.repeats} runs per side\n")
@@ -449,7 +449,7 @@ def main(argv=None) -> int:
     ap.add_argument("--repeats", type=int, default=3)
     ap.add_argument("--data", default="/tmp/manipred_train_overhead")
     ap.add_argument("--profile", action="store_true", help="one more framework fit under cProfile")
-    ap.add_argument("--out", default=str(REPO / "benchmarks" / "RESULTS.md"), help="'-' = print only")
+    ap.add_argument("--out", default=str(REPO / "benchmarks" / "train_overhead.md"), help="'-' = print only")
     ap.add_argument("--json", default=None)
     ap.add_argument("--bare", action="store_true", help=argparse.SUPPRESS)
     ap.add_argument("--bare-out", default=None, help=argparse.SUPPRESS)
