@@ -5,14 +5,14 @@
 # Then: python benchmarks/early_decisions.py OUT_DIR  (every rule, tuned on the saved out-of-fold predictions).
 # MODELS="tcn gru" restricts the encoders (default: lstm gru tcn); a finished run is never redone.
 # NAMEpN (e.g. ACSF1p10): NAME converted with `ts_to_manipred.py --pool N` (frames = blocks of N steps, 8 statistics
-# each); STATS=mean,std,min,max gives the previous round's 4 (passed as --stats).
+# each); STATS=mean,std,min,max gives the earlier converter's 4 (passed as --stats).
 # SEED=N: the run's seed (seed_everything; default 0); give each seed its own OUT_DIR.
 # LR=V (Adam's learning rate, default 0.001) and CLIP=V (trainer.gradient_clip_val, default 1.0; the inner tuning
-# models clip alike): LR=0.003 CLIP=null are the rounds before 2026-12-16, whose tcn stalled on some seeds.
+# models clip alike): LR=0.003 CLIP=null is the setting before 2026-12-16, whose tcn stalled on some seeds.
 # INNER=steps: the 3 inner tuning models train ceil(epochs·3/2) epochs (tuning.max_epochs), as many training
 # examples (optimizer steps, batch 10) as the final model sees on the whole training split; default: same epochs.
 # K_INNER=N: N inner tuning models instead of 3 (tuning.k_inner; each trains on (N-1)/N of the training split).
-# Epochs (since 2026-12-21): 3x each set's count from the rounds at lr 0.003 (60 / 100 / 40 / 150 for
+# Epochs (since 2026-12-21): 3x each set's count used at lr 0.003 before 2026-12-21 (60 / 100 / 40 / 150 for
 # ItalyPowerDemand / ArrowHead / OSULeaf / ACSF1p10), so that lr x optimizer steps is what those counts were
 # chosen for; at lr 0.001 the old counts left the models under-trained on short prefixes (early_decisions.md,
 # "Epochs at lr 0.001"). ACSF1 (raw length, not in the tables since) keeps 30.

@@ -11,8 +11,8 @@ touching point; the touch-aligned metrics are then meaningless and the benchmark
 statistics of ``--stats`` (default all of ``STATS``: mean, std, min, max, first, last, slope = least-squares
 slope per step, absdiff = mean absolute step-to-step change; S·D features, statistic-major; a trailing partial
 block is kept), so a decision at frame b has seen exactly the first (b+1)N steps and earliness (b+1)/(T/N) is the
-fraction of the raw series seen (up to the last block). ``--stats mean,std,min,max`` gives the converter of the
-previous round. Each statistic of a block uses that block's steps only: nothing is normalised by later data.
+fraction of the raw series seen (up to the last block). ``--stats mean,std,min,max`` gives the earlier
+4-statistic converter. Each statistic of a block uses that block's steps only: nothing is normalised by later data.
 A small reader written for ``benchmarks/early_decisions.md``; equal- and unequal-length files, ``?`` = NaN is
 refused (the manifest checks reject NaN features).
 """
