@@ -5,8 +5,8 @@ from __future__ import annotations
 import os
 import sys
 
-# OpenMP's default busy-waiting makes 2-thread torch runs 3-10x slower when anything else shares the cores
-# (measured in benchmarks/stream_latency.md); it must be set before torch is imported.
+# OpenMP's default busy-waiting makes 2-thread torch runs several times slower when anything else shares the
+# cores (benchmarks/one_off_timings.md); it must be set before torch is imported.
 os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
 # FFmpeg (inside OpenCV) prints decoder chatter such as "A non-intra slice in an IDR NAL unit" for clips that decode
 # fine; manipred reports unreadable videos itself, in one line. Set either variable to see FFmpeg/OpenCV logs again.

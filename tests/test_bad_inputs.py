@@ -250,7 +250,7 @@ CASES = [
 ]
 
 
-# ---- manipred import (issue 17: bring your own recordings) -------------------------------------------------
+# ---- manipred import (bring your own recordings) -------------------------------------------------
 _TS_HEAD = "@problemName T\n@classLabel true a b\n@data\n"
 
 

@@ -38,7 +38,7 @@ def quantised_set(seed: int, n_classes: int = 10, per_class: int = 5):
 def test_small_quantised_hmm_is_not_degenerate(caplog):
     """Seen failing with the health check disabled (``hmm._degenerate`` returning ''): the plain EM fit keeps
     NaN weights/covariances, every probability row is NaN and every sequence is predicted as class 0 (acc
-    0.10), the issue's silent wrong answer."""
+    0.10), a silent wrong answer."""
     tr, ytr = quantised_set(0)
     te, yte = quantised_set(1)
     assert len(tr) == 50 and {s.shape[1] for s in tr} == {1} and 30 <= min(map(len, tr)) <= max(map(len, tr)) <= 360
@@ -104,7 +104,7 @@ def test_sequence_prediction_rejects_nan_and_inf():
 
 
 def _sensor_dataset(root, seed=0):
-    """The issue's shape as a dataset: 10 classes of one object, subjects s0-s4 one sequence per class each
+    """The small-data shape as a dataset: 10 classes of one object, subjects s0-s4 one sequence per class each
     (5 training sequences per class), s5 held out."""
     actions = {"sensor": [f"a{c}" for c in range(10)]}
     (root / "features").mkdir(parents=True)
@@ -124,7 +124,7 @@ def _sensor_dataset(root, seed=0):
 def test_small_sensor_set_through_fit(tmp_path):
     """End to end (``manipred fit`` with the default HMM): a non-degenerate result. Seen failing with the health
     check disabled: the NaN probabilities stop the run (SequencePrediction); with the old uniform rule for NaN
-    rows in ``restricted_softmax`` back as well, metrics.json says acc_video 0.10, the issue's silent answer."""
+    rows in ``restricted_softmax`` back as well, metrics.json says acc_video 0.10, a silent answer."""
     root = _sensor_dataset(tmp_path / "sensor")
     cfg = {"plots": False, "trainer": {"max_epochs": 1, "default_root_dir": str(tmp_path / "run"), "accelerator": "cpu"},
            "data": {"dataset": {"name": "manifest", "root": str(root)}, "fold": "s5", "batch_size": 10},

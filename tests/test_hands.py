@@ -44,7 +44,7 @@ def reference():
 
 @pytest.mark.slow  # the real tracker over all 455 frames of the real clip (the ``tracked`` fixture)
 def test_real_clip_iou_against_reference(frames, tracked):
-    """Goal of issue 14: IoU > 0.5 on >= 90 % of the frames with a visible hand (measured 97.6 %, mean 0.83;
+    """The learned tracker's goal: IoU > 0.5 on >= 90 % of the frames with a visible hand (measured 97.6 %, mean 0.83;
     camshift: 0 %). Broken on purpose once: landmarks mapped back from the crop without its rotation
     (``roi_matrix`` with angle 0 in ``HandLandmarker.__call__``) gave IoU > 0.5 on 43 % of frames and this
     failed. (An upright landmark region, angle 0 in ``landmarks_roi``, still passes: the detector recovers.)"""
@@ -57,7 +57,7 @@ def test_real_clip_iou_against_reference(frames, tracked):
     assert iou.mean() > 0.7
     camshift = registry.build("tracker", "camshift")
     cs = np.array([camshift.step(f) for f in frames[:150]])
-    assert (box_iou(cs, ref[:150]) > 0.5).mean() < 0.5  # the problem the issue describes: camshift is off the hand
+    assert (box_iou(cs, ref[:150]) > 0.5).mean() < 0.5  # the problem the learned tracker solves: camshift is off the hand
 
 
 @pytest.mark.slow  # the real tracker over all 455 frames of the real clip (the ``tracked`` fixture)

@@ -1,4 +1,4 @@
-"""Typed configuration (#18 item 2): every component spec is checked against its component's signature while
+"""Typed configuration: every component spec is checked against its component's signature while
 the config is parsed, so a typo fails in one line with the closest names before anything is built or read;
 ``--print_config`` shows each component's resolved arguments; ``crossval`` takes fit's dotted overrides."""
 from __future__ import annotations

@@ -1,5 +1,5 @@
 """The README's "Your own videos" walk-through, command by command, on copies of tests/data/box.mp4; and the
-issue's end-to-end check: two real clips named by a pattern import, validate with empty touch frames,
+end-to-end check of own recordings: two real clips named by a pattern import, validate with empty touch frames,
 extract, fit and test, and the report says "touch frame known for 0 of 2 sequences"."""
 from __future__ import annotations
 

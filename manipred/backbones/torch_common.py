@@ -8,16 +8,14 @@ Precision (``precision``):
 
 * ``"fp32"``: plain float32.
 * ``"bf16"``: the model's parameters and buffers are cast to bfloat16 and the input is fed as bfloat16
-  (outputs are returned as float32). Measured on this project's 2-core AMX Xeon, batch 32, 2 threads: an ad-hoc
-  run on lightly loaded cores (before BatchNorm folding) gave EfficientNet-Lite0 24 → 77 img/s (3.2×; autocast
-  60) and VGG16 (batch 8) 5.0 → 29 img/s (5.9×; autocast 21); ``benchmarks/backbone_precision.md``, run on
-  oversubscribed cores, shows 1.0-1.6× and 3.1×. Casting beat autocast on median wall clock in every batch-32 run, hence the bf16 path.
+  (outputs are returned as float32). Casting the model beat autocast on median wall clock in every measured
+  run, hence this path (``benchmarks/backbone_precision.md``, ``benchmarks/one_off_timings.md``).
 * ``"bf16-autocast"``: fp32 model run under ``torch.autocast(device, dtype=torch.bfloat16)`` (convs/linears
   in bf16, norms in fp32): slower than ``"bf16"``, kept for comparison; with all BatchNorms folded (as in
   EfficientNet-Lite0) its features equal ``"bf16"``'s.
 * ``"auto"``: ``"bf16"`` where the device computes bf16 natively (a CPU with AMX or AVX512-BF16, a CUDA
-  device with bf16), else ``"fp32"``. Without them bf16 is emulated and far slower: EfficientNet-Lite0, batch
-  32, on a 2-core AVX2-only AMD EPYC ran 40.6-45.1 img/s in fp32 and 2.4 in bf16 (17-19×, 2026-12-18). The
+  device with bf16), else ``"fp32"``. Without them bf16 is emulated and an order of magnitude slower than
+  fp32 (``benchmarks/one_off_timings.md``). The
   backbone's ``precision`` (and so its cache key) is the resolved one, so the two never share a cache.
   Asking for a bf16 precision on a CPU without native bf16 warns.
 """
@@ -64,7 +62,7 @@ def resolve_precision(precision: str, device: torch.device, name: str = "backbon
         return "bf16" if native_bf16(device) else "fp32"
     if precision.startswith("bf16") and device.type == "cpu" and not native_bf16(device):
         warnings.warn(f"backbone {name!r}: precision {precision} on a CPU without AMX or AVX512-BF16 is emulated and "
-                      f"many times slower than fp32 (EfficientNet-Lite0: 17x); precision: auto picks fp32 here",
+                      f"many times slower than fp32; precision: auto picks fp32 here",
                       stacklevel=3)
     return precision
 

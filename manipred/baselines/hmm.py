@@ -7,8 +7,8 @@ Fit: the shared PCA step (``manipred.baselines.base``), then for every class c w
 ``GMMHMM(n_components=n_states, n_mix, covariance_type, n_iter, tol, min_covar, random_state)`` fitted by EM
 on that class's training sequences (ergodic topology, hmmlearn's k-means initialisation; fixed
 ``random_state`` -> deterministic). The fit runs with OpenMP limited to one thread: hmmlearn's k-means
-initialisation (scikit-learn KMeans, OpenMP) was 4-5x *slower* with 2 threads on a loaded 2-core machine,
-and with the limit always on, results do not depend on the machine's thread count. The class models are
+initialisation (scikit-learn KMeans, OpenMP) was *slower* with 2 threads on a loaded 2-core machine
+(``benchmarks/one_off_timings.md``), and with the limit always on, results do not depend on the machine's thread count. The class models are
 independent, so they are fitted side by side in ``n_jobs`` worker processes (joblib; default -1: one per core,
 at most one per class; 1: in this process); each is seeded alone, so the models do not depend on ``n_jobs``
 (``tests/test_baselines.py`` checks it). Classes without training sequences have no model and get probability 0.
@@ -98,7 +98,7 @@ def emission_loglik(models: list[GMMHMM], Z: np.ndarray) -> np.ndarray:
     Diagonal and spherical models of one shape are computed together, over every state and mixture component
     at once and in chunks of frames, with hmmlearn's own elementwise arithmetic
     (``_log_multivariate_normal_density_diag``, then scipy's ``logsumexp`` over the components), so the values
-    are the same; one call per model and state made the SynthMAD fold's predictions cost 14 s. Full and
+    are the same; one call per model and state dominated a SynthMAD fold's predictions. Full and
     tied covariances are left to hmmlearn."""
     T, F = Z.shape
     out = np.full((T, len(models), max(m.n_components for m in models)), -np.inf)

@@ -1,9 +1,8 @@
 """``sklearn.svm.SVC`` fitted and evaluated on kernel matrices that BLAS computes: the same model, faster.
 
 libsvm evaluates its kernel one pair of vectors at a time in scalar code. At the SVM baseline's sizes (10–20 k
-training windows of 256 values, most of them support vectors) that was most of a SynthMAD fold's time: the
-decision function of 12 466 windows took 53 s, the same values from ``pairwise_kernels`` and the dual
-coefficients 4.6 s (MAD-sized random features; ``benchmarks/RESULTS.md``, session 16).
+training windows of 256 values, most of them support vectors) that was most of a SynthMAD fold's time, while
+BLAS computes the same kernel values as whole matrix products (timings: ``benchmarks/baseline_speed.md``).
 
 * ``fit``: when the training Gram matrix takes at most ``gram_max_mb``, the SVC is fitted on it
   (``kernel="precomputed"``). libsvm then solves the same dual problem on the same kernel values, so it finds

@@ -67,8 +67,8 @@ class GRUEncoder(_Recurrent):
 
     Training on the CPU in fp32 (one layer) runs the recurrence through the compiled kernel of lockstep
     (``recurrence.gru`` with one model: the same math as ``nn.GRU``, tested equal within float rounding), because
-    PyTorch's CPU GRU backward is slow: forward + backward of 10 sequences × 100 frames, hidden 64, took 18.7 ms
-    in ``nn.GRU`` and 3.7 ms in the kernel (``python benchmarks/loso_speed.py --recurrence 20``). Inference, export,
+    PyTorch's CPU GRU backward is several times slower than the kernel's (``benchmarks/loso_speed.md``,
+    ``python benchmarks/loso_speed.py --recurrence 20``). Inference, export,
     other devices and dtypes use ``nn.GRU``."""
 
     cell = nn.GRU

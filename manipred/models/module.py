@@ -114,8 +114,8 @@ class ManipulationModule(SequenceTask):
         out = self(batch)
         losses = {name: head.loss(out[name], batch) for name, head in self.net.heads.items()}
         loss = sum(self.net.heads[n].weight * l for n, l in losses.items())
-        # Epoch means, logged once in on_train_epoch_end: a ``self.log`` per step costs ~1 ms each in
-        # Lightning's bookkeeping, ~12% of an epoch of the paper's LSTM on CPU (benchmarks/RESULTS.md).
+        # Epoch means, logged once in on_train_epoch_end: a ``self.log`` per step goes through Lightning's
+        # bookkeeping, a noticeable share of a small model's CPU epoch (benchmarks/one_off_timings.md).
         bs = batch["features"].shape[0]
         sums = self._train_sums
         for n, l in (*losses.items(), ("", loss)):

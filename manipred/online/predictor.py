@@ -100,9 +100,8 @@ class _ModelThreads:
     """Run the per-frame network step with ``threads`` intra-op threads and without oneDNN (CPU only).
 
     One frame through the recurrent model is a few small matrix products: splitting them over threads costs
-    more than it saves, and on a loaded machine every parallel region waits for the other core (measured on the
-    2-core dev box: an LSTM step 24 ms with 2 threads + oneDNN vs 0.05 ms single-threaded without). The
-    backbone keeps the process's thread count."""
+    more than it saves, and on a loaded machine every parallel region waits for the other core (timings in
+    ``benchmarks/one_off_timings.md``). The backbone keeps the process's thread count."""
 
     def __init__(self, threads: int | None, device: torch.device) -> None:
         self.threads = threads if device.type == "cpu" else None

@@ -43,11 +43,10 @@ Hand box (``hand_refine``, default on): a second algorithm on the same colour mo
 Settings: every argument is a field of :class:`CamShiftSettings` (defined once: the tracker's arguments,
 attributes and cache key).
 
-Speed (measured on the 2-core dev box): about 0.35 ms/frame at 320×240 and 0.6-0.7 ms/frame at 640×480
-while tracking (the 640×480 frame is shrunk to 320×240 first; 1.2 ms with ``work_width=0``, full resolution);
-a skin detection (start / re-detection) adds about 2 ms at the 320-px working size. ``hand_refine`` (motion
-cue, hand box) roughly doubles the tracking cost: about 1.7 vs 0.9 ms/frame at 320×240 measured under load
-in benchmarks/tracking_iou.md.
+Speed: a 640×480 frame is shrunk to the 320-px working width first (``work_width=0``: full resolution, about
+twice the cost); a skin detection (start / re-detection) costs more than a tracking step, and ``hand_refine``
+(motion cue, hand box) roughly doubles the tracking cost (benchmarks/tracking_iou.md,
+benchmarks/one_off_timings.md).
 
 Hints: only the first frame's hint is used (later ones are ignored), so the tracker is the same whether or
 not a dataset has box files beyond frame 0; use tracker ``boxes`` to follow the box files themselves.

@@ -28,8 +28,8 @@ hand was found on this frame), ``hand_present`` (found on this frame), ``hand_vi
 ``presence`` (the landmark model's score, 0 when it did not run) and ``detected`` (the detector ran).
 Hints (dataset boxes) are not used: the tracker is the same with or without box files.
 
-Cost at 640×480 on the 2-core dev box (one LiteRT thread, CPU time): about 7 ms a tracked frame (landmark
-model), 9 ms more for a detection; see benchmarks/tracking_iou.md.
+Cost: a detection costs more than a tracked frame (the landmark model alone), which is why the detector runs
+only when the hand is lost; figures in benchmarks/tracking_iou.md and benchmarks/one_off_timings.md.
 """
 from __future__ import annotations
 
