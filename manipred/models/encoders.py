@@ -141,9 +141,10 @@ class LSTMEncoder(_Recurrent):
 class GRUEncoder(_Recurrent):
     """Linear projection D->proj then a GRU.
 
-    Training on the CPU in fp32 (one layer) runs the recurrence through the compiled kernel (``recurrence.gru``
-    with one model: the same math as ``nn.GRU``, tested equal within float rounding), because PyTorch's CPU GRU
-    backward is several times slower (``python benchmarks/loso_speed.py --recurrence 20``). Inference, export,
+    Training on the CPU in fp32 (one layer) runs the recurrence through the compiled kernel
+    (``recurrence.gru`` with one model: the same math as ``nn.GRU``, tested equal within float rounding), because
+    PyTorch's CPU GRU backward is several times slower than the kernel's (``benchmarks/loso_speed.md``,
+    ``python benchmarks/loso_speed.py --recurrence 20``). Inference, export,
     other devices and dtypes use ``nn.GRU``."""
 
     cell = nn.GRU

@@ -123,8 +123,8 @@ class ManipulationModule(SequenceTask):
     def training_step(self, batch: dict, batch_idx: int) -> torch.Tensor:
         out = self(batch)
         loss, losses = self.loss(out, batch)
-        # Epoch means, logged once in on_train_epoch_end: a ``self.log`` per step costs ~1 ms each in
-        # Lightning's bookkeeping, ~12% of an epoch of the paper's LSTM on CPU (benchmarks/RESULTS.md).
+        # Epoch means, logged once in on_train_epoch_end: a ``self.log`` per step goes through Lightning's
+        # bookkeeping, a noticeable share of a small model's CPU epoch (benchmarks/one_off_timings.md).
         bs = batch["features"].shape[0]
         sums = self._train_sums
         for n, l in (*losses.items(), ("", loss)):
