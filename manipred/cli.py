@@ -86,6 +86,10 @@ def _dispatch(argv: list[str]) -> int:
         from manipred.commands import validate_dataset
 
         return validate_dataset(rest)
+    if cmd == "fit":
+        from manipred.crossval import fit_main
+
+        return fit_main(plugins.without_plugin_options(rest))
     if cmd in LIGHTNING:
         from manipred.lightning_cli import run_lightning
 

@@ -1,73 +1,77 @@
-"""Cross-validation: fit + test every fold through the same Lightning run as ``fit``, then aggregate.
+"""``fit`` and ``crossval``: a plan of one fold or of every fold of the split, trained by ``manipred.pipeline``.
 
-Layout: OUT/folds/<fold>/ (a normal run directory each: metrics.json, report.md, plots/, model.ckpt,
-config) and OUT/metrics.json (the mean over folds, with ``std`` and per-fold scalars), OUT/report.md,
-OUT/plots/, OUT/predictions.npz (all folds' test predictions). A fold with ``fold.done`` (JSON: fold name and
-wall seconds of its fit + test) is never redone. With ``lockstep`` (default: when the model supports it) the
-folds' models are first trained all at once (``manipred.lockstep_cv``); each fold's fit then loads its weights.
+fit writes its run directory (metrics.json, report.md, plots/, model.ckpt, config). crossval writes
+OUT/folds/<fold>/ (a fit's run directory each) and OUT/metrics.json (the mean over folds, with ``std`` and
+per-fold scalars), OUT/report.md, OUT/plots/, OUT/predictions.npz (all folds' test predictions). A fold with
+``fold.done`` is never redone, so ``crossval --folds F`` run as separate jobs into one OUT, then ``crossval``
+on OUT, aggregates the finished folds without training them again.
 """
 from __future__ import annotations
 
 import json
 import shutil
-import time
 from pathlib import Path
 from typing import Optional
 
 from manipred.contract import load_predictions, save_predictions
-from manipred.data.datamodule import SequenceDataModule
-from manipred.data.splits import select_fold
 from manipred.io import safe_filename, write_json, write_text
 
 SCALARS = ("acc_frame", "acc_video", "acc_video_macro", "auc_observed", "earliness", "hm", "force_mae", "force_rmse")
 
 
 def _fold_seconds(done: Path) -> float | None:
-    """Wall time of a fold's fit + test, as recorded in its ``fold.done`` (None for an older marker)."""
+    """Wall time of a fold's training share + tuning + test, as recorded in its ``fold.done``."""
     try:
         return json.loads(done.read_text()).get("seconds")
     except (ValueError, AttributeError):
         return None
 
 
+def fit_main(argv: list[str]) -> int:
+    """``manipred fit``: train the config's training fold (final model and the decision tuning's inner
+    models), tune, test on the held-out fold and write the results."""
+    from manipred.lightning_cli import parse_config, run_lightning
+    from manipred.pipeline import DONE, run
+
+    if any(a in ("-h", "--help") or a.startswith("--print_config") for a in argv):
+        return run_lightning(["fit", *argv])
+    cfg = parse_config(["fit", *argv])
+    ckpt, argv = _split_options(argv, ("--ckpt_path",))
+    out = Path(cfg.trainer.get("default_root_dir") or "runs/default")
+    resume = cfg.get("ckpt_path")
+    last = out / "checkpoints" / "last.ckpt"
+    if resume is None and last.is_file() and not (out / "metrics.json").is_file():
+        print(f"resuming the unfinished fit from {last}")
+        resume = str(last)
+    (out / DONE).unlink(missing_ok=True)  # fit always trains (crossval keeps its folds' markers)
+    run(argv, [(None, out)], cfg.get("lockstep"), resume=resume)
+    return 0
+
+
 def run_crossval(argv: list[str], data: dict, out: Path, only: list[str] | None = None,
                  lockstep: bool | None = None, plots: bool = True) -> dict:
+    from manipred.data.datamodule import SequenceDataModule
+    from manipred.data.splits import select_fold
     from manipred.evaluation.folds import aggregate
     from manipred.evaluation.plots import clear_figures, plot_all
     from manipred.evaluation.report import render_report
-    from manipred.lightning_cli import run_lightning
-    from manipred.loggers import crossval_group, crossval_group_name, log_crossval_metrics
+    from manipred.lightning_cli import summary_line
+    from manipred.loggers import crossval_group_name, log_crossval_metrics
+    from manipred.pipeline import DONE, run
 
     folds = SequenceDataModule(**data).all_folds()
     if only:
         folds = [select_fold(folds, int(x) if str(x).lstrip("-").isdigit() else x) for x in only]
     out = Path(out)
+    dirs = [(f.name, out / "folds" / safe_filename(f.name)) for f in folds]
+    for i, (name, fdir) in enumerate(dirs, 1):
+        if (fdir / DONE).is_file():
+            print(f"[{i}/{len(dirs)}] {name}: done before, skipped")
+    run(argv, dirs, lockstep, group=crossval_group_name(out))
     per_fold, seconds, all_preds = {}, {}, []
-    todo = [(f.name, out / "folds" / safe_filename(f.name)) for f in folds]
-    todo = [(name, fdir) for name, fdir in todo if not (fdir / "fold.done").is_file()]
-    t_lock, per, group = time.perf_counter(), 0.0, crossval_group_name(out)
-    if todo and lockstep is not False:
-        from manipred.lockstep_cv import pretrain
-
-        if pretrain(argv, todo, lockstep):
-            per = (time.perf_counter() - t_lock) / len(todo)  # the shared training, split evenly over its folds
-    for i, fold in enumerate(folds, 1):
-        fdir = out / "folds" / safe_filename(fold.name)
-        done = fdir / "fold.done"
-        if done.is_file():
-            print(f"[{i}/{len(folds)}] {fold.name}: done before, skipped")
-        else:
-            weights = fdir / "lockstep.pt"
-            extra = [f"--lockstep_weights={weights}"] if per and weights.is_file() else []
-            print(f"[{i}/{len(folds)}] {fold.name}: {'tune + test (trained in lockstep)' if extra else 'fit + test'}")
-            t0 = time.perf_counter()
-            with crossval_group(group):
-                run_lightning(["fit", *argv, f"--data.fold={fold.name}", f"--trainer.default_root_dir={fdir}",
-                               *extra])
-            write_json(done, {"fold": fold.name, "seconds": round(time.perf_counter() - t0 + per, 1)})
-            weights.unlink(missing_ok=True)
-        per_fold[fold.name] = json.loads((fdir / "metrics.json").read_text())
-        seconds[fold.name] = _fold_seconds(done)
+    for name, fdir in dirs:
+        per_fold[name] = json.loads((fdir / "metrics.json").read_text())
+        seconds[name] = _fold_seconds(fdir / DONE)
         all_preds += load_predictions(fdir / "predictions.npz")
     agg = aggregate(list(per_fold.values()))
     agg["folds"] = {name: {**{k: m.get(k) for k in SCALARS if k in m}, "seconds": seconds[name]}
@@ -78,16 +82,13 @@ def run_crossval(argv: list[str], data: dict, out: Path, only: list[str] | None 
         plot_all(all_preds, agg, out / "plots")
     else:
         clear_figures(out / "plots")
-    first = out / "folds" / safe_filename(folds[0].name)
-    cfgs = sorted(first.glob("lightning_logs/version_*/config.yaml"))
+    cfgs = sorted(dirs[0][1].glob("lightning_logs/version_*/config.yaml"))
     if cfgs:
         shutil.copyfile(cfgs[-1], out / "config.yaml")
     config_text = (out / "config.yaml").read_text() if (out / "config.yaml").is_file() else None
     title = f"manipred crossval: {len(folds)} folds ({out.name})"
     write_text(out / "report.md", render_report(agg, title, config_text, plots))
     log_crossval_metrics(agg, out)
-    from manipred.lightning_cli import summary_line
-
     print(summary_line(agg, out))
     return agg
 
@@ -98,9 +99,8 @@ def main(argv: list[str]) -> int:
     (every dotted override ``fit`` takes), once, before the first fold; ``--data.fold F`` means ``--folds [F]``."""
     from manipred.errors import ConfigError
     from manipred.lightning_cli import parse_config
-    from manipred.registry import plain
-
     from manipred.parsing import parser
+    from manipred.registry import plain
 
     p = parser("crossval", "Fit and test every fold of the config's split, then aggregate the metrics. Every other "
                             "option is fit's (--config, --trainer.max_epochs 5, --model.init_args.encoder.hidden 32, ...).")

@@ -1,5 +1,6 @@
-"""LightningCLI for fit/validate/test/predict; after fit it tunes the decision rule on the training fold
-(``manipred.inner_cv``), stores it in the checkpoint, tests on the held-out fold and writes results."""
+"""LightningCLI: the parser every command shares (fit's options, resolved and checked), and the validate/test/
+predict subcommands; ``fit`` and ``crossval`` build their folds through ``instantiate`` and train them in
+``manipred.pipeline``."""
 from __future__ import annotations
 
 import copy
@@ -15,14 +16,7 @@ from manipred.data.datamodule import SequenceDataModule
 
 
 class ConfigToLoggers(SaveConfigCallback):
-    """Saves config.yaml (as Lightning does) and logs the resolved config once, as ``config``, to each logger.
-    ``lockstep_weights`` (crossval's temporary file) is left out: the saved config refits the run."""
-
-    def setup(self, trainer, pl_module, stage: str) -> None:
-        if self.config.get("lockstep_weights"):
-            self.config = self.config.clone()
-            self.config.lockstep_weights = None
-        super().setup(trainer, pl_module, stage)
+    """Saves config.yaml (as Lightning does) and logs the resolved config once, as ``config``, to each logger."""
 
     def save_config(self, trainer, pl_module, stage: str) -> None:
         text = self.parser.dump(self.config, skip_none=False)
@@ -48,15 +42,12 @@ class ManipredCLI(LightningCLI):
         parser.add_dataclass_arguments(TuningConfig, "tuning", default=TuningConfig(),
                                        help="how fit tunes the decision rule (inner folds, objective, calibration)")
         parser.add_argument("--lockstep", type=Optional[bool], default=None,
-                            help="train the models in lockstep, in one process as stacked weights "
-                                 "(manipred.models.lockstep), when the model supports it. crossval: every fold's "
-                                 "final and inner tuning models, by default. fit: its inner tuning models, by "
-                                 "default on a GPU only. false: one Lightning fit each")
+                            help="train the run's models (every fold's final and inner tuning models) in lockstep, "
+                                 "in one process (manipred.models.lockstep), when all of them support it; by default "
+                                 "on the CPU, where it is measured faster. false: one Lightning fit each")
         parser.add_argument("--plots", type=bool, default=True,
                             help="write the figures (plots/) after testing; false: metrics.json, report.md and "
                                  "predictions.npz only, and no stale figure is left (quicker sweeps and checks)")
-        parser.add_argument("--lockstep_weights", type=Optional[str], default=None,
-                            help="(set by crossval) the fold's weights trained in lockstep: fit trains nothing")
         parser.set_defaults({"model": {"class_path": "manipred.models.module.ManipulationModule"}})
 
     def before_instantiate_classes(self) -> None:
@@ -65,7 +56,7 @@ class ManipredCLI(LightningCLI):
         from jsonargparse import Namespace
 
         cfg = self.config[self.subcommand] if self.subcommand else self.config
-        if self.subcommand in ("fit", None):  # fit and lockstep's instantiate. V+F: stage 1 (the force network)
+        if self.subcommand in ("fit", None):  # fit's instantiate. V+F: stage 1 (the force network)
             # is trained first when its checkpoint is missing
             init = cfg.model.get("init_args") if isinstance(cfg.model, Namespace) else None
             stage = init.get("force_stage") if isinstance(init, Namespace) else None
@@ -74,7 +65,7 @@ class ManipredCLI(LightningCLI):
         if cfg.trainer.get("logger") is None:  # not set by the user: CSV always + W&B offline
             cfg.trainer.logger = default_logger_specs(cfg.trainer.default_root_dir)
         callbacks = list(cfg.trainer.get("callbacks") or [])
-        if self.subcommand == "fit" and not any("ModelCheckpoint" in str(c.get("class_path", "")) for c in callbacks
+        if self.subcommand in ("fit", None) and not any("ModelCheckpoint" in str(c.get("class_path", "")) for c in callbacks
                                                 if isinstance(c, Namespace)):
             # RUN/checkpoints/last.ckpt after every epoch: an interrupted fit resumes from it (see before_fit)
             callbacks.append(Namespace(class_path="lightning.pytorch.callbacks.ModelCheckpoint", init_args=Namespace(
@@ -146,36 +137,6 @@ class ManipredCLI(LightningCLI):
 
             resolve_specs(self.parser._subcommands_action._name_parser_map[sub], self.config[sub])
 
-    def before_fit(self) -> None:
-        self._untrained = _detached_copy(self.model, self.trainer)  # inner-fold models for tuning the decision rule start from it
-        cfg = self.config_init["fit"]
-        self._untrained.manipred_lockstep = {"mode": cfg.get("lockstep")}
-        if cfg.get("lockstep_weights"):
-            self._load_lockstep(cfg["lockstep_weights"])
-            return
-        run = self._run_dir()
-        last = run / "checkpoints" / "last.ckpt"
-        if cfg.get("ckpt_path") is None and last.is_file() and not (run / "metrics.json").is_file():
-            print(f"resuming the unfinished fit from {last}")
-            cfg["ckpt_path"] = str(last)
-
-    def _load_lockstep(self, path: str) -> None:
-        """Crossval trained this fold's model (and its inner tuning models) in lockstep: load them, train nothing."""
-        from manipred.models.lockstep import read_weights
-
-        state = read_weights(path)
-        dm = self.datamodule
-        dm.setup("fit")
-        if [it["meta"]["seq_id"] for it in dm.train_items] != state["final_ids"]:
-            raise RuntimeError(f"{path}: trained on other sequences than this fold's training set")
-        self.model.build(dm.dims)
-        self.model.net.load_state_dict(state["final"])
-        self._lockstep_state = state
-        self._max_epochs = self.trainer.fit_loop.max_epochs  # restored in after_fit (the inner fits read it)
-        self.trainer.fit_loop.max_epochs = 0  # the weights are trained: the fit loop only sets up
-        if state.get("inner") is not None:
-            self._untrained.manipred_lockstep.update(inner=state["inner"], inner_ids=state["inner_ids"])
-
     def _run_dir(self) -> Path:
         return Path(self.trainer.default_root_dir)
 
@@ -207,44 +168,10 @@ class ManipredCLI(LightningCLI):
             return {"rule": rule.spec(), "tuning": None}
         return getattr(self.model, "manipred_decision", None) or {"rule": dict(UNTUNED_FALLBACK), "tuning": None}
 
-    def _tune_decision(self) -> None:
-        from manipred.inner_cv import tune_decision
-
-        cfg = self._cfg()
-        spec, tcfg, seed = tuning_settings(cfg)
-        record, oof = tune_decision(spec, self._untrained, self.datamodule, self.trainer, tcfg, seed)
-        self.model.manipred_decision = record
-        if oof and self.trainer.is_global_zero:  # what the rule was tuned on (training fold only), for re-tuning
-            from manipred.contract import save_predictions
-
-            save_predictions(oof, self._run_dir() / "tuning_predictions.npz")
-
     def _write(self, stage: str) -> None:
-        from manipred.results import write_results
-
-        from manipred.loggers import log_final_metrics
-
-        if not self.trainer.is_global_zero:
-            return
-        metrics = write_results(self.model.test_predictions, self._run_dir(), self._eval_settings(),
-                                title=f"manipred {stage}: {self._run_dir().name}", config_text=self._config_text(),
-                                decision=self._decision_record(), plots=self._cfg().get("plots", True))
-        log_final_metrics(self.trainer, metrics)
-        print(summary_line(metrics, self._run_dir()))
-
-    def after_fit(self) -> None:
-        if self.trainer.interrupted:
-            return
-        run = self._run_dir()
-        if getattr(self, "_max_epochs", None) is not None:  # trained in lockstep by crossval
-            from manipred.lockstep_fit import as_trained
-
-            self.trainer.fit_loop.max_epochs = self._max_epochs
-            as_trained(self.trainer, self.model, self._lockstep_state)
-        self._tune_decision()  # on the training fold only; stored in model.ckpt with the model
-        self.trainer.save_checkpoint(run / "model.ckpt", weights_only=False)  # said, so Lightning does not log it
-        self.trainer.test(self.model, datamodule=self.datamodule, verbose=False)
-        self._write("fit")
+        metrics = write_run(self, self.model, stage)
+        if metrics is not None:
+            print(summary_line(metrics, self._run_dir()))
 
     def after_test(self) -> None:
         self._write("test")
@@ -255,6 +182,21 @@ class ManipredCLI(LightningCLI):
         path = self._run_dir() / "predictions.npz"
         save_predictions(self.model.test_predictions, path)
         print(f"wrote {len(self.model.test_predictions)} sequence predictions to {path}")
+
+
+def write_run(cli: "ManipredCLI", model, stage: str, step: int | None = None) -> dict | None:
+    """The results of ``model``'s test predictions in the run directory (rank 0; None elsewhere), logged."""
+    from manipred.loggers import log_final_metrics
+    from manipred.results import write_results
+
+    if not cli.trainer.is_global_zero:
+        return None
+    run = cli._run_dir()
+    metrics = write_results(model.test_predictions, run, cli._eval_settings(), title=f"manipred {stage}: {run.name}",
+                            config_text=cli._config_text(), decision=cli._decision_record(),
+                            plots=cli._cfg().get("plots", True))
+    log_final_metrics(cli.trainer, metrics, step)
+    return metrics
 
 
 def train_force_stage(spec: dict) -> None:
@@ -276,7 +218,9 @@ def train_force_stage(spec: dict) -> None:
         raise ConfigError(f"model.init_args.force_stage.ckpt {ckpt} does not exist and no config to train it was given")
     seed = torch.initial_seed()  # the outer run's seed (LightningCLI seeded before this hook)
     print(f"V+F: training the force stage ({cfg}) into {ckpt.parent}")
-    run_lightning(["fit", "--config", str(cfg), f"--trainer.default_root_dir={ckpt.parent}"])
+    from manipred.crossval import fit_main
+
+    fit_main(["--config", str(cfg), f"--trainer.default_root_dir={ckpt.parent}"])
     L.seed_everything(seed, workers=True, verbose=False)
     if not ckpt.is_file():
         raise ConfigError(f"model.init_args.force_stage: training {cfg} did not produce {ckpt} (name it model.ckpt)")
@@ -287,7 +231,7 @@ def _cfg_of(config, sub):
     return config[sub] if sub else config
 
 
-def _detached_copy(model, trainer):
+def detached_copy(model, trainer):
     """A deep copy of ``model`` in which every reference to ``trainer``, its loggers and its data module is None:
     copying those would copy the loggers (each W&B logger copy re-attaches to the run and warns) and the data."""
     shared = [trainer, *trainer.loggers, getattr(trainer, "datamodule", None)]

@@ -134,12 +134,12 @@ def log_crossval_metrics(metrics: dict, out: str | Path) -> None:
         print(line)
 
 
-def log_final_metrics(trainer, metrics: dict) -> None:
-    """The scalar top-level metrics, under the same names as in metrics.json, to every logger; then close
-    the W&B run so the next run in this process (crossval, sweeps) gets its own."""
+def log_final_metrics(trainer, metrics: dict, step: int | None = None) -> None:
+    """The scalar top-level metrics, under the same names as in metrics.json, to every logger (at ``step``, by
+    default the trainer's); then close the W&B run so the next run in this process (crossval, sweeps) gets its own."""
     flat = _scalars(metrics)
     for logger in trainer.loggers:
-        logger.log_metrics(flat, step=trainer.global_step)
+        logger.log_metrics(flat, step=trainer.global_step if step is None else step)
         logger.save()
     finish_wandb(trainer)
 

@@ -85,18 +85,6 @@ def wanted(mode: bool | None) -> bool:
     return mode is True
 
 
-# -- weights trained for another process (crossval -> fit) ------------------------------------------------
-FORMAT = "manipred-lockstep-3"  # 3: the optimiser as its state_dict
-
-
-def read_weights(path) -> dict:
-    """A ``lockstep.pt`` written by ``manipred.lockstep_cv`` (final and inner models' state dicts, their items)."""
-    state = torch.load(path, map_location="cpu", weights_only=False)
-    if not isinstance(state, dict) or state.get("format") != FORMAT:
-        raise RuntimeError(f"{path}: not a manipred lockstep weights file")
-    return state
-
-
 def schedule(job: Job) -> list[np.ndarray]:
     """Job's batches in order, all epochs: what its Lightning DataLoader (EpochShuffle, no drop_last) yields."""
     sampler = EpochShuffle(len(job.items), job.seed)

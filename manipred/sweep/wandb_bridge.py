@@ -86,6 +86,6 @@ def run_command(cmd: list[str]) -> int:
         from manipred.crossval import main
 
         return main(args)
-    from manipred.lightning_cli import run_lightning
+    from manipred.crossval import fit_main
 
-    return run_lightning([cmd[0], *args])
+    return fit_main(args)
