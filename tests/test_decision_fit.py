@@ -119,8 +119,8 @@ def test_pinned_rule_trains_no_inner_models(tmp_path, monkeypatch):
     """A rule with every parameter given is not tuned: no inner fit, no tuning predictions."""
     from manipred import inner_cv
 
-    calls = []
-    monkeypatch.setattr(inner_cv, "out_of_fold_predictions", lambda *a, **k: calls.append(1) or [])
+    calls, real = [], inner_cv.inner_folds
+    monkeypatch.setattr(inner_cv, "inner_folds", lambda *a, **k: calls.append(1) or real(*a, **k))
     root = make_feature_dataset(tmp_path / "feats", subjects=2, reps=2)
     cfg = _config(tmp_path, root, tmp_path / "run", decision={"name": "stable", "k": 3, "threshold": 0.4})
     assert main(["fit", "--config", cfg]) == 0

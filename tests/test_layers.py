@@ -39,7 +39,7 @@ LAYERS: list[tuple[str, list[tuple[str, ...]]]] = [
     ("decision", [("manipred.decision",)]),
     ("evaluation", [("manipred.evaluation", "manipred.results")]),
     ("online", [("manipred.online",)]),
-    ("commands", [("manipred.lightning_cli", "manipred.inner_cv", "manipred.crossval", "manipred.lockstep_cv", "manipred.lockstep_fit",
+    ("commands", [("manipred.lightning_cli", "manipred.inner_cv", "manipred.crossval", "manipred.pipeline",
                    "manipred.sweep", "manipred.commands", "manipred.parsing", "manipred.typed_config", "manipred.cli",
                    "manipred.components",
                    "manipred.humanstudy", "manipred.annotate", "manipred.webpage", "manipred.tracking.export_boxes")]),

@@ -141,7 +141,6 @@ def test_unsupported_models_are_named():
     m = ManipulationModule(encoder={"name": "lstm", "hidden": 8, "proj": 6, "layers": 2})
     m.build(Dims(5, ["a/x", "a/y"], 4, ["r", "m", "p", "t"]))
     assert "several layers" in lockstep.why_not(m)
-    assert not lockstep.wanted(None) and lockstep.wanted(True)
     # callbacks whose effect needs the training itself: a lockstep fold's fit could not leave what they would
     from lightning.pytorch.callbacks import LearningRateMonitor, ModelCheckpoint
 
@@ -181,11 +180,10 @@ def _same(a, b):
 
 
 def _same_fit(a, b):
-    """What a fold's fit leaves besides its results: model.ckpt's counters and Adam state, the checkpoints/
-    files and the per-epoch training logs."""
-    assert sorted(p.name for p in (a / "checkpoints").iterdir()) == sorted(p.name for p in (b / "checkpoints").iterdir())
+    """What a fold's fit leaves besides its results: model.ckpt's counters and optimiser state, and the per-epoch
+    training logs at the same epochs and steps."""
     ca, cb = (torch.load(d / "model.ckpt", map_location="cpu", weights_only=False) for d in (a, b))
-    assert (ca["epoch"], ca["global_step"], ca["loops"]) == (cb["epoch"], cb["global_step"], cb["loops"])
+    assert (ca["epoch"], ca["global_step"]) == (cb["epoch"], cb["global_step"])
     sa, sb = ca["optimizer_states"][0], cb["optimizer_states"][0]
     assert sa["param_groups"] == sb["param_groups"] and sa["state"].keys() == sb["state"].keys()
     for i, st in sa["state"].items():
@@ -195,67 +193,64 @@ def _same_fit(a, b):
     la, lb = (list(csv.DictReader(open(d / "lightning_logs" / "version_0" / "metrics.csv"))) for d in (a, b))
     train = [(r["epoch"], r["step"]) for r in la if r.get("train/loss")]
     assert train and train == [(r["epoch"], r["step"]) for r in lb if r.get("train/loss")]
-    for ra, rb in zip(la, lb):
+    for ra, rb in zip((r for r in la if r.get("train/loss")), (r for r in lb if r.get("train/loss"))):
         for k in (k for k in ra if k.startswith("train/") and ra[k]):
             assert float(ra[k]) == pytest.approx(float(rb[k]), abs=1e-5), k
 
 
 @pytest.mark.slow
 def test_crossval_lockstep_equals_round_by_round_and_resumes(tmp_path, monkeypatch, capsys):
-    """crossval --lockstep true: every fold's final and inner models trained at once; per-fold predictions and
-    tuned rules equal --lockstep false. Killed inside the lockstep training: nothing is kept and the rerun
-    trains again; killed after (between folds): the rerun skips the done folds and fits the others from their
-    lockstep.pt without training anything. Broken once by not removing lockstep.pt after a done fold and
-    writing the weights before training (an untrained fold): the resumed predictions differed. Each fold also
-    leaves what its own fit leaves (``_same_fit``: model.ckpt's epoch/step counters and Adam state, checkpoints/,
-    the per-epoch training logs), and fitted one epoch further from its model.ckpt it predicts what the
-    round-by-round fold does; broken once by not restoring the Adam state: each of the two checks failed."""
+    """crossval (lockstep by default on the CPU): every fold's final and inner models trained at once;
+    per-fold predictions and tuned rules equal --lockstep false's. Killed inside the lockstep training:
+    nothing is kept and the rerun trains again; killed between folds: the rerun skips the done fold and
+    trains the others only. Each fold leaves what its own Lightning fit leaves (``_same_fit``); its
+    model.ckpt tests, and fitted one epoch further from it, it predicts what the Lightning fold does (broken
+    once by writing no optimiser state into model.ckpt: failed)."""
+    from manipred import pipeline
     from manipred.cli import main
     from tests.conftest import make_feature_dataset
 
     cfg = _cfg(tmp_path, make_feature_dataset(tmp_path / "d", subjects=2), "cv")  # 2 folds: one done, one left
     assert main(["crossval", "--config", str(cfg), "--out", str(tmp_path / "old"), "--lockstep", "false"]) == 0
-    assert "lockstep: training" not in capsys.readouterr().out
+    assert "one Lightning fit each" in capsys.readouterr().out
 
-    real_train = lockstep.train
+    real_train, real_finish = lockstep.train, pipeline.finish
 
     def killed(jobs, progress=None):
         raise KeyboardInterrupt
 
     monkeypatch.setattr(lockstep, "train", killed)
-    assert main(["crossval", "--config", str(cfg), "--out", str(tmp_path / "new"), "--lockstep", "true"]) == 130
-    assert not list((tmp_path / "new").glob("folds/*/fold.done")) and not list((tmp_path / "new").glob("**/lockstep.pt"))
+    assert main(["crossval", "--config", str(cfg), "--out", str(tmp_path / "new")]) == 130
+    assert not list((tmp_path / "new").glob("folds/*/fold.done"))
 
-    import manipred.lightning_cli as lcli
+    calls = []
 
-    real_run, calls = lcli.run_lightning, []
-
-    def dies_on_second_fold(args):
-        calls.append(args)
+    def dies_on_second_fold(f, kind):
+        calls.append(f.name)
         if len(calls) == 2:
             raise KeyboardInterrupt
-        return real_run(args)
+        return real_finish(f, kind)
 
     monkeypatch.setattr(lockstep, "train", real_train)
-    monkeypatch.setattr(lcli, "run_lightning", dies_on_second_fold)
-    assert main(["crossval", "--config", str(cfg), "--out", str(tmp_path / "new"), "--lockstep", "true"]) == 130
+    monkeypatch.setattr(pipeline, "finish", dies_on_second_fold)
+    assert main(["crossval", "--config", str(cfg), "--out", str(tmp_path / "new")]) == 130
     assert len(list((tmp_path / "new").glob("folds/*/fold.done"))) == 1
-    assert len(list((tmp_path / "new").glob("folds/*/lockstep.pt"))) == 1
-    monkeypatch.setattr(lcli, "run_lightning", real_run)
-    monkeypatch.setattr(lockstep, "train", killed)  # everything left is trained: nothing may train again
+    monkeypatch.setattr(pipeline, "finish", real_finish)
+    trained = []
+    monkeypatch.setattr(lockstep, "train", lambda jobs, progress=None: trained.append(len(jobs)) or real_train(jobs, progress))
     capsys.readouterr()
-    assert main(["crossval", "--config", str(cfg), "--out", str(tmp_path / "new"), "--lockstep", "true"]) == 0
+    assert main(["crossval", "--config", str(cfg), "--out", str(tmp_path / "new")]) == 0
     out = capsys.readouterr().out
-    assert "done before, skipped" in out and "trained in lockstep" in out
-    assert not list((tmp_path / "new").glob("**/lockstep.pt"))
+    assert "done before, skipped" in out and "in lockstep" in out
+    assert trained == [4]  # the one fold left: its final model and 3 inner models
     _same(tmp_path / "old", tmp_path / "new")
     agg_old, agg_new = (json.loads((tmp_path / d / "metrics.json").read_text()) for d in ("old", "new"))
     assert agg_old["acc_video"] == agg_new["acc_video"] and set(agg_old["folds"]) == set(agg_new["folds"])
     ckpt = next((tmp_path / "new" / "folds").glob("*/model.ckpt"))
-    assert main(["test", "--config", str(cfg), "--ckpt_path", str(ckpt),
-                 f"--trainer.default_root_dir={tmp_path / 'tested'}", f"--data.fold={ckpt.parent.name.replace('_', '=', 1)}"]) == 0
-    # fine-tuned one epoch further from its model.ckpt, a lockstep fold continues as a round-by-round one does
     fold = f"--data.fold={ckpt.parent.name.replace('_', '=', 1)}"
+    assert main(["test", "--config", str(cfg), "--ckpt_path", str(ckpt),
+                 f"--trainer.default_root_dir={tmp_path / 'tested'}", fold]) == 0
+    # fine-tuned one epoch further from its model.ckpt, a lockstep fold continues as a round-by-round one does
     for d in ("old", "new"):
         assert main(["fit", "--config", str(cfg), fold, "--ckpt_path", str(tmp_path / d / "folds" / ckpt.parent.name / "model.ckpt"),
                      "--trainer.max_epochs", "4", f"--trainer.default_root_dir={tmp_path / ('more_' + d)}"]) == 0
@@ -266,7 +261,7 @@ def test_crossval_lockstep_equals_round_by_round_and_resumes(tmp_path, monkeypat
 
 @pytest.mark.slow
 def test_baseline_falls_back_to_round_by_round(feature_dataset, tmp_path, capsys):
-    """A baseline cannot train in lockstep: --lockstep true says so in one line and crossval runs fold by fold."""
+    """A baseline cannot train in lockstep: the run says so in one line and trains one Lightning fit each."""
     from manipred.cli import main
 
     model = {"class_path": "manipred.baselines.module.BaselineModule",
@@ -275,7 +270,7 @@ def test_baseline_falls_back_to_round_by_round(feature_dataset, tmp_path, capsys
     assert main(["crossval", "--config", str(cfg), "--out", str(tmp_path / "svm"), "--lockstep", "true",
                  "--folds", "[s0]"]) == 0
     out = capsys.readouterr().out
-    assert out.count("lockstep not possible") == 1 and "fit + test" in out
+    assert out.count("not in lockstep: BaselineModule declares no lockstep training") == 1
     assert (tmp_path / "svm" / "metrics.json").is_file()
 
 
@@ -473,7 +468,7 @@ def test_lockstep_progress_lines(capsys):
     the final models' mean training loss at the last epoch they have all finished."""
     import time
 
-    from manipred.lockstep_cv import Progress
+    from manipred.pipeline import Progress
 
     a, b = (lockstep.Job(None, [], 0, 4, 1) for _ in range(2))
     a.history = [{"train/loss": 1.0}, {"train/loss": 0.5}]

@@ -18,10 +18,23 @@ class Encoder(nn.Module):
     """Base: ``forward(x, lengths)`` over a padded batch; ``step`` for one frame at a time.
 
     Capabilities an encoder declares (the training engine and export read them, never its class):
-    ``lockstep_reason()`` (None: it trains in lockstep through ``stacked_forward``).
+    ``lockstep_reason()`` (None: it trains in lockstep through ``stacked_forward``); ``export_state()`` and
+    ``export_step`` (the ONNX export's fixed-shape streaming state; the default refuses in one line).
     """
 
     out_dim: int
+
+    def export_state(self) -> list[tuple[str, tuple]]:
+        """[(name, shape with 'B' for the batch)] of the exported step's state (zeros start a sequence)."""
+        from manipred.errors import ConfigError
+
+        raise ConfigError(f"ONNX export: encoder {type(self).__name__} declares no fixed-shape streaming state "
+                          f"(export_state/export_step); lstm, gru and tcn do")
+
+    def export_step(self, x: torch.Tensor, state: list[torch.Tensor]) -> tuple[torch.Tensor, list[torch.Tensor]]:
+        """``step`` with the fixed-shape state of ``export_state`` (the same outputs)."""
+        h, new = self.step(x, tuple(state))
+        return h, list(new)
 
     def lockstep_reason(self) -> str | None:
         """Why this encoder cannot train in lockstep (None: it can)."""
@@ -84,6 +97,9 @@ class _Recurrent(Encoder):
         out, new = self.rnn(self.proj(x).unsqueeze(1), state if len(state) > 1 else state[0])
         return out[:, 0], (new if isinstance(new, tuple) else (new,))
 
+    def export_state(self):
+        return [(n, (self.layers, "B", self.hidden)) for n in self._state_names]
+
     def lockstep_reason(self) -> str | None:
         if self.layers != 1 or self.drop.p != 0:
             return f"encoder {type(self).__name__} with several layers or dropout"
@@ -123,6 +139,7 @@ class LSTMEncoder(_Recurrent):
     """Linear projection D->proj then an LSTM (the paper: proj 64, 1 layer, hidden 64 actions / 128 forces)."""
 
     cell = nn.LSTM
+    _state_names = ("h", "c")
 
     def initial_state(self, batch, device=None):
         z = torch.zeros(self.layers, batch, self.hidden, device=device)
@@ -148,6 +165,7 @@ class GRUEncoder(_Recurrent):
     other devices and dtypes use ``nn.GRU``."""
 
     cell = nn.GRU
+    _state_names = ("h",)
 
     @staticmethod
     def _input_bias(r):
@@ -209,3 +227,21 @@ class TCNEncoder(Encoder):
         buf = torch.cat([state[0], p.unsqueeze(2)], dim=2)[:, :, -self.receptive:]
         h = self._convs(buf)[:, :, -1] + self.res(p)
         return h, (buf,)
+
+    def export_state(self):
+        """The last R projected frames (R the receptive field, oldest first) and where they are real frames."""
+        return [("buffer", ("B", self._d_in, self.receptive)), ("valid", ("B", 1, self.receptive))]
+
+    def export_step(self, x, state):
+        """A fixed buffer whose empty slots every layer's output keeps at zero: what the offline pass's left
+        zero padding gives, so the outputs are the same as ``step``'s growing buffer."""
+        buf, valid = state
+        p = self.proj(x)
+        buf = torch.cat([buf[:, :, 1:], p.unsqueeze(2)], dim=2)
+        valid = torch.cat([valid[:, :, 1:], torch.ones_like(valid[:, :, :1])], dim=2)
+        z = buf * valid
+        for i, conv in enumerate(self.convs):
+            pad = (self.kernel - 1) * self.dilations[i]
+            y = torch.relu(conv(nn.functional.pad(z, (pad, 0)))) * valid
+            z = self.drop(y) + (z if i > 0 else 0)
+        return z[:, :, -1] + self.res(p), [buf, valid]

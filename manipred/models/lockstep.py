@@ -79,12 +79,6 @@ def why_not(module, trainer=None, datamodule=None) -> str | None:
     return None
 
 
-def wanted(mode: bool | None) -> bool:
-    """``fit``'s inner tuning models with ``--lockstep``: only when asked (``crossval`` trains in lockstep unless
-    ``--lockstep false``)."""
-    return mode is True
-
-
 def schedule(job: Job) -> list[np.ndarray]:
     """Job's batches in order, all epochs: what its Lightning DataLoader (EpochShuffle, no drop_last) yields."""
     sampler = EpochShuffle(len(job.items), job.seed)

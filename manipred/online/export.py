@@ -35,20 +35,14 @@ from torch import nn
 
 from manipred.errors import ConfigError
 from manipred.io import atomic_path
-from manipred.models.encoders import GRUEncoder, LSTMEncoder, TCNEncoder
 from manipred.models.network import append_forces
 
 
 def state_spec(encoder: nn.Module) -> list[tuple[str, tuple]]:
-    """[(name, shape with 'B' for the batch)] of an encoder's exported state."""
-    if isinstance(encoder, LSTMEncoder):
-        return [("h", (encoder.layers, "B", encoder.hidden)), ("c", (encoder.layers, "B", encoder.hidden))]
-    if isinstance(encoder, GRUEncoder):
-        return [("h", (encoder.layers, "B", encoder.hidden))]
-    if isinstance(encoder, TCNEncoder):
-        return [("buffer", ("B", encoder._d_in, encoder.receptive)), ("valid", ("B", 1, encoder.receptive))]
-    raise ConfigError(f"ONNX export: encoder {type(encoder).__name__} is not supported (lstm, gru, tcn are); "
-                      f"a plugin encoder needs its own fixed-shape step to be exported")
+    """[(name, shape with 'B' for the batch)] of an encoder's exported state, as the encoder declares it."""
+    if not hasattr(encoder, "export_state"):
+        raise ConfigError(f"ONNX export: encoder {type(encoder).__name__} is not a manipred Encoder")
+    return encoder.export_state()
 
 
 def initial_state(encoder: nn.Module, batch: int = 1) -> list[np.ndarray]:
@@ -57,7 +51,7 @@ def initial_state(encoder: nn.Module, batch: int = 1) -> list[np.ndarray]:
 
 
 class _EncoderStep(nn.Module):
-    """``encoder.step`` with a fixed-shape state (identical outputs)."""
+    """The encoder's declared fixed-shape step (``export_step``)."""
 
     def __init__(self, encoder: nn.Module) -> None:
         super().__init__()
@@ -65,23 +59,7 @@ class _EncoderStep(nn.Module):
         self.n_state = len(state_spec(encoder))
 
     def forward(self, x: torch.Tensor, state: list[torch.Tensor]) -> tuple[torch.Tensor, list[torch.Tensor]]:
-        enc = self.encoder
-        if isinstance(enc, TCNEncoder):
-            return self._tcn(x, state[0], state[1])
-        h, new = enc.step(x, tuple(state))
-        return h, list(new)
-
-    def _tcn(self, x, buf, valid):
-        enc = self.encoder
-        p = enc.proj(x)
-        buf = torch.cat([buf[:, :, 1:], p.unsqueeze(2)], dim=2)
-        valid = torch.cat([valid[:, :, 1:], torch.ones_like(valid[:, :, :1])], dim=2)
-        z = buf * valid
-        for i, conv in enumerate(enc.convs):
-            pad = (enc.kernel - 1) * enc.dilations[i]
-            y = torch.relu(conv(nn.functional.pad(z, (pad, 0)))) * valid  # empty slots stay zero (= padding)
-            z = enc.drop(y) + (z if i > 0 else 0)
-        return z[:, :, -1] + enc.res(p), [buf, valid]
+        return self.encoder.export_step(x, state)
 
 
 class _NetStep(nn.Module):
