@@ -31,9 +31,9 @@ import numpy as np
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
-from manipred.annotate.server import make_server  # noqa: E402
+from manipred.apps.annotate.server import make_server  # noqa: E402
 from manipred.data.video import iter_frames  # noqa: E402
-from manipred.webpage.serve import background  # noqa: E402
+from manipred.apps.webpage.serve import background  # noqa: E402
 from tests.browser import Browser  # noqa: E402
 
 CLIP = REPO / "tests" / "data" / "box.mp4"

@@ -24,8 +24,8 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from manipred import registry
-from manipred.backbones.torch_common import resize_patches
+from manipred.core import registry
+from manipred.features.backbones.torch_common import resize_patches
 
 PRECISIONS = ("fp32", "bf16", "bf16-autocast")
 

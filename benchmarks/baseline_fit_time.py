@@ -25,7 +25,7 @@ from pathlib import Path
 
 import numpy as np
 
-from manipred.baselines import HMMBaseline, SVMBaseline
+from manipred.models.baselines import HMMBaseline, SVMBaseline
 
 N_OBJ, N_ACT, LAT = 5, 5, 32
 

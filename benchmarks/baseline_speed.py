@@ -4,7 +4,7 @@ Previous (``--before``, reproduced in the subprocess by restoring the old calls)
 through libsvm's own kernel (``SVC.fit``, ``SVC.decision_function``); the GMM-HMM's class models fitted one after
 another in this process, and its emission densities computed with one hmmlearn call per class model. Today: the
 SVC fitted on its BLAS-computed Gram matrix and evaluated from BLAS kernel matrices
-(``manipred.baselines.kernel_svc``); the class models fitted side by side in worker processes (``n_jobs=-1``),
+(``manipred.models.baselines.kernel_svc``); the class models fitted side by side in worker processes (``n_jobs=-1``),
 and the emission densities of all class models computed at once (``hmm.emission_loglik``). Both run the same
 ``manipred`` command on the same cached features, one after the other, in their own subprocesses with fresh
 output folders, so each includes what a user waits for: the final fit, the 3 inner tuning fits, the decision
@@ -34,7 +34,7 @@ import numpy as np
 
 def as_before() -> None:
     """Run ``manipred`` (the remaining argv) with the baselines' previous code paths restored."""
-    from manipred.baselines import hmm, kernel_svc
+    from manipred.models.baselines import hmm, kernel_svc
 
     kernel_svc.fit = lambda svc, X, y, gram_max_mb: svc.fit(X, y)
     kernel_svc.decision_function = lambda svc, X: svc.decision_function(X)
@@ -47,7 +47,7 @@ def as_before() -> None:
         return out
 
     hmm.emission_loglik = emissions_one_by_one
-    from manipred.cli import main
+    from manipred.apps.cli import main
 
     sys.argv = ["manipred", *sys.argv[2:]]
     main()
@@ -76,7 +76,7 @@ def main() -> None:
     ap.add_argument("--write", default=None, help="append the results table to this Markdown file")
     ap.add_argument("--paths", nargs="+", default=["before", "today"], choices=["before", "today"])
     a = ap.parse_args()
-    from manipred.contract import load_predictions
+    from manipred.core.contract import load_predictions
 
     verb = "crossval" if a.crossval else "fit"
     rows = []
@@ -87,7 +87,7 @@ def main() -> None:
             shutil.rmtree(out, ignore_errors=True)
             out.parent.mkdir(parents=True, exist_ok=True)
             where = ["--out", str(out)] if a.crossval else ["--trainer.default_root_dir", str(out)]
-            head = [sys.executable, __file__, "--before"] if path == "before" else [sys.executable, "-m", "manipred.cli"]
+            head = [sys.executable, __file__, "--before"] if path == "before" else [sys.executable, "-m", "manipred.apps.cli"]
             load0 = os.getloadavg()[0]
             wall, rss = run([*head, verb, "--config", cfg, *where], Path(str(out) + ".log"))
             m = json.loads((out / "metrics.json").read_text())

@@ -18,10 +18,10 @@ import cv2
 import numpy as np
 
 from manipred.data.video import iter_frames
-from manipred.io import write_text
-from manipred.tracking.landmarks import HandLandmarker, landmark_box, landmarks_roi
-from manipred.tracking.palm import PalmDetector, palm_roi
-from manipred.tracking.tflite import LANDMARK_MODEL, PALM_MODEL
+from manipred.core.io import write_text
+from manipred.features.tracking.landmarks import HandLandmarker, landmark_box, landmarks_roi
+from manipred.features.tracking.palm import PalmDetector, palm_roi
+from manipred.features.tracking.tflite import LANDMARK_MODEL, PALM_MODEL
 
 CLIP = Path(__file__).resolve().parents[1] / "tests" / "data" / "box.mp4"
 

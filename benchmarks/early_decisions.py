@@ -22,7 +22,7 @@ from pathlib import Path
 
 import numpy as np
 
-from manipred.contract import load_predictions
+from manipred.core.contract import load_predictions
 from manipred.decision import build
 from manipred.decision.tuning import TuningConfig, tune
 from manipred.evaluation import evaluate

@@ -65,7 +65,7 @@ YAML
     if [ ${#tuning[@]} -gt 0 ]; then t=$(printf ', %s' "${tuning[@]}"); echo "tuning: {${t:2}}" >> "$run.yaml"; fi
 
     start=$(date +%s)
-    $PY -m manipred.cli fit --config "$run.yaml" > "$run.log" 2>&1
+    $PY -m manipred.apps.cli fit --config "$run.yaml" > "$run.log" 2>&1
     echo "$n $m: $(( $(date +%s) - start )) s  $(tail -1 "$run.log")" | tee -a "$OUT/times.txt"
   done
 done

@@ -101,7 +101,7 @@ def train_curve(run: Path) -> tuple[int, dict[int, float]]:
 
 def main(argv: list[str]) -> None:
     if argv[:1] == ["prefix"] and len(argv) > 1:
-        from manipred.contract import load_predictions
+        from manipred.core.contract import load_predictions
 
         print("run | " + " | ".join(f"{f:.0%}" for f in FRACS))
         for run in argv[1:]:

@@ -16,7 +16,7 @@ from pathlib import Path
 
 import numpy as np
 
-from manipred.contract import load_predictions
+from manipred.core.contract import load_predictions
 from manipred.decision import build
 from manipred.decision.outcomes import Precomputed
 from manipred.decision.tuning import TuningConfig, tune

@@ -20,7 +20,7 @@ from pathlib import Path
 
 import numpy as np
 
-from manipred.contract import load_predictions
+from manipred.core.contract import load_predictions
 from manipred.decision import UNTUNED_FALLBACK, build
 from manipred.decision.outcomes import hm, outcomes
 from manipred.decision.tuning import TuningConfig, tune

@@ -48,8 +48,8 @@ import cv2
 import numpy as np
 import torch
 
-from manipred import registry
-from manipred import synth
+from manipred.core import registry
+from manipred.data import synth
 from manipred.features.cache import CropConfig, _PatchSequences, extract
 from manipred.data.manifest import load_dataset
 

@@ -15,8 +15,8 @@ from pathlib import Path
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-from manipred.baselines import HMMBaseline  # noqa: E402
-from manipred.baselines import hmm as hmm_mod  # noqa: E402
+from manipred.models.baselines import HMMBaseline  # noqa: E402
+from manipred.models.baselines import hmm as hmm_mod  # noqa: E402
 from tests.test_degenerate_fits import quantised_set  # noqa: E402
 
 

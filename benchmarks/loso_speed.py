@@ -58,7 +58,7 @@ def run(args: list[str], log: Path, env: dict | None = None) -> tuple[float, flo
     log.parent.mkdir(parents=True, exist_ok=True)
     t = time.perf_counter()
     with open(log, "w") as f:
-        p = subprocess.Popen([sys.executable, "-m", "manipred.cli", *args], stdout=f, stderr=subprocess.STDOUT,
+        p = subprocess.Popen([sys.executable, "-m", "manipred.apps.cli", *args], stdout=f, stderr=subprocess.STDOUT,
                              env={**os.environ, **(env or {})})
         _, status, usage = os.wait4(p.pid, 0)
     wall = time.perf_counter() - t
@@ -70,7 +70,7 @@ def run(args: list[str], log: Path, env: dict | None = None) -> tuple[float, flo
 def _lockstep_step(net, N: int, kind: str = "lstm"):
     """A training step of N lockstep copies of ``net`` (a ``kind`` encoder; stacked weights, lockstep's Adam) on a
     stacked batch."""
-    from manipred.models import lockstep
+    from manipred.training import lockstep
     from manipred.models.stacked import stacked_forward, stacked_loss
 
     P = {n: torch.stack([p.detach()] * N).requires_grad_(True) for n, p in net.named_parameters()}
@@ -321,8 +321,8 @@ def main() -> None:
         return
     import yaml
 
-    from manipred.contract import load_predictions
-    from manipred.data.datamodule import SequenceDataModule
+    from manipred.core.contract import load_predictions
+    from manipred.features.datamodule import SequenceDataModule
     from manipred.data.splits import select_fold
 
     from manipred.models.lstm_kernel import kernel, why
@@ -345,7 +345,7 @@ def main() -> None:
     # inner tuning models only where there is an action decision to tune (a force-only model has none)
     k_inner = int((cfg.get("tuning") or {}).get("k_inner", 3)) if "action" in heads else 0
     frames = 0  # valid training frames per epoch, all models (final + inner)
-    from manipred.inner_cv import inner_folds
+    from manipred.training.inner_cv import inner_folds
 
     for f in folds:
         sel = select_fold(folds, f.name)

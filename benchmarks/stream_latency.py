@@ -35,13 +35,13 @@ import cv2
 import numpy as np
 import torch
 
-from manipred import registry
+from manipred.core import registry
 from manipred.features.cache import CropConfig
 from manipred.data.video import open_source
-from manipred.io import write_text
+from manipred.core.io import write_text
 from manipred.models.network import ManipulationNet
-from manipred.online.predictor import NetStepper, OnlinePredictor
-from manipred.tracking.crop import crop_patch
+from manipred.apps.online.predictor import NetStepper, OnlinePredictor
+from manipred.features.tracking.crop import crop_patch
 
 CONFIGS = [  # (label, backbone spec, timed frames, torch threads: None = --threads)
     ("hog", {"name": "hog"}, None, None),

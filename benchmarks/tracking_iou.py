@@ -36,12 +36,12 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from manipred import synth
+from manipred.data import synth
 from manipred.data.manifest import load_dataset, read_boxes
 from manipred.data.video import read_frames
-from manipred.errors import ConfigError
-from manipred.tracking.camshift import CamShiftTracker
-from manipred.tracking.evaluate import box_iou
+from manipred.core.errors import ConfigError
+from manipred.features.tracking.camshift import CamShiftTracker
+from manipred.features.tracking.evaluate import box_iou
 
 VARIANTS = {
     "previous (hand_refine=False)": dict(hand_refine=False),

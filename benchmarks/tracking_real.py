@@ -22,12 +22,12 @@ from pathlib import Path  # noqa: E402
 import numpy as np  # noqa: E402
 import torch  # noqa: E402
 
-from manipred import registry  # noqa: E402
+from manipred.core import registry  # noqa: E402
 from manipred.features.cache import CropConfig  # noqa: E402
 from manipred.data.video import iter_frames  # noqa: E402
 from manipred.models.network import ManipulationNet  # noqa: E402
-from manipred.online.predictor import NetStepper, OnlinePredictor  # noqa: E402
-from manipred.tracking.evaluate import box_iou  # noqa: E402
+from manipred.apps.online.predictor import NetStepper, OnlinePredictor  # noqa: E402
+from manipred.features.tracking.evaluate import box_iou  # noqa: E402
 
 REPO = Path(__file__).resolve().parents[1]
 CLIP = REPO / "tests" / "data" / "box.mp4"

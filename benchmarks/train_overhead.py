@@ -112,7 +112,7 @@ def machine() -> dict:
 # ------------------------------------------------------------------------------------------------ data
 def make_dataset(root: Path) -> Path:
     """625 structured 4096-d sequences, features only, in the manipred layout (cf. make_feature_dataset)."""
-    from manipred.synth import actions as A
+    from manipred.data.synth import actions as A
     from manipred.data.manifest import write_dataset
 
     stamp = root / "bench_params.json"
@@ -248,7 +248,7 @@ def run_framework(cfg: Path, work: Path, epochs: int, k: int, profile: Path | No
     run_dir = work / f"run{k}"
     cfg_k = work / f"cfg{k}.yaml"
     cfg_k.write_text(cfg.read_text().replace("CLOCK", str(clock)).replace("PROFILE", str(profile) if profile else "null"))
-    cmd = [sys.executable, "-m", "manipred.cli", "fit",
+    cmd = [sys.executable, "-m", "manipred.apps.cli", "fit",
            "--config", str(cfg_k), f"--trainer.max_epochs={epochs}", f"--trainer.default_root_dir={run_dir}"]
     t0 = time.perf_counter()
     p = subprocess.run(cmd, env=env(), capture_output=True, text=True, cwd=work)
@@ -305,7 +305,7 @@ def data_path(root: Path, repeats: int) -> dict:
     import torch
     from lightning.fabric.utilities.apply_func import move_data_to_device
 
-    from manipred.data.datamodule import SequenceDataModule, collate
+    from manipred.features.datamodule import SequenceDataModule, collate
 
     dm = SequenceDataModule(dataset={"name": "manifest", "root": str(root)}, split="loso", fold=-1,
                             label_space="object", batch_size=10)

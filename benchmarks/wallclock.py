@@ -22,8 +22,8 @@ import numpy as np
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
-from manipred.tracking.camshift import CamShiftTracker  # noqa: E402
-from manipred.tracking.crop import crop_patch  # noqa: E402
+from manipred.features.tracking.camshift import CamShiftTracker  # noqa: E402
+from manipred.features.tracking.crop import crop_patch  # noqa: E402
 from tests.test_tracking import synthetic  # noqa: E402
 
 
@@ -47,7 +47,7 @@ def camshift_ms(frames) -> float:
 def quickstart_s() -> float:
     with tempfile.TemporaryDirectory() as d:
         t = time.perf_counter()
-        subprocess.run([sys.executable, "-m", "manipred.cli", "fit", "--config", str(REPO / "configs" / "quickstart.yaml")],
+        subprocess.run([sys.executable, "-m", "manipred.apps.cli", "fit", "--config", str(REPO / "configs" / "quickstart.yaml")],
                        cwd=d, check=True, capture_output=True)
         return time.perf_counter() - t
 

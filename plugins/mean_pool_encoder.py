@@ -7,7 +7,7 @@ import torch
 from torch import nn
 
 from manipred.models.encoders import Encoder
-from manipred.registry import register
+from manipred.core.registry import register
 
 
 @register("encoder", "running_mean")

@@ -17,11 +17,11 @@ import cv2
 import numpy as np
 import pytest
 
-from manipred.annotate.server import make_server
-from manipred.annotate.boxfile import BoxFile
-from manipred.cli import main
+from manipred.apps.annotate.server import make_server
+from manipred.apps.annotate.boxfile import BoxFile
+from manipred.apps.cli import main
 from manipred.data.boxes import read_boxes_file
-from manipred.webpage.serve import background
+from manipred.apps.webpage.serve import background
 from tests.browser import CHROMIUM, INSTALL_HINT, Browser, BrowserError
 from tests.conftest import BOX_MP4, REPO
 
@@ -148,7 +148,7 @@ def test_save_changes_only_its_row(server, root):
 def test_manifest_without_label_columns(tmp_path):
     """No touch_frame column (allowed: all unknown) and no action column yet: the page shows both missing and
     a save adds the columns, empty for the other rows; the dataset loader reads the result."""
-    from manipred.annotate.server import AnnotateApi
+    from manipred.apps.annotate.server import AnnotateApi
     from manipred.data.manifest import load_dataset
 
     root = make_root(tmp_path / "ds")
@@ -172,7 +172,7 @@ def test_save_is_atomic(server, root, monkeypatch):
     one removed, an edited one restored) and leaves no temp file.
     Broken on purpose: writing manifest.csv in place (``path.write_text``) fails the first assertion; not
     restoring the box file fails the second."""
-    import manipred.io as mio
+    import manipred.core.io as mio
 
     before = (root / "manifest.csv").read_bytes()
     boxes_c = (root / "boxes" / "c.csv").read_bytes()
@@ -287,7 +287,7 @@ def test_writes_only_from_this_page(server, root):
     assert status == 403 and "not this page" in body["error"]
     assert request(server, "api/save", ok, {"Host": f"evil.example:{server.server_port}"})[0] == 403
     assert request(server, "api/save", ok, {"Origin": server.base.rstrip("/")})[0] == 200
-    from manipred.humanstudy.serve import make_server as study_server
+    from manipred.apps.humanstudy.serve import make_server as study_server
 
     (root / "study").mkdir()
     (root / "study" / "index.html").write_text("<p>x</p>")
@@ -319,7 +319,7 @@ def test_command_serves_and_stops_on_ctrl_c(root):
     """Started with SIGINT ignored, as any command started with ``&`` from a script is (and as this test was
     whenever the suite itself ran that way): Ctrl-C must still stop the server. Broken on purpose: without
     ``webpage.serve.run`` setting the handler, the command never stops."""
-    proc = subprocess.Popen([sys.executable, "-m", "manipred.cli", "annotate", str(root), "--port", "0",
+    proc = subprocess.Popen([sys.executable, "-m", "manipred.apps.cli", "annotate", str(root), "--port", "0",
                              "--no-browser"], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=REPO,
                             preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_IGN))
     try:

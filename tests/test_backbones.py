@@ -7,11 +7,11 @@ import numpy as np
 import pytest
 import torch
 
-from manipred import registry
-from manipred.backbones.efficientnet_lite import (TIMM_NAME, build_efficientnet_lite0, map_lite0_state_dict,
+from manipred.core import registry
+from manipred.features.backbones.efficientnet_lite import (TIMM_NAME, build_efficientnet_lite0, map_lite0_state_dict,
                                                   shipped_weights_path)
-from manipred.backbones.torch_common import resize_patches
-from manipred.errors import ConfigError
+from manipred.features.backbones.torch_common import resize_patches
+from manipred.core.errors import ConfigError
 
 torch.set_num_threads(min(2, torch.get_num_threads()))
 skd = pytest.importorskip("skimage.data")
@@ -222,7 +222,7 @@ def test_timm_random_weights_file_and_cache(tmp_path):
     # an existing Hugging Face cache entry is found offline
     from safetensors.torch import save_file
 
-    from manipred.backbones.timm_backbone import _pretrained_cfg
+    from manipred.features.backbones.timm_backbone import _pretrained_cfg
 
     hub_id = _pretrained_cfg("resnet18").hf_hub_id
     repo = tmp_path / "hf" / f"models--{hub_id.replace('/', '--')}"
@@ -279,7 +279,7 @@ def test_auto_precision_is_bf16_only_where_the_device_computes_it_natively(monke
     CPU without native bf16 warns. Broken on purpose: resolving auto to bf16 always fails the second half."""
     from pathlib import Path
 
-    from manipred.backbones import torch_common
+    from manipred.features.backbones import torch_common
 
     flags = Path("/proc/cpuinfo").read_text().split() if Path("/proc/cpuinfo").is_file() else None
     if flags is not None:

@@ -12,8 +12,8 @@ import numpy as np
 import pytest
 import yaml
 
-from manipred.cli import main
-from manipred import synth
+from manipred.apps.cli import main
+from manipred.data import synth
 from manipred.data.manifest import write_dataset
 from tests.conftest import make_feature_dataset
 
@@ -143,7 +143,7 @@ def _baseline(edit_data=None, name="hmm"):
             edit_data(root)
         p = config(tmp, root)
         cfg = yaml.safe_load(p.read_text())
-        cfg["model"] = {"class_path": "manipred.baselines.module.BaselineModule", "init_args": {"baseline": name}}
+        cfg["model"] = {"class_path": "manipred.models.baselines.module.BaselineModule", "init_args": {"baseline": name}}
         p.write_text(yaml.safe_dump(cfg))
         return ["fit", "--config", str(p)]
     return setup
@@ -172,7 +172,7 @@ PLUGIN = """
 import torch
 from torch import nn
 from manipred.models.encoders import Encoder
-from manipred.registry import register
+from manipred.core.registry import register
 
 
 @register("encoder", "bad_input_mean")
@@ -189,7 +189,7 @@ class BadInputMean(Encoder):
 
 def _ckpt_plugin_missing(tmp, videos):
     """Fit with an encoder from a plugin, then stream its checkpoint without --plugins."""
-    from manipred import registry
+    from manipred.core import registry
 
     (tmp / "plug.py").write_text(PLUGIN)
     p = config(tmp / "fit", feats(tmp))
@@ -360,7 +360,7 @@ def test_bad_input(case, tmp_path, videos, capsys):
 
 
 def test_disk_full_while_writing_cache(tmp_path, videos, capsys, monkeypatch):
-    import manipred.io as mio
+    import manipred.core.io as mio
 
     def full(*a, **k):
         raise OSError(errno.ENOSPC, "No space left on device")

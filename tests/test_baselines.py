@@ -8,9 +8,9 @@ import numpy as np
 import pytest
 from scipy.special import softmax
 
-from manipred.baselines import HMMBaseline, PCAStep, SVMBaseline
-from manipred.baselines.base import _is_plain
-from manipred.errors import ConfigError
+from manipred.models.baselines import HMMBaseline, PCAStep, SVMBaseline
+from manipred.models.baselines.base import _is_plain
+from manipred.core.errors import ConfigError
 
 C, D = 5, 200
 SVM_KW = dict(window=12, stride=3, pca_components=24)
@@ -142,7 +142,7 @@ def test_hmm_class_models_do_not_depend_on_the_worker_processes(hmm, data):
 
 
 def test_degenerate_fit_error_crosses_from_a_worker_process_intact():
-    from manipred.baselines.base import DegenerateFitError
+    from manipred.models.baselines.base import DegenerateFitError
     e = DegenerateFitError("hmm", "a variance collapsed", 2, ["a", "b", "c"])
     back = pickle.loads(pickle.dumps(e))
     assert type(back) is DegenerateFitError and str(back) == str(e) and back.class_index == 2
@@ -276,7 +276,7 @@ def test_config_errors_and_registry():
         HMMBaseline(n_jobs=0)
     with pytest.raises(ConfigError, match="gram_max_mb"):
         SVMBaseline(gram_max_mb=-1)
-    from manipred import registry
+    from manipred.core import registry
     assert registry._REGISTRY["baseline"]["svm"].factory is SVMBaseline
     assert registry._REGISTRY["baseline"]["hmm"].factory is HMMBaseline
     registry.check_kwargs("baseline", "svm", SVMBaseline, {"window": 36, "C": 2.0})
@@ -290,7 +290,7 @@ def test_config_errors_and_registry():
 def test_hmm_emissions_of_every_class_at_once_are_hmmlearns(cov, monkeypatch):
     """``emission_loglik`` computes all class models together; each model's own ``_compute_log_likelihood`` is
     the reference, also for models of different sizes (padded with -inf) and in chunks of frames."""
-    from manipred.baselines import hmm as hmm_mod
+    from manipred.models.baselines import hmm as hmm_mod
 
     rng = np.random.default_rng(7)
     seqs = [rng.normal(size=(30, 4)) + c for c in range(3) for _ in range(3)]

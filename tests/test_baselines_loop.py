@@ -13,8 +13,8 @@ import numpy as np
 import pytest
 import yaml
 
-from manipred.cli import main
-from manipred.contract import load_predictions
+from manipred.apps.cli import main
+from manipred.core.contract import load_predictions
 from manipred.data.manifest import write_dataset
 from tests.conftest import PINNED_RULE, make_feature_dataset
 
@@ -33,7 +33,7 @@ def _odd_dataset(root):
 def _config(tmp, root, name, decision=None, **trainer):
     cfg = {"plots": False, "trainer": {"max_epochs": 1, "default_root_dir": str(tmp / name), "accelerator": "cpu", **trainer},
            "data": {"dataset": {"name": "manifest", "root": str(root)}, "batch_size": 4},
-           "model": {"class_path": "manipred.baselines.module.BaselineModule",
+           "model": {"class_path": "manipred.models.baselines.module.BaselineModule",
                      "init_args": {"baseline": {"name": "svm", "window": 8, "stride": 2, "pca_components": 8}}}}
     if decision is not None:
         cfg["decision"] = decision
@@ -52,7 +52,7 @@ def test_svm_under_ddp_equals_single_process(tmp_path):
     assert n_test == 17
     assert main(["fit", "--config", str(_config(tmp_path, root, "single"))]) == 0
     env = {**os.environ, "OMP_NUM_THREADS": "1", "MANIPRED_WANDB": "0"}
-    out = subprocess.run([sys.executable, "-m", "manipred.cli", "fit", "--config",
+    out = subprocess.run([sys.executable, "-m", "manipred.apps.cli", "fit", "--config",
                           str(_config(tmp_path, root, "ddp", strategy="ddp", devices=2))],
                          capture_output=True, text=True, env=env, timeout=300)
     assert out.returncode == 0, out.stderr[-3000:]
@@ -73,8 +73,8 @@ def test_no_held_out_subject_reaches_the_baseline(tmp_path, monkeypatch):
     """A spy on ``BaselineModule.training_step`` and on the baseline's ``fit``: every subject seen is a training
     subject, and the fit gets each training sequence exactly once. Seen failing when the module also fitted on
     the test fold (``_fit`` given ``trainer.datamodule.test_items`` appended): s2 reached the fit."""
-    from manipred.baselines.module import BaselineModule
-    from manipred.baselines.svm import SVMBaseline
+    from manipred.models.baselines.module import BaselineModule
+    from manipred.models.baselines.svm import SVMBaseline
     from manipred.data.manifest import load_dataset
 
     root, _ = _odd_dataset(tmp_path / "feats")

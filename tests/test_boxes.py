@@ -4,10 +4,10 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from manipred.cli import main
+from manipred.apps.cli import main
 from manipred.data.boxes import convert_box_file, coverage, read_boxes_file, to_xyxy
 from manipred.data.manifest import load_dataset, read_boxes, write_dataset
-from manipred.errors import DataError
+from manipred.core.errors import DataError
 
 
 def test_missing_rows_empty_nan_and_visible(tmp_path):

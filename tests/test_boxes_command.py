@@ -11,9 +11,9 @@ import numpy as np
 import pytest
 import yaml
 
-from manipred.cli import main
+from manipred.apps.cli import main
 from manipred.data.manifest import load_dataset, read_boxes, write_dataset
-from manipred.errors import DataError
+from manipred.core.errors import DataError
 from tests.conftest import BOX_MP4, REPO
 
 
@@ -72,7 +72,7 @@ def test_boxes_command_then_boxes_tracker_reuses_them(tmp_path, capsys):
     a = np.loadtxt(root / "boxes-mediapipe" / "a.csv", delimiter=",", skiprows=1)
     assert a.shape == (15, 5) and (a[:, 4] == 1).all()
     ref = np.loadtxt(REPO / "tests" / "data" / "box_hands.csv", delimiter=",", skiprows=1)[:15, 1:5]
-    from manipred.tracking.evaluate import box_iou
+    from manipred.features.tracking.evaluate import box_iou
 
     assert (box_iou(a[:, :4], ref) > 0.5).all()
     ds = load_dataset(root)
@@ -103,7 +103,7 @@ def test_real_clip_config_extract_fit_stream(tmp_path, capsys):
                  "--jsonl", str(jl), "--max-frames", "40", "--video", str(tmp_path / "o.mp4")]) == 0
     recs = [json.loads(x) for x in jl.read_text().splitlines()]
     assert len(recs) == 40 and all(r["hand_visible"] is True for r in recs)
-    from manipred.tracking.evaluate import box_iou
+    from manipred.features.tracking.evaluate import box_iou
 
     ref = np.loadtxt(REPO / "tests" / "data" / "box_hands.csv", delimiter=",", skiprows=1)[:40, 1:5]
     assert (box_iou(np.array([r["box"] for r in recs]), ref) > 0.5).mean() >= 0.9

@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 import yaml
 
-from manipred import synth
+from manipred.data import synth
 from manipred.features.cache import CropConfig, extract
 from manipred.data.manifest import load_dataset
 
@@ -41,7 +41,7 @@ def test_extract_killed_midway_resumes_without_redoing(tiny, tmp_path):
     cfg.write_text(yaml.safe_dump({"data": {"dataset": {"name": "manifest", "root": str(tiny)},
                                             "tracker": "camshift", "backbone": {"name": "hog", "input_size": 128},
                                             "cache_dir": str(tmp_path / "cache")}}))
-    cmd = [sys.executable, "-m", "manipred.cli", "extract", "--config", str(cfg)]
+    cmd = [sys.executable, "-m", "manipred.apps.cli", "extract", "--config", str(cfg)]
     proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, start_new_session=True)
     n_total = len(load_dataset(tiny).records)
     deadline = time.time() + 120

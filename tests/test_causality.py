@@ -6,9 +6,9 @@ import pytest
 import torch
 import yaml
 
-from manipred.cli import main
-from manipred.data.datamodule import SequenceDataModule, collate
-from manipred.online.predictor import load_module
+from manipred.apps.cli import main
+from manipred.features.datamodule import SequenceDataModule, collate
+from manipred.apps.online.predictor import load_module
 from tests.conftest import make_feature_dataset
 
 pytestmark = pytest.mark.slow
@@ -18,8 +18,8 @@ MODELS = {
     "gru": ("manipred.models.module.ManipulationModule", {"encoder": {"name": "gru", "hidden": 8, "proj": 8}}),
     "tcn": ("manipred.models.module.ManipulationModule",
             {"encoder": {"name": "tcn", "hidden": 8, "proj": 8, "levels": 3}}),
-    "svm": ("manipred.baselines.module.BaselineModule", {"baseline": {"name": "svm", "pca_components": 8}}),
-    "hmm": ("manipred.baselines.module.BaselineModule",
+    "svm": ("manipred.models.baselines.module.BaselineModule", {"baseline": {"name": "svm", "pca_components": 8}}),
+    "hmm": ("manipred.models.baselines.module.BaselineModule",
             {"baseline": {"name": "hmm", "pca_components": 4, "n_states": 2, "n_mix": 1}}),
 }
 

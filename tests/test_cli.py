@@ -6,7 +6,7 @@ import sys
 import pytest
 import yaml
 
-from manipred.cli import main
+from manipred.apps.cli import main
 from tests.conftest import REPO
 
 
@@ -75,7 +75,7 @@ def test_plugin_from_folder_trains(tmp_path, feature_dataset):
 
 @pytest.mark.slow
 def test_list_and_validate_subprocess(feature_dataset):
-    run = lambda *a: subprocess.run([sys.executable, "-m", "manipred.cli", *a], capture_output=True, text=True)  # noqa
+    run = lambda *a: subprocess.run([sys.executable, "-m", "manipred.apps.cli", *a], capture_output=True, text=True)  # noqa
     out = run("list", "backbone")
     assert out.returncode == 0 and "hog" in out.stdout and "efficientnet_lite0" in out.stdout
     ok = run("validate", str(feature_dataset))

@@ -7,7 +7,7 @@ from pathlib import Path
 import pytest
 import yaml
 
-from manipred.cli import main
+from manipred.apps.cli import main
 from tests.conftest import REPO
 
 CONFIGS = sorted(p for p in (REPO / "configs").rglob("*.yaml") if "sweeps" not in p.parts)

@@ -1,11 +1,11 @@
-"""Small conventions with one home each: the "object/action" class name (``manipred.contract``), the file-name
-sanitiser (``manipred.io``), the finger order (``contract.FINGERS``) and small modules (< 450 lines)."""
+"""Small conventions with one home each: the "object/action" class name (``manipred.core.contract``), the file-name
+sanitiser (``manipred.core.io``), the finger order (``contract.FINGERS``) and small modules (< 450 lines)."""
 from __future__ import annotations
 
 import re
 
-from manipred.contract import FINGERS, class_name, split_class
-from manipred.io import safe_filename
+from manipred.core.contract import FINGERS, class_name, split_class
+from manipred.core.io import safe_filename
 from tests.conftest import REPO
 
 PACKAGE = REPO / "manipred"

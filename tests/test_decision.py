@@ -4,13 +4,13 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from manipred import registry
-from manipred.contract import SequencePrediction
+from manipred.core import registry
+from manipred.core.contract import SequencePrediction
 from manipred.decision import build
 from manipred.decision.calibration import fit_temperature
 from manipred.decision.outcomes import Precomputed, outcomes, summary
 from manipred.decision.tuning import TuningConfig, tune
-from manipred.errors import ConfigError
+from manipred.core.errors import ConfigError
 from manipred.evaluation import evaluate
 from manipred.evaluation.decisions import curve_auc, ece
 

@@ -8,8 +8,8 @@ import pytest
 import torch
 import yaml
 
-from manipred.cli import main
-from manipred.contract import load_predictions
+from manipred.apps.cli import main
+from manipred.core.contract import load_predictions
 from manipred.data.manifest import load_dataset
 
 from tests.conftest import make_feature_dataset
@@ -29,7 +29,7 @@ def _config(tmp, root, run, **extra) -> str:
 @pytest.fixture(scope="module")
 def tuned(tmp_path_factory):
     """One fit with the default (tuned threshold) rule, with spies on what the tuner and the inner folds get."""
-    from manipred import inner_cv
+    from manipred.training import inner_cv
     from manipred.decision import tuning
 
     tmp = tmp_path_factory.mktemp("decfit")
@@ -117,7 +117,7 @@ def test_report_overlays_decision_curves(tuned, tmp_path):
 @pytest.mark.slow
 def test_pinned_rule_trains_no_inner_models(tmp_path, monkeypatch):
     """A rule with every parameter given is not tuned: no inner fit, no tuning predictions."""
-    from manipred import inner_cv
+    from manipred.training import inner_cv
 
     calls, real = [], inner_cv.inner_folds
     monkeypatch.setattr(inner_cv, "inner_folds", lambda *a, **k: calls.append(1) or real(*a, **k))
@@ -135,7 +135,7 @@ def test_baseline_is_tuned_through_the_same_loop(tmp_path):
     cfg = {"seed_everything": 0, "plots": False, "trainer": {"max_epochs": 1, "default_root_dir": str(tmp_path / "run"),
                                              "accelerator": "cpu"},
            "data": {"dataset": {"name": "manifest", "root": str(root)}, "cache_dir": str(tmp_path / "cache")},
-           "model": {"class_path": "manipred.baselines.module.BaselineModule",
+           "model": {"class_path": "manipred.models.baselines.module.BaselineModule",
                      "init_args": {"baseline": {"name": "svm", "window": 6, "pca_components": 4}}},
            "tuning": {"k_inner": 2}}
     (tmp_path / "b.yaml").write_text(yaml.safe_dump(cfg))

@@ -10,13 +10,13 @@ import numpy as np
 import pytest
 import yaml
 
-from manipred.baselines import HMMBaseline, SVMBaseline
-from manipred.baselines import hmm as hmm_mod
-from manipred.baselines.base import DegenerateFitError, restricted_softmax
-from manipred.cli import main
-from manipred.contract import SequencePrediction
+from manipred.models.baselines import HMMBaseline, SVMBaseline
+from manipred.models.baselines import hmm as hmm_mod
+from manipred.models.baselines.base import DegenerateFitError, restricted_softmax
+from manipred.apps.cli import main
+from manipred.core.contract import SequencePrediction
 from manipred.data.manifest import write_dataset
-from manipred.errors import DataError, ManipredError
+from manipred.core.errors import DataError, ManipredError
 
 
 def quantised_set(seed: int, n_classes: int = 10, per_class: int = 5):
@@ -42,7 +42,7 @@ def test_small_quantised_hmm_is_not_degenerate(caplog):
     tr, ytr = quantised_set(0)
     te, yte = quantised_set(1)
     assert len(tr) == 50 and {s.shape[1] for s in tr} == {1} and 30 <= min(map(len, tr)) <= max(map(len, tr)) <= 360
-    with caplog.at_level(logging.WARNING, logger="manipred.baselines"):
+    with caplog.at_level(logging.WARNING, logger="manipred.models.baselines"):
         model = HMMBaseline().fit(tr, ytr, 10)
     for m in model.models_.values():
         for name in ("startprob_", "transmat_", "weights_", "means_", "covars_"):
@@ -53,7 +53,7 @@ def test_small_quantised_hmm_is_not_degenerate(caplog):
     pred = np.array([p[-1].argmax() for p in probs])
     assert len(set(pred)) >= 5  # not a constant prediction
     assert (pred == yte).mean() > 0.5  # chance 0.1
-    notice = [r.getMessage() for r in caplog.records if r.name == "manipred.baselines"]
+    notice = [r.getMessage() for r in caplog.records if r.name == "manipred.models.baselines"]
     assert len(notice) == 1 and "regularised" in notice[0], notice  # one logged line says what was adapted
     fresh = HMMBaseline()  # the adapted class models (states, priors) survive the checkpoint state
     fresh.load_state_dict(pickle.loads(pickle.dumps(model.state_dict())))
@@ -128,7 +128,7 @@ def test_small_sensor_set_through_fit(tmp_path):
     root = _sensor_dataset(tmp_path / "sensor")
     cfg = {"plots": False, "trainer": {"max_epochs": 1, "default_root_dir": str(tmp_path / "run"), "accelerator": "cpu"},
            "data": {"dataset": {"name": "manifest", "root": str(root)}, "fold": "s5", "batch_size": 10},
-           "model": {"class_path": "manipred.baselines.module.BaselineModule", "init_args": {"baseline": "hmm"}}}
+           "model": {"class_path": "manipred.models.baselines.module.BaselineModule", "init_args": {"baseline": "hmm"}}}
     (tmp_path / "cfg.yaml").write_text(yaml.safe_dump(cfg))
     assert main(["fit", "--config", str(tmp_path / "cfg.yaml")]) == 0
     m = json.loads((tmp_path / "run" / "metrics.json").read_text())

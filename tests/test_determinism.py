@@ -11,9 +11,9 @@ import numpy as np
 import pytest
 import yaml
 
-from manipred.cli import main
-from manipred.contract import load_predictions
-from manipred import synth
+from manipred.apps.cli import main
+from manipred.core.contract import load_predictions
+from manipred.data import synth
 
 pytestmark = pytest.mark.slow
 

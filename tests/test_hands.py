@@ -8,10 +8,10 @@ import math
 import numpy as np
 import pytest
 
-from manipred import registry
-from manipred.tracking.evaluate import box_iou
-from manipred.tracking.landmarks import crop_roi, landmarks_roi, roi_matrix
-from manipred.tracking.palm import Palm, Roi, palm_roi, ssd_anchors, weighted_nms
+from manipred.core import registry
+from manipred.features.tracking.evaluate import box_iou
+from manipred.features.tracking.landmarks import crop_roi, landmarks_roi, roi_matrix
+from manipred.features.tracking.palm import Palm, Roi, palm_roi, ssd_anchors, weighted_nms
 
 from tests.conftest import BOX_MP4, REPO
 
@@ -117,7 +117,7 @@ def test_causal_and_deterministic(frames):
 
 
 def test_cache_key_and_bad_arguments():
-    from manipred.errors import ConfigError
+    from manipred.core.errors import ConfigError
 
     a = registry.build("tracker", "mediapipe")
     b = registry.build("tracker", {"name": "mediapipe", "hold_frames": 3})
@@ -132,7 +132,7 @@ def test_missing_runtime_names_the_extra(monkeypatch):
     """Without ai-edge-litert the tracker fails with one line naming the extra to install."""
     import builtins
 
-    from manipred.errors import ConfigError
+    from manipred.core.errors import ConfigError
 
     real = builtins.__import__
 
@@ -190,8 +190,8 @@ def test_rotated_crop_and_back():
 def test_stream_record_says_when_the_hand_is_gone():
     """OnlinePredictor passes the tracker's hand_visible into each frame's JSON record and the overlay draws
     "NO HAND" instead of the label box (here the boxes tracker, with NaN hint rows after one box)."""
-    from manipred.online.overlay import OverlayRenderer
-    from manipred.online.predictor import OnlinePredictor
+    from manipred.apps.online.overlay import OverlayRenderer
+    from manipred.apps.online.predictor import OnlinePredictor
 
     class Uniform:
         has_force = False

@@ -13,13 +13,13 @@ import cv2
 import numpy as np
 import pytest
 
-from manipred.contract import SequencePrediction, save_predictions
+from manipred.core.contract import SequencePrediction, save_predictions
 from manipred.data.manifest import load_dataset, write_dataset
-from manipred.errors import ConfigError, DataError
-from manipred.humanstudy import cli
-from manipred.humanstudy.make import decode_frame, make_study, plan_study, read_clip
-from manipred.humanstudy.score import markdown, score_study, wilson
-from manipred.humanstudy.serve import make_server
+from manipred.core.errors import ConfigError, DataError
+from manipred.apps.humanstudy import cli
+from manipred.apps.humanstudy.make import decode_frame, make_study, plan_study, read_clip
+from manipred.apps.humanstudy.score import markdown, score_study, wilson
+from manipred.apps.humanstudy.serve import make_server
 from tests.browser import CHROMIUM, INSTALL_HINT, dump_dom
 
 ACTIONS = {"cup": ["drink", "pound", "shake", "move", "pour"],
@@ -189,7 +189,7 @@ def test_max_frames_and_remake(data, tmp_path):
 def test_patches_are_the_models_patches(tmp_path):
     """On a synthetic video dataset with the default camshift tracker, the segment frames are the feature
     cache's hand patches (same tracker steps and crop), JPEG-compressed."""
-    from manipred import synth
+    from manipred.data import synth
     from manipred.features.cache import CropConfig, _PatchSequences
 
     root = synth.generate("tiny", tmp_path / "tiny", progress=False, workers=1)

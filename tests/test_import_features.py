@@ -9,10 +9,10 @@ import numpy as np
 import pytest
 import scipy.io
 
-from manipred.cli import main
+from manipred.apps.cli import main
 from manipred.data.manifest import load_dataset
-from manipred.errors import DataError
-from manipred.importers.features import MatFile, import_features
+from manipred.core.errors import DataError
+from manipred.data.importers.features import MatFile, import_features
 
 
 def seqs(n=3, dim=4, seed=0):

@@ -9,10 +9,10 @@ import numpy as np
 import pytest
 import yaml
 
-from manipred.cli import main
+from manipred.apps.cli import main
 from manipred.data.manifest import load_dataset
-from manipred.errors import DataError
-from manipred.importers.ts import read_ts
+from manipred.core.errors import DataError
+from manipred.data.importers.ts import read_ts
 
 HEADER = """# a tiny generated problem in the UEA multivariate format
 @problemName TinyGlove
@@ -100,8 +100,8 @@ def test_failed_import_leaves_nothing(tmp_path, monkeypatch, capsys):
     fails this test."""
     import errno
 
-    import manipred.importers.ts as tsmod
-    from manipred.io import save_npy
+    import manipred.data.importers.ts as tsmod
+    from manipred.core.io import save_npy
 
     calls = []
 

@@ -8,10 +8,10 @@ import cv2
 import numpy as np
 import pytest
 
-from manipred.cli import main
+from manipred.apps.cli import main
 from manipred.data.manifest import load_dataset, read_boxes
-from manipred.errors import ConfigError, DataError
-from manipred.importers.videos import compile_pattern, import_videos, probe_video, rate_of
+from manipred.core.errors import ConfigError, DataError
+from manipred.data.importers.videos import compile_pattern, import_videos, probe_video, rate_of
 from tests.conftest import BOX_MP4
 
 PATTERN = "{subject}_{object}_{action}_{rep}.avi"

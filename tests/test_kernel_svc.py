@@ -3,7 +3,7 @@ import numpy as np
 import pytest
 from sklearn.svm import SVC
 
-from manipred.baselines import SVMBaseline, kernel_svc
+from manipred.models.baselines import SVMBaseline, kernel_svc
 
 
 def _data(n_classes: int, n: int = 240, d: int = 6, seed: int = 0):

@@ -1,18 +1,17 @@
-"""The import graph runs one way: no cycle, and no module imports a higher layer (docs/ARCHITECTURE.md).
+"""The import graph runs one way: no cycle, and no package imports a higher one (docs/ARCHITECTURE.md).
 
-Every ``import``/``from ... import`` in ``manipred/`` counts, wherever it is: at the top, inside a function (a
-lazy import is how a cycle hides), under ``TYPE_CHECKING``. So does a module named by a string: an argument
-of ``import_module(...)`` or of the CLI's ``_lazy(...)``, or a string in a module-level UPPER_CASE table
-(``components.MODULES``, ``importers.KINDS``, ``commands.COMMANDS``). Within a layer, modules of different *groups*
-(models and baselines) do not import each other either: both build on the task base below them.
+One rule: ``manipred``'s top-level packages are layers, lowest first (``LAYERS``); a module imports only its
+own layer and those below. ``benchmarks/`` sits above every layer and ``tests/`` above that; no cycle anywhere.
+Every ``import``/``from ... import`` counts, wherever it is: at the top, inside a function (a lazy import is how
+a cycle hides), under ``TYPE_CHECKING``. So does a module named by a string: an argument of
+``import_module(...)`` or of the CLI's ``_lazy(...)``, or a string in a module-level UPPER_CASE table
+(``importers.KINDS``, ``commands.COMMANDS``).
 
-Broken on purpose once, each way: (1) today's knot back, ``SequenceDataModule.prepare_data`` importing
-``manipred.lightning_cli`` inside the function: "manipred.data.datamodule (features) imports
-manipred.lightning_cli (commands) at line 141", and the cycle test named the pair; (2) ``baselines/module.py``
-importing from ``manipred.models.module``: "... (models/manipred.baselines) imports manipred.models.module
-(models/manipred.models) at line 21: sibling groups"; (3) a new ``manipred/foo.py``: "not in the layer map:
-['manipred.foo']"; (4) ``errors.py`` importing ``manipred.io`` in a function (``io`` imports ``errors``):
-"import cycles: [['manipred.errors', 'manipred.io']]".
+Broken on purpose once, each way: (1) ``SequenceDataModule.prepare_data`` importing
+``manipred.training.lightning_cli`` inside the function: "manipred.features.datamodule (features) imports
+manipred.training.lightning_cli (training)", and the cycle test named the pair; (2) a new top-level
+``manipred/foo.py``: "not a layer: ['manipred.foo']"; (3) ``core/errors.py`` importing ``manipred.core.io`` in a
+function (``io`` imports ``errors``): "import cycles: [['manipred.core.errors', 'manipred.core.io']]".
 """
 from __future__ import annotations
 
@@ -26,29 +25,14 @@ from tests.conftest import REPO
 
 PKG = REPO / "manipred"
 
-# The layer map, lowest first: (layer, groups); a group is a tuple of module prefixes (a prefix names a module
-# or a package with everything in it; the longest matching prefix decides). A module may import its own group
-# and anything in a lower layer, nothing else. ``manipred`` itself (``__version__``) is the base package.
-LAYERS: list[tuple[str, list[tuple[str, ...]]]] = [
-    ("base", [("manipred", "manipred.errors", "manipred.io", "manipred.contract", "manipred.registry",
-               "manipred.plugins", "manipred.loggers", "manipred.strategies")]),
-    ("data", [("manipred.data", "manipred.synth", "manipred.importers")]),
-    ("features", [("manipred.tracking", "manipred.backbones", "manipred.features", "manipred.data.datamodule")]),
-    ("task", [("manipred.task",)]),
-    ("models", [("manipred.models",), ("manipred.baselines",)]),
-    ("decision", [("manipred.decision",)]),
-    ("evaluation", [("manipred.evaluation", "manipred.results")]),
-    ("online", [("manipred.online",)]),
-    ("commands", [("manipred.lightning_cli", "manipred.inner_cv", "manipred.crossval", "manipred.pipeline",
-                   "manipred.sweep", "manipred.commands", "manipred.parsing", "manipred.typed_config", "manipred.cli",
-                   "manipred.components",
-                   "manipred.humanstudy", "manipred.annotate", "manipred.webpage", "manipred.tracking.export_boxes")]),
-]
+# The layers, lowest first: manipred's top-level packages. ``manipred`` itself (``__version__``) is below all.
+LAYERS = ["core", "data", "features", "models", "decision", "evaluation", "training", "apps"]
+ABOVE = ["tests", "benchmarks"]  # the tree's other Python, above every layer, in this order (benchmarks use test helpers)
 
-# Edges left out of both checks on purpose, each with its reason: (importer prefix, imported prefix).
+# Edges left out on purpose, with the reason: (importer prefix, imported prefix).
 ALLOWED = {
-    ("manipred.registry", "manipred.components"):
-        "the registry loads the list of registering modules by name on first use (components names every layer)",
+    ("manipred.core.components", "manipred"):
+        "the list of built-in components, by module name: the registry imports each on first use",
 }
 
 
@@ -63,7 +47,9 @@ def module_name(path: Path) -> str:
 
 
 def all_modules() -> dict[str, Path]:
-    return {module_name(p): p for p in sorted(PKG.rglob("*.py"))}
+    """Every Python module of the tree: the package, benchmarks/ and tests/."""
+    files = [*PKG.rglob("*.py"), *(REPO / "benchmarks").glob("*.py"), *(REPO / "tests").rglob("*.py")]
+    return {module_name(p): p for p in sorted(files)}
 
 
 def imports_of(name: str, path: Path, modules: dict[str, Path]) -> set[tuple[str, int]]:
@@ -96,7 +82,7 @@ def imports_of(name: str, path: Path, modules: dict[str, Path]) -> set[tuple[str
     for node in ast.walk(tree):
         if isinstance(node, ast.Import):
             for alias in node.names:
-                if alias.name.split(".")[0] == "manipred":
+                if alias.name.split(".")[0] in ("manipred", *ABOVE):
                     add(alias.name, node.lineno)
         elif isinstance(node, ast.ImportFrom):
             if node.level:
@@ -104,7 +90,7 @@ def imports_of(name: str, path: Path, modules: dict[str, Path]) -> set[tuple[str
                 mod = ".".join(base + ([node.module] if node.module else []))
             else:
                 mod = node.module or ""
-            if mod.split(".")[0] != "manipred":
+            if mod.split(".")[0] not in ("manipred", *ABOVE):
                 continue
             for alias in node.names:
                 full = f"{mod}.{alias.name}"
@@ -112,18 +98,20 @@ def imports_of(name: str, path: Path, modules: dict[str, Path]) -> set[tuple[str
     return out
 
 
-def layer_of(name: str) -> tuple[int, int, str]:
-    """(layer index, group index, 'layer/group prefix') of a module: the longest prefix in the map."""
-    best = None
-    for li, (layer, groups) in enumerate(LAYERS):
-        for gi, group in enumerate(groups):
-            for prefix in group:
-                hit = name == prefix if prefix == "manipred" else (name == prefix or name.startswith(prefix + "."))
-                if hit and (best is None or len(prefix) > len(best[2])):
-                    best = (li, gi, prefix)
-    if best is None:
+def layer_of(name: str) -> int:
+    """The layer index of a module (``manipred`` itself: -1)."""
+    parts = name.split(".")
+    if parts[0] in ABOVE:
+        return len(LAYERS) + ABOVE.index(parts[0])
+    if name == "manipred":
+        return -1
+    if parts[1] not in LAYERS:
         raise KeyError(name)
-    return best
+    return LAYERS.index(parts[1])
+
+
+def _name_of(i: int) -> str:
+    return "manipred" if i < 0 else (LAYERS + ABOVE)[i]
 
 
 def graph() -> dict[str, set[tuple[str, int]]]:
@@ -131,29 +119,26 @@ def graph() -> dict[str, set[tuple[str, int]]]:
     return {name: imports_of(name, path, modules) for name, path in modules.items()}
 
 
-def test_every_module_is_in_the_layer_map():
+def test_every_module_is_in_a_layer():
     missing = []
     for name in all_modules():
         try:
             layer_of(name)
         except KeyError:
             missing.append(name)
-    assert not missing, f"not in the layer map (add them to LAYERS here and to docs/ARCHITECTURE.md): {missing}"
+    assert not missing, f"not a layer (put them in one of {LAYERS}, see docs/ARCHITECTURE.md): {missing}"
+    top = sorted(p.name for p in PKG.iterdir() if p.name != "__pycache__")
+    assert len(top) <= 9 and set(top) == {"__init__.py", *LAYERS}, top
 
 
-def test_no_upward_or_sideways_import():
+def test_no_upward_import():
     bad = []
     for name, edges in graph().items():
-        li, gi, _ = layer_of(name)
+        li = layer_of(name)
         for target, line in sorted(edges):
-            lj, gj, _ = layer_of(target)
-            if allowed(name, target):
-                continue
-            if lj > li:
-                bad.append(f"{name} ({LAYERS[li][0]}) imports {target} ({LAYERS[lj][0]}) at line {line}")
-            elif lj == li and gj != gi:
-                bad.append(f"{name} ({LAYERS[li][0]}/{LAYERS[li][1][gi][0]}) imports {target} "
-                           f"({LAYERS[lj][0]}/{LAYERS[lj][1][gj][0]}) at line {line}: sibling groups")
+            lj = layer_of(target)
+            if lj > li and not allowed(name, target):
+                bad.append(f"{name} ({_name_of(li)}) imports {target} ({_name_of(lj)}) at line {line}")
     assert not bad, "imports against the layer order:\n" + "\n".join(bad)
 
 
@@ -194,14 +179,14 @@ def test_architecture_doc_lists_the_same_layers():
     text = (REPO / "docs" / "ARCHITECTURE.md").read_text()
     m = re.search(r"^layers \(lowest first\): (.+)$", text, re.M)
     assert m, "docs/ARCHITECTURE.md has no 'layers (lowest first): ...' line"
-    assert [s.strip() for s in m.group(1).split("→")] == [name for name, _ in LAYERS]
+    assert [s.strip() for s in m.group(1).split("→")] == LAYERS
 
 
 @pytest.mark.parametrize("src, expect", [
-    ("def f():\n    from manipred.lightning_cli import run_lightning\n", "manipred.lightning_cli"),
-    ("import importlib\nimportlib.import_module('manipred.online.export')\n", "manipred.online.export"),
-    ("from ..online import export\n", "manipred.online.export"),
-    ("COMMANDS = {'export': _lazy('manipred.online.cli', 'export')}\n", "manipred.online.cli"),
+    ("def f():\n    from manipred.training.lightning_cli import run_lightning\n", "manipred.training.lightning_cli"),
+    ("import importlib\nimportlib.import_module('manipred.apps.online.export')\n", "manipred.apps.online.export"),
+    ("from ..models import heads\n", "manipred.models.heads"),
+    ("COMMANDS = {'export': _lazy('manipred.apps.online.cli', 'export')}\n", "manipred.apps.online.cli"),
     ("MODULES = ('manipred.models.heads',)\n", "manipred.models.heads"),
 ])
 def test_the_walk_sees_lazy_relative_and_named_imports(src, expect, tmp_path):

@@ -6,9 +6,9 @@ import numpy as np
 import pytest
 import yaml
 
-from manipred.cli import main
-from manipred.contract import load_predictions
-from manipred.data.datamodule import SequenceDataModule
+from manipred.apps.cli import main
+from manipred.core.contract import load_predictions
+from manipred.features.datamodule import SequenceDataModule
 from manipred.data.manifest import load_dataset
 from manipred.models.module import ManipulationModule
 from tests.conftest import make_feature_dataset
@@ -69,7 +69,7 @@ def test_crossval_trains_without_the_held_out_subject_and_folds_cover_the_datase
         seen.setdefault(fold, set()).update(m["subject"] for m in batch["meta"])
         return real(self, batch, batch_idx)
 
-    from manipred.models import lockstep
+    from manipred.training import lockstep
 
     real_train = lockstep.train
 

@@ -1,4 +1,4 @@
-"""Lockstep training (manipred.models.lockstep): N models at once give what N separate Lightning fits give.
+"""Lockstep training (manipred.training.lockstep): N models at once give what N separate Lightning fits give.
 
 The guarantees: each model trains to exactly the same weights whatever it is trained with (bit for bit); the
 same trained weights and predictions as separate Lightning fits (float tolerance), each model keeping its
@@ -17,9 +17,9 @@ import pytest
 import torch
 import yaml
 
-from manipred.contract import load_predictions
-from manipred.data.datamodule import SequenceDataModule
-from manipred.models import lockstep
+from manipred.core.contract import load_predictions
+from manipred.features.datamodule import SequenceDataModule
+from manipred.training import lockstep
 from manipred.models.module import ManipulationModule
 
 HEADS = {"action": "action", "force": {"name": "force", "weight": 0.5}}
@@ -134,7 +134,7 @@ def test_a_model_trains_the_same_whatever_it_is_trained_with(feature_dataset, en
 def test_unsupported_models_are_named():
     """What lockstep does not do is refused with a reason (the caller then trains round by round)."""
     m = ManipulationModule(encoder={"name": "tcn", "hidden": 8, "proj": 6})
-    from manipred.data.datamodule import Dims
+    from manipred.features.datamodule import Dims
 
     m.build(Dims(5, ["a/x", "a/y"], 4, ["r", "m", "p", "t"]))
     assert "TCNEncoder" in lockstep.why_not(m)
@@ -206,8 +206,8 @@ def test_crossval_lockstep_equals_round_by_round_and_resumes(tmp_path, monkeypat
     trains the others only. Each fold leaves what its own Lightning fit leaves (``_same_fit``); its
     model.ckpt tests, and fitted one epoch further from it, it predicts what the Lightning fold does (broken
     once by writing no optimiser state into model.ckpt: failed)."""
-    from manipred import pipeline
-    from manipred.cli import main
+    from manipred.training import pipeline
+    from manipred.apps.cli import main
     from tests.conftest import make_feature_dataset
 
     cfg = _cfg(tmp_path, make_feature_dataset(tmp_path / "d", subjects=2), "cv")  # 2 folds: one done, one left
@@ -262,9 +262,9 @@ def test_crossval_lockstep_equals_round_by_round_and_resumes(tmp_path, monkeypat
 @pytest.mark.slow
 def test_baseline_falls_back_to_round_by_round(feature_dataset, tmp_path, capsys):
     """A baseline cannot train in lockstep: the run says so in one line and trains one Lightning fit each."""
-    from manipred.cli import main
+    from manipred.apps.cli import main
 
-    model = {"class_path": "manipred.baselines.module.BaselineModule",
+    model = {"class_path": "manipred.models.baselines.module.BaselineModule",
              "init_args": {"baseline": {"name": "svm", "window": 4}}}
     cfg = _cfg(tmp_path, feature_dataset, "svm", model=model, epochs=1)
     assert main(["crossval", "--config", str(cfg), "--out", str(tmp_path / "svm"), "--lockstep", "true",
@@ -280,7 +280,7 @@ def test_fit_inner_models_in_lockstep(feature_dataset, tmp_path, capsys):
     is tuned on, the tuned rule and the test metrics equal --lockstep false's. Broken once by giving every
     inner job the outer training items (``items`` instead of the inner fold's): the out-of-fold predictions
     differed (the inner models had seen the sequences they predict)."""
-    from manipred.cli import main
+    from manipred.apps.cli import main
 
     runs = {}
     for flag in ("false", "true"):
@@ -468,7 +468,7 @@ def test_lockstep_progress_lines(capsys):
     the final models' mean training loss at the last epoch they have all finished."""
     import time
 
-    from manipred.pipeline import Progress
+    from manipred.training.pipeline import Progress
 
     a, b = (lockstep.Job(None, [], 0, 4, 1) for _ in range(2))
     a.history = [{"train/loss": 1.0}, {"train/loss": 0.5}]

@@ -6,7 +6,7 @@ import json
 import pytest
 import yaml
 
-from manipred.cli import main
+from manipred.apps.cli import main
 
 
 @pytest.mark.slow
@@ -52,7 +52,7 @@ def test_ddp_two_cpu_processes_aggregate_metrics_and_log_once(tmp_path, feature_
     (tmp_path / "cfg.yaml").write_text(yaml.safe_dump(cfg))
     env = {**os.environ, "WANDB_MODE": "offline", "OMP_NUM_THREADS": "1"}
     env.pop("MANIPRED_WANDB", None)
-    out = subprocess.run([sys.executable, "-m", "manipred.cli", "fit", "--config", str(tmp_path / "cfg.yaml")],
+    out = subprocess.run([sys.executable, "-m", "manipred.apps.cli", "fit", "--config", str(tmp_path / "cfg.yaml")],
                          capture_output=True, text=True, env=env, timeout=300)
     assert out.returncode == 0, out.stderr[-2000:]
     assert "MEMBER: 2/2" in out.stderr + out.stdout
@@ -82,7 +82,7 @@ def test_wandb_agent_trial_logs_online_into_the_agents_run(tmp_path, feature_dat
     ``wandb_mode`` default to offline regardless of WANDB_SWEEP_ID (the old code): mode was 'offline'."""
     import wandb
 
-    from manipred.sweep import run_trial
+    from manipred.training.sweep import run_trial
 
     for k in ("MANIPRED_WANDB", "WANDB_MODE"):
         monkeypatch.delenv(k, raising=False)
@@ -128,7 +128,7 @@ def test_first_fit_output_is_short_and_wandb_files_are_written(tmp_path, feature
     import sys
 
     env = {k: v for k, v in os.environ.items() if not k.startswith(("WANDB_", "MANIPRED_WANDB"))}
-    out = subprocess.run([sys.executable, "-m", "manipred.cli", "fit", "--config",
+    out = subprocess.run([sys.executable, "-m", "manipred.apps.cli", "fit", "--config",
                           str(_cfg(tmp_path, feature_dataset))], capture_output=True, text=True, env=env,
                          cwd=tmp_path, timeout=300)
     assert out.returncode == 0, out.stderr[-2000:]
@@ -182,7 +182,7 @@ def test_crossval_under_wandb_agent_logs_the_mean_over_folds_into_the_agents_run
     mean over the folds (metrics.json), with each fold's under folds/NAME/; the folds log to CSV only. Broken
     on purpose: letting the folds log into the agent's run (the old code) gives 3 + 1 inits, and the run's
     last acc_video is whichever fold finished last."""
-    from manipred.sweep import run_trial
+    from manipred.training.sweep import run_trial
 
     for k in ("MANIPRED_WANDB", "WANDB_MODE"):
         monkeypatch.delenv(k, raising=False)
@@ -217,7 +217,7 @@ def test_crossval_is_one_wandb_group_with_the_mean_in_its_own_run(tmp_path, feat
     monkeypatch.chdir(tmp_path)
     assert main(["crossval", "--config", str(_cfg(tmp_path, feature_dataset)), "--out", "cv"]) == 0
     m = json.loads((tmp_path / "cv" / "metrics.json").read_text())
-    from manipred.io import safe_filename
+    from manipred.core.io import safe_filename
 
     assert [(c["name"], c["group"]) for c in calls] == [*((safe_filename(f), "cv") for f in m["folds"]),
                                                         ("crossval", "cv")]

@@ -6,7 +6,7 @@ import pytest
 from manipred.data import glove
 from manipred.data.manifest import Problems, load_dataset, read_forces, write_dataset
 from manipred.data.splits import folds, select_fold
-from manipred.errors import ConfigError, DataError
+from manipred.core.errors import ConfigError, DataError
 from tests.conftest import make_feature_dataset
 
 

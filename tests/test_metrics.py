@@ -7,8 +7,8 @@ import math
 import numpy as np
 import pytest
 
-from manipred.contract import SequencePrediction
-from manipred.errors import ConfigError
+from manipred.core.contract import SequencePrediction
+from manipred.core.errors import ConfigError
 from manipred.evaluation import EvalConfig, aggregate, decision_frame, entropy, evaluate, video_scores
 from manipred.evaluation.scores import aligned_axis, aligned_indices
 

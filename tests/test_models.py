@@ -2,7 +2,8 @@
 import pytest
 import torch
 
-from manipred import plugins, registry
+from manipred.core import plugins
+from manipred.core import registry
 from manipred.models.network import ManipulationNet, build_with_offers
 from tests.conftest import REPO
 

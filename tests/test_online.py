@@ -10,11 +10,11 @@ import pytest
 import torch
 import yaml
 
-from manipred.cli import main
-from manipred.contract import load_predictions
-from manipred.errors import ConfigError
+from manipred.apps.cli import main
+from manipred.core.contract import load_predictions
+from manipred.core.errors import ConfigError
 from manipred.decision import build as build_decision
-from manipred.online.predictor import OnlinePredictor
+from manipred.apps.online.predictor import OnlinePredictor
 
 from tests.conftest import BOX_MP4  # noqa: E402
 
@@ -23,7 +23,7 @@ from tests.conftest import BOX_MP4  # noqa: E402
 def trained(tmp_path_factory):
     """A tiny synthetic video dataset and an LSTM action+force model fitted on it (once per module), with the
     default decision rule (threshold, tuned on out-of-fold predictions of 3 inner models of the training fold)."""
-    from manipred import synth
+    from manipred.data import synth
     from manipred.data.manifest import load_dataset
 
     tmp = tmp_path_factory.mktemp("online")
@@ -90,7 +90,7 @@ def test_frame_prediction_fields(trained):
 
 
 def test_object_restricts_classes():
-    from manipred import registry
+    from manipred.core import registry
 
     class Uniform:  # the allowed classes, equally likely
         has_force = False
@@ -119,7 +119,7 @@ def test_onnx_export_matches_pytorch_step_by_step(trained, capsys):
     import onnx
     import onnxruntime as ort
 
-    from manipred.online.predictor import load_module
+    from manipred.apps.online.predictor import load_module
 
     out = trained["tmp"] / "model.onnx"
     assert main(["export", "--ckpt", str(trained["ckpt"]), "--out", str(out)]) == 0
@@ -155,7 +155,7 @@ def test_onnx_gru_and_tcn_state(tmp_path, encoder):
     import onnxruntime as ort
 
     from manipred.models.network import ManipulationNet
-    from manipred.online.export import export_step, initial_state
+    from manipred.apps.online.export import export_step, initial_state
 
     torch.manual_seed(0)
     net = ManipulationNet(12, 5, 4, encoder, {"action": "action", "force": "force"}).eval()
@@ -256,7 +256,7 @@ def test_stream_crash_leaves_no_half_file(trained, tmp_path, capsys):
 def test_realtime_reader_drops_stale_frames():
     import time
 
-    from manipred.online.cli import read_paced
+    from manipred.apps.online.cli import read_paced
 
     class Src:
         fps = 200.0
@@ -280,7 +280,7 @@ def test_realtime_reader_drops_stale_frames():
 def test_camera_reader_hands_out_the_newest_frame():
     import time
 
-    from manipred.online.cli import LatestFrameReader
+    from manipred.apps.online.cli import LatestFrameReader
 
     class Camera:  # 40 frames at ~200 frames/s, then unplugged
         fps = 200.0

@@ -3,8 +3,9 @@ from importlib.metadata import EntryPoint
 
 import pytest
 
-from manipred import plugins, registry
-from manipred.errors import ConfigError
+from manipred.core import plugins
+from manipred.core import registry
+from manipred.core.errors import ConfigError
 from tests.conftest import REPO
 
 
@@ -15,7 +16,7 @@ def test_plugin_folder_registers_encoder():
 
 def test_entry_point_plugin(monkeypatch, tmp_path):
     mod = tmp_path / "ep_plugin_mod.py"
-    mod.write_text("from manipred.registry import register\n"
+    mod.write_text("from manipred.core.registry import register\n"
                    "@register('head', 'ep_head')\n"
                    "def make(in_dim: int = 1):\n    '''entry-point head'''\n    return in_dim\n")
     monkeypatch.syspath_prepend(str(tmp_path))

@@ -5,10 +5,10 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from manipred.contract import SequencePrediction
+from manipred.core.contract import SequencePrediction
 from manipred.data.manifest import SequenceRecord
 from manipred.data.splits import folds
-from manipred.errors import ConfigError
+from manipred.core.errors import ConfigError
 from manipred.evaluation.metrics import evaluate
 from manipred.evaluation.scores import aligned_indices, decision_frame
 

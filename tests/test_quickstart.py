@@ -16,7 +16,7 @@ def fit(cwd, run_dir):
     # the README's figures are from 2 compute threads (the 2-core machine); another thread count sums in another
     # order and trains to other figures (1 thread: acc_frame 0.326, not 0.367), so pin it, also under pytest -n
     env.update(OMP_NUM_THREADS="2", MKL_NUM_THREADS="2")
-    out = subprocess.run([sys.executable, "-m", "manipred.cli", "fit", "--config",
+    out = subprocess.run([sys.executable, "-m", "manipred.apps.cli", "fit", "--config",
                           str(REPO / "configs" / "quickstart.yaml"), f"--trainer.default_root_dir={run_dir}"],
                          cwd=cwd, env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, timeout=900)
     assert out.returncode == 0, out.stdout[-3000:]

@@ -1,7 +1,7 @@
 import pytest
 
-from manipred import registry
-from manipred.errors import ConfigError
+from manipred.core import registry
+from manipred.core.errors import ConfigError
 
 
 def test_builtin_kinds_and_names():

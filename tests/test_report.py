@@ -4,7 +4,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from manipred.contract import SequencePrediction
+from manipred.core.contract import SequencePrediction
 from manipred.evaluation import EvalConfig, aggregate, compare_runs, evaluate, render_report
 
 OBJECTS = {"cup": ["drink", "pound", "shake", "move", "pour"], "sponge": ["squeeze", "flip", "wash", "wipe", "scratch"]}

@@ -11,7 +11,7 @@ import pytest
 import torch
 import yaml
 
-from manipred import synth
+from manipred.data import synth
 from manipred.data.manifest import load_dataset
 from tests.conftest import PINNED_RULE, make_feature_dataset
 
@@ -20,7 +20,7 @@ pytestmark = pytest.mark.slow
 
 def start(*args):
     env = {**os.environ, "MANIPRED_WANDB": "0"}
-    return subprocess.Popen([sys.executable, "-m", "manipred.cli", *args], stdout=subprocess.PIPE,
+    return subprocess.Popen([sys.executable, "-m", "manipred.apps.cli", *args], stdout=subprocess.PIPE,
                             stderr=subprocess.STDOUT, start_new_session=True, env=env)
 
 
@@ -72,7 +72,7 @@ def test_fit_killed_resumes_where_it_stopped_and_ends_as_an_uninterrupted_fit(tm
     assert kill_when(start("fit", "--config", str(c)), last.is_file), "the fit should be killed mid-training"
     epoch_at_kill = torch.load(last, weights_only=False)["epoch"]
     assert epoch_at_kill < E - 2 and not (run / "metrics.json").exists()
-    out = subprocess.run([sys.executable, "-m", "manipred.cli", "fit", "--config", str(c)], capture_output=True,
+    out = subprocess.run([sys.executable, "-m", "manipred.apps.cli", "fit", "--config", str(c)], capture_output=True,
                          text=True, env={**os.environ, "MANIPRED_WANDB": "0"})
     assert out.returncode == 0, out.stderr
     assert "resuming the unfinished fit" in out.stdout
@@ -80,7 +80,7 @@ def test_fit_killed_resumes_where_it_stopped_and_ends_as_an_uninterrupted_fit(tm
     rerun = logs[max(logs, key=lambda v: int(v.split("_")[1]))]
     assert [e for e, _ in rerun] == list(range(epoch_at_kill + 1, E)), "continues at the next epoch, no duplicates"
     ref = cfg(tmp_path, root, epochs=E, run="ref", batch_size=8, encoder=tcn, decision=PINNED_RULE)
-    assert subprocess.run([sys.executable, "-m", "manipred.cli", "fit", "--config", str(ref)], capture_output=True,
+    assert subprocess.run([sys.executable, "-m", "manipred.apps.cli", "fit", "--config", str(ref)], capture_output=True,
                           env={**os.environ, "MANIPRED_WANDB": "0"}).returncode == 0
     (uninterrupted,) = train_rows(tmp_path / "ref").values()
     assert rerun == uninterrupted[epoch_at_kill + 1:]
@@ -95,7 +95,7 @@ def test_crossval_killed_keeps_finished_folds(tmp_path):
     assert kill_when(start("crossval", "--config", str(c), "--out", str(out)), first_done)
     done_before = sorted(p.parent.name for p in out.glob("folds/*/fold.done"))
     assert 1 <= len(done_before) < 3
-    rerun = subprocess.run([sys.executable, "-m", "manipred.cli", "crossval", "--config", str(c), "--out", str(out)],
+    rerun = subprocess.run([sys.executable, "-m", "manipred.apps.cli", "crossval", "--config", str(c), "--out", str(out)],
                            capture_output=True, text=True, env={**os.environ, "MANIPRED_WANDB": "0"})
     assert rerun.returncode == 0, rerun.stderr
     assert rerun.stdout.count("done before, skipped") == len(done_before)

@@ -11,16 +11,16 @@ import numpy as np
 import pytest
 import yaml
 
-from manipred.cli import main
-from manipred.contract import load_predictions
+from manipred.apps.cli import main
+from manipred.core.contract import load_predictions
 from tests.conftest import REPO, make_feature_dataset
 
 pytestmark = pytest.mark.slow
 
 MODELS = {
     "lstm": ("manipred.models.module.ManipulationModule", {"encoder": {"name": "lstm", "hidden": 8, "proj": 8}}),
-    "svm": ("manipred.baselines.module.BaselineModule", {"baseline": {"name": "svm", "pca_components": 8}}),
-    "hmm": ("manipred.baselines.module.BaselineModule",
+    "svm": ("manipred.models.baselines.module.BaselineModule", {"baseline": {"name": "svm", "pca_components": 8}}),
+    "hmm": ("manipred.models.baselines.module.BaselineModule",
             {"baseline": {"name": "hmm", "pca_components": 4, "n_states": 2, "n_mix": 1}}),
     "plugin": ("manipred.models.module.ManipulationModule", {"encoder": {"name": "running_mean", "hidden": 8}}),
 }
@@ -33,13 +33,13 @@ def data(tmp_path_factory):
 
 def cli(*args):
     env = {**os.environ, "MANIPRED_WANDB": "0"}
-    return subprocess.run([sys.executable, "-m", "manipred.cli", *args], capture_output=True, text=True, env=env,
+    return subprocess.run([sys.executable, "-m", "manipred.apps.cli", *args], capture_output=True, text=True, env=env,
                           timeout=300)
 
 
 def predict_then_test(base, pred_dir, test_dir):
     """``manipred predict`` then ``manipred test`` in one new process (one interpreter start, not two)."""
-    code = ("import sys; from manipred.cli import main; a = sys.argv[1:-2]; "
+    code = ("import sys; from manipred.apps.cli import main; a = sys.argv[1:-2]; "
             "sys.exit(main(['predict', *a, '--trainer.default_root_dir=' + sys.argv[-2]]) or "
             "main(['test', *a, '--trainer.default_root_dir=' + sys.argv[-1]]))")
     env = {**os.environ, "MANIPRED_WANDB": "0"}

@@ -7,11 +7,11 @@ import numpy as np
 import pytest
 import yaml
 
-from manipred.cli import main
-from manipred.contract import load_predictions
-from manipred import synth
+from manipred.apps.cli import main
+from manipred.core.contract import load_predictions
+from manipred.data import synth
 from manipred.data.manifest import load_dataset
-from manipred.online.predictor import OnlinePredictor
+from manipred.apps.online.predictor import OnlinePredictor
 from tests.conftest import vf_configs
 
 pytestmark = pytest.mark.slow
@@ -32,7 +32,7 @@ def noboxes(tmp_path_factory):
 
 
 MODELS = {
-    "svm": ("manipred.baselines.module.BaselineModule", {"baseline": {"name": "svm", "pca_components": 16}}),
+    "svm": ("manipred.models.baselines.module.BaselineModule", {"baseline": {"name": "svm", "pca_components": 16}}),
     "lstm": ("manipred.models.module.ManipulationModule", {"encoder": {"name": "lstm", "hidden": 8, "proj": 8}}),
 }
 

@@ -10,9 +10,9 @@ import sys
 import pytest
 import yaml
 
-from manipred.errors import ConfigError
-from manipred.sweep import expand, load_spec, main, parse_spec, short_names, to_wandb_spec, trial_id
-from manipred.sweep.overlay import check_overrides, split_overrides
+from manipred.core.errors import ConfigError
+from manipred.training.sweep import expand, load_spec, main, parse_spec, short_names, to_wandb_spec, trial_id
+from manipred.training.sweep.overlay import check_overrides, split_overrides
 from tests.conftest import PINNED_RULE, REPO, make_feature_dataset
 
 HID, LR = "model.init_args.encoder.hidden", "model.init_args.optimizer.init_args.lr"
@@ -38,7 +38,7 @@ def _grid(tmp, hidden=(8, 16)):
 
 
 def _sweep(*args):
-    return subprocess.run([sys.executable, "-m", "manipred.sweep", *map(str, args)], capture_output=True, text=True,
+    return subprocess.run([sys.executable, "-m", "manipred.training.sweep", *map(str, args)], capture_output=True, text=True,
                           cwd=REPO, timeout=240)
 
 
@@ -243,7 +243,7 @@ def test_wandb_conversion(tmp_path, capsys):
                                LR: {"distribution": "log_uniform_values", "min": 1e-4, "max": 1e-2},
                                "model.init_args.encoder.proj": {"distribution": "int_uniform", "min": 8, "max": 64},
                                "trainer.max_epochs": {"value": 5}}
-    assert w["command"][:4] == ["${env}", "${interpreter}", "-m", "manipred.cli"]
+    assert w["command"][:4] == ["${env}", "${interpreter}", "-m", "manipred.apps.cli"]
     assert w["command"][4:] == ["sweep", "--config", "configs/quickstart.yaml", "--trial", "${args_json_file}"]
     direct = to_wandb_spec(raw, "configs/quickstart.yaml", direct=True)["command"]
     assert direct[4:] == ["fit", "--config", "configs/quickstart.yaml", "${args}"]

@@ -1,4 +1,4 @@
-"""The synthetic benchmark generator (manipred.synth): presets, layout, determinism, resume, glove volts."""
+"""The synthetic benchmark generator (manipred.data.synth): presets, layout, determinism, resume, glove volts."""
 from __future__ import annotations
 
 import filecmp
@@ -10,14 +10,14 @@ import numpy as np
 import pytest
 from scipy.signal import find_peaks
 
-from manipred.contract import FINGERS
-from manipred import synth
+from manipred.core.contract import FINGERS
+from manipred.data import synth
 from manipred.data import glove
 from manipred.data.manifest import load_dataset, read_boxes, read_forces
-from manipred.errors import ConfigError
-from manipred.synth import actions
-from manipred.synth.clip import Clip
-from manipred.synth.plan import plan_clips
+from manipred.core.errors import ConfigError
+from manipred.data.synth import actions
+from manipred.data.synth.clip import Clip
+from manipred.data.synth.plan import plan_clips
 
 SMALL = dict(subjects=2, reps=1, width=96, height=72, frames=(24, 30))  # 10 clips per object
 

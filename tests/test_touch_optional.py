@@ -8,9 +8,9 @@ import json
 import numpy as np
 import pytest
 
-from manipred.contract import SequencePrediction
+from manipred.core.contract import SequencePrediction
 from manipred.data.manifest import UNKNOWN_TOUCH, load_dataset, write_dataset
-from manipred.errors import DataError
+from manipred.core.errors import DataError
 from manipred.evaluation import aggregate, evaluate, render_report
 from manipred.evaluation.plots import plot_all
 

@@ -7,12 +7,12 @@ import cv2
 import numpy as np
 import pytest
 
-from manipred import registry
-from manipred.errors import DataError
-from manipred.tracking.camshift import CamShiftTracker
-from manipred.tracking.evaluate import box_iou, evaluate_iou
-from manipred.tracking.skin import skin_mask
-from manipred.tracking.crop import crop_patch, crop_side
+from manipred.core import registry
+from manipred.core.errors import DataError
+from manipred.features.tracking.camshift import CamShiftTracker
+from manipred.features.tracking.evaluate import box_iou, evaluate_iou
+from manipred.features.tracking.skin import skin_mask
+from manipred.features.tracking.crop import crop_patch, crop_side
 
 from tests.conftest import BOX_MP4  # noqa: E402
 SKIN_BGR = (120, 150, 215)
@@ -188,7 +188,7 @@ def test_camshift_tracks_hand_on_synthetic_set(tmp_path):
     """The procedural benchmark (tiny preset: 30 clips, 96×72): arm with bare forearm entering from the right,
     skin-coloured distractors, dark skin tones. Mean IoU vs the ground-truth hand box with a first-frame hint,
     measured 0.61 (the tracker without its hand steps, hand_refine=False: 0.45); no hint 0.46 (0.31)."""
-    from manipred import synth
+    from manipred.data import synth
     from manipred.data.manifest import load_dataset, read_boxes
     from manipred.data.video import read_frames
 

@@ -10,8 +10,8 @@ import sys
 import pytest
 import yaml
 
-from manipred import registry
-from manipred.cli import main
+from manipred.core import registry
+from manipred.apps.cli import main
 from tests.conftest import REPO
 
 PARSEABLE = sorted(p for p in (REPO / "configs").rglob("*.yaml") if "sweeps" not in p.parts)
@@ -32,7 +32,7 @@ def _config(tmp_path, **extra):
 
 
 PLUGIN = '''
-from manipred.registry import register
+from manipred.core.registry import register
 from manipred.models.encoders import LSTMEncoder
 
 
@@ -178,7 +178,7 @@ def test_resolve_fills_defaults_and_leaves_supplied_arguments_out():
 
 def test_parse_config_reads_args_not_sys_argv(tmp_path, monkeypatch):
     """``run_lightning``/``parse_config`` pass ``args=`` to LightningCLI: a stray sys.argv changes nothing."""
-    from manipred.lightning_cli import parse_config
+    from manipred.training.lightning_cli import parse_config
 
     monkeypatch.setattr(sys, "argv", ["manipred", "--trainer.bogus", "1"])
     cfg = parse_config(["fit", "--config", str(_config(tmp_path)), "--trainer.max_epochs", "5"])

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 import torch
 
-from manipred.data.datamodule import SequenceDataModule, collate
+from manipred.features.datamodule import SequenceDataModule, collate
 from manipred.models.module import ManipulationModule
 from tests.conftest import make_feature_dataset
 
@@ -50,8 +50,8 @@ def test_val_acc_frame_under_ddp_counts_every_frame_once(tmp_path):
 
     import yaml
 
-    from manipred.cli import main
-    from manipred.contract import load_predictions
+    from manipred.apps.cli import main
+    from manipred.core.contract import load_predictions
     from manipred.data.manifest import write_dataset
 
     root = make_feature_dataset(tmp_path / "d", subjects=3, reps=3)
@@ -68,7 +68,7 @@ def test_val_acc_frame_under_ddp_counts_every_frame_once(tmp_path):
     assert len(preds) == 17
     pooled = np.concatenate([p.probs.argmax(1) == p.target for p in preds]).mean()
     env = {**os.environ, "OMP_NUM_THREADS": "1", "MANIPRED_WANDB": "0"}
-    out = subprocess.run([sys.executable, "-m", "manipred.cli", "validate", "--config", str(tmp_path / "cfg.yaml"),
+    out = subprocess.run([sys.executable, "-m", "manipred.apps.cli", "validate", "--config", str(tmp_path / "cfg.yaml"),
                           "--ckpt_path", str(tmp_path / "fit" / "model.ckpt"), "--trainer.strategy", "ddp",
                           "--trainer.devices", "2", "--trainer.default_root_dir", str(tmp_path / "ddp")],
                          capture_output=True, text=True, env=env, timeout=300)

@@ -66,7 +66,7 @@ def test_step_and_onnx_equal_offline(encoder, tmp_path):
     ONNX probabilities differed from the offline ones (assert_allclose on probs, lstm case)."""
     import onnxruntime as ort
 
-    from manipred.online.export import export_step
+    from manipred.apps.online.export import export_step
 
     stage, net = _nets(encoder)
     net.eval()
@@ -99,9 +99,9 @@ def test_vf_checkpoint_is_self_contained(tmp_path, capsys):
     "checkpoint has model.force_stage but no manipred_force_stage"."""
     import onnx
 
-    from manipred.cli import main
-    from manipred.contract import load_predictions
-    from manipred.data.datamodule import SequenceDataModule, collate
+    from manipred.apps.cli import main
+    from manipred.core.contract import load_predictions
+    from manipred.features.datamodule import SequenceDataModule, collate
     from manipred.models.module import ManipulationModule
     from tests.conftest import make_feature_dataset, vf_configs
 

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from manipred.data.video import count_frames, iter_frames, open_source, probe, read_frames
-from manipred.errors import DataError
+from manipred.core.errors import DataError
 
 from tests.conftest import BOX_MP4  # noqa: E402
 

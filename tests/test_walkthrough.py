@@ -11,7 +11,7 @@ import subprocess
 
 import pytest
 
-from manipred.cli import main
+from manipred.apps.cli import main
 from tests.conftest import BOX_MP4, REPO
 
 

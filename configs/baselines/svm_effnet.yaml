@@ -16,6 +16,6 @@ data:
   label_space: object
   batch_size: 10
 model:
-  class_path: manipred.baselines.module.BaselineModule
+  class_path: manipred.models.baselines.module.BaselineModule
   init_args:
     baseline: {name: svm}

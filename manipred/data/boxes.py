@@ -22,7 +22,7 @@ from pathlib import Path
 
 import numpy as np
 
-from manipred.errors import DataError
+from manipred.core.errors import DataError
 
 COLS = ("x0", "y0", "x1", "y1")
 BOX_FORMATS = ("xyxy", "xywh", "cxcywh")
@@ -146,7 +146,7 @@ def to_xyxy(raw: np.ndarray, fmt: str, normalised: bool, width: int, height: int
 def convert_box_file(src: str | Path, dst: str | Path, n_frames: int, fmt: str = "xyxy", normalised: bool = False,
                      width: int = 0, height: int = 0) -> float:
     """Read another tool's box file, write it in the manifest's format at ``dst``; returns the coverage."""
-    from manipred.io import write_text
+    from manipred.core.io import write_text
 
     src = Path(src)
     rows = _rows(src)

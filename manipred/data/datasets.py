@@ -2,7 +2,7 @@
 from __future__ import annotations
 
 from manipred.data.manifest import Dataset, load_dataset
-from manipred.registry import register
+from manipred.core.registry import register
 
 
 @register("dataset", "manifest")

@@ -15,9 +15,9 @@ from pathlib import Path
 
 import numpy as np
 
-from manipred.contract import FINGERS, class_name
+from manipred.core.contract import FINGERS, class_name
 from manipred.data.reads import once
-from manipred.errors import DataError
+from manipred.core.errors import DataError
 
 SCHEMA = 1
 REQUIRED = ("seq_id", "subject", "object", "action", "n_frames")
@@ -339,7 +339,7 @@ def write_dataset(root: str | Path, info: dict, rows: list[dict]) -> None:
     """Write dataset.json and manifest.csv atomically (used by ``synth`` and tests)."""
     import io as _io
 
-    from manipred.io import write_json, write_text
+    from manipred.core.io import write_json, write_text
 
     root = Path(root)
     info = {"schema": SCHEMA, **info}

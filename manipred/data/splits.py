@@ -8,7 +8,7 @@ from typing import Literal
 import numpy as np
 
 from manipred.data.manifest import SequenceRecord
-from manipred.errors import ConfigError
+from manipred.core.errors import ConfigError
 
 
 @dataclass(frozen=True)

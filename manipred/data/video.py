@@ -24,7 +24,7 @@ from typing import Iterator
 import cv2
 import numpy as np
 
-from manipred.errors import DataError
+from manipred.core.errors import DataError
 
 IMAGE_EXTS = (".png", ".jpg", ".jpeg")
 

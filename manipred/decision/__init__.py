@@ -16,8 +16,8 @@ UNTUNED_FALLBACK = {"name": "stable", "k": 5, "threshold": 0.5}  # checkpoints f
 
 def build(spec: Any = None) -> DecisionRule:
     """A rule from a registered spec (None: ``DEFAULT``)."""
-    from manipred import registry
-    from manipred.errors import ConfigError
+    from manipred.core import registry
+    from manipred.core.errors import ConfigError
 
     rule = registry.build("decision", DEFAULT if spec is None else spec)
     if not isinstance(rule, DecisionRule):

@@ -28,7 +28,7 @@ from typing import Any
 
 import numpy as np
 
-from manipred.errors import ConfigError
+from manipred.core.errors import ConfigError
 
 
 @dataclass(frozen=True)

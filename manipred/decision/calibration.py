@@ -8,7 +8,7 @@ from __future__ import annotations
 import numpy as np
 
 from manipred.decision.base import scale_temperature
-from manipred.errors import DataError
+from manipred.core.errors import DataError
 
 
 def _frames(preds: list) -> tuple[np.ndarray, np.ndarray]:

@@ -4,7 +4,7 @@ from __future__ import annotations
 import numpy as np
 
 from manipred.decision.base import DecisionRule, _check_float
-from manipred.registry import register
+from manipred.core.registry import register
 
 
 @register("decision", "stable")

@@ -17,8 +17,8 @@ import numpy as np
 
 from manipred.decision.base import DecisionRule, _check_float, _check_int
 from manipred.decision.threshold import confidence_of, grid
-from manipred.errors import ConfigError, DataError
-from manipred.registry import register
+from manipred.core.errors import ConfigError, DataError
+from manipred.core.registry import register
 
 V_GRID = (1, 2, 3, 5)
 FEATURES = ("top", "margin", "entropy", "elapsed")

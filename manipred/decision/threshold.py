@@ -7,7 +7,7 @@ from typing import Any, Literal
 import numpy as np
 
 from manipred.decision.base import DecisionRule, _check_float, _check_int
-from manipred.registry import register
+from manipred.core.registry import register
 
 CONFIDENCES = ("top", "margin", "entropy")
 K_GRID = (1, 2, 3, 5, 8)
@@ -73,7 +73,7 @@ class ThresholdRule(DecisionRule):
 
     def __init__(self, confidence: Literal["top", "margin", "entropy"] = "top", k: int | None = None,
                  threshold: float | None = None, temperature: float = 1.0, min_frames: int | None = None) -> None:
-        from manipred.errors import ConfigError
+        from manipred.core.errors import ConfigError
 
         if confidence not in CONFIDENCES:
             raise ConfigError(f"decision rule threshold: confidence {confidence!r}, expected one of "

@@ -10,7 +10,7 @@ that decides *latest* on the tuning data (highest mean earliness): the inner mod
 predictions are trained on less data than the final model, the out-of-fold objective is noisy on small training
 sets, and of near-equal settings the later one fails more gracefully (a later decision is more accurate).
 Ties keep the first candidate in the rule's fixed order, so the result is deterministic. ``preds`` must never contain test sequences: the orchestration
-(``manipred.inner_cv``) passes the training fold's out-of-fold predictions, and the leakage test in
+(``manipred.training.inner_cv``) passes the training fold's out-of-fold predictions, and the leakage test in
 ``tests/test_decision_fit.py`` records what arrives here.
 """
 from __future__ import annotations
@@ -23,7 +23,7 @@ import numpy as np
 from manipred.decision.base import DecisionRule
 from manipred.decision.calibration import fit_temperature
 from manipred.decision.outcomes import Precomputed, hm, scorable
-from manipred.errors import ConfigError, DataError
+from manipred.core.errors import ConfigError, DataError
 
 
 @dataclass(frozen=True)

@@ -5,7 +5,7 @@ from typing import Any
 
 import numpy as np
 
-from manipred.errors import DataError
+from manipred.core.errors import DataError
 from manipred.evaluation.sequences import plain
 
 

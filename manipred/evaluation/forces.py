@@ -3,8 +3,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from manipred.contract import FINGERS
-from manipred.errors import DataError
+from manipred.core.contract import FINGERS
+from manipred.core.errors import DataError
 from manipred.evaluation.sequences import Seq, group_by, pearson
 
 

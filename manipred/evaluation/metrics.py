@@ -25,8 +25,8 @@ from typing import Any
 
 import numpy as np
 
-from manipred.contract import SequencePrediction
-from manipred.errors import ConfigError, DataError
+from manipred.core.contract import SequencePrediction
+from manipred.core.errors import ConfigError, DataError
 from manipred.evaluation.classification import (acc_at_touch, acc_frame, breakdown, confusion, curves, observed,
                                                 video_correct)
 from manipred.evaluation.forces import force_metrics

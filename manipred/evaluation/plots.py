@@ -11,8 +11,8 @@ import numpy as np
 from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 
-from manipred.contract import FINGERS, SequencePrediction, class_name, split_class
-from manipred.io import atomic_path
+from manipred.core.contract import FINGERS, SequencePrediction, class_name, split_class
+from manipred.core.io import atomic_path
 
 FINGER_COLORS = ("tab:purple", "tab:green", "tab:blue", "tab:red")
 

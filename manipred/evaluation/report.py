@@ -3,7 +3,7 @@ from __future__ import annotations
 
 from typing import Any
 
-from manipred.contract import FINGERS, split_class
+from manipred.core.contract import FINGERS, split_class
 
 DASH = "–"
 

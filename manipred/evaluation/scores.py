@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from manipred.errors import ConfigError, DataError
+from manipred.core.errors import ConfigError, DataError
 
 
 def decision_frame(probs: np.ndarray, k: int, tau: float, mask: np.ndarray | None = None) -> int | None:

@@ -7,7 +7,7 @@ from typing import Any, Iterable
 
 import numpy as np
 
-from manipred.contract import SequencePrediction, class_name, split_class
+from manipred.core.contract import SequencePrediction, class_name, split_class
 from manipred.evaluation.scores import entropy
 
 

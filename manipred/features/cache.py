@@ -18,11 +18,11 @@ from typing import TypedDict
 
 import numpy as np
 
-from manipred import registry
+from manipred.core import registry
 from manipred.data.manifest import Dataset, SequenceRecord, read_boxes
 from manipred.data.reads import once
-from manipred.errors import DataError
-from manipred.io import safe_filename, save_npy, write_json
+from manipred.core.errors import DataError
+from manipred.core.io import safe_filename, save_npy, write_json
 
 
 @dataclass(frozen=True)
@@ -98,7 +98,7 @@ class _PatchSequences:
 
     def __getitem__(self, i: int):
         from manipred.data.video import iter_frames
-        from manipred.tracking.crop import crop_patch, crop_side
+        from manipred.features.tracking.crop import crop_patch, crop_side
 
         rec = self.records[i]
         if self._tracker is None:

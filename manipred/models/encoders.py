@@ -11,7 +11,7 @@ from torch import nn
 from torch.nn import functional as F
 
 from manipred.models import recurrence
-from manipred.registry import register
+from manipred.core.registry import register
 
 
 class Encoder(nn.Module):
@@ -26,7 +26,7 @@ class Encoder(nn.Module):
 
     def export_state(self) -> list[tuple[str, tuple]]:
         """[(name, shape with 'B' for the batch)] of the exported step's state (zeros start a sequence)."""
-        from manipred.errors import ConfigError
+        from manipred.core.errors import ConfigError
 
         raise ConfigError(f"ONNX export: encoder {type(self).__name__} declares no fixed-shape streaming state "
                           f"(export_state/export_step); lstm, gru and tcn do")

@@ -4,7 +4,7 @@ from __future__ import annotations
 import torch
 from torch import nn
 
-from manipred.registry import register
+from manipred.core.registry import register
 
 
 class Head(nn.Module):

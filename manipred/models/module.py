@@ -13,12 +13,12 @@ import torch
 from lightning.pytorch.cli import OptimizerCallable
 from torchmetrics.classification import MulticlassAccuracy
 
-from manipred import registry
-from manipred.contract import Dims
-from manipred.registry import EncoderSpec, HeadSpec
-from manipred.errors import ConfigError
+from manipred.core import registry
+from manipred.core.contract import Dims
+from manipred.core.registry import EncoderSpec, HeadSpec
+from manipred.core.errors import ConfigError
 from manipred.models.network import ManipulationNet
-from manipred.task import SequenceTask, batch_predictions
+from manipred.models.task import SequenceTask, batch_predictions
 
 IGNORE = -100  # the target of padded frames: MulticlassAccuracy leaves them out
 
@@ -117,7 +117,7 @@ class ManipulationModule(SequenceTask):
         return sum(self.net.heads[n].weight * l for n, l in losses.items()), losses
 
     def lockstep_reason(self) -> str | None:
-        """Why this model cannot train in lockstep (``manipred.models.lockstep``); None: it can."""
+        """Why this model cannot train in lockstep (``manipred.training.lockstep``); None: it can."""
         return self.net.encoder.lockstep_reason() if self.net is not None else "the network is not built"
 
     def training_step(self, batch: dict, batch_idx: int) -> torch.Tensor:
@@ -181,7 +181,7 @@ def check_force_stage_spec(spec) -> None:
 
 def read_force_stage(ckpt: str | Path, dims: Dims) -> tuple[dict, dict]:
     """(architecture, weights) of the force network in a ``manipred fit`` checkpoint, checked against the data."""
-    from manipred.io import read_checkpoint
+    from manipred.core.io import read_checkpoint
 
     path = Path(ckpt)
     if not path.is_file():

@@ -6,8 +6,8 @@ import inspect
 import torch
 from torch import nn
 
-from manipred import registry
-from manipred.errors import ConfigError
+from manipred.core import registry
+from manipred.core.errors import ConfigError
 
 
 def build_with_offers(kind: str, spec, offers: dict):

@@ -1,0 +1,109 @@
+"""``manipred boxes --config CFG``: run the config's tracker (``data.tracker``) over its dataset once and write
+one box file per sequence, so that a slow tracker (``mediapipe``) runs once and ``tracker: boxes`` reuses it.
+
+Each file ``OUT/<seq_id>.csv`` has the header ``x0,y0,x1,y1,visible`` and one row per frame (pixels); a frame
+where the tracker reports no hand (``hand_visible`` false) has empty coordinates and ``visible`` 0, which the
+manifest's box reader returns as a NaN row and the ``boxes`` tracker holds over. Files are written atomically;
+existing ones are kept (rerun resumes) unless ``--overwrite``. ``--update-manifest`` points the manifest's
+``boxes`` column at the new files (manifest.csv rewritten atomically); otherwise the command prints how to.
+OUT defaults to ``<dataset root>/boxes-<tracker name>``.
+"""
+from __future__ import annotations
+
+import csv
+import io
+import sys
+from pathlib import Path
+
+import numpy as np
+
+from manipred.core import registry
+from manipred.core.io import safe_filename, write_text
+
+
+def box_rows(boxes: np.ndarray, visible: np.ndarray) -> str:
+    """The CSV text of a box file (see the module docstring)."""
+    lines = ["x0,y0,x1,y1,visible"]
+    for b, v in zip(boxes, visible):
+        lines.append(",".join(f"{x:.2f}" for x in b) + ",1" if v else ",,,,0")
+    return "\n".join(lines) + "\n"
+
+
+def track_sequence(tracker, frames, n_frames: int, hints=None) -> tuple[np.ndarray, np.ndarray]:
+    """(boxes n×4, hand visible n) of ``tracker`` over the first ``n_frames`` of ``frames``."""
+    tracker.reset()
+    boxes, visible = [], []
+    for t, frame in enumerate(frames):
+        if t >= n_frames:
+            break
+        boxes.append(np.asarray(tracker.step(frame, None if hints is None else hints[t]), np.float64))
+        visible.append(bool(getattr(tracker, "hand_visible", True)))
+    return np.asarray(boxes).reshape(-1, 4), np.asarray(visible, bool)
+
+
+def _update_manifest(root: Path, files: dict[str, Path]) -> None:
+    path = root / "manifest.csv"
+    with open(path, newline="") as f:
+        rows = list(csv.DictReader(f))
+    cols = list(rows[0].keys()) if rows else []
+    if "boxes" not in cols:
+        cols.append("boxes")
+    for r in rows:
+        if r.get("seq_id") in files:
+            r["boxes"] = files[r["seq_id"]].resolve().relative_to(root.resolve()).as_posix()
+    buf = io.StringIO()
+    w = csv.DictWriter(buf, fieldnames=cols, lineterminator="\n")
+    w.writeheader()
+    for r in rows:
+        w.writerow({c: r.get(c) or "" for c in cols})
+    write_text(path, buf.getvalue())
+
+
+def main(argv: list[str]) -> int:
+    from manipred.training.parsing import config_parser
+    from manipred.features.datamodule import SequenceDataModule
+    from manipred.data.manifest import read_boxes
+    from manipred.data.video import iter_frames
+    from manipred.core.errors import DataError
+
+    p = config_parser("boxes", "Run the config's tracker over its dataset once and write one box file per "
+                       "sequence, <root>/boxes-<tracker>/<seq_id>.csv.")
+    p.add_argument("--out", default=None, help="output folder (default: <dataset root>/boxes-<tracker>)")
+    p.add_argument("--overwrite", action="store_true", help="recompute files that exist")
+    p.add_argument("--update-manifest", "--update_manifest", action="store_true",
+                   help="set the manifest's boxes column to the written files")
+    a = p.parse_args(argv)
+    dm = SequenceDataModule(**a.data)
+    ds = dm.load()
+    tracker = registry.build("tracker", dm.tracker_spec)
+    out = Path(a.out) if a.out else ds.root / f"boxes-{getattr(tracker, 'name', 'tracker')}"
+    files, done, hidden = {}, 0, 0
+    for rec in ds.records:
+        if rec.video is None:
+            raise DataError(f"{ds.root / 'manifest.csv'} row {rec.row}: no video for {rec.seq_id!r} "
+                            f"(boxes need the frames)")
+        path = out / f"{safe_filename(rec.seq_id)}.csv"
+        files[rec.seq_id] = path
+        if path.is_file() and not a.overwrite:
+            continue
+        hints = read_boxes(rec) if rec.boxes is not None else None
+        boxes, visible = track_sequence(tracker, iter_frames(rec.video, fps=rec.fps), rec.n_frames, hints)
+        if len(boxes) < rec.n_frames:
+            raise DataError(f"{rec.video}: truncated at frame {len(boxes)} of {rec.n_frames} "
+                            f"(manifest row {rec.row})")
+        write_text(path, box_rows(boxes, visible))
+        done += 1
+        hidden += int((~visible).sum())
+        print(f"  {rec.seq_id}: {len(boxes)} frames, {int((~visible).sum())} without a hand", file=sys.stderr)
+    print(f"wrote {done} box files to {out} ({len(files) - done} kept); frames without a hand: {hidden}")
+    if a.update_manifest:
+        if not out.resolve().is_relative_to(ds.root.resolve()):
+            from manipred.core.errors import ConfigError
+
+            raise ConfigError(f"--update-manifest: {out} is not inside the dataset root {ds.root}")
+        _update_manifest(ds.root, files)
+        print(f"updated {ds.root / 'manifest.csv'}: boxes column -> {out}")
+    else:
+        print(f"to use them: set the manifest's boxes column to {out.name}/<seq_id>.csv (or rerun with "
+              f"--update-manifest) and data.tracker to boxes")
+    return 0

@@ -1,0 +1,326 @@
+"""Score a human study: humans (H) per object / action / offset / set with Wilson 95% intervals, and a model run
+(C) on the same segments, side by side (Markdown + the paper's C-vs-H bar plot).
+
+Humans. Every answered trial of every responses file counts once. The truth comes from ``study.json`` (a
+responses file whose ``correct_answer`` disagrees with the design is rejected); files of another study
+(``study_id``), trials naming unknown segments, and two files for the same design participant are errors.
+Incomplete files (a participant who stopped early) count with the trials they have.
+
+Model. ``--model RUN`` reads ``RUN/predictions.npz`` (or an ``.npz`` path). For each *distinct* segment the
+humans answered, the model's answer is the argmax of its per-frame probabilities **at the segment's cut frame**,
+restricted to the object's actions (the humans' 5-way choice; the run's causal per-frame output at frame ``cut``
+has seen exactly the frames the segment shows, when the segment starts at frame 0). Segments whose sequence is
+not in the run (e.g. another fold's test set, or a run on a subset) or whose cut frame is masked out there are
+**left out of C** and counted (``coverage``); when coverage is incomplete the table also gives the humans'
+accuracy on just the covered segments (``H on C's segments``), so the comparison stays on the same segments.
+A sequence whose prediction length differs from the manifest's ``n_frames`` is an error (another dataset).
+"""
+from __future__ import annotations
+
+import json
+import math
+from pathlib import Path
+from typing import Sequence
+
+import numpy as np
+
+from manipred.core.contract import class_name, split_class
+from manipred.core.errors import DataError
+from manipred.apps.humanstudy.make import load_study
+
+Z95 = 1.959963984540054
+
+
+def wilson(k: int, n: int, z: float = Z95) -> tuple[float | None, float | None, float | None]:
+    """Proportion ``k/n`` and its Wilson score interval; ``(None, None, None)`` for ``n == 0``."""
+    if n <= 0:
+        return None, None, None
+    p = k / n
+    den = 1.0 + z * z / n
+    centre = (p + z * z / (2 * n)) / den
+    half = z * math.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / den
+    lo = 0.0 if k == 0 else max(0.0, min(p, centre - half))
+    hi = 1.0 if k == n else min(1.0, max(p, centre + half))
+    return p, lo, hi
+
+
+def _cell(k: int, n: int) -> dict:
+    p, lo, hi = wilson(k, n)
+    return {"correct": int(k), "n": int(n), "acc": p, "ci_low": lo, "ci_high": hi}
+
+
+def newcombe_diff(a: dict, b: dict) -> dict:
+    """``b.acc - a.acc`` with Newcombe's hybrid (Wilson-based) 95% interval (method 10)."""
+    if not a["n"] or not b["n"]:
+        return {"diff": None, "ci_low": None, "ci_high": None}
+    d = b["acc"] - a["acc"]
+    lo = d - math.sqrt((b["acc"] - b["ci_low"]) ** 2 + (a["ci_high"] - a["acc"]) ** 2)
+    hi = d + math.sqrt((b["ci_high"] - b["acc"]) ** 2 + (a["acc"] - a["ci_low"]) ** 2)
+    return {"diff": d, "ci_low": lo, "ci_high": hi}
+
+
+# ------------------------------------------------------------------------------------------------ loading
+def load_responses(study: dict, paths: Sequence[str | Path]) -> list[dict]:
+    """All answered trials, checked against the design; each row gets ``participant`` and ``design``."""
+    if not paths:
+        raise DataError("no responses files given")
+    designs = {p["id"]: {t["trial"]: t for t in p["trials"]} for p in study["participants"]}
+    seen: dict[str, str] = {}
+    rows = []
+    for path in paths:
+        path = Path(path)
+        try:
+            doc = json.loads(path.read_text())
+        except FileNotFoundError:
+            raise DataError(f"{path}: responses file does not exist") from None
+        except (json.JSONDecodeError, UnicodeDecodeError) as e:
+            raise DataError(f"{path}: not valid JSON ({e})") from None
+        if not isinstance(doc, dict) or doc.get("kind") != "manipred-humanstudy-responses":
+            raise DataError(f"{path}: not a responses file of the study page")
+        if doc.get("study_id") != study["study_id"]:
+            raise DataError(f"{path}: responses to study {doc.get('study_id')!r}, but this study is "
+                            f"{study['study_id']!r} (made again since?)")
+        did = doc.get("design")
+        if did not in designs:
+            raise DataError(f"{path}: participant design {did!r} is not in the study")
+        if did in seen:
+            raise DataError(f"{path}: a second responses file for participant {did} (first: {seen[did]})")
+        seen[did] = str(path)
+        done = set()
+        for i, r in enumerate(doc.get("responses") or []):
+            where = f"{path} response {i + 1}"
+            t = designs[did].get(r.get("trial"))
+            if t is None or r.get("segment") != t["segment"]:
+                raise DataError(f"{where}: trial {r.get('trial')!r} / segment {r.get('segment')!r} is not in "
+                                f"{did}'s design")
+            if r["trial"] in done:
+                raise DataError(f"{where}: trial {r['trial']} answered twice")
+            done.add(r["trial"])
+            if r.get("correct_answer") not in (None, t["action"]):
+                raise DataError(f"{where}: correct_answer {r.get('correct_answer')!r} but the design says "
+                                f"{t['action']!r}")
+            acts = study["actions"][t["object"]]
+            if r.get("answer") not in acts:
+                raise DataError(f"{where}: answer {r.get('answer')!r} is not one of {t['object']}'s actions "
+                                f"({', '.join(acts)})")
+            rt = r.get("rt_ms")
+            rows.append({"participant": str(doc.get("participant") or did), "design": did, "trial": t["trial"],
+                         "segment": t["segment"], "seq_id": t["seq_id"], "object": t["object"],
+                         "action": t["action"], "offset": int(t["offset"]), "set": int(t["set"]),
+                         "answer": r["answer"], "correct": r["answer"] == t["action"],
+                         "rt_ms": float(rt) if isinstance(rt, (int, float)) else None})
+    return rows
+
+
+def model_answers(study: dict, run: str | Path, segments: Sequence[str]) -> tuple[dict[str, bool], dict]:
+    """``{segment id: model correct}`` for the segments covered by the run, and a coverage summary."""
+    from manipred.core.contract import load_predictions
+
+    run = Path(run)
+    path = run / "predictions.npz" if run.is_dir() else run
+    if not path.is_file():
+        raise DataError(f"{path}: missing (--model wants a run directory with predictions.npz)")
+    try:
+        preds = {p.seq_id: p for p in load_predictions(path)}
+    except (OSError, ValueError, KeyError) as e:
+        raise DataError(f"{path}: not a readable predictions file ({e})") from None
+    out: dict[str, bool] = {}
+    missing, masked, touch_diff = [], [], []
+    for sid in segments:
+        seg = study["segments"][sid]
+        p = preds.get(seg["seq_id"])
+        if p is None:
+            missing.append(seg["seq_id"])
+            continue
+        cut = int(seg["cut_frame"])
+        n_seq = _n_frames(study, seg)
+        if n_seq is not None and p.n_frames != n_seq:
+            raise DataError(f"{path}: {seg['seq_id']!r} has {p.n_frames} predicted frames but the study's "
+                            f"dataset has {n_seq} (a run on another dataset?)")
+        if cut >= p.n_frames:
+            raise DataError(f"{path}: {seg['seq_id']!r} has {p.n_frames} predicted frames, no frame {cut}")
+        if not p.mask[cut]:
+            masked.append(seg["seq_id"])
+            continue
+        if p.touch_frame >= 0 and p.touch_frame != seg["touch_frame"]:
+            touch_diff.append(seg["seq_id"])
+        idx = [i for i, c in enumerate(p.class_names) if split_class(c)[0] == seg["object"]]
+        if not idx:
+            raise DataError(f"{path}: the run has no class of object {seg['object']!r} "
+                            f"(classes: {', '.join(p.class_names[:8])}...)")
+        best = p.class_names[idx[int(np.argmax(p.probs[cut, idx]))]]
+        out[sid] = best == class_name(seg["object"], seg["action"])
+    cov = {"run": str(path), "segments": len(segments), "covered": len(out),
+           "missing_sequences": sorted(set(missing)), "masked_cut_frames": len(masked),
+           "touch_frame_differs": sorted(set(touch_diff))}
+    return out, cov
+
+
+def _n_frames(study: dict, seg: dict) -> int | None:
+    n = seg.get("seq_n_frames")
+    return int(n) if n is not None else None
+
+
+# ------------------------------------------------------------------------------------------------ scoring
+def score_study(folder: str | Path, responses: Sequence[str | Path], model: str | Path | None = None) -> dict:
+    """Every table of the report as plain JSON (see the module docstring)."""
+    study = load_study(folder)
+    rows = load_responses(study, responses)
+    objects = [o for o in study["settings"]["objects"]]
+    offsets = [int(o) for o in study["settings"]["offsets"]]
+    sets = int(study["settings"]["sets"])
+
+    def tally(pred) -> dict:
+        k = sum(1 for r in rows if pred(r) and r["correct"])
+        n = sum(1 for r in rows if pred(r))
+        return _cell(k, n)
+
+    res: dict = {"study_id": study["study_id"], "name": study.get("name"), "objects": objects,
+                 "offsets": offsets, "sets": sets, "feedback": bool(study["settings"]["feedback"]),
+                 "participants": sorted({r["design"] for r in rows}), "n_trials": len(rows),
+                 "chance": {o: 1.0 / len(study["actions"][o]) for o in objects}}
+    res["overall"] = tally(lambda r: True)
+    res["by_offset"] = {str(f): tally(lambda r, f=f: r["offset"] == f) for f in offsets}
+    res["by_object"] = {o: {"all": tally(lambda r, o=o: r["object"] == o),
+                            **{str(f): tally(lambda r, o=o, f=f: r["object"] == o and r["offset"] == f)
+                               for f in offsets}} for o in objects}
+    res["by_action"] = {o: {a: {"all": tally(lambda r, o=o, a=a: r["object"] == o and r["action"] == a),
+                                **{str(f): tally(lambda r, o=o, a=a, f=f: r["object"] == o and r["action"] == a
+                                                 and r["offset"] == f) for f in offsets}}
+                            for a in study["actions"][o]} for o in objects}
+    rts = [r["rt_ms"] for r in rows if r["rt_ms"] is not None]
+    res["rt_ms_median"] = float(np.median(rts)) if rts else None
+    if sets > 1:
+        res["by_set"] = {o: {str(s): {"all": tally(lambda r, o=o, s=s: r["object"] == o and r["set"] == s),
+                                      **{str(f): tally(lambda r, o=o, s=s, f=f: r["object"] == o and r["set"] == s
+                                                       and r["offset"] == f) for f in offsets}}
+                             for s in range(1, sets + 1)} for o in objects}
+        res["learning"] = {o: {key: newcombe_diff(res["by_set"][o]["1"][key], res["by_set"][o][str(sets)][key])
+                               for key in ["all", *map(str, offsets)]} for o in objects}
+    if model is not None:
+        shown = sorted({r["segment"] for r in rows})
+        answers, cov = model_answers(study, model, shown)
+        res["model"] = {"coverage": cov, "by_object": {}, "humans_on_covered": {}}
+        for o in objects:
+            m, h = {}, {}
+            for key in ["all", *map(str, offsets)]:
+                segs = [s for s in shown if study["segments"][s]["object"] == o
+                        and (key == "all" or study["segments"][s]["offset"] == int(key))]
+                cs = [answers[s] for s in segs if s in answers]
+                m[key] = _cell(sum(cs), len(cs))
+                h[key] = tally(lambda r, o=o, key=key: r["object"] == o and r["segment"] in answers
+                               and (key == "all" or r["offset"] == int(key)))
+            res["model"]["by_object"][o] = m
+            res["model"]["humans_on_covered"][o] = h
+    return res
+
+
+# ------------------------------------------------------------------------------------------------ report
+def _fmt(c: dict) -> str:
+    if not c or not c["n"]:
+        return "—"
+    return f"{100 * c['acc']:.0f}% [{100 * c['ci_low']:.0f}–{100 * c['ci_high']:.0f}] (n={c['n']})"
+
+
+def _off(f) -> str:
+    return f"{int(f):+d}" if int(f) else "0"
+
+
+def markdown(res: dict) -> str:
+    offs = res["offsets"]
+    head = "| " + " | ".join(_off(f) for f in offs) + " | all |"
+    sep = "|" + "---|" * (len(offs) + 1)
+    L = [f"# Human study: {res['name']}", "",
+         f"Study `{res['study_id']}` · {len(res['participants'])} participant(s) · {res['n_trials']} answered "
+         f"trial(s) · feedback: {'yes' if res['feedback'] else 'no'} · median response time: "
+         + (f"{res['rt_ms_median']:.0f} ms" if res["rt_ms_median"] is not None else "—"), "",
+         "Accuracy with Wilson 95% intervals; columns are frame offsets from the touching point (the segment "
+         "ends there). Chance: " + ", ".join(f"{o} {100 * c:.0f}%" for o, c in res["chance"].items()) + ".", "",
+         "## Humans (H) per object and offset", "", "| object " + head, "|---" + sep]
+    for o in res["objects"]:
+        c = res["by_object"][o]
+        L.append(f"| {o} | " + " | ".join(_fmt(c[str(f)]) for f in offs) + f" | {_fmt(c['all'])} |")
+    L.append("| **all** | " + " | ".join(_fmt(res["by_offset"][str(f)]) for f in offs)
+             + f" | {_fmt(res['overall'])} |")
+    L += ["", "## Humans per action", "", "| object | action " + head, "|---|---" + sep]
+    for o in res["objects"]:
+        for a, c in res["by_action"][o].items():
+            L.append(f"| {o} | {a} | " + " | ".join(_fmt(c[str(f)]) for f in offs) + f" | {_fmt(c['all'])} |")
+    if "by_set" in res:
+        L += ["", "## Learning across sets (feedback)", "", "| object | set " + head, "|---|---" + sep]
+        for o in res["objects"]:
+            for s, c in res["by_set"][o].items():
+                L.append(f"| {o} | {s} | " + " | ".join(_fmt(c[str(f)]) for f in offs) + f" | {_fmt(c['all'])} |")
+            d = res["learning"][o]
+            L.append(f"| {o} | {res['sets']} − 1 | " + " | ".join(_fmt_diff(d[str(f)]) for f in offs)
+                     + f" | {_fmt_diff(d['all'])} |")
+        L += ["", "Last row per object: accuracy of the last set minus the first, Newcombe 95% interval "
+                  "(an interval above 0 means learning)."]
+    if "model" in res:
+        m = res["model"]
+        cov = m["coverage"]
+        full = cov["covered"] == cov["segments"]
+        L += ["", "## Model (C) vs humans (H) on the same segments", "",
+              f"Model: `{cov['run']}` — the per-frame prediction at each segment's cut frame (argmax over the "
+              f"object's actions), each distinct segment the humans saw counted once; covers {cov['covered']} of "
+              f"{cov['segments']} segments."]
+        if not full:
+            L.append(f"Segments of {len(cov['missing_sequences'])} sequence(s) not in the run"
+                     + (f" and {cov['masked_cut_frames']} with a masked cut frame" if cov["masked_cut_frames"] else "")
+                     + " are left out of C; `H∩C` is the humans on the covered segments only.")
+        if cov["touch_frame_differs"]:
+            L.append(f"Note: the run's touch frame differs from the study's for {len(cov['touch_frame_differs'])} "
+                     f"sequence(s).")
+        L += ["", "| object | who " + head, "|---|---" + sep]
+        for o in res["objects"]:
+            rows = [("H", res["by_object"][o]), ("C", m["by_object"][o])]
+            if not full:
+                rows.insert(1, ("H∩C", m["humans_on_covered"][o]))
+            for who, c in rows:
+                L.append(f"| {o} | {who} | " + " | ".join(_fmt(c[str(f)]) for f in offs) + f" | {_fmt(c['all'])} |")
+    return "\n".join(L) + "\n"
+
+
+def _fmt_diff(d: dict) -> str:
+    if d["diff"] is None:
+        return "—"
+    return f"{100 * d['diff']:+.0f} pp [{100 * d['ci_low']:+.0f}, {100 * d['ci_high']:+.0f}]"
+
+
+def plot(res: dict, path: str | Path) -> Path:
+    """The paper's C-vs-H figure: one panel per object, bars for H (and C) at each offset, Wilson error bars."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from manipred.core.io import atomic_path
+
+    objs, offs = res["objects"], res["offsets"]
+    series = [("H", res["by_object"], "#d9822b")]
+    if "model" in res:
+        series.insert(0, ("C", res["model"]["by_object"], "#2f6fd6"))
+    fig, axes = plt.subplots(1, len(objs), figsize=(3.4 * len(objs) + 0.6, 3.4), squeeze=False, sharey=True)
+    width = 0.8 / len(series)
+    x = np.arange(len(offs))
+    for ax, o in zip(axes[0], objs):
+        for j, (name, table, colour) in enumerate(series):
+            cells = [table[o][str(f)] for f in offs]
+            acc = np.array([c["acc"] if c["n"] else np.nan for c in cells], dtype=float)
+            lo = np.array([max(0.0, c["acc"] - c["ci_low"]) if c["n"] else 0 for c in cells], dtype=float)
+            hi = np.array([max(0.0, c["ci_high"] - c["acc"]) if c["n"] else 0 for c in cells], dtype=float)
+            ax.bar(x + (j - (len(series) - 1) / 2) * width, np.nan_to_num(acc), width, yerr=[lo, hi],
+                   color=colour, label=name, capsize=2, error_kw={"elinewidth": 0.8})
+        ax.axhline(res["chance"][o], color="0.4", ls="--", lw=0.8)
+        ax.set_title(o)
+        ax.set_xticks(x, [_off(f) for f in offs])
+        ax.set_xlabel("frames from touching point")
+        ax.set_ylim(0, 1.05)
+    axes[0][0].set_ylabel("accuracy")
+    axes[0][-1].legend(loc="upper left", fontsize=8, frameon=False)
+    fig.tight_layout()
+    path = Path(path)
+    with atomic_path(path, suffix=".png") as tmp:
+        fig.savefig(tmp, dpi=120, format="png")
+    plt.close(fig)
+    return path

@@ -1,0 +1,180 @@
+"""The overlay video of ``manipred stream --video``: each frame with the hand box (thin grey with "NO HAND"
+when the tracker reports ``hand_visible: false``), and a side panel with the top
+actions as bars, one force bar per finger, the decision and a history strip of the decision rule's confidence
+(coloured by label) against its threshold (a yellow line).
+
+Layout: the frame is scaled up to at least ``MIN_HEIGHT`` px high (small synthetic clips stay readable), the
+panel (``PANEL_W`` px) sits to its right. From the frame where the decision rule commits, the video gets a green
+border for ``FLASH_FRAMES`` frames and the panel shows "DECIDED <label> @ frame N" for the rest of the clip; the
+history strip marks that frame with a white line. Written as mp4 (``mp4v``) to a temp file renamed at the end.
+"""
+from __future__ import annotations
+
+import os
+import tempfile
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+from manipred.core.contract import split_class
+from manipred.core.errors import DataError
+
+MIN_HEIGHT = 360
+PANEL_W = 300
+FLASH_FRAMES = 12
+HISTORY = 120
+FONT = cv2.FONT_HERSHEY_SIMPLEX
+GREEN, WHITE, GREY, YELLOW, BLUE = (80, 220, 80), (255, 255, 255), (140, 140, 140), (0, 215, 255), (230, 160, 60)
+
+
+def publish(tmp: Path, path: Path) -> None:
+    """Rename a finished temp file onto ``path`` with the usual permissions (mkstemp makes it 0600)."""
+    umask = os.umask(0)
+    os.umask(umask)
+    os.chmod(tmp, 0o666 & ~umask)
+    os.replace(tmp, path)
+
+
+def _palette(n: int) -> list[tuple[int, int, int]]:
+    hsv = np.stack([np.linspace(0, 179, max(n, 1), endpoint=False), np.full(max(n, 1), 200),
+                    np.full(max(n, 1), 235)], 1).astype(np.uint8)[None]
+    return [tuple(int(v) for v in c) for c in cv2.cvtColor(hsv, cv2.COLOR_HSV2BGR)[0]]
+
+
+def _text(img, s, org, scale=0.5, color=WHITE, thick=1) -> None:
+    cv2.putText(img, s, org, FONT, scale, (0, 0, 0), thick + 2, cv2.LINE_AA)
+    cv2.putText(img, s, org, FONT, scale, color, thick, cv2.LINE_AA)
+
+
+class OverlayRenderer:
+    """Draws one overlay frame per ``FramePrediction`` (keeps a short history for the strip)."""
+
+    def __init__(self, class_names: list[str], fingers: list[str]) -> None:
+        self.class_names, self.fingers = list(class_names), list(fingers)
+        self.colors = _palette(len(self.class_names))
+        self.history: list[tuple[int, int, float]] = []  # (frame, label index, top prob)
+
+    def render(self, frame_bgr: np.ndarray, pred, dropped: int = 0) -> np.ndarray:
+        h, w = frame_bgr.shape[:2]
+        s = max(1.0, MIN_HEIGHT / h)
+        vid = cv2.resize(frame_bgr, (int(round(w * s)), int(round(h * s))),
+                         interpolation=cv2.INTER_NEAREST if s >= 2 else cv2.INTER_LINEAR) if s != 1 else frame_bgr.copy()
+        H, W = vid.shape[:2]
+        x0, y0, x1, y1 = (int(round(v * s)) for v in pred.box[:4])
+        lab = int(np.argmax(pred.probs))
+        if getattr(pred, "hand_visible", True):
+            cv2.rectangle(vid, (x0, y0), (x1, y1), self.colors[lab], 2)
+            _text(vid, pred.label, (max(x0, 2), max(y0 - 6, 14)), 0.5, self.colors[lab])
+        else:  # the tracker has lost the hand: a grey dashed-looking box where it was last seen
+            cv2.rectangle(vid, (x0, y0), (x1, y1), GREY, 1)
+            _text(vid, "NO HAND", (max(x0, 2), max(y0 - 6, 14)), 0.5, YELLOW)
+        if pred.converged and pred.frame - pred.decision_frame < FLASH_FRAMES:
+            cv2.rectangle(vid, (0, 0), (W - 1, H - 1), GREEN, 8)
+            _text(vid, "CONVERGED", (12, 32), 0.9, GREEN, 2)
+
+        panel = np.full((H, PANEL_W, 3), 32, np.uint8)
+        y = 22
+        _text(panel, f"frame {pred.frame}  t={pred.time:.2f}s", (10, y), 0.5)
+        if dropped:
+            _text(panel, f"dropped {dropped}", (190, y), 0.45, YELLOW)
+        y += 24
+        _text(panel, "actions", (10, y), 0.5, GREY)
+        for name, p in pred.top(3):
+            y += 26
+            i = self.class_names.index(name)
+            bw = int(round(p * (PANEL_W - 20)))
+            cv2.rectangle(panel, (10, y - 14), (PANEL_W - 10, y + 4), (60, 60, 60), -1)
+            cv2.rectangle(panel, (10, y - 14), (10 + bw, y + 4), self.colors[i], -1)
+            _text(panel, f"{split_class(name)[1]} {p:.2f}", (14, y), 0.5)
+        y += 28
+        _text(panel, f"entropy {pred.entropy:.2f} nats", (10, y), 0.45, GREY)
+        if pred.confidence is not None and pred.threshold is not None:
+            y += 20
+            _text(panel, f"confidence {pred.confidence:.2f} / threshold {pred.threshold:.2f}", (10, y), 0.45,
+                  GREEN if pred.confidence >= pred.threshold else YELLOW)
+        y += 26
+        if pred.converged:
+            _text(panel, f"DECIDED {split_class(pred.decision_label)[1]} @ {pred.decision_frame}", (10, y), 0.55,
+                  GREEN, 1)
+        else:
+            _text(panel, "deciding...", (10, y), 0.55, YELLOW)
+        y += 16
+        if pred.forces is not None:
+            _text(panel, "forces", (10, y + 14), 0.5, GREY)
+            top, bottom = y + 30, min(H - 80, y + 30 + 90)
+            n = len(self.fingers)
+            slot = (PANEL_W - 20) // max(n, 1)
+            for j, (f, v) in enumerate(zip(self.fingers, pred.forces)):
+                v = float(np.clip(v, 0, 1))
+                bx = 10 + j * slot + 8
+                cv2.rectangle(panel, (bx, top), (bx + slot - 16, bottom), (60, 60, 60), -1)
+                cv2.rectangle(panel, (bx, bottom - int(round(v * (bottom - top)))), (bx + slot - 16, bottom), BLUE, -1)
+                _text(panel, f[:7], (bx - 4, bottom + 13), 0.4)
+                _text(panel, f"{v:.2f}", (bx, top - 3), 0.38)
+        self._strip(panel, pred, H)
+        return np.concatenate([vid, panel], axis=1)
+
+    def _strip(self, panel, pred, H) -> None:
+        """The decision rule's confidence over the last HISTORY frames (bars coloured by label; the top
+        probability when the frame has no confidence), its threshold as a yellow line, the decision frame as a
+        white line."""
+        conf = float(np.max(pred.probs)) if pred.confidence is None else float(pred.confidence)
+        self.history.append((pred.frame, int(np.argmax(pred.probs)), float(np.clip(conf, 0.0, 1.0))))
+        self.history = self.history[-HISTORY:]
+        top, bottom, left = H - 40, H - 8, 10
+        width = PANEL_W - 20
+        cv2.rectangle(panel, (left, top), (left + width, bottom), (50, 50, 50), -1)
+        px = width / HISTORY
+        first = self.history[0][0]
+        for fr, lab, p in self.history:
+            xa = left + int((fr - first) * px)
+            cv2.rectangle(panel, (xa, bottom - int(p * (bottom - top))), (xa + max(int(px), 1), bottom),
+                          self.colors[lab], -1)
+        if pred.threshold is not None and 0.0 <= pred.threshold <= 1.0:
+            yt = bottom - int(round(pred.threshold * (bottom - top)))
+            cv2.line(panel, (left, yt), (left + width, yt), YELLOW, 1)
+        if pred.decision_frame is not None and pred.decision_frame >= first:
+            xd = left + int((pred.decision_frame - first) * px)
+            cv2.line(panel, (xd, top - 4), (xd, bottom), WHITE, 2)
+        _text(panel, "confidence vs threshold", (left, top - 6), 0.4, GREY)
+
+
+class OverlayWriter:
+    """mp4 writer opened on the first frame; ``close()`` renames the finished temp file onto ``path``,
+    ``abort()`` removes it (so a crash leaves no half video)."""
+
+    def __init__(self, path: str | Path, fps: float) -> None:
+        self.path, self.fps = Path(path), float(fps) if fps and fps > 0 else 30.0
+        self.tmp: Path | None = None
+        self.writer: cv2.VideoWriter | None = None
+        self.frames = 0
+
+    def write(self, img: np.ndarray) -> None:
+        if self.writer is None:
+            self.path.parent.mkdir(parents=True, exist_ok=True)
+            fd, tmp = tempfile.mkstemp(dir=self.path.parent, prefix=f".{self.path.stem}.", suffix=".tmp.mp4")
+            os.close(fd)
+            self.tmp = Path(tmp)
+            h, w = img.shape[:2]
+            self.writer = cv2.VideoWriter(str(self.tmp), cv2.VideoWriter_fourcc(*"mp4v"), self.fps, (w, h))
+            if not self.writer.isOpened():
+                self.abort()
+                raise DataError(f"{self.path}: cannot write the overlay video (OpenCV has no mp4v encoder)")
+        self.writer.write(img)
+        self.frames += 1
+
+    def close(self) -> None:
+        if self.writer is not None:
+            self.writer.release()
+            self.writer = None
+            publish(self.tmp, self.path)
+            self.tmp = None
+
+    def abort(self) -> None:
+        if self.writer is not None:
+            self.writer.release()
+            self.writer = None
+        if self.tmp is not None and self.tmp.exists():
+            self.tmp.unlink()
+        self.tmp = None

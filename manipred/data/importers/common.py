@@ -1,0 +1,110 @@
+"""What every importer shares: the output dataset is built in a temp folder beside ``--out``, validated
+with the normal loader, and only then renamed into place (never half-written; an existing dataset is
+replaced only with ``--force``), plus the per-file problem list and the import summary."""
+from __future__ import annotations
+
+import os
+import re
+import shutil
+import sys
+import tempfile
+from contextlib import contextmanager
+from pathlib import Path
+from typing import Iterator
+
+from jsonargparse import ArgumentParser
+
+from manipred.data.manifest import Problems, load_dataset, write_dataset
+from manipred.core.errors import DataError
+
+_NAME = re.compile(r"[^A-Za-z0-9_.-]+")
+
+
+def parser(kind: str, description: str) -> ArgumentParser:
+    """The parser of ``manipred import <kind>``."""
+    return ArgumentParser(prog=f"manipred import {kind}", description=description, exit_on_error=False)
+
+
+def safe_name(text: str) -> str:
+    """A label or id usable as a file name: runs of other characters become '-'."""
+    return _NAME.sub("-", str(text).strip()).strip("-") or "x"
+
+
+def check_out(out: Path, force: bool) -> None:
+    """Refuse an existing, non-empty ``out`` unless ``force`` (one line naming it)."""
+    if out.exists() and not out.is_dir():
+        raise DataError(f"{out}: exists and is not a folder (choose another --out)")
+    if out.is_dir() and any(out.iterdir()) and not force:
+        what = "a dataset" if (out / "manifest.csv").exists() or (out / "dataset.json").exists() else "not empty"
+        raise DataError(f"{out}: {'already holds a dataset' if what == 'a dataset' else 'exists and is not empty'}"
+                        f" (pass --force to replace it)")
+
+
+@contextmanager
+def staged(out: str | Path, force: bool) -> Iterator[Path]:
+    """Yield a temp folder beside ``out``; on success it replaces ``out`` (only then is the old one
+    removed), on any error it is deleted and ``out`` is left as it was."""
+    out = Path(out)
+    check_out(out, force)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    tmp = Path(tempfile.mkdtemp(dir=out.parent, prefix=f".{out.name}.", suffix=".tmp"))
+    try:
+        yield tmp
+        os.chmod(tmp, 0o777 & ~_umask())
+        old = None
+        if out.exists():
+            old = Path(tempfile.mkdtemp(dir=out.parent, prefix=f".{out.name}.old.", suffix=".tmp"))
+            os.replace(out, old / "d")
+        os.replace(tmp, out)
+        if old is not None:
+            shutil.rmtree(old, ignore_errors=True)
+    finally:
+        if tmp.exists():
+            shutil.rmtree(tmp, ignore_errors=True)
+
+
+def _umask() -> int:
+    m = os.umask(0)
+    os.umask(m)
+    return m
+
+
+def finish(tmp: Path, info: dict, rows: list[dict]) -> None:
+    """Write dataset.json + manifest.csv into the staged folder and check them with the normal loader, so
+    an import never produces a dataset that ``validate`` would refuse."""
+    if not rows:
+        raise DataError("nothing to import: no input was usable (see the lines above)")
+    write_dataset(tmp, info, rows)
+    problems = Problems()
+    load_dataset(tmp, problems=problems)
+    if problems.items:
+        raise DataError(f"internal: the imported dataset does not validate: {problems.items[0]}")
+
+
+def refuse_or_report(bad: list[tuple[str, str]], kinds: dict[str, str], n_good: int, skip_bad: bool) -> str:
+    """Every refused input gets one line naming it. Without ``skip_bad`` any refusal stops the import
+    (nothing written): a single one is the error line itself, several are printed and counted in the
+    error line. With ``skip_bad`` they are printed and the import goes on. Returns the counts as text."""
+    counts = {k: sum(1 for kind, _ in bad if kind == k) for k in kinds}
+    summary = ", ".join(f"{n} {kinds[k]}" for k, n in counts.items() if n)
+    if bad and not skip_bad:
+        if len(bad) == 1:
+            raise DataError(f"{bad[0][1]} (nothing written; --skip-bad imports the other {n_good})")
+        for _, line in bad:
+            print(line, file=sys.stderr)
+        raise DataError(f"{len(bad)} inputs refused ({summary}); nothing written; --skip-bad imports the "
+                        f"other {n_good}")
+    for _, line in bad:
+        print(line, file=sys.stderr)
+    return summary
+
+
+def declared_actions(rows: list[dict], order: dict[str, list[str]] | None = None) -> dict[str, list[str]]:
+    """objects -> actions found in ``rows``, sorted (stable whatever the file order), or ``order`` first."""
+    found: dict[str, set[str]] = {}
+    for r in rows:
+        found.setdefault(r["object"], set()).add(r["action"])
+    if order:
+        return {o: [a for a in order[o] if a in found.get(o, ())] + sorted(found.get(o, set()) - set(order[o]))
+                for o in order if o in found}
+    return {o: sorted(found[o]) for o in sorted(found)}

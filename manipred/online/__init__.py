@@ -1,5 +1,0 @@
-"""Online (streaming) prediction: ``OnlinePredictor`` (frame -> actions, forces, decision rule),
-``manipred stream`` / ``manipred export`` (see ``manipred.online.cli``), ONNX export and the overlay video."""
-from manipred.online.predictor import FramePrediction, OnlinePredictor
-
-__all__ = ["FramePrediction", "OnlinePredictor"]

@@ -1,0 +1,1 @@
+"""Training: the pipeline (plan -> train -> tune -> test -> write), the lockstep engine, crossval, loggers, sweeps."""

@@ -1,0 +1,229 @@
+"""Lockstep: the models of a plan trained in one process, one optimiser step of every model at a time.
+
+Each model keeps its own items, its own ``EpochShuffle(n, seed)`` batch order, its own network, heads, loss
+and optimiser (the module's own ``configure_optimizers``), exactly as its Lightning fit would. What is shared
+is only the encoder's heavy part, which runs for all models at once through the encoder's declared
+``stacked_forward`` (the compiled kernel: one model per thread, each model summing over its own frames). A
+model's arithmetic is therefore its own: it trains to the same weights whether it is trained alone or with
+others, whatever their number, order or lengths (``tests/test_lockstep.py`` checks it bit for bit).
+
+A model whose batches have all run leaves the stack. Used by ``manipred.training.pipeline`` when every model of the
+plan supports it (``why_not``) and the device is the CPU.
+"""
+from __future__ import annotations
+
+import warnings
+from dataclasses import dataclass, field
+
+import numpy as np
+import torch
+
+from manipred.features.datamodule import EpochShuffle
+
+_CALLBACKS_OK = {"ModelCheckpoint", "TQDMProgressBar", "RichProgressBar", "ModelSummary", "RichModelSummary",
+                 "ConfigToLoggers", "SaveConfigCallback", "LearningRateMonitor"}
+
+
+@dataclass
+class Job:
+    """One model to train: a built (``module.net`` not None), untrained module and what its fit would see."""
+
+    module: object
+    items: list[dict]
+    seed: int  # the EpochShuffle seed (``data.seed``)
+    epochs: int
+    batch_size: int
+    name: str = ""
+    # filled by train(): what the model's Lightning fit would have logged and kept
+    history: list[dict] = field(default_factory=list)  # per epoch: train/loss, train/loss_HEAD, train/acc_frame
+    optimizer: torch.optim.Optimizer | None = None
+
+    @property
+    def batches(self) -> int:
+        """Batches (= optimiser steps) per epoch: the DataLoader's, no drop_last."""
+        return -(-len(self.items) // self.batch_size)
+
+
+def why_not(module, trainer=None, datamodule=None) -> str | None:
+    """Why ``module`` (with ``trainer``'s settings and ``datamodule``'s batching) cannot train in lockstep; None
+    when it can. Read from what the components declare, never from their classes."""
+    net = getattr(module, "net", None)
+    if net is None or not hasattr(module, "lockstep_reason"):
+        return f"{type(module).__name__} declares no lockstep training"
+    reason = module.lockstep_reason()
+    if reason:
+        return reason
+    if trainer is not None:
+        if trainer.world_size != 1 or trainer.num_devices != 1:
+            return "several devices"
+        if trainer.accelerator.__class__.__name__ != "CPUAccelerator":
+            return f"accelerator {trainer.accelerator.__class__.__name__} (lockstep is measured on the CPU only)"
+        if str(trainer.precision) not in ("32-true", "32"):
+            return f"precision {trainer.precision}"
+        if trainer.gradient_clip_val not in (None, 0, 0.0) or trainer.accumulate_grad_batches != 1:
+            return "gradient clipping or accumulation"
+        if trainer.max_steps not in (-1, None) or trainer.max_epochs is None or trainer.max_epochs < 0:
+            return "max_steps or no max_epochs"
+        if trainer.limit_train_batches not in (1.0, None):
+            return "limit_train_batches"
+        for cb in trainer.callbacks:
+            if type(cb).__name__ not in _CALLBACKS_OK:
+                return f"callback {type(cb).__name__}"
+            if type(cb).__name__ == "ModelCheckpoint" and cb.monitor is not None:
+                return "a ModelCheckpoint that monitors a metric (lockstep keeps the last epoch's weights)"
+    if datamodule is not None:
+        if not hasattr(datamodule, "train_items") or not hasattr(datamodule, "batch_size"):
+            return f"data module {type(datamodule).__name__}"
+        if getattr(datamodule, "monitor_test_fold", False):
+            return "data.monitor_test_fold (per-epoch validation)"
+    return None
+
+
+def schedule(job: Job) -> list[np.ndarray]:
+    """Job's batches in order, all epochs: what its Lightning DataLoader (EpochShuffle, no drop_last) yields."""
+    sampler = EpochShuffle(len(job.items), job.seed)
+    out = []
+    for e in range(job.epochs):
+        sampler.set_epoch(e)
+        order = np.asarray(list(sampler), dtype=np.int64)
+        out += [order[i:i + job.batch_size] for i in range(0, len(order), job.batch_size)]
+    return out
+
+
+class _Frames:
+    """Every sequence's encoder inputs once, as one flat frame tensor (row 0 the padding row), and each job's
+    per-item offsets, lengths, targets and forces."""
+
+    def __init__(self, jobs: list[Job]) -> None:
+        rows, keys, n_rows = [None], {}, 1
+        self.off, self.len, self.items = [], [], []
+        dim = None
+        for job in jobs:
+            off, ln = [], []
+            for it in job.items:
+                f = it["features"]
+                key = (getattr(f, "filename", None) or id(f), f.shape, _inputs_key(job.module.net))
+                if key not in keys:
+                    arr = _inputs(job.module.net, f)
+                    dim = arr.shape[1] if dim is None else dim
+                    if arr.shape[1] != dim:
+                        raise ValueError(f"sequence {it['meta'].get('seq_id')}: {arr.shape[1]}-d inputs, others {dim}-d")
+                    keys[key] = n_rows
+                    rows.append(arr)
+                    n_rows += len(arr)
+                off.append(keys[key])
+                ln.append(len(f))
+            self.off.append(np.asarray(off, np.int64))
+            self.len.append(np.asarray(ln, np.int64))
+            self.items.append(job.items)
+        rows[0] = np.zeros((1, dim), np.float32)
+        self.x = torch.from_numpy(np.concatenate(rows))
+
+    def batch(self, j: int, pick: np.ndarray, B: int) -> tuple[np.ndarray, np.ndarray, dict]:
+        """Job j's items ``pick`` in B slots (the encoder's offsets and lengths), and the heads' batch of those
+        items alone, at their own longest length, as the model's DataLoader would give it."""
+        off, ln = np.zeros(B, np.int64), np.zeros(B, np.int64)
+        off[:len(pick)], ln[:len(pick)] = self.off[j][pick], self.len[j][pick]
+        items = [self.items[j][i] for i in pick]
+        own = ln[:len(pick)]
+        T = max(int(own.max()), 1)
+        forces = np.zeros((len(items), T, np.asarray(items[0]["forces"]).shape[1]), np.float32)
+        for b, it in enumerate(items):
+            forces[b, :len(it["forces"])] = it["forces"]
+        return off, ln, {"mask": torch.arange(T)[None, :] < torch.from_numpy(own)[:, None],
+                         "forces": torch.from_numpy(forces), "lengths": torch.from_numpy(own),
+                         "class_mask": torch.from_numpy(np.stack([np.asarray(it["class_mask"], bool) for it in items])),
+                         "target": torch.tensor([int(it["target"]) for it in items]),
+                         "has_forces": torch.tensor([bool(it["has_forces"]) for it in items])}
+
+
+def _inputs_key(net):
+    """Nets whose encoder inputs are the same function of the features share one copy of them."""
+    stage = getattr(net, "force_stage", None)
+    if stage is None:
+        return None
+    return tuple((k, float(v.double().sum()), tuple(v.shape)) for k, v in stage.state_dict().items())
+
+
+def _inputs(net, features) -> np.ndarray:
+    """What the encoder sees for one sequence: ``net.inputs`` (the features, V+F: + the frozen forces)."""
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", UserWarning)
+        x = torch.from_numpy(np.asarray(features, dtype=np.float32))
+    with torch.inference_mode():
+        return np.ascontiguousarray(net.inputs(x[None])[0].float().numpy())
+
+
+class _EpochMeans:
+    """Each model's training means per epoch, as ``ManipulationModule.on_train_epoch_end`` logs them."""
+
+    def __init__(self, job: Job) -> None:
+        self.job, self.sums = job, {}
+
+    def add(self, loss, parts: dict, out: dict, batch: dict, n: int) -> None:
+        s = self.sums
+        for k, v in (("", loss), *parts.items()):
+            s[k] = s.get(k, 0.0) + float(v) * n
+        s["_n"] = s.get("_n", 0) + n
+        if "action" in out:
+            m = batch["mask"]
+            ok = out["action"].detach().argmax(-1)[m] == batch["target"][:, None].expand(m.shape)[m]
+            s["_ok"], s["_frames"] = s.get("_ok", 0) + int(ok.sum()), s.get("_frames", 0) + int(ok.numel())
+
+    def close(self) -> None:
+        s, self.sums = self.sums, {}
+        logs = {f"train/loss{'_' + k if k else ''}": v / s["_n"] for k, v in s.items() if not k.startswith("_")}
+        if s.get("_frames"):
+            logs["train/acc_frame"] = s["_ok"] / s["_frames"]
+        self.job.history.append(logs)
+
+
+def train(jobs: list[Job], progress=None) -> None:
+    """Train every job's module in place, as its own Lightning fit would. ``progress(done, total)``: called
+    after every step with the model-steps done and to do."""
+    if not jobs:
+        return
+    kind = type(jobs[0].module.net.encoder)
+    for job in jobs:
+        reason = why_not(job.module)
+        if reason:
+            raise ValueError(f"lockstep: {job.name or 'a model'}: {reason}")
+        if type(job.module.net.encoder) is not kind or job.batch_size != jobs[0].batch_size:
+            raise ValueError("lockstep: the models differ in encoder or batch size")
+    data = _Frames(jobs)
+    plans = [schedule(job) for job in jobs]
+    totals = np.array([len(p) for p in plans])
+    B = jobs[0].batch_size
+    means = [_EpochMeans(job) for job in jobs]
+    for job in jobs:
+        job.history = []
+        job.module.net.train()
+        job.optimizer = job.module.configure_optimizers()
+    live = [j for j in range(len(jobs)) if totals[j] > 0]
+    step = 0
+    while live:
+        picks = [plans[j][step] for j in live]
+        batches = [data.batch(j, p, B) for j, p in zip(live, picks)]
+        off = torch.from_numpy(np.stack([b[0] for b in batches]))
+        ln = torch.from_numpy(np.stack([b[1] for b in batches]))
+        nets = [jobs[j].module.net for j in live]
+        hs = kind.stacked_forward([n.encoder for n in nets], data.x, off, ln, max(int(ln.max()), 1))
+        total = 0.0
+        for k, j in enumerate(live):
+            module, batch = jobs[j].module, batches[k][2]
+            out = module.net.head_outputs(hs[k][:len(picks[k])], batch["class_mask"])
+            loss, parts = module.loss(out, batch)
+            means[j].add(loss.detach(), {h: v.detach() for h, v in parts.items()}, out, batch, len(picks[k]))
+            total = total + loss
+        for j in live:
+            jobs[j].optimizer.zero_grad(set_to_none=True)
+        total.backward()
+        for j in live:
+            jobs[j].optimizer.step()
+        step += 1
+        for j in live:
+            if step % jobs[j].batches == 0:
+                means[j].close()
+        if progress is not None:
+            progress(int(np.minimum(totals, step).sum()), int(totals.sum()))
+        live = [j for j in live if totals[j] > step]
