@@ -16,6 +16,19 @@ from pathlib import Path
 
 CHROMIUM = shutil.which("chromium") or shutil.which("chromium-browser")
 INSTALL_HINT = "Chromium is not installed (Debian: apt-get install -y chromium; .ci/run installs it)"
+
+
+def require_chromium() -> str:
+    """Chromium's path for a page test; without it the test skips saying how to install it, except under
+    ``CI=true`` (as ``.ci/run`` sets it), where it fails: CI must never skip the page tests silently."""
+    import pytest
+
+    found = shutil.which("chromium") or shutil.which("chromium-browser")
+    if found:
+        return found
+    if os.environ.get("CI", "").strip().lower() in ("true", "1", "yes"):
+        pytest.fail(f"{INSTALL_HINT}; CI=true: the page tests must run in CI", pytrace=False)
+    pytest.skip(INSTALL_HINT)
 FLAGS = ("--headless", "--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run",
          "--disable-background-networking", "--disable-component-update", "--disable-sync",
          "--disable-dev-shm-usage")
@@ -26,9 +39,7 @@ _NAVIGATION_ERRORS = ("Inspected target navigated or closed", "Execution context
 
 def chromium_command(profile: Path, *extra: str) -> list[str]:
     """The Chromium command line every page test uses, with a fresh profile folder."""
-    if CHROMIUM is None:
-        raise RuntimeError(INSTALL_HINT)
-    return [CHROMIUM, *FLAGS, f"--user-data-dir={profile}", *extra]
+    return [require_chromium(), *FLAGS, f"--user-data-dir={profile}", *extra]
 
 
 class BrowserError(AssertionError):

@@ -22,7 +22,7 @@ from manipred.annotate.boxfile import BoxFile
 from manipred.cli import main
 from manipred.data.boxes import read_boxes_file
 from manipred.webpage.serve import background
-from tests.browser import CHROMIUM, INSTALL_HINT, Browser, BrowserError
+from tests.browser import Browser, BrowserError, require_chromium
 from tests.conftest import BOX_MP4, REPO
 
 ACTIONS = {"box": ["push", "lift", "open"], "cup": ["drink", "pour"]}
@@ -378,10 +378,10 @@ def test_wait_for_retries_only_a_navigation_race():
 @pytest.mark.slow
 def test_page_in_chromium(server, root, tmp_path):
     """Open, step frames, set touch and action, drag a box, save, see a refused save's reason, reload (resume),
-    and read manifest.csv and the box file back. Fails (not skips) without Chromium: CI installs it.
+    and read manifest.csv and the box file back. Without Chromium it skips, or fails under CI=true.
     Broken on purpose: saving the current frame as the touch frame (annotate.js ``touch_frame: cur.frame``)
     fails the manifest check; never posting the position (api/state) fails the resume."""
-    assert CHROMIUM is not None, INSTALL_HINT
+    require_chromium()
     text = (root / "manifest.csv").read_text()
     with Browser(tmp_path / "profile") as b:
         b.goto(server.base + "index.html")

@@ -1,5 +1,5 @@
 """Human study: design balance, cut frames, seeds, the scorer (known accuracies / Wilson CIs), the model side by side,
-serving, and the page driven in headless Chromium (skipped, with the reason, when Chromium is not installed)."""
+serving, and the page driven in headless Chromium (without Chromium: skipped, saying how to install it; failed under CI=true)."""
 from __future__ import annotations
 
 import html
@@ -20,7 +20,7 @@ from manipred.humanstudy import cli
 from manipred.humanstudy.make import decode_frame, make_study, plan_study, read_clip
 from manipred.humanstudy.score import markdown, score_study, wilson
 from manipred.humanstudy.serve import make_server
-from tests.browser import CHROMIUM, INSTALL_HINT, dump_dom
+from tests.browser import dump_dom, require_chromium
 
 ACTIONS = {"cup": ["drink", "pound", "shake", "move", "pour"],
            "sponge": ["squeeze", "flip", "wash", "wipe", "scratch"]}
@@ -346,10 +346,6 @@ def test_serve_localhost_only(study2):
 
 
 # ------------------------------------------------------------------------------------------------ the page
-needs_chromium = pytest.mark.skipif(
-    CHROMIUM is None, reason=f"{INSTALL_HINT}; the page test drives the study page in headless Chromium")
-
-
 def _run_page(url: str, tmp_path: Path, budget_ms: int = 600000) -> tuple[dict | None, str]:
     dom, stderr = dump_dom(url, tmp_path / "chromium-profile", f"--virtual-time-budget={budget_ms}")
     err = re.search(r'<pre id="hs-error"[^>]*>(.*?)</pre>', dom, re.S)
@@ -361,8 +357,8 @@ def _run_page(url: str, tmp_path: Path, budget_ms: int = 600000) -> tuple[dict |
 
 
 @pytest.mark.slow
-@needs_chromium
 def test_page_feedback_study_in_chromium(data, tmp_path):
+    require_chromium()
     out = tmp_path / "fb"
     make_study(data, out, participants=2, segments_per_participant=10, offsets=(0, 10), feedback=True, sets=2,
                seed=5, tracker="boxes", size=16, fps=60, progress=False)
@@ -387,8 +383,8 @@ def test_page_feedback_study_in_chromium(data, tmp_path):
 
 
 @pytest.mark.slow
-@needs_chromium
 def test_page_served_over_http_in_chromium(study2, tmp_path):
+    require_chromium()
     srv = make_server(study2, port=0, quiet=True)
     import threading
 
