@@ -120,7 +120,9 @@ def report(argv: list[str]) -> int:
     from manipred.evaluation.report import compare_runs
     from manipred.io import write_text
 
-    p = _parser("report", "Put the metrics of several runs (fit or crossval directories) side by side.")
+    p = _parser("report", "Put the metrics of several runs (fit or crossval directories) side by side; with two "
+                "or more, a Differences table compares each with the first (paired over shared folds, seeds and "
+                "sequences: Δ, its 95 % CI, p).")
     p.add_argument("runs", nargs="+", help="run directories (each with metrics.json); NAME=DIR to set a column name")
     p.add_argument("--out", default=None, help="also write the Markdown here")
     p.add_argument("--plot", default=None, help="also write a PNG of accuracy (per object) and entropy over "
@@ -136,7 +138,12 @@ def report(argv: list[str]) -> int:
             runs.append((name or Path(path).name, json.loads(mfile.read_text())))
         except json.JSONDecodeError as e:
             raise ManipredError(f"{mfile}: not valid JSON ({e})") from None
-    text = compare_runs(runs)
+    units = None
+    if len(runs) > 1:
+        from manipred.evaluation.units import load_run_units
+
+        units = [load_run_units(spec.rpartition("=")[2]) for spec in a.runs]
+    text = compare_runs(runs, units)
     print(text)
     if a.out:
         write_text(a.out, text)

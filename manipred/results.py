@@ -13,10 +13,12 @@ def write_results(preds: list[SequencePrediction], run_dir: str | Path, eval_set
                   plots: bool = True) -> dict:
     """``plots=False`` writes no figures (and removes any left in ``plots/`` by an earlier run). ``decision``: the run's decision record ``{"rule": {name, **params}, "tuning": {...} | None}`` (as stored
     in the checkpoint); the metrics' decision block uses that rule and ``metrics["tuning"]`` records how it
-    was tuned. Without it the evaluator's default (the stable rule of ``eval_settings``) is used."""
+    was tuned. Without it the evaluator's default (the stable rule of ``eval_settings``) is used. ``ci95`` /
+    ``ci95_method``: bootstrap intervals of the headline metrics (``manipred.evaluation.stats``)."""
     from manipred.evaluation.metrics import EvalConfig, evaluate
     from manipred.evaluation.plots import clear_figures, plot_all
     from manipred.evaluation.report import render_report
+    from manipred.evaluation.stats import ci95_of_predictions
 
     if not preds:
         raise ManipredError("no test predictions to evaluate (empty test fold?)")
@@ -31,6 +33,7 @@ def write_results(preds: list[SequencePrediction], run_dir: str | Path, eval_set
 
         rule = build(decision["rule"])
     metrics = evaluate(preds, cfg, rule)
+    metrics.update(ci95_of_predictions(preds, cfg, rule))
     if decision is not None:
         metrics["tuning"] = decision.get("tuning")
     save_predictions(preds, run_dir / "predictions.npz")

@@ -75,35 +75,48 @@ def rule_text(rule: Any) -> str:
     return f"{name} ({what} ≥ {_num(th, 3)} for k = {_int(k)}{g}{t})" if th is not None and k is not None else name
 
 
+def _ci(metrics: dict, key: str, pct: bool) -> str:
+    """" [low, high]" of the metric's 95 % CI, or ""."""
+    ci = _get(metrics, "ci95", key)
+    if not isinstance(ci, list) or len(ci) != 2 or None in ci:
+        return ""
+    return f" [{100 * ci[0]:.1f}, {100 * ci[1]:.1f}]" if pct else f" [{ci[0]:.3f}, {ci[1]:.3f}]"
+
+
 def render_report(metrics: dict, title: str, config_text: str | None = None, plots: bool = True) -> str:
     """One run (or an ``aggregate``) as Markdown: summary, accuracy per object/action (the paper's
     classification table), per object, accuracy at the touching point, early prediction, forces.
-    Values of an aggregate get "± std" over folds. ``plots``: whether the run wrote ``plots/`` (the text
-    points at a figure only if it exists)."""
+    Values of an aggregate get "± std" over folds; headline values with a ``ci95`` get "[low, high]", their
+    95 % CI. ``plots``: whether the run wrote ``plots/`` (the text points at a figure only if it exists)."""
     m, sd = metrics, metrics.get("std") or {}
     out = [f"# {title}", ""]
     if "n_folds" in m:
         out += [f"Mean over {m['n_folds']} folds (± population std over folds).", ""]
+    if isinstance(m.get("n_seeds"), int) and m["n_seeds"] > 1:
+        out += [f"Headline values: the mean over {m['n_seeds']} seeds.", ""]
 
     tot = m.get("totals") or {}
     rows = [["Sequences" + (" (all folds)" if tot else ""), _int(tot.get("n_sequences", m.get("n_sequences")))],
             ["Valid frames" + (" (all folds)" if tot else ""), _int(tot.get("n_frames", m.get("n_frames")))],
             ["Video accuracy (Avg. over classes)", _pct(m.get("acc_video_macro"), sd.get("acc_video_macro"))],
-            ["Video accuracy (over sequences)", _pct(m.get("acc_video"), sd.get("acc_video"))],
-            ["Frame accuracy", _pct(m.get("acc_frame"), sd.get("acc_frame"))],
+            ["Video accuracy (over sequences)", _pct(m.get("acc_video"), sd.get("acc_video")) + _ci(m, "acc_video", True)],
+            ["Frame accuracy", _pct(m.get("acc_frame"), sd.get("acc_frame")) + _ci(m, "acc_frame", True)],
             ["Chance", _pct(m.get("chance"))],
-            ["AUC accuracy vs observed", _num(m.get("auc_observed"), 3, sd.get("auc_observed"))],
+            ["AUC accuracy vs observed", _num(m.get("auc_observed"), 3, sd.get("auc_observed")) + _ci(m, "auc_observed", False)],
             [f"Decision accuracy ({rule_text(_get(m, 'decision', 'rule'))})",
              _pct(_get(m, "decision", "acc"), _get(sd, "decision", "acc"))],
-            ["Earliness", _num(m.get("earliness"), 3, sd.get("earliness"))],
-            ["HM(acc, 1 − earliness)", _num(m.get("hm"), 3, sd.get("hm"))],
+            ["Earliness", _num(m.get("earliness"), 3, sd.get("earliness")) + _ci(m, "earliness", False)],
+            ["HM(acc, 1 − earliness)", _num(m.get("hm"), 3, sd.get("hm")) + _ci(m, "hm", False)],
             ["AUC accuracy vs earliness", _num(_get(m, "decision_curve", "auc"), 3, _get(sd, "decision_curve", "auc"))],
             ["ECE (per frame)", _num(m.get("ece"), 3, sd.get("ece"))]]
     if "force_mae" in m:
-        rows += [["Force MAE", _num(m.get("force_mae"), 3, sd.get("force_mae"))],
+        rows += [["Force MAE", _num(m.get("force_mae"), 3, sd.get("force_mae")) + _ci(m, "force_mae", False)],
                  ["Force RMSE", _num(m.get("force_rmse"), 3, sd.get("force_rmse"))],
                  ["Force Pearson r", _num(m.get("force_r"), 3, sd.get("force_r"))]]
     out += ["## Summary", "", _table(["Metric", "Value"], rows), ""]
+    if m.get("ci95"):
+        out += [f"[low, high]: 95 % confidence interval ({m.get('ci95_method') or 'bootstrap'}; percentile "
+                "interval).", ""]
     cov = touch_coverage(m)
     out += [cov, ""] if cov else []
 
@@ -205,10 +218,61 @@ def render_report(metrics: dict, title: str, config_text: str | None = None, plo
     return "\n".join(out)
 
 
-def compare_runs(runs: list[tuple[str, dict]]) -> str:
+_HEADLINE_ROWS = {"acc_frame": ("Frame accuracy", True), "acc_video": ("Video accuracy", True),
+                  "hm": ("HM", False), "earliness": ("Earliness", False), "auc_observed": ("AUC observed", False),
+                  "force_mae": ("Force MAE", False)}
+
+
+def differences(runs: list[tuple[str, Any]]) -> list[str]:
+    """The "Differences" block: every run against the first, paired over their shared (fold, seed) units and
+    sequences (``manipred.evaluation.paired``). ``runs``: (name, units or None when it has no predictions)."""
+    from manipred.evaluation.paired import ALPHA, compare, verdict
+    from manipred.evaluation.stats import REPLICATES
+
+    (name_a, ua), out = runs[0], ["## Differences", ""]
+    for name_b, ub in runs[1:]:
+        head = f"### {name_b} − {name_a}"
+        missing = [n for n, u in ((name_a, ua), (name_b, ub)) if u is None]
+        if missing:
+            out += [head, "", f"No paired comparison: {' and '.join(missing)} has no predictions.npz.", ""]
+            continue
+        res = compare(ua, ub)
+        if not res:
+            out += [head, "", f"No paired comparison: {name_a} and {name_b} share no (fold, seed) unit with common "
+                    "sequences (different folds, seeds or data).", ""]
+            continue
+        first = next(iter(res.values()))
+
+        def val(v: Any, pct: bool) -> str:
+            return _pct(v) if pct else _num(v)
+
+        def delta(v: Any, pct: bool) -> str:
+            return f"{100 * v:+.1f} pts" if pct else f"{v:+.3f}"
+
+        def ci(c: Any, pct: bool) -> str:
+            return DASH if not c else (f"[{100 * c[0]:+.1f}, {100 * c[1]:+.1f}]" if pct
+                                       else f"[{c[0]:+.3f}, {c[1]:+.3f}]")
+
+        rows = [[_HEADLINE_ROWS[k][0], val(r["a"], _HEADLINE_ROWS[k][1]), val(r["b"], _HEADLINE_ROWS[k][1]),
+                 delta(r["delta"], _HEADLINE_ROWS[k][1]), ci(r["ci95"], _HEADLINE_ROWS[k][1]), f"{r['p']:.3g}",
+                 verdict(name_a, name_b, r)] for k, r in res.items()]
+        out += [head, "",
+                f"Paired over the {first['n_units']} (fold, seed) unit(s) and {first['n_sequences']} sequences both "
+                f"runs have. Δ = {name_b} − {name_a}; 95 % CI: paired bootstrap over those units and sequences "
+                f"({REPLICATES} replicates); p: two-sided paired permutation test swapping the two runs' results "
+                f"per sequence ({first['p_method']}); verdict at α = {ALPHA}. Lower is better for earliness and "
+                "force MAE.", "",
+                _table(["Metric", name_a, name_b, "Δ", "95 % CI of Δ", "p", "Verdict"], rows,
+                       ["l", "r", "r", "r", "r", "r", "l"]), ""]
+    return out
+
+
+def compare_runs(runs: list[tuple[str, dict]], units: list | None = None) -> str:
     """Several runs side by side as the paper's SVM / HMM / LSTM-HOG / LSTM-VGG16 table: one column per run,
     rows per object/action (video accuracy) and Avg. (mean over classes), then per object, accuracy at the
-    touching point, early-prediction metrics and force errors (each block only where some run has it)."""
+    touching point, early-prediction metrics and force errors (each block only where some run has it).
+    ``units``: per run its (fold, seed) units (``manipred.evaluation.units.load_run_units``, None without
+    predictions); given for two runs or more, a "Differences" block compares every run with the first."""
     names = [n for n, _ in runs]
     ms = [m for _, m in runs]
     hdr = ["Object/Action"] + names
@@ -270,4 +334,6 @@ def compare_runs(runs: list[tuple[str, dict]]) -> str:
             acts += [a for a in (m.get("force_mae_per_action") or {}) if a not in acts]
         rows += [[f"MAE {a}"] + [_num(_get(m, "force_mae_per_action", a)) for m in ms] for a in acts]
         blocks += ["## Force estimation", "", _table(["Error"] + names, rows), ""]
+    if units is not None and len(runs) > 1:
+        blocks += differences(list(zip(names, units)))
     return "\n".join(blocks)

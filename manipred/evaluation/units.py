@@ -1,0 +1,197 @@
+"""The headline metrics of ``evaluate`` split into per-sequence parts, grouped into (fold, seed) units.
+
+Each headline metric is a function ``reduce(metric, parts)`` of per-sequence parts (rows), so that resampling
+or swapping rows (``manipred.evaluation.stats`` / ``paired``) recomputes it exactly as the evaluator would:
+
+* ``acc_frame``: the sequence's frame accuracy; mean over sequences.
+* ``acc_video``: 1 if the sequence's video class is right; mean.
+* ``earliness``: the decision's earliness; mean.
+* ``hm``: (decision correct, earliness); the harmonic mean of the mean accuracy and 1 - the mean earliness.
+* ``auc_observed``: the P accuracies at the observed fractions (NaN where masked); per fraction the mean over
+  sequences, then the mean over fractions.
+* ``force_mae``: (sum of absolute errors, number of values); pooled: sum / sum.
+
+Classification rows are the labelled sequences with a valid frame, force rows those with predicted and true
+forces (as in ``evaluate``). A unit's value is the evaluator's value on its predictions; a run's value is the
+mean over its units (as ``aggregate`` averages folds).
+"""
+from __future__ import annotations
+
+import json
+import warnings
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from manipred.contract import SequencePrediction, load_predictions
+from manipred.errors import DataError
+
+HEADLINE = ("acc_frame", "acc_video", "hm", "earliness", "auc_observed", "force_mae")
+Unit = tuple[str, int]  # (fold, seed)
+
+
+@dataclass
+class UnitScores:
+    """One (fold, seed) unit: per metric, the sequence ids of its rows and the per-row parts."""
+
+    ids: dict[str, np.ndarray] = field(default_factory=dict)
+    parts: dict[str, tuple[np.ndarray, ...]] = field(default_factory=dict)
+
+    def n(self, metric: str) -> int:
+        return len(self.ids.get(metric, ()))
+
+    def take(self, metric: str, ids: list[str]) -> tuple[np.ndarray, ...]:
+        """The parts of ``metric`` for these sequence ids, in this order."""
+        where = {s: i for i, s in enumerate(self.ids[metric])}
+        rows = np.array([where[s] for s in ids], int)
+        return tuple(p[rows] for p in self.parts[metric])
+
+
+def reduce(metric: str, parts: tuple[np.ndarray, ...]) -> np.ndarray | float:
+    """The metric over the row axis: parts shaped (..., n) (``auc_observed``: (..., n, P)); NaN when not
+    computable (no rows, no valid value)."""
+    with warnings.catch_warnings(), np.errstate(invalid="ignore", divide="ignore"):
+        warnings.simplefilter("ignore", RuntimeWarning)
+        if parts[0].shape[-1 if metric != "auc_observed" else -2] == 0:
+            return np.full(parts[0].shape[:-1 if metric != "auc_observed" else -2], np.nan)[()]
+        if metric in ("acc_frame", "acc_video", "earliness"):
+            return parts[0].mean(-1)
+        if metric == "hm":
+            a, b = parts[0].mean(-1), 1.0 - parts[1].mean(-1)
+            return np.where(a + b == 0, 0.0, 2 * a * b / (a + b))[()]
+        if metric == "auc_observed":
+            o = parts[0]
+            cnt = (~np.isnan(o)).sum(-2)
+            m = np.where(cnt > 0, np.nansum(o, -2) / np.maximum(cnt, 1), np.nan)
+            if m.ndim == 1:  # the evaluator's order of operations: keep the computable fractions, then mean
+                m = m[~np.isnan(m)]
+                return m.mean() if m.size else np.nan
+            return np.nanmean(m, -1)
+        if metric == "force_mae":
+            c = parts[1].sum(-1)
+            return np.where(c > 0, parts[0].sum(-1) / np.maximum(c, 1), np.nan)[()]
+    raise ValueError(f"unknown headline metric {metric!r}")
+
+
+def unit_scores(preds: list[SequencePrediction], cfg=None, rule=None) -> UnitScores:
+    """The per-sequence parts of ``preds`` under the evaluator settings ``cfg`` and decision ``rule`` (default:
+    the evaluator's stable rule of ``cfg``)."""
+    from manipred.decision.outcomes import outcomes
+    from manipred.decision.stable import StableRule
+    from manipred.evaluation.classification import video_correct
+    from manipred.evaluation.metrics import EvalConfig
+    from manipred.evaluation.sequences import Seq
+
+    cfg = cfg or EvalConfig()
+    rule = rule if rule is not None else StableRule(cfg.stable_frames, cfg.stable_prob)
+    seqs = [Seq(p) for p in preds]
+    nonempty = [s for s in seqs if s.n_valid > 0]
+    lab = [s for s in nonempty if s.labelled]
+    u = UnitScores()
+    ids = np.array([s.p.seq_id for s in lab], dtype=object)
+    frame = np.array([float(s.correct[s.valid].mean()) for s in lab])
+    video = np.array([float(video_correct(s)) for s in lab])
+    outs = outcomes(rule, [s.p for s in lab])
+    correct = np.array([float(o.correct) for o in outs])
+    early = np.array([o.earliness for o in outs], dtype=np.float64)
+    q = np.arange(1, cfg.observed_points + 1) / cfg.observed_points
+    obs = np.zeros((len(lab), len(q)))
+    for i, s in enumerate(lab):
+        f = np.clip(np.ceil(q * s.T).astype(int) - 1, 0, s.T - 1)
+        obs[i] = np.where(s.valid[f], s.correct[f].astype(float), np.nan)
+    for m, parts in (("acc_frame", (frame,)), ("acc_video", (video,)), ("earliness", (early,)),
+                     ("hm", (correct, early)), ("auc_observed", (obs,))):
+        u.ids[m], u.parts[m] = ids, parts
+    fs = [s for s in nonempty if s.p.forces is not None and s.p.forces_true is not None]
+    if fs:
+        err, cnt = [], []
+        for s in fs:
+            P, Y = s.p.forces[s.valid], s.p.forces_true[s.valid]
+            ok = ~(np.isnan(P) | np.isnan(Y)).any(1)  # the evaluator drops a frame with any NaN value
+            err.append(float(np.abs(P[ok] - Y[ok]).sum()))
+            cnt.append(float(ok.sum() * P.shape[1]))
+        u.ids["force_mae"] = np.array([s.p.seq_id for s in fs], dtype=object)
+        u.parts["force_mae"] = (np.array(err), np.array(cnt))
+    return u
+
+
+def unit_value(u: UnitScores, metric: str) -> float | None:
+    if metric not in u.parts:
+        return None
+    v = float(reduce(metric, u.parts[metric]))
+    return None if np.isnan(v) else v
+
+
+def run_value(units: dict[Unit, UnitScores], metric: str) -> float | None:
+    """The mean over units of the units' values (units where it cannot be computed are skipped)."""
+    vals = [v for v in (unit_value(u, metric) for u in units.values()) if v is not None]
+    return float(np.mean(vals)) if vals else None
+
+
+def split_units(preds: list[SequencePrediction], fold: str = "") -> dict[Unit, list[SequencePrediction]]:
+    """Predictions grouped by (meta ``fold``, meta ``seed``); ``fold`` and seed 0 where the meta has none."""
+    out: dict[Unit, list[SequencePrediction]] = {}
+    for p in preds:
+        meta = p.meta or {}
+        try:
+            key = (str(meta.get("fold", fold)), int(meta.get("seed", 0)))
+        except (TypeError, ValueError):
+            raise DataError(f"sequence {p.seq_id}: meta 'seed' {meta.get('seed')!r} is not an integer") from None
+        out.setdefault(key, []).append(p)
+    return out
+
+
+def settings_of(metrics: dict):
+    """(EvalConfig, decision rule) that produced ``metrics`` (its ``config`` block and ``decision.rule``)."""
+    from manipred.decision import build
+    from manipred.evaluation.metrics import EvalConfig
+
+    def whole(v):  # an aggregate over folds holds the integer settings as floats
+        if isinstance(v, list):
+            return [whole(x) for x in v]
+        return int(v) if isinstance(v, float) and v.is_integer() else v
+
+    try:
+        cfg = EvalConfig(**{k: whole(v) for k, v in (metrics.get("config") or {}).items()})
+    except TypeError as e:
+        raise DataError(f"metrics 'config': not the evaluator's settings ({e})") from None
+    spec = (metrics.get("decision") or {}).get("rule")
+    return cfg, (build(spec) if isinstance(spec, dict) and spec.get("name") else None)
+
+
+def _read_json(path: Path) -> dict:
+    try:
+        return json.loads(path.read_text())
+    except (OSError, json.JSONDecodeError) as e:
+        raise DataError(f"{path}: not readable JSON ({e})") from None
+
+
+def load_run_units(run_dir: str | Path) -> dict[Unit, UnitScores] | None:
+    """The (fold, seed) units of a finished run directory: a crossval's ``folds/*/`` (each fold with its own
+    decision rule), else the run's own ``predictions.npz``. None when it has no predictions."""
+    run_dir = Path(run_dir)
+    fold_dirs = sorted(d for d in (run_dir / "folds").glob("*") if (d / "predictions.npz").is_file()
+                       and (d / "metrics.json").is_file()) if (run_dir / "folds").is_dir() else []
+    sources = []
+    if fold_dirs:
+        for d in fold_dirs:
+            done = d / "fold.done"
+            name = _read_json(done).get("fold", d.name) if done.is_file() else d.name
+            sources.append((str(name), d))
+    elif (run_dir / "predictions.npz").is_file() and (run_dir / "metrics.json").is_file():
+        sources.append(("", run_dir))
+    else:
+        return None
+    units: dict[Unit, UnitScores] = {}
+    for name, d in sources:
+        cfg, rule = settings_of(_read_json(d / "metrics.json"))
+        try:
+            preds = load_predictions(d / "predictions.npz")
+        except (OSError, ValueError, KeyError) as e:
+            raise DataError(f"{d / 'predictions.npz'}: not a manipred predictions file ({e})") from None
+        for key, group in split_units(preds, name).items():
+            if key in units:
+                raise DataError(f"{run_dir}: unit (fold {key[0]!r}, seed {key[1]}) appears in two fold folders")
+            units[key] = unit_scores(group, cfg, rule)
+    return units
