@@ -128,3 +128,16 @@ def test_compare_runs_without_predictions_says_so(two_runs):
     text = compare_runs([("A", m), ("B", m)], [None, {}])
     assert "No paired comparison: A has no predictions.npz." in text
     assert "## Differences" not in compare_runs([("A", m), ("B", m)])  # no units given: as before
+
+
+def test_report_names_a_broken_predictions_file(two_runs, tmp_path, capsys):
+    import shutil
+
+    bad = tmp_path / "bad"
+    shutil.copytree(two_runs / "weak", bad)
+    (bad / "predictions.npz").write_bytes(b"not a zip")
+    assert main(["report", str(two_runs / "weak"), str(bad)]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and f"{bad / 'predictions.npz'}: not a manipred predictions file" in err[0]
+    assert main(["report", str(two_runs / "weak"), str(two_runs / "strong")]) == 0  # plain RUN: named by folder
+    assert "### strong − weak" in capsys.readouterr().out

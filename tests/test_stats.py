@@ -147,6 +147,10 @@ def test_load_run_units_of_a_crossval_layout(tmp_path):
     units = load_run_units(tmp_path)
     assert sorted(units) == [("subject=s0", 0), ("subject=s1", 0)]
     assert units[("subject=s0", 0)].n("acc_frame") == 10  # 12 minus the unlabelled and the empty sequence
+    folds = [json.loads((d / "metrics.json").read_text()) for d in sorted((tmp_path / "folds").iterdir())]
+    assert all("ci95" in m for m in folds)
+    agg = aggregate(folds)  # the folds' intervals are not an interval of their mean
+    assert "ci95" not in agg and "ci95_method" not in agg and "ci95" not in agg["std"]
     assert load_run_units(tmp_path / "nowhere") is None
 
 

@@ -10,6 +10,9 @@ from manipred.evaluation.sequences import plain
 
 
 _SUMMED = ("n_sequences", "n_sequences_labelled", "n_sequences_empty", "n_frames", "n_sequences_touch_known")
+# a fold's interval is not an interval of the mean over folds: crossval computes that from all folds'
+# predictions (``manipred.evaluation.stats.crossval_ci95``)
+_NOT_AVERAGED = ("ci95", "ci95_method")
 
 
 def aggregate(fold_metrics: list[dict]) -> dict:
@@ -21,11 +24,13 @@ def aggregate(fold_metrics: list[dict]) -> dict:
     tree with the population standard deviation (ddof = 0) over folds. Lists are averaged element-wise when
     all folds give the same shape (else ``None``); non-numeric leaves (class names, units) are kept when equal
     across folds. Counts are averaged like everything else (per-fold mean); ``totals`` gives the sums of the
-    top-level counts and ``n_folds`` the number of folds. Note a mean of ratios: e.g. ``acc_video`` is the
-    mean of the folds' accuracies, as in the paper ("all results were averaged over the five rounds").
+    top-level counts and ``n_folds`` the number of folds. The folds' ``ci95`` are left out. Note a mean of
+    ratios: e.g. ``acc_video`` is the mean of the folds' accuracies, as in the paper ("all results were
+    averaged over the five rounds").
     """
     if not fold_metrics:
         raise DataError("aggregate: no fold metrics given")
+    fold_metrics = [{k: v for k, v in m.items() if k not in _NOT_AVERAGED} for m in fold_metrics]
     mean = _agg(fold_metrics, np.mean)
     std = _agg(fold_metrics, np.std)
     mean = mean if isinstance(mean, dict) else {}

@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import json
 import warnings
+import zipfile
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -188,7 +189,7 @@ def load_run_units(run_dir: str | Path) -> dict[Unit, UnitScores] | None:
         cfg, rule = settings_of(_read_json(d / "metrics.json"))
         try:
             preds = load_predictions(d / "predictions.npz")
-        except (OSError, ValueError, KeyError) as e:
+        except (OSError, ValueError, KeyError, zipfile.BadZipFile) as e:
             raise DataError(f"{d / 'predictions.npz'}: not a manipred predictions file ({e})") from None
         for key, group in split_units(preds, name).items():
             if key in units:
