@@ -166,3 +166,16 @@ def test_seed_summary_means_over_folds_then_seeds():
     assert "force_mae" not in s
     with pytest.raises(DataError, match="no \\(fold, seed\\) metrics"):
         seed_summary({})
+
+
+def test_report_of_a_crossval_with_seeds_shows_std_and_ci():
+    from manipred.evaluation.report import render_report
+
+    preds = make_preds()
+    folds = [evaluate([p for p in preds if p.meta["subject"] == s]) for s in ("s0", "s1", "s2")]
+    agg = aggregate(folds)
+    agg.update(crossval_ci95({**agg, "folds": {f"subject=s{i}": {} for i in range(3)}}, preds), n_seeds=3)
+    md = render_report(agg, "cv")
+    lo, hi = agg["ci95"]["hm"]
+    assert f"| HM(acc, 1 − earliness) | {agg['hm']:.3f} ± {agg['std']['hm']:.3f} [{lo:.3f}, {hi:.3f}] |" in md
+    assert "Headline values: the mean over 3 seeds." in md and "bootstrap over 3 (fold, seed) units" in md

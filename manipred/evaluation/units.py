@@ -144,7 +144,8 @@ def split_units(preds: list[SequencePrediction], fold: str = "") -> dict[Unit, l
 
 
 def settings_of(metrics: dict):
-    """(EvalConfig, decision rule) that produced ``metrics`` (its ``config`` block and ``decision.rule``)."""
+    """(EvalConfig, decision rule) that produced ``metrics`` (its ``config`` block and ``decision.rule``; None,
+    the evaluator's default, where there is none)."""
     from manipred.decision import build
     from manipred.evaluation.metrics import EvalConfig
 
@@ -158,7 +159,9 @@ def settings_of(metrics: dict):
     except TypeError as e:
         raise DataError(f"metrics 'config': not the evaluator's settings ({e})") from None
     spec = (metrics.get("decision") or {}).get("rule")
-    return cfg, (build(spec) if isinstance(spec, dict) and spec.get("name") else None)
+    if not isinstance(spec, dict) or not spec.get("name"):  # folds with different rules average to no rule
+        return cfg, None
+    return cfg, build({k: whole(v) for k, v in spec.items()})
 
 
 def _read_json(path: Path) -> dict:
