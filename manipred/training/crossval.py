@@ -8,70 +8,29 @@ on OUT, aggregates the finished folds without training them again.
 """
 from __future__ import annotations
 
-import json
-import shutil
 from pathlib import Path
 from typing import Optional
 
-from manipred.core.contract import load_predictions, save_predictions
-from manipred.core.io import safe_filename, write_json, write_text
-
-SCALARS = ("acc_frame", "acc_video", "acc_video_macro", "auc_observed", "earliness", "hm", "force_mae", "force_rmse")
-
-
-def _fold_seconds(done: Path) -> float | None:
-    """Wall time of a fold's training share + tuning + test, as recorded in its ``fold.done``."""
-    try:
-        return json.loads(done.read_text()).get("seconds")
-    except (ValueError, AttributeError):
-        return None
-
+from manipred.core.io import safe_filename
 
 def run_crossval(argv: list[str], cfg, out: Path, only: list[str] | None = None) -> dict:
+    from manipred.core.registry import plain
     from manipred.features.datamodule import SequenceDataModule
     from manipred.data.splits import select_fold
-    from manipred.evaluation.folds import aggregate
-    from manipred.evaluation.plots import clear_figures, plot_all
-    from manipred.evaluation.report import render_report
-    from manipred.training.lightning_cli import summary_line
-    from manipred.training.loggers import crossval_group_name, log_crossval_metrics
-    from manipred.training.pipeline import DONE, run
+    from manipred.training.loggers import crossval_group_name
+    from manipred.training.aggregate import DONE, aggregate_runs
+    from manipred.training.pipeline import run, units
 
-    from manipred.core.registry import plain
-
-    plots = cfg.get("plots", True)
     folds = SequenceDataModule(**plain(cfg.data)).all_folds()
     if only:
         folds = [select_fold(folds, int(x) if str(x).lstrip("-").isdigit() else x) for x in only]
     out = Path(out)
-    dirs = [(f.name, out / "folds" / safe_filename(f.name)) for f in folds]
-    for i, (name, fdir) in enumerate(dirs, 1):
-        if (fdir / DONE).is_file():
-            print(f"[{i}/{len(dirs)}] {name}: done before, skipped")
-    run(argv, dirs, cfg, group=crossval_group_name(out))
-    per_fold, seconds, all_preds = {}, {}, []
-    for name, fdir in dirs:
-        per_fold[name] = json.loads((fdir / "metrics.json").read_text())
-        seconds[name] = _fold_seconds(fdir / DONE)
-        all_preds += load_predictions(fdir / "predictions.npz")
-    agg = aggregate(list(per_fold.values()))
-    agg["folds"] = {name: {**{k: m.get(k) for k in SCALARS if k in m}, "seconds": seconds[name]}
-                    for name, m in per_fold.items()}
-    write_json(out / "metrics.json", agg)
-    save_predictions(all_preds, out / "predictions.npz")
-    if plots:
-        plot_all(all_preds, agg, out / "plots")
-    else:
-        clear_figures(out / "plots")
-    cfgs = sorted(dirs[0][1].glob("lightning_logs/version_*/config.yaml"))
-    if cfgs:
-        shutil.copyfile(cfgs[-1], out / "config.yaml")
-    config_text = (out / "config.yaml").read_text() if (out / "config.yaml").is_file() else None
-    title = f"manipred crossval: {len(folds)} folds ({out.name})"
-    write_text(out / "report.md", render_report(agg, title, config_text, plots))
-    log_crossval_metrics(agg, out)
-    print(summary_line(agg, out))
-    return agg
+    todo = units(cfg, [(f.name, out / "folds" / safe_filename(f.name)) for f in folds])
+    for i, (name, seed, d) in enumerate(todo, 1):
+        if (d / DONE).is_file():
+            print(f"[{i}/{len(todo)}] {name}{f' seed {seed}' if seed is not None else ''}: done before, skipped")
+    run(argv, todo, cfg, group=crossval_group_name(out))
+    return aggregate_runs(out, todo, cfg, f"manipred crossval: {len(folds)} folds ({out.name})")
 
 
 def main(argv: list[str]) -> int:

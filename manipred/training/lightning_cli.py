@@ -45,6 +45,9 @@ class ManipredCLI(LightningCLI):
                             help="train the run's models (every fold's final and inner tuning models) in lockstep, "
                                  "in one process (manipred.training.lockstep), when all of them support it; by default "
                                  "on the CPU, where it is measured faster. false: one Lightning fit each")
+        parser.add_argument("--seeds", type=int, default=1,
+                            help="fit/crossval: train every fold with N seeds (seed_everything, +1, ...), in one plan; "
+                                 "metrics.json gets n_seeds, per_seed and the mean over seeds, with ci95")
         parser.add_argument("--plots", type=bool, default=True,
                             help="write the figures (plots/) after testing; false: metrics.json, report.md and "
                                  "predictions.npz only, and no stale figure is left (quicker sweeps and checks)")

@@ -26,8 +26,8 @@ import torch
 
 from manipred.core.io import atomic_path, write_json
 from manipred.training import lockstep
+from manipred.training.aggregate import DONE
 
-DONE = "fold.done"
 
 
 @dataclass
@@ -36,6 +36,7 @@ class Fold:
 
     name: str | None
     dir: Path
+    seed: int | None
     cli: object  # a ManipredCLI, built and not run
     final: lockstep.Job
     inner: list[tuple[lockstep.Job, list[dict]]] = field(default_factory=list)  # (job, its held-out items)
@@ -58,19 +59,21 @@ def inner_plan(spec, tcfg, model, dm) -> str | None:
     return None
 
 
-def plan_fold(argv: list[str], name: str | None, fdir: Path, resume: str | None = None) -> Fold:
+def plan_fold(argv: list[str], name: str | None, fdir: Path, resume: str | None = None,
+              seed: int | None = None) -> Fold:
     """The fold's CLI objects and models, built (never trained): before any training of the plan starts."""
     from manipred.training.inner_cv import inner_folds
     from manipred.training.lightning_cli import detached_copy, instantiate, tuning_settings
 
     fold_arg = [f"--data.fold={name}"] if name is not None else []
-    cli = instantiate([*argv, *fold_arg, f"--trainer.default_root_dir={fdir}"])
+    seed_arg = [f"--seed_everything={seed}"] if seed is not None else []
+    cli = instantiate([*argv, *fold_arg, *seed_arg, f"--trainer.default_root_dir={fdir}"])
     model, dm, trainer = cli.model, cli.datamodule, cli.trainer
     dm.prepare_data()
     dm.setup("fit")
     untrained = detached_copy(model, trainer)
     _build(model, dm)
-    fold = Fold(name, fdir, cli, lockstep.Job(model, dm.train_items, dm.seed, trainer.max_epochs, dm.batch_size,
+    fold = Fold(name, fdir, seed, cli, lockstep.Job(model, dm.train_items, dm.seed, trainer.max_epochs, dm.batch_size,
                                               f"{name or 'fit'}: final"), resume=resume)
     spec, tcfg, seed = fold.tuning = tuning_settings(cli.config)
     if inner_plan(spec, tcfg, model, dm) is None:
@@ -210,6 +213,8 @@ def finish(f: Fold, kind: str) -> dict:
         save_predictions(oof, f.dir / "tuning_predictions.npz")
     save_checkpoint(f, kind, f.dir / "model.ckpt")
     trainer.test(model, datamodule=dm, verbose=False)
+    for p in model.test_predictions:  # the (fold, seed) unit each prediction belongs to, for intervals
+        p.meta = {**(p.meta or {}), "fold": f.name or dm.fold_name, "seed": _seed_of(f)}
     steps = f.final.epochs * f.final.batches if kind == "lockstep" else trainer.global_step
     metrics = write_run(f.cli, model, "fit", step=steps)
     print(summary_line(metrics, f.dir))
@@ -234,8 +239,14 @@ def fit(argv: list[str]) -> int:
     if resume is None and last.is_file() and not (out / "metrics.json").is_file():
         print(f"resuming the unfinished fit from {last}")
         resume = str(last)
-    (out / DONE).unlink(missing_ok=True)  # fit always trains (crossval keeps its folds' markers)
-    run(argv, [(None, out)], cfg, resume=resume)
+    todo = units(cfg, [(None, out)])
+    for _, _, d in todo:
+        (d / DONE).unlink(missing_ok=True)  # fit always trains (crossval keeps its folds' markers)
+    run(argv, todo, cfg, resume=resume)
+    if len(todo) > 1:
+        from manipred.training.aggregate import aggregate_runs
+
+        aggregate_runs(out, todo, cfg, f"manipred fit: {len(todo)} seeds ({out.name})")
     return 0
 
 
@@ -263,19 +274,39 @@ def train_force_stage(cfg) -> None:
         raise ConfigError(f"model.init_args.force_stage: training {stage_cfg} did not produce {ckpt} (name it model.ckpt)")
 
 
-def run(argv: list[str], folds: list[tuple[str | None, Path]], cfg, resume: str | None = None,
+def _seed_of(f: Fold) -> int:
+    seed = f.cli.config.get("seed_everything")
+    return int(seed) if isinstance(seed, int) and not isinstance(seed, bool) else 0
+
+
+def units(cfg, folds: list[tuple[str | None, Path]]) -> list[tuple[str | None, int | None, Path]]:
+    """(fold, seed, run dir) of every model to report: each fold once per seed of ``--seeds N`` (seeds
+    ``seed_everything``, +1, ...). One seed keeps the folds' own run directories."""
+    n = cfg.get("seeds") or 1
+    if not isinstance(n, int) or n < 1:
+        from manipred.core.errors import ConfigError
+
+        raise ConfigError(f"seeds: {n!r}: expected a whole number >= 1")
+    if n == 1:
+        return [(name, None, d) for name, d in folds]
+    base = cfg.get("seed_everything")
+    base = int(base) if isinstance(base, int) and not isinstance(base, bool) else 0
+    return [(name, base + k, d / "seeds" / f"seed_{base + k}") for k in range(n) for name, d in folds]
+
+
+def run(argv: list[str], folds: list[tuple[str | None, int | None, Path]], cfg, resume: str | None = None,
         group: str | None = None) -> str | None:
-    """Plan, train and finish the folds ``(name, run dir)`` without ``fold.done`` (``cfg``: fit's parsed
+    """Plan, train and finish the units ``(fold, seed, run dir)`` without ``fold.done`` (``cfg``: fit's parsed
     config of ``argv``); the engine used (None: nothing to do)."""
     from manipred.training.loggers import crossval_group
 
-    todo = [(name, d) for name, d in folds if not (d / DONE).is_file()]
+    todo = [(name, seed, d) for name, seed, d in folds if not (d / DONE).is_file()]
     if not todo:
         return None
     train_force_stage(cfg)
     mode = cfg.get("lockstep")
     with crossval_group(group) if group else _nothing():
-        plan = [plan_fold(argv, name, d, resume) for name, d in todo]
+        plan = [plan_fold(argv, name, d, resume, seed) for name, seed, d in todo]
         kind, why = engine(plan, mode)
         n = sum(1 + len(f.inner) for f in plan)
         where = f"{len(plan)} fold{'s' * (len(plan) != 1)}: final + inner tuning models"
@@ -286,7 +317,8 @@ def run(argv: list[str], folds: list[tuple[str | None, Path]], cfg, resume: str 
             train(group_of_folds, kind, why)
             for f in group_of_folds:
                 if len(plan) > 1:
-                    print(f"[{plan.index(f) + 1}/{len(plan)}] {f.name}: tune + test")
+                    seed = f" seed {f.seed}" if f.seed is not None else ""
+                    print(f"[{plan.index(f) + 1}/{len(plan)}] {f.name or 'fit'}{seed}: tune + test")
                 finish(f, kind)
     return kind
 
