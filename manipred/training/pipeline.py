@@ -309,7 +309,9 @@ def run(argv: list[str], folds: list[tuple[str | None, int | None, Path]], cfg, 
         plan = [plan_fold(argv, name, d, resume, seed) for name, seed, d in todo]
         kind, why = engine(plan, mode)
         n = sum(1 + len(f.inner) for f in plan)
-        where = f"{len(plan)} fold{'s' * (len(plan) != 1)}: final + inner tuning models"
+        n_folds, n_seeds = len({f.name for f in plan}), len({f.seed for f in plan})
+        where = f"{n_folds} fold{'s' * (n_folds != 1)}" + (f" × {n_seeds} seeds" if n_seeds > 1 else "")
+        where += ": final + inner tuning models" if any(f.inner for f in plan) else ": final models"
         print(f"training: {n} models in lockstep ({where})" if kind == "lockstep" else
               f"training: {n} models, one Lightning fit each ({where}; not in lockstep: {why})", flush=True)
         batches = [plan] if kind == "lockstep" else [[f] for f in plan]
