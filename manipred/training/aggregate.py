@@ -37,8 +37,9 @@ def aggregate_runs(out: Path, todo: list, cfg, title: str) -> dict:
     for name, seed, d in todo:
         m = json.loads((d / "metrics.json").read_text())
         preds = load_predictions(d / "predictions.npz")
-        name = name or (preds[0].meta.get("fold") if preds else "fit")
-        per_unit[(name, seed or 0)] = m
+        meta = preds[0].meta if preds else {}
+        name = name or meta.get("fold", "fit")
+        per_unit[(name, int(meta.get("seed", seed or 0)))] = m  # the key the predictions' units carry
         rows[name if seed is None else f"{name} seed={seed}"] = {
             **{k: m.get(k) for k in SCALARS if k in m}, "seconds": _fold_seconds(d / DONE)}
         all_preds += preds
