@@ -42,6 +42,9 @@ def validate_dataset(argv: list[str]) -> int:
     print(f"{a.root}: OK — {len(ds.records)} sequences, {len(ds.class_names)} classes, "
           f"{len({r.subject for r in ds.records})} subjects; touch frame known for {known} of {len(ds.records)}")
     _box_coverage(ds)
+    problem = ds.unclassifiable()
+    if problem is not None:  # valid data (a force-only model can use it), but not for an action classifier
+        print(f"warning: {problem}", file=sys.stderr)
     return 0
 
 

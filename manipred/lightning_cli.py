@@ -10,6 +10,7 @@ from typing import Optional, Union
 from lightning.pytorch.cli import LightningCLI, SaveConfigCallback
 
 from manipred.registry import plain as _plain
+from manipred.checks import check_training, check_values, untrained
 
 from manipred.data.datamodule import SequenceDataModule
 
@@ -57,6 +58,7 @@ class ManipredCLI(LightningCLI):
                                  "predictions.npz only, and no stale figure is left (quicker sweeps and checks)")
         parser.add_argument("--lockstep_weights", type=Optional[str], default=None,
                             help="(set by crossval) the fold's weights trained in lockstep: fit trains nothing")
+        parser.add_argument("--eval_untrained", type=bool, default=False, help="fit: with nothing to train (trainer.max_epochs 0), evaluate the initial weights instead of failing; the report says so")
         parser.set_defaults({"model": {"class_path": "manipred.models.module.ManipulationModule"}})
 
     def before_instantiate_classes(self) -> None:
@@ -65,6 +67,7 @@ class ManipredCLI(LightningCLI):
         from jsonargparse import Namespace
 
         cfg = self.config[self.subcommand] if self.subcommand else self.config
+        check_training(cfg, self.subcommand)
         if self.subcommand in ("fit", None):  # fit and lockstep's instantiate. V+F: stage 1 (the force network)
             # is trained first when its checkpoint is missing
             init = cfg.model.get("init_args") if isinstance(cfg.model, Namespace) else None
@@ -115,6 +118,7 @@ class ManipredCLI(LightningCLI):
             sys.stdout.write(subparser.dump(self.config[sub] if sub else self.config, skip_none="skip_null" in flags,
                                             skip_default="skip_default" in flags))
             raise SystemExit(0)
+        check_values(self.config[sub] if sub else self.config)
 
     def _resolve(self, parser, subparser, sub, args: list[str]) -> None:
         """Resolve the specs; a dotted override of a spec written by name alone (``tracker: camshift`` and
@@ -228,7 +232,8 @@ class ManipredCLI(LightningCLI):
             return
         metrics = write_results(self.model.test_predictions, self._run_dir(), self._eval_settings(),
                                 title=f"manipred {stage}: {self._run_dir().name}", config_text=self._config_text(),
-                                decision=self._decision_record(), plots=self._cfg().get("plots", True))
+                                decision=self._decision_record(), plots=self._cfg().get("plots", True),
+                                untrained=untrained(self._cfg(), self.subcommand))
         log_final_metrics(self.trainer, metrics)
         print(summary_line(metrics, self._run_dir()))
 
@@ -300,7 +305,8 @@ def summary_line(metrics: dict, run_dir: Path) -> str:
     chance = metrics.get("chance")
     if isinstance(chance, float):
         parts.append(f"(chance {chance:.3f})")
-    return f"{' '.join(parts)} -> {run_dir / 'metrics.json'}"
+    untrained = "UNTRAINED weights (fit --eval_untrained): " if metrics.get("untrained") else ""
+    return f"{untrained}{' '.join(parts)} -> {run_dir / 'metrics.json'}"
 
 
 def _quiet_lightning() -> None:

@@ -87,7 +87,7 @@ def _check_kind(kind: str) -> None:
         raise ConfigError(f"unknown component kind {kind!r} (kinds: {', '.join(_REGISTRY)})")
 
 
-def _import_path(path: str) -> Callable:
+def import_path(path: str) -> Callable:
     module, _, attr = path.rpartition(".")
     try:
         return getattr(importlib.import_module(module), attr)
@@ -151,7 +151,7 @@ def _locate(kind: str, spec: Any) -> tuple[Callable, dict[str, Any], str, bool]:
         kwargs = dict(spec.pop("init_args", None) or {})
         if spec:
             raise ConfigError(f"{kind} {path!r}: unexpected keys {sorted(spec)} beside class_path/init_args")
-        return _import_path(path), kwargs, path, True
+        return import_path(path), kwargs, path, True
     if "name" in spec:
         label = spec.pop("name")
         if not isinstance(label, str):
@@ -315,17 +315,61 @@ def check_kwargs(kind: str, label: str, factory: Callable, kwargs: dict[str, Any
             raise ConfigError(f"{kind} {label!r} has no argument {key!r}{hint} (accepts: {', '.join(accepted) or 'none'})")
 
 
-def build(kind: str, spec: Any, **extra: Any) -> Any:
-    """Build a component from ``spec``; ``extra`` are arguments the framework supplies (e.g. input_dim)."""
+def build(kind: str, spec: Any, where: str | None = None, **extra: Any) -> Any:
+    """Build a component from ``spec``; ``extra`` are arguments the framework supplies (e.g. input_dim).
+    ``where`` is the spec's config key (``model.init_args.encoder``), for messages; a ValueError or TypeError
+    of the constructor (a value of the right type that the component rejects) becomes one ConfigError line."""
     factory, kwargs, label = split_spec(kind, spec)
+    given = kwargs
     kwargs = {**kwargs, **extra}
     try:
         inspect.signature(factory).bind(**kwargs)
     except TypeError as e:
-        raise ConfigError(f"{kind} {label!r}: {e}") from None
+        raise ConfigError(f"{where or kind} {label!r}: {e}") from None
     except ValueError:
         pass  # no introspectable signature: let the call decide
-    return factory(**kwargs)
+    return construct(where or f"{kind} {label!r}", lambda: factory(**kwargs), non_default(factory, given) or label)
+
+
+def construct(where: str, call: Callable[[], Any], shown: dict[str, Any] | str) -> Any:
+    """``call()``, a component's constructor (every registry build and the optimizer go through here). Its
+    ValueError/TypeError (a value it rejects: ``lr=-1``, ``hidden=0``) becomes a ConfigError of one line:
+    ``where`` (the config key), the values ``shown`` (those the user set, or the component's name) and the
+    constructor's own message."""
+    try:
+        return call()
+    except (ValueError, TypeError) as e:
+        raise ConfigError(value_message(where, shown, e)) from e
+
+
+def value_message(where: str, shown: dict[str, Any] | str, error: BaseException) -> str:
+    """``model.init_args.optimizer: lr=-1.0: Invalid learning rate: -1.0`` (the error's first line)."""
+    lines = [ln.strip() for ln in str(error).splitlines() if ln.strip()]
+    reason = lines[0] if lines else type(error).__name__
+    values = ", ".join(f"{k}={_short(v)}" for k, v in shown.items()) if isinstance(shown, dict) else shown
+    return f"{where}: {values}: {reason}" if values else f"{where}: {reason}"
+
+
+def _short(value: Any) -> str:
+    text = repr(value)
+    return text if len(text) <= 60 else text[:57] + "..."
+
+
+def non_default(factory: Callable, kwargs: dict[str, Any]) -> dict[str, Any]:
+    """The arguments of ``kwargs`` that differ from ``factory``'s defaults (those a user set on purpose, which
+    the messages name; a resolved spec holds every default too)."""
+    sig = _signature(factory)
+    params = sig.parameters if sig is not None else {}
+    out = {}
+    for k, v in kwargs.items():
+        p = params.get(k)
+        try:
+            same = p is not None and p.default is not p.empty and bool(p.default == v)
+        except Exception:  # noqa: BLE001 - values without a plain equality (arrays): shown
+            same = False
+        if not same:
+            out[k] = v
+    return out
 
 
 def describe(kind: str, name: str) -> str:

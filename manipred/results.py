@@ -10,8 +10,10 @@ from manipred.io import write_json, write_text
 
 def write_results(preds: list[SequencePrediction], run_dir: str | Path, eval_settings: dict | None = None,
                   title: str = "manipred run", config_text: str | None = None, decision: dict | None = None,
-                  plots: bool = True) -> dict:
-    """``plots=False`` writes no figures (and removes any left in ``plots/`` by an earlier run). ``decision``: the run's decision record ``{"rule": {name, **params}, "tuning": {...} | None}`` (as stored
+                  plots: bool = True, untrained: bool = False) -> dict:
+    """``untrained``: the model trained zero steps on purpose (``fit --eval_untrained``): metrics.json says
+    ``"untrained": true`` and the report's first line says so, so the figures are not read as a result.
+    ``plots=False`` writes no figures (and removes any left in ``plots/`` by an earlier run). ``decision``: the run's decision record ``{"rule": {name, **params}, "tuning": {...} | None}`` (as stored
     in the checkpoint); the metrics' decision block uses that rule and ``metrics["tuning"]`` records how it
     was tuned. Without it the evaluator's default (the stable rule of ``eval_settings``) is used."""
     from manipred.evaluation.metrics import EvalConfig, evaluate
@@ -33,6 +35,8 @@ def write_results(preds: list[SequencePrediction], run_dir: str | Path, eval_set
     metrics = evaluate(preds, cfg, rule)
     if decision is not None:
         metrics["tuning"] = decision.get("tuning")
+    if untrained:  # first in metrics.json, where a reader (or a script) looks first
+        metrics = {"untrained": True, **metrics}
     save_predictions(preds, run_dir / "predictions.npz")
     write_json(run_dir / "metrics.json", metrics)
     if plots:

@@ -75,6 +75,14 @@ class SequenceTask(L.LightningModule):
         return dims
 
 
+def check_classes(module: L.LightningModule) -> None:
+    """A classifier (a model with an action head, a baseline) on data it cannot classify (an object with fewer
+    than 2 actions) fails in one line, naming the dataset file, instead of deep inside the metrics."""
+    dm = getattr(module.trainer, "datamodule", None) if module._trainer is not None else None
+    if hasattr(dm, "check_classifiable"):
+        dm.check_classifiable()
+
+
 def check_checkpoint_dims(module: L.LightningModule, ckpt_dims: Dims) -> None:
     """A checkpoint must match the data it is used with (feature size and classes)."""
     dm = getattr(module.trainer, "datamodule", None) if module._trainer is not None else None

@@ -18,7 +18,7 @@ from manipred import registry
 from manipred.registry import BaselineSpec
 from manipred.baselines.base import DegenerateFitError
 from manipred.errors import DataError, ManipredError
-from manipred.task import SequenceTask, batch_predictions
+from manipred.task import SequenceTask, batch_predictions, check_classes
 
 
 def to_checkpoint(obj):
@@ -88,11 +88,18 @@ class BaselineModule(SequenceTask):
         self._train: list = []
         self._anchor = torch.nn.Parameter(torch.zeros(1), requires_grad=False)  # gives Lightning a device
 
+    @staticmethod
+    def check_values(init_args: dict, where: str = "model.init_args") -> None:
+        """Build the baseline of ``init_args`` once and throw it away: a value it rejects fails in one line at
+        parse time, before any data is read."""
+        registry.build("baseline", init_args.get("baseline") or "svm", where=f"{where}.baseline")
+
     def setup(self, stage: str) -> None:
+        check_classes(self)
         if self.dims is None:
             self.dims = self._dims_from_trainer()
         if self.model is None:
-            self.model = registry.build("baseline", self.baseline_spec)
+            self.model = registry.build("baseline", self.baseline_spec, where="model.init_args.baseline")
 
     def on_train_epoch_start(self) -> None:
         self._train = []
@@ -154,7 +161,7 @@ class BaselineModule(SequenceTask):
 
     def on_load_checkpoint(self, checkpoint: dict) -> None:
         self.dims = self.dims_from_checkpoint(checkpoint)
-        self.model = registry.build("baseline", self.baseline_spec)
+        self.model = registry.build("baseline", self.baseline_spec, where="model.init_args.baseline")
         saved = checkpoint.get("manipred_baseline") or {}
         if saved.get("fitted"):
             self.model.load_state_dict(from_checkpoint(saved["state"]))

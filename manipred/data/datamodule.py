@@ -130,7 +130,7 @@ class SequenceDataModule(L.LightningDataModule):
     # -- data preparation (runs once) -------------------------------------------------------------
     def load(self) -> Dataset:
         if self.ds is None:
-            ds = registry.build("dataset", self.dataset_spec)
+            ds = registry.build("dataset", self.dataset_spec, where="data.dataset")
             if self.objects:
                 unknown = [o for o in self.objects if o not in ds.info["actions"]]
                 if unknown:
@@ -141,6 +141,13 @@ class SequenceDataModule(L.LightningDataModule):
                 raise DataError(f"{ds.root}: no sequences left after selecting objects {self.objects}")
             self.ds = ds
         return self.ds
+
+    def check_classifiable(self) -> None:
+        """One line (DataError) if the data cannot train or score an action classifier (an object with fewer
+        than 2 actions): models with an action head call it before building anything that counts classes."""
+        problem = self.load().unclassifiable(self.label_space)
+        if problem is not None:
+            raise DataError(problem)
 
     def prepare_data(self) -> None:
         ds = self.load()

@@ -72,6 +72,24 @@ class Dataset:
     def force_info(self) -> dict:
         return dict(self.info.get("forces") or {})
 
+    def unclassifiable(self, label_space: str = "object") -> str | None:
+        """Why an action classifier cannot be trained or scored on this data (None if it can): with
+        ``label_space`` 'object' each object chooses among its own actions, so each needs at least 2; with
+        'all' the data needs 2 classes. A force-only model has no such need."""
+        path = Path(self.root) / "dataset.json"
+        if label_space == "object":
+            few = {o: list(a) for o, a in self.info["actions"].items() if len(a) < 2}
+            if few:
+                o, acts = next(iter(few.items()))
+                more = f" (and {len(few) - 1} more object(s))" if len(few) > 1 else ""
+                return (f"{path}: object {o!r} declares {len(acts)} action(s) {acts}{more}; an action head needs "
+                        f"at least 2 actions per object to choose from (or data.label_space 'all' with 2 classes "
+                        f"in all); a force-only model (heads: {{force: force}}) can use this data")
+        elif len(self.class_names) < 2:
+            return (f"{path}: {len(self.class_names)} class(es) {self.class_names} in all; an action head needs at "
+                    f"least 2 to choose from; a force-only model (heads: {{force: force}}) can use this data")
+        return None
+
 
 class Problems:
     """Collects every problem found, each a one-line message naming file, row and field."""

@@ -14,12 +14,12 @@ DEFAULT = {"name": "threshold"}  # new runs: tuned on the training fold by `mani
 UNTUNED_FALLBACK = {"name": "stable", "k": 5, "threshold": 0.5}  # checkpoints from before decision rules
 
 
-def build(spec: Any = None) -> DecisionRule:
+def build(spec: Any = None, where: str = "decision") -> DecisionRule:
     """A rule from a registered spec (None: ``DEFAULT``)."""
     from manipred import registry
     from manipred.errors import ConfigError
 
-    rule = registry.build("decision", DEFAULT if spec is None else spec)
+    rule = registry.build("decision", DEFAULT if spec is None else spec, where=where)
     if not isinstance(rule, DecisionRule):
         raise ConfigError(f"decision {spec!r} does not build a manipred.decision.DecisionRule")
     return rule

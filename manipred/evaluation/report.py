@@ -82,6 +82,8 @@ def render_report(metrics: dict, title: str, config_text: str | None = None, plo
     points at a figure only if it exists)."""
     m, sd = metrics, metrics.get("std") or {}
     out = [f"# {title}", ""]
+    if m.get("untrained"):  # a fit that trained zero steps, asked for: never to be read as a model's result
+        out = [f"# {title}: UNTRAINED weights (trained zero steps, fit --eval_untrained), not a trained model", ""]
     if "n_folds" in m:
         out += [f"Mean over {m['n_folds']} folds (± population std over folds).", ""]
 

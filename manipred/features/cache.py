@@ -102,7 +102,7 @@ class _PatchSequences:
 
         rec = self.records[i]
         if self._tracker is None:
-            self._tracker = registry.build("tracker", self.tracker_spec)
+            self._tracker = registry.build("tracker", self.tracker_spec, where="data.tracker")
         tracker = self._tracker
         tracker.reset()
         hints = read_boxes(rec) if rec.boxes is not None else None
@@ -163,8 +163,8 @@ def extract(ds: Dataset, tracker_spec, backbone_spec, crop: CropConfig = CropCon
         raise DataError(f"{ds.root / 'manifest.csv'} row {r.row}: no video and no features for {r.seq_id!r}")
     if dtype not in ("float32", "float16"):
         raise DataError(f"feature cache dtype {dtype!r}: expected float32 or float16")
-    tracker = registry.build("tracker", tracker_spec)
-    backbone = registry.build("backbone", backbone_spec)
+    tracker = registry.build("tracker", tracker_spec, where="data.tracker")
+    backbone = registry.build("backbone", backbone_spec, where="data.backbone")
     key = feature_key(ds, tracker, backbone, crop, dtype)
     folder = Path(cache_dir) / key
     paths = {r.seq_id: (r.features or sequence_file(folder, r)) for r in ds.records}

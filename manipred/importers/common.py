@@ -69,16 +69,21 @@ def _umask() -> int:
     return m
 
 
-def finish(tmp: Path, info: dict, rows: list[dict]) -> None:
+def finish(tmp: Path, info: dict, rows: list[dict], out: str | Path | None = None) -> None:
     """Write dataset.json + manifest.csv into the staged folder and check them with the normal loader, so
-    an import never produces a dataset that ``validate`` would refuse."""
+    an import never produces a dataset that ``validate`` would refuse. Data an action classifier cannot use
+    (an object with one action) is imported, with a warning: a force-only model can use it."""
     if not rows:
         raise DataError("nothing to import: no input was usable (see the lines above)")
     write_dataset(tmp, info, rows)
     problems = Problems()
-    load_dataset(tmp, problems=problems)
+    ds = load_dataset(tmp, problems=problems)
     if problems.items:
         raise DataError(f"internal: the imported dataset does not validate: {problems.items[0]}")
+    ds.root = Path(out) if out is not None else ds.root  # the message names the dataset's final place
+    problem = ds.unclassifiable()
+    if problem is not None:
+        print(f"warning: {problem}", file=sys.stderr)
 
 
 def refuse_or_report(bad: list[tuple[str, str]], kinds: dict[str, str], n_good: int, skip_bad: bool) -> str:

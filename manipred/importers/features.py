@@ -234,7 +234,7 @@ def import_features(folder: str | Path, labels: str | Path, out: str | Path, var
             save_npy(tmp / "features" / f"{sid}.npy", x)
         info = {"name": name or folder.resolve().name, "actions": declared_actions(rows),
                 "source": {"format": "features", "folder": str(folder.resolve()), "labels": str(labels)}}
-        finish(tmp, info, rows)
+        finish(tmp, info, rows, out)
     print(f"wrote {out}: {len(rows)} feature sequences ({dim} dimensions), {len(info['actions'])} object(s), "
           f"{sum(len(v) for v in info['actions'].values())} class(es); skipped {len(bad)}"
           f"{' (' + summary + ')' if summary else ''}")

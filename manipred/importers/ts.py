@@ -153,7 +153,7 @@ def import_ts(train: str | Path, test: str | Path, out: str | Path, object_name:
                              "n_frames": x.shape[0], "touch_frame": "", "fps": fps,
                              "features": f"features/{sid}.npy", "split": split})
         finish(tmp, {"name": a.problem or obj, "source": {"format": "ts", "train": str(train), "test": str(test)},
-                     "actions": {obj: actions}}, rows)
+                     "actions": {obj: actions}}, rows, out)
     return {"train": len(a.series), "test": len(b.series), "classes": len(actions), "dims": d_a,
             "object": obj, "lengths": (min(len(x) for x in a.series + b.series), max(len(x) for x in a.series + b.series))}
 

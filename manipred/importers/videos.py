@@ -229,7 +229,7 @@ def import_videos(folder: str | Path, out: str | Path, pattern: str | None = Non
                 r["boxes"], n_boxes = rb, n_boxes + 1
         info = {"name": name or folder.resolve().name, "actions": declared_actions(rows),
                 "source": {"format": "videos", "folder": str(folder.resolve())}}
-        finish(tmp, info, rows)
+        finish(tmp, info, rows, out)
     s = {"imported": len(rows), "skipped": len(bad), "vfr": len(notes), "boxes": n_boxes,
          "objects": len(info["actions"]), "classes": sum(len(v) for v in info["actions"].values())}
     print(f"wrote {out}: {len(rows)} videos ({'copied' if copy else 'linked'}), {s['objects']} object(s), "

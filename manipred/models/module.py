@@ -18,9 +18,12 @@ from manipred.contract import Dims
 from manipred.registry import EncoderSpec, HeadSpec
 from manipred.errors import ConfigError
 from manipred.models.network import ManipulationNet
-from manipred.task import SequenceTask, batch_predictions
+from manipred.task import SequenceTask, batch_predictions, check_classes
 
 IGNORE = -100  # the target of padded frames: MulticlassAccuracy leaves them out
+# (input_dim, n_classes, n_forces) of the dry builds at parse time: two sizes, so that an error caused by the
+# stand-in size itself (a plugin needing input_dim divisible by its heads) is not taken for the spec's own
+DRY_DIMS = ((240, 6, 4), (64, 3, 2))
 
 
 class ManipulationModule(SequenceTask):
@@ -59,6 +62,30 @@ class ManipulationModule(SequenceTask):
         self.init_seed = torch.initial_seed()
 
     # -- building ---------------------------------------------------------------------------------
+    @staticmethod
+    def check_values(init_args: dict, where: str = "model.init_args") -> None:
+        """Build the network and the optimizer of ``init_args`` (a parsed, resolved config) once with stand-in
+        data sizes and throw them away: a value a component rejects (``hidden: 0``, ``lr: -1``) fails here in
+        one line, before any data is read. An error that differs between the two stand-in sizes depends on
+        the data's size: the real build decides. The global RNG is left as it was."""
+        encoder = init_args.get("encoder") or "lstm"
+        heads = init_args.get("heads") or {"action": "action"}
+        with torch.random.fork_rng(devices=[]):
+            seen = []
+            for input_dim, n_classes, n_forces in DRY_DIMS:
+                try:
+                    net = ManipulationNet(input_dim, n_classes, n_forces, encoder, heads, where=where)
+                except ConfigError as e:
+                    seen.append(str(e))
+                except Exception:  # noqa: BLE001 - not a rejected value: the real build reports it
+                    return
+                else:
+                    seen.append(None)
+            if seen[0] is not None and seen[0] == seen[1]:
+                raise ConfigError(seen[0])
+            if seen[0] is None:
+                build_optimizer(init_args.get("optimizer"), net.parameters(), f"{where}.optimizer")
+
     def build(self, dims: Dims) -> None:
         self.dims = dims
         stage = None
@@ -74,8 +101,10 @@ class ManipulationModule(SequenceTask):
             torch.manual_seed(self.init_seed)
             self.net = ManipulationNet(dims.input_dim, dims.n_classes, dims.n_forces, self.encoder_spec,
                                        self.heads_spec, force_stage=stage)
-        # frame accuracy pooled over every valid frame of the epoch (padding ignored), synchronised under DDP
-        self.val_acc = MulticlassAccuracy(num_classes=dims.n_classes, average="micro", ignore_index=IGNORE)
+        if "action" in self.net.heads:  # a force-only model has no classes to count (and may have one)
+            check_classes(self)
+            # frame accuracy pooled over every valid frame of the epoch (padding ignored), synchronised under DDP
+            self.val_acc = MulticlassAccuracy(num_classes=dims.n_classes, average="micro", ignore_index=IGNORE)
 
     def setup(self, stage: str) -> None:
         if self.net is None:
@@ -154,7 +183,10 @@ class ManipulationModule(SequenceTask):
             self.log("val/acc_frame", self.val_acc, on_step=False, on_epoch=True, prog_bar=True)
 
     def configure_optimizers(self):
-        return self.optimizer_fn([p for p in self.parameters() if p.requires_grad])  # a force stage is frozen
+        fn = self.optimizer_fn
+        shown = registry.non_default(getattr(fn, "func", fn), dict(getattr(fn, "keywords", None) or {}))
+        return registry.construct("model.init_args.optimizer", lambda: fn(  # a force stage is frozen
+            [p for p in self.parameters() if p.requires_grad]), shown or getattr(fn, "__name__", ""))
 
     # -- inference (the per-frame output contract) --------------------------------------------------
     def predict_batch(self, batch: dict):
@@ -197,4 +229,23 @@ def stage_net(arch: dict) -> ManipulationNet:
     """The force network of ``arch`` (untrained; its weights come from a state dict)."""
     d = Dims(**arch["dims"])
     inner = stage_net(arch["force_stage"]) if arch.get("force_stage") else None
-    return ManipulationNet(d.input_dim, d.n_classes, d.n_forces, arch["encoder"], arch["heads"], force_stage=inner)
+    return ManipulationNet(d.input_dim, d.n_classes, d.n_forces, arch["encoder"], arch["heads"], force_stage=inner,
+                           where="model.init_args.force_stage")
+
+
+def build_optimizer(spec, params, where: str):
+    """The optimizer of a parsed config value (``{class_path, init_args}``, a class path, or a class) on
+    ``params``, built through ``registry.construct`` (a rejected value is one line naming ``where``)."""
+    from manipred.registry import plain
+
+    spec = plain(spec) if spec is not None else torch.optim.Adam
+    kwargs: dict = {}
+    if isinstance(spec, dict) and isinstance(spec.get("class_path"), str):
+        kwargs = dict(spec.get("init_args") or {})
+        spec = spec["class_path"]
+    if isinstance(spec, str):
+        spec = registry.import_path(spec)
+    if not callable(spec):
+        return None
+    shown = registry.non_default(spec, kwargs) or getattr(spec, "__name__", "")
+    return registry.construct(where, lambda: spec(list(params), **kwargs), shown)

@@ -10,15 +10,16 @@ from manipred import registry
 from manipred.errors import ConfigError
 
 
-def build_with_offers(kind: str, spec, offers: dict):
-    """Build ``spec``, passing each framework-supplied value in ``offers`` only if the factory accepts it."""
+def build_with_offers(kind: str, spec, offers: dict, where: str | None = None):
+    """Build ``spec``, passing each framework-supplied value in ``offers`` only if the factory accepts it;
+    ``where``: the spec's config key, for messages."""
     factory, kwargs, _ = registry.split_spec(kind, spec)
     try:
         params = inspect.signature(factory).parameters
     except (TypeError, ValueError):
         params = {}
     extra = {k: v for k, v in offers.items() if k in params and k not in kwargs}
-    return registry.build(kind, spec, **extra)
+    return registry.build(kind, spec, where=where, **extra)
 
 
 class ManipulationNet(nn.Module):
@@ -31,16 +32,17 @@ class ManipulationNet(nn.Module):
     """
 
     def __init__(self, input_dim: int, n_classes: int, n_forces: int, encoder, heads: dict,
-                 force_stage: "ManipulationNet | None" = None) -> None:
+                 force_stage: "ManipulationNet | None" = None, where: str = "model.init_args") -> None:
         super().__init__()
         extra = 0
         if force_stage is not None:
             if "force" not in force_stage.heads:
                 raise ConfigError("force_stage: the network has no force head")
             extra = stage_forces(force_stage)
-        self.encoder = build_with_offers("encoder", encoder, {"input_dim": input_dim + extra})
+        self.encoder = build_with_offers("encoder", encoder, {"input_dim": input_dim + extra}, f"{where}.encoder")
         offers = {"in_dim": self.encoder.out_dim, "n_classes": n_classes, "n_forces": n_forces}
-        self.heads = nn.ModuleDict({name: build_with_offers("head", spec, offers) for name, spec in heads.items()})
+        self.heads = nn.ModuleDict({name: build_with_offers("head", spec, offers, f"{where}.heads.{name}")
+                                    for name, spec in heads.items()})
         self.force_stage = None
         if force_stage is not None:  # registered last: the trainable parameters keep their order
             self.force_stage = force_stage.requires_grad_(False).eval()
