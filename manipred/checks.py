@@ -47,8 +47,8 @@ def check_training(cfg, subcommand: str | None) -> None:
         return
     zero = trains_nothing(cfg)
     if zero is not None and not cfg.get("eval_untrained"):
-        raise ConfigError(f"{zero}: fit would train nothing and score the initial weights as if trained; give "
-                          f"at least 1, or --eval_untrained true to evaluate the untrained weights on purpose")
+        raise ConfigError(f"{zero}: fit would train nothing and score the initial weights as if trained; set it "
+                          f"above 0, or --eval_untrained true to evaluate the untrained weights on purpose")
 
 
 def untrained(cfg, subcommand: str | None) -> bool:
