@@ -58,7 +58,9 @@ class ManipredCLI(LightningCLI):
                                  "predictions.npz only, and no stale figure is left (quicker sweeps and checks)")
         parser.add_argument("--lockstep_weights", type=Optional[str], default=None,
                             help="(set by crossval) the fold's weights trained in lockstep: fit trains nothing")
-        parser.add_argument("--eval_untrained", type=bool, default=False, help="fit: with nothing to train (trainer.max_epochs 0), evaluate the initial weights instead of failing; the report says so")
+        parser.add_argument("--eval_untrained", type=bool, default=False,
+                            help="fit with nothing to train (trainer.max_epochs 0): evaluate the initial weights "
+                                 "instead of failing in one line; metrics.json and the report say so")
         parser.set_defaults({"model": {"class_path": "manipred.models.module.ManipulationModule"}})
 
     def before_instantiate_classes(self) -> None:
