@@ -99,6 +99,19 @@ def test_plugin_component_is_covered(tmp_path, feats, capsys, no_data_read):
     assert no_data_read == []
 
 
+def test_optimizer_built_by_the_module_names_its_key():
+    """Built from Python (no parse-time check), the optimizer's rejected value is still one line."""
+    import functools
+
+    from manipred.contract import Dims
+
+    module = ManipulationModule(encoder={"name": "gru", "hidden": 4, "proj": 4},
+                                optimizer=functools.partial(torch.optim.SGD, lr=-2.0, momentum=0.0))
+    module.build(Dims(5, ["cup/drink", "cup/pound"], 4, ["ring", "middle", "pointer", "thumb"]))
+    with pytest.raises(ConfigError, match=r"^model.init_args.optimizer: lr=-2.0: Invalid learning rate"):
+        module.configure_optimizers()
+
+
 def test_registry_build_names_where_and_values():
     @registry.register("decision", "_test_picky")
     def picky(level: int = 1, label: str = "x"):

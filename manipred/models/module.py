@@ -184,9 +184,11 @@ class ManipulationModule(SequenceTask):
 
     def configure_optimizers(self):
         fn = self.optimizer_fn
-        shown = registry.non_default(getattr(fn, "func", fn), dict(getattr(fn, "keywords", None) or {}))
+        # the optimizer class: a partial's func, or (jsonargparse's partial) the class among its arguments
+        cls = next((a for a in reversed(getattr(fn, "args", ())) if isinstance(a, type)), getattr(fn, "func", fn))
+        shown = registry.non_default(cls, dict(getattr(fn, "keywords", None) or {}))
         return registry.construct("model.init_args.optimizer", lambda: fn(  # a force stage is frozen
-            [p for p in self.parameters() if p.requires_grad]), shown or getattr(fn, "__name__", ""))
+            [p for p in self.parameters() if p.requires_grad]), shown or getattr(cls, "__name__", ""))
 
     # -- inference (the per-frame output contract) --------------------------------------------------
     def predict_batch(self, batch: dict):
