@@ -328,7 +328,12 @@ def build(kind: str, spec: Any, where: str | None = None, **extra: Any) -> Any:
         raise ConfigError(f"{where or kind} {label!r}: {e}") from None
     except ValueError:
         pass  # no introspectable signature: let the call decide
-    return construct(where or f"{kind} {label!r}", lambda: factory(**kwargs), non_default(factory, given) or label)
+    try:
+        return construct(where or f"{kind} {label!r}", lambda: factory(**kwargs), non_default(factory, given) or label)
+    except ConfigError as e:  # the component's own check ("window must be >= 1"): the key is put in front
+        if where and not str(e).startswith((f"{where}:", f"{where} '")):
+            raise ConfigError(f"{where}: {e}") from e
+        raise
 
 
 def construct(where: str, call: Callable[[], Any], shown: dict[str, Any] | str) -> Any:

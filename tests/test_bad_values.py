@@ -73,11 +73,22 @@ def test_rejected_value_is_one_line_before_data(option, value, expected, feats, 
     assert not (tmp_path / "run").exists()
 
 
+def test_baseline_value_names_its_key_before_data(feats, tmp_path, capsys, no_data_read):
+    """A component's own ConfigError gets the key in front; BaselineModule builds its baseline at parse time."""
+    cfg = write_config(tmp_path, feats)
+    argv = ["fit", "--config", str(cfg), "--model", "{class_path: manipred.baselines.module.BaselineModule, "
+            "init_args: {baseline: {name: svm, window: 0}}}"]
+    assert main(argv) == 2
+    line = one_error_line(capsys)
+    assert "error: model.init_args.baseline: baseline 'svm': window must be an integer >= 1, got 0" in line
+    assert no_data_read == []
+
+
 def test_rejected_decision_value_before_data(feats, tmp_path, capsys, no_data_read):
     """The decision rule is built at parse time too (it was first built after training)."""
     cfg = write_config(tmp_path, feats)
     assert main(["fit", "--config", str(cfg), "--decision", "{name: stable, k: 0, threshold: 0.5}"]) == 2
-    assert "k must be an integer >= 1, got 0" in one_error_line(capsys)
+    assert "error: decision: decision rule: k must be an integer >= 1, got 0" in one_error_line(capsys)
     assert no_data_read == []
 
 
