@@ -219,3 +219,15 @@ def test_a_trained_fit_is_not_marked(feats, tmp_path, capsys):
     assert main(["fit", "--config", str(cfg), "--eval_untrained", "true"]) == 0
     assert "untrained" not in json.loads((tmp_path / "run" / "metrics.json").read_text())
     assert "UNTRAINED" not in (tmp_path / "run" / "report.md").read_text()
+
+
+def test_crossval_aggregate_of_untrained_folds_says_so():
+    """crossval passes --eval_untrained to every fold's fit; its aggregate keeps the marker (first) and the
+    report's first line."""
+    from manipred.evaluation.folds import aggregate
+    from manipred.evaluation.report import render_report
+
+    agg = aggregate([{"untrained": True, "acc_video": 0.5}, {"untrained": True, "acc_video": 0.7}])
+    assert next(iter(agg)) == "untrained" and agg["untrained"] is True
+    assert "UNTRAINED weights" in render_report(agg, "manipred crossval: cv").splitlines()[0]
+    assert "UNTRAINED" not in render_report(aggregate([{"acc_video": 0.5}]), "manipred crossval: cv")
