@@ -307,8 +307,8 @@ def summary_line(metrics: dict, run_dir: Path) -> str:
     chance = metrics.get("chance")
     if isinstance(chance, float):
         parts.append(f"(chance {chance:.3f})")
-    untrained = "UNTRAINED weights (fit --eval_untrained): " if metrics.get("untrained") else ""
-    return f"{untrained}{' '.join(parts)} -> {run_dir / 'metrics.json'}"
+    mark = "UNTRAINED weights (fit --eval_untrained): " if metrics.get("untrained") else ""
+    return f"{mark}{' '.join(parts)} -> {run_dir / 'metrics.json'}"
 
 
 def _quiet_lightning() -> None:
