@@ -48,7 +48,7 @@ def run(path: str, cfg: str, epochs: int, out: Path, extra: list[str]) -> tuple[
     """(wall seconds, peak RSS MiB) of the path's crossval in a subprocess."""
     args, env = command(path)
     root = Path(env["PYTHONPATH"])
-    entry = "manipred.apps.cli" if (root / "manipred" / "apps" / "cli.py").is_file() else "manipred.cli"
+    entry = "manipred.apps.cli" if (root / "manipred" / "apps" / "cli.py").is_file() else "manipred.apps.cli"
     out.parent.mkdir(parents=True, exist_ok=True)
     t = time.perf_counter()
     with open(out.with_suffix(".log"), "w") as f:

@@ -11,6 +11,7 @@ from typing import Optional, Union
 from lightning.pytorch.cli import LightningCLI, SaveConfigCallback
 
 from manipred.core.registry import plain as _plain
+from manipred.training.checks import check_training, check_values, untrained
 
 from manipred.features.datamodule import SequenceDataModule
 
@@ -51,6 +52,9 @@ class ManipredCLI(LightningCLI):
         parser.add_argument("--plots", type=bool, default=True,
                             help="write the figures (plots/) after testing; false: metrics.json, report.md and "
                                  "predictions.npz only, and no stale figure is left (quicker sweeps and checks)")
+        parser.add_argument("--eval_untrained", type=bool, default=False,
+                            help="fit with nothing to train (trainer.max_epochs 0): evaluate the initial weights "
+                                 "instead of failing in one line; metrics.json and the report say so")
         parser.set_defaults({"model": {"class_path": "manipred.models.module.ManipulationModule"}})
 
     def before_instantiate_classes(self) -> None:
@@ -59,6 +63,7 @@ class ManipredCLI(LightningCLI):
         from jsonargparse import Namespace
 
         cfg = self.config[self.subcommand] if self.subcommand else self.config
+        check_training(cfg, self.subcommand)
         if cfg.trainer.get("logger") is None:  # not set by the user: CSV always + W&B offline
             cfg.trainer.logger = default_logger_specs(cfg.trainer.default_root_dir)
         callbacks = list(cfg.trainer.get("callbacks") or [])
@@ -103,6 +108,7 @@ class ManipredCLI(LightningCLI):
             sys.stdout.write(subparser.dump(self.config[sub] if sub else self.config, skip_none="skip_null" in flags,
                                             skip_default="skip_default" in flags))
             raise SystemExit(0)
+        check_values(self.config[sub] if sub else self.config)
 
     def _resolve(self, parser, subparser, sub, args: list[str]) -> None:
         """Resolve the specs; a dotted override of a spec written by name alone (``tracker: camshift`` and
@@ -191,7 +197,7 @@ def write_run(cli: "ManipredCLI", model, stage: str, step: int | None = None) ->
     run = cli._run_dir()
     metrics = write_results(model.test_predictions, run, cli._eval_settings(), title=f"manipred {stage}: {run.name}",
                             config_text=cli._config_text(), decision=cli._decision_record(),
-                            plots=cli._cfg().get("plots", True))
+                            plots=cli._cfg().get("plots", True), untrained=untrained(cli._cfg(), stage))
     log_final_metrics(cli.trainer, metrics, step)
     return metrics
 
@@ -213,7 +219,8 @@ def summary_line(metrics: dict, run_dir: Path) -> str:
     chance = metrics.get("chance")
     if isinstance(chance, float):
         parts.append(f"(chance {chance:.3f})")
-    return f"{' '.join(parts)} -> {run_dir / 'metrics.json'}"
+    mark = "UNTRAINED weights (fit --eval_untrained): " if metrics.get("untrained") else ""
+    return f"{mark}{' '.join(parts)} -> {run_dir / 'metrics.json'}"
 
 
 def _quiet_lightning() -> None:
