@@ -86,6 +86,12 @@ class ManipulationModule(SequenceTask):
             if seen[0] is None:
                 build_optimizer(init_args.get("optimizer"), net.parameters(), f"{where}.optimizer")
 
+    def check_data(self, datamodule) -> None:
+        """Data this model cannot learn from fails in one line before anything is built (a force-only model
+        needs no classes)."""
+        if "action" in self.heads_spec:
+            check_classes(self, datamodule)
+
     def build(self, dims: Dims) -> None:
         self.dims = dims
         stage = None

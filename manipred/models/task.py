@@ -75,10 +75,12 @@ class SequenceTask(L.LightningModule):
         return dims
 
 
-def check_classes(module: L.LightningModule) -> None:
+def check_classes(module: L.LightningModule, dm=None) -> None:
     """A classifier (a model with an action head, a baseline) on data it cannot classify (an object with fewer
-    than 2 actions) fails in one line, naming the dataset file, instead of deep inside the metrics."""
-    dm = getattr(module.trainer, "datamodule", None) if module._trainer is not None else None
+    than 2 actions) fails in one line, naming the dataset file, instead of deep inside the metrics. ``dm``: the
+    data module (default: the trainer's)."""
+    if dm is None:
+        dm = getattr(module.trainer, "datamodule", None) if module._trainer is not None else None
     if hasattr(dm, "check_classifiable"):
         dm.check_classifiable()
 

@@ -34,6 +34,8 @@ class Job:
     epochs: int
     batch_size: int
     name: str = ""
+    start_epoch: int = 0  # continuing a lockstep checkpoint: the epochs it has trained
+    optimizer_state: dict | None = None  # and its optimiser's state_dict
     # filled by train(): what the model's Lightning fit would have logged and kept
     history: list[dict] = field(default_factory=list)  # per epoch: train/loss, train/loss_HEAD, train/acc_frame
     optimizer: torch.optim.Optimizer | None = None
@@ -83,7 +85,7 @@ def schedule(job: Job) -> list[np.ndarray]:
     """Job's batches in order, all epochs: what its Lightning DataLoader (EpochShuffle, no drop_last) yields."""
     sampler = EpochShuffle(len(job.items), job.seed)
     out = []
-    for e in range(job.epochs):
+    for e in range(job.start_epoch, job.epochs):
         sampler.set_epoch(e)
         order = np.asarray(list(sampler), dtype=np.int64)
         out += [order[i:i + job.batch_size] for i in range(0, len(order), job.batch_size)]
@@ -199,6 +201,8 @@ def train(jobs: list[Job], progress=None) -> None:
         job.history = []
         job.module.net.train()
         job.optimizer = job.module.configure_optimizers()
+        if job.optimizer_state:
+            job.optimizer.load_state_dict(job.optimizer_state)
     live = [j for j in range(len(jobs)) if totals[j] > 0]
     step = 0
     while live:

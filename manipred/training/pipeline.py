@@ -42,6 +42,7 @@ class Fold:
     inner: list[tuple[lockstep.Job, list[dict]]] = field(default_factory=list)  # (job, its held-out items)
     tuning: tuple | None = None  # (rule spec, TuningConfig, seed)
     resume: str | None = None  # a checkpoint the final model's Lightning fit continues from
+    lockstep_resume: str | None = None  # a lockstep checkpoint the final model continues from, in lockstep
     seconds: float = 0.0
 
 
@@ -71,10 +72,14 @@ def plan_fold(argv: list[str], name: str | None, fdir: Path, resume: str | None 
     model, dm, trainer = cli.model, cli.datamodule, cli.trainer
     dm.prepare_data()
     dm.setup("fit")
+    if hasattr(model, "check_data"):
+        model.check_data(dm)
     untrained = detached_copy(model, trainer)
     _build(model, dm)
     fold = Fold(name, fdir, seed, cli, lockstep.Job(model, dm.train_items, dm.seed, trainer.max_epochs, dm.batch_size,
                                               f"{name or 'fit'}: final"), resume=resume)
+    if resume is not None:
+        _continue_lockstep(fold, resume)
     spec, tcfg, seed = fold.tuning = tuning_settings(cli.config)
     if inner_plan(spec, tcfg, model, dm) is None:
         items = dm.train_items
@@ -87,6 +92,19 @@ def plan_fold(argv: list[str], name: str | None, fdir: Path, resume: str | None 
     return fold
 
 
+def _continue_lockstep(fold: Fold, path: str) -> None:
+    """A checkpoint the lockstep engine wrote (no Lightning loop state) continues in lockstep, from its epoch,
+    weights and optimiser state; one of Lightning's continues through Lightning's loop."""
+    ckpt = torch.load(path, map_location="cpu", weights_only=False)
+    if "loops" in ckpt:
+        return
+    job = fold.final
+    job.module.load_state_dict(ckpt["state_dict"])
+    job.start_epoch = int(ckpt.get("epoch", 0))
+    job.optimizer_state = (ckpt.get("optimizer_states") or [None])[0]
+    fold.resume, fold.lockstep_resume = None, path
+
+
 def _build(model, dm) -> None:
     if hasattr(model, "build") and getattr(model, "net", 1) is None:
         model.build(dm.dims)
@@ -96,12 +114,22 @@ def engine(folds: list[Fold], mode: bool | None) -> tuple[str, str]:
     """("lockstep" or "lightning", why): lockstep when every model of the plan supports it and it was not
     turned off; a checkpoint to continue from needs Lightning's loop."""
     if mode is False:
+        if any(f.lockstep_resume for f in folds):
+            from manipred.core.errors import ConfigError
+
+            raise ConfigError(f"--ckpt_path {folds[0].lockstep_resume}: trained in lockstep, it continues in lockstep "
+                              f"(leave out --lockstep false)")
         return "lightning", "--lockstep false"
     for f in folds:
         if f.resume:
             return "lightning", f"continuing {f.resume}"
         reason = lockstep.why_not(f.final.module, f.cli.trainer, f.cli.datamodule)
         if reason:
+            if any(g.lockstep_resume for g in folds):
+                from manipred.core.errors import ConfigError
+
+                raise ConfigError(f"--ckpt_path {f.lockstep_resume or folds[0].lockstep_resume}: trained in lockstep, it "
+                                  f"continues in lockstep, which this run cannot use ({reason})")
             return "lightning", reason
     return "lockstep", ""
 
@@ -145,7 +173,7 @@ def _fit_inner(job: lockstep.Job, f: Fold) -> None:
 
 def _log_history(f: Fold) -> None:
     """A lockstep model's per-epoch training means into its fold's loggers, at the steps Lightning logs them."""
-    for epoch, logs in enumerate(f.final.history):
+    for epoch, logs in enumerate(f.final.history, f.final.start_epoch):
         for logger in f.cli.trainer.loggers:
             logger.log_metrics({**logs, "epoch": epoch}, step=(epoch + 1) * f.final.batches - 1)
 

@@ -94,6 +94,10 @@ class BaselineModule(SequenceTask):
         parse time, before any data is read."""
         registry.build("baseline", init_args.get("baseline") or "svm", where=f"{where}.baseline")
 
+    def check_data(self, datamodule) -> None:
+        """A baseline classifies: data with fewer than 2 classes fails in one line."""
+        check_classes(self, datamodule)
+
     def setup(self, stage: str) -> None:
         check_classes(self)
         if self.dims is None:
