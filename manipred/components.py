@@ -10,6 +10,7 @@ MODULES = (
     "manipred.backbones.vgg",
     "manipred.backbones.timm_backbone",
     "manipred.models.encoders",
+    "manipred.models.rocket",
     "manipred.models.heads",
     "manipred.baselines.svm",
     "manipred.baselines.hmm",

@@ -1,6 +1,7 @@
 """Causal temporal encoders: features B×T×D -> hidden B×T×H; the output at frame t depends on frames <= t.
 
-Each encoder also supports streaming: ``step(x_t, state) -> (h_t, state)`` with ``initial_state(batch)``.
+Each encoder also supports streaming: ``step(x_t, state) -> (h_t, state)`` with ``initial_state(batch)``, and may
+take values from the training data in ``fit_data`` (run once before each fit).
 """
 from __future__ import annotations
 
@@ -16,6 +17,11 @@ class Encoder(nn.Module):
     """Base: ``forward(x, lengths)`` over a padded batch; ``step`` for one frame at a time."""
 
     out_dim: int
+
+    def fit_data(self, sequences: list[torch.Tensor]) -> None:
+        """Set whatever the encoder takes from the training data (buffers, so checkpoints keep them), once before
+        training; ``sequences``: the training split's inputs, each T×D as the encoder sees them. Trained
+        weights need nothing here: the base class does nothing."""
 
     def initial_state(self, batch: int, device: torch.device | None = None) -> tuple[torch.Tensor, ...]:
         raise NotImplementedError

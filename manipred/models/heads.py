@@ -4,6 +4,7 @@ from __future__ import annotations
 import torch
 from torch import nn
 
+from manipred.errors import ConfigError
 from manipred.registry import register
 
 
@@ -15,16 +16,31 @@ class Head(nn.Module):
     weight: float = 1.0
 
 
+OBJECTIVES = ("frame", "prefix_weighted")
+
+
 @register("head", "action")
 class ActionHead(Head):
-    """Logistic regression per frame -> class logits; NLL at every valid frame, no pooling (the paper)."""
+    """Logistic regression per frame -> class logits; NLL at every valid frame, no pooling (the paper).
+
+    objective: ``frame`` (the paper's: the mean NLL over all valid frames, so long sequences weigh more) or
+    ``prefix_weighted`` (earliness-aware: every sequence weighs the same, and within a sequence frame t of T
+    weighs ``1 + early * (1 - t / (T - 1))``, so the first frame counts ``1 + early`` times the last: the short
+    prefixes an early decision reads are trained harder).
+    """
 
     target_key = "target"
 
-    def __init__(self, in_dim: int, n_classes: int, weight: float = 1.0, label_smoothing: float = 0.0) -> None:
+    def __init__(self, in_dim: int, n_classes: int, weight: float = 1.0, label_smoothing: float = 0.0,
+                 objective: str = "frame", early: float = 1.0) -> None:
         super().__init__()
+        if objective not in OBJECTIVES:
+            raise ConfigError(f"head action: objective must be one of {', '.join(OBJECTIVES)}, got {objective!r}")
+        if not isinstance(early, (int, float)) or isinstance(early, bool) or early < 0:
+            raise ConfigError(f"head action: early must be a number >= 0, got {early!r}")
         self.fc = nn.Linear(in_dim, n_classes)
         self.weight, self.label_smoothing = weight, label_smoothing
+        self.objective, self.early = objective, float(early)
 
     def forward(self, h: torch.Tensor, class_mask: torch.Tensor | None = None) -> torch.Tensor:
         logits = self.fc(h)
@@ -35,7 +51,20 @@ class ActionHead(Head):
     def loss(self, logits: torch.Tensor, batch: dict) -> torch.Tensor:
         mask = batch["mask"]
         tgt = batch["target"][:, None].expand(mask.shape)
-        return nn.functional.cross_entropy(logits[mask], tgt[mask], label_smoothing=self.label_smoothing)
+        if self.objective == "frame":
+            return nn.functional.cross_entropy(logits[mask], tgt[mask], label_smoothing=self.label_smoothing)
+        return (prefix_weights(mask, self.early)[mask]
+                * nn.functional.cross_entropy(logits[mask], tgt[mask], reduction="none",
+                                              label_smoothing=self.label_smoothing)).sum()
+
+
+def prefix_weights(mask: torch.Tensor, early: float) -> torch.Tensor:
+    """B×T weights of ``prefix_weighted``: within each sequence ``1 + early * (1 - t / (T - 1))`` scaled to sum
+    to 1/B (every sequence weighs the same; the weights of a batch sum to 1); 0 on padding."""
+    length = mask.sum(1, keepdim=True).clamp_min(1).to(torch.float32)
+    t = torch.arange(mask.shape[1], device=mask.device, dtype=torch.float32)[None]
+    w = (1 + early * (1 - t / (length - 1).clamp_min(1))) * mask
+    return w / w.sum(1, keepdim=True).clamp_min(1e-12) / mask.any(1).sum().clamp_min(1)
 
 
 @register("head", "force")

@@ -98,6 +98,8 @@ def why_not(module, trainer=None, datamodule=None, callbacks: bool = True) -> st
     for head in net.heads.values():
         if type(head) not in (ActionHead, ForceHead):
             return f"head {type(head).__name__} (lockstep: action, force)"
+        if getattr(head, "objective", "frame") != "frame":
+            return f"action head objective {head.objective} (lockstep: the plain per-frame loss)"
     if optimizer_settings(module) is None:
         return "optimizer (lockstep: Adam/AdamW without amsgrad)"
     if trainer is not None:
@@ -231,17 +233,18 @@ class _Frames:
 
 
 class _Inputs:
-    """The encoder's input per job: the features, or ``net.inputs(features)`` (V+F: + frozen forces)."""
+    """The encoder's input per job: the features, or ``net.inputs(features)`` (normalised; V+F: + frozen forces)."""
 
     def __init__(self, jobs: list[Job]) -> None:
         self.jobs = jobs
         self._keys = {}
         for j, job in enumerate(jobs):
-            stage = getattr(job.module.net, "force_stage", None)
-            if stage is None or not hasattr(job.module.net, "inputs"):
+            net = job.module.net
+            fixed = [m for m in (getattr(net, "norm", None), getattr(net, "force_stage", None)) if m is not None]
+            if not fixed or not hasattr(net, "inputs"):
                 self._keys[j] = None
-            else:  # same frozen stage (same weights) -> same inputs: kept once
-                sd = stage.state_dict()
+            else:  # same normalisation and frozen stage -> same inputs: kept once
+                sd = {k: v for m in fixed for k, v in m.state_dict().items()}
                 self._keys[j] = tuple((k, float(v.double().sum()), tuple(v.shape)) for k, v in sd.items())
 
     def key(self, j: int):
@@ -380,6 +383,9 @@ def train(jobs: list[Job], device: torch.device | str = "cpu", progress=None, pr
             raise ValueError(f"lockstep: {reason}")
         if _signature(job.module) != sig:
             raise ValueError("lockstep: the models differ in encoder, heads, optimiser or shapes")
+    for job in jobs:  # the normalisation from each model's own training items, as its Lightning fit does
+        if hasattr(job.module.net, "fit_data"):
+            job.module.net.fit_data([it["features"] for it in job.items])
     net0 = jobs[0].module.net
     kind = "lstm" if type(net0.encoder) is LSTMEncoder else "gru"
     heads = dict(net0.heads.items())

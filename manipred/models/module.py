@@ -7,6 +7,7 @@ dict, its weights: the one file streams, exports and reloads even after the forc
 """
 from __future__ import annotations
 
+import sys
 from pathlib import Path
 
 import torch
@@ -36,10 +37,13 @@ class ManipulationModule(SequenceTask):
             clamped to [0, 1], are appended to the features. Its network is rebuilt from ``ckpt`` and frozen
             inside this one. If ``ckpt`` does not exist, ``manipred fit``/``crossval`` first run
             ``fit --config FORCE_CFG`` with its run directory at ``ckpt``'s folder, so one config trains both.
+        normalize: standardise each feature channel with the training split's mean and std (fitted at the
+            start of every fit, kept in the checkpoint); ``false`` feeds the raw features.
     """
 
     def __init__(self, encoder: EncoderSpec = "lstm", heads: dict[str, HeadSpec] | None = None,
-                 optimizer: OptimizerCallable = torch.optim.Adam, force_stage: dict | None = None) -> None:
+                 optimizer: OptimizerCallable = torch.optim.Adam, force_stage: dict | None = None,
+                 normalize: bool = True) -> None:
         super().__init__()
         heads = heads if heads is not None else {"action": "action"}
         if not heads:
@@ -51,6 +55,10 @@ class ManipulationModule(SequenceTask):
         self.save_hyperparameters(ignore=["optimizer"])
         self.encoder_spec, self.heads_spec, self.optimizer_fn = encoder, heads, optimizer
         self.force_stage_spec = force_stage
+        if not isinstance(normalize, bool):
+            raise ConfigError(f"model.init_args.normalize must be true or false, got {normalize!r}")
+        self.normalize = normalize
+        self._curve: list[dict] = []  # per-epoch training means of this fit (for the still-rising warning)
         self.force_stage_arch: dict | None = None  # the force network's encoder/heads/dims, once known
         self.net: ManipulationNet | None = None
         self._train_sums: dict = {}  # per-epoch sums of the training losses (see training_step)
@@ -73,7 +81,7 @@ class ManipulationModule(SequenceTask):
         with torch.random.fork_rng(devices=[]):  # a dedicated draw: same weights cold or warm feature cache
             torch.manual_seed(self.init_seed)
             self.net = ManipulationNet(dims.input_dim, dims.n_classes, dims.n_forces, self.encoder_spec,
-                                       self.heads_spec, force_stage=stage)
+                                       self.heads_spec, force_stage=stage, normalize=self.normalize)
         # frame accuracy pooled over every valid frame of the epoch (padding ignored), synchronised under DDP
         self.val_acc = MulticlassAccuracy(num_classes=dims.n_classes, average="micro", ignore_index=IGNORE)
 
@@ -104,6 +112,22 @@ class ManipulationModule(SequenceTask):
             self.build(d)
 
     # -- training ---------------------------------------------------------------------------------
+    def on_fit_start(self) -> None:
+        """Fit what the network takes from the data (normalisation, an encoder's ``fit_data``) on this fit's
+        training items; inner tuning fits get their own items (``InnerData``). A resumed fit keeps the
+        checkpoint's values."""
+        self._curve = []
+        items = getattr(getattr(self.trainer, "datamodule", None), "train_items", None)
+        if self.net is not None and items and not self.trainer.ckpt_path:
+            self.net.fit_data([it["features"] for it in items])
+
+    def on_train_end(self) -> None:
+        from manipred.models.curve import still_rising
+
+        msg = still_rising(self._curve)
+        if msg and self.trainer.is_global_zero:
+            print(f"warning: {msg}", file=sys.stderr)
+
     def forward(self, batch: dict) -> dict[str, torch.Tensor]:
         if self.net is None:
             raise ConfigError(f"model.init_args.force_stage.ckpt {self.force_stage_spec['ckpt']} does not exist and "
@@ -139,6 +163,7 @@ class ManipulationModule(SequenceTask):
             logs = {f"train/loss{'_' + n if n else ''}": v / sums["_n"] for n, v in sums.items() if not n.startswith("_")}
         if sums.get("_frames"):
             logs["train/acc_frame"] = sums["_ok"].float() / sums["_frames"]
+        self._curve.append({k: float(v) for k, v in logs.items()})
         for k, v in logs.items():  # per-process means (DDP: sync_dist averages them over ranks)
             self.log(k, v, prog_bar=k in ("train/loss", "train/acc_frame"), sync_dist=True)
 
@@ -185,7 +210,7 @@ def read_force_stage(ckpt: str | Path, dims: Dims) -> tuple[dict, dict]:
     if "force" not in hp["heads"]:
         raise ConfigError(f"model.init_args.force_stage {path}: the model has no force head")
     arch = {"encoder": hp["encoder"], "heads": hp["heads"], "dims": dict(raw["manipred_dims"]),
-            "force_stage": raw.get("manipred_force_stage")}
+            "force_stage": raw.get("manipred_force_stage"), "normalize": bool(hp.get("normalize", True))}
     if arch["dims"]["input_dim"] != dims.input_dim:
         raise ConfigError(f"model.init_args.force_stage {path}: expects {arch['dims']['input_dim']}-d features, "
                           f"this dataset's backbone gives {dims.input_dim}-d (use the same tracker/backbone)")
@@ -197,4 +222,6 @@ def stage_net(arch: dict) -> ManipulationNet:
     """The force network of ``arch`` (untrained; its weights come from a state dict)."""
     d = Dims(**arch["dims"])
     inner = stage_net(arch["force_stage"]) if arch.get("force_stage") else None
-    return ManipulationNet(d.input_dim, d.n_classes, d.n_forces, arch["encoder"], arch["heads"], force_stage=inner)
+    # no "normalize" (older checkpoints): a normalisation absent from the weights loads as the identity
+    return ManipulationNet(d.input_dim, d.n_classes, d.n_forces, arch["encoder"], arch["heads"], force_stage=inner,
+                           normalize=arch.get("normalize", True))

@@ -3,11 +3,13 @@ from __future__ import annotations
 
 import inspect
 
+import numpy as np
 import torch
 from torch import nn
 
 from manipred import registry
 from manipred.errors import ConfigError
+from manipred.models.encoders import Encoder
 
 
 def build_with_offers(kind: str, spec, offers: dict):
@@ -28,10 +30,13 @@ class ManipulationNet(nn.Module):
     ``force`` head) that is frozen (no gradients, always in eval mode): its clamped per-frame forces are
     appended to the features (``inputs``), so the encoder sees D + M inputs. It is a sub-module, so its
     weights are in this network's state dict and it steps, streams and exports with the rest.
+
+    normalize: standardise each feature channel with the training split's mean and std (``fit_data``), first
+    thing in ``inputs`` and ``step``; the statistics are buffers, so checkpoints, streaming and export carry them.
     """
 
     def __init__(self, input_dim: int, n_classes: int, n_forces: int, encoder, heads: dict,
-                 force_stage: "ManipulationNet | None" = None) -> None:
+                 force_stage: "ManipulationNet | None" = None, normalize: bool = True) -> None:
         super().__init__()
         extra = 0
         if force_stage is not None:
@@ -41,6 +46,7 @@ class ManipulationNet(nn.Module):
         self.encoder = build_with_offers("encoder", encoder, {"input_dim": input_dim + extra})
         offers = {"in_dim": self.encoder.out_dim, "n_classes": n_classes, "n_forces": n_forces}
         self.heads = nn.ModuleDict({name: build_with_offers("head", spec, offers) for name, spec in heads.items()})
+        self.norm = FeatureNorm(input_dim) if normalize else None
         self.force_stage = None
         if force_stage is not None:  # registered last: the trainable parameters keep their order
             self.force_stage = force_stage.requires_grad_(False).eval()
@@ -52,12 +58,25 @@ class ManipulationNet(nn.Module):
         return self
 
     def inputs(self, features: torch.Tensor, lengths: torch.Tensor | None = None) -> torch.Tensor:
-        """What the encoder sees: the features, with the force stage's clamped forces appended when there is one."""
+        """What the encoder sees: the features (normalised), with the force stage's clamped forces appended when
+        there is one (the stage reads the raw features: it has its own normalisation)."""
+        x = features if self.norm is None else self.norm(features)
         if self.force_stage is None:
-            return features
+            return x
         with torch.no_grad():
             forces = self.force_stage(features, None, lengths)["force"]
-        return append_forces(features, forces)
+        return append_forces(x, forces)
+
+    @torch.no_grad()
+    def fit_data(self, sequences) -> None:
+        """Fit what comes from the training split, before training: the normalisation, then the encoder's
+        ``fit_data`` on the normalised inputs. ``sequences``: each T×D (array or tensor)."""
+        seqs = list(sequences)
+        if self.norm is not None:
+            self.norm.fit(as_tensor(s) for s in seqs)
+        if type(self.encoder).fit_data is not Encoder.fit_data:  # the others take nothing from the data
+            dev = self.norm.mean.device if self.norm is not None else next(self.parameters()).device
+            self.encoder.fit_data([self.inputs(as_tensor(s).to(dev)[None])[0] for s in seqs])
 
     def forward(self, x: torch.Tensor, class_mask: torch.Tensor | None = None,
                 lengths: torch.Tensor | None = None) -> dict[str, torch.Tensor]:
@@ -74,10 +93,51 @@ class ManipulationNet(nn.Module):
         if self.force_stage is not None:
             stage_state, state = state
             stage_out, stage_state = self.force_stage.step(x, stage_state)
-            x = append_forces(x, stage_out["force"])
+            x = append_forces(x if self.norm is None else self.norm(x), stage_out["force"])
+        elif self.norm is not None:
+            x = self.norm(x)
         h, state = self.encoder.step(x, state)
         out = {name: head(h[:, None], class_mask)[:, 0] for name, head in self.heads.items()}
         return out, (state if self.force_stage is None else (stage_state, state))
+
+
+class FeatureNorm(nn.Module):
+    """(x - mean) / std per channel, the statistics of the training frames (identity until ``fit``)."""
+
+    def __init__(self, dim: int) -> None:
+        super().__init__()
+        self.register_buffer("mean", torch.zeros(dim))
+        self.register_buffer("std", torch.ones(dim))
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        return ((x - self.mean.to(x.dtype)) / self.std.to(x.dtype))
+
+    def fit(self, sequences) -> None:
+        s1 = torch.zeros(len(self.mean), dtype=torch.float64)
+        s2, n = torch.zeros_like(s1), 0
+        for s in sequences:
+            d = s.double().cpu().reshape(-1, len(self.mean))
+            s1, s2, n = s1 + d.sum(0), s2 + (d * d).sum(0), n + len(d)
+        if n == 0:
+            raise ConfigError("model normalisation: the training split has no frames")
+        mean = s1 / n
+        std = (s2 / n - mean * mean).clamp_min(0).sqrt()
+        self.mean.copy_(mean.float())  # a constant channel keeps std 1: it is only centred
+        self.std.copy_(torch.where(std > 1e-6 * (1 + mean.abs()), std, torch.ones_like(std)).float())
+
+    def _load_from_state_dict(self, state_dict, prefix, local_metadata, strict, missing_keys, unexpected_keys,
+                              error_msgs):
+        # checkpoints from before the normalisation existed trained on raw features: identity keeps them exact
+        super()._load_from_state_dict(state_dict, prefix, local_metadata, strict, missing_keys, unexpected_keys,
+                                      error_msgs)
+        for k in ("mean", "std"):
+            if prefix + k in missing_keys and prefix + k not in state_dict:
+                missing_keys.remove(prefix + k)
+
+
+def as_tensor(seq) -> torch.Tensor:
+    """A T×D sequence (array, memmap or tensor) as a float32 tensor (arrays copied: a memmap may be read-only)."""
+    return seq.float() if isinstance(seq, torch.Tensor) else torch.from_numpy(np.array(seq, dtype=np.float32))
 
 
 def append_forces(features: torch.Tensor, forces: torch.Tensor) -> torch.Tensor:

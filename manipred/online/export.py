@@ -11,10 +11,14 @@ Graph (batch B is dynamic; D features, C classes, M fingers):
 State per encoder (zeros start a sequence, see :func:`initial_state`):
 
 * ``lstm``: ``h``, ``c`` layers×B×hidden.  ``gru``: ``h`` layers×B×hidden.
+* ``minirocket``: ``ring`` B×R×K (the last R frames' channel sums, frame t at slot t mod R), ``sums`` B×F (the
+  positive counts so far) and ``count`` B×1 (frames seen).
 * ``tcn``: ``buffer`` B×C_proj×R (the last R projected frames, R = receptive field, oldest first) and ``valid``
   B×1×R (1 where the buffer slot holds a real frame). The torch step keeps a growing buffer; the exported one
   uses a fixed one and zeroes every layer's output at the empty slots, which is what the left zero padding of
   the offline pass gives, so the outputs are the same.
+* The input normalisation (``model.init_args.normalize``, the training split's per-channel mean/std) is part of
+  the graph: ``x`` is the raw backbone features.
 * A network with a force stage (V+F: a frozen force network whose clamped forces are appended to the features
   inside the model): the stage's state comes first, prefixed ``force_stage.``; ``x`` is the backbone features.
 
@@ -37,6 +41,7 @@ from manipred.errors import ConfigError
 from manipred.io import atomic_path
 from manipred.models.encoders import GRUEncoder, LSTMEncoder, TCNEncoder
 from manipred.models.network import append_forces
+from manipred.models.rocket import N_KERNELS, MiniRocketEncoder
 
 
 def state_spec(encoder: nn.Module) -> list[tuple[str, tuple]]:
@@ -47,6 +52,9 @@ def state_spec(encoder: nn.Module) -> list[tuple[str, tuple]]:
         return [("h", (encoder.layers, "B", encoder.hidden))]
     if isinstance(encoder, TCNEncoder):
         return [("buffer", ("B", encoder._d_in, encoder.receptive)), ("valid", ("B", 1, encoder.receptive))]
+    if isinstance(encoder, MiniRocketEncoder):  # its own step is fixed-shape already
+        return [("ring", ("B", encoder.ring_size(), encoder.n_dil * N_KERNELS)), ("sums", ("B", encoder.out_dim)),
+                ("count", ("B", 1))]
     raise ConfigError(f"ONNX export: encoder {type(encoder).__name__} is not supported (lstm, gru, tcn are); "
                       f"a plugin encoder needs its own fixed-shape step to be exported")
 
@@ -104,7 +112,9 @@ class _NetStep(nn.Module):
             n = len(self.stage.state_names())
             stage_out, stage_state = self.stage(x, None, state[:n])
             state, new_state = state[n:], list(stage_state)
-            x = append_forces(x, stage_out["force"])
+            x = append_forces(x if getattr(self.net, "norm", None) is None else self.net.norm(x), stage_out["force"])
+        elif getattr(self.net, "norm", None) is not None:
+            x = self.net.norm(x)
         h, enc_state = self.step_enc(x, state)
         out = {name: head(h[:, None], class_mask)[:, 0] for name, head in self.net.heads.items()}
         return out, new_state + enc_state

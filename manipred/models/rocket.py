@@ -1,0 +1,179 @@
+"""A causal MiniRocket encoder: fixed random dilated convolutions pooled over each prefix, streamed in O(1).
+
+After MiniRocket (Dempster, Schmidt, Webb, KDD 2021): 84 kernels of length 9 (weight -1 everywhere, 2 at three
+of the nine positions), dilations spaced exponentially up to the training series' length, a random channel
+combination per kernel and dilation (the selected channels are summed before the convolution), and biases set
+from quantiles of the convolution outputs on random training examples. Unlike MiniRocket the convolution is
+causal (left zero padding: frame t sees frames <= t) and the proportion of positive values (PPV) is pooled over
+the prefix, so frame t's features are the PPVs of frames 0..t. The features are standardised with the training
+frames' mean/std; the trainable part is the per-frame head.
+
+Offline (``forward``) and streaming (``step``) run the same elementwise arithmetic in the same order, so every
+comparison with a bias, and hence every feature, is bit-identical in the two paths.
+"""
+from __future__ import annotations
+
+import itertools
+import math
+
+import numpy as np
+import torch
+
+from manipred.errors import ConfigError
+from manipred.models.encoders import Encoder
+from manipred.registry import register
+
+LENGTH = 9
+# the three positions of weight 2 (of 9) in each of the 84 kernels
+POSITIVE = torch.tensor(list(itertools.combinations(range(LENGTH), 3)))
+N_KERNELS = len(POSITIVE)
+
+
+def kernel_outputs(taps: torch.Tensor) -> torch.Tensor:
+    """taps ...×84×9 (tap j of a kernel sees frame t - (8 - j) * dilation) -> the 84 convolution outputs ...×84.
+    -1 on every tap plus 3 on the three positive ones (= weights -1 and 2), summed tap by tap: elementwise
+    additions in a fixed order, so the offline and streaming paths give the same bits."""
+    total = taps[..., 0]
+    for j in range(1, LENGTH):
+        total = total + taps[..., j]
+    pos = torch.gather(taps, -1, POSITIVE.to(taps.device).expand(*taps.shape[:-1], 3))
+    return (pos[..., 0] + pos[..., 1] + pos[..., 2]) * 3 - total
+
+
+def quantile_sequence(n: int) -> np.ndarray:
+    """MiniRocket's low-discrepancy quantiles: the fractional parts of k * golden ratio, k = 1..n."""
+    return (np.arange(1, n + 1) * ((math.sqrt(5) + 1) / 2)) % 1
+
+
+@register("encoder", "minirocket")
+class MiniRocketEncoder(Encoder):
+    """Causal MiniRocket features per frame: ``84 × dilations × biases`` prefix PPVs.
+
+    Args:
+        dilations: how many dilations (exponentially spaced from 1 to (L-1)/8, L the longest training
+            series; repeats allowed on short series: each gets its own channels and biases).
+        biases: biases (features) per kernel and dilation, from the quantiles of its convolution output.
+        max_channels: the most input channels one kernel sums (MiniRocket: 9).
+        standardize: standardise each feature with the training frames' mean and std.
+    """
+
+    def __init__(self, input_dim: int, dilations: int = 8, biases: int = 4, max_channels: int = 9,
+                 standardize: bool = True) -> None:
+        super().__init__()
+        for name, v in (("dilations", dilations), ("biases", biases), ("max_channels", max_channels)):
+            if not isinstance(v, int) or isinstance(v, bool) or v < 1:
+                raise ConfigError(f"encoder minirocket: {name} must be a positive integer, got {v!r}")
+        self.input_dim, self.n_dil, self.n_bias, self.standardize = input_dim, dilations, biases, standardize
+        pairs = dilations * N_KERNELS
+        # MiniRocket's channel combinations: 2^U(0, log2(c + 1)) channels each, c = min(D, max_channels); unused
+        # slots point at an appended zero channel (index input_dim)
+        c = min(input_dim, max_channels)
+        counts = (2 ** (torch.rand(pairs) * math.log2(c + 1))).long().clamp(1, c)
+        channels = torch.full((pairs, c), input_dim, dtype=torch.long)
+        for p in range(pairs):
+            channels[p, :counts[p]] = torch.randperm(input_dim)[:counts[p]]
+        self.register_buffer("channels", channels)
+        self.register_buffer("dilation", 2 ** torch.arange(dilations))  # until fit_data sets them from the data
+        self.register_buffer("bias", torch.zeros(dilations, N_KERNELS, biases))
+        self.out_dim = pairs * biases
+        self.register_buffer("feature_mean", torch.zeros(self.out_dim))
+        self.register_buffer("feature_std", torch.ones(self.out_dim))
+        # fit_data draws its examples from this seed (set with the weights), never from the global RNG
+        self.register_buffer("fit_seed", torch.randint(0, 2 ** 31 - 1, ()))
+
+    # -- the convolution ---------------------------------------------------------------------------------
+    def _sums(self, x: torch.Tensor) -> torch.Tensor:
+        """x ...×D -> each (dilation, kernel) pair's channel sum ...×(dilations·84), added channel by channel."""
+        xp = torch.cat([x, torch.zeros_like(x[..., :1])], dim=-1)
+        g = xp.index_select(-1, self.channels.flatten()).unflatten(-1, self.channels.shape)  # ...×pairs×c
+        z = g[..., 0]
+        for j in range(1, g.shape[-1]):
+            z = z + g[..., j]
+        return z
+
+    def _outputs(self, x: torch.Tensor) -> torch.Tensor:
+        """x B×T×D -> causal convolution outputs B×T×dilations×84 (left zero padding)."""
+        B, T, _ = x.shape
+        z = self._sums(x).view(B, T, self.n_dil, N_KERNELS)
+        out = []
+        for i, d in enumerate(self.dilation.tolist()):
+            pad = (LENGTH - 1) * d
+            zp = torch.cat([z.new_zeros(B, pad, N_KERNELS), z[:, :, i]], dim=1)
+            taps = torch.stack([zp[:, j * d:j * d + T] for j in range(LENGTH)], dim=-1)  # B×T×84×9
+            out.append(kernel_outputs(taps))
+        return torch.stack(out, dim=2)
+
+    def _pool(self, positive_sums: torch.Tensor, count: torch.Tensor) -> torch.Tensor:
+        f = positive_sums / count
+        return (f - self.feature_mean) / self.feature_std if self.standardize else f
+
+    def _raw_ppv(self, x: torch.Tensor) -> torch.Tensor:
+        c = self._outputs(x)
+        pos = (c[..., None] > self.bias).to(x.dtype).flatten(2)  # B×T×F
+        count = torch.arange(1, x.shape[1] + 1, device=x.device, dtype=x.dtype)[None, :, None]
+        return pos.cumsum(1), count
+
+    def forward(self, x: torch.Tensor, lengths: torch.Tensor | None = None) -> torch.Tensor:
+        # padding sits after each sequence's end and the pooling is cumulative: valid frames never see it
+        sums, count = self._raw_ppv(x)
+        return self._pool(sums, count)
+
+    # -- streaming: a ring buffer of the channel sums, the running positive counts ------------------------
+    def ring_size(self) -> int:
+        return (LENGTH - 1) * int(self.dilation.max()) + 1
+
+    def initial_state(self, batch, device=None):
+        dev = device if device is not None else self.bias.device
+        return (torch.zeros(batch, self.ring_size(), self.n_dil * N_KERNELS, device=dev),
+                torch.zeros(batch, self.out_dim, device=dev), torch.zeros(batch, 1, device=dev))
+
+    def step(self, x, state):
+        """One frame; the ring buffer of ``state`` is updated in place (O(1) per frame, not O(ring))."""
+        ring, sums, count = state
+        B, R = ring.shape[0], ring.shape[1]
+        t = count.long()  # B×1: frames seen so far
+        rows = torch.arange(B, device=ring.device)
+        ring[rows, (t[:, 0] % R)] = self._sums(x)
+        lag = (LENGTH - 1 - torch.arange(LENGTH, device=ring.device))[None, :] * self.dilation[:, None]  # dil×9
+        frame = t[:, :, None] - lag[None]  # B×dil×9: the frame each tap sees
+        # every column of the tapped rows (one index_select), then each dilation's own 84 columns
+        flat = (rows[:, None, None] * R + frame % R).flatten()
+        z = ring.view(B * R, -1).index_select(0, flat).view(B, self.n_dil, LENGTH, self.n_dil, N_KERNELS)
+        z = torch.diagonal(z, dim1=1, dim2=3).permute(0, 3, 2, 1)  # B×dil×84×9
+        z = torch.where((frame >= 0)[:, :, None, :], z, torch.zeros_like(z))  # before frame 0: padding
+        c = kernel_outputs(z)  # B×dil×84
+        sums = sums + (c[..., None] > self.bias).to(x.dtype).flatten(1)
+        count = count + 1
+        return self._pool(sums, count), (ring, sums, count)
+
+    # -- fitting from the training data ------------------------------------------------------------------
+    @torch.no_grad()
+    def fit_data(self, sequences: list[torch.Tensor]) -> None:
+        """Dilations from the longest training series, biases from quantiles of each (dilation, kernel)'s
+        output on a random training series (MiniRocket's rule), then the features' mean and std over all
+        training frames."""
+        seqs = [s for s in sequences if len(s)]
+        if not seqs:
+            raise ConfigError("encoder minirocket: no training frames to fit its biases on")
+        gen = torch.Generator().manual_seed(int(self.fit_seed))
+        longest = max(len(s) for s in seqs)
+        top = math.log2(max((longest - 1) / (LENGTH - 1), 1.0))
+        self.dilation.copy_(torch.from_numpy(np.floor(2 ** np.linspace(0, top, self.n_dil)).astype(np.int64)))
+        dev = self.bias.device
+        pick = torch.randint(len(seqs), (self.n_dil, N_KERNELS), generator=gen)
+        q = torch.from_numpy(quantile_sequence(self.out_dim).reshape(self.n_dil, N_KERNELS, self.n_bias))
+        for e in pick.unique().tolist():
+            c = self._outputs(seqs[e].to(dev, torch.float32)[None])[0].double()  # T×dil×84
+            for i, k in (pick == e).nonzero().tolist():
+                self.bias[i, k] = torch.quantile(c[:, i, k], q[i, k].to(c)).to(self.bias)
+        if self.standardize:
+            s1 = torch.zeros(self.out_dim, dtype=torch.float64, device=dev)
+            s2, n = torch.zeros_like(s1), 0
+            for s in seqs:
+                sums, count = self._raw_ppv(s.to(dev, torch.float32)[None])
+                f = (sums / count)[0].double()
+                s1, s2, n = s1 + f.sum(0), s2 + (f * f).sum(0), n + len(f)
+            mean = s1 / n
+            std = (s2 / n - mean * mean).clamp_min(0).sqrt()
+            self.feature_mean.copy_(mean.float())
+            self.feature_std.copy_(torch.where(std > 1e-6, std, torch.ones_like(std)).float())
