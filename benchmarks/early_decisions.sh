@@ -3,7 +3,9 @@
 # wheel), each fit tuning the default decision rule on out-of-fold predictions of 3 inner models of the training
 # split. Usage: bash benchmarks/early_decisions.sh TS_DIR OUT_DIR [NAME ...]   (TS_DIR/NAME/NAME_{TRAIN,TEST}.ts)
 # Then: python benchmarks/early_decisions.py OUT_DIR  (every rule, tuned on the saved out-of-fold predictions).
-# MODELS="tcn gru" restricts the encoders (default: lstm gru tcn); a finished run is never redone.
+# MODELS="tcn gru" restricts the encoders (default: lstm gru tcn; minirocket: the causal MiniRocket at its
+# defaults); a finished run is never redone. OBJECTIVE=prefix_weighted trains the action head with the
+# earliness-aware loss (heads.action.objective; default: the plain per-frame loss).
 # NAMEpN (e.g. ACSF1p10): NAME converted with `ts_to_manipred.py --pool N` (frames = blocks of N steps, 8 statistics
 # each); STATS=mean,std,min,max gives the previous round's 4 (passed as --stats).
 # SEED=N: the run's seed (seed_everything; default 0); give each seed its own OUT_DIR.
@@ -47,7 +49,9 @@ for n in $NAMES; do
   for m in ${MODELS:-lstm gru tcn}; do
     run="$OUT/runs/$n/$m"
     [ -f "$run/metrics.json" ] && { echo "$n $m: done before"; continue; }
-    if [ $m = tcn ]; then enc="{name: tcn, proj: 32, hidden: 64, levels: $levels}"; else enc="{name: $m, proj: 32, hidden: 64}"; fi
+    if [ $m = tcn ]; then enc="{name: tcn, proj: 32, hidden: 64, levels: $levels}"
+    elif [ $m = minirocket ]; then enc="{name: minirocket}"
+    else enc="{name: $m, proj: 32, hidden: 64}"; fi
     mkdir -p "$run"
     cat > "$run.yaml" <<YAML
 seed_everything: ${SEED:-0}
@@ -57,6 +61,7 @@ model:
   class_path: manipred.models.module.ManipulationModule
   init_args:
     encoder: $enc
+    heads: {action: {name: action, objective: ${OBJECTIVE:-frame}}}
     optimizer: {class_path: torch.optim.Adam, init_args: {lr: ${LR:-0.001}}}
 YAML
     tuning=()

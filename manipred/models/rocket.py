@@ -27,17 +27,18 @@ LENGTH = 9
 # the three positions of weight 2 (of 9) in each of the 84 kernels
 POSITIVE = torch.tensor(list(itertools.combinations(range(LENGTH), 3)))
 N_KERNELS = len(POSITIVE)
+WEIGHTS = torch.full((LENGTH, N_KERNELS), -1.0).scatter_(0, POSITIVE.T, 2.0)  # tap × kernel: -1 or 2
 
 
-def kernel_outputs(taps: torch.Tensor) -> torch.Tensor:
-    """taps ...×84×9 (tap j of a kernel sees frame t - (8 - j) * dilation) -> the 84 convolution outputs ...×84.
-    -1 on every tap plus 3 on the three positive ones (= weights -1 and 2), summed tap by tap: elementwise
-    additions in a fixed order, so the offline and streaming paths give the same bits."""
-    total = taps[..., 0]
+def kernel_outputs(taps: list[torch.Tensor]) -> torch.Tensor:
+    """The 9 taps, each ...×84 (tap j of a kernel sees frame t - (8 - j) * dilation) -> the 84 convolution
+    outputs ...×84: the weighted taps summed in tap order. Multiplying by -1 or 2 is exact, so this fixed order of
+    elementwise operations gives the offline and the streaming path the same bits."""
+    w = WEIGHTS.to(taps[0])
+    total = taps[0] * w[0]
     for j in range(1, LENGTH):
-        total = total + taps[..., j]
-    pos = torch.gather(taps, -1, POSITIVE.to(taps.device).expand(*taps.shape[:-1], 3))
-    return (pos[..., 0] + pos[..., 1] + pos[..., 2]) * 3 - total
+        total = total + taps[j] * w[j]
+    return total
 
 
 def quantile_sequence(n: int) -> np.ndarray:
@@ -99,24 +100,26 @@ class MiniRocketEncoder(Encoder):
         for i, d in enumerate(self.dilation.tolist()):
             pad = (LENGTH - 1) * d
             zp = torch.cat([z.new_zeros(B, pad, N_KERNELS), z[:, :, i]], dim=1)
-            taps = torch.stack([zp[:, j * d:j * d + T] for j in range(LENGTH)], dim=-1)  # B×T×84×9
-            out.append(kernel_outputs(taps))
+            out.append(kernel_outputs([zp[:, j * d:j * d + T] for j in range(LENGTH)]))
         return torch.stack(out, dim=2)
 
-    def _pool(self, positive_sums: torch.Tensor, count: torch.Tensor) -> torch.Tensor:
-        f = positive_sums / count
-        return (f - self.feature_mean) / self.feature_std if self.standardize else f
+    def _scale(self, count: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """(a, b) with features = positive counts * a - b: the division by the frame count and the
+        standardisation in two elementwise passes (a is per frame and feature, not per batch row)."""
+        if not self.standardize:
+            return 1 / count, torch.zeros((), device=count.device)
+        return 1 / (count * self.feature_std), self.feature_mean / self.feature_std
 
-    def _raw_ppv(self, x: torch.Tensor) -> torch.Tensor:
+    def _positive_counts(self, x: torch.Tensor) -> torch.Tensor:
+        """B×T×F: how many frames of the prefix up to t have a convolution output above each bias."""
         c = self._outputs(x)
-        pos = (c[..., None] > self.bias).to(x.dtype).flatten(2)  # B×T×F
-        count = torch.arange(1, x.shape[1] + 1, device=x.device, dtype=x.dtype)[None, :, None]
-        return pos.cumsum(1), count
+        return (c[..., None] > self.bias).flatten(2).cumsum(1, dtype=x.dtype)
 
     def forward(self, x: torch.Tensor, lengths: torch.Tensor | None = None) -> torch.Tensor:
         # padding sits after each sequence's end and the pooling is cumulative: valid frames never see it
-        sums, count = self._raw_ppv(x)
-        return self._pool(sums, count)
+        count = torch.arange(1, x.shape[1] + 1, device=x.device, dtype=x.dtype)[:, None]
+        a, b = self._scale(count)
+        return self._positive_counts(x) * a - b
 
     # -- streaming: a ring buffer of the channel sums, the running positive counts ------------------------
     def ring_size(self) -> int:
@@ -139,12 +142,13 @@ class MiniRocketEncoder(Encoder):
         # every column of the tapped rows (one index_select), then each dilation's own 84 columns
         flat = (rows[:, None, None] * R + frame % R).flatten()
         z = ring.view(B * R, -1).index_select(0, flat).view(B, self.n_dil, LENGTH, self.n_dil, N_KERNELS)
-        z = torch.diagonal(z, dim1=1, dim2=3).permute(0, 3, 2, 1)  # B×dil×84×9
-        z = torch.where((frame >= 0)[:, :, None, :], z, torch.zeros_like(z))  # before frame 0: padding
-        c = kernel_outputs(z)  # B×dil×84
+        z = torch.diagonal(z, dim1=1, dim2=3).permute(0, 3, 1, 2)  # B×dil×9×84
+        z = torch.where((frame >= 0)[..., None], z, torch.zeros_like(z))  # before frame 0: padding
+        c = kernel_outputs(list(z.unbind(2)))  # B×dil×84
         sums = sums + (c[..., None] > self.bias).to(x.dtype).flatten(1)
         count = count + 1
-        return self._pool(sums, count), (ring, sums, count)
+        a, b = self._scale(count)
+        return sums * a - b, (ring, sums, count)
 
     # -- fitting from the training data ------------------------------------------------------------------
     @torch.no_grad()
@@ -170,8 +174,8 @@ class MiniRocketEncoder(Encoder):
             s1 = torch.zeros(self.out_dim, dtype=torch.float64, device=dev)
             s2, n = torch.zeros_like(s1), 0
             for s in seqs:
-                sums, count = self._raw_ppv(s.to(dev, torch.float32)[None])
-                f = (sums / count)[0].double()
+                f = self._positive_counts(s.to(dev, torch.float32)[None])[0].double()
+                f = f / torch.arange(1, len(f) + 1, device=dev, dtype=f.dtype)[:, None]
                 s1, s2, n = s1 + f.sum(0), s2 + (f * f).sum(0), n + len(f)
             mean = s1 / n
             std = (s2 / n - mean * mean).clamp_min(0).sqrt()
