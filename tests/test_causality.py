@@ -18,6 +18,8 @@ MODELS = {
     "gru": ("manipred.models.module.ManipulationModule", {"encoder": {"name": "gru", "hidden": 8, "proj": 8}}),
     "tcn": ("manipred.models.module.ManipulationModule",
             {"encoder": {"name": "tcn", "hidden": 8, "proj": 8, "levels": 3}}),
+    "minirocket": ("manipred.models.module.ManipulationModule",
+                   {"encoder": {"name": "minirocket", "dilations": 2, "biases": 2}}),
     "svm": ("manipred.baselines.module.BaselineModule", {"baseline": {"name": "svm", "pca_components": 8}}),
     "hmm": ("manipred.baselines.module.BaselineModule",
             {"baseline": {"name": "hmm", "pca_components": 4, "n_states": 2, "n_mix": 1}}),

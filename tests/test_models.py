@@ -31,6 +31,28 @@ def test_encoder_shapes_causality_and_streaming(name):
     assert torch.allclose(torch.stack(steps, 1), h, atol=1e-5), "step-by-step must equal the full pass"
 
 
+@pytest.mark.parametrize("name", ENCODERS)
+def test_encoder_fit_data_then_streaming_equals_offline(name):
+    """The declared fit-from-training-data step (a no-op for trained encoders) runs on variable-length series,
+    leaves the global RNG alone, and streaming still equals the offline pass and stays causal."""
+    torch.manual_seed(0)
+    enc = build_with_offers("encoder", name, {"input_dim": 4}).eval()
+    seqs = [torch.randn(n, 4) * 3 + 1 for n in (12, 20, 31)]
+    rng = torch.get_rng_state()
+    enc.fit_data(seqs)
+    assert torch.equal(rng, torch.get_rng_state())
+    x = torch.randn(2, 26, 4) * 3 + 1
+    h = enc(x)
+    x2 = x.clone()
+    x2[:, 13:] = -x2[:, 13:]
+    assert torch.allclose(enc(x2)[:, :13], h[:, :13], atol=1e-5)
+    state, steps = enc.initial_state(2), []
+    for t in range(26):
+        ht, state = enc.step(x[:, t], state)
+        steps.append(ht)
+    assert torch.allclose(torch.stack(steps, 1), h, atol=1e-5)
+
+
 @pytest.mark.parametrize("name", HEADS)
 def test_head_fit_step_reduces_loss(name):
     torch.manual_seed(0)

@@ -149,9 +149,12 @@ def test_onnx_export_matches_pytorch_step_by_step(trained, capsys):
 
 
 @pytest.mark.parametrize("encoder", [{"name": "gru", "hidden": 8, "proj": 8, "layers": 2},
-                                     {"name": "tcn", "hidden": 8, "proj": 6, "levels": 3}])
+                                     {"name": "tcn", "hidden": 8, "proj": 6, "levels": 3},
+                                     {"name": "minirocket", "dilations": 2, "biases": 2}])
 @pytest.mark.slow
 def test_onnx_gru_and_tcn_state(tmp_path, encoder):
+    """Also the input normalisation and minirocket's fitted biases (fit_data on training series), its ring
+    buffer wrapping (24 frames > 8 * 2 + 1)."""
     import onnxruntime as ort
 
     from manipred.models.network import ManipulationNet
@@ -159,6 +162,7 @@ def test_onnx_gru_and_tcn_state(tmp_path, encoder):
 
     torch.manual_seed(0)
     net = ManipulationNet(12, 5, 4, encoder, {"action": "action", "force": "force"}).eval()
+    net.fit_data([torch.randn(n, 12) * 2 + 0.5 for n in (10, 17, 20)])
     meta = export_step(net, tmp_path / "m.onnx", 12, 5)
     sess = ort.InferenceSession(str(tmp_path / "m.onnx"), providers=["CPUExecutionProvider"])
     X = torch.randn(1, 24, 12)  # longer than the TCN's receptive field (15): the buffer wraps
