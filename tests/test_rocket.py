@@ -136,3 +136,34 @@ def test_bad_sizes_fail_in_one_line(bad):
 def test_fit_without_frames_fails_in_one_line():
     with pytest.raises(ConfigError, match="no training frames"):
         tiny().fit_data([torch.zeros(0, 1)])
+
+
+def test_training_cache_gives_the_computed_features_and_follows_the_fit():
+    """Training batches read each series' features from the cache: the valid frames equal the computed ones
+    in any batch composition and padding; a new fit or loaded weights clear it; copies start empty."""
+    import copy
+
+    enc = MiniRocketEncoder(2, dilations=2, biases=2)
+    seqs = [torch.randn(n, 2) for n in (9, 15, 20)]
+    enc.fit_data(seqs)
+    enc.train()
+
+    def batch(order):
+        T = max(len(seqs[i]) for i in order) + 3
+        x = torch.zeros(len(order), T, 2)
+        for r, i in enumerate(order):
+            x[r, :len(seqs[i])] = seqs[i]
+        return x, torch.tensor([len(seqs[i]) for i in order])
+
+    for order in ([0, 1], [2, 0, 1], [1]):
+        x, n = batch(order)
+        got, want = enc(x, n), enc._features(x)
+        for r, L in enumerate(n.tolist()):
+            assert torch.equal(got[r, :L], want[r, :L])
+    assert len(enc._cache) == 3
+    assert len(copy.deepcopy(enc)._cache) == 0
+    enc.fit_data(seqs[:1])
+    assert len(enc._cache) == 0
+    enc(*batch([0]))
+    enc.load_state_dict(enc.state_dict())
+    assert len(enc._cache) == 0

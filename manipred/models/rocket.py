@@ -13,6 +13,7 @@ comparison with a bias, and hence every feature, is bit-identical in the two pat
 """
 from __future__ import annotations
 
+import hashlib
 import itertools
 import math
 
@@ -56,11 +57,17 @@ class MiniRocketEncoder(Encoder):
         biases: biases (features) per kernel and dilation, from the quantiles of its convolution output.
         max_channels: the most input channels one kernel sums (MiniRocket: 9).
         standardize: standardise each feature with the training frames' mean and std.
+        cache_mb: while training, keep each training series' features (they are fixed after ``fit_data``) up to
+            this many MB, so an epoch after the first only runs the head; 0: recompute every batch.
     """
 
     def __init__(self, input_dim: int, dilations: int = 8, biases: int = 4, max_channels: int = 9,
-                 standardize: bool = True) -> None:
+                 standardize: bool = True, cache_mb: int = 1024) -> None:
         super().__init__()
+        if not isinstance(cache_mb, int) or isinstance(cache_mb, bool) or cache_mb < 0:
+            raise ConfigError(f"encoder minirocket: cache_mb must be an integer >= 0, got {cache_mb!r}")
+        self.cache_mb = cache_mb
+        self._clear_cache()
         for name, v in (("dilations", dilations), ("biases", biases), ("max_channels", max_channels)):
             if not isinstance(v, int) or isinstance(v, bool) or v < 1:
                 raise ConfigError(f"encoder minirocket: {name} must be a positive integer, got {v!r}")
@@ -116,10 +123,50 @@ class MiniRocketEncoder(Encoder):
         return (c[..., None] > self.bias).flatten(2).cumsum(1, dtype=x.dtype)
 
     def forward(self, x: torch.Tensor, lengths: torch.Tensor | None = None) -> torch.Tensor:
+        if self.training and lengths is not None and self.cache_mb and not x.requires_grad:
+            return self._cached(x, lengths)
+        return self._features(x)
+
+    def _features(self, x: torch.Tensor) -> torch.Tensor:
         # padding sits after each sequence's end and the pooling is cumulative: valid frames never see it
         count = torch.arange(1, x.shape[1] + 1, device=x.device, dtype=x.dtype)[:, None]
         a, b = self._scale(count)
         return self._positive_counts(x) * a - b
+
+    # -- the training cache: a series' features depend on its frames and the fitted buffers only ------------
+    def _clear_cache(self) -> None:
+        self._cache: dict = {}
+        self._cache_bytes = 0
+
+    def __getstate__(self):  # copies (inner tuning models) start with an empty cache
+        state = self.__dict__.copy()
+        state["_cache"], state["_cache_bytes"] = {}, 0
+        return state
+
+    def _load_from_state_dict(self, *args, **kwargs):
+        self._clear_cache()
+        super()._load_from_state_dict(*args, **kwargs)
+
+    def _cached(self, x: torch.Tensor, lengths: torch.Tensor) -> torch.Tensor:
+        """The padded batch's features row by row from the cache (padding frames 0: the losses mask them)."""
+        B, T, _ = x.shape
+        ns = [int(n) for n in lengths.tolist()]
+        keys = [(n, x.dtype, x.device, hashlib.blake2b(x[b, :n].detach().cpu().numpy().tobytes(), digest_size=16)
+                 .digest()) for b, n in enumerate(ns)]
+        new = [b for b, k in enumerate(keys) if k not in self._cache]
+        if new:
+            t = max(ns[b] for b in new)
+            f = self._features(x[new, :t])
+            for r, b in enumerate(new):
+                if self._cache_bytes >= self.cache_mb * 2 ** 20:
+                    break
+                self._cache[keys[b]] = f[r, :ns[b]].clone()
+                self._cache_bytes += ns[b] * self.out_dim * f.element_size()
+        out = x.new_zeros(B, T, self.out_dim)
+        for b, k in enumerate(keys):
+            got = self._cache.get(k)
+            out[b, :ns[b]] = got if got is not None else f[new.index(b), :ns[b]]
+        return out
 
     # -- streaming: a ring buffer of the channel sums, the running positive counts ------------------------
     def ring_size(self) -> int:
@@ -156,6 +203,7 @@ class MiniRocketEncoder(Encoder):
         """Dilations from the longest training series, biases from quantiles of each (dilation, kernel)'s
         output on a random training series (MiniRocket's rule), then the features' mean and std over all
         training frames."""
+        self._clear_cache()
         seqs = [s for s in sequences if len(s)]
         if not seqs:
             raise ConfigError("encoder minirocket: no training frames to fit its biases on")
