@@ -74,7 +74,7 @@ class ManipulationNet(nn.Module):
         seqs = list(sequences)
         if self.norm is not None:
             self.norm.fit(as_tensor(s) for s in seqs)
-        if type(self.encoder).fit_data is not Encoder.fit_data:  # the others take nothing from the data
+        if getattr(type(self.encoder), "fit_data", Encoder.fit_data) is not Encoder.fit_data:  # others take nothing
             dev = self.norm.mean.device if self.norm is not None else next(self.parameters()).device
             self.encoder.fit_data([self.inputs(as_tensor(s).to(dev)[None])[0] for s in seqs])
 
