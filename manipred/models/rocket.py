@@ -162,11 +162,10 @@ class MiniRocketEncoder(Encoder):
                     break
                 self._cache[keys[b]] = f[r, :ns[b]].clone()
                 self._cache_bytes += ns[b] * self.out_dim * f.element_size()
-        out = x.new_zeros(B, T, self.out_dim)
-        for b, k in enumerate(keys):
-            got = self._cache.get(k)
-            out[b, :ns[b]] = got if got is not None else f[new.index(b), :ns[b]]
-        return out
+        rows = [self._cache.get(k) for k in keys]
+        rows = [r if r is not None else f[new.index(b), :ns[b]] for b, r in enumerate(rows)]
+        out = torch.nn.utils.rnn.pad_sequence(rows, batch_first=True)  # one copy, not one per row
+        return torch.nn.functional.pad(out, (0, 0, 0, T - out.shape[1])) if out.shape[1] < T else out
 
     # -- streaming: a ring buffer of the channel sums, the running positive counts ------------------------
     def ring_size(self) -> int:
