@@ -151,8 +151,9 @@ class MiniRocketEncoder(Encoder):
         """The padded batch's features row by row from the cache (padding frames 0: the losses mask them)."""
         B, T, _ = x.shape
         ns = [int(n) for n in lengths.tolist()]
-        keys = [(n, x.dtype, x.device, hashlib.blake2b(x[b, :n].detach().cpu().numpy().tobytes(), digest_size=16)
-                 .digest()) for b, n in enumerate(ns)]
+        raw = x.detach().cpu().contiguous().view(torch.uint8).view(B, T, -1)  # bytes of any dtype (bf16 too)
+        keys = [(n, x.dtype, x.device, hashlib.blake2b(raw[b, :n].numpy().tobytes(), digest_size=16).digest())
+                for b, n in enumerate(ns)]
         new = [b for b, k in enumerate(keys) if k not in self._cache]
         if new:
             t = max(ns[b] for b in new)
