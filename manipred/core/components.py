@@ -10,6 +10,7 @@ MODULES = (
     "manipred.features.backbones.vgg",
     "manipred.features.backbones.timm_backbone",
     "manipred.models.encoders",
+    "manipred.models.rocket",
     "manipred.models.heads",
     "manipred.models.baselines.svm",
     "manipred.models.baselines.hmm",

@@ -140,11 +140,11 @@ class _Frames:
 
 
 def _inputs_key(net):
-    """Nets whose encoder inputs are the same function of the features share one copy of them."""
-    stage = getattr(net, "force_stage", None)
-    if stage is None:
-        return None
-    return tuple((k, float(v.double().sum()), tuple(v.shape)) for k, v in stage.state_dict().items())
+    """Nets whose encoder inputs are the same function of the features (the same normalisation and frozen
+    force stage) share one copy of them."""
+    fixed = [m for m in (getattr(net, "norm", None), getattr(net, "force_stage", None)) if m is not None]
+    sd = {f"{i}.{k}": v for i, m in enumerate(fixed) for k, v in m.state_dict().items()}
+    return tuple((k, float(v.double().sum()), tuple(v.shape)) for k, v in sd.items()) or None
 
 
 def _inputs(net, features) -> np.ndarray:
@@ -192,6 +192,9 @@ def train(jobs: list[Job], progress=None) -> None:
             raise ValueError(f"lockstep: {job.name or 'a model'}: {reason}")
         if type(job.module.net.encoder) is not kind or job.batch_size != jobs[0].batch_size:
             raise ValueError("lockstep: the models differ in encoder or batch size")
+    for job in jobs:  # what the model fits from its own training items (normalisation), as its Lightning fit does
+        if hasattr(job.module.net, "fit_data") and not job.start_epoch:
+            job.module.net.fit_data([it["features"] for it in job.items])
     data = _Frames(jobs)
     plans = [schedule(job) for job in jobs]
     totals = np.array([len(p) for p in plans])

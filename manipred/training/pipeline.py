@@ -17,6 +17,7 @@ with ``fold.done`` is never redone; a Lightning fit killed mid-way resumes from 
 from __future__ import annotations
 
 import copy
+import sys
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -233,8 +234,13 @@ def finish(f: Fold, kind: str) -> dict:
 
     t0 = time.perf_counter()
     model, trainer, dm = f.final.module, f.cli.trainer, f.cli.datamodule
-    if kind == "lockstep":
+    if kind == "lockstep":  # what a Lightning fit logs and warns of at its end
+        from manipred.models.curve import still_rising
+
         _log_history(f)
+        msg = still_rising(f.final.history)
+        if msg:
+            print(f"warning: {msg}", file=sys.stderr)
     record, oof = tune(f)
     model.manipred_decision = record
     if oof and trainer.is_global_zero:  # what the rule was tuned on (training fold only), for re-tuning
