@@ -19,24 +19,35 @@ def main(argv: list[str]) -> int:
     from jsonargparse import ArgumentParser
 
     p = ArgumentParser(prog="manipred sweep", exit_on_error=False,
-                       description="Run a grid/random sweep of fit (or crossval) trials over a base config, "
-                                   "resumable, with a leaderboard. SWEEP.yaml format: see manipred/sweep/__init__.py. "
+                       description="Run an Optuna study of fit (or crossval) trials over a base config, resumable, "
+                                   "with a leaderboard. SWEEP.yaml: method grid | random | tpe (Optuna's samplers), "
+                                   "n_trials (the whole study's, over every worker), pruner median | none (stops a "
+                                   "trial from its per-epoch train/loss, or pruner.monitor), parameters (dotted keys: "
+                                   "lists of values or {distribution: uniform | log_uniform | int_uniform, min, max}); "
+                                   "format: see manipred/sweep/__init__.py. "
                                    "Options of fit's config (--trainer.max_epochs 5, "
                                    "--model.init_args.encoder.hidden 32, --data.fold s02) go to every trial.")
     p.add_argument("--config", type=Optional[str], default=None, help="the base fit config (BASE.yaml)")
     p.add_argument("--sweep", type=Optional[str], default=None, help="the sweep spec (SWEEP.yaml)")
     p.add_argument("--out", type=Optional[str], default=None,
                    help="sweep folder (default runs/sweeps/<sweep file name>); with --to-wandb: a file to write")
-    p.add_argument("--workers", type=int, default=1, help="trials run at the same time")
+    p.add_argument("--workers", type=int, default=1, help="trials this process runs at the same time")
+    p.add_argument("--storage", type=Optional[str], default=None,
+                   help="Optuna storage URL of the study (default sqlite:///DIR/study.db): sqlite:///F, "
+                        "postgresql://..., mysql://... or journal:FILE (a shared file system); every "
+                        "`manipred sweep` given the same --storage and sweep name works on one study of n_trials")
     p.add_argument("--metric", type=Optional[str], default=None, help="sort by this metrics.json key "
                    "(default: the spec's metric, else acc_video)")
     p.add_argument("--mode", type=Optional[str], default=None,
                    help="max or min (default: the spec's goal, else min for *mae/*rmse/earliness, max otherwise)")
     p.add_argument("--crossval", action="store_true", help="each trial is a crossval over every fold")
     p.add_argument("--dry-run", "--dry_run", dest="dry_run", action="store_true",
-                   help="print the trials and their commands, run nothing")
+                   help="check every parameter's values with fit's parser, print the plan, run nothing")
     p.add_argument("--no-prepare", "--no_prepare", dest="no_prepare", action="store_true",
                    help="with --workers > 1, do not run `manipred extract` on the base config first")
+    p.add_argument("--prepare", action="store_true",
+                   help="run `manipred extract` on the base config first, also with one worker (several "
+                        "processes sharing a study: extract once, or let each prepare its own)")
     p.add_argument("--top", type=int, default=5, help="leaderboard rows printed at the end")
     p.add_argument("--to-wandb", "--to_wandb", dest="to_wandb", type=Optional[str], default=None,
                    help="print SWEEP.yaml converted to a `wandb sweep` config (needs --config for its command)")
@@ -67,8 +78,9 @@ def main(argv: list[str]) -> int:
                           "(the parameters to sweep; see manipred/sweep/__init__.py)")
     trials = run_sweep(a.config, a.sweep, a.out, workers=a.workers, metric=a.metric, mode=a.mode,
                        crossval=a.crossval, dry_run=a.dry_run, top=a.top,
-                       prepare=False if a.no_prepare else None, overrides=overrides)
-    return 0 if a.dry_run or all(t.status in ("done", "skipped") for t in trials) else 1
+                       prepare=False if a.no_prepare else (True if a.prepare else None), overrides=overrides,
+                       storage=a.storage)
+    return 0 if a.dry_run or all(t.status in ("done", "pruned", "running") for t in trials) else 1
 
 
 def standalone(argv: list[str]) -> int:

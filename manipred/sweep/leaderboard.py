@@ -1,4 +1,5 @@
-"""The leaderboard: trials sorted by the metric (failed ones last), as CSV (full dotted names) and markdown."""
+"""The leaderboard: trials sorted by the metric (pruned ones after, failed ones last), as CSV (full dotted names)
+and markdown."""
 from __future__ import annotations
 
 import csv
@@ -7,17 +8,15 @@ import json
 from pathlib import Path
 
 from manipred.io import write_text
-from manipred.sweep.expand import fmt_value, short_names
 from manipred.sweep.spec import MAIN_METRICS
-from manipred.sweep.trial import Trial
+from manipred.sweep.trial import Trial, fmt_value, short_names
 
 
 def _sorted(trials: list[Trial], goal: str) -> list[Trial]:
     sign = -1.0 if goal == "maximize" else 1.0
-    ok = [t for t in trials if t.status in ("done", "skipped")]
-    rest = [t for t in trials if t.status not in ("done", "skipped")]
-    ok.sort(key=lambda t: (t.metric is None, sign * t.metric if t.metric is not None else 0.0))
-    return ok + rest
+    rank = {"done": 0, "pruned": 1}
+    return sorted(trials, key=lambda t: (rank.get(t.status, 2), t.metric is None,
+                                         sign * t.metric if t.metric is not None else 0.0, t.number or 0))
 
 
 def _metric_columns(trials: list[Trial], metric: str) -> list[str]:

@@ -56,9 +56,17 @@ def overlay(base: dict, params: dict) -> dict:
     return out
 
 
-def write_params(path: Path, base_cfg: dict, params: dict) -> None:
+def write_params(path: Path, base_cfg: dict, params: dict, pruning: dict | None = None) -> None:
+    """The trial's second config file; ``pruning`` (a callback's class_path/init_args) is appended to the
+    base config's ``trainer.callbacks``."""
+    cfg = overlay(base_cfg, params)
+    if pruning is not None:
+        trainer = cfg.get("trainer") if isinstance(cfg.get("trainer"), dict) else deepcopy(base_cfg.get("trainer") or {})
+        callbacks = trainer.get("callbacks") or []
+        trainer["callbacks"] = [*(callbacks if isinstance(callbacks, list) else [callbacks]), pruning]
+        cfg["trainer"] = trainer
     write_text(path, "# written by manipred sweep: the swept values merged into the base config's sections\n"
-               + yaml.safe_dump(overlay(base_cfg, params), sort_keys=False))
+               + yaml.safe_dump(cfg, sort_keys=False))
 
 
 def split_overrides(argv: list[str]) -> tuple[list[str], list[str]]:

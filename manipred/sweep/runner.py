@@ -1,11 +1,13 @@
-"""Running a sweep: trial subprocesses ``--workers`` at a time, resumable, interruptible, with the sweep folder's
-trials.json and leaderboard kept current (see :mod:`manipred.sweep`)."""
+"""Running a sweep: an Optuna study asked for trials and told their outcome, each trial a fit subprocess,
+``--workers`` at a time in this process and any number of processes sharing the study through its storage;
+trials.json and the leaderboard list the whole study (see :mod:`manipred.sweep`)."""
 from __future__ import annotations
 
 import json
 import os
 import shlex
 import signal
+import socket
 import subprocess
 import sys
 import threading
@@ -17,11 +19,13 @@ import yaml
 
 from manipred.errors import ConfigError
 from manipred.io import write_json, write_text
-from manipred.sweep.expand import expand, short_names, trial_id
+from manipred.sweep.check import check_trials
 from manipred.sweep.leaderboard import metric_text, write_leaderboard
-from manipred.sweep.overlay import check_overrides, load_config, overlay, write_params
+from manipred.sweep.overlay import check_overrides, load_config, write_params
+from manipred.sweep.pruning import PRUNED_FILE
 from manipred.sweep.spec import default_goal, load_spec
-from manipred.sweep.trial import Trial, now, read_metrics, trial_command
+from manipred.sweep.study import default_storage, open_study, suggest
+from manipred.sweep.trial import Trial, now, read_metrics, short_names, trial_command, trial_id
 
 
 def _error_line(log: Path, start: int) -> str:
@@ -90,7 +94,7 @@ class TrialRunner:
                 p.kill()
 
 
-def _trial_env(sweep_name: str, trial: Trial, workers: int) -> dict:
+def _trial_env(sweep_name: str, trial: Trial, workers: int, storage: str) -> dict:
     env = dict(os.environ)
     env.setdefault("WANDB_MODE", "offline")
     env.setdefault("WANDB_RUN_GROUP", sweep_name)
@@ -98,18 +102,161 @@ def _trial_env(sweep_name: str, trial: Trial, workers: int) -> dict:
     env["MANIPRED_SWEEP"] = sweep_name
     env["MANIPRED_TRIAL_ID"] = trial.id
     env["MANIPRED_TRIAL_DIR"] = str(trial.dir)
+    # the trial's pruning callback reports to this study (manipred.sweep.pruning)
+    env["MANIPRED_OPTUNA_STORAGE"], env["MANIPRED_OPTUNA_STUDY"] = storage, sweep_name
+    env["MANIPRED_OPTUNA_TRIAL"] = str(trial.number)
     if workers > 1 and "OMP_NUM_THREADS" not in env:
         env["OMP_NUM_THREADS"] = str(max(1, (os.cpu_count() or 1) // workers))
     env.setdefault("PYTHONUNBUFFERED", "1")
     return env
 
 
+FINISHED = ("done", "pruned")
+
+
+def study_trials(study) -> list[Trial]:
+    """Every trial of the study that counts (not a retried failure, not a draw past ``n_trials``), by number."""
+    frozen = study.get_trials(deepcopy=False)
+    retried = {t.user_attrs.get("retry_of") for t in frozen}
+    out = []
+    for ft in frozen:
+        rec = ft.user_attrs.get("record")
+        if ft.user_attrs.get("status") == "surplus" or ft.number in retried or not isinstance(rec, dict):
+            continue
+        t = Trial.from_record(rec)
+        if ft.state.name == "RUNNING":
+            t.status = "running"
+        elif ft.state.name == "FAIL" and t.status in ("pending", "running"):
+            t.status = "failed"  # its worker died before recording why
+        out.append(t)
+    return out
+
+
+class Sweep:
+    """One process's share of a study: asks for trials, runs them, tells their outcome, keeps DIR current."""
+
+    def __init__(self, study, spec, name: str, storage: str, out: Path, base: Path, base_cfg: dict,
+                 crossval: bool, overrides: list[str], metric: str, goal: str, workers: int, keys: list[str]) -> None:
+        self.study, self.spec, self.name, self.storage, self.out = study, spec, name, storage, out
+        self.base, self.base_cfg, self.crossval, self.overrides = base, base_cfg, crossval, overrides
+        self.metric, self.goal, self.workers, self.keys = metric, goal, workers, keys
+        self.shown = short_names(keys)
+        self.lock = threading.Lock()
+        self.runner = TrialRunner()
+        self.state = {"name": name, "method": spec.method, "n_trials": spec.n_trials, "metric": metric,
+                      "goal": goal, "storage": storage, "base": str(base), "crossval": crossval,
+                      "overrides": overrides}
+
+    def retry_failed(self) -> int:
+        """Enqueue the values of each failed or interrupted trial again (once per run); they take the place
+        of the failed ones in the ``n_trials`` count."""
+        host = socket.gethostname()
+        for ft in self.study.get_trials(deepcopy=False):
+            worker = ft.user_attrs.get("worker")
+            if ft.state.name == "RUNNING" and worker and worker[0] == host and not _alive(worker[1]):
+                self.study.tell(ft.number, state=optuna_state("FAIL"))  # its worker on this machine was killed
+        frozen = self.study.get_trials(deepcopy=False)
+        retried = {t.user_attrs.get("retry_of") for t in frozen}
+        n = 0
+        for ft in frozen:
+            if ft.state.name == "FAIL" and ft.user_attrs.get("status") != "surplus" and ft.number not in retried:
+                self.study.enqueue_trial(ft.params, user_attrs={"retry_of": ft.number})
+                n += 1
+        return n
+
+    def _counted(self, number: int) -> int:
+        frozen = self.study.get_trials(deepcopy=False)
+        retried = {t.user_attrs.get("retry_of") for t in frozen}
+        return sum(1 for t in frozen if t.number <= number and t.number not in retried
+                   and t.user_attrs.get("status") != "surplus")
+
+    def next_trial(self):
+        """The next optuna trial of this study, or None once ``n_trials`` trials are taken (by all workers)."""
+        with self.lock:
+            if self.runner.stopping:
+                return None
+            trial = self.study.ask()
+            # trial numbers are unique across workers: the first n_trials that count run, a later draw does not
+            if self._counted(trial.number) > self.spec.n_trials:
+                trial.set_user_attr("status", "surplus")
+                self.study.tell(trial, state=optuna_state("FAIL"))
+                return None
+            trial.set_user_attr("worker", [socket.gethostname(), os.getpid()])
+            params = suggest(trial, self.spec)
+        tid = trial_id(params, self.shown, trial.number)
+        tdir = self.out / "trials" / tid
+        t = Trial(tid, params, tdir, number=trial.number)
+        t.command = trial_command(self.base, tdir / "sweep_params.yaml", tdir, self.crossval, self.overrides)
+        trial.set_user_attr("record", t.record())
+        return trial, t
+
+    def run_one(self, trial, t: Trial) -> Trial:
+        write_params(t.dir / "sweep_params.yaml", self.base_cfg, t.params,
+                     pruning=pruning_callback(self.spec, self.goal, t.dir))
+        self.runner.run(t, _trial_env(self.name, t, self.workers, self.storage), self.metric)
+        if t.status == "done" and (t.dir / PRUNED_FILE).is_file():
+            t.status = "pruned"
+        trial.set_user_attr("record", t.record())
+        if t.status == "done" and t.metric is not None:
+            self.study.tell(trial, t.metric)
+        elif t.status == "pruned":
+            self.study.tell(trial, state=optuna_state("PRUNED"))
+        else:
+            if t.status == "done":  # finished but its metrics.json lacks the metric: nothing to rank it by
+                t.status, t.error = "failed", f"{self.metric} not in metrics.json"
+                trial.set_user_attr("record", t.record())
+            self.study.tell(trial, state=optuna_state("FAIL"))
+        return t
+
+    def work(self, report) -> None:
+        while True:
+            nxt = self.next_trial()
+            if nxt is None:
+                return
+            report(self.run_one(*nxt))
+
+    def save(self) -> list[Trial]:
+        trials = study_trials(self.study)
+        with self.lock:
+            write_json(self.out / "trials.json", {"sweep": self.state, "trials": [t.record() for t in trials]})
+            self.table = write_leaderboard(self.out, trials, self.keys, self.metric, self.goal)
+        return trials
+
+
+def _alive(pid: int) -> bool:
+    try:
+        os.kill(int(pid), 0)
+    except ProcessLookupError:
+        return False
+    except (OSError, ValueError, TypeError):
+        return True
+    return True
+
+
+def optuna_state(name: str):
+    import optuna
+
+    return getattr(optuna.trial.TrialState, name)
+
+
+def pruning_callback(spec, goal: str, trial_dir: Path) -> dict | None:
+    if spec.pruner is None:
+        return None
+    pr = spec.pruner
+    # the pruner compares intermediate values the study's way: a value that goes the other way is negated
+    negate = default_goal(pr["monitor"]) != goal
+    return {"class_path": "manipred.sweep.pruning.OptunaPruning",
+            "init_args": {"monitor": pr["monitor"], "negate": negate, "n_startup_trials": pr["n_startup_trials"],
+                          "n_warmup_steps": pr["n_warmup_steps"], "trial_dir": str(trial_dir)}}
+
+
 def run_sweep(base: str | Path, sweep: str | Path, out: str | Path | None = None, workers: int = 1,
               metric: str | None = None, mode: str | None = None, crossval: bool = False,
               dry_run: bool = False, top: int = 5, prepare: bool | None = None,
-              overrides: list[str] | None = None) -> list[Trial]:
-    """Run (or, with ``dry_run``, list) every trial of ``sweep`` over ``base``; ``overrides`` are fit's
-    ``--key=value`` options, passed to every trial (see :mod:`manipred.sweep`)."""
+              overrides: list[str] | None = None, storage: str | None = None) -> list[Trial]:
+    """Run this process's share of the study of ``sweep`` over ``base`` (with ``dry_run``: check every
+    parameter's values with fit's parser and print the plan); ``overrides`` are fit's ``--key=value`` options,
+    passed to every trial; ``storage`` an Optuna storage URL shared by every worker (see :mod:`manipred.sweep`)."""
     base, sweep = Path(base), Path(sweep)
     spec = load_spec(sweep)
     overrides = list(overrides or [])
@@ -120,93 +267,58 @@ def run_sweep(base: str | Path, sweep: str | Path, out: str | Path | None = None
     metric = metric or spec.metric
     goal = {"max": "maximize", "min": "minimize", None: None}[mode] or (
         spec.goal if metric == spec.metric else default_goal(metric))
+    spec.goal = goal
     out = Path(out) if out else Path("runs") / "sweeps" / sweep.stem
     name = spec.name or out.resolve().name
-    combos = expand(spec)
+    url = storage or default_storage(out)
     keys = [p.key for p in spec.params if p.varies]
-    shown = short_names(keys)
-    trials = []
-    for params in combos:
-        overlay(base_cfg, params)  # a key that cannot be set is a spec error: report it before running anything
-        tid = trial_id(params, shown)
-        tdir = out / "trials" / tid
-        t = Trial(tid, params, tdir)
-        t.command = trial_command(base, tdir / "sweep_params.yaml", tdir, crossval, overrides)
-        trials.append(t)
-    if len(combos) < (spec.n_trials or 0):
-        print(f"note: {spec.n_trials - len(combos)} repeated draw(s) dropped: {len(combos)} distinct trials")
-
+    pruner = "none" if spec.pruner is None else f"median on {spec.pruner['monitor']}"
+    checked = check_trials(base, base_cfg, spec, overrides)  # before any trial: one line naming the parameter
+    head = (f"sweep {name}: {spec.method}, {spec.n_trials} trial(s), metric {metric} ({goal}), pruner {pruner}, "
+            f"storage {url} -> {out}")
     if dry_run:
-        print(f"sweep {name}: {spec.method}, {len(trials)} trial(s), metric {metric} ({goal}) -> {out}")
-        for i, t in enumerate(trials, 1):
-            state = "done before" if (t.dir / "metrics.json").is_file() else "to run"
-            print(f"[{i}/{len(trials)}] {t.id} ({state}): {shlex.join(t.command)}")
-            print(f"    sweep_params.yaml: {json.dumps(overlay(base_cfg, t.params), default=str)}")
-        return trials
+        print(head)
+        print(f"checked {checked} trial config(s) (every value of every parameter) with fit's parser: OK")
+        print("each trial runs: " + shlex.join(trial_command(base, out / "trials" / "<trial>" / "sweep_params.yaml",
+                                                           out / "trials" / "<trial>", crossval, overrides)))
+        return []
 
     _claim_dir(out, base, base_cfg, sweep, overrides)
-    previous = _previous(out)
-    todo = []
-    for t in trials:
-        if read_metrics(t, metric):
-            t.status = "skipped"
-            old = previous.get(t.id, {})
-            t.started, t.finished, t.seconds = old.get("started"), old.get("finished"), old.get("seconds")
-        else:
-            todo.append(t)
-    state = {"name": name, "method": spec.method, "metric": metric, "goal": goal, "base": str(base),
-             "sweep": str(sweep), "crossval": crossval, "workers": workers, "overrides": overrides}
-
-    def save() -> None:
-        write_json(out / "trials.json", {"sweep": state, "trials": [t.record() for t in trials]})
-
-    n, done = len(trials), 0
-    print(f"sweep {name}: {spec.method}, {n} trial(s) ({n - len(todo)} done before), {workers} worker(s), "
-          f"metric {metric} ({goal}) -> {out}")
-    for t in trials:
-        if t.status == "skipped":
-            done += 1
-            print(f"[{done}/{n}] {t.id}: done before, skipped{metric_text(t, metric)}")
-    save()
-    runner = TrialRunner()
+    study = open_study(spec, name, url)
+    sw = Sweep(study, spec, name, url, out, base, base_cfg, crossval, overrides, metric, goal, workers, keys)
+    retried = sw.retry_failed()
+    before = sum(t.status in FINISHED for t in study_trials(study))
+    print(head + f"; {before} finished before" + (f", {retried} failed trial(s) to retry" if retried else ""),
+          flush=True)
     old_term = _on_sigterm()
+
+    def report(t: Trial) -> None:
+        n = sum(x.status in FINISHED for x in sw.save())
+        if t.status in FINISHED:
+            print(f"[{n}/{spec.n_trials}] {t.id}: {t.status} in {t.seconds:.0f}s{metric_text(t, metric)}", flush=True)
+        else:
+            print(f"[{n}/{spec.n_trials}] {t.id}: {t.status}: {t.error} (log: {t.dir / 'log.txt'})", flush=True)
+
     try:
-        if todo and (prepare if prepare is not None else workers > 1 and len(todo) > 1):
+        if prepare if prepare is not None else workers > 1:
             _prepare(base, out, crossval)
-        for t in todo:
-            write_params(t.dir / "sweep_params.yaml", base_cfg, t.params)
         with ThreadPoolExecutor(max_workers=workers) as pool:
-            futures = [pool.submit(runner.run, t, _trial_env(name, t, workers), metric) for t in todo]
+            futures = [pool.submit(sw.work, report) for _ in range(workers)]
             try:
                 for fut in as_completed(futures):
-                    t = fut.result()
-                    done += 1
-                    if t.status == "done":
-                        print(f"[{done}/{n}] {t.id}: done in {t.seconds:.0f}s{metric_text(t, metric)}", flush=True)
-                    else:
-                        print(f"[{done}/{n}] {t.id}: {t.status}: {t.error} (log: {t.dir / 'log.txt'})", flush=True)
-                    save()
+                    fut.result()
             except BaseException:
-                runner.stop()
-                for f in futures:
-                    f.cancel()
+                sw.runner.stop()
                 raise
-    except BaseException:
-        for t in todo:
-            if t.status == "pending":
-                t.status = "interrupted"
-        save()
-        write_leaderboard(out, trials, keys, metric, goal)
-        raise
     finally:
         _restore_sigterm(old_term)
-    save()
-    table = write_leaderboard(out, trials, keys, metric, goal)
-    failed = [t for t in trials if t.status not in ("done", "skipped")]
-    print(f"leaderboard ({metric}, {goal}): {out / 'leaderboard.md'}")
-    print("\n".join(table[:2 + max(0, top)]))
+        trials = sw.save()
+    failed = [t for t in trials if t.status not in (*FINISHED, "running")]
+    print(f"leaderboard ({metric}, {goal}, {len(trials)} trial(s) of study {name}): {out / 'leaderboard.md'}")
+    print("\n".join(sw.table[:2 + max(0, top)]))
     if failed:
-        print(f"{len(failed)} of {n} trial(s) failed: see {out / 'trials.json'}")
+        print(f"{len(failed)} of {len(trials)} trial(s) failed: see {out / 'trials.json'}; "
+              f"the same command retries them")
     return trials
 
 
@@ -230,14 +342,6 @@ def _claim_dir(out: Path, base: Path, base_cfg: dict, sweep: Path, overrides: li
     out.mkdir(parents=True, exist_ok=True)
     write_text(saved, base.read_text())
     write_text(out / "sweep.yaml", sweep.read_text())
-
-
-def _previous(out: Path) -> dict:
-    try:
-        data = json.loads((out / "trials.json").read_text())
-        return {t["id"]: t for t in data.get("trials", []) if isinstance(t, dict) and "id" in t}
-    except (OSError, json.JSONDecodeError, AttributeError, TypeError):
-        return {}
 
 
 def _prepare(base: Path, out: Path, crossval: bool) -> None:

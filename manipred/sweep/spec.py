@@ -10,10 +10,11 @@ from typing import Any
 from manipred.errors import ConfigError
 from manipred.io import read_yaml
 
-SPEC_KEYS = ("name", "description", "method", "n_trials", "seed", "metric", "parameters")
+SPEC_KEYS = ("name", "description", "method", "n_trials", "seed", "metric", "pruner", "parameters")
 PARAM_KEYS = ("distribution", "min", "max", "values", "value")
 DISTRIBUTIONS = ("uniform", "log_uniform", "int_uniform", "categorical", "constant")
-METHODS = ("grid", "random")
+METHODS = ("grid", "random", "tpe")
+PRUNER_KEYS = ("name", "monitor", "n_startup_trials", "n_warmup_steps")
 SECTIONS = ("trainer", "data", "model", "eval", "decision", "tuning", "seed_everything", "ckpt_path", "optimizer", "lr_scheduler")
 MAIN_METRICS = ("acc_frame", "acc_video", "force_mae", "auc_observed", "hm")
 LOWER_IS_BETTER = ("mae", "rmse", "loss", "error", "earliness")
@@ -42,6 +43,7 @@ class SweepSpec:
     goal: str = "maximize"
     name: str | None = None
     description: str | None = None
+    pruner: dict | None = None  # {name: median, monitor, n_startup_trials, n_warmup_steps}; None: no pruning
     raw: dict = field(default_factory=dict)
     source: str = "sweep spec"
 
@@ -64,11 +66,9 @@ def parse_spec(raw: Any, source: str = "sweep spec") -> SweepSpec:
     if method not in METHODS:
         raise bad(f"method must be one of {', '.join(METHODS)}, got {method!r}")
     n_trials = raw.get("n_trials")
-    if method == "random":
+    if n_trials is not None or method != "grid":
         if not isinstance(n_trials, int) or isinstance(n_trials, bool) or n_trials < 1:
-            raise bad(f"method: random needs n_trials, an integer >= 1 (got {n_trials!r})")
-    elif n_trials is not None:
-        raise bad("n_trials is for method: random (grid search runs every combination)")
+            raise bad(f"n_trials must be an integer >= 1 (method: {method} needs it), got {n_trials!r}")
     seed = raw.get("seed", 0)
     if not isinstance(seed, int) or isinstance(seed, bool):
         raise bad(f"seed must be an integer, got {seed!r}")
@@ -92,9 +92,45 @@ def parse_spec(raw: Any, source: str = "sweep spec") -> SweepSpec:
     if not isinstance(params_raw, dict) or not params_raw:
         raise bad("parameters must be a non-empty mapping of dotted config keys to values or distributions")
     params = [_parse_param(str(k), v, method, bad) for k, v in params_raw.items()]
+    if method == "grid":
+        size = 1
+        for p in params:
+            size *= len(p.values)
+        if n_trials is not None and n_trials > size:
+            raise bad(f"n_trials ({n_trials}) is more than the grid's {size} combinations")
+        n_trials = n_trials or size
+    name = raw.get("name")
+    if name is not None and (not isinstance(name, str) or not name):
+        raise bad(f"name must be a non-empty string (the study's name), got {name!r}")
     return SweepSpec(method=method, params=params, n_trials=n_trials, seed=seed, metric=metric,
-                     goal=goal or default_goal(metric), name=raw.get("name"), description=raw.get("description"),
-                     raw=raw, source=source)
+                     goal=goal or default_goal(metric), name=name, description=raw.get("description"),
+                     pruner=_parse_pruner(raw.get("pruner"), bad), raw=raw, source=source)
+
+
+def _parse_pruner(v: Any, bad) -> dict | None:
+    """``pruner: median | none`` or ``{name: median, monitor: train/loss, n_startup_trials: 5,
+    n_warmup_steps: 0}``: the median rule on a value Lightning logs every epoch (default ``train/loss``)."""
+    if v is None or v == "none":
+        return None
+    if isinstance(v, str):
+        v = {"name": v}
+    if not isinstance(v, dict):
+        raise bad(f"pruner must be median, none or a mapping {{name, monitor, ...}}, got {v!r}")
+    unknown = [k for k in v if k not in PRUNER_KEYS]
+    if unknown:
+        raise bad(f"pruner: unknown key(s) {unknown} (allowed: {', '.join(PRUNER_KEYS)})")
+    if v.get("name", "median") not in ("median", "none"):
+        raise bad(f"pruner.name must be median or none, got {v.get('name')!r}")
+    if v.get("name") == "none":
+        return None
+    out = {"name": "median", "monitor": v.get("monitor", "train/loss"),
+           "n_startup_trials": v.get("n_startup_trials", 5), "n_warmup_steps": v.get("n_warmup_steps", 0)}
+    if not isinstance(out["monitor"], str) or not out["monitor"]:
+        raise bad(f"pruner.monitor must be a metric logged every epoch such as train/loss, got {out['monitor']!r}")
+    for k in ("n_startup_trials", "n_warmup_steps"):
+        if not isinstance(out[k], int) or isinstance(out[k], bool) or out[k] < 0:
+            raise bad(f"pruner.{k} must be an integer >= 0, got {out[k]!r}")
+    return out
 
 
 def _parse_param(key: str, v: Any, method: str, bad) -> Param:
@@ -133,7 +169,7 @@ def _parse_param(key: str, v: Any, method: str, bad) -> Param:
                   f"{{distribution: uniform|log_uniform|int_uniform, min, max}}")
     if method == "grid":
         raise bad(f"parameters.{key}: grid search needs a list of values, not a {dist} distribution "
-                  f"(use method: random)")
+                  f"(use method: random or tpe)")
     if set(v) != {"distribution", "min", "max"}:
         raise bad(f"parameters.{key}: distribution {dist} needs exactly min and max")
     lo, hi = v["min"], v["max"]

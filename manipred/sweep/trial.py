@@ -1,6 +1,8 @@
-"""One trial: its record (what trials.json holds), its command line and the metrics read back from its run."""
+"""One trial: its id, its record (what trials.json holds and the study keeps), its command line and the metrics
+read back from its run."""
 from __future__ import annotations
 
+import hashlib
 import json
 import math
 import sys
@@ -9,7 +11,11 @@ from datetime import datetime
 from pathlib import Path
 from typing import Any, Sequence
 
+from manipred.io import safe_filename
 from manipred.sweep.spec import MAIN_METRICS
+
+FIELDS = ("id", "number", "status", "params", "metric", "metrics", "error", "dir", "command", "started",
+          "finished", "seconds", "returncode")
 
 
 @dataclass
@@ -17,6 +23,7 @@ class Trial:
     id: str
     params: dict
     dir: Path
+    number: int | None = None
     status: str = "pending"
     metric: float | None = None
     metrics: dict = field(default_factory=dict)
@@ -28,10 +35,11 @@ class Trial:
     returncode: int | None = None
 
     def record(self) -> dict:
-        return {"id": self.id, "status": self.status, "params": self.params, "metric": self.metric,
-                "metrics": self.metrics, "error": self.error, "dir": str(self.dir), "command": self.command,
-                "started": self.started, "finished": self.finished, "seconds": self.seconds,
-                "returncode": self.returncode}
+        return {k: str(self.dir) if k == "dir" else getattr(self, k) for k in FIELDS}
+
+    @classmethod
+    def from_record(cls, r: dict) -> "Trial":
+        return cls(**{k: Path(r[k]) if k == "dir" else r[k] for k in FIELDS if k in r})
 
 
 def now() -> str:
@@ -78,3 +86,41 @@ def trial_command(base: Path, params_file: Path, trial_dir: Path, crossval: bool
                 *overrides]
     return [*cmd, "fit", "--config", str(base), "--config", str(params_file),
             f"--trainer.default_root_dir={trial_dir}", *overrides]
+
+
+def param_hash(params: dict) -> str:
+    return hashlib.sha1(json.dumps(params, sort_keys=True, default=str).encode()).hexdigest()[:6]
+
+
+def short_names(keys: list[str]) -> dict[str, str]:
+    """The shortest unique dotted suffix of each key, ``init_args`` left out (``...optimizer.init_args.lr`` -> lr)."""
+    parts = {k: [p for p in k.split(".") if p != "init_args"] or k.split(".") for k in keys}
+    n = {k: 1 for k in keys}
+    while True:
+        names = {k: ".".join(parts[k][-n[k]:]) for k in keys}
+        clash = [k for k in keys if list(names.values()).count(names[k]) > 1 and n[k] < len(parts[k])]
+        if not clash:
+            return names
+        for k in clash:
+            n[k] += 1
+
+
+def fmt_value(v: Any) -> str:
+    if isinstance(v, bool):
+        return str(v).lower()
+    if isinstance(v, float):
+        return f"{v:.4g}"
+    if isinstance(v, (list, tuple)):
+        return ",".join(fmt_value(x) for x in v)
+    if isinstance(v, dict):
+        return ",".join(f"{k}:{fmt_value(x)}" for k, x in v.items())
+    return str(v)
+
+
+def trial_id(params: dict, shown: dict[str, str], number: int | None = None) -> str:
+    """``[<number>-]name=value-...-<hash>``: the study's trial number (unique across workers), then readable
+    from the keys in ``shown`` (key -> short name), and a hash of every value."""
+    readable = safe_filename("-".join(f"{shown[k]}={fmt_value(v)}" for k, v in params.items() if k in shown),
+                             keep="-_.=,+")[:80]
+    tid = f"{readable}-{param_hash(params)}" if readable else f"t-{param_hash(params)}"
+    return tid if number is None else f"{number:03d}-{tid}"

@@ -8,10 +8,9 @@ from pathlib import Path
 from typing import Any, Sequence
 
 from manipred.errors import ConfigError
-from manipred.sweep.expand import short_names, trial_id
 from manipred.sweep.overlay import check_overrides, load_config, write_params
 from manipred.sweep.spec import Param, SweepSpec, parse_spec
-from manipred.sweep.trial import trial_command
+from manipred.sweep.trial import short_names, trial_command, trial_id
 
 
 def _wandb_param(p: Param) -> dict:
@@ -35,7 +34,7 @@ def to_wandb_spec(spec: SweepSpec | dict, base_config: str = "BASE.yaml", crossv
     if spec.description:
         out["description"] = spec.description
     out["program"] = "manipred/cli.py"
-    out["method"] = spec.method
+    out["method"] = {"tpe": "bayes"}.get(spec.method, spec.method)  # W&B's model-based search
     out["metric"] = {"name": spec.metric, "goal": spec.goal}
     out["parameters"] = {p.key: _wandb_param(p) for p in spec.params}
     head = ["${env}", "${interpreter}", "-m", "manipred.cli"]

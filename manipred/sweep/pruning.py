@@ -1,0 +1,64 @@
+"""Pruning a sweep trial from inside its fit: a Lightning callback that reports a per-epoch value to the trial's
+Optuna study and stops training when the study's pruner says so (the sweep then records the trial as pruned).
+
+The sweep adds it to the trial's ``trainer.callbacks`` and tells it the study through the environment
+(``MANIPRED_OPTUNA_STORAGE``, ``MANIPRED_OPTUNA_STUDY``, ``MANIPRED_OPTUNA_TRIAL``); without them it does
+nothing, so a trial's saved config can be rerun as a plain fit.
+"""
+from __future__ import annotations
+
+import math
+import os
+from pathlib import Path
+
+from lightning.pytorch.callbacks import Callback
+
+from manipred.io import write_json
+
+PRUNED_FILE = "pruned.json"
+ENV = ("MANIPRED_OPTUNA_STORAGE", "MANIPRED_OPTUNA_STUDY", "MANIPRED_OPTUNA_TRIAL")
+
+
+class OptunaPruning(Callback):
+    """Reports ``monitor`` (negated when ``negate``, so it runs the study's way) after every training epoch."""
+
+    def __init__(self, monitor: str = "train/loss", negate: bool = False, n_startup_trials: int = 5,
+                 n_warmup_steps: int = 0, trial_dir: str | None = None) -> None:
+        self.monitor, self.negate, self.trial_dir = monitor, negate, trial_dir
+        self.n_startup_trials, self.n_warmup_steps = n_startup_trials, n_warmup_steps
+        self._study = self._storage = self._trial_id = None
+
+    def _connect(self):
+        if self._study is None and all(os.environ.get(k) for k in ENV):
+            import optuna
+
+            from manipred.sweep.study import open_storage
+
+            storage = self._storage = open_storage(os.environ["MANIPRED_OPTUNA_STORAGE"])
+            self._study = optuna.load_study(
+                study_name=os.environ["MANIPRED_OPTUNA_STUDY"], storage=storage, sampler=optuna.samplers.RandomSampler(),
+                pruner=optuna.pruners.MedianPruner(self.n_startup_trials, self.n_warmup_steps))
+            self._trial_id = storage.get_trial_id_from_study_id_trial_number(
+                storage.get_study_id_from_name(self._study.study_name), int(os.environ["MANIPRED_OPTUNA_TRIAL"]))
+        return self._study
+
+    def on_train_epoch_end(self, trainer, pl_module) -> None:
+        # the monitored value exists after validation too; training epoch end sees train/* and, with
+        # monitor_test_fold, the previous epoch's val/*; on_validation_end would miss the fits without validation
+        self._report(trainer)
+
+    def _report(self, trainer) -> None:
+        prune, value = False, None
+        if trainer.is_global_zero and self._connect() is not None:
+            v = trainer.callback_metrics.get(self.monitor)
+            if v is not None and math.isfinite(float(v)):
+                value = -float(v) if self.negate else float(v)
+                storage = self._storage
+                storage.set_trial_intermediate_value(self._trial_id, trainer.current_epoch, value)
+                prune = self._study.pruner.prune(self._study, storage.get_trial(self._trial_id))
+        prune = bool(trainer.strategy.broadcast(prune, src=0))
+        if prune:
+            if trainer.is_global_zero and self.trial_dir:
+                write_json(Path(self.trial_dir) / PRUNED_FILE, {"epoch": trainer.current_epoch,
+                                                                self.monitor: -value if self.negate else value})
+            trainer.should_stop = True

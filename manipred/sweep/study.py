@@ -1,0 +1,133 @@
+"""The Optuna study under a sweep: its storage, sampler and pruner, and a trial's values drawn from the spec."""
+from __future__ import annotations
+
+import json
+import logging
+from pathlib import Path
+from typing import Any
+
+import optuna
+
+from manipred.errors import ConfigError
+from manipred.sweep.spec import Param, SweepSpec
+
+optuna.logging.set_verbosity(logging.ERROR)  # the sweep prints each trial's fate itself
+
+
+def default_storage(out: Path) -> str:
+    return f"sqlite:///{(out / 'study.db').resolve()}"
+
+
+def open_storage(url: str):
+    """An Optuna storage from any URL it takes (``sqlite:///F``, ``postgresql://...``, ``mysql://...``) or
+    ``journal:F`` (a journal file on a shared file system, for clusters without a database)."""
+    try:
+        if url.startswith("journal:"):
+            from optuna.storages.journal import JournalFileBackend
+
+            return optuna.storages.JournalStorage(JournalFileBackend(url[len("journal:"):]))
+        if "://" not in url:
+            raise ValueError("expected an Optuna storage URL such as sqlite:///study.db or journal:FILE")
+        # SQLite: concurrent workers wait for the file's lock rather than fail at once
+        return optuna.storages.RDBStorage(url, engine_kwargs={"connect_args": {"timeout": 60}} if url.startswith(
+            "sqlite") else {})
+    except Exception as e:  # noqa: BLE001 - sqlalchemy/optuna raise many kinds; the user needs the URL and why
+        raise ConfigError(f"--storage {url}: {str(e).splitlines()[0] if str(e) else type(e).__name__}") from None
+
+
+class PerTrialSeed(optuna.samplers.BaseSampler):
+    """A sampler whose draws for trial ``n`` come from a sampler seeded by (seed, n): a study's trials are
+    reproducible whatever the number of workers, and workers sharing a study never replay each other's draws."""
+
+    def __init__(self, factory, seed: int) -> None:
+        self.factory, self.seed, self.by_number = factory, seed, {}
+
+    def _of(self, trial):
+        if trial.number not in self.by_number:
+            self.by_number[trial.number] = self.factory(seed=(self.seed * 1_000_003 + trial.number) % (1 << 31))
+        return self.by_number[trial.number]
+
+    def before_trial(self, study, trial) -> None:
+        self._of(trial).before_trial(study, trial)
+
+    def infer_relative_search_space(self, study, trial):
+        return self._of(trial).infer_relative_search_space(study, trial)
+
+    def sample_relative(self, study, trial, search_space):
+        return self._of(trial).sample_relative(study, trial, search_space)
+
+    def sample_independent(self, study, trial, name, distribution):
+        return self._of(trial).sample_independent(study, trial, name, distribution)
+
+    def after_trial(self, study, trial, state, values) -> None:
+        self.by_number.pop(trial.number, self._of(trial)).after_trial(study, trial, state, values)
+
+    def reseed_rng(self) -> None:
+        pass
+
+
+def _choices(p: Param) -> list:
+    """Optuna's categorical choices must be None/bool/int/float/str; a list or mapping value is its index."""
+    if all(v is None or isinstance(v, (bool, int, float, str)) for v in p.values):
+        return list(p.values)
+    return list(range(len(p.values)))
+
+
+class _Grid(optuna.samplers.GridSampler):
+    def after_trial(self, study, trial, state, values) -> None:
+        # GridSampler stops the study when the grid is done, which only works inside study.optimize; the
+        # sweep asks and tells itself and counts its trials (n_trials) itself
+        pass
+
+
+def make_sampler(spec: SweepSpec):
+    if spec.method == "grid":
+        # trial n < grid size takes grid point n (Optuna's rule), so concurrent workers never collide
+        return _Grid({p.key: _choices(p) for p in spec.params if p.kind == "values"}, seed=spec.seed)
+    cls = optuna.samplers.TPESampler if spec.method == "tpe" else optuna.samplers.RandomSampler
+    return PerTrialSeed(cls, spec.seed)
+
+
+def make_pruner(spec: SweepSpec):
+    if spec.pruner is None:
+        return optuna.pruners.NopPruner()
+    return optuna.pruners.MedianPruner(n_startup_trials=spec.pruner["n_startup_trials"],
+                                       n_warmup_steps=spec.pruner["n_warmup_steps"])
+
+
+def open_study(spec: SweepSpec, name: str, storage_url: str):
+    storage = open_storage(storage_url)
+    direction = "maximize" if spec.goal == "maximize" else "minimize"
+    try:
+        study = optuna.create_study(study_name=name, storage=storage, sampler=make_sampler(spec),
+                                    pruner=make_pruner(spec), direction=direction, load_if_exists=True)
+    except ValueError as e:  # e.g. an existing study of this name with the other direction
+        raise ConfigError(f"--storage {storage_url}: study {name!r}: {e}") from None
+    if study.direction.name.lower() != direction:
+        raise ConfigError(f"--storage {storage_url}: study {name!r} exists and goes the other way "
+                          f"({study.direction.name.lower()}); use another sweep name")
+    saved = study.user_attrs.get("spec")
+    mine = json.dumps(spec.raw, sort_keys=True, default=str)
+    if saved is None:
+        study.set_user_attr("spec", mine)
+    elif saved != mine:
+        raise ConfigError(f"--storage {storage_url}: study {name!r} was started with another sweep spec; "
+                          f"give this one another name (SWEEP.yaml name:) or use another storage")
+    return study
+
+
+def suggest(trial, spec: SweepSpec) -> dict[str, Any]:
+    """The trial's values (dotted key -> value), drawn through Optuna so the sampler sees every choice."""
+    out = {}
+    for p in spec.params:
+        if p.kind == "constant":
+            out[p.key] = p.values[0]
+        elif p.kind == "values":
+            choices = _choices(p)
+            v = trial.suggest_categorical(p.key, choices)
+            out[p.key] = p.values[choices.index(v)]
+        elif p.kind == "int_uniform":
+            out[p.key] = trial.suggest_int(p.key, int(p.low), int(p.high))
+        else:
+            out[p.key] = trial.suggest_float(p.key, float(p.low), float(p.high), log=p.kind == "log_uniform")
+    return out
