@@ -1,5 +1,6 @@
-"""manipred sweep: a real 4-trial grid (2 workers) on tiny feature data, resume, failing trials, random search
-reproducibility, spec errors and the W&B conversion. The sweep is run once per module and reused."""
+"""manipred sweep on Optuna: two workers sharing one SQLite study (distinct trials, the total respected, one
+leaderboard), pruning from inside a fit, the checks before any trial, seeded draws, spec errors and the W&B
+conversion. The shared study is run once per module and reused."""
 from __future__ import annotations
 
 import csv
@@ -7,14 +8,15 @@ import json
 import subprocess
 import sys
 
+import optuna
 import pytest
 import yaml
 
 from manipred.errors import ConfigError
-from manipred.sweep import expand, load_spec, main, parse_spec, short_names, to_wandb_spec, trial_id
+from manipred.sweep import load_spec, main, parse_spec, short_names, to_wandb_spec, trial_id
 from manipred.sweep.overlay import check_overrides, split_overrides
+from manipred.sweep.study import make_sampler, suggest
 from tests.conftest import PINNED_RULE, REPO, make_feature_dataset
-
 HID, LR = "model.init_args.encoder.hidden", "model.init_args.optimizer.init_args.lr"
 
 
@@ -42,14 +44,30 @@ def _sweep(*args):
                           cwd=REPO, timeout=240)
 
 
+def _popen(*args):
+    return subprocess.Popen([sys.executable, "-m", "manipred.sweep", *map(str, args)], stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True, cwd=REPO)
+
+
 @pytest.fixture(scope="module")
 def swept(tmp_path_factory):
+    """Two `manipred sweep` processes started together on one storage, each with its own folder (as on two
+    machines), with fit options for every trial."""
     tmp = tmp_path_factory.mktemp("sweep")
     root = make_feature_dataset(tmp / "d", subjects=2, reps=1)
-    base, grid, out = _base(tmp, root), _grid(tmp), tmp / "out"
-    r = _sweep("--config", base, "--sweep", grid, "--out", out, "--workers", 2, "--no-prepare")
-    assert r.returncode == 0, r.stdout + r.stderr
-    return {"tmp": tmp, "base": base, "grid": grid, "out": out, "stdout": r.stdout}
+    base = _base(tmp, root)
+    spec = _write(tmp / "shared.yaml", {
+        "name": "shared", "method": "random", "n_trials": 3, "metric": {"name": "acc_frame", "goal": "maximize"},
+        "parameters": {LR: {"distribution": "log_uniform", "min": 1e-3, "max": 1e-1}, HID: [8, 16]}})
+    storage = f"sqlite:///{tmp / 'study.db'}"
+    opts = ["--trainer.max_epochs", "2", "--data.fold=s0"]
+    procs = [_popen("--config", base, "--sweep", spec, "--out", tmp / f"out_{w}", "--storage", storage, *opts)
+             for w in "ab"]
+    results = [(p.wait(timeout=900), *p.communicate()) for p in procs]
+    for rc, out, err in results:
+        assert rc == 0, out + err
+    return {"tmp": tmp, "base": base, "spec": spec, "storage": storage, "outs": [tmp / "out_a", tmp / "out_b"],
+            "stdout": [r[1] for r in results]}
 
 
 def _trials(out):
@@ -57,65 +75,39 @@ def _trials(out):
 
 
 @pytest.mark.slow
-def test_grid_runs_every_trial_and_sorts_the_leaderboard(swept):
-    out = swept["out"]
-    trials = _trials(out)
-    assert len(trials) == 4 and {t["status"] for t in trials.values()} == {"done"}
-    dirs = sorted(p.name for p in (out / "trials").iterdir())
-    assert dirs == sorted(trials) and all((out / "trials" / d / "metrics.json").is_file() for d in dirs)
-    assert all((out / "trials" / d / "log.txt").is_file() for d in dirs)
-    grid = {(t["params"][HID], t["params"][LR]) for t in trials.values()}
-    assert grid == {(8, .01), (8, .003), (16, .01), (16, .003)}
-    # the swept values reached the model with their types (an int inside the encoder spec, which the saved
-    # config shows resolved: every argument of the lstm encoder, defaults included)
-    tid = next(k for k, t in trials.items() if t["params"][HID] == 16)
-    cfg = yaml.safe_load(next((out / "trials" / tid).glob("lightning_logs/version_*/config.yaml")).read_text())
-    assert cfg["model"]["init_args"]["encoder"] == {"name": "lstm", "hidden": 16, "proj": 8, "layers": 1,
-                                                    "dropout": 0.0}
-    assert cfg["trainer"]["default_root_dir"] == str(out / "trials" / tid)
-    rows = list(csv.DictReader(open(out / "leaderboard.csv")))
-    assert [r["trial"] for r in rows] and len(rows) == 4
-    assert HID in rows[0] and LR in rows[0] and "acc_video" in rows[0] and "hm" in rows[0]
-    scores = [float(r["acc_frame"]) for r in rows]
-    assert scores == sorted(scores, reverse=True)
-    best = json.loads((out / "trials" / rows[0]["trial"] / "metrics.json").read_text())
-    assert scores[0] == pytest.approx(best["acc_frame"])
-    md = (out / "leaderboard.md").read_text()
-    assert "| hidden | lr |" in md and rows[0]["trial"] in md
-    assert (out / "sweep.yaml").read_text() == swept["grid"].read_text()
-    assert (out / "base.yaml").read_text() == swept["base"].read_text()
-    assert swept["stdout"].count(": done in ") == 4 and "| rank | trial |" in swept["stdout"]
-
-
-@pytest.mark.slow
-def test_resume_runs_only_the_missing_trial_and_records_failures(swept):
-    out = swept["out"]
-    before = _trials(out)
-    redo = sorted(before)[0]
-    (out / "trials" / redo / "metrics.json").unlink()
-    # same grid plus an invalid hidden size: its two trials fail, the rest is reused
-    grid = _grid(swept["tmp"], hidden=(8, 16, "wide"))
-    r = _sweep("--config", swept["base"], "--sweep", grid, "--out", out, "--workers", 2, "--no-prepare")
-    assert r.returncode == 1, r.stdout + r.stderr
-    after = _trials(out)
-    assert len(after) == 6
-    for tid, t in before.items():
-        if tid != redo:
-            assert after[tid]["status"] == "skipped" and after[tid]["started"] == t["started"]
-            assert (out / "trials" / tid / "log.txt").read_text().count("=== ") == 1
-    assert after[redo]["status"] == "done" and after[redo]["started"] > before[redo]["started"]
-    assert (out / "trials" / redo / "log.txt").read_text().count("=== ") == 2
-    failed = [t for t in after.values() if t["status"] == "failed"]
-    assert len(failed) == 2 and all(t["params"][HID] == "wide" for t in failed)
-    assert all(t["error"] and "\n" not in t["error"] for t in failed), failed
-    rows = list(csv.DictReader(open(out / "leaderboard.csv")))
-    assert [r["status"] for r in rows[-2:]] == ["failed", "failed"] and rows[-1]["error"]
-    assert "2 of 6 trial(s) failed" in r.stdout
-    # a different base config in the same folder is refused
-    base2 = _write(swept["tmp"] / "base2.yaml", {**yaml.safe_load(swept["base"].read_text()), "seed_everything": 3})
-    r = _sweep("--config", base2, "--sweep", grid, "--out", out)
-    assert r.returncode == 2 and r.stderr.strip().startswith("manipred: error:") and "different base" in r.stderr
-    assert len(r.stderr.strip().splitlines()) == 1
+def test_two_workers_share_one_study(swept):
+    """Broken on purpose once: next_trial without the n_trials check -> each worker ran trials until its own
+    count reached 3 (5 trials in the study) and this failed."""
+    a, b = (_trials(o) for o in swept["outs"])
+    assert a.keys() == b.keys() and len(a) == 3  # each worker's trials.json lists the whole study
+    assert sorted(t["number"] for t in a.values()) == [0, 1, 2] and {t["status"] for t in a.values()} == {"done"}
+    ran = {o.name: sorted(p.name for p in (o / "trials").iterdir()) for o in swept["outs"]}
+    assert sorted(ran["out_a"] + ran["out_b"]) == sorted(a)  # every trial ran once, in one worker's folder
+    assert len({json.dumps(t["params"], sort_keys=True) for t in a.values()}) == 3
+    study = optuna.load_study(study_name="shared", storage=swept["storage"])
+    done = [t for t in study.trials if t.state == optuna.trial.TrialState.COMPLETE]
+    assert len(done) == 3
+    for o in swept["outs"]:
+        rows = list(csv.DictReader(open(o / "leaderboard.csv")))
+        assert sorted(r["trial"] for r in rows) == sorted(a)
+        scores = [float(r["acc_frame"]) for r in rows]
+        assert scores == sorted(scores, reverse=True)
+    # the options reached every trial's fit over both config files; the values kept their types
+    t = next(iter(a.values()))
+    tdir = next(o / "trials" / t["id"] for o in swept["outs"] if (o / "trials" / t["id"]).is_dir())
+    assert t["command"][-2:] == ["--trainer.max_epochs=2", "--data.fold=s0"]
+    cfg = yaml.safe_load(next(tdir.glob("lightning_logs/version_*/config.yaml")).read_text())
+    assert cfg["trainer"]["max_epochs"] == 2 and cfg["data"]["fold"] == "s0"
+    assert cfg["model"]["init_args"]["encoder"] == {"name": "lstm", "hidden": t["params"][HID], "proj": 8,
+                                                    "layers": 1, "dropout": 0.0}
+    # a rerun finds the study complete and runs nothing; other fit options in the same folder are refused
+    r = subprocess.run([sys.executable, "-m", "manipred.sweep", "--config", str(swept["base"]), "--sweep",
+                        str(swept["spec"]), "--out", str(swept["outs"][0]), "--storage", swept["storage"],
+                        "--trainer.max_epochs", "2", "--data.fold=s0"], capture_output=True, text=True, cwd=REPO)
+    assert r.returncode == 0 and "3 finished before" in r.stdout and ": done in" not in r.stdout, r.stdout + r.stderr
+    with pytest.raises(ConfigError, match="swept before with other fit options"):
+        main(["--config", str(swept["base"]), "--sweep", str(swept["spec"]), "--out", str(swept["outs"][0]),
+              "--storage", swept["storage"], "--trainer.max_epochs", "3"])
 
 
 @pytest.mark.slow
@@ -128,26 +120,28 @@ def test_wandb_agent_trial_keeps_types(swept, tmp_path, capsys):
     assert cfg["model"]["init_args"]["encoder"]["hidden"] == 12
 
 
-@pytest.mark.slow
-def test_fit_options_reach_every_trial(tmp_path):
-    """fit's dotted options on the sweep's command line reach the trial's fit, over both config files; the same
-    folder with other options is refused. Broken on purpose once: trial_command without ``*overrides`` ->
-    the trial's command lacked them and this failed."""
+def test_a_misspelled_parameter_stops_the_sweep_before_any_trial(tmp_path):
+    """Every value of every parameter goes through fit's parser first. Broken on purpose once: run_sweep
+    without check_trials -> the dry run listed the sweep as fine and this failed."""
     base = _base(tmp_path, make_feature_dataset(tmp_path / "d", subjects=2, reps=1))
-    spec = _write(tmp_path / "one.yaml", {"method": "grid", "parameters": {HID: [8]}})
-    out = tmp_path / "opts"
-    opts = ["--trainer.max_epochs", "2", "--model.init_args.encoder.proj", "4", "--data.fold=s0"]
-    r = _sweep("--config", base, "--sweep", spec, "--out", out, *opts)
-    assert r.returncode == 0, r.stdout + r.stderr
-    (t,) = _trials(out).values()
-    assert t["status"] == "done" and t["command"][-3:] == ["--trainer.max_epochs=2",
-                                                           "--model.init_args.encoder.proj=4", "--data.fold=s0"]
-    cfg = yaml.safe_load(next((out / "trials" / t["id"]).glob("lightning_logs/version_*/config.yaml")).read_text())
-    assert cfg["trainer"]["max_epochs"] == 2 and cfg["data"]["fold"] == "s0"
-    assert cfg["model"]["init_args"]["encoder"] == {"name": "lstm", "hidden": 8, "proj": 4, "layers": 1,
-                                                    "dropout": 0.0}  # typed by fit's parser
-    r = _sweep("--config", base, "--sweep", spec, "--out", out, "--trainer.max_epochs", "3")
-    assert r.returncode == 2 and "swept before with other fit options" in r.stderr, r.stderr
+    spec = _write(tmp_path / "bad.yaml", {"method": "grid", "parameters": {
+        LR: [0.01], "model.init_args.encoder.hiden": [1, 2]}})
+    out = tmp_path / "out"
+    for extra in (["--dry-run"], []):
+        with pytest.raises(ConfigError) as e:
+            main(["--config", str(base), "--sweep", str(spec), "--out", str(out), *extra])
+        msg = str(e.value)
+        assert "\n" not in msg and "parameters.model.init_args.encoder.hiden = 1" in msg and "'hiden'" in msg, msg
+        assert not out.exists()
+    # a bad value of a later parameter is named too (the first set passes)
+    spec = _write(tmp_path / "bad2.yaml", {"method": "grid", "parameters": {HID: [8, "wide"]}})
+    with pytest.raises(ConfigError, match=f"parameters.{HID} = 'wide'"):
+        main(["--config", str(base), "--sweep", str(spec), "--out", str(out), "--dry-run"])
+    r = subprocess.run([sys.executable, "-m", "manipred.sweep", "--config", str(base), "--sweep", str(spec),
+                        "--out", str(out)], capture_output=True, text=True, cwd=REPO)
+    err = r.stderr.strip().splitlines()
+    assert r.returncode == 2 and len(err) == 1 and f"parameters.{HID} = 'wide'" in err[0], r.stderr
+    assert not out.exists()
 
 
 def test_fit_options_are_split_checked_and_passed(tmp_path, capsys):
@@ -168,42 +162,67 @@ def test_fit_options_are_split_checked_and_passed(tmp_path, capsys):
     spec = _write(tmp_path / "g.yaml", {"method": "grid", "parameters": {HID: [8, 16]}})
     assert main(["--config", str(base), "--sweep", str(spec), "--out", str(tmp_path / "o"), "--dry-run",
                  "--trainer.max_epochs", "3", "--data.fold", "s1"]) == 0
-    lines = [ln for ln in capsys.readouterr().out.splitlines() if ln.startswith("[")]
-    assert len(lines) == 2 and all(ln.endswith("--trainer.max_epochs=3 --data.fold=s1") for ln in lines), lines
+    lines = [ln for ln in capsys.readouterr().out.splitlines() if ln.startswith("each trial runs:")]
+    assert len(lines) == 1 and lines[0].endswith("--trainer.max_epochs=3 --data.fold=s1"), lines
     with pytest.raises(ConfigError, match="is swept"):
         main(["--config", str(base), "--sweep", str(spec), "--dry-run", f"--{HID}", "4"])
     w = to_wandb_spec(load_spec(spec), "b.yaml", overrides=["--trainer.max_epochs=3"])
     assert w["command"][-1] == "--trainer.max_epochs=3"
 
 
-def test_random_search_is_reproducible(tmp_path):
-    raw = {"method": "random", "n_trials": 6, "seed": 7, "parameters": {
+def _draws(raw, n, order=None):
+    """Trial values of a fresh in-memory study; ``order`` = trial numbers in the order they are suggested
+    (as when several workers ask at once and draw in another order)."""
+    spec = parse_spec(raw)
+    study = optuna.create_study(sampler=make_sampler(spec), direction="maximize")
+    trials = [study.ask() for _ in range(n)]
+    out = {t.number: suggest(t, spec) for t in (trials if order is None else [trials[i] for i in order])}
+    return [out[i] for i in range(n)]
+
+
+@pytest.mark.parametrize("method", ["random", "tpe"])
+def test_draws_depend_on_seed_and_trial_number_only(method):
+    """Broken on purpose once: make_sampler without PerTrialSeed (one seeded sampler per process) -> the
+    interleaved order drew other values and this failed."""
+    raw = {"method": method, "n_trials": 6, "seed": 7, "parameters": {
         LR: {"distribution": "log_uniform", "min": 1e-4, "max": 1e-2},
         "model.init_args.encoder.proj": {"distribution": "int_uniform", "min": 4, "max": 64},
         "trainer.gradient_clip_val": {"distribution": "uniform", "min": 0.0, "max": 1.0},
-        HID: {"values": [8, 16]}, "trainer.max_epochs": 1}}
-    a, b = expand(parse_spec(raw)), expand(parse_spec(raw))
-    assert a == b and len(a) == 6
+        HID: {"values": [8, 16]}, "model.init_args.encoder.dropout": {"values": [[0.1], {"p": 0.2}]},
+        "trainer.max_epochs": 1}}
+    a = _draws(raw, 6)
+    assert a == _draws(raw, 6) == _draws(raw, 6, order=[5, 2, 0, 4, 1, 3])
     assert all(1e-4 <= t[LR] <= 1e-2 and 4 <= t["model.init_args.encoder.proj"] <= 64 for t in a)
     assert all(isinstance(t["model.init_args.encoder.proj"], int) and t[HID] in (8, 16) for t in a)
-    assert expand(parse_spec({**raw, "seed": 8})) != a
-    assert expand(parse_spec({**raw, "n_trials": 9}))[:6] == a  # more trials keep the earlier draws
+    assert all(t["model.init_args.encoder.dropout"] in ([0.1], {"p": 0.2}) and t["trainer.max_epochs"] == 1
+               for t in a)
+    assert len({t[LR] for t in a}) == 6  # workers never replay each other's draws
+    assert _draws({**raw, "seed": 8}, 6) != a
+    assert _draws({**raw, "n_trials": 9}, 9)[:6] == a  # more trials keep the earlier draws
     shown = short_names([LR, "model.init_args.encoder.proj", "trainer.gradient_clip_val", HID])
     assert shown[LR] == "lr" and shown[HID] == "hidden"
-    ids = [trial_id(t, shown) for t in a]
-    assert len(set(ids)) == 6 and ids == [trial_id(t, shown) for t in b]
-    # the dry run lists the same trials and writes nothing
-    root = make_feature_dataset(tmp_path / "d", subjects=2, reps=1)
-    base, spec = _base(tmp_path, root), _write(tmp_path / "rand.yaml", raw)
-    r = _sweep("--config", base, "--sweep", spec, "--out", tmp_path / "out", "--dry-run")
-    assert r.returncode == 0, r.stderr
-    assert all(i in r.stdout for i in ids) and not (tmp_path / "out").exists()
+    ids = [trial_id(t, shown, i) for i, t in enumerate(a)]
+    assert len(set(ids)) == 6 and ids[2].startswith("002-")
+
+
+def test_grid_trial_n_is_grid_point_n():
+    raw = {"method": "grid", "parameters": {HID: [8, 16], LR: [0.01, 0.003], "trainer.max_epochs": 1}}
+    assert parse_spec(raw).n_trials == 4
+    pts = _draws(raw, 4)
+    assert sorted((p[HID], p[LR]) for p in pts) == [(8, 0.003), (8, 0.01), (16, 0.003), (16, 0.01)]
+    assert _draws(raw, 4, order=[3, 1, 2, 0]) == pts
+    with pytest.raises(ConfigError, match="more than the grid's 4"):
+        parse_spec({**raw, "n_trials": 5})
 
 
 @pytest.mark.parametrize("raw, msg", [
     ({"method": "grid", "parameters": {HID: [8]}, "trials": 3}, "unknown key(s) ['trials']"),
-    ({"method": "bayes", "parameters": {HID: [8]}}, "method must be one of grid, random"),
-    ({"method": "random", "parameters": {HID: [8]}}, "needs n_trials"),
+    ({"method": "bayes", "parameters": {HID: [8]}}, "method must be one of grid, random, tpe"),
+    ({"method": "random", "parameters": {HID: [8]}}, "n_trials must be an integer >= 1 (method: random"),
+    ({"method": "tpe", "n_trials": 0, "parameters": {HID: [8]}}, "n_trials must be an integer >= 1"),
+    ({"method": "tpe", "n_trials": 2, "pruner": "hyperband", "parameters": {HID: [8]}}, "pruner.name must be"),
+    ({"method": "tpe", "n_trials": 2, "pruner": {"patience": 2}, "parameters": {HID: [8]}},
+     "pruner: unknown key(s) ['patience']"),
     ({"method": "grid", "parameters": {HID: {"distribution": "uniform", "min": 1, "max": 2}}},
      "grid search needs a list"),
     ({"method": "random", "n_trials": 2, "parameters": {LR: {"distribution": "normal", "min": 1, "max": 2}}},
@@ -236,6 +255,7 @@ def test_wandb_conversion(tmp_path, capsys):
         HID: [32, 64], LR: {"distribution": "log_uniform", "min": 1e-4, "max": 1e-2},
         "model.init_args.encoder.proj": {"distribution": "int_uniform", "min": 8, "max": 64},
         "trainer.max_epochs": 5}}
+    assert to_wandb_spec({**raw, "method": "tpe"})["method"] == "bayes"
     w = to_wandb_spec(raw, "configs/quickstart.yaml")
     assert w["method"] == "random" and w["metric"] == {"name": "force_mae", "goal": "minimize"}
     assert w["program"] and w["name"] == "q"
@@ -248,9 +268,9 @@ def test_wandb_conversion(tmp_path, capsys):
     direct = to_wandb_spec(raw, "configs/quickstart.yaml", direct=True)["command"]
     assert direct[4:] == ["fit", "--config", "configs/quickstart.yaml", "${args}"]
     # the CLI prints the same YAML; the shipped examples convert and expand
-    for name, n in (("quickstart_grid", 4), ("quickstart_random", 8)):
+    for name, n in (("quickstart_grid", 4), ("quickstart_random", 8), ("quickstart_tpe", 16)):
         path = REPO / "configs" / "sweeps" / f"{name}.yaml"
-        assert len(expand(load_spec(path))) == n
+        assert load_spec(path).n_trials == n
         assert main(["--to-wandb", str(path), "--config", "configs/quickstart.yaml"]) == 0
         assert yaml.safe_load(capsys.readouterr().out) == to_wandb_spec(load_spec(path), "configs/quickstart.yaml")
     with pytest.raises(ConfigError, match="needs --config"):

@@ -1,4 +1,4 @@
-# Random search over configs/quickstart.yaml, reproducible from the seed (raising n_trials keeps the
+# Random search over configs/quickstart.yaml, reproducible from the seed (trial n from (seed, n); raising n_trials keeps the
 # earlier draws and only adds trials).
 #   manipred sweep --config configs/quickstart.yaml --sweep configs/sweeps/quickstart_random.yaml --workers 2
 # Spread over machines with W&B instead:

@@ -11,7 +11,7 @@ import math
 import os
 from pathlib import Path
 
-from lightning.pytorch.callbacks import Callback
+from lightning.pytorch.callbacks import EarlyStopping
 
 from manipred.io import write_json
 
@@ -19,12 +19,16 @@ PRUNED_FILE = "pruned.json"
 ENV = ("MANIPRED_OPTUNA_STORAGE", "MANIPRED_OPTUNA_STUDY", "MANIPRED_OPTUNA_TRIAL")
 
 
-class OptunaPruning(Callback):
-    """Reports ``monitor`` (negated when ``negate``, so it runs the study's way) after every training epoch."""
+class OptunaPruning(EarlyStopping):
+    """Reports ``monitor`` (negated when ``negate``, so it runs the study's way) after every training epoch.
+
+    An EarlyStopping by type only: Lightning calls those after the module's own ``on_train_epoch_end``, where
+    the model logs its epoch means (``train/loss``); a plain callback would see the previous epoch's."""
 
     def __init__(self, monitor: str = "train/loss", negate: bool = False, n_startup_trials: int = 5,
                  n_warmup_steps: int = 0, trial_dir: str | None = None) -> None:
-        self.monitor, self.negate, self.trial_dir = monitor, negate, trial_dir
+        super().__init__(monitor=monitor, check_on_train_epoch_end=True)
+        self.negate, self.trial_dir = negate, trial_dir
         self.n_startup_trials, self.n_warmup_steps = n_startup_trials, n_warmup_steps
         self._study = self._storage = self._trial_id = None
 
@@ -43,9 +47,10 @@ class OptunaPruning(Callback):
         return self._study
 
     def on_train_epoch_end(self, trainer, pl_module) -> None:
-        # the monitored value exists after validation too; training epoch end sees train/* and, with
-        # monitor_test_fold, the previous epoch's val/*; on_validation_end would miss the fits without validation
         self._report(trainer)
+
+    def on_validation_end(self, trainer, pl_module) -> None:
+        pass  # once per training epoch, above, also in fits without validation
 
     def _report(self, trainer) -> None:
         prune, value = False, None

@@ -3,6 +3,7 @@ from __future__ import annotations
 
 import json
 import logging
+import time
 from pathlib import Path
 from typing import Any
 
@@ -18,16 +19,21 @@ def default_storage(out: Path) -> str:
     return f"sqlite:///{(out / 'study.db').resolve()}"
 
 
+def check_url(url: str) -> None:
+    if "://" not in url and not url.startswith("journal:"):
+        raise ConfigError(f"--storage {url}: expected an Optuna storage URL such as sqlite:///study.db, "
+                          f"postgresql://... or journal:FILE")
+
+
 def open_storage(url: str):
     """An Optuna storage from any URL it takes (``sqlite:///F``, ``postgresql://...``, ``mysql://...``) or
     ``journal:F`` (a journal file on a shared file system, for clusters without a database)."""
+    check_url(url)
     try:
         if url.startswith("journal:"):
             from optuna.storages.journal import JournalFileBackend
 
             return optuna.storages.JournalStorage(JournalFileBackend(url[len("journal:"):]))
-        if "://" not in url:
-            raise ValueError("expected an Optuna storage URL such as sqlite:///study.db or journal:FILE")
         # SQLite: concurrent workers wait for the file's lock rather than fail at once
         return optuna.storages.RDBStorage(url, engine_kwargs={"connect_args": {"timeout": 60}} if url.startswith(
             "sqlite") else {})
@@ -96,13 +102,22 @@ def make_pruner(spec: SweepSpec):
 
 
 def open_study(spec: SweepSpec, name: str, storage_url: str):
-    storage = open_storage(storage_url)
     direction = "maximize" if spec.goal == "maximize" else "minimize"
-    try:
-        study = optuna.create_study(study_name=name, storage=storage, sampler=make_sampler(spec),
-                                    pruner=make_pruner(spec), direction=direction, load_if_exists=True)
-    except ValueError as e:  # e.g. an existing study of this name with the other direction
-        raise ConfigError(f"--storage {storage_url}: study {name!r}: {e}") from None
+    check_url(storage_url)  # a malformed URL is not worth the retries below
+    for attempt in range(5):
+        try:
+            storage = open_storage(storage_url)
+            study = optuna.create_study(study_name=name, storage=storage, sampler=make_sampler(spec),
+                                        pruner=make_pruner(spec), direction=direction, load_if_exists=True)
+            break
+        except ValueError as e:  # e.g. a study of this name exists with other directions
+            raise ConfigError(f"--storage {storage_url}: study {name!r}: {e}") from None
+        except Exception as e:  # noqa: BLE001
+            # workers started together race to create the tables and the study: the loser tries again
+            if attempt == 4:
+                raise e if isinstance(e, ConfigError) else ConfigError(
+                    f"--storage {storage_url}: {str(e).splitlines()[0] if str(e) else type(e).__name__}") from None
+            time.sleep(0.5 + attempt)
     if study.direction.name.lower() != direction:
         raise ConfigError(f"--storage {storage_url}: study {name!r} exists and goes the other way "
                           f"({study.direction.name.lower()}); use another sweep name")
