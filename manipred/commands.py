@@ -90,11 +90,20 @@ def extract(argv: list[str]) -> int:
 
     if any(a in ("-h", "--help") for a in argv):
         print("usage: manipred extract --config CFG [fit's options]\n\nTrack, crop and cache backbone features for "
-              "the dataset of a config's data section (the config is parsed and checked as fit parses it).")
+              "the dataset of a config's data section (the config is parsed and checked as fit parses it).\n"
+              "Runs in Lightning's predict loop on the trainer's --trainer.accelerator, --trainer.devices, "
+              "--trainer.num_nodes and --trainer.strategy (e.g. --trainer.devices 2 --trainer.strategy ddp): "
+              "each process extracts its share of the sequences into the shared cache; a rerun does only the "
+              "missing ones.")
         return 0
-    dm = SequenceDataModule(**plain(parse_config(["fit", *argv]).data))
-    dm.prepare_data()
-    ex = dm.extracted
+    from manipred.features.predict_loop import extract_on_trainer
+
+    cfg = parse_config(["fit", *argv])
+    dm = SequenceDataModule(**plain(cfg.data))
+    ex = extract_on_trainer(dm.load(), dm.tracker_spec, dm.backbone_spec, dm.crop, dm.cache_dir, dm.cache_dtype,
+                            dm.num_workers, trainer=plain(cfg.trainer))
+    if ex is None:  # another rank: rank 0 reports
+        return 0
     print(f"{len(ex.paths)} feature sequences in {ex.folder} ({ex.computed} computed now, "
           f"{ex.forwards} backbone forwards)")
     counts = ex.frames_without_hand()

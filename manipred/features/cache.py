@@ -4,7 +4,8 @@ The folder key hashes the dataset's declaration (manifest, dataset.json), the tr
 ``cache_key()`` and the crop settings; each sequence's file name carries a digest of its video (size and
 head/tail bytes) and box file. Changing any of them recomputes what it affects, nothing else.
 Each sequence is written atomically, so an interrupted extraction resumes at the sequence in flight.
-Decoding/tracking/cropping run in DataLoader workers (``num_workers``) while the backbone runs here.
+Decoding/tracking/cropping run in DataLoader workers (``num_workers``) while the backbone runs here; over
+several devices or nodes, ``manipred.features.predict_loop`` runs the same steps in Lightning's predict loop.
 """
 from __future__ import annotations
 
@@ -148,15 +149,23 @@ def hand_file(features: Path) -> Path:
     return features.parent / "hand_visible" / features.name
 
 
-def extract(ds: Dataset, tracker_spec, backbone_spec, crop: CropConfig = CropConfig(),
-            cache_dir: str | Path = ".cache/manipred", dtype: str = "float32", num_workers: int = 0,
-            progress: bool | None = None) -> Extracted:
-    """Features for every sequence of ``ds`` (from the manifest's own ``features`` column when present).
-    A warm cache runs no backbone forward; temp files left by a killed run are removed."""
-    import torch
+@dataclass
+class Plan:
+    """What an extraction has to do: the cache folder, every sequence's file, the sequences still missing."""
 
+    folder: Path
+    paths: dict[str, Path]
+    todo: list[SequenceRecord]
+    backbone: object = None
+    precomputed: bool = False
+
+
+def plan(ds: Dataset, tracker_spec, backbone_spec, crop: CropConfig = CropConfig(),
+         cache_dir: str | Path = ".cache/manipred", dtype: str = "float32", clean: bool = True) -> Plan:
+    """The cache folder (created, with key.json) and the sequences whose features are missing; ``clean``
+    removes the temp files a killed run left (never while another process may be writing them)."""
     if all(r.features is not None for r in ds.records):
-        return Extracted(ds.root, {r.seq_id: r.features for r in ds.records})
+        return Plan(ds.root, {r.seq_id: r.features for r in ds.records}, [], precomputed=True)
     missing_video = [r for r in ds.records if r.video is None and r.features is None]
     if missing_video:
         r = missing_video[0]
@@ -175,31 +184,52 @@ def extract(ds: Dataset, tracker_spec, backbone_spec, crop: CropConfig = CropCon
                                          "backbone": backbone.cache_key(), "crop": asdict(crop), "dtype": dtype})
     except OSError as e:
         raise DataError(f"{folder}: cannot write the feature cache ({e.strerror})") from None
-    for stale in [*folder.glob(".*.tmp"), *folder.glob("hand_visible/.*.tmp")]:
-        stale.unlink(missing_ok=True)
-    result = Extracted(folder, paths)
-    if not todo:
-        return result
-    loader = torch.utils.data.DataLoader(
-        _PatchSequences(todo, tracker_spec, crop, backbone.input_size), batch_size=None, shuffle=False,
+    if clean:
+        for stale in [*folder.glob(".*.tmp"), *folder.glob("hand_visible/.*.tmp")]:
+            stale.unlink(missing_ok=True)
+    return Plan(folder, paths, todo, backbone)
+
+
+def patch_loader(todo: list[SequenceRecord], tracker_spec, crop: CropConfig, size: int, num_workers: int = 0):
+    import torch
+
+    return torch.utils.data.DataLoader(
+        _PatchSequences(todo, tracker_spec, crop, size), batch_size=None, shuffle=False,
         num_workers=num_workers, persistent_workers=False,
         generator=torch.Generator().manual_seed(0))  # its own: iterating must not draw from the global RNG
+
+
+def write_sequence(backbone, rec: SequenceRecord, path: Path, patches, visible, dtype: str) -> int:
+    """The backbone over one sequence's patches, saved atomically (hand flags first, features last: a features
+    file means the sequence is complete). Returns the patches forwarded."""
+    feats = np.asarray(backbone(np.asarray(patches)), dtype=np.float32)
+    if not np.isfinite(feats).all():
+        raise DataError(f"backbone {backbone.name!r} produced NaN/inf features for {rec.seq_id!r}")
+    try:
+        save_npy(hand_file(path), np.asarray(visible, dtype=bool))
+        save_npy(path, feats.astype(dtype))
+    except OSError as e:
+        raise DataError(f"{path}: cannot write features ({e.strerror})") from None
+    return len(patches)
+
+
+def extract(ds: Dataset, tracker_spec, backbone_spec, crop: CropConfig = CropConfig(),
+            cache_dir: str | Path = ".cache/manipred", dtype: str = "float32", num_workers: int = 0,
+            progress: bool | None = None) -> Extracted:
+    """Features for every sequence of ``ds`` (from the manifest's own ``features`` column when present).
+    A warm cache runs no backbone forward; temp files left by a killed run are removed."""
+    pl = plan(ds, tracker_spec, backbone_spec, crop, cache_dir, dtype)
+    result = Extracted(pl.folder, pl.paths)
+    if not pl.todo:
+        return result
+    backbone, todo = pl.backbone, pl.todo
+    loader = patch_loader(todo, tracker_spec, crop, backbone.input_size, num_workers)
     from tqdm import tqdm
 
     show = sys.stderr.isatty() if progress is None else progress
     for i, patches, _boxes, visible in tqdm(loader, total=len(todo), desc=f"extract {backbone.name}", disable=not show,
                                    unit="seq"):
         rec = todo[int(i)]
-        feats = np.asarray(backbone(np.asarray(patches)), dtype=np.float32)
-        if not np.isfinite(feats).all():
-            raise DataError(f"backbone {backbone.name!r} produced NaN/inf features for {rec.seq_id!r}")
-        try:
-            save_npy(hand_file(paths[rec.seq_id]), np.asarray(visible, dtype=bool))
-            save_npy(paths[rec.seq_id], feats.astype(dtype))
-        except OSError as e:
-            raise DataError(f"{paths[rec.seq_id]}: cannot write features ({e.strerror})") from None
+        result.forwards += write_sequence(backbone, rec, pl.paths[rec.seq_id], patches, visible, dtype)
         result.computed += 1
-        result.forwards += len(patches)
     return result
-
-
