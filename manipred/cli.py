@@ -31,7 +31,7 @@ commands:
   boxes --config CFG       run the config's tracker once, write <root>/boxes-<tracker>/<seq_id>.csv
   crossval --config CFG    fit + test every fold (leave-one-subject-out by default), aggregate, resumable
   report RUN [RUN ...] [--plot PNG]   several runs side by side, as the paper's tables (and figure)
-  sweep --config CFG --sweep SWEEP   grid/random search over dotted config keys, leaderboard, resumable
+  sweep --config CFG --sweep SWEEP   an Optuna study over dotted config keys (grid, random, tpe), leaderboard
   stream --ckpt CKPT --source VIDEO|camera:N   online prediction frame by frame (JSON lines, overlay video)
   export --ckpt CKPT --out model.onnx          ONNX export of the streaming model
   humanstudy make|serve|score                  the paper's human prediction study

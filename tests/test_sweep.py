@@ -80,7 +80,10 @@ def test_two_workers_share_one_study(swept):
     count reached 3 (5 trials in the study) and this failed."""
     a, b = (_trials(o) for o in swept["outs"])
     assert a.keys() == b.keys() and len(a) == 3  # each worker's trials.json lists the whole study
-    assert sorted(t["number"] for t in a.values()) == [0, 1, 2] and {t["status"] for t in a.values()} == {"done"}
+    assert sorted(t["number"] for t in a.values()) == [0, 1, 2]
+    # the worker that ended last saw every trial done; the other one, perhaps the last still running
+    assert {t["status"] for t in a.values()} | {t["status"] for t in b.values()} <= {"done", "running"}
+    assert {"done"} in ({t["status"] for t in a.values()}, {t["status"] for t in b.values()})
     ran = {o.name: sorted(p.name for p in (o / "trials").iterdir()) for o in swept["outs"]}
     assert sorted(ran["out_a"] + ran["out_b"]) == sorted(a)  # every trial ran once, in one worker's folder
     assert len({json.dumps(t["params"], sort_keys=True) for t in a.values()}) == 3
@@ -90,7 +93,7 @@ def test_two_workers_share_one_study(swept):
     for o in swept["outs"]:
         rows = list(csv.DictReader(open(o / "leaderboard.csv")))
         assert sorted(r["trial"] for r in rows) == sorted(a)
-        scores = [float(r["acc_frame"]) for r in rows]
+        scores = [float(r["acc_frame"]) for r in rows if r["status"] == "done"]
         assert scores == sorted(scores, reverse=True)
     # the options reached every trial's fit over both config files; the values kept their types
     t = next(iter(a.values()))
@@ -105,6 +108,7 @@ def test_two_workers_share_one_study(swept):
                         str(swept["spec"]), "--out", str(swept["outs"][0]), "--storage", swept["storage"],
                         "--trainer.max_epochs", "2", "--data.fold=s0"], capture_output=True, text=True, cwd=REPO)
     assert r.returncode == 0 and "3 finished before" in r.stdout and ": done in" not in r.stdout, r.stdout + r.stderr
+    assert {t["status"] for t in _trials(swept["outs"][0]).values()} == {"done"}
     with pytest.raises(ConfigError, match="swept before with other fit options"):
         main(["--config", str(swept["base"]), "--sweep", str(swept["spec"]), "--out", str(swept["outs"][0]),
               "--storage", swept["storage"], "--trainer.max_epochs", "3"])

@@ -1,7 +1,7 @@
 # A 4-trial grid over configs/quickstart.yaml: LSTM width x learning rate.
 #   manipred sweep --config configs/quickstart.yaml --sweep configs/sweeps/quickstart_grid.yaml --workers 2
 # Results: runs/sweeps/quickstart_grid/{leaderboard.md,leaderboard.csv,trials.json,trials/<id>/}.
-# Run the same command again to resume (failed or interrupted trials run again). Format: see manipred/sweep/__init__.py.
+# Run the same command again to resume (failed or interrupted trials run again). Format: see docs/SWEEPS.md.
 name: quickstart-grid
 description: LSTM hidden size x Adam learning rate on the quickstart data
 method: grid

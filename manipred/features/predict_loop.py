@@ -15,15 +15,17 @@ import sys
 
 import lightning.pytorch as pl
 
+from manipred import registry
 from manipred.features.cache import CropConfig, Extracted, patch_loader, plan, write_sequence
 
 TRAINER_KEYS = ("accelerator", "devices", "num_nodes", "strategy", "precision")
 
 
 class _Extractor(pl.LightningModule):
-    def __init__(self, records, all_records, paths, tracker_spec, backbone, crop: CropConfig, dtype: str,
-                 num_workers: int, progress: bool) -> None:
+    def __init__(self, records, all_records, paths, tracker_spec, backbone_spec, backbone, crop: CropConfig,
+                 dtype: str, num_workers: int, progress: bool) -> None:
         super().__init__()
+        self.backbone_spec = backbone_spec
         self.by_id = {r.seq_id: r for r in all_records}
         self.records, self.paths, self.tracker_spec, self.backbone = records, paths, tracker_spec, backbone
         self.crop, self.cache_dtype, self.num_workers, self.progress = crop, dtype, num_workers, progress
@@ -35,6 +37,8 @@ class _Extractor(pl.LightningModule):
         ids = self.trainer.strategy.broadcast([r.seq_id for r in self.records], src=0)
         self.todo = todo = [self.by_id[i] for i in ids]
         self.mine = todo[self.trainer.global_rank::self.trainer.world_size]
+        if self.trainer.world_size > 1:  # built again now that the strategy set this rank's device ("cuda")
+            self.backbone = registry.build("backbone", self.backbone_spec)
 
     def predict_dataloader(self):
         return patch_loader(self.mine, self.tracker_spec, self.crop, self.backbone.input_size, self.num_workers)
@@ -85,7 +89,7 @@ def extract_on_trainer(ds, tracker_spec, backbone_spec, crop: CropConfig = CropC
     opts = {k: v for k, v in (trainer or {}).items() if k in TRAINER_KEYS and v is not None}
     t = pl.Trainer(**opts, logger=False, enable_checkpointing=False, enable_progress_bar=False,
                    enable_model_summary=False, use_distributed_sampler=False, inference_mode=True)
-    module = _Extractor(p.todo, ds.records, p.paths, tracker_spec, p.backbone, crop, dtype, num_workers,
+    module = _Extractor(p.todo, ds.records, p.paths, tracker_spec, backbone_spec, p.backbone, crop, dtype, num_workers,
                         sys.stderr.isatty() if progress is None else progress)
     t.predict(module, return_predictions=False)
     if not t.is_global_zero:

@@ -24,7 +24,7 @@ def main(argv: list[str]) -> int:
                                    "n_trials (the whole study's, over every worker), pruner median | none (stops a "
                                    "trial from its per-epoch train/loss, or pruner.monitor), parameters (dotted keys: "
                                    "lists of values or {distribution: uniform | log_uniform | int_uniform, min, max}); "
-                                   "format: see manipred/sweep/__init__.py. "
+                                   "format: docs/SWEEPS.md. "
                                    "Options of fit's config (--trainer.max_epochs 5, "
                                    "--model.init_args.encoder.hidden 32, --data.fold s02) go to every trial.")
     p.add_argument("--config", type=Optional[str], default=None, help="the base fit config (BASE.yaml)")
@@ -75,7 +75,7 @@ def main(argv: list[str]) -> int:
         return run_trial(a.config, a.trial, a.out, a.crossval, overrides)
     if not a.sweep:
         raise ConfigError("manipred sweep needs --sweep SWEEP.yaml "
-                          "(the parameters to sweep; see manipred/sweep/__init__.py)")
+                          "(the parameters to sweep; see docs/SWEEPS.md)")
     trials = run_sweep(a.config, a.sweep, a.out, workers=a.workers, metric=a.metric, mode=a.mode,
                        crossval=a.crossval, dry_run=a.dry_run, top=a.top,
                        prepare=False if a.no_prepare else (True if a.prepare else None), overrides=overrides,
