@@ -67,8 +67,8 @@ def test_two_processes_write_the_bytes_of_one(tiny, tmp_path):
 
 @pytest.mark.slow
 def test_a_killed_rank_leaves_complete_files_and_a_rerun_finishes(tiny, tmp_path):
-    """Broken on purpose once: write_sequence with np.save straight to the final path -> the rerun skipped
-    the sequence whose file the killed rank had begun, and the bytes differed."""
+    """Broken on purpose once: plan() listing every sequence, cached or not -> the rerun computed all of them
+    and this failed."""
     root, ref = tiny
     proc = subprocess.Popen(_cmd(tmp_path, root, *TWO), stdout=subprocess.PIPE, stderr=subprocess.PIPE, cwd=REPO,
                             start_new_session=True)
