@@ -1,4 +1,4 @@
-"""Crossval folds as separate jobs (a scheduler's array, one `crossval --folds [i]` each) into one folder, then
+"""Crossval folds as separate jobs (a scheduler's array, one `crossval --data.fold i` each) into one folder, then
 `crossval` on that folder aggregates the finished folds without training them again."""
 from __future__ import annotations
 
@@ -17,8 +17,8 @@ def test_folds_run_as_jobs_then_aggregate_without_retraining(tmp_path, capsys):
     (their metrics.json rewritten) and this failed."""
     cfg = _cfg(tmp_path, make_feature_dataset(tmp_path / "d", subjects=2, reps=1))
     out = tmp_path / "cv"
-    for i in (0, 1):  # what `--array=0-1` runs, one job each (the README's recipe)
-        assert main(["crossval", "--config", str(cfg), "--out", str(out), "--folds", f"[{i}]"]) == 0
+    for i in (0, 1):  # what `--array=0-1` runs, one job each (the README recipe)
+        assert main(["crossval", "--config", str(cfg), "--out", str(out), "--data.fold", str(i)]) == 0
     folds = sorted(p.name for p in (out / "folds").iterdir())
     assert len(folds) == 2 and all((out / "folds" / f / "fold.done").is_file() for f in folds)
     stamps = {f: (out / "folds" / f / "metrics.json").stat().st_mtime_ns for f in folds}
