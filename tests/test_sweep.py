@@ -1,6 +1,6 @@
 """manipred sweep on Optuna: two workers sharing one SQLite study (distinct trials, the total respected, one
-leaderboard), pruning from inside a fit, the checks before any trial, seeded draws, spec errors and the W&B
-conversion. The shared study is run once per module and reused."""
+leaderboard), the checks before any trial, seeded draws, spec errors and the W&B conversion (pruning:
+test_sweep_pruning.py). The shared study is run once per module and reused."""
 from __future__ import annotations
 
 import csv
