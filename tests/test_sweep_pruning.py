@@ -62,3 +62,43 @@ def test_without_a_study_nothing_is_reported(tmp_path, monkeypatch):
         monkeypatch.delenv(k, raising=False)
     trainer = _fit(OptunaPruning("train/loss", n_startup_trials=0, trial_dir=str(tmp_path)), epochs=3)
     assert trainer.current_epoch == 3 and not (tmp_path / PRUNED_FILE).exists()
+
+
+@pytest.mark.slow
+def test_a_sweep_records_pruned_trials(tmp_path):
+    """The whole path: the sweep adds the callback to each trial's fit, and tells the study PRUNED."""
+    import csv
+    import subprocess
+    import sys
+
+    import yaml
+
+    from tests.conftest import PINNED_RULE, REPO, make_feature_dataset
+
+    root = make_feature_dataset(tmp_path / "d", subjects=2, reps=1)
+    base = tmp_path / "base.yaml"
+    base.write_text(yaml.safe_dump({
+        "plots": False, "trainer": {"max_epochs": 6, "accelerator": "cpu"},
+        "data": {"dataset": {"name": "manifest", "root": str(root)}, "batch_size": 4},
+        "model": {"class_path": "manipred.models.module.ManipulationModule",
+                  "init_args": {"encoder": {"name": "lstm", "hidden": 8, "proj": 8}}}, "decision": PINNED_RULE}))
+    spec = tmp_path / "prune.yaml"
+    spec.write_text(yaml.safe_dump({
+        "name": "p", "method": "random", "n_trials": 3, "seed": 1, "metric": {"name": "acc_frame"},
+        "pruner": {"name": "median", "n_startup_trials": 1},
+        "parameters": {"model.init_args.optimizer.init_args.lr": {"distribution": "log_uniform", "min": 1e-5,
+                                                                  "max": 1e-1}}}))
+    out = tmp_path / "out"
+    r = subprocess.run([sys.executable, "-m", "manipred.sweep", "--config", str(base), "--sweep", str(spec),
+                        "--out", str(out)], capture_output=True, text=True, cwd=REPO, timeout=900)
+    assert r.returncode == 0, r.stdout + r.stderr
+    study = optuna.load_study(study_name="p", storage=f"sqlite:///{out / 'study.db'}")
+    trials = [t for t in study.trials if t.user_attrs.get("status") != "surplus"]
+    pruned = [t for t in trials if t.state == optuna.trial.TrialState.PRUNED]
+    assert pruned and len(trials) == 3
+    rows = list(csv.DictReader(open(out / "leaderboard.csv")))
+    assert [r["status"] for r in rows] == sorted((r["status"] for r in rows), key=["done", "pruned"].index)
+    for t in pruned:
+        tdir = next((out / "trials").glob(f"{t.number:03d}-*"))
+        epoch = json.loads((tdir / PRUNED_FILE).read_text())["epoch"]
+        assert epoch < 5 and max(t.intermediate_values) == epoch  # training stopped there

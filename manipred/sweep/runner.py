@@ -164,17 +164,17 @@ class Sweep:
                 n += 1
         return n
 
-    def _counted(self, number: int) -> int:
+    def _counted(self, number: float, waiting: bool = True) -> int:
         frozen = self.study.get_trials(deepcopy=False)
         retried = {t.user_attrs.get("retry_of") for t in frozen}
         return sum(1 for t in frozen if t.number <= number and t.number not in retried
-                   and t.user_attrs.get("status") != "surplus")
+                   and t.user_attrs.get("status") != "surplus" and (waiting or t.state.name != "WAITING"))
 
     def next_trial(self):
         """The next optuna trial of this study, or None once ``n_trials`` trials are taken (by all workers)."""
         with self.lock:
-            if self.runner.stopping:
-                return None
+            if self.runner.stopping or self._counted(float("inf"), waiting=False) >= self.spec.n_trials:
+                return None  # all taken (an enqueued retry is still asked for: it takes a failed trial's place)
             trial = self.study.ask()
             # trial numbers are unique across workers: the first n_trials that count run, a later draw does not
             if self._counted(trial.number) > self.spec.n_trials:
