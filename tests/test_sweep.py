@@ -77,7 +77,7 @@ def _trials(out):
 @pytest.mark.slow
 def test_two_workers_share_one_study(swept):
     """Broken on purpose once: next_trial without the n_trials check -> each worker ran trials until its own
-    count reached 3 (5 trials in the study) and this failed."""
+    count reached 3 (6 trials in the study) and this failed."""
     a, b = (_trials(o) for o in swept["outs"])
     assert a.keys() == b.keys() and len(a) == 3  # each worker's trials.json lists the whole study
     assert sorted(t["number"] for t in a.values()) == [0, 1, 2]
