@@ -50,11 +50,13 @@ def test_bad_objective_fails_in_one_line():
         ActionHead(4, 3, objective="prefix_weighted", early=-1)
 
 
-def test_lockstep_refuses_the_prefix_weighted_objective():
+def test_lockstep_trains_the_prefix_weighted_objective():
+    """Lockstep computes each model's loss with its own module (heads included), so the objective needs no
+    second implementation there and nothing is refused."""
     m = ManipulationModule(encoder={"name": "gru", "hidden": 8, "proj": 6},
                            heads={"action": {"name": "action", "objective": "prefix_weighted"}})
     m.build(Dims(input_dim=5, class_names=["a", "b"], n_forces=1, fingers=["f"]))
-    assert lockstep.why_not(m) == "action head objective prefix_weighted (lockstep: the plain per-frame loss)"
+    assert lockstep.why_not(m) is None
     m2 = ManipulationModule(encoder={"name": "gru", "hidden": 8, "proj": 6})
     m2.build(Dims(input_dim=5, class_names=["a", "b"], n_forces=1, fingers=["f"]))
     assert lockstep.why_not(m2) is None

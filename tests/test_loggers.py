@@ -133,7 +133,7 @@ def test_first_fit_output_is_short_and_wandb_files_are_written(tmp_path, feature
                          cwd=tmp_path, timeout=300)
     assert out.returncode == 0, out.stderr[-2000:]
     lines = (out.stdout + out.stderr).strip().splitlines()
-    assert len(lines) <= 5, lines
+    assert len(lines) <= 6, lines  # + the engine line (training: N models in lockstep ...)
     text = "\n".join(lines)
     for noise in ("anonymous", "git root", "weights_only", "Run history", "Run summary", "wandb:"):
         assert noise not in text, (noise, lines)

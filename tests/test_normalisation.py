@@ -45,7 +45,10 @@ def test_lightning_and_lockstep_fit_see_the_same_normalised_inputs(feature_datas
     frames = _train_frames(dm.train_items)
     torch.testing.assert_close(lit.net.norm.mean, torch.from_numpy(frames.mean(0)).float(), atol=1e-5, rtol=0)
     torch.testing.assert_close(lit.net.norm.std, torch.from_numpy(frames.std(0)).float(), atol=1e-5, rtol=1e-5)
-    inputs = lockstep._Inputs([job])
+    net = job.module.net
+
+    def inputs(_, it):
+        return lockstep._inputs(net, it["features"])
     for it in dm.train_items[:3] + dm.test_items[:2]:
         x = torch.from_numpy(np.asarray(it["features"], np.float32))
         with torch.no_grad():

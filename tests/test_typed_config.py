@@ -158,7 +158,8 @@ def test_dotted_override_of_a_spec_written_by_name(tmp_path, capsys):
     out = _print_config(["--config", str(_config(tmp_path)), "--data.tracker.h_bins", "8",
                          "--model.init_args.heads.action.weight", "2", "--model.init_args.encoder.hidden", "32"], capsys)
     assert out["data"]["tracker"]["name"] == "camshift" and out["data"]["tracker"]["h_bins"] == 8
-    assert out["model"]["init_args"]["heads"]["action"] == {"name": "action", "weight": 2.0, "label_smoothing": 0.0}
+    assert out["model"]["init_args"]["heads"]["action"] == {"name": "action", "weight": 2.0, "label_smoothing": 0.0,
+                                                            "objective": "frame", "early": 1.0}
     assert out["model"]["init_args"]["encoder"]["hidden"] == 32 and out["model"]["init_args"]["encoder"]["proj"] == 8
 
 

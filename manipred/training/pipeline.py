@@ -187,9 +187,13 @@ def save_checkpoint(f: Fold, kind: str, path: Path) -> None:
         trainer.save_checkpoint(path, weights_only=False)
         return
     ckpt = {"epoch": f.final.epochs, "global_step": f.final.epochs * f.final.batches,
-            "pytorch-lightning_version": L.__version__, "state_dict": module.state_dict(),
-            "hyper_parameters": dict(module.hparams), "lr_schedulers": [],
+            "pytorch-lightning_version": L.__version__, "state_dict": module.state_dict(), "lr_schedulers": [],
             "optimizer_states": [f.final.optimizer.state_dict()] if f.final.optimizer else []}
+    for obj in (module, f.cli.datamodule):  # the hyperparameters, under the keys Lightning reads them from
+        if obj is not None and obj.hparams:
+            ckpt[obj.CHECKPOINT_HYPER_PARAMS_KEY] = dict(obj.hparams)
+            if getattr(obj, "_hparams_name", None):
+                ckpt[obj.CHECKPOINT_HYPER_PARAMS_NAME] = obj._hparams_name
     module.on_save_checkpoint(ckpt)
     with atomic_path(path) as tmp:
         torch.save(ckpt, tmp)
@@ -316,8 +320,9 @@ def _seed_of(f: Fold) -> int:
 def units(cfg, folds: list[tuple[str | None, Path]]) -> list[tuple[str | None, int | None, Path]]:
     """(fold, seed, run dir) of every model to report: each fold once per seed of ``--seeds N`` (seeds
     ``seed_everything``, +1, ...). One seed keeps the folds' own run directories."""
-    n = cfg.get("seeds") or 1
-    if not isinstance(n, int) or n < 1:
+    n = cfg.get("seeds")
+    n = 1 if n is None else n
+    if not isinstance(n, int) or isinstance(n, bool) or n < 1:
         from manipred.core.errors import ConfigError
 
         raise ConfigError(f"seeds: {n!r}: expected a whole number >= 1")
