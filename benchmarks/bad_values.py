@@ -30,6 +30,13 @@ def config(tmp: Path, root: Path) -> Path:
     return path
 
 
+def sweep_file(tmp: Path) -> Path:
+    p = tmp / "typo_sweep.yaml"
+    p.write_text("name: typo\nmethod: grid\nmetric: {name: acc_video, goal: maximize}\n"
+                 "parameters:\n  model.init_args.encoder.hiden: [1, 2]\n")
+    return p
+
+
 def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--out", default=None, help="work folder (default: a temporary one)")
@@ -41,7 +48,9 @@ def main() -> None:
             ("`--model.init_args.encoder.hidden 0`", ["fit", "--config", feats, "--model.init_args.encoder.hidden", "0"]),
             ("one action per object, `fit`", ["fit", "--config", one]),
             ("one action per object, `test`", ["test", "--config", one]),
-            ("`--trainer.max_epochs 0`", ["fit", "--config", feats, "--trainer.max_epochs", "0"])]
+            ("`--trainer.max_epochs 0`", ["fit", "--config", feats, "--trainer.max_epochs", "0"]),
+            ("a sweep parameter misspelled (`encoder.hiden`), `--dry-run`", ["sweep", "--config", feats, "--sweep",
+                                                                           sweep_file(out), "--dry-run"])]
     print("| input | exit status | stderr lines | seconds | the line |\n|---|---:|---:|---:|---|")
     for name, argv in rows:
         t = time.perf_counter()
