@@ -8,6 +8,8 @@
 # go into OUT instead, so that a variant never overwrites the shipped ones.
 # DECISION='{name: stable, k: 5, threshold: 0.5}' gives every crossval that decision rule (--decision): nothing
 # to tune, so no inner tuning models, which is what the study computed before decision tuning.
+# SEEDS=N trains every method with N seeds (crossval --seeds N: seeds 0..N-1 in one plan); the reports then
+# compare the methods over the (fold, seed) units with intervals. V+F's force stage is seed 0's force LSTM.
 # Resumable: rerunning skips finished folds (and the feature cache is reused).
 set -euo pipefail
 export MANIPRED_WANDB=${MANIPRED_WANDB:-0}
@@ -19,6 +21,8 @@ times=$docs.times
 : > "$log"; : > "$times"
 rule=()
 [[ -n ${DECISION:-} ]] && rule=(--decision "$DECISION")
+stage=folds/subject_s05
+if [[ -n ${SEEDS:-} && ${SEEDS} != 1 ]]; then rule+=(--seeds "$SEEDS"); stage=folds/subject_s05/seeds/seed_0; fi
 source "$(dirname "$0")/study_step.sh"  # step NAME ARGS...: run manipred ARGS, time it
 step extract_mad_hog extract --config configs/mad_hog_lstm.yaml
 step extract_haf_hog extract --config configs/haf_force_lstm.yaml
@@ -32,7 +36,7 @@ step force_lstm crossval --config configs/haf_force_lstm.yaml --out "$out/force_
 # V+F: the force model is the HAF force LSTM trained on HAF subjects s01-s04 (its s05 fold above); it
 # is the frozen force stage of every MAD round's V+F model (its forces are appended to the HOG features).
 step vf_hog crossval --config configs/mad_vf.yaml --out "$out/vf_hog" "${rule[@]}" \
-  --model.init_args.force_stage '{config: configs/haf_force_lstm.yaml, ckpt: '"$out"'/force_lstm/folds/subject_s05/model.ckpt}'
+  --model.init_args.force_stage '{config: configs/haf_force_lstm.yaml, ckpt: '"$out"'/force_lstm/'"$stage"'/model.ckpt}'
 step joint_vf crossval --config configs/joint_vf.yaml --out "$out/joint_vf" "${rule[@]}"
 manipred report SVM="$out"/svm_hog HMM="$out"/hmm_hog LSTM-HOG="$out"/lstm_hog \
   LSTM-EffNet="$out"/lstm_effnet V+F="$out"/vf_hog \

@@ -13,7 +13,7 @@ import pytest
 ROOT = Path(__file__).resolve().parents[1]
 
 
-def _study(tmp_path: Path, *args: str, decision: str | None = None) -> list[list[str]]:
+def _study(tmp_path: Path, *args: str, decision: str | None = None, seeds: str | None = None) -> list[list[str]]:
     """Run the study script in a copy of benchmarks/ under tmp_path; the manipred commands it ran."""
     bench = tmp_path / "benchmarks"
     bench.mkdir(exist_ok=True)
@@ -29,8 +29,11 @@ def _study(tmp_path: Path, *args: str, decision: str | None = None) -> list[list
     (shim / "python").symlink_to(sys.executable)
     env = {**os.environ, "PATH": f"{shim}{os.pathsep}{os.environ['PATH']}"}
     env.pop("DECISION", None)
+    env.pop("SEEDS", None)
     if decision is not None:
         env["DECISION"] = decision
+    if seeds is not None:
+        env["SEEDS"] = seeds
     subprocess.run(["bash", "benchmarks/paper_study_loso.sh", *args], cwd=tmp_path, env=env, check=True,
                    capture_output=True)
     return [line.split("\0")[:-1] for line in calls.read_text().splitlines() if line]
@@ -70,3 +73,12 @@ def test_variant_study_writes_only_into_its_folder(tmp_path):
     assert sorted(p.name for p in (tmp_path / "benchmarks").iterdir()) == [
         "paper_study_loso.sh", "study_step.sh", "summarise_study.py"]  # no shipped table, log or times written
     assert not (tmp_path / "docs").exists()
+
+
+@pytest.mark.skipif(shutil.which("bash") is None, reason="needs bash")
+def test_seeds_give_every_crossval_the_seeds_and_vf_seed_0s_force_stage(tmp_path):
+    calls = _study(tmp_path, "runs/seeds", seeds="3")
+    crossvals = [c for c in calls if c[0] == "crossval"]
+    assert len(crossvals) == 7 and all(c[c.index("--seeds") + 1] == "3" for c in crossvals)
+    vf = next(c for c in crossvals if "configs/mad_vf.yaml" in c)
+    assert "runs/seeds/force_lstm/folds/subject_s05/seeds/seed_0/model.ckpt" in vf[-1]
