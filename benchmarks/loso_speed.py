@@ -45,16 +45,21 @@ def command(path: str) -> tuple[list[str], dict]:
 
 
 def run(path: str, cfg: str, epochs: int, out: Path, extra: list[str]) -> tuple[float, float]:
-    """(wall seconds, peak RSS MiB) of the path's crossval in a subprocess."""
+    """(wall seconds, peak RSS MiB) of the path's crossval in a subprocess, run from the path's checkout (so
+    that ``python -m`` imports that checkout's package: the working directory comes first on sys.path; link
+    its ``data`` and ``.cache`` to this checkout's to share the data and the features)."""
     args, env = command(path)
     root = Path(env["PYTHONPATH"])
-    entry = "manipred.apps.cli" if (root / "manipred" / "apps" / "cli.py").is_file() else "manipred.apps.cli"
+    out = out.absolute()
+    legacy = "manipred" + ".cli"  # the entry of checkouts from before the layer folders
+    entry = "manipred.apps.cli" if (root / "manipred" / "apps" / "cli.py").is_file() else legacy
     out.parent.mkdir(parents=True, exist_ok=True)
     t = time.perf_counter()
     with open(out.with_suffix(".log"), "w") as f:
         p = subprocess.Popen([sys.executable, "-m", entry, "crossval", "--config", cfg, "--out", str(out),
                               f"--trainer.max_epochs={epochs}", "--plots=false", *args, *extra],
-                             stdout=f, stderr=subprocess.STDOUT, env={**os.environ, "MANIPRED_WANDB": "0", **env})
+                             stdout=f, stderr=subprocess.STDOUT, env={**os.environ, "MANIPRED_WANDB": "0", **env},
+                             cwd=root)
         _, status, usage = os.wait4(p.pid, 0)
     wall = time.perf_counter() - t
     if status != 0:
