@@ -47,8 +47,10 @@ def test_lightning_and_lockstep_fit_see_the_same_normalised_inputs(feature_datas
     torch.testing.assert_close(lit.net.norm.std, torch.from_numpy(frames.std(0)).float(), atol=1e-5, rtol=1e-5)
     net = job.module.net
 
-    def inputs(_, it):
-        return lockstep._inputs(net, it["features"])
+    scale, shift = lockstep._affine(net, dm.dims.input_dim)
+
+    def inputs(_, it):  # what lockstep's first layer sees: the shared raw rows through the model's own affine
+        return lockstep._inputs(net, it["features"]) * scale.numpy() + shift.numpy()
     for it in dm.train_items[:3] + dm.test_items[:2]:
         x = torch.from_numpy(np.asarray(it["features"], np.float32))
         with torch.no_grad():

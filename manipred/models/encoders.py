@@ -48,9 +48,11 @@ class Encoder(nn.Module):
 
     @staticmethod
     def stacked_forward(encoders: list["Encoder"], x: torch.Tensor, off: torch.Tensor,
-                        lengths: torch.Tensor, T: int) -> list[torch.Tensor]:
+                        lengths: torch.Tensor, T: int, affine=None) -> list[torch.Tensor]:
         """N encoders of one architecture on their own sequences, which lie in ``x`` (rows × D) at ``off``
-        with ``lengths`` (N×B): model n's output B×T_n×H, T_n its own longest sequence. Each model's
+        with ``lengths`` (N×B): model n's output B×T_n×H, T_n its own longest sequence. ``affine``: (scale,
+        shift), N×D each: model n sees ``x * scale[n] + shift[n]`` (its input normalisation), folded into
+        its first layer so that the models share one copy of the rows. Each model's
         arithmetic must be its own (never a function of the other models or of T), so that a model trained
         in lockstep trains the same whatever it is trained with."""
         raise NotImplementedError
@@ -77,6 +79,14 @@ class _ContiguousGrad(torch.autograd.Function):
 
 
 _contiguous_grad = _ContiguousGrad.apply
+
+
+def _folded(w: torch.Tensor, b: torch.Tensor, affine):
+    """The first layer (w N×O×D, b N×O) on ``x * scale + shift`` as a layer on ``x``."""
+    if affine is None:
+        return w, b
+    scale, shift = affine
+    return w * scale[:, None, :], b + torch.bmm(w, shift[:, :, None])[..., 0]
 
 
 class _Recurrent(Encoder):
@@ -116,7 +126,7 @@ class _Recurrent(Encoder):
         return None
 
     @classmethod
-    def stacked_forward(cls, encoders, x, off, lengths, T):
+    def stacked_forward(cls, encoders, x, off, lengths, T, affine=None):
         """The first layer reads each sequence where it lies (one product per sequence), then each model's
         input-to-gate product on its own frames, then the compiled recurrence, one model per thread."""
         rnns = [e.rnn for e in encoders]
@@ -127,14 +137,15 @@ class _Recurrent(Encoder):
         T = -(-T // (16 // widths)) * (16 // widths)
         if isinstance(encoders[0].proj, nn.Linear):
             projs = [e.proj for e in encoders]
-            z = recurrence.rows_linear(torch.stack([p.weight for p in projs]), torch.stack([p.bias for p in projs]),
-                                       x, off, lengths, T)
+            z = recurrence.rows_linear(*_folded(torch.stack([p.weight for p in projs]),
+                                                torch.stack([p.bias for p in projs]), affine), x, off, lengths, T)
             gi = torch.stack([F.pad(_contiguous_grad(F.linear(z[n, :, :own[n]].contiguous(), r.weight_ih_l0,
                                                               cls._input_bias(r))), (0, 0, 0, T - own[n]))
                               for n, r in enumerate(rnns)])
         else:
-            gi = recurrence.rows_linear(torch.stack([r.weight_ih_l0 for r in rnns]),
-                                        torch.stack([cls._input_bias(r) for r in rnns]), x, off, lengths, T)
+            gi = recurrence.rows_linear(*_folded(torch.stack([r.weight_ih_l0 for r in rnns]),
+                                                 torch.stack([cls._input_bias(r) for r in rnns]), affine),
+                                        x, off, lengths, T)
         h = cls._recurrence(gi, rnns, lengths)
         # contiguous copies: a strided view would take another matmul path, whose sums depend on the stack's T
         return [h[n, :, :own[n]].contiguous() for n in range(len(encoders))]

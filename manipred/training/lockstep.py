@@ -140,20 +140,38 @@ class _Frames:
 
 
 def _inputs_key(net):
-    """Nets whose encoder inputs are the same function of the features (the same normalisation and frozen
-    force stage) share one copy of them."""
-    fixed = [m for m in (getattr(net, "norm", None), getattr(net, "force_stage", None)) if m is not None]
-    sd = {f"{i}.{k}": v for i, m in enumerate(fixed) for k, v in m.state_dict().items()}
-    return tuple((k, float(v.double().sum()), tuple(v.shape)) for k, v in sd.items()) or None
+    """Nets whose encoder inputs are the same function of the raw features (the same frozen force stage) share
+    one copy of them; each net's normalisation is folded into its first layer (``_affine``), not into a copy."""
+    stage = getattr(net, "force_stage", None)
+    if stage is None:
+        return None
+    return tuple((k, float(v.double().sum()), tuple(v.shape)) for k, v in stage.state_dict().items())
+
+
+def _affine(net, width: int) -> tuple[torch.Tensor, torch.Tensor]:
+    """(scale, shift) of width ``width`` such that the net's encoder input is ``raw * scale + shift``: its
+    normalisation of the feature channels; appended forces pass unchanged."""
+    norm = getattr(net, "norm", None)
+    scale, shift = torch.ones(width), torch.zeros(width)
+    if norm is not None:
+        d = len(norm.mean)
+        scale[:d] = 1 / norm.std
+        shift[:d] = -norm.mean / norm.std
+    return scale, shift
 
 
 def _inputs(net, features) -> np.ndarray:
-    """What the encoder sees for one sequence: ``net.inputs`` (the features, V+F: + the frozen forces)."""
+    """The raw encoder input of one sequence: the features, V+F: with the frozen stage's forces appended."""
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", UserWarning)
         x = torch.from_numpy(np.asarray(features, dtype=np.float32))
+    stage = getattr(net, "force_stage", None)
+    if stage is None:
+        return np.ascontiguousarray(x.numpy())
+    from manipred.models.network import append_forces
+
     with torch.inference_mode():
-        return np.ascontiguousarray(net.inputs(x[None])[0].float().numpy())
+        return np.ascontiguousarray(append_forces(x[None], stage(x[None], None, None)["force"])[0].float().numpy())
 
 
 class _EpochMeans:
@@ -214,7 +232,9 @@ def train(jobs: list[Job], progress=None) -> None:
         off = torch.from_numpy(np.stack([b[0] for b in batches]))
         ln = torch.from_numpy(np.stack([b[1] for b in batches]))
         nets = [jobs[j].module.net for j in live]
-        hs = kind.stacked_forward([n.encoder for n in nets], data.x, off, ln, max(int(ln.max()), 1))
+        affine = [_affine(n, data.x.shape[1]) for n in nets]
+        hs = kind.stacked_forward([n.encoder for n in nets], data.x, off, ln, max(int(ln.max()), 1),
+                                  (torch.stack([a[0] for a in affine]), torch.stack([a[1] for a in affine])))
         total = 0.0
         for k, j in enumerate(live):
             module, batch = jobs[j].module, batches[k][2]
