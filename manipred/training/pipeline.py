@@ -16,6 +16,7 @@ with ``fold.done`` is never redone; a Lightning fit killed mid-way resumes from 
 """
 from __future__ import annotations
 
+import contextlib
 import copy
 import sys
 import time
@@ -28,6 +29,8 @@ import torch
 from manipred.core.io import atomic_path, write_json
 from manipred.training import lockstep
 from manipred.training.aggregate import DONE
+
+NOTHING_TO_TUNE, NO_ACTION_HEAD = "nothing to tune", "no action head"  # why no inner models (inner_plan)
 
 
 
@@ -53,9 +56,9 @@ def inner_plan(spec, tcfg, model, dm) -> str | None:
 
     rule = build(spec)
     if not rule.needs_tuning and tcfg.calibration == "none":
-        return "nothing to tune"
+        return NOTHING_TO_TUNE
     if "action" not in (getattr(model, "heads_spec", None) or {"action": True}):
-        return "no action head"
+        return NO_ACTION_HEAD
     if len(dm.train_items) < tcfg.k_inner:
         return f"{len(dm.train_items)} training sequences < tuning.k_inner {tcfg.k_inner}"
     return None
@@ -135,7 +138,7 @@ def engine(folds: list[Fold], mode: bool | None) -> tuple[str, str]:
     return "lockstep", ""
 
 
-def train(folds: list[Fold], kind: str, why: str) -> None:
+def train(folds: list[Fold], kind: str) -> None:
     """Train every model of ``folds`` in place with the plan's engine. Lightning fits run fold by fold, each
     finished before the next (a process has one W&B run at a time); lockstep trains all the folds at once."""
     jobs = [j for f in folds for j in (f.final, *(job for job, _ in f.inner))]
@@ -208,10 +211,10 @@ def tune(f: Fold) -> tuple[dict, list]:
     spec, tcfg, _ = f.tuning
     rule = build(spec)
     why = inner_plan(spec, tcfg, f.final.module, f.cli.datamodule)
-    if why == "nothing to tune":
+    if why == NOTHING_TO_TUNE:
         return {"rule": rule.spec(), "tuning": None}, []
     if why is not None:
-        if why.startswith("no action"):
+        if why == NO_ACTION_HEAD:
             return {"rule": build(UNTUNED_FALLBACK).spec(), "tuning": None}, []
         print(f"decision: {why}: not tuned, using the stable rule (k=5, threshold=0.5)")
         return {"rule": build(UNTUNED_FALLBACK).spec(), "tuning": {"skipped": why}}, []
@@ -344,7 +347,7 @@ def run(argv: list[str], folds: list[tuple[str | None, int | None, Path]], cfg, 
         return None
     train_force_stage(cfg)
     mode = cfg.get("lockstep")
-    with crossval_group(group) if group else _nothing():
+    with crossval_group(group) if group else contextlib.nullcontext():
         plan = [plan_fold(argv, name, d, resume, seed) for name, seed, d in todo]
         kind, why = engine(plan, mode)
         n = sum(1 + len(f.inner) for f in plan)
@@ -355,21 +358,13 @@ def run(argv: list[str], folds: list[tuple[str | None, int | None, Path]], cfg, 
               f"training: {n} models, one Lightning fit each ({where}; not in lockstep: {why})", flush=True)
         batches = [plan] if kind == "lockstep" else [[f] for f in plan]
         for group_of_folds in batches:
-            train(group_of_folds, kind, why)
+            train(group_of_folds, kind)
             for f in group_of_folds:
                 if len(plan) > 1:
                     seed = f" seed {f.seed}" if f.seed is not None else ""
                     print(f"[{plan.index(f) + 1}/{len(plan)}] {f.name or 'fit'}{seed}: tune + test")
                 finish(f, kind)
     return kind
-
-
-class _nothing:
-    def __enter__(self):
-        return None
-
-    def __exit__(self, *a):
-        return False
 
 
 class Progress:
