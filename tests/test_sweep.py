@@ -13,8 +13,10 @@ import pytest
 import yaml
 
 from manipred.core.errors import ConfigError
-from manipred.training.sweep import load_spec, main, parse_spec, short_names, to_wandb_spec, trial_id
-from manipred.training.sweep.overlay import check_overrides, split_overrides
+from manipred.training.sweep import main
+from manipred.training.sweep.spec import load_spec, parse_spec
+from manipred.training.sweep.trial import check_overrides, short_names, split_overrides, trial_id
+from manipred.training.sweep.wandb_bridge import to_wandb_spec
 from manipred.training.sweep.study import make_sampler, suggest
 from tests.conftest import PINNED_RULE, REPO, make_feature_dataset
 HID, LR = "model.init_args.encoder.hidden", "model.init_args.optimizer.init_args.lr"
@@ -40,12 +42,12 @@ def _grid(tmp, hidden=(8, 16)):
 
 
 def _sweep(*args):
-    return subprocess.run([sys.executable, "-m", "manipred.training.sweep", *map(str, args)], capture_output=True, text=True,
+    return subprocess.run([sys.executable, "-m", "manipred.apps.cli", "sweep", *map(str, args)], capture_output=True, text=True,
                           cwd=REPO, timeout=240)
 
 
 def _popen(*args):
-    return subprocess.Popen([sys.executable, "-m", "manipred.training.sweep", *map(str, args)], stdout=subprocess.PIPE,
+    return subprocess.Popen([sys.executable, "-m", "manipred.apps.cli", "sweep", *map(str, args)], stdout=subprocess.PIPE,
                             stderr=subprocess.PIPE, text=True, cwd=REPO)
 
 
@@ -104,7 +106,7 @@ def test_two_workers_share_one_study(swept):
     assert cfg["model"]["init_args"]["encoder"] == {"name": "lstm", "hidden": t["params"][HID], "proj": 8,
                                                     "layers": 1, "dropout": 0.0}
     # a rerun finds the study complete and runs nothing; other fit options in the same folder are refused
-    r = subprocess.run([sys.executable, "-m", "manipred.training.sweep", "--config", str(swept["base"]), "--sweep",
+    r = subprocess.run([sys.executable, "-m", "manipred.apps.cli", "sweep", "--config", str(swept["base"]), "--sweep",
                         str(swept["spec"]), "--out", str(swept["outs"][0]), "--storage", swept["storage"],
                         "--trainer.max_epochs", "2", "--data.fold=s0"], capture_output=True, text=True, cwd=REPO)
     assert r.returncode == 0 and "3 finished before" in r.stdout and ": done in" not in r.stdout, r.stdout + r.stderr
@@ -141,7 +143,7 @@ def test_a_misspelled_parameter_stops_the_sweep_before_any_trial(tmp_path):
     spec = _write(tmp_path / "bad2.yaml", {"method": "grid", "parameters": {HID: [8, "wide"]}})
     with pytest.raises(ConfigError, match=f"parameters.{HID} = 'wide'"):
         main(["--config", str(base), "--sweep", str(spec), "--out", str(out), "--dry-run"])
-    r = subprocess.run([sys.executable, "-m", "manipred.training.sweep", "--config", str(base), "--sweep", str(spec),
+    r = subprocess.run([sys.executable, "-m", "manipred.apps.cli", "sweep", "--config", str(base), "--sweep", str(spec),
                         "--out", str(out)], capture_output=True, text=True, cwd=REPO)
     err = r.stderr.strip().splitlines()
     assert r.returncode == 2 and len(err) == 1 and f"parameters.{HID} = 'wide'" in err[0], r.stderr

@@ -89,7 +89,7 @@ def test_a_sweep_records_pruned_trials(tmp_path):
         "parameters": {"model.init_args.optimizer.init_args.lr": {"distribution": "log_uniform", "min": 1e-5,
                                                                   "max": 1e-1}}}))
     out = tmp_path / "out"
-    r = subprocess.run([sys.executable, "-m", "manipred.training.sweep", "--config", str(base), "--sweep", str(spec),
+    r = subprocess.run([sys.executable, "-m", "manipred.apps.cli", "sweep", "--config", str(base), "--sweep", str(spec),
                         "--out", str(out)], capture_output=True, text=True, cwd=REPO, timeout=900)
     assert r.returncode == 0, r.stdout + r.stderr
     study = optuna.load_study(study_name="p", storage=f"sqlite:///{out / 'study.db'}")

@@ -1,10 +1,6 @@
-"""Pruning a sweep trial from inside its fit: a Lightning callback that reports a per-epoch value to the trial's
-Optuna study and stops training when the study's pruner says so (the sweep then records the trial as pruned).
-
-The sweep adds it to the trial's ``trainer.callbacks`` and tells it the study through the environment
-(``MANIPRED_OPTUNA_STORAGE``, ``MANIPRED_OPTUNA_STUDY``, ``MANIPRED_OPTUNA_TRIAL``); without them it does
-nothing, so a trial's saved config can be rerun as a plain fit.
-"""
+"""Pruning a sweep trial from inside its fit. The sweep adds :class:`OptunaPruning` to the trial's
+``trainer.callbacks`` and names the study in the environment (``ENV``); without it the callback does nothing,
+so a trial's saved config reruns as a plain fit."""
 from __future__ import annotations
 
 import math
@@ -20,7 +16,8 @@ ENV = ("MANIPRED_OPTUNA_STORAGE", "MANIPRED_OPTUNA_STUDY", "MANIPRED_OPTUNA_TRIA
 
 
 class OptunaPruning(EarlyStopping):
-    """Reports ``monitor`` (negated when ``negate``, so it runs the study's way) after every training epoch.
+    """Reports ``monitor`` (negated when ``negate``, so it runs the study's way) after every training epoch and
+    stops the fit when the study's pruner says so.
 
     An EarlyStopping by type only: Lightning calls those after the module's own ``on_train_epoch_end``, where
     the model logs its epoch means (``train/loss``); a plain callback would see the previous epoch's."""
@@ -30,7 +27,7 @@ class OptunaPruning(EarlyStopping):
         super().__init__(monitor=monitor, check_on_train_epoch_end=True)
         self.negate, self.trial_dir = negate, trial_dir
         self.n_startup_trials, self.n_warmup_steps = n_startup_trials, n_warmup_steps
-        self._study = self._storage = self._trial_id = None
+        self._study = None
 
     def _connect(self):
         if self._study is None and all(os.environ.get(k) for k in ENV):
@@ -38,21 +35,19 @@ class OptunaPruning(EarlyStopping):
 
             from manipred.training.sweep.study import open_storage
 
-            storage = self._storage = open_storage(os.environ["MANIPRED_OPTUNA_STORAGE"])
-            self._study = optuna.load_study(
-                study_name=os.environ["MANIPRED_OPTUNA_STUDY"], storage=storage, sampler=optuna.samplers.RandomSampler(),
-                pruner=optuna.pruners.MedianPruner(self.n_startup_trials, self.n_warmup_steps))
-            self._trial_id = storage.get_trial_id_from_study_id_trial_number(
-                storage.get_study_id_from_name(self._study.study_name), int(os.environ["MANIPRED_OPTUNA_TRIAL"]))
+            url, name, number = (os.environ[k] for k in ENV)
+            self._storage = storage = open_storage(url)
+            self._study = optuna.load_study(study_name=name, storage=storage, sampler=optuna.samplers.RandomSampler(),
+                                            pruner=optuna.pruners.MedianPruner(self.n_startup_trials,
+                                                                               self.n_warmup_steps))
+            self._trial_id = storage.get_trial_id_from_study_id_trial_number(storage.get_study_id_from_name(name),
+                                                                             int(number))
         return self._study
 
-    def on_train_epoch_end(self, trainer, pl_module) -> None:
-        self._report(trainer)
-
     def on_validation_end(self, trainer, pl_module) -> None:
-        pass  # once per training epoch, above, also in fits without validation
+        pass  # once per training epoch, below, also in fits without validation
 
-    def _report(self, trainer) -> None:
+    def on_train_epoch_end(self, trainer, pl_module) -> None:
         prune, value = False, None
         if trainer.is_global_zero and self._connect() is not None:
             v = trainer.callback_metrics.get(self.monitor)
@@ -61,8 +56,7 @@ class OptunaPruning(EarlyStopping):
                 storage = self._storage
                 storage.set_trial_intermediate_value(self._trial_id, trainer.current_epoch, value)
                 prune = self._study.pruner.prune(self._study, storage.get_trial(self._trial_id))
-        prune = bool(trainer.strategy.broadcast(prune, src=0))
-        if prune:
+        if trainer.strategy.broadcast(prune, src=0):
             if trainer.is_global_zero and self.trial_dir:
                 write_json(Path(self.trial_dir) / PRUNED_FILE, {"epoch": trainer.current_epoch,
                                                                 self.monitor: -value if self.negate else value})

@@ -4,7 +4,6 @@ from __future__ import annotations
 import json
 import logging
 import time
-from pathlib import Path
 from typing import Any
 
 import optuna
@@ -15,35 +14,35 @@ from manipred.training.sweep.spec import Param, SweepSpec
 optuna.logging.set_verbosity(logging.ERROR)  # the sweep prints each trial's fate itself
 
 
-def default_storage(out: Path) -> str:
-    return f"sqlite:///{(out / 'study.db').resolve()}"
+def _storage_error(url: str, e: Exception) -> ConfigError:
+    return ConfigError(f"--storage {url}: {str(e).splitlines()[0] if str(e) else type(e).__name__}")
 
 
-def check_url(url: str) -> None:
+def _check_url(url: str) -> None:
     if "://" not in url and not url.startswith("journal:"):
         raise ConfigError(f"--storage {url}: expected an Optuna storage URL such as sqlite:///study.db, "
                           f"postgresql://... or journal:FILE")
 
 
 def open_storage(url: str):
-    """An Optuna storage from any URL it takes (``sqlite:///F``, ``postgresql://...``, ``mysql://...``) or
-    ``journal:F`` (a journal file on a shared file system, for clusters without a database)."""
-    check_url(url)
+    """Any Optuna storage URL (``sqlite:///F``, ``postgresql://...``), or ``journal:F`` for a journal file on a
+    shared file system (clusters without a database)."""
+    _check_url(url)
     try:
         if url.startswith("journal:"):
             from optuna.storages.journal import JournalFileBackend
 
             return optuna.storages.JournalStorage(JournalFileBackend(url[len("journal:"):]))
         # SQLite: concurrent workers wait for the file's lock rather than fail at once
-        return optuna.storages.RDBStorage(url, engine_kwargs={"connect_args": {"timeout": 60}} if url.startswith(
-            "sqlite") else {})
+        sqlite = {"connect_args": {"timeout": 60}} if url.startswith("sqlite") else {}
+        return optuna.storages.RDBStorage(url, engine_kwargs=sqlite)
     except Exception as e:  # noqa: BLE001 - sqlalchemy/optuna raise many kinds; the user needs the URL and why
-        raise ConfigError(f"--storage {url}: {str(e).splitlines()[0] if str(e) else type(e).__name__}") from None
+        raise _storage_error(url, e) from None
 
 
 class PerTrialSeed(optuna.samplers.BaseSampler):
-    """A sampler whose draws for trial ``n`` come from a sampler seeded by (seed, n): a study's trials are
-    reproducible whatever the number of workers, and workers sharing a study never replay each other's draws."""
+    """Trial ``n`` draws from a sampler seeded by (seed, n): a study's trials are reproducible whatever the
+    number of workers, and workers sharing a study never replay each other's draws."""
 
     def __init__(self, factory, seed: int) -> None:
         self.factory, self.seed, self.by_number = factory, seed, {}
@@ -72,6 +71,11 @@ class PerTrialSeed(optuna.samplers.BaseSampler):
         pass
 
 
+class _Grid(optuna.samplers.GridSampler):
+    def after_trial(self, study, trial, state, values) -> None:
+        pass  # the sweep counts its trials (n_trials) and retries failed ones itself
+
+
 def _choices(p: Param) -> list:
     """Optuna's categorical choices must be None/bool/int/float/str; a list or mapping value is its index."""
     if all(v is None or isinstance(v, (bool, int, float, str)) for v in p.values):
@@ -79,54 +83,37 @@ def _choices(p: Param) -> list:
     return list(range(len(p.values)))
 
 
-class _Grid(optuna.samplers.GridSampler):
-    def after_trial(self, study, trial, state, values) -> None:
-        # GridSampler stops the study when the grid is done, which only works inside study.optimize; the
-        # sweep asks and tells itself and counts its trials (n_trials) itself
-        pass
-
-
 def make_sampler(spec: SweepSpec):
     if spec.method == "grid":
         # trial n < grid size takes grid point n (Optuna's rule), so concurrent workers never collide
         return _Grid({p.key: _choices(p) for p in spec.params if p.kind == "values"}, seed=spec.seed)
-    cls = optuna.samplers.TPESampler if spec.method == "tpe" else optuna.samplers.RandomSampler
-    return PerTrialSeed(cls, spec.seed)
+    return PerTrialSeed(optuna.samplers.TPESampler if spec.method == "tpe" else optuna.samplers.RandomSampler,
+                        spec.seed)
 
 
-def make_pruner(spec: SweepSpec):
-    if spec.pruner is None:
-        return optuna.pruners.NopPruner()
-    return optuna.pruners.MedianPruner(n_startup_trials=spec.pruner["n_startup_trials"],
-                                       n_warmup_steps=spec.pruner["n_warmup_steps"])
-
-
-def open_study(spec: SweepSpec, name: str, storage_url: str):
-    direction = "maximize" if spec.goal == "maximize" else "minimize"
-    check_url(storage_url)  # a malformed URL is not worth the retries below
+def open_study(spec: SweepSpec, name: str, url: str):
+    pruner = optuna.pruners.NopPruner() if spec.pruner is None else optuna.pruners.MedianPruner(
+        n_startup_trials=spec.pruner["n_startup_trials"], n_warmup_steps=spec.pruner["n_warmup_steps"])
+    _check_url(url)  # a malformed URL is not worth the retries below
     for attempt in range(5):
         try:
-            storage = open_storage(storage_url)
-            study = optuna.create_study(study_name=name, storage=storage, sampler=make_sampler(spec),
-                                        pruner=make_pruner(spec), direction=direction, load_if_exists=True)
+            study = optuna.create_study(study_name=name, storage=open_storage(url), sampler=make_sampler(spec),
+                                        pruner=pruner, direction=spec.goal, load_if_exists=True)
             break
         except ValueError as e:  # e.g. a study of this name exists with other directions
-            raise ConfigError(f"--storage {storage_url}: study {name!r}: {e}") from None
-        except Exception as e:  # noqa: BLE001
-            # workers started together race to create the tables and the study: the loser tries again
+            raise ConfigError(f"--storage {url}: study {name!r}: {e}") from None
+        except Exception as e:  # noqa: BLE001 - workers started together race to create the tables and the study
             if attempt == 4:
-                raise e if isinstance(e, ConfigError) else ConfigError(
-                    f"--storage {storage_url}: {str(e).splitlines()[0] if str(e) else type(e).__name__}") from None
+                raise e if isinstance(e, ConfigError) else _storage_error(url, e) from None
             time.sleep(0.5 + attempt)
-    if study.direction.name.lower() != direction:
-        raise ConfigError(f"--storage {storage_url}: study {name!r} exists and goes the other way "
+    if study.direction.name.lower() != spec.goal:
+        raise ConfigError(f"--storage {url}: study {name!r} exists and goes the other way "
                           f"({study.direction.name.lower()}); use another sweep name")
-    saved = study.user_attrs.get("spec")
-    mine = json.dumps(spec.raw, sort_keys=True, default=str)
+    saved, mine = study.user_attrs.get("spec"), json.dumps(spec.raw, sort_keys=True, default=str)
     if saved is None:
         study.set_user_attr("spec", mine)
     elif saved != mine:
-        raise ConfigError(f"--storage {storage_url}: study {name!r} was started with another sweep spec; "
+        raise ConfigError(f"--storage {url}: study {name!r} was started with another sweep spec; "
                           f"give this one another name (SWEEP.yaml name:) or use another storage")
     return study
 
@@ -139,8 +126,7 @@ def suggest(trial, spec: SweepSpec) -> dict[str, Any]:
             out[p.key] = p.values[0]
         elif p.kind == "values":
             choices = _choices(p)
-            v = trial.suggest_categorical(p.key, choices)
-            out[p.key] = p.values[choices.index(v)]
+            out[p.key] = p.values[choices.index(trial.suggest_categorical(p.key, choices))]
         elif p.kind == "int_uniform":
             out[p.key] = trial.suggest_int(p.key, int(p.low), int(p.high))
         else:
