@@ -70,3 +70,18 @@ def test_seeds_are_more_models_of_the_plan(tmp_path, capsys):
     assert one["acc_video"] == pytest.approx(m["per_seed"]["4"]["acc_video"])
     assert main(["crossval", "--config", cfg, "--out", str(tmp_path / "bad"), "--seeds", "0"]) == 2
     assert "seeds: 0: expected a whole number >= 1" in capsys.readouterr().err
+
+
+def test_a_plan_holds_no_copy_of_the_features(tmp_path):
+    """A fold's untrained and inner models are copies of its model; a plain deep copy also copied the CLI's
+    optimizer factory, whose parsed config holds the data module, so every model read all memory-mapped
+    features into memory (8 GB for a SynthMAD crossval). Broken once: the inner models by copy.deepcopy ->
+    this failed."""
+    from manipred.training.pipeline import plan_fold
+
+    fold = plan_fold(["--config", _cfg(tmp_path, make_feature_dataset(tmp_path / "d", subjects=3))], "s1",
+                     tmp_path / "f")
+    assert fold.inner, "the tuned rule trains inner models"
+    for job, _ in fold.inner:
+        assert job.module.optimizer_fn is fold.final.module.optimizer_fn  # shared, never copied
+        assert job.module.net is not fold.final.module.net

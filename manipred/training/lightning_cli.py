@@ -1,19 +1,30 @@
-"""LightningCLI: the parser every command shares (fit's options, resolved and checked), and the validate/test/
-predict subcommands; ``fit`` and ``crossval`` build their folds through ``instantiate`` and train them in
-``manipred.training.pipeline``."""
+"""LightningCLI: the parser every command shares (fit's options, resolved and checked) and the validate/test/
+predict subcommands; ``fit`` and ``crossval`` build their folds through ``instantiate``."""
 from __future__ import annotations
 
 import copy
+import functools
+import logging
 import sys
+import warnings
 from pathlib import Path
 from typing import Optional, Union
 
+from jsonargparse import ArgumentError, Namespace
 from lightning.pytorch.cli import LightningCLI, SaveConfigCallback
 
-from manipred.core.registry import plain as _plain
-from manipred.training.checks import check_training, check_values, untrained
-
+from manipred.core.contract import save_predictions
+from manipred.core.errors import ConfigError
+from manipred.core.io import read_checkpoint
+from manipred.core.registry import DecisionSpec, plain as _plain
+from manipred.core.typed_config import NamelessSpec, explain, lookup, resolve_specs, without_options
+from manipred.decision import DEFAULT, UNTUNED_FALLBACK, build
+from manipred.decision.tuning import TuningConfig
+from manipred.evaluation.metrics import EvalConfig
+from manipred.evaluation.results import write_results
 from manipred.features.datamodule import SequenceDataModule
+from manipred.training.checks import check_training, check_values, untrained
+from manipred.training.loggers import default_logger_specs, log_final_metrics
 
 
 class ConfigToLoggers(SaveConfigCallback):
@@ -29,17 +40,12 @@ class ManipredCLI(LightningCLI):
     def add_arguments_to_parser(self, parser) -> None:
         parser.add_argument("--plugins", type=Union[str, list[str]], default=[],
                             help="plugin .py files or folders to load (also read before parsing)")
-        from manipred.evaluation.metrics import EvalConfig
-        from manipred.core.registry import DecisionSpec
-
         parser.add_dataclass_arguments(EvalConfig, "eval", default=EvalConfig(),
                                        help="evaluator settings (manipred.evaluation.metrics.EvalConfig)")
         parser.add_argument("--decision", type=Optional[DecisionSpec], default=None,
                             help="decision rule (kind decision: stable, threshold, teaser), e.g. '{name: threshold, "
                                  "confidence: margin}'; parameters left out are tuned on the training fold by fit "
                                  "(default: threshold, tuned); test/predict use the checkpoint's unless given")
-        from manipred.decision.tuning import TuningConfig
-
         parser.add_dataclass_arguments(TuningConfig, "tuning", default=TuningConfig(),
                                        help="how fit tunes the decision rule (inner folds, objective, calibration)")
         parser.add_argument("--lockstep", type=Optional[bool], default=None,
@@ -58,10 +64,6 @@ class ManipredCLI(LightningCLI):
         parser.set_defaults({"model": {"class_path": "manipred.models.module.ManipulationModule"}})
 
     def before_instantiate_classes(self) -> None:
-        from manipred.training.loggers import default_logger_specs
-
-        from jsonargparse import Namespace
-
         cfg = self.config[self.subcommand] if self.subcommand else self.config
         check_training(cfg, self.subcommand)
         if cfg.trainer.get("logger") is None:  # not set by the user: CSV always + W&B offline
@@ -80,11 +82,6 @@ class ManipredCLI(LightningCLI):
     def parse_arguments(self, parser, args) -> None:
         """Parse, then resolve every component spec through the registry (a misspelled name, argument or choice
         fails here in one line, before anything is built or read); ``--print_config`` prints the resolved config."""
-        from jsonargparse import ArgumentError
-
-        from manipred.core.errors import ConfigError
-        from manipred.core.typed_config import explain
-
         args = [str(a) for a in args]
         printing = [a for a in args if a == "--print_config" or a.startswith("--print_config=")]
         args = [a for a in args if a not in printing]
@@ -105,20 +102,18 @@ class ManipredCLI(LightningCLI):
         self._resolve(parser, subparser, sub, args)
         if printing:
             flags = set(printing[-1].partition("=")[2].split(",")) - {""}
-            sys.stdout.write(subparser.dump(self.config[sub] if sub else self.config, skip_none="skip_null" in flags,
+            sys.stdout.write(subparser.dump(_cfg_of(self.config, sub), skip_none="skip_null" in flags,
                                             skip_default="skip_default" in flags))
             raise SystemExit(0)
-        check_values(self.config[sub] if sub else self.config)
+        check_values(_cfg_of(self.config, sub))
 
     def _resolve(self, parser, subparser, sub, args: list[str]) -> None:
         """Resolve the specs; a dotted override of a spec written by name alone (``tracker: camshift`` and
         ``--data.tracker.h_bins 8``) keeps that name: it is read from the config parsed without the override."""
-        from manipred.core.typed_config import NamelessSpec, lookup, resolve_specs, without_options
-
         stripped: dict[str, list[str]] = {}
         for _ in range(16):
             try:
-                return resolve_specs(subparser, self.config[sub] if sub else self.config, prior=lambda w: lookup(
+                return resolve_specs(subparser, _cfg_of(self.config, sub), prior=lambda w: lookup(
                     _cfg_of(parser.parse_args(stripped[w]), sub), w) if w in stripped else None)
             except NamelessSpec as e:
                 if e.where in stripped:
@@ -128,16 +123,12 @@ class ManipredCLI(LightningCLI):
     def _parse_ckpt_path(self) -> None:
         """A ``--ckpt_path`` that is missing, corrupt or not from manipred fails in one line; LightningCLI reads
         the checkpoint's hyperparameters here, while parsing, and would end in a traceback."""
-        from manipred.core.io import read_checkpoint
-
         sub = self.config.get("subcommand")
         ckpt = self.config[sub].get("ckpt_path") if sub else None
         if ckpt is not None and str(ckpt) not in ("last", "best", "hpc", "registry"):
             read_checkpoint(ckpt)
         super()._parse_ckpt_path()
         if sub:  # the checkpoint's hyperparameters are specs too (older checkpoints: short forms)
-            from manipred.core.typed_config import resolve_specs
-
             resolve_specs(self.parser._subcommands_action._name_parser_map[sub], self.config[sub])
 
     def _run_dir(self) -> Path:
@@ -149,19 +140,12 @@ class ManipredCLI(LightningCLI):
         except Exception:  # the config dump is a convenience for the report, never a reason to fail
             return None
 
-    def _eval_settings(self) -> dict:
-        cfg = self.config.get(self.subcommand, self.config) if self.subcommand else self.config
-        return _plain(cfg.get("eval") or {})
-
     def _cfg(self):
         return self.config.get(self.subcommand, self.config) if self.subcommand else self.config
 
     def _decision_record(self) -> dict:
         """The rule this run evaluates with: one given in full on the command line/config, else the
         checkpoint's (tuned by fit), else (checkpoints from before decision rules) the stable k=5/τ=0.5 rule."""
-        from manipred.decision import UNTUNED_FALLBACK, build
-        from manipred.core.errors import ConfigError
-
         spec = self._cfg().get("decision")
         if spec is not None and self.subcommand != "fit":
             rule = build(_plain(spec))
@@ -171,17 +155,12 @@ class ManipredCLI(LightningCLI):
             return {"rule": rule.spec(), "tuning": None}
         return getattr(self.model, "manipred_decision", None) or {"rule": dict(UNTUNED_FALLBACK), "tuning": None}
 
-    def _write(self, stage: str) -> None:
-        metrics = write_run(self, self.model, stage)
+    def after_test(self) -> None:
+        metrics = write_run(self, self.model, "test")
         if metrics is not None:
             print(summary_line(metrics, self._run_dir()))
 
-    def after_test(self) -> None:
-        self._write("test")
-
     def after_predict(self) -> None:
-        from manipred.core.contract import save_predictions
-
         path = self._run_dir() / "predictions.npz"
         save_predictions(self.model.test_predictions, path)
         print(f"wrote {len(self.model.test_predictions)} sequence predictions to {path}")
@@ -189,15 +168,13 @@ class ManipredCLI(LightningCLI):
 
 def write_run(cli: "ManipredCLI", model, stage: str, step: int | None = None) -> dict | None:
     """The results of ``model``'s test predictions in the run directory (rank 0; None elsewhere), logged."""
-    from manipred.training.loggers import log_final_metrics
-    from manipred.evaluation.results import write_results
-
     if not cli.trainer.is_global_zero:
         return None
-    run = cli._run_dir()
-    metrics = write_results(model.test_predictions, run, cli._eval_settings(), title=f"manipred {stage}: {run.name}",
-                            config_text=cli._config_text(), decision=cli._decision_record(),
-                            plots=cli._cfg().get("plots", True), untrained=untrained(cli._cfg(), stage))
+    run, cfg = cli._run_dir(), cli._cfg()
+    metrics = write_results(model.test_predictions, run, _plain(cfg.get("eval") or {}),
+                            title=f"manipred {stage}: {run.name}", config_text=cli._config_text(),
+                            decision=cli._decision_record(), plots=cfg.get("plots", True),
+                            untrained=untrained(cfg, stage))
     log_final_metrics(cli.trainer, metrics, step)
     return metrics
 
@@ -206,11 +183,15 @@ def _cfg_of(config, sub):
     return config[sub] if sub else config
 
 
-def detached_copy(model, trainer):
-    """A deep copy of ``model`` in which every reference to ``trainer``, its loggers and its data module is None:
-    copying those would copy the loggers (each W&B logger copy re-attaches to the run and warns) and the data."""
-    shared = [trainer, *trainer.loggers, getattr(trainer, "datamodule", None)]
-    return copy.deepcopy(model, {id(x): None for x in shared if x is not None})
+def detached_copy(model, trainer, datamodule=None):
+    """A deep copy of ``model`` in which every reference to ``trainer``, its loggers and the data module is None:
+    copying those would copy the loggers (each W&B logger copy re-attaches to the run and warns) and the data.
+    The CLI's callables (the optimizer factory) are shared, not copied: jsonargparse's hold the whole parsed
+    config, data module and its memory-mapped features included, which a copy would read into memory."""
+    shared = [trainer, *trainer.loggers, getattr(trainer, "datamodule", None), datamodule]
+    memo = {id(x): None for x in shared if x is not None}
+    memo.update({id(v): v for v in vars(model).values() if isinstance(v, functools.partial)})
+    return copy.deepcopy(model, memo)
 
 
 def summary_line(metrics: dict, run_dir: Path) -> str:
@@ -225,26 +206,22 @@ def summary_line(metrics: dict, run_dir: Path) -> str:
 
 def _quiet_lightning() -> None:
     """Keep the console to what a user acts on: no tips, no upstream deprecation chatter."""
-    import logging
-    import warnings
-
     for name in ("lightning.pytorch.utilities.rank_zero", "lightning.fabric.utilities.rank_zero",
                  "lightning.pytorch.accelerators.cuda", "lightning.pytorch.trainer.connectors.logger_connector"):
         logging.getLogger(name).setLevel(logging.WARNING)
     for pattern in (".*tensorboardX.*", ".*LeafSpec.*", ".*weights_only.*", ".*litlogger.*", ".*litmodels.*",
-                    ".*does not have many workers.*", ".*Total length of .* across ranks is zero.*", ".*returned `None`, this fit will run with no optimizer.*", ".*GPU available.*", ".*TPU available.*",
-                    ".*but have no `val_dataloader`.*", ".*args parameter is intended to run from within Python.*"):
-        warnings.filterwarnings("ignore", message=pattern)
-    # V+F: the frozen force stage stays in eval mode while the action model trains, by design
-    warnings.filterwarnings("ignore", message=r".*module\(s\) in eval mode at the start of training.*")
-    # baselines: no validation step by design; under DDP the test sampler's repeats are removed (gather_predictions)
-    for pattern in (".*have no `validation_step`.*", ".*Using `DistributedSampler` with the dataloaders.*"):
+                    ".*does not have many workers.*", ".*Total length of .* across ranks is zero.*",
+                    ".*returned `None`, this fit will run with no optimizer.*", ".*GPU available.*", ".*TPU available.*",
+                    ".*but have no `val_dataloader`.*", ".*args parameter is intended to run from within Python.*",
+                    # V+F: the frozen force stage stays in eval mode while the action model trains, by design
+                    r".*module\(s\) in eval mode at the start of training.*",
+                    # baselines: no validation step by design; under DDP the test sampler's repeats are removed
+                    ".*have no `validation_step`.*", ".*Using `DistributedSampler` with the dataloaders.*"):
         warnings.filterwarnings("ignore", message=pattern)
 
 
 def run_lightning(args: list[str]) -> int:
     """``fit|validate|test|predict`` with ``args`` (the command line after ``manipred``; sys.argv is not read)."""
-    _quiet_lightning()
     _cli(list(args))
     return 0
 
@@ -266,7 +243,6 @@ class _ParseOnly(ManipredCLI):
 def parse_config(args: list[str]):
     """The resolved config (a jsonargparse Namespace) of ``args`` = ``[subcommand, options...]``, exactly as that
     subcommand parses it (every dotted override, every check); nothing is instantiated and no data is read."""
-    _quiet_lightning()
     try:
         _cli(list(args), _ParseOnly)
     except _Parsed as p:
@@ -276,11 +252,11 @@ def parse_config(args: list[str]):
 
 def instantiate(args: list[str]) -> "ManipredCLI":
     """The model, data module and trainer a ``fit`` with ``args`` would use, built but not run (no subcommand)."""
-    _quiet_lightning()
     return _cli(list(args), run=False)
 
 
 def _cli(args: list[str], cls: type = None, **kwargs) -> "ManipredCLI":
+    _quiet_lightning()
     return (cls or ManipredCLI)(
         args=args,
         datamodule_class=SequenceDataModule,
@@ -304,11 +280,13 @@ def _cli(args: list[str], cls: type = None, **kwargs) -> "ManipredCLI":
 def tuning_settings(cfg) -> tuple:
     """(the decision spec fit tunes — the config's ``decision`` or the default rule —, its TuningConfig, the
     run's seed), as fit's tuning and lockstep's plan of the same inner folds both read them."""
-    from manipred.decision import DEFAULT
-    from manipred.decision.tuning import TuningConfig
-
     spec = _plain(cfg.get("decision")) if cfg.get("decision") is not None else DEFAULT
     tcfg = cfg.get("tuning")
     tcfg = tcfg if isinstance(tcfg, TuningConfig) else TuningConfig(**_plain(tcfg or {}))
+    return spec, tcfg, seed_of(cfg)
+
+
+def seed_of(cfg) -> int:
+    """The config's ``seed_everything`` (0 where it is not a whole number)."""
     seed = cfg.get("seed_everything")
-    return spec, tcfg, int(seed) if isinstance(seed, int) and not isinstance(seed, bool) else 0
+    return int(seed) if isinstance(seed, int) and not isinstance(seed, bool) else 0

@@ -1,23 +1,14 @@
-"""The one training pipeline: a run is a plan of models; the plan is trained once, then each fold is tuned,
-checkpointed, tested and written.
-
-plan   for each fold still to do, the config's model, data module and trainer (``lightning_cli.instantiate``:
-       the same parse, seed and checks as every command) and the models to train: the final model and, when
-       the decision rule has something to tune, ``tuning.k_inner`` inner models on the inner folds of its
-       training set (``inner_plan``: the one place that decides it).
-train  every model of the plan in lockstep (``manipred.training.lockstep``) when all of them declare support
-       and ``--lockstep`` is not false, else one Lightning fit each; chosen once per plan and said in one line.
-tune   the decision rule on the inner models' out-of-fold predictions (the training fold only).
-test   model.ckpt, the test on the held-out fold, metrics.json, report.md, plots, then ``fold.done``.
+"""The one training pipeline: a run is a plan of models (per fold still to do: the final model and, when the
+decision rule has something to tune, ``tuning.k_inner`` inner models); the plan is trained once, in lockstep
+when every model supports it, else one Lightning fit each; then each fold is tuned on its inner models'
+out-of-fold predictions, checkpointed, tested and written, and marked ``fold.done`` (never redone).
 
 ``fit`` is a plan of one fold, ``crossval`` of many: the same code. A model's result depends on its config,
-data and seed only, not on the engine's neighbours (lockstep is bit-for-bit neighbour-independent). A fold
-with ``fold.done`` is never redone; a Lightning fit killed mid-way resumes from its ``checkpoints/last.ckpt``.
+data and seed only, not on the engine's neighbours.
 """
 from __future__ import annotations
 
 import contextlib
-import copy
 import sys
 import time
 from dataclasses import dataclass, field
@@ -26,12 +17,22 @@ from pathlib import Path
 import lightning as L
 import torch
 
+from manipred.core.contract import save_predictions
+from manipred.core.errors import ConfigError
 from manipred.core.io import atomic_path, write_json
-from manipred.training import lockstep
-from manipred.training.aggregate import DONE
+from manipred.core.registry import plain
+from manipred.decision import UNTUNED_FALLBACK, build
+from manipred.decision import tuning as tuning_mod
+from manipred.models.curve import still_rising
+from manipred.models.module import check_force_stage_spec
+from manipred.training import inner_cv, lockstep
+from manipred.training.aggregate import DONE, aggregate_runs
+from manipred.training.lightning_cli import (detached_copy, instantiate, parse_config, run_lightning, seed_of,
+                                             summary_line, tuning_settings, write_run)
+from manipred.training.loggers import crossval_group
+from manipred.training.parsing import split_options
 
 NOTHING_TO_TUNE, NO_ACTION_HEAD = "nothing to tune", "no action head"  # why no inner models (inner_plan)
-
 
 
 @dataclass
@@ -52,8 +53,6 @@ class Fold:
 
 def inner_plan(spec, tcfg, model, dm) -> str | None:
     """Why fit trains no inner models for the decision tuning (None: it trains ``tcfg.k_inner`` of them)."""
-    from manipred.decision import build
-
     rule = build(spec)
     if not rule.needs_tuning and tcfg.calibration == "none":
         return NOTHING_TO_TUNE
@@ -67,9 +66,6 @@ def inner_plan(spec, tcfg, model, dm) -> str | None:
 def plan_fold(argv: list[str], name: str | None, fdir: Path, resume: str | None = None,
               seed: int | None = None) -> Fold:
     """The fold's CLI objects and models, built (never trained): before any training of the plan starts."""
-    from manipred.training.inner_cv import inner_folds
-    from manipred.training.lightning_cli import detached_copy, instantiate, tuning_settings
-
     fold_arg = [f"--data.fold={name}"] if name is not None else []
     seed_arg = [f"--seed_everything={seed}"] if seed is not None else []
     cli = instantiate([*argv, *fold_arg, *seed_arg, f"--trainer.default_root_dir={fdir}"])
@@ -78,7 +74,7 @@ def plan_fold(argv: list[str], name: str | None, fdir: Path, resume: str | None 
     dm.setup("fit")
     if hasattr(model, "check_data"):
         model.check_data(dm)
-    untrained = detached_copy(model, trainer)
+    untrained = detached_copy(model, trainer, dm)
     _build(model, dm)
     fold = Fold(name, fdir, seed, cli, lockstep.Job(model, dm.train_items, dm.seed, trainer.max_epochs, dm.batch_size,
                                               f"{name or 'fit'}: final"), resume=resume)
@@ -87,8 +83,8 @@ def plan_fold(argv: list[str], name: str | None, fdir: Path, resume: str | None 
     spec, tcfg, seed = fold.tuning = tuning_settings(cli.config)
     if inner_plan(spec, tcfg, model, dm) is None:
         items = dm.train_items
-        for i, (tr, te) in enumerate(inner_folds(items, tcfg.k_inner, seed)):
-            m = copy.deepcopy(untrained)
+        for i, (tr, te) in enumerate(inner_cv.inner_folds(items, tcfg.k_inner, seed)):
+            m = detached_copy(untrained, trainer, dm)
             _build(m, dm)
             job = lockstep.Job(m, [items[j] for j in tr], dm.seed, tcfg.max_epochs or trainer.max_epochs,
                                dm.batch_size, f"{name or 'fit'}: inner {i}")
@@ -119,8 +115,6 @@ def engine(folds: list[Fold], mode: bool | None) -> tuple[str, str]:
     turned off; a checkpoint to continue from needs Lightning's loop."""
     if mode is False:
         if any(f.lockstep_resume for f in folds):
-            from manipred.core.errors import ConfigError
-
             raise ConfigError(f"--ckpt_path {folds[0].lockstep_resume}: trained in lockstep, it continues in lockstep "
                               f"(leave out --lockstep false)")
         return "lightning", "--lockstep false"
@@ -130,8 +124,6 @@ def engine(folds: list[Fold], mode: bool | None) -> tuple[str, str]:
         reason = lockstep.why_not(f.final.module, f.cli.trainer, f.cli.datamodule)
         if reason:
             if any(g.lockstep_resume for g in folds):
-                from manipred.core.errors import ConfigError
-
                 raise ConfigError(f"--ckpt_path {f.lockstep_resume or folds[0].lockstep_resume}: trained in lockstep, it "
                                   f"continues in lockstep, which this run cannot use ({reason})")
             return "lightning", reason
@@ -156,7 +148,8 @@ def train(folds: list[Fold], kind: str) -> None:
             raise KeyboardInterrupt
         f.final.optimizer = trainer.optimizers[0] if trainer.optimizers else None
         for job, _ in f.inner:
-            _fit_inner(job, f)
+            trainer = _inner_trainer(f.cli.trainer, job.epochs)
+            trainer.fit(job.module, datamodule=inner_cv.InnerData(f.cli.datamodule, job.items, []))
         f.seconds = time.perf_counter() - t0
 
 
@@ -166,13 +159,6 @@ def _inner_trainer(outer, epochs: int | None = None) -> L.Trainer:
                      deterministic=torch.are_deterministic_algorithms_enabled(), logger=False,
                      enable_checkpointing=False, enable_progress_bar=False, enable_model_summary=False,
                      num_sanity_val_steps=0, limit_val_batches=0)
-
-
-def _fit_inner(job: lockstep.Job, f: Fold) -> None:
-    from manipred.training.inner_cv import InnerData
-
-    trainer = _inner_trainer(f.cli.trainer, job.epochs)
-    trainer.fit(job.module, datamodule=InnerData(f.cli.datamodule, job.items, []))
 
 
 def _log_history(f: Fold) -> None:
@@ -204,10 +190,6 @@ def save_checkpoint(f: Fold, kind: str, path: Path) -> None:
 
 def tune(f: Fold) -> tuple[dict, list]:
     """(the decision record stored in the checkpoint, the out-of-fold predictions it was tuned on)."""
-    from manipred.decision import UNTUNED_FALLBACK, build
-    from manipred.decision import tuning as tuning_mod
-    from manipred.training.inner_cv import InnerData
-
     spec, tcfg, _ = f.tuning
     rule = build(spec)
     why = inner_plan(spec, tcfg, f.final.module, f.cli.datamodule)
@@ -224,7 +206,7 @@ def tune(f: Fold) -> tuple[dict, list]:
     preds = []
     for job, held_out in f.inner:
         trainer = _inner_trainer(f.cli.trainer)
-        trainer.test(job.module, datamodule=InnerData(f.cli.datamodule, job.items, held_out), verbose=False)
+        trainer.test(job.module, datamodule=inner_cv.InnerData(f.cli.datamodule, job.items, held_out), verbose=False)
         preds += list(job.module.test_predictions)
     tuned, info = tuning_mod.tune(rule, preds, tcfg)
     s = info["on_tuning_data"]
@@ -236,14 +218,9 @@ def tune(f: Fold) -> tuple[dict, list]:
 
 def finish(f: Fold, kind: str) -> dict:
     """Tune, checkpoint, test and write one trained fold; then mark it done."""
-    from manipred.core.contract import save_predictions
-    from manipred.training.lightning_cli import summary_line, write_run
-
     t0 = time.perf_counter()
     model, trainer, dm = f.final.module, f.cli.trainer, f.cli.datamodule
     if kind == "lockstep":  # what a Lightning fit logs and warns of at its end
-        from manipred.models.curve import still_rising
-
         _log_history(f)
         msg = still_rising(f.final.history)
         if msg:
@@ -255,7 +232,7 @@ def finish(f: Fold, kind: str) -> dict:
     save_checkpoint(f, kind, f.dir / "model.ckpt")
     trainer.test(model, datamodule=dm, verbose=False)
     for p in model.test_predictions:  # the (fold, seed) unit each prediction belongs to, for intervals
-        p.meta = {**(p.meta or {}), "fold": f.name or dm.fold_name, "seed": _seed_of(f)}
+        p.meta = {**(p.meta or {}), "fold": f.name or dm.fold_name, "seed": seed_of(f.cli.config)}
     steps = f.final.epochs * f.final.batches if kind == "lockstep" else trainer.global_step
     metrics = write_run(f.cli, model, "fit", step=steps)
     print(summary_line(metrics, f.dir))
@@ -267,9 +244,6 @@ def finish(f: Fold, kind: str) -> dict:
 def fit(argv: list[str]) -> int:
     """``manipred fit``: train the config's training fold (final model and the decision tuning's inner
     models), tune, test on the held-out fold and write the results."""
-    from manipred.training.parsing import split_options
-    from manipred.training.lightning_cli import parse_config, run_lightning
-
     if any(a in ("-h", "--help") or a.startswith("--print_config") for a in argv):
         return run_lightning(["fit", *argv])
     cfg = parse_config(["fit", *argv])
@@ -285,8 +259,6 @@ def fit(argv: list[str]) -> int:
         (d / DONE).unlink(missing_ok=True)  # fit always trains (crossval keeps its folds' markers)
     run(argv, todo, cfg, resume=resume)
     if len(todo) > 1:
-        from manipred.training.aggregate import aggregate_runs
-
         aggregate_runs(out, todo, cfg, f"manipred fit: {len(todo)} seeds ({out.name})")
     return 0
 
@@ -294,10 +266,6 @@ def fit(argv: list[str]) -> int:
 def train_force_stage(cfg) -> None:
     """V+F: if the force stage's checkpoint (``model.init_args.force_stage.ckpt``) does not exist, ``fit`` its
     ``config`` with the run directory at the checkpoint's folder, before the action model is built."""
-    from manipred.core.errors import ConfigError
-    from manipred.core.registry import plain
-    from manipred.models.module import check_force_stage_spec
-
     init = cfg.model.get("init_args") if hasattr(cfg.model, "get") else None
     spec = plain(init.get("force_stage")) if init is not None and init.get("force_stage") is not None else None
     if spec is None:
@@ -315,24 +283,16 @@ def train_force_stage(cfg) -> None:
         raise ConfigError(f"model.init_args.force_stage: training {stage_cfg} did not produce {ckpt} (name it model.ckpt)")
 
 
-def _seed_of(f: Fold) -> int:
-    seed = f.cli.config.get("seed_everything")
-    return int(seed) if isinstance(seed, int) and not isinstance(seed, bool) else 0
-
-
 def units(cfg, folds: list[tuple[str | None, Path]]) -> list[tuple[str | None, int | None, Path]]:
     """(fold, seed, run dir) of every model to report: each fold once per seed of ``--seeds N`` (seeds
     ``seed_everything``, +1, ...). One seed keeps the folds' own run directories."""
     n = cfg.get("seeds")
     n = 1 if n is None else n
     if not isinstance(n, int) or isinstance(n, bool) or n < 1:
-        from manipred.core.errors import ConfigError
-
         raise ConfigError(f"seeds: {n!r}: expected a whole number >= 1")
     if n == 1:
         return [(name, None, d) for name, d in folds]
-    base = cfg.get("seed_everything")
-    base = int(base) if isinstance(base, int) and not isinstance(base, bool) else 0
+    base = seed_of(cfg)
     return [(name, base + k, d / "seeds" / f"seed_{base + k}") for k in range(n) for name, d in folds]
 
 
@@ -340,8 +300,6 @@ def run(argv: list[str], folds: list[tuple[str | None, int | None, Path]], cfg, 
         group: str | None = None) -> str | None:
     """Plan, train and finish the units ``(fold, seed, run dir)`` without ``fold.done`` (``cfg``: fit's parsed
     config of ``argv``); the engine used (None: nothing to do)."""
-    from manipred.training.loggers import crossval_group
-
     todo = [(name, seed, d) for name, seed, d in folds if not (d / DONE).is_file()]
     if not todo:
         return None
