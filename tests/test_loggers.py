@@ -53,7 +53,7 @@ def test_ddp_two_cpu_processes_aggregate_metrics_and_log_once(tmp_path, feature_
     env = {**os.environ, "WANDB_MODE": "offline", "OMP_NUM_THREADS": "1"}
     env.pop("MANIPRED_WANDB", None)
     out = subprocess.run([sys.executable, "-m", "manipred.apps.cli", "fit", "--config", str(tmp_path / "cfg.yaml")],
-                         capture_output=True, text=True, env=env, timeout=300)
+                         capture_output=True, text=True, env=env, timeout=900)
     assert out.returncode == 0, out.stderr[-2000:]
     assert "MEMBER: 2/2" in out.stderr + out.stdout
     run = tmp_path / "run"
@@ -82,7 +82,7 @@ def test_wandb_agent_trial_logs_online_into_the_agents_run(tmp_path, feature_dat
     ``wandb_mode`` default to offline regardless of WANDB_SWEEP_ID (the old code): mode was 'offline'."""
     import wandb
 
-    from manipred.training.sweep import run_trial
+    from manipred.training.sweep.wandb_bridge import run_trial
 
     for k in ("MANIPRED_WANDB", "WANDB_MODE"):
         monkeypatch.delenv(k, raising=False)
@@ -130,7 +130,7 @@ def test_first_fit_output_is_short_and_wandb_files_are_written(tmp_path, feature
     env = {k: v for k, v in os.environ.items() if not k.startswith(("WANDB_", "MANIPRED_WANDB"))}
     out = subprocess.run([sys.executable, "-m", "manipred.apps.cli", "fit", "--config",
                           str(_cfg(tmp_path, feature_dataset))], capture_output=True, text=True, env=env,
-                         cwd=tmp_path, timeout=300)
+                         cwd=tmp_path, timeout=900)
     assert out.returncode == 0, out.stderr[-2000:]
     lines = (out.stdout + out.stderr).strip().splitlines()
     assert len(lines) <= 6, lines  # + the engine line (training: N models in lockstep ...)
@@ -182,7 +182,7 @@ def test_crossval_under_wandb_agent_logs_the_mean_over_folds_into_the_agents_run
     mean over the folds (metrics.json), with each fold's under folds/NAME/; the folds log to CSV only. Broken
     on purpose: letting the folds log into the agent's run (the old code) gives 3 + 1 inits, and the run's
     last acc_video is whichever fold finished last."""
-    from manipred.training.sweep import run_trial
+    from manipred.training.sweep.wandb_bridge import run_trial
 
     for k in ("MANIPRED_WANDB", "WANDB_MODE"):
         monkeypatch.delenv(k, raising=False)

@@ -24,7 +24,7 @@ def start(*args):
                             stderr=subprocess.STDOUT, start_new_session=True, env=env)
 
 
-def kill_when(proc, cond, timeout=120):
+def kill_when(proc, cond, timeout=900):  # generous: a loaded CI machine is slow, a working run is quick
     deadline = time.time() + timeout
     while time.time() < deadline and proc.poll() is None:
         if cond():

@@ -5,8 +5,12 @@ import json
 import shutil
 from pathlib import Path
 
-from manipred.core.contract import load_predictions, save_predictions
-from manipred.core.io import write_json, write_text
+from manipred.core.contract import load_predictions
+from manipred.evaluation.folds import aggregate
+from manipred.evaluation.results import write_outputs
+from manipred.evaluation.stats import crossval_ci95, seed_summary
+from manipred.training.lightning_cli import summary_line
+from manipred.training.loggers import log_crossval_metrics
 
 DONE = "fold.done"  # a unit's run directory is finished: never trained again
 SCALARS = ("acc_frame", "acc_video", "acc_video_macro", "auc_observed", "earliness", "hm", "force_mae", "force_rmse")
@@ -20,19 +24,9 @@ def _fold_seconds(done: Path) -> float | None:
         return None
 
 
-
 def aggregate_runs(out: Path, todo: list, cfg, title: str) -> dict:
-    """OUT/metrics.json, report.md, plots/ and predictions.npz over the finished (fold, seed) run directories
-    ``todo``: the mean over them (and, with several seeds, ``n_seeds``, ``per_seed`` and the mean over seeds),
-    with ``ci95`` from a bootstrap over the units and their sequences."""
-    from manipred.evaluation.folds import aggregate
-    from manipred.evaluation.plots import clear_figures, plot_all
-    from manipred.evaluation.report import render_report
-    from manipred.evaluation.stats import crossval_ci95, seed_summary
-    from manipred.training.lightning_cli import summary_line
-    from manipred.training.loggers import log_crossval_metrics
-
-    plots = cfg.get("plots", True)
+    """OUT's results over the finished (fold, seed) run directories ``todo``: the mean over them (with several
+    seeds also the mean over seeds), with ``ci95`` from a bootstrap over the units and their sequences."""
     per_unit, rows, all_preds = {}, {}, []
     for name, seed, d in todo:
         m = json.loads((d / "metrics.json").read_text())
@@ -48,17 +42,11 @@ def aggregate_runs(out: Path, todo: list, cfg, title: str) -> dict:
         agg.update(seed_summary(per_unit))
     agg["folds"] = rows
     agg.update(crossval_ci95(agg, all_preds, per_unit))
-    write_json(out / "metrics.json", agg)
-    save_predictions(all_preds, out / "predictions.npz")
-    if plots:
-        plot_all(all_preds, agg, out / "plots")
-    else:
-        clear_figures(out / "plots")
     cfgs = sorted(todo[0][2].glob("lightning_logs/version_*/config.yaml"))
     if cfgs:
         shutil.copyfile(cfgs[-1], out / "config.yaml")
     config_text = (out / "config.yaml").read_text() if (out / "config.yaml").is_file() else None
-    write_text(out / "report.md", render_report(agg, title, config_text, plots))
+    write_outputs(all_preds, agg, out, title, config_text, cfg.get("plots", True))
     log_crossval_metrics(agg, out)
     print(summary_line(agg, out))
     return agg

@@ -6,13 +6,12 @@ from typing import Any
 
 from manipred.core.errors import ConfigError
 from manipred.core.registry import import_path, plain
+from manipred.decision import build
 
 
 def check_values(cfg) -> None:
-    """Dry-build what can be built without data: the model's parts, through the model class's own
-    ``check_values(init_args, where)`` (ManipulationModule: encoder, heads, optimizer; BaselineModule: the
-    baseline; a plugin's model may define one), and the decision rule. A value a constructor rejects is one
-    line naming its key (``model.init_args.optimizer: lr=-1.0: Invalid learning rate: -1.0``)."""
+    """Dry-build what can be built without data (the model's parts through its class's ``check_values(init_args,
+    where)``, and the decision rule), so a value a constructor rejects fails in one line naming its key."""
     model = plain(cfg.get("model")) if "model" in cfg else None
     if isinstance(model, dict) and isinstance(model.get("class_path"), str):
         try:
@@ -24,8 +23,6 @@ def check_values(cfg) -> None:
             hook(dict(model.get("init_args") or {}), "model.init_args")
     decision = cfg.get("decision") if "decision" in cfg else None
     if decision is not None:
-        from manipred.decision import build
-
         build(plain(decision), where="decision")
 
 
@@ -40,9 +37,8 @@ def trains_nothing(cfg) -> str | None:
 
 
 def check_training(cfg, subcommand: str | None) -> None:
-    """``fit`` (or a fit's instantiation, no subcommand) that would train nothing fails in one line: its
-    metrics would be the initial weights' and look like a result. ``eval_untrained: true`` asks for exactly
-    that (the report then says so in its first line)."""
+    """A fit (or a fit's instantiation, no subcommand) that would train nothing fails in one line, since its
+    metrics would look like a result; ``eval_untrained: true`` asks for exactly that."""
     if subcommand not in ("fit", None):
         return
     zero = trains_nothing(cfg)

@@ -1,18 +1,7 @@
-"""The inner folds the decision rule is tuned on, inside the training fold only.
-
-The training fold is split into ``tuning.k_inner`` inner folds (grouped by subject when there are enough
-subjects, else stratified by class, else plain k-fold; shuffled with the run's seed). For each inner fold a
-fresh copy of the *untrained* model (the same class and arguments, so any model or baseline works through the
-same contract) is trained on the other inner folds, as one more model of the run's plan
-(``manipred.training.pipeline``), and predicts the held-out one. The out-of-fold predictions of the whole training fold
-are what ``manipred.decision.tuning.tune`` sees; the test fold is never touched. A rule with nothing to tune
-(``stable``, or every parameter given) and no calibration trains nothing.
-
-Cost: k_inner extra fits on (k_inner − 1)/k_inner of the training data each (about twice the fit for
-k_inner = 3); ``tuning.max_epochs`` shortens the inner fits.
+"""The inner folds the decision rule is tuned on, inside the training fold only: a fresh copy of the untrained
+model per inner fold, trained on the others, predicts the held-out one (the test fold is never touched).
 """
 from __future__ import annotations
-
 
 import lightning as L
 import numpy as np

@@ -1,14 +1,9 @@
 """Lockstep: the models of a plan trained in one process, one optimiser step of every model at a time.
 
-Each model keeps its own items, its own ``EpochShuffle(n, seed)`` batch order, its own network, heads, loss
-and optimiser (the module's own ``configure_optimizers``), exactly as its Lightning fit would. What is shared
-is only the encoder's heavy part, which runs for all models at once through the encoder's declared
-``stacked_forward`` (the compiled kernel: one model per thread, each model summing over its own frames). A
-model's arithmetic is therefore its own: it trains to the same weights whether it is trained alone or with
-others, whatever their number, order or lengths (``tests/test_lockstep.py`` checks it bit for bit).
-
-A model whose batches have all run leaves the stack. Used by ``manipred.training.pipeline`` when every model of the
-plan supports it (``why_not``) and the device is the CPU.
+Each model keeps its own items, batch order, network, heads, loss and optimiser, exactly as its Lightning fit
+would; only the encoder's heavy part runs for all models at once (the encoder's ``stacked_forward``, each model
+summing over its own frames). So a model trains to the same weights alone or with any others
+(``tests/test_lockstep.py`` checks it bit for bit).
 """
 from __future__ import annotations
 

@@ -1,15 +1,9 @@
-"""Default loggers: a CSV log always, and W&B offline unless the user asks otherwise (no network call
-unless ``WANDB_MODE=online``, or a ``wandb agent`` trial). ``WANDB_MODE=disabled`` (or ``MANIPRED_WANDB=0``)
-leaves W&B out.
+"""Default loggers: a CSV log always, and W&B offline (no network call unless ``WANDB_MODE=online`` or a
+``wandb agent`` trial); ``WANDB_MODE=disabled`` or ``MANIPRED_WANDB=0`` leaves W&B out. W&B prints nothing
+itself but one line saying where the run's files are.
 
-W&B is quiet: its own console output (banner, run history, summary, git and deprecation notices) is
-silenced, and one line says where the run's files are and how to upload them. Under ``wandb agent``
-(``WANDB_SWEEP_ID`` set) a trial logs online into the agent's run (``WANDB_RUN_ID``), so the sweep
-controller receives the metric.
-
-A crossval is one W&B group named after its run directory: a run per fold (named after the fold's folder,
-e.g. ``subject_s01``) and a ``crossval`` run holding the aggregate, under the same names as the crossval's
-metrics.json. Under ``wandb agent`` the aggregate goes into the agent's run and the folds log to CSV only: the
+A crossval is one W&B group named after its run directory: a run per fold and a ``crossval`` run with the
+aggregate. Under ``wandb agent`` the aggregate goes into the agent's run and the folds log to CSV only, so the
 sweep's metric is the mean over the folds, never the value of whichever fold finished last.
 """
 from __future__ import annotations
@@ -53,9 +47,8 @@ def _quiet_settings():
 
 
 class QuietWandbLogger(WandbLogger):
-    """Lightning's ``WandbLogger`` without console chatter: no deprecated ``anonymous`` setting is passed,
-    the run directory exists before W&B looks for a git repository from it, and W&B prints nothing itself
-    (``finish_wandb`` prints the one line that matters)."""
+    """Lightning's ``WandbLogger`` without console chatter (no deprecated ``anonymous`` setting; the run directory
+    made before W&B looks for a git repository from it; W&B's own output off, ``finish_wandb`` prints one line)."""
 
     def __init__(self, *args, offline: bool = False, group: str | None = None, **kwargs) -> None:
         # The mode goes to wandb.init itself: Lightning's ``offline`` would set WANDB_MODE for the whole
@@ -90,11 +83,15 @@ def default_logger_specs(run_dir: str | Path) -> list[Namespace]:
 
 def crossval_group_name(out: str | Path) -> str:
     """A crossval's W&B group: its run directory, relative to the working directory where it is inside it."""
-    out = Path(out).absolute()
+    return str(_from_cwd(out))
+
+
+def _from_cwd(path: str | Path) -> Path:
+    path = Path(path).absolute()
     try:
-        return str(out.relative_to(Path.cwd()))
+        return path.relative_to(Path.cwd())
     except ValueError:
-        return str(out)
+        return path
 
 
 def _scalars(d: dict, prefix: str = "") -> dict[str, float]:
@@ -127,11 +124,8 @@ def log_crossval_metrics(metrics: dict, out: str | Path) -> None:
     run = wandb.init(**kw)
     try:
         run.log(flat)
-        line = sync_line(run)
     finally:
-        wandb.finish()
-    if line:
-        print(line)
+        _finish(run)
 
 
 def log_final_metrics(trainer, metrics: dict, step: int | None = None) -> None:
@@ -150,22 +144,24 @@ def finish_wandb(trainer) -> None:
             logger.finalize("success")
             import wandb
 
-            run = wandb.run
-            if run is not None:
-                line = sync_line(run)
-                wandb.finish()
-                if line:
-                    print(line)
+            if wandb.run is not None:
+                _finish(wandb.run)
+
+
+def _finish(run) -> None:
+    """Close the W&B run, then say where its files are."""
+    import wandb
+
+    line = sync_line(run)
+    wandb.finish()
+    if line:
+        print(line)
 
 
 def sync_line(run) -> str:
     """One line: where an offline run's files are and how to upload them, or the online run's address."""
     if run.settings.mode == "offline" or getattr(run, "offline", False):
-        folder = Path(run.dir).parent  # RUN/wandb/offline-run-*/files -> the folder `wandb sync` takes
-        try:
-            folder = folder.relative_to(Path.cwd())
-        except ValueError:
-            pass
+        folder = _from_cwd(Path(run.dir).parent)  # RUN/wandb/offline-run-*/files -> the folder `wandb sync` takes
         return f"W&B: offline run saved; upload it with: wandb sync {folder}"
     url = getattr(run, "url", None)
     return f"W&B: logged to {url}" if url else ""

@@ -1,11 +1,6 @@
-"""Lightning strategy tweaks the CLI applies: DDP for modules without trainable parameters.
-
-``DistributedDataParallel`` refuses a module with no parameter that requires a gradient ("DistributedDataParallel
-is not needed when ..."), which is what a classical baseline (``BaselineModule``: SVM, HMM) is. There is nothing
-to reduce, so ``ParameterFreeDDPStrategy`` skips the wrapper for such a module and only synchronises its buffers
-from rank 0, exactly what Lightning's own ``DDPStrategy`` does outside fitting; processes, samplers and
-collectives are Lightning's. A module with trainable parameters is wrapped as usual, so for the networks the
-strategy is Lightning's ``ddp``. ``manipred fit --trainer.strategy ddp`` selects it (see ``lightning_cli``).
+"""``ParameterFreeDDPStrategy`` (``--trainer.strategy ddp``): Lightning's ``ddp``, except that a module with no
+trainable parameter (a classical baseline), which ``DistributedDataParallel`` refuses, is not wrapped: only its
+buffers are synchronised from rank 0, as ``DDPStrategy`` does outside fitting.
 """
 from __future__ import annotations
 
