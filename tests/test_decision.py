@@ -239,7 +239,7 @@ def test_tuning_picks_the_best_candidate(brute_force, objective, alpha):
     preds, summaries = brute_force
     cfg = TuningConfig(objective=objective, alpha=alpha, select="best")
     tuned, info = tune(build("threshold"), preds, cfg)
-    def score(s):  # written out here, independent of TuningConfig.score
+    def score(s):  # written out here, independent of TuningConfig.score_of
         return s["hm"] if objective == "hm" else -(alpha * (1 - s["acc"]) + (1 - alpha) * s["earliness"])
 
     scores = [score(s) for s in summaries]

@@ -1,24 +1,10 @@
-"""The decision-rule contract: one sequence's per-frame probabilities in (T×C, causal), (decision frame, label) out.
+"""The decision-rule contract: one sequence's causal per-frame probabilities (T×C) in, (frame, label) out.
 
-Every rule is a *confidence streak*: at each valid frame it computes a label (the argmax) and a confidence
-from the rows seen so far; it commits at the first frame where the label has been the same, with confidence
-``>= threshold``, over the last ``k`` valid frames (that frame included), and at least ``min_frames`` frames
-have been seen (the *time gate*, in frames: 0 = none; streaming does not know T, so the gate is in frames, tuned
-as a fraction of the typical training length). Rules differ only in the confidence
-(``stable``: top probability; ``threshold``: top probability, margin or 1 − normalised entropy; ``teaser``: a
-second-tier classifier's probability that the first tier is right) and in how their parameters are tuned.
-
-One implementation serves both uses:
-
-* online, ``rule.stream()`` gives a ``DecisionStream``; ``update(probs_t, valid)`` feeds one frame;
-* offline, ``rule.decide(probs, mask)`` feeds every row of the sequence to a fresh ``DecisionStream``.
-
-So a streaming decision equals the offline one by construction (and ``tests/test_decision.py`` checks it).
-Frames with ``valid`` False are skipped: they neither extend nor break a streak. A decision is sticky.
-
-Temperature. ``temperature`` (default 1, fitted by ``manipred.decision.calibration``) rescales the
-probabilities before the confidence is computed: ``p_T ∝ p^(1/T)`` (zeros stay zero, the argmax is unchanged).
-It changes when a rule commits, never which label a frame predicts.
+Every rule is a *confidence streak*: it commits at the first valid frame where the argmax label has been the
+same, with confidence ``>= threshold``, over the last ``k`` valid frames, once ``min_frames`` frames were seen
+(in frames: streaming does not know T). Rules differ only in the confidence and its tuning. Online
+(``stream()``) and offline (``decide``) share ``DecisionStream.advance``, so they agree by construction. Invalid
+frames neither extend nor break a streak. ``temperature`` (``p_T ∝ p^(1/T)``) changes when, never what.
 """
 from __future__ import annotations
 
@@ -33,8 +19,7 @@ from manipred.core.errors import ConfigError
 
 @dataclass(frozen=True)
 class Decision:
-    """Outcome for one sequence: ``frame`` (None: never committed) and ``label`` (class index; when never
-    committed, the argmax of the last valid frame, or None if no frame was valid)."""
+    """``frame`` (None: never committed) and ``label`` (if never committed, the last valid frame's argmax or None)."""
 
     frame: int | None
     label: int | None
@@ -71,25 +56,24 @@ def _check_float(name: str, v: Any, low: float = -math.inf, high: float = math.i
 
 
 class DecisionRule:
-    """Base class of the registered ``decision`` rules (see the module docstring for the contract).
-
-    Subclasses set ``name``, ``tunable`` (the parameters the tuner searches when left ``None``),
-    ``curve_param`` (the parameter the accuracy–earliness curve sweeps) and implement ``confidence``,
-    ``params`` and ``candidates``; a rule with a learnt part (``teaser``) also implements ``fit``.
-    """
+    """Base of the registered ``decision`` rules. Subclasses set ``name``, ``tunable`` (what the tuner searches
+    when left None), ``curve_param`` (what the accuracy–earliness curve sweeps), ``max_threshold`` and implement
+    ``confidence``, ``params`` and ``candidates``; a rule with a learnt part (``teaser``) also ``fit``."""
 
     name = "?"
     tunable: tuple[str, ...] = ()
     curve_param = "threshold"
+    max_threshold = 1.01  # above every confidence: never commit, decide on the last frame
 
     def __init__(self, k: int | None, threshold: float | None, temperature: float = 1.0,
                  min_frames: int | None = 0) -> None:
         self.k = None if k is None else _check_int("k", k)
-        self.threshold = None if threshold is None else float(threshold)
+        self.threshold = None if threshold is None else _check_float("threshold", threshold, 0.0, self.max_threshold)
         self.temperature = _check_float("temperature", temperature, 1e-3, 1e3)
+        if min_frames is None and k is not None and threshold is not None:
+            min_frames = 0  # a spec from before the time gate (e.g. an old checkpoint): no gate
         self.min_frames = None if min_frames is None else _check_int("min_frames", min_frames, 0)
 
-    # -- the contract ------------------------------------------------------------------------------
     def confidence(self, probs: np.ndarray, t0: int = 0) -> np.ndarray:
         """Confidence of rows ``probs`` (n×C, already temperature-scaled) that are frames ``t0 .. t0+n-1``."""
         raise NotImplementedError
@@ -117,7 +101,6 @@ class DecisionRule:
                 break
         return s.result()
 
-    # -- parameters --------------------------------------------------------------------------------
     def params(self) -> dict[str, Any]:
         """Every parameter as plain JSON (what the checkpoint stores; ``build`` takes it back)."""
         return {"k": self.k, "threshold": self.threshold, "temperature": self.temperature,
@@ -157,11 +140,8 @@ class DecisionRule:
 
 
 class DecisionStream:
-    """The incremental state of one rule on one sequence: ``update(probs_t, valid)`` per frame.
-
-    After each update: ``t`` (frames fed), ``label``/``conf`` (this frame's label and confidence, also after
-    the decision, for display), ``frame``/``decision_label`` (the sticky decision, None until committed) and
-    ``converged``."""
+    """One rule on one sequence, a frame per ``update``: ``t`` (frames fed), ``conf`` (the last valid frame's
+    confidence, also after the decision, for display), ``frame``/``decision_label`` (None until committed)."""
 
     def __init__(self, rule: DecisionRule) -> None:
         self.rule = rule
@@ -169,6 +149,7 @@ class DecisionStream:
         self.reset()
 
     def reset(self) -> None:
+        """Back to before the first frame (a new sequence)."""
         self.t = -1
         self.run, self.last = 0, -1
         self.frame: int | None = None
@@ -187,7 +168,7 @@ class DecisionStream:
         return self.advance(int(labels[0]), float(conf[0]), bool(valid))
 
     def advance(self, label: int, conf: float, valid: bool = True) -> bool:
-        """The streak step shared by ``update`` and ``DecisionRule.decide`` (label/confidence precomputed)."""
+        """The streak step shared by ``update`` and ``DecisionRule.decide``."""
         self.t += 1
         if not valid:
             return self.converged
@@ -205,6 +186,4 @@ class DecisionStream:
         return self.converged
 
     def result(self) -> Decision:
-        if self.frame is not None:
-            return Decision(self.frame, self.decision_label)
-        return Decision(None, self.last_valid_label)
+        return Decision(self.frame, self.last_valid_label if self.frame is None else self.decision_label)

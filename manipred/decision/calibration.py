@@ -1,23 +1,12 @@
-"""Temperature scaling of per-frame probabilities, fitted on (inner, out-of-fold) training predictions.
-
-``fit_temperature`` picks T minimising the mean negative log-likelihood of the true class over all valid
-frames of labelled sequences, for ``p_T ∝ p^(1/T)`` (``base.scale_temperature``); T is searched on a
-log-spaced grid 0.05..20 and refined with a bounded scalar minimisation (deterministic)."""
+"""Temperature scaling (``p_T ∝ p^(1/T)``) fitted on out-of-fold training predictions: T minimises the mean
+NLL of the true class over the valid frames, on a log grid 0.05..20 refined by bounded minimisation."""
 from __future__ import annotations
 
 import numpy as np
 
 from manipred.decision.base import scale_temperature
+from manipred.decision.outcomes import scorable
 from manipred.core.errors import DataError
-
-
-def _frames(preds: list) -> tuple[np.ndarray, np.ndarray]:
-    seqs = [p for p in preds if 0 <= p.target < len(p.class_names) and p.mask.any()]
-    if not seqs:
-        raise DataError("temperature scaling: no labelled sequence to fit on")
-    P = np.concatenate([p.probs[p.mask] for p in seqs])
-    y = np.concatenate([np.full(int(p.mask.sum()), p.target) for p in seqs])
-    return P, y
 
 
 def nll(P: np.ndarray, y: np.ndarray, temperature: float) -> float:
@@ -28,7 +17,11 @@ def nll(P: np.ndarray, y: np.ndarray, temperature: float) -> float:
 def fit_temperature(preds: list) -> float:
     from scipy.optimize import minimize_scalar
 
-    P, y = _frames(preds)
+    seqs = scorable(preds)
+    if not seqs:
+        raise DataError("temperature scaling: no labelled sequence to fit on")
+    P = np.concatenate([p.probs[p.mask] for p in seqs])
+    y = np.concatenate([np.full(int(p.mask.sum()), p.target) for p in seqs])
     grid = np.exp(np.linspace(np.log(0.05), np.log(20.0), 41))
     losses = [nll(P, y, t) for t in grid]
     i = int(np.argmin(losses))

@@ -1,10 +1,7 @@
-"""Decision outcomes of a rule over many sequences: accuracy, earliness and their harmonic mean.
-
-Definitions (shared by the tuner and the evaluator): the decision of a sequence is ``rule.decide(probs,
-mask)``; it is right when ``class_names[label] == class_names[target]``; earliness is ``(frame + 1) / T``
-(T = the sequence's frame count), and 1.0 for a sequence never committed (which is then scored with the label
-of its last valid frame). ``hm`` is the harmonic mean of accuracy and 1 − earliness (0 when both are 0).
-Only labelled sequences with at least one valid frame count.
+"""Decision outcomes of a rule over many sequences, the one definition for the tuner and the evaluator: right when
+``class_names[label] == class_names[target]``; earliness ``(frame + 1) / T``, 1.0 when never committed (then
+scored with the last valid frame's label); ``hm`` the harmonic mean of accuracy and 1 − earliness. Only labelled
+sequences with a valid frame count (``scorable``).
 """
 from __future__ import annotations
 
@@ -34,12 +31,8 @@ def outcome(p, frame: int | None, label: int | None) -> Outcome:
 
 
 def outcomes(rule: DecisionRule, preds: list) -> list[Outcome]:
-    return [outcome(p, *_decide(rule, p)) for p in preds]
-
-
-def _decide(rule: DecisionRule, p) -> tuple[int | None, int | None]:
-    d = rule.decide(p.probs, p.mask)
-    return d.frame, d.label
+    decisions = [rule.decide(p.probs, p.mask) for p in preds]
+    return [outcome(p, d.frame, d.label) for p, d in zip(preds, decisions)]
 
 
 def hm(acc: float | None, earliness: float | None) -> float | None:
@@ -52,17 +45,21 @@ def hm(acc: float | None, earliness: float | None) -> float | None:
 def summary(outs: list[Outcome]) -> dict:
     if not outs:
         return {"acc": None, "earliness": None, "hm": None, "fraction_decided": None, "n_sequences": 0}
-    acc = float(np.mean([o.correct for o in outs]))
-    e = float(np.mean([o.earliness for o in outs]))
-    return {"acc": acc, "earliness": e, "hm": hm(acc, e),
-            "fraction_decided": float(np.mean([o.frame is not None for o in outs])), "n_sequences": len(outs)}
+    return summary_of(np.array([o.correct for o in outs]), np.array([o.earliness for o in outs]),
+                      np.array([o.frame is not None for o in outs]))
+
+
+def summary_of(correct: np.ndarray, earliness: np.ndarray, decided: np.ndarray) -> dict:
+    """``summary`` of per-sequence arrays (as ``Precomputed.arrays`` gives them)."""
+    acc, e = float(correct.mean()), float(earliness.mean())
+    return {"acc": acc, "earliness": e, "hm": hm(acc, e), "fraction_decided": float(decided.mean()),
+            "n_sequences": int(len(correct))}
 
 
 class Precomputed:
-    """Labels and confidences of many sequences under one rule's confidence, computed once, so that trying
-    many (k, threshold, min_frames) settings is cheap: the streak of ``DecisionStream.advance`` evaluated for
-    all sequences at once (valid frames packed left, padded rows never accepted). ``tests/test_decision.py``
-    checks it against ``rule.decide`` (the streaming code) on random sequences with masks."""
+    """Labels and confidences of many sequences under one rule, computed once, so that trying many (k, threshold,
+    min_frames) settings is cheap: ``DecisionStream.advance``'s streak for all sequences at once (valid frames
+    packed left, padding never accepted); ``tests/test_decision.py`` checks it against ``rule.decide``."""
 
     def __init__(self, rule: DecisionRule, preds: list) -> None:
         self.preds = list(preds)

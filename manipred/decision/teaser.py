@@ -1,13 +1,8 @@
-"""``teaser``: a two-tier rule in the spirit of TEASER (Schäfer & Leser 2020).
-
-The first tier is the model itself (its per-frame probabilities). The second tier is a logistic regression,
-fitted on out-of-fold training predictions, that reads per-frame *probability features* — top probability,
-margin, 1 − normalised entropy and elapsed time ``min(t / t_ref, 1)`` (``t_ref``: the median training length,
-a constant, so the feature stays causal) — and gives the probability that the first tier's label at that
-frame is the true one. A frame is *accepted* when that probability is >= ``threshold``; the decision needs
-``k`` (TEASER's v) consecutive accepts with the same label, and at least ``min_frames`` frames seen (the
-time gate). ``threshold``, ``k`` and ``min_frames`` are tuned on the same training predictions. (TEASER itself uses one one-class SVM per snapshot length; sequences here have
-different lengths, hence one classifier with elapsed time as a feature.)
+"""``teaser``: a two-tier rule after TEASER (Schäfer & Leser 2020). A logistic regression, fitted on out-of-fold
+training predictions, reads top probability, margin, 1 − normalised entropy and elapsed time ``min(t / t_ref,
+1)`` (``t_ref``, the median training length, is a constant: causal) and gives the probability that the model's
+label is right; ``k`` (TEASER's v) accepts in a row commit. One classifier with elapsed time as a feature
+stands for TEASER's one per snapshot length, as our sequences differ in length.
 """
 from __future__ import annotations
 
@@ -15,7 +10,8 @@ from typing import Any
 
 import numpy as np
 
-from manipred.decision.base import DecisionRule, _check_float, _check_int
+from manipred.decision.base import DecisionRule, _check_float, scale_temperature
+from manipred.decision.outcomes import scorable
 from manipred.decision.threshold import confidence_of, grid
 from manipred.core.errors import ConfigError, DataError
 from manipred.core.registry import register
@@ -34,18 +30,15 @@ def features(probs: np.ndarray, t0: int, t_ref: float) -> np.ndarray:
 
 @register("decision", "teaser")
 class TeaserRule(DecisionRule):
-    """Two-tier: a logistic regression on probability features says when the model is reliable; k consistent accepts commit."""
+    """Two-tier: a logistic regression on probability features says when the model is reliable."""
 
     name = "teaser"
     tunable = ("k", "threshold", "min_frames", "weights")
-    curve_param = "threshold"
 
     def __init__(self, k: int | None = None, threshold: float | None = None, weights: list[float] | None = None,
                  bias: float = 0.0, mean: list[float] | None = None, scale: list[float] | None = None,
                  t_ref: float = 1.0, C: float = 1.0, temperature: float = 1.0, min_frames: int | None = None) -> None:
-        super().__init__(None if k is None else _check_int("k", k),
-                         None if threshold is None else _check_float("threshold", threshold, 0.0, 1.01), temperature,
-                         0 if min_frames is None and k is not None and threshold is not None else min_frames)
+        super().__init__(k, threshold, temperature, min_frames)
         n = len(FEATURES)
         for name, v in (("weights", weights), ("mean", mean), ("scale", scale)):
             if v is not None and len(v) != n:
@@ -69,9 +62,7 @@ class TeaserRule(DecisionRule):
         """Fit the second tier on labelled tuning predictions: target = "the frame's argmax is the true class"."""
         from sklearn.linear_model import LogisticRegression
 
-        from manipred.decision.base import scale_temperature
-
-        seqs = [p for p in preds if 0 <= p.target < len(p.class_names) and p.mask.any()]
+        seqs = scorable(preds)
         if not seqs:
             raise DataError("decision rule teaser: no labelled tuning sequence to fit the second tier on")
         t_ref = float(np.median([p.n_frames for p in seqs]))

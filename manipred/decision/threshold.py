@@ -6,7 +6,8 @@ from typing import Any, Literal
 
 import numpy as np
 
-from manipred.decision.base import DecisionRule, _check_float, _check_int
+from manipred.decision.base import DecisionRule
+from manipred.core.errors import ConfigError
 from manipred.core.registry import register
 
 CONFIDENCES = ("top", "margin", "entropy")
@@ -34,53 +35,34 @@ def confidence_of(probs: np.ndarray, kind: str) -> np.ndarray:
     return 1.0 - h / np.log(m)
 
 
-def threshold_candidates(conf: np.ndarray) -> list[float]:
-    """Thresholds the tuner tries: quantiles 0 .. 99.5 % of the tuning frames' confidences (rounded to 1e-4,
-    duplicates dropped), plus 1.01 (never commit: decide on the last frame)."""
-    if conf.size == 0:
-        return [0.5]
-    qs = np.unique(np.round(np.quantile(conf, QUANTILES), 4))
-    return [float(q) for q in qs] + [1.01]
-
-
-def gate_candidates(preds: list) -> list[int]:
-    """Time gates (``min_frames``) the tuner tries: ``GATE_FRACTIONS`` of the median length of the tuning
-    sequences, rounded to whole frames, duplicates dropped (so the gate is in frames, as streaming needs)."""
-    if not preds:
-        return [0]
-    t_ref = float(np.median([p.n_frames for p in preds]))
-    return sorted({int(round(f * t_ref)) for f in GATE_FRACTIONS})
-
-
 def grid(rule, preds: list, ks: tuple[int, ...]) -> list[dict[str, Any]]:
-    """The (k, threshold, min_frames) candidates of a streak rule: only the parameters it leaves ``None``."""
-    conf = np.concatenate([rule.scores(p.probs)[1][p.mask] for p in preds]) if preds else np.zeros(0)
+    """The (k, threshold, min_frames) candidates of a streak rule, for the parameters it leaves ``None``:
+    thresholds at quantiles 0..99.5 % of the tuning frames' confidences (rounded to 1e-4) plus 1.01 (never
+    commit: decide on the last frame); time gates at ``GATE_FRACTIONS`` of the median tuning length, in frames."""
     kk = [rule.k] if rule.k is not None else list(ks)
-    ths = [rule.threshold] if rule.threshold is not None else threshold_candidates(conf)
-    gates = [rule.min_frames] if rule.min_frames is not None else gate_candidates(preds)
+    ths, gates = [rule.threshold], [rule.min_frames]
+    if rule.threshold is None:
+        conf = np.concatenate([rule.scores(p.probs)[1][p.mask] for p in preds]) if preds else np.zeros(0)
+        ths = [float(q) for q in np.unique(np.round(np.quantile(conf, QUANTILES), 4))] + [1.01] if conf.size else [0.5]
+    if rule.min_frames is None:
+        t_ref = float(np.median([p.n_frames for p in preds])) if preds else 0.0
+        gates = sorted({int(round(f * t_ref)) for f in GATE_FRACTIONS})
     return [{"k": k, "threshold": th, "min_frames": g} for k in kk for th in ths for g in gates]
 
 
 @register("decision", "threshold")
 class ThresholdRule(DecisionRule):
-    """Commit when the confidence (top | margin | entropy) is >= threshold for k frames and at least min_frames
-    frames have been seen; k, threshold and min_frames tuned on training data (a spec giving k and threshold but
-    no min_frames, e.g. a checkpoint from before the time gate, has no gate: min_frames 0)."""
+    """Commit when the confidence is >= threshold for k frames, after min_frames; all three tuned on training data."""
 
     name = "threshold"
     tunable = ("k", "threshold", "min_frames")
-    curve_param = "threshold"
 
     def __init__(self, confidence: Literal["top", "margin", "entropy"] = "top", k: int | None = None,
                  threshold: float | None = None, temperature: float = 1.0, min_frames: int | None = None) -> None:
-        from manipred.core.errors import ConfigError
-
         if confidence not in CONFIDENCES:
             raise ConfigError(f"decision rule threshold: confidence {confidence!r}, expected one of "
                               f"{', '.join(CONFIDENCES)}")
-        super().__init__(None if k is None else _check_int("k", k),
-                         None if threshold is None else _check_float("threshold", threshold, 0.0, 1.01), temperature,
-                         0 if min_frames is None and k is not None and threshold is not None else min_frames)
+        super().__init__(k, threshold, temperature, min_frames)
         self.kind = confidence
 
     def confidence(self, probs: np.ndarray, t0: int = 0) -> np.ndarray:

@@ -1,17 +1,8 @@
-"""Tuning a decision rule on training predictions only (out-of-fold predictions of inner-fold models).
-
-``tune(rule, preds, cfg)``: optional temperature scaling (``cfg.calibration``), the rule's learnt part
-(``rule.fit``: the TEASER second tier), then every candidate setting of the parameters left ``None``
-(``rule.candidates``) is scored on ``preds``: the highest ``hm``, or the lowest cost
-``alpha·(1 − acc) + (1 − alpha)·earliness`` (``objective: cost``). ``select: best`` keeps the best candidate;
-``select: conservative`` (the default) keeps, among the candidates scoring within ``tolerance`` standard errors
-of the best (the best's score bootstrapped over the tuning sequences, ``N_BOOT`` resamples, fixed seed), the one
-that decides *latest* on the tuning data (highest mean earliness): the inner models that produce the tuning
-predictions are trained on less data than the final model, the out-of-fold objective is noisy on small training
-sets, and of near-equal settings the later one fails more gracefully (a later decision is more accurate).
-Ties keep the first candidate in the rule's fixed order, so the result is deterministic. ``preds`` must never contain test sequences: the orchestration
-(``manipred.training.inner_cv``) passes the training fold's out-of-fold predictions, and the leakage test in
-``tests/test_decision_fit.py`` records what arrives here.
+"""Tuning a decision rule on training predictions only (out-of-fold predictions of inner-fold models, never a
+test sequence: ``tests/test_decision_fit.py``): temperature, the rule's learnt part (``rule.fit``), then every
+``rule.candidates`` setting. ``select: conservative`` keeps, of the candidates near the best, the latest: the
+inner models train on less data than the final one, the objective is noisy on small training sets, and a later
+decision fails more gracefully. Ties keep the first candidate, so the result is deterministic.
 """
 from __future__ import annotations
 
@@ -22,7 +13,7 @@ import numpy as np
 
 from manipred.decision.base import DecisionRule
 from manipred.decision.calibration import fit_temperature
-from manipred.decision.outcomes import Precomputed, hm, scorable
+from manipred.decision.outcomes import Precomputed, hm, scorable, summary_of
 from manipred.core.errors import ConfigError, DataError
 
 
@@ -34,12 +25,11 @@ class TuningConfig:
     objective: ``hm`` (maximise the harmonic mean of accuracy and 1 − earliness) or ``cost`` (minimise
         ``alpha·(1 − acc) + (1 − alpha)·earliness``).
     alpha: weight of the error in ``cost`` (0..1).
-    calibration: ``none``, or ``temperature`` (temperature scaling fitted on the inner predictions, used by
-        the rule's confidence).
+    calibration: ``none``, or ``temperature`` (fitted on the inner predictions, used by the rule's confidence).
     max_epochs: epochs of the inner models (default: the outer trainer's ``max_epochs``).
-    select: ``conservative`` (of the candidates within ``tolerance`` bootstrap standard errors of the best
-        objective, the one deciding latest) or ``best`` (the best objective on the tuning data).
-    tolerance: for ``select: conservative``, in standard errors of the best candidate's objective (>= 0).
+    select: ``conservative`` (of the candidates within ``tolerance`` standard errors of the best, the one
+        deciding latest) or ``best``.
+    tolerance: for ``select: conservative``, in bootstrap standard errors of the best objective (>= 0).
     """
 
     k_inner: int = 3
@@ -66,26 +56,14 @@ class TuningConfig:
         if not float(self.tolerance) >= 0.0:
             raise ConfigError(f"tuning.tolerance must be a number >= 0, got {self.tolerance!r}")
 
-    def score(self, s: dict) -> float:
-        """Higher is better."""
-        return self.score_of(s["acc"], s["earliness"])
-
     def score_of(self, acc, earliness):
         """The objective of (arrays of) mean accuracy and mean earliness; higher is better."""
         if self.objective == "hm":
-            b = 1.0 - np.asarray(earliness, float)
-            a = np.asarray(acc, float)
-            return np.where(a + b > 0, 2 * a * b / np.where(a + b > 0, a + b, 1.0), 0.0)
+            return np.vectorize(hm, otypes=[float])(acc, earliness)
         return -(self.alpha * (1.0 - np.asarray(acc, float)) + (1.0 - self.alpha) * np.asarray(earliness, float))
 
 
 N_BOOT = 200  # bootstrap resamples of the tuning sequences for the standard error of ``select: conservative``
-
-
-def _summary(correct: np.ndarray, earliness: np.ndarray, decided: np.ndarray) -> dict:
-    acc, e = float(correct.mean()), float(earliness.mean())
-    return {"acc": acc, "earliness": e, "hm": hm(acc, e), "fraction_decided": float(decided.mean()),
-            "n_sequences": int(len(correct))}
 
 
 def tune(rule: DecisionRule, preds: list, cfg: TuningConfig = TuningConfig()) -> tuple[DecisionRule, dict]:
@@ -109,7 +87,7 @@ def tune(rule: DecisionRule, preds: list, cfg: TuningConfig = TuningConfig()) ->
         near = np.flatnonzero(scores >= scores[best] - cfg.tolerance * se - 1e-12)
         late = np.array([outs[i][1].mean() for i in near])
         pick = int(near[int(np.argmax(late >= late.max() - 1e-12))])
-    s = _summary(*outs[pick])
+    s = summary_of(*outs[pick])
     info = {**asdict(cfg), "temperature": temperature, "n_sequences": len(preds), "n_candidates": len(cands),
-            "on_tuning_data": s, "best_on_tuning_data": _summary(*outs[best]), "standard_error": se}
+            "on_tuning_data": s, "best_on_tuning_data": summary_of(*outs[best]), "standard_error": se}
     return rules[pick], info

@@ -18,13 +18,12 @@ def acc_frame(seqs: list[Seq]) -> tuple[float | None, float | None]:
     return mean_of(per_seq), pooled
 
 
-def video_correct(s: Seq) -> bool:
-    scores = video_scores(s.p.probs, s.valid)
-    return s.p.class_names[int(np.argmax(scores))] == s.true_name
-
-
 def video_pred(s: Seq) -> str:
     return s.p.class_names[int(np.argmax(video_scores(s.p.probs, s.valid)))]
+
+
+def video_correct(s: Seq) -> bool:
+    return video_pred(s) == s.true_name
 
 
 def breakdown(seqs: list[Seq], vid_ok: dict[int, bool]) -> dict:
@@ -37,10 +36,9 @@ def breakdown(seqs: list[Seq], vid_ok: dict[int, bool]) -> dict:
 def curves(seqs: list[Seq], nb: int, na: int) -> tuple[dict, dict]:
     """Touch-aligned accuracy and entropy curves, ``nb`` points before the touching point, ``na`` from it."""
     x = aligned_axis(nb, na)
+    used = [s for s in seqs if s.touch is not None]
     rows: dict[int, tuple[np.ndarray, np.ndarray, np.ndarray]] = {}
-    for s in seqs:
-        if s.touch is None:
-            continue
+    for s in used:
         idx = aligned_indices(s.T, s.touch, nb, na)
         ok = idx >= 0
         safe = np.where(ok, idx, 0)
@@ -48,7 +46,6 @@ def curves(seqs: list[Seq], nb: int, na: int) -> tuple[dict, dict]:
         acc = np.where(ok, s.correct[safe].astype(float), np.nan)
         ent = np.where(ok, s.ent[safe], np.nan)
         rows[id(s)] = (acc, ent, ent / s.log_k)
-    used = [s for s in seqs if id(s) in rows]
 
     def block(i: int) -> tuple[list, list, dict, dict]:
         mean, cnt = nanmean_rows([rows[id(s)][i] for s in used])
@@ -70,12 +67,10 @@ def curves(seqs: list[Seq], nb: int, na: int) -> tuple[dict, dict]:
 def acc_at_touch(seqs: list[Seq], offsets: Sequence[int]) -> dict:
     """Accuracy at frame touch + offset, for each offset."""
     keys = [str(o) for o in offsets]
+    used = [s for s in seqs if s.touch is not None]
     vals: dict[int, dict[str, float]] = {}
-    n_clamped = {k: 0 for k in keys}
-    n_masked = {k: 0 for k in keys}
-    for s in seqs:
-        if s.touch is None:
-            continue
+    n_clamped, n_masked = dict.fromkeys(keys, 0), dict.fromkeys(keys, 0)
+    for s in used:
         v = {}
         for o, k in zip(offsets, keys):
             f = s.touch + o
@@ -88,7 +83,6 @@ def acc_at_touch(seqs: list[Seq], offsets: Sequence[int]) -> dict:
                 n_masked[k] += 1
                 v[k] = np.nan
         vals[id(s)] = v
-    used = [s for s in seqs if id(s) in vals]
 
     def summary(g: list[Seq]) -> dict:
         return {k: mean_of(vals[id(s)][k] for s in g) for k in keys}
@@ -103,13 +97,16 @@ def acc_at_touch(seqs: list[Seq], offsets: Sequence[int]) -> dict:
             "per_action": {a: summary(g) for a, g in group_by(used, "cls").items()}}
 
 
+def observed_row(s: Seq, P: int) -> np.ndarray:
+    """Whether the last observed frame is right (NaN: masked) at the fractions observed j / P, j = 1..P."""
+    f = np.clip(np.ceil(np.arange(1, P + 1) / P * s.T).astype(int) - 1, 0, s.T - 1)
+    return np.where(s.valid[f], s.correct[f].astype(float), np.nan)
+
+
 def observed(seqs: list[Seq], P: int) -> tuple[dict, dict]:
     """Accuracy at the last observed frame for ``P`` equally spaced fractions observed, and its area."""
     q = np.arange(1, P + 1) / P
-    rows = {}
-    for s in seqs:
-        f = np.clip(np.ceil(q * s.T).astype(int) - 1, 0, s.T - 1)
-        rows[id(s)] = np.where(s.valid[f], s.correct[f].astype(float), np.nan)
+    rows = {id(s): observed_row(s, P) for s in seqs}
     mean, cnt = nanmean_rows([rows[id(s)] for s in seqs])
     po = {o: nanmean_rows([rows[id(s)] for s in g])[0] for o, g in group_by(seqs, "obj").items()}
 
@@ -121,30 +118,18 @@ def observed(seqs: list[Seq], P: int) -> tuple[dict, dict]:
 
 
 def confusion(seqs: list[Seq]) -> dict:
-    import torch
-    from torchmetrics.functional.classification import multiclass_confusion_matrix
-
     out = {}
     for o, g in group_by(seqs, "obj").items():
-        classes: list[str] = []
-        for s in g:
-            classes += [c for c in s.obj_classes if c not in classes]
+        classes = list(dict.fromkeys(c for s in g for c in s.obj_classes))
         index = {c: i for i, c in enumerate(classes)}
         K = len(classes)
-        tgt, prd, other = [], [], np.zeros(K, int)
+        cm, other = np.zeros((K, K), int), np.zeros(K, int)
         for s in g:
             t, p = index[s.true_name], video_pred(s)
             if p in index:
-                tgt.append(t)
-                prd.append(index[p])
+                cm[t, index[p]] += 1
             else:
                 other[t] += 1
-        if tgt and K > 1:
-            cm = multiclass_confusion_matrix(torch.tensor(prd), torch.tensor(tgt), num_classes=K).numpy()
-        else:
-            cm = np.zeros((K, K), int)
-            for t, p in zip(tgt, prd):
-                cm[t, p] += 1
         rows = cm.sum(1) + other
         with np.errstate(invalid="ignore", divide="ignore"):
             norm = np.where(rows[:, None] > 0, cm / np.maximum(rows[:, None], 1), np.nan)

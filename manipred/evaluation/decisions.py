@@ -1,14 +1,6 @@
 """Early-decision metrics of ``metrics.json``: the decision at the tuned operating point, the accuracy–earliness
-curve, its area, and the expected calibration error.
-
-``decisions(seqs, rule)``: the rule's decision per sequence (``manipred.decision.outcomes``), summarised over
-all sequences and per object. ``curve(rule, preds)``: the same summary for every value of the rule's
-``curve_param`` in ``rule.curve_values()`` (the other parameters as tuned) -- computed on the *test*
-predictions for display only; the operating point is the one tuned on training data. ``curve_auc``: area under
-accuracy as a function of earliness on [0, 1]: points sorted by earliness (equal earliness: mean accuracy),
-trapezoids between them, the first/last accuracy extended flat to earliness 0/1. ``ece``: torchmetrics'
-multiclass calibration error (15 bins, L1) over all valid frames of labelled sequences, pooled.
-"""
+curve (on the test predictions, for display only: the operating point is the one tuned on training data), its
+area, and the expected calibration error."""
 from __future__ import annotations
 
 from typing import Any
@@ -16,10 +8,12 @@ from typing import Any
 import numpy as np
 
 from manipred.decision import DecisionRule
-from manipred.decision.outcomes import Outcome, Precomputed, outcome, summary
+from manipred.decision.outcomes import Outcome, Precomputed, outcomes, scorable, summary
 
 
 def curve_auc(earliness: list[float], acc: list[float]) -> float | None:
+    """Area under accuracy vs earliness on [0, 1] (trapezoids; the mean accuracy at equal earliness; the end
+    points extended flat to 0 and 1)."""
     pts: dict[float, list[float]] = {}
     for e, a in zip(earliness, acc):
         if e is not None and a is not None:
@@ -52,24 +46,20 @@ def curve(rule: DecisionRule, preds: list, groups: dict[str, list]) -> dict:
 
 def decisions(preds: list, groups: dict[str, list], rule: DecisionRule) -> tuple[dict, dict[int, Outcome]]:
     """(the ``decision`` block, outcome per ``id(pred)``)."""
-    outs = {id(p): outcome(p, *_frame_label(rule, p)) for p in preds}
+    outs = dict(zip(map(id, preds), outcomes(rule, preds)))
     block = {"rule": rule.spec(), "k": rule.k, "tau": rule.threshold, **summary([outs[id(p)] for p in preds]),
              "per_object": {o: summary([outs[id(p)] for p in g]) for o, g in groups.items()}}
     return block, outs
 
 
-def _frame_label(rule: DecisionRule, p) -> tuple[int | None, int | None]:
-    d = rule.decide(p.probs, p.mask)
-    return d.frame, d.label
-
-
 def ece(preds: list, temperature: float = 1.0, n_bins: int = 15) -> float | None:
+    """torchmetrics' multiclass calibration error (L1) over the valid frames of labelled sequences, pooled."""
     import torch
     from torchmetrics.functional.classification import multiclass_calibration_error
 
     from manipred.decision import scale_temperature
 
-    seqs = [p for p in preds if 0 <= p.target < len(p.class_names) and p.mask.any()]
+    seqs = scorable(preds)
     if not seqs:
         return None
     P = np.concatenate([scale_temperature(p.probs[p.mask], temperature) for p in seqs])

@@ -1,6 +1,7 @@
 """Combining per-fold ``evaluate`` dicts into their mean (and ``std``) over folds."""
 from __future__ import annotations
 
+import warnings
 from typing import Any
 
 import numpy as np
@@ -16,17 +17,11 @@ _NOT_AVERAGED = ("ci95", "ci95_method")
 
 
 def aggregate(fold_metrics: list[dict]) -> dict:
-    """Combine per-fold ``evaluate`` dicts (e.g. the five leave-one-subject-out rounds).
-
-    The result has the structure of one fold's dict with every number (scalar, curve point, matrix cell)
-    replaced by its mean over the folds that have it (``None`` = not computable is skipped; a key missing
-    from a fold is skipped too), so ``render_report`` / plots accept it unchanged. ``std`` mirrors the same
-    tree with the population standard deviation (ddof = 0) over folds. Lists are averaged element-wise when
-    all folds give the same shape (else ``None``); non-numeric leaves (class names, units) are kept when equal
-    across folds. Counts are averaged like everything else (per-fold mean); ``totals`` gives the sums of the
-    top-level counts and ``n_folds`` the number of folds. The folds' ``ci95`` are left out. Note a mean of
-    ratios: e.g. ``acc_video`` is the mean of the folds' accuracies, as in the paper ("all results were
-    averaged over the five rounds").
+    """Per-fold ``evaluate`` dicts combined into one of the same structure (so reports and plots take it):
+    every number, list element and matrix cell the mean over the folds that have it (``None`` and missing keys
+    skipped), and ``std`` the same tree with the population std. Lists of different shapes give ``None``;
+    other leaves are kept when equal across folds. ``totals``: the sums of the top-level counts. A mean of
+    ratios (``acc_video`` is the mean of the folds' accuracies), as the paper averages its five rounds.
     """
     if not fold_metrics:
         raise DataError("aggregate: no fold metrics given")
@@ -49,35 +44,19 @@ def _agg(vals: list[Any], fn) -> Any:
     if not present:
         return None
     if all(isinstance(v, dict) for v in present):
-        keys: list[str] = []
-        for v in present:
-            keys += [k for k in v if k not in keys]
+        keys = dict.fromkeys(k for v in present for k in v)
         return {k: _agg([v[k] for v in present if k in v], fn) for k in keys}
     if all(_is_num(v) for v in present):
-        a = np.asarray(present, dtype=np.float64)
-        return float(fn(a))
+        return float(fn(np.asarray(present, dtype=np.float64)))
     if all(isinstance(v, list) for v in present):
         try:
             arr = np.asarray([np.asarray(v, dtype=np.float64) for v in present])  # None -> nan
         except (TypeError, ValueError):
             arr = None
         if arr is not None and arr.dtype != object and arr.ndim >= 2:
-            with np.errstate(invalid="ignore"), _quiet():
+            with np.errstate(invalid="ignore"), warnings.catch_warnings():
+                warnings.simplefilter("ignore", RuntimeWarning)
                 r = np.nanmean(arr, 0) if fn is np.mean else np.nanstd(arr, 0)
             return r.tolist()
-        if all(v == present[0] for v in present):
-            return present[0]
-        return None
     return present[0] if all(v == present[0] for v in present) else None
 
-
-class _quiet:
-    def __enter__(self):
-        import warnings
-
-        self._w = warnings.catch_warnings()
-        self._w.__enter__()
-        warnings.simplefilter("ignore", RuntimeWarning)
-
-    def __exit__(self, *a):
-        return self._w.__exit__(*a)

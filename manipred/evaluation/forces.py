@@ -31,10 +31,8 @@ def force_metrics(preds: list[Seq]) -> dict:
             return None
         return float(mean_absolute_error(torch.as_tensor(a[m]), torch.as_tensor(b[m])))
 
-    per_action: dict[str, float | None] = {}
-    for a, g in group_by(fs, "cls").items():
-        per_action[a] = mae(np.vstack([s.p.forces[s.valid] for s in g]),
-                            np.vstack([s.p.forces_true[s.valid] for s in g]))
+    per_action = {a: mae(np.vstack([s.p.forces[s.valid] for s in g]), np.vstack([s.p.forces_true[s.valid] for s in g]))
+                  for a, g in group_by(fs, "cls").items()}
     return {
         "force_mae": float(mean_absolute_error(pt, yt)) if pt.numel() else None,
         "force_rmse": float(mean_squared_error(pt, yt, squared=False)) if pt.numel() else None,

@@ -1,11 +1,9 @@
 """Paired differences between two runs over the (fold, seed) units and sequences (seq_id) they share.
 
-Δ = B − A is the mean over the shared units of (B's metric − A's metric) on the unit's shared sequences. Its
-95 % CI is the two-stage bootstrap of ``manipred.evaluation.stats`` drawing the *same* units and sequences for
-both runs. p is a two-sided paired permutation test: under "no difference" the two runs' results of one
-sequence are exchangeable, so each sequence's pair is swapped or not; p is the share of swap patterns whose
-|Δ| reaches the observed |Δ| (exact over all 2^N patterns for N <= ``EXACT_UP_TO`` shared sequences, else
-``PERMUTATIONS`` random patterns counted with the observed one: (1 + hits) / (1 + draws)).
+Δ = B − A is the mean over the shared units of (B's metric − A's metric) on the unit's shared sequences; its
+CI is ``stats``' bootstrap drawing the *same* units and sequences for both runs. p is a two-sided paired
+permutation test swapping each sequence's pair of results or not: exact over all 2^N patterns up to
+``EXACT_UP_TO`` shared sequences, else ``PERMUTATIONS`` random patterns, (1 + hits) / (1 + draws).
 """
 from __future__ import annotations
 
@@ -13,6 +11,7 @@ import itertools
 
 import numpy as np
 
+from manipred.evaluation.sequences import nan_mean
 from manipred.evaluation.stats import REPLICATES, SEED, interval, resampled
 from manipred.evaluation.units import HEADLINE, Unit, UnitScores, reduce
 
@@ -40,13 +39,6 @@ def _diff(metric: str, pa: tuple, pb: tuple) -> np.ndarray:
     return np.asarray(reduce(metric, pb), dtype=np.float64) - np.asarray(reduce(metric, pa), dtype=np.float64)
 
 
-def _mean_units(vals: np.ndarray) -> np.ndarray:
-    """Mean over the unit axis (last), skipping units without a value."""
-    ok = ~np.isnan(vals)
-    with np.errstate(invalid="ignore"):
-        return np.where(ok.any(-1), np.nansum(vals, -1) / np.maximum(ok.sum(-1), 1), np.nan)
-
-
 def _swapped(metric: str, pa: tuple, pb: tuple, flips: np.ndarray) -> np.ndarray:
     """Δ of one unit for each row of ``flips`` (R, n): True swaps that sequence's A and B results."""
     def mix(x, y):
@@ -70,7 +62,7 @@ def permutation_p(metric: str, pairs: list, observed: float, permutations: int =
         how = f"{permutations} random swap patterns"
     cuts = np.cumsum([0] + sizes)
     vals = np.stack([_swapped(metric, pa, pb, allf[:, cuts[i]:cuts[i + 1]]) for i, (pa, pb) in enumerate(pairs)], -1)
-    stars = _mean_units(vals)
+    stars = nan_mean(vals, -1)
     hits = int(np.sum(np.abs(stars) >= abs(observed) - _TOL))
     p = hits / len(allf) if n <= EXACT_UP_TO else (1 + hits) / (1 + len(allf))
     return float(p), how
@@ -87,15 +79,16 @@ def compare(a: dict[Unit, UnitScores], b: dict[Unit, UnitScores], replicates: in
             continue
         va = np.array([float(reduce(m, pa)) for pa, _ in pairs])
         vb = np.array([float(reduce(m, pb)) for _, pb in pairs])
-        delta = float(_mean_units(vb - va))
+        delta = float(nan_mean(vb - va, -1))
         if np.isnan(delta):
             continue
         reps = resampled(len(pairs), [len(pa[0]) for pa, _ in pairs],
                          lambda i, idx: _diff(m, tuple(x[idx] for x in pairs[i][0]), tuple(x[idx] for x in pairs[i][1])),
                          replicates, seed)
         p, how = permutation_p(m, pairs, delta, seed=seed)
-        out[m] = {"a": float(_mean_units(va)), "b": float(_mean_units(vb)), "delta": delta, "ci95": interval(reps),
-                  "p": p, "p_method": how, "n_units": len(pairs), "n_sequences": int(sum(len(pa[0]) for pa, _ in pairs))}
+        out[m] = {"a": float(nan_mean(va, -1)), "b": float(nan_mean(vb, -1)), "delta": delta,
+                  "ci95": interval(reps), "p": p, "p_method": how, "n_units": len(pairs),
+                  "n_sequences": int(sum(len(pa[0]) for pa, _ in pairs))}
     return out
 
 

@@ -1,7 +1,5 @@
-"""PNG figures from ``evaluate`` / ``aggregate`` dicts (and predictions for force traces).
-
-Uses matplotlib's object API with the Agg canvas (no pyplot, no global backend change), and every file is
-written atomically (temp file beside it, then ``os.replace``)."""
+"""PNG figures from ``evaluate`` / ``aggregate`` dicts (and predictions for force traces), through matplotlib's
+object API and the Agg canvas (no pyplot, no global backend change), each file written atomically."""
 from __future__ import annotations
 
 import math
@@ -29,27 +27,17 @@ def _grid(n: int, w: float = 4.0, h: float = 3.0) -> tuple[Figure, list]:
     cols = min(n, 3)
     rows = max(1, math.ceil(n / cols))
     fig = Figure(figsize=(w * cols, h * rows), layout="constrained")
-    axes = [fig.add_subplot(rows, cols, i + 1) for i in range(n)]
-    return fig, axes
+    return fig, [fig.add_subplot(rows, cols, i + 1) for i in range(n)]
 
 
 def _arr(v: list) -> np.ndarray:
-    return np.asarray([np.nan if x is None else x for x in v], dtype=np.float64)
+    return np.asarray(v, dtype=np.float64)  # None -> NaN
 
 
-def _action(name: str) -> str:
-    return split_class(name)[1]
-
-
-def _time_axis(ax, x: np.ndarray, title: str, ylabel: str = "accuracy", ylim: tuple | None = (-0.03, 1.03)) -> None:
+def _time_axis(ax, x: np.ndarray, title: str, ylabel: str = "accuracy", ylim: tuple = (-0.03, 1.03)) -> None:
     """Touch-aligned time axis: the touching point as a black bar at 0, the curve's x range, a grid."""
     ax.axvline(0.0, color="k", lw=2)
-    ax.set_xlim(x[0], x[-1])
-    if ylim is not None:
-        ax.set_ylim(*ylim)
-    ax.set_title(title)
-    ax.set_xlabel("aligned time (touch = 0)")
-    ax.set_ylabel(ylabel)
+    ax.set(xlim=(x[0], x[-1]), ylim=ylim, title=title, xlabel="aligned time (touch = 0)", ylabel=ylabel)
     ax.grid(alpha=0.3)
 
 
@@ -75,19 +63,17 @@ def plot_accuracy_curves(metrics: dict, path: str | Path) -> Path:
     fig, axes = _grid(len(by_obj))
     for ax, (obj, acts) in zip(axes, by_obj.items()):
         for a in acts:
-            ax.plot(x, _arr(per_action[a]), label=_action(a), lw=1.6)
+            ax.plot(x, _arr(per_action[a]), label=split_class(a)[1], lw=1.6)
         _time_axis(ax, x, obj)
         ax.legend(fontsize=7, loc="lower right")
     fig.suptitle("Prediction accuracy over time")
     return _save(fig, path)
 
 
-def plot_entropy_curves(metrics: dict, path: str | Path, normalised: bool = True) -> Path:
-    """Prediction uncertainty (entropy over the object's actions) over touch-aligned time, one line per
-    object; normalised by log(#actions) unless ``normalised`` is False (then nats)."""
+def plot_entropy_curves(metrics: dict, path: str | Path) -> Path:
+    """Prediction uncertainty (entropy normalised by log(#actions)) over touch-aligned time, one line per object."""
     c = metrics.get("entropy_curve") or {}
-    key = "per_object_norm" if normalised else "per_object"
-    per_obj = c.get(key) or {}
+    per_obj = c.get("per_object_norm") or {}
     if not per_obj:
         return _empty(path, "no sequence with a touching point")
     x = np.asarray(c["x"])
@@ -95,9 +81,7 @@ def plot_entropy_curves(metrics: dict, path: str | Path, normalised: bool = True
     ax = fig.add_subplot(1, 1, 1)
     for o, v in per_obj.items():
         ax.plot(x, _arr(v), label=o, lw=1.6)
-    _time_axis(ax, x, "Prediction uncertainty", "entropy / log(#actions)" if normalised else "entropy (nats)", None)
-    if normalised:
-        ax.set_ylim(bottom=0)
+    _time_axis(ax, x, "Prediction uncertainty", "entropy / log(#actions)", (0, None))
     ax.legend(fontsize=8)
     return _save(fig, path)
 
@@ -110,22 +94,19 @@ def plot_confusions(metrics: dict, path: str | Path) -> Path:
         return _empty(path, "no labelled sequence")
     fig, axes = _grid(len(conf), 4.2, 3.8)
     for ax, (obj, c) in zip(axes, conf.items()):
-        norm = np.asarray([[np.nan if v is None else v for v in r] for r in c["normalized"]], dtype=float)
+        norm = _arr(c["normalized"])
         mat = np.asarray(c["matrix"], dtype=float)
-        labels = [_action(n) for n in c["classes"]]
+        labels = [split_class(n)[1] for n in c["classes"]]
         ax.imshow(np.nan_to_num(norm), vmin=0, vmax=1, cmap="Blues")
         for i in range(norm.shape[0]):
             for j in range(norm.shape[1]):
-                if np.isnan(norm[i, j]):
-                    continue
-                txt = f"{norm[i, j]:.2f}"
-                ax.text(j, i, txt, ha="center", va="center", fontsize=7,
-                        color="white" if norm[i, j] > 0.6 else "black")
+                if not np.isnan(norm[i, j]):
+                    ax.text(j, i, f"{norm[i, j]:.2f}", ha="center", va="center", fontsize=7,
+                            color="white" if norm[i, j] > 0.6 else "black")
         ax.set_xticks(range(len(labels)), labels, rotation=45, ha="right", fontsize=8)
         ax.set_yticks(range(len(labels)), labels, fontsize=8)
-        ax.set_xlabel("predicted")
-        ax.set_ylabel("true")
-        ax.set_title(f"{obj} (n={int(mat.sum() + sum(v or 0 for v in c.get('other', [])))})")
+        total = int(mat.sum() + sum(v or 0 for v in c.get("other", [])))
+        ax.set(xlabel="predicted", ylabel="true", title=f"{obj} (n={total})")
     fig.suptitle("Confusion matrices (video-level)")
     return _save(fig, path)
 
@@ -143,13 +124,10 @@ def plot_acc_at_touch(metrics: dict, path: str | Path) -> Path:
     width = 0.8 / n
     xs = np.arange(len(per_obj))
     for i, k in enumerate(keys):
-        vals = [np.nan if v.get(k) is None else v[k] for v in per_obj.values()]
         lab = f"{int(k):+d}" if int(k) else "0"
-        ax.bar(xs + (i - (n - 1) / 2) * width, vals, width, label=f"{lab} frames")
+        ax.bar(xs + (i - (n - 1) / 2) * width, _arr([v.get(k) for v in per_obj.values()]), width, label=f"{lab} frames")
     ax.set_xticks(xs, list(per_obj))
-    ax.set_ylim(0, 1)
-    ax.set_ylabel("accuracy")
-    ax.set_title("Accuracy around the touching point")
+    ax.set(ylim=(0, 1), ylabel="accuracy", title="Accuracy around the touching point")
     ax.legend(fontsize=8)
     ax.grid(axis="y", alpha=0.3)
     return _save(fig, path)
@@ -170,15 +148,11 @@ def plot_force_traces(preds: list[SequencePrediction], path: str | Path, n: int 
     with_f = [p for p in preds if p.forces is not None and p.forces_true is not None]
     if not with_f:
         return None
-    picked, seen = [], set()
+    first: dict[str, SequencePrediction] = {}
     for p in with_f:
-        key = _true_label(p) or p.seq_id
-        if key not in seen:
-            seen.add(key)
-            picked.append(p)
-    chosen = {id(p) for p in picked}
-    picked += [p for p in with_f if id(p) not in chosen]
-    picked = picked[:n]
+        first.setdefault(_true_label(p) or p.seq_id, p)
+    chosen = {id(p) for p in first.values()}
+    picked = [*first.values(), *(p for p in with_f if id(p) not in chosen)][:n]
     cols = min(len(picked), 3)
     rows = math.ceil(len(picked) / cols)
     fig = Figure(figsize=(4.6 * cols, 3.6 * rows), layout="constrained")
@@ -208,11 +182,8 @@ def plot_force_traces(preds: list[SequencePrediction], path: str | Path, n: int 
 
 
 def _decision_axes(ax, title: str) -> None:
-    ax.set_xlim(0, 1)
-    ax.set_ylim(-0.03, 1.03)
-    ax.set_xlabel("earliness (fraction observed at the decision)")
-    ax.set_ylabel("decision accuracy")
-    ax.set_title(title)
+    ax.set(xlim=(0, 1), ylim=(-0.03, 1.03), xlabel="earliness (fraction observed at the decision)",
+           ylabel="decision accuracy", title=title)
     ax.grid(alpha=0.3)
 
 
@@ -239,10 +210,8 @@ def plot_decision_curve(metrics: dict, path: str | Path) -> Path:
 
 
 def plot_compare(runs: list[tuple[str, dict]], path: str | Path) -> Path | None:
-    """Several runs on one figure (``manipred report --plot``): accuracy over touch-aligned time, all
-    sequences and then one panel per object, the normalised prediction entropy, and the accuracy-earliness
-    curves with each tuned point; one line per run, in the same colour on every panel.
-    Runs without action predictions (force-only) are left out; ``None`` if none is left."""
+    """Several runs on one figure (``manipred report --plot``), one colour per run on every panel; runs without
+    action predictions are left out (``None`` if none is left)."""
     fig = compare_figure(runs)
     return None if fig is None else _save(fig, path)
 
@@ -253,9 +222,7 @@ def compare_figure(runs: list[tuple[str, dict]]) -> Figure | None:
     if not runs:
         return None
     color = {name: f"C{i % 10}" for i, (name, _) in enumerate(runs)}
-    objects: list[str] = []
-    for _, m in runs:
-        objects += [o for o in (m["acc_curve"].get("per_object") or {}) if o not in objects]
+    objects = list(dict.fromkeys(o for _, m in runs for o in (m["acc_curve"].get("per_object") or {})))
     panels = [("all sequences", "mean", None)] + [(o, "per_object", o) for o in objects]
     fig, axes = _grid(len(panels) + 2)
     x0 = np.asarray(runs[0][1]["acc_curve"]["x"])
@@ -290,11 +257,9 @@ FIGURES = ("acc_curves.png", "entropy_curves.png", "confusion.png", "acc_at_touc
 
 
 def plot_all(preds: list[SequencePrediction] | None, metrics: dict, out_dir: str | Path) -> list[Path]:
-    """Write every figure that applies into ``out_dir``; returns the paths written. The action figures
-    (accuracy and entropy over time, confusions, accuracy at the touching point) need action predictions
-    (``acc_frame`` not None: a force-only model has none); the force traces need ``preds`` with forces
-    (``preds`` may be ``None``, e.g. for an aggregate without its folds' predictions). A figure of this set
-    left in ``out_dir`` by an earlier run that does not apply now is removed, so none is stale."""
+    """Write every figure that applies into ``out_dir`` and remove the others (none is left stale from an earlier
+    run); returns the paths written. The action figures need ``acc_frame`` (a force-only model has none), the
+    force traces ``preds`` with forces."""
     out = Path(out_dir)
     paths = []
     if metrics.get("acc_frame") is not None:

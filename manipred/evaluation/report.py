@@ -29,11 +29,8 @@ def _int(v: Any) -> str:
 
 
 def _table(header: list[str], rows: list[list[str]], align: list[str] | None = None) -> str:
-    align = align or ["l"] + ["r"] * (len(header) - 1)
-    sep = ["---:" if a == "r" else ":---" for a in align]
-    lines = ["| " + " | ".join(header) + " |", "| " + " | ".join(sep) + " |"]
-    lines += ["| " + " | ".join(r) + " |" for r in rows]
-    return "\n".join(lines)
+    sep = ["---:" if a == "r" else ":---" for a in align or ["l"] + ["r"] * (len(header) - 1)]
+    return "\n".join("| " + " | ".join(r) + " |" for r in [header, sep, *rows])
 
 
 def _get(d: Any, *path: str) -> Any:
@@ -42,6 +39,23 @@ def _get(d: Any, *path: str) -> Any:
             return None
         d = d[p]
     return d
+
+
+def _union(ms: list[dict], *path: str) -> list:
+    """The keys (or list items) at ``path`` over all the runs, in order of first appearance."""
+    return list(dict.fromkeys(k for m in ms for k in (_get(m, *path) or {})))
+
+
+def _grouped(names: list[str], row, width: int) -> list[list[str]]:
+    """``row(name)`` for each "object/action" name, with a blank row between objects."""
+    rows, last = [], None
+    for name in names:
+        obj = split_class(name)[0]
+        if last is not None and obj != last:
+            rows.append([""] * width)
+        last = obj
+        rows.append(row(name))
+    return rows
 
 
 def _offset_label(o: Any) -> str:
@@ -84,10 +98,8 @@ def _ci(metrics: dict, key: str, pct: bool) -> str:
 
 
 def render_report(metrics: dict, title: str, config_text: str | None = None, plots: bool = True) -> str:
-    """One run (or an ``aggregate``) as Markdown: summary, accuracy per object/action (the paper's
-    classification table), per object, accuracy at the touching point, early prediction, forces.
-    Values of an aggregate get "± std" over folds; headline values with a ``ci95`` get "[low, high]", their
-    95 % CI. ``plots``: whether the run wrote ``plots/`` (the text points at a figure only if it exists)."""
+    """One run (or an ``aggregate``, values "± std" over folds) as Markdown laid out like the paper's tables.
+    ``plots``: whether the run wrote ``plots/`` (the text points at a figure only if it exists)."""
     m, sd = metrics, metrics.get("std") or {}
     out = [f"# {title}", ""]
     if m.get("untrained"):  # a fit that trained zero steps, asked for: never to be read as a model's result
@@ -97,24 +109,27 @@ def render_report(metrics: dict, title: str, config_text: str | None = None, plo
     if isinstance(m.get("n_seeds"), int) and m["n_seeds"] > 1:
         out += [f"Headline values: the mean over {m['n_seeds']} seeds.", ""]
 
+    def cell(*path: str, pct: bool = False) -> str:
+        """The value at ``path``, with its "± std" and (a headline metric) its 95 % CI."""
+        v, s = _get(m, *path), _get(sd, *path)
+        return (_pct(v, s) if pct else _num(v, 3, s)) + _ci(m, path[-1], pct)
+
     tot = m.get("totals") or {}
     rows = [["Sequences" + (" (all folds)" if tot else ""), _int(tot.get("n_sequences", m.get("n_sequences")))],
             ["Valid frames" + (" (all folds)" if tot else ""), _int(tot.get("n_frames", m.get("n_frames")))],
-            ["Video accuracy (Avg. over classes)", _pct(m.get("acc_video_macro"), sd.get("acc_video_macro"))],
-            ["Video accuracy (over sequences)", _pct(m.get("acc_video"), sd.get("acc_video")) + _ci(m, "acc_video", True)],
-            ["Frame accuracy", _pct(m.get("acc_frame"), sd.get("acc_frame")) + _ci(m, "acc_frame", True)],
+            ["Video accuracy (Avg. over classes)", cell("acc_video_macro", pct=True)],
+            ["Video accuracy (over sequences)", cell("acc_video", pct=True)],
+            ["Frame accuracy", cell("acc_frame", pct=True)],
             ["Chance", _pct(m.get("chance"))],
-            ["AUC accuracy vs observed", _num(m.get("auc_observed"), 3, sd.get("auc_observed")) + _ci(m, "auc_observed", False)],
-            [f"Decision accuracy ({rule_text(_get(m, 'decision', 'rule'))})",
-             _pct(_get(m, "decision", "acc"), _get(sd, "decision", "acc"))],
-            ["Earliness", _num(m.get("earliness"), 3, sd.get("earliness")) + _ci(m, "earliness", False)],
-            ["HM(acc, 1 − earliness)", _num(m.get("hm"), 3, sd.get("hm")) + _ci(m, "hm", False)],
-            ["AUC accuracy vs earliness", _num(_get(m, "decision_curve", "auc"), 3, _get(sd, "decision_curve", "auc"))],
-            ["ECE (per frame)", _num(m.get("ece"), 3, sd.get("ece"))]]
+            ["AUC accuracy vs observed", cell("auc_observed")],
+            [f"Decision accuracy ({rule_text(_get(m, 'decision', 'rule'))})", cell("decision", "acc", pct=True)],
+            ["Earliness", cell("earliness")],
+            ["HM(acc, 1 − earliness)", cell("hm")],
+            ["AUC accuracy vs earliness", cell("decision_curve", "auc")],
+            ["ECE (per frame)", cell("ece")]]
     if "force_mae" in m:
-        rows += [["Force MAE", _num(m.get("force_mae"), 3, sd.get("force_mae")) + _ci(m, "force_mae", False)],
-                 ["Force RMSE", _num(m.get("force_rmse"), 3, sd.get("force_rmse"))],
-                 ["Force Pearson r", _num(m.get("force_r"), 3, sd.get("force_r"))]]
+        rows += [["Force MAE", cell("force_mae")], ["Force RMSE", cell("force_rmse")],
+                 ["Force Pearson r", cell("force_r")]]
     out += ["## Summary", "", _table(["Metric", "Value"], rows), ""]
     if m.get("ci95"):
         out += [f"[low, high]: 95 % confidence interval ({m.get('ci95_method') or 'bootstrap'}; percentile "
@@ -124,16 +139,12 @@ def render_report(metrics: dict, title: str, config_text: str | None = None, plo
 
     pa = m.get("per_action") or {}
     if pa:
-        rows = []
-        last_obj = None
-        for name, v in pa.items():
-            obj = split_class(name)[0]
-            if last_obj is not None and obj != last_obj:
-                rows.append(["", "", "", ""])
-            last_obj = obj
-            s = _get(sd, "per_action", name) or {}
-            rows.append([name, _pct(v.get("acc_video"), s.get("acc_video")),
-                         _pct(v.get("acc_frame"), s.get("acc_frame")), _int(v.get("n_sequences"))])
+        def action_row(name: str) -> list[str]:
+            v, s = pa[name], _get(sd, "per_action", name) or {}
+            return [name, _pct(v.get("acc_video"), s.get("acc_video")), _pct(v.get("acc_frame"), s.get("acc_frame")),
+                    _int(v.get("n_sequences"))]
+
+        rows = _grouped(list(pa), action_row, 4)
         rows.append(["**Avg.**", _pct(m.get("acc_video_macro"), sd.get("acc_video_macro")),
                      _pct(m.get("acc_frame"), sd.get("acc_frame")), _int(m.get("n_sequences_labelled"))])
         out += ["## Classification accuracy per object/action", "",
@@ -168,16 +179,15 @@ def render_report(metrics: dict, title: str, config_text: str | None = None, plo
 
     dec, ttr = m.get("decision") or {}, m.get("time_to_reliable") or {}
     if dec:
-        rows = []
         cur = m.get("decision_curve") or {}
-        for o, v in (dec.get("per_object") or {}).items():
-            t = _get(ttr, "per_object", o) or {}
-            rows.append([o, _pct(v.get("acc")), _num(v.get("earliness")), _num(v.get("hm")),
-                         _pct(v.get("fraction_decided")), _num(_get(cur, "per_object", o, "auc")),
-                         _num(t.get("mean"), 1), _num(t.get("median"), 1)])
-        rows.append(["**All**", _pct(dec.get("acc")), _num(dec.get("earliness")), _num(dec.get("hm")),
-                     _pct(dec.get("fraction_decided")), _num(cur.get("auc")), _num(ttr.get("mean"), 1),
-                     _num(ttr.get("median"), 1)])
+
+        def decision_row(name: str, v: dict, auc: Any, t: dict) -> list[str]:
+            return [name, _pct(v.get("acc")), _num(v.get("earliness")), _num(v.get("hm")),
+                    _pct(v.get("fraction_decided")), _num(auc), _num(t.get("mean"), 1), _num(t.get("median"), 1)]
+
+        rows = [decision_row(o, v, _get(cur, "per_object", o, "auc"), _get(ttr, "per_object", o) or {})
+                for o, v in (dec.get("per_object") or {}).items()]
+        rows.append(decision_row("**All**", dec, cur.get("auc"), ttr))
         tun = m.get("tuning") or {}
         how = (f" Tuned on out-of-fold predictions of {_int(tun.get('k_inner'))} inner models of the training fold "
                f"({_int(tun.get('n_sequences'))} sequences, objective {tun.get('objective')}"
@@ -244,20 +254,14 @@ def differences(runs: list[tuple[str, Any]]) -> list[str]:
                     "sequences (different folds, seeds or data).", ""]
             continue
         first = next(iter(res.values()))
-
-        def val(v: Any, pct: bool) -> str:
-            return _pct(v) if pct else _num(v)
-
-        def delta(v: Any, pct: bool) -> str:
-            return f"{100 * v:+.1f} pts" if pct else f"{v:+.3f}"
-
-        def ci(c: Any, pct: bool) -> str:
-            return DASH if not c else (f"[{100 * c[0]:+.1f}, {100 * c[1]:+.1f}]" if pct
-                                       else f"[{c[0]:+.3f}, {c[1]:+.3f}]")
-
-        rows = [[_HEADLINE_ROWS[k][0], val(r["a"], _HEADLINE_ROWS[k][1]), val(r["b"], _HEADLINE_ROWS[k][1]),
-                 delta(r["delta"], _HEADLINE_ROWS[k][1]), ci(r["ci95"], _HEADLINE_ROWS[k][1]), f"{r['p']:.3g}",
-                 verdict(name_a, name_b, r)] for k, r in res.items()]
+        rows = []
+        for k, r in res.items():
+            label, pct = _HEADLINE_ROWS[k]
+            val = _pct if pct else _num
+            signed = (lambda v: f"{100 * v:+.1f}") if pct else (lambda v: f"{v:+.3f}")
+            ci = f"[{signed(r['ci95'][0])}, {signed(r['ci95'][1])}]" if r["ci95"] else DASH
+            rows.append([label, val(r["a"]), val(r["b"]), signed(r["delta"]) + (" pts" if pct else ""), ci,
+                         f"{r['p']:.3g}", verdict(name_a, name_b, r)])
         out += [head, "",
                 f"Paired over the {first['n_units']} (fold, seed) unit(s) and {first['n_sequences']} sequences both "
                 f"runs have. Δ = {name_b} − {name_a}; 95 % CI: paired bootstrap over those units and sequences "
@@ -270,41 +274,27 @@ def differences(runs: list[tuple[str, Any]]) -> list[str]:
 
 
 def compare_runs(runs: list[tuple[str, dict]], units: list | None = None) -> str:
-    """Several runs side by side as the paper's SVM / HMM / LSTM-HOG / LSTM-VGG16 table: one column per run,
-    rows per object/action (video accuracy) and Avg. (mean over classes), then per object, accuracy at the
-    touching point, early-prediction metrics and force errors (each block only where some run has it).
-    ``units``: per run its (fold, seed) units (``manipred.evaluation.units.load_run_units``, None without
-    predictions); given for two runs or more, a "Differences" block compares every run with the first."""
+    """Several runs side by side, one column each, as the paper's SVM / HMM / LSTM-HOG / LSTM-VGG16 table.
+    ``units``: per run its (fold, seed) units (``load_run_units``; None without predictions): with two runs
+    or more, a "Differences" block compares every run with the first."""
     names = [n for n, _ in runs]
     ms = [m for _, m in runs]
     hdr = ["Object/Action"] + names
     blocks: list[str] = []
 
-    actions: list[str] = []
-    for m in ms:
-        actions += [a for a in (m.get("per_action") or {}) if a not in actions]
+    actions = _union(ms, "per_action")
     if actions:
-        rows, last = [], None
-        for a in actions:
-            obj = split_class(a)[0]
-            if last is not None and obj != last:
-                rows.append([""] * len(hdr))
-            last = obj
-            rows.append([a] + [_pct(_get(m, "per_action", a, "acc_video")) for m in ms])
+        rows = _grouped(actions, lambda a: [a] + [_pct(_get(m, "per_action", a, "acc_video")) for m in ms], len(hdr))
         rows.append(["**Avg.**"] + [_pct(m.get("acc_video_macro")) for m in ms])
         blocks += ["## Classification accuracy", "", _table(hdr, rows), ""]
 
-    objects: list[str] = []
-    for m in ms:
-        objects += [o for o in (m.get("per_object") or {}) if o not in objects]
+    objects = _union(ms, "per_object")
     if objects:
         rows = [[o] + [_pct(_get(m, "per_object", o, "acc_video_macro")) for m in ms] for o in objects]
         rows.append(["**Avg.**"] + [_pct(m.get("acc_video_macro")) for m in ms])
         blocks += ["## Accuracy per object", "", _table(["Object"] + names, rows), ""]
 
-    offsets: list[int] = []
-    for m in ms:
-        offsets += [int(o) for o in (_get(m, "acc_at_touch", "offsets") or []) if int(o) not in offsets]
+    offsets = [int(o) for o in _union(ms, "acc_at_touch", "offsets")]
     if offsets:
         rows = [[f"{_offset_label(o)} frames"] + [_pct(_get(m, "acc_at_touch", "all", str(o))) for m in ms]
                 for o in offsets]
@@ -323,18 +313,13 @@ def compare_runs(runs: list[tuple[str, dict]], units: list | None = None) -> str
     blocks += ["## Early prediction", "", _table(["Metric"] + names, rows), ""]
 
     if any("force_mae" in m for m in ms):
-        fingers: list[str] = []
-        for m in ms:
-            fingers += [f for f in (m.get("force_mae_per_finger") or {}) if f not in fingers]
-        fingers = fingers or list(FINGERS)
+        fingers = _union(ms, "force_mae_per_finger") or list(FINGERS)
         rows = [["MAE"] + [_num(m.get("force_mae")) for m in ms],
                 ["RMSE"] + [_num(m.get("force_rmse")) for m in ms],
                 ["Pearson r"] + [_num(m.get("force_r")) for m in ms]]
         rows += [[f"MAE {f}"] + [_num(_get(m, "force_mae_per_finger", f)) for m in ms] for f in fingers]
-        acts: list[str] = []
-        for m in ms:
-            acts += [a for a in (m.get("force_mae_per_action") or {}) if a not in acts]
-        rows += [[f"MAE {a}"] + [_num(_get(m, "force_mae_per_action", a)) for m in ms] for a in acts]
+        rows += [[f"MAE {a}"] + [_num(_get(m, "force_mae_per_action", a)) for m in ms]
+                 for a in _union(ms, "force_mae_per_action")]
         blocks += ["## Force estimation", "", _table(["Error"] + names, rows), ""]
     if units is not None and len(runs) > 1:
         blocks += differences(list(zip(names, units)))

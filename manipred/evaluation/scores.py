@@ -5,27 +5,20 @@ from __future__ import annotations
 import numpy as np
 
 from manipred.core.errors import ConfigError, DataError
+from manipred.decision.stable import StableRule
 
 
 def decision_frame(probs: np.ndarray, k: int, tau: float, mask: np.ndarray | None = None) -> int | None:
-    """The ``stable`` decision rule's frame (``manipred.decision.stable``, the one implementation, shared with
-    the streaming predictor): the first frame ``t`` at which the argmax label has been the same over the last
-    ``k`` valid frames (``t`` included) with top probability ``>= tau`` at each; ``None`` if that never happens.
-    Masked frames neither extend nor break a streak; only past frames are used (causal)."""
-    from manipred.decision.stable import StableRule
-
+    """The ``stable`` decision rule's frame (``manipred.decision.stable``, shared with the streaming predictor):
+    the first at which the argmax label has been the same with top probability >= ``tau`` for ``k`` valid frames."""
     if k < 1:
         raise ConfigError(f"decision_frame: k must be >= 1, got {k}")
     return StableRule(k, tau).decide(probs, mask).frame
 
 
 def video_scores(probs: np.ndarray, mask: np.ndarray | None = None) -> np.ndarray:
-    """Whole-video class scores: linearly weighted average of the valid frames' scores.
-
-    Frame ``t`` (0-based, of T) gets weight ``t + 1`` -- largest at the last frame, 1 at the first --
-    and masked frames weight 0; weights are normalised to sum to 1, so the result is a distribution when
-    the rows are. Raises ``DataError`` if no frame is valid.
-    """
+    """Whole-video class scores: the valid frames' scores averaged with weight ``t + 1`` at frame ``t`` (the
+    later, the more of the video seen), so the result is a distribution when the rows are."""
     probs = np.asarray(probs, dtype=np.float64)
     T = probs.shape[0]
     valid = np.ones(T, bool) if mask is None else np.asarray(mask, bool)
@@ -44,12 +37,8 @@ def entropy(probs: np.ndarray) -> np.ndarray:
 
 
 def aligned_indices(n_frames: int, touch: int, n_before: int, n_after: int) -> np.ndarray:
-    """Frame index sampled at each point of the touch-aligned time axis (nearest-frame resampling).
-
-    Before part: ``floor(i * touch / n_before)``, ``i = 0..n_before-1`` (frame 0 .. just before contact;
-    ``-1`` = no frame when ``touch == 0``). After part: ``touch + floor(j * (T-1-touch) / (n_after-1) + 1/2)``,
-    ``j = 0..n_after-1``, so point ``n_before`` is exactly the touch frame and the last point the last frame.
-    """
+    """Frame index at each point of the touch-aligned time axis (nearest frame; -1: none, when ``touch == 0``):
+    point ``n_before`` is exactly the touch frame and the last point the last frame."""
     if touch > 0:
         before = np.floor(np.arange(n_before) * touch / n_before).astype(int)
     else:

@@ -3,6 +3,7 @@ class, NaN-aware means, plain-JSON conversion."""
 from __future__ import annotations
 
 import math
+import warnings
 from typing import Any, Iterable
 
 import numpy as np
@@ -45,15 +46,19 @@ def mean_of(x: Iterable[float]) -> float | None:
     return float(a.mean()) if a.size else None
 
 
+def nan_mean(a: np.ndarray, axis: int) -> np.ndarray:
+    """Mean over ``axis`` ignoring NaN; NaN (without a warning) where there is no value."""
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)
+        return np.nanmean(a, axis)
+
+
 def nanmean_rows(rows: list[np.ndarray]) -> tuple[list, list]:
     """Point-wise mean over rows, ignoring NaN; returns (means with None, counts)."""
     if not rows:
         return [], []
     a = np.vstack(rows)
-    cnt = (~np.isnan(a)).sum(0)
-    with np.errstate(invalid="ignore"):
-        m = np.where(cnt > 0, np.nansum(a, 0) / np.maximum(cnt, 1), np.nan)
-    return plain(m.tolist()), cnt.astype(int).tolist()
+    return plain(nan_mean(a, 0)), (~np.isnan(a)).sum(0).tolist()
 
 
 def plain(o: Any) -> Any:
@@ -64,31 +69,20 @@ def plain(o: Any) -> Any:
         return [plain(v) for v in o]
     if isinstance(o, np.ndarray):
         return plain(o.tolist())
-    if isinstance(o, (np.integer,)):
-        return int(o)
-    if isinstance(o, (float, np.floating)):
-        f = float(o)
-        return f if math.isfinite(f) else None
-    if isinstance(o, np.bool_):
-        return bool(o)
+    if isinstance(o, np.generic):
+        o = o.item()
+    if isinstance(o, float):
+        return o if math.isfinite(o) else None
     return o
 
 
 def group_by(seqs: list[Seq], key: str) -> dict[str, list[Seq]]:
     """Group by object or by true class name, in order of first appearance in the class lists."""
-    order: list[str] = []
-    for s in seqs:
-        for c in s.p.class_names:
-            k = split_class(c)[0] or "all" if key == "obj" else c
-            if k not in order:
-                order.append(k)
+    order = dict.fromkeys(split_class(c)[0] or "all" if key == "obj" else c for s in seqs for c in s.p.class_names)
     out: dict[str, list[Seq]] = {}
     for s in seqs:
-        k = s.obj if key == "obj" else s.true_name
-        out.setdefault(k, []).append(s)
-    ordered = {k: out[k] for k in order if k in out}
-    ordered.update({k: v for k, v in out.items() if k not in ordered})
-    return ordered
+        out.setdefault(s.obj if key == "obj" else s.true_name, []).append(s)
+    return {**{k: out[k] for k in order if k in out}, **out}  # unknown groups last
 
 
 def pearson(a: np.ndarray, b: np.ndarray) -> float | None:

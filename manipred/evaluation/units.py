@@ -1,19 +1,8 @@
 """The headline metrics of ``evaluate`` split into per-sequence parts, grouped into (fold, seed) units.
 
-Each headline metric is a function ``reduce(metric, parts)`` of per-sequence parts (rows), so that resampling
-or swapping rows (``manipred.evaluation.stats`` / ``paired``) recomputes it exactly as the evaluator would:
-
-* ``acc_frame``: the sequence's frame accuracy; mean over sequences.
-* ``acc_video``: 1 if the sequence's video class is right; mean.
-* ``earliness``: the decision's earliness; mean.
-* ``hm``: (decision correct, earliness); the harmonic mean of the mean accuracy and 1 - the mean earliness.
-* ``auc_observed``: the P accuracies at the observed fractions (NaN where masked); per fraction the mean over
-  sequences, then the mean over fractions.
-* ``force_mae``: (sum of absolute errors, number of values); pooled: sum / sum.
-
-Classification rows are the labelled sequences with a valid frame, force rows those with predicted and true
-forces (as in ``evaluate``). A unit's value is the evaluator's value on its predictions; a run's value is the
-mean over its units (as ``aggregate`` averages folds).
+Each headline metric is ``reduce(metric, parts)`` of per-sequence rows, so that resampling or swapping rows
+(``stats`` / ``paired``) recomputes it exactly as the evaluator would. A unit's value is the evaluator's value
+on its predictions; a run's value is the mean over its units (as ``aggregate`` averages folds).
 """
 from __future__ import annotations
 
@@ -27,6 +16,11 @@ import numpy as np
 
 from manipred.core.contract import SequencePrediction, load_predictions
 from manipred.core.errors import DataError
+from manipred.decision import build
+from manipred.decision.outcomes import outcomes
+from manipred.evaluation.classification import observed_row, video_correct
+from manipred.evaluation.metrics import EvalConfig
+from manipred.evaluation.sequences import Seq, mean_of
 
 HEADLINE = ("acc_frame", "acc_video", "hm", "earliness", "auc_observed", "force_mae")
 Unit = tuple[str, int]  # (fold, seed)
@@ -62,9 +56,7 @@ def reduce(metric: str, parts: tuple[np.ndarray, ...]) -> np.ndarray | float:
             a, b = parts[0].mean(-1), 1.0 - parts[1].mean(-1)
             return np.where(a + b == 0, 0.0, 2 * a * b / (a + b))[()]
         if metric == "auc_observed":
-            o = parts[0]
-            cnt = (~np.isnan(o)).sum(-2)
-            m = np.where(cnt > 0, np.nansum(o, -2) / np.maximum(cnt, 1), np.nan)
+            m = np.nanmean(parts[0], -2)
             if m.ndim == 1:  # the evaluator's order of operations: keep the computable fractions, then mean
                 m = m[~np.isnan(m)]
                 return m.mean() if m.size else np.nan
@@ -78,14 +70,8 @@ def reduce(metric: str, parts: tuple[np.ndarray, ...]) -> np.ndarray | float:
 def unit_scores(preds: list[SequencePrediction], cfg=None, rule=None) -> UnitScores:
     """The per-sequence parts of ``preds`` under the evaluator settings ``cfg`` and decision ``rule`` (default:
     the evaluator's stable rule of ``cfg``)."""
-    from manipred.decision.outcomes import outcomes
-    from manipred.decision.stable import StableRule
-    from manipred.evaluation.classification import video_correct
-    from manipred.evaluation.metrics import EvalConfig
-    from manipred.evaluation.sequences import Seq
-
     cfg = cfg or EvalConfig()
-    rule = rule if rule is not None else StableRule(cfg.stable_frames, cfg.stable_prob)
+    rule = cfg.rule(rule)
     seqs = [Seq(p) for p in preds]
     nonempty = [s for s in seqs if s.n_valid > 0]
     lab = [s for s in nonempty if s.labelled]
@@ -96,11 +82,7 @@ def unit_scores(preds: list[SequencePrediction], cfg=None, rule=None) -> UnitSco
     outs = outcomes(rule, [s.p for s in lab])
     correct = np.array([float(o.correct) for o in outs])
     early = np.array([o.earliness for o in outs], dtype=np.float64)
-    q = np.arange(1, cfg.observed_points + 1) / cfg.observed_points
-    obs = np.zeros((len(lab), len(q)))
-    for i, s in enumerate(lab):
-        f = np.clip(np.ceil(q * s.T).astype(int) - 1, 0, s.T - 1)
-        obs[i] = np.where(s.valid[f], s.correct[f].astype(float), np.nan)
+    obs = np.array([observed_row(s, cfg.observed_points) for s in lab]).reshape(len(lab), cfg.observed_points)
     for m, parts in (("acc_frame", (frame,)), ("acc_video", (video,)), ("earliness", (early,)),
                      ("hm", (correct, early)), ("auc_observed", (obs,))):
         u.ids[m], u.parts[m] = ids, parts
@@ -117,17 +99,9 @@ def unit_scores(preds: list[SequencePrediction], cfg=None, rule=None) -> UnitSco
     return u
 
 
-def unit_value(u: UnitScores, metric: str) -> float | None:
-    if metric not in u.parts:
-        return None
-    v = float(reduce(metric, u.parts[metric]))
-    return None if np.isnan(v) else v
-
-
 def run_value(units: dict[Unit, UnitScores], metric: str) -> float | None:
     """The mean over units of the units' values (units where it cannot be computed are skipped)."""
-    vals = [v for v in (unit_value(u, metric) for u in units.values()) if v is not None]
-    return float(np.mean(vals)) if vals else None
+    return mean_of(float(reduce(metric, u.parts[metric])) for u in units.values() if metric in u.parts)
 
 
 def split_units(preds: list[SequencePrediction], fold: str = "") -> dict[Unit, list[SequencePrediction]]:
@@ -146,9 +120,6 @@ def split_units(preds: list[SequencePrediction], fold: str = "") -> dict[Unit, l
 def settings_of(metrics: dict):
     """(EvalConfig, decision rule) that produced ``metrics`` (its ``config`` block and ``decision.rule``; None,
     the evaluator's default, where there is none)."""
-    from manipred.decision import build
-    from manipred.evaluation.metrics import EvalConfig
-
     def whole(v):  # an aggregate over folds holds the integer settings as floats
         if isinstance(v, list):
             return [whole(x) for x in v]
