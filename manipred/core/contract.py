@@ -123,13 +123,9 @@ def save_predictions(preds: list[SequencePrediction], path: str | Path) -> None:
 
 def load_predictions(path: str | Path) -> list[SequencePrediction]:
     with np.load(path, allow_pickle=False) as z:
-        index = json.loads(str(z["index"]))
-        out = []
-        for i, rec in enumerate(index):
-            out.append(SequencePrediction(
-                seq_id=rec["seq_id"], probs=z[f"{i}_probs"], target=rec["target"], class_names=rec["class_names"],
-                touch_frame=rec["touch_frame"], mask=z[f"{i}_mask"],
-                forces=z[f"{i}_forces"] if f"{i}_forces" in z else None,
-                forces_true=z[f"{i}_forces_true"] if f"{i}_forces_true" in z else None,
-                meta=rec["meta"]))
-    return out
+        return [SequencePrediction(
+            seq_id=rec["seq_id"], probs=z[f"{i}_probs"], target=rec["target"], class_names=rec["class_names"],
+            touch_frame=rec["touch_frame"], mask=z[f"{i}_mask"],
+            forces=z[f"{i}_forces"] if f"{i}_forces" in z else None,
+            forces_true=z[f"{i}_forces_true"] if f"{i}_forces_true" in z else None,
+            meta=rec["meta"]) for i, rec in enumerate(json.loads(str(z["index"])))]

@@ -81,6 +81,7 @@ def paths_in_argv(argv: list[str]) -> list[str]:
         i += 1
     return paths
 
+
 def _config_plugins(cfg: str) -> list[str]:
     import yaml
 
@@ -92,16 +93,11 @@ def _config_plugins(cfg: str) -> list[str]:
     found = [found] if isinstance(found, str) else list(found or [])
     return [str((Path(cfg).parent / p)) if not Path(p).is_absolute() and not Path(p).exists() else p for p in found]
 
+
 def without_plugin_options(argv: list[str]) -> list[str]:
-    out, skip = [], False
+    out, value_next = [], False
     for a in argv:
-        if skip:
-            skip = False
-            continue
-        if a == "--plugins":
-            skip = True
-            continue
-        if a.startswith("--plugins="):
-            continue
-        out.append(a)
+        if not value_next and a != "--plugins" and not a.startswith("--plugins="):
+            out.append(a)
+        value_next = a == "--plugins" and not value_next
     return out

@@ -1,9 +1,6 @@
-"""Name -> factory switchboard for every pluggable part (backbone, tracker, encoder, head, baseline, dataset, decision).
-
-``register(kind, name)`` decorates a class or factory; ``build(kind, spec)`` makes one from a name, a
-``{name: ..., **kwargs}`` dict, or a ``{class_path: ..., init_args: {...}}`` dict (anything importable).
-A signature takes a spec as ``Spec(kind)``; ``resolve(kind, spec)`` checks one against its factory's signature
-(names, argument names, types, through jsonargparse) and fills in every default, as the CLI does after parsing.
+"""Name -> factory switchboard for every pluggable part (backbone, tracker, encoder, head, baseline, dataset,
+decision): ``register(kind, name)`` decorates a factory, ``build(kind, spec)`` makes one from a spec (``Spec``),
+``resolve(kind, spec)`` checks a spec against its factory's signature and fills in every default, as the CLI does.
 """
 from __future__ import annotations
 
@@ -12,8 +9,9 @@ import fnmatch
 import functools
 import importlib
 import inspect
+import re
 from dataclasses import dataclass
-from typing import Annotated, Any, Callable, Union
+from typing import Annotated, Any, Callable, Literal, Union, get_args, get_origin
 
 from manipred.core.errors import ConfigError
 
@@ -26,16 +24,10 @@ class Entry:
     name: str
     factory: Callable[..., Any]
     description: str
-    origin: str  # module that registered it
 
 
 _REGISTRY: dict[str, dict[str, Entry]] = {k: {} for k in KINDS}
 _BUILTINS_LOADED = False
-
-
-def _first_line(obj: Any) -> str:
-    doc = inspect.getdoc(obj) or ""
-    return doc.strip().splitlines()[0] if doc.strip() else ""
 
 
 def register(kind: str, name: str, description: str | None = None) -> Callable:
@@ -44,8 +36,8 @@ def register(kind: str, name: str, description: str | None = None) -> Callable:
         _REGISTRY[kind] = {}
 
     def deco(factory: Callable) -> Callable:
-        _REGISTRY[kind][name] = Entry(kind, name, factory, description or _first_line(factory),
-                                      getattr(factory, "__module__", "?"))
+        first_line = (inspect.getdoc(factory) or "").strip().partition("\n")[0]
+        _REGISTRY[kind][name] = Entry(kind, name, factory, description or first_line)
         return factory
 
     return deco
@@ -63,28 +55,25 @@ def kinds() -> list[str]:
     return list(_REGISTRY)
 
 
+def _entries(kind: str) -> dict[str, Entry]:
+    _ensure_builtins()
+    if kind not in _REGISTRY:
+        raise ConfigError(f"unknown component kind {kind!r} (kinds: {', '.join(_REGISTRY)})")
+    return _REGISTRY[kind]
+
+
 def names(kind: str, pattern: str = "*") -> list[str]:
     """Registered names of ``kind`` matching the glob ``pattern``, sorted."""
-    _ensure_builtins()
-    _check_kind(kind)
-    return sorted(n for n in _REGISTRY[kind] if fnmatch.fnmatch(n, pattern))
+    return sorted(n for n in _entries(kind) if fnmatch.fnmatch(n, pattern))
 
 
 def entry(kind: str, name: str) -> Entry:
-    _ensure_builtins()
-    _check_kind(kind)
-    try:
-        return _REGISTRY[kind][name]
-    except KeyError:
-        close = difflib.get_close_matches(name, list(_REGISTRY[kind]), n=3, cutoff=0.4)
+    known = _entries(kind)
+    if name not in known:
+        close = difflib.get_close_matches(name, list(known), n=3, cutoff=0.4)
         hint = f"; did you mean {', '.join(repr(c) for c in close)}?" if close else ""
-        known = ", ".join(sorted(_REGISTRY[kind])) or "none"
-        raise ConfigError(f"unknown {kind} {name!r}{hint} (registered: {known})") from None
-
-
-def _check_kind(kind: str) -> None:
-    if kind not in _REGISTRY:
-        raise ConfigError(f"unknown component kind {kind!r} (kinds: {', '.join(_REGISTRY)})")
+        raise ConfigError(f"unknown {kind} {name!r}{hint} (registered: {', '.join(sorted(known)) or 'none'})")
+    return known[name]
 
 
 def import_path(path: str) -> Callable:
@@ -95,20 +84,11 @@ def import_path(path: str) -> Callable:
         raise ConfigError(f"class_path {path!r} cannot be imported: {e}") from None
 
 
+@dataclass(frozen=True)
 class SpecOf:
     """``Annotated`` marker: the annotated value is a component spec of ``kind`` (see ``Spec``)."""
 
-    def __init__(self, kind: str) -> None:
-        self.kind = kind
-
-    def __repr__(self) -> str:
-        return f"SpecOf({self.kind!r})"
-
-    def __eq__(self, other) -> bool:
-        return isinstance(other, SpecOf) and other.kind == self.kind
-
-    def __hash__(self) -> int:
-        return hash(("SpecOf", self.kind))
+    kind: str
 
 
 def Spec(kind: str):  # noqa: N802 - used as a type: ``encoder: Spec("encoder")``
@@ -129,10 +109,8 @@ SUPPLIED: dict[str, frozenset[str]] = {"encoder": frozenset({"input_dim"}),
 
 def spec_kind(annotation: Any) -> str | None:
     """``kind`` if ``annotation`` is ``Spec(kind)`` (or ``Optional`` of it), else None."""
-    import typing
-
-    union = typing.get_origin(annotation) is Union or type(annotation).__name__ == "UnionType"
-    for a in (annotation, *(typing.get_args(annotation) if union else ())):
+    union = get_origin(annotation) is Union or type(annotation).__name__ == "UnionType"
+    for a in (annotation, *(get_args(annotation) if union else ())):
         for m in getattr(a, "__metadata__", ()):
             if isinstance(m, SpecOf):
                 return m.kind
@@ -140,7 +118,7 @@ def spec_kind(annotation: Any) -> str | None:
 
 
 def _locate(kind: str, spec: Any) -> tuple[Callable, dict[str, Any], str, bool]:
-    """``spec`` -> (factory, given kwargs, label, written as class_path)."""
+    """``spec`` -> (factory, given kwargs without the None ones (the factory's default), label, as class_path)."""
     if isinstance(spec, str):
         spec = {"name": spec}
     if not isinstance(spec, dict):
@@ -148,7 +126,7 @@ def _locate(kind: str, spec: Any) -> tuple[Callable, dict[str, Any], str, bool]:
     spec = dict(spec)
     if "class_path" in spec:
         path = spec.pop("class_path")
-        kwargs = dict(spec.pop("init_args", None) or {})
+        kwargs = {k: v for k, v in (spec.pop("init_args", None) or {}).items() if v is not None}
         if spec:
             raise ConfigError(f"{kind} {path!r}: unexpected keys {sorted(spec)} beside class_path/init_args")
         return import_path(path), kwargs, path, True
@@ -156,7 +134,7 @@ def _locate(kind: str, spec: Any) -> tuple[Callable, dict[str, Any], str, bool]:
         label = spec.pop("name")
         if not isinstance(label, str):
             raise ConfigError(f"{kind} name must be a string, got {label!r}")
-        return entry(kind, label).factory, spec, label, False
+        return entry(kind, label).factory, {k: v for k, v in spec.items() if v is not None}, label, False
     raise ConfigError(f"{kind} spec needs 'name' (a registered {kind}) or 'class_path', got keys {sorted(spec)}")
 
 
@@ -165,7 +143,6 @@ def split_spec(kind: str, spec: Any) -> tuple[Callable, dict[str, Any], str]:
     checked against the factory's signature (jsonargparse's), and string values (command-line overrides)
     are converted to the annotated types. ``kwargs`` hold what was given, converted; None means the default."""
     factory, kwargs, label, _ = _locate(kind, spec)
-    kwargs = {k: v for k, v in kwargs.items() if v is not None}  # None means: the factory's default
     full = _checked(kind, label, factory, kwargs)
     return factory, {k: full.get(k, v) for k, v in kwargs.items()}, label
 
@@ -175,7 +152,6 @@ def resolve(kind: str, spec: Any) -> dict[str, Any]:
     of the component's signature, defaults included, checked and converted; framework-supplied arguments
     (``SUPPLIED``) stay out. What ``--print_config`` shows and what the checkpoint stores."""
     factory, kwargs, label, as_class_path = _locate(kind, spec)
-    kwargs = {k: v for k, v in kwargs.items() if v is not None}
     full = _checked(kind, label, factory, kwargs, defaults=True)
     return {"class_path": label, "init_args": full} if as_class_path else {"name": label, **full}
 
@@ -196,11 +172,9 @@ def _signature_parser(factory: Callable, skip: frozenset[str]):
     from jsonargparse import ArgumentParser
 
     p = ArgumentParser(exit_on_error=False, default_env=False)
+    add = p.add_class_arguments if inspect.isclass(factory) else p.add_function_arguments
     try:
-        if inspect.isclass(factory):
-            p.add_class_arguments(factory, skip=set(skip), fail_untyped=False, sub_configs=True)
-        else:
-            p.add_function_arguments(factory, skip=set(skip), fail_untyped=False, sub_configs=True)
+        add(factory, skip=set(skip), fail_untyped=False, sub_configs=True)
     except Exception:  # noqa: BLE001 - a signature jsonargparse cannot read: names are still checked
         return None
     return p
@@ -232,8 +206,8 @@ def _checked(kind: str, label: str, factory: Callable, kwargs: dict[str, Any], d
     out = {k: v for k, v in plain(ns).items() if k in named and (defaults or k in known)}
     for k, v in out.items():  # specs inside a component's arguments (e.g. a backbone of a tracker)
         sub = spec_kind(named[k].annotation)
-        if sub is not None and v is not None:
-            out[k] = resolve(sub, v) if defaults else v
+        if defaults and sub is not None and v is not None:
+            out[k] = resolve(sub, v)
     return {**out, **extra}
 
 
@@ -253,28 +227,24 @@ def plain(v: Any) -> Any:
 
 def type_text(annotation: Any) -> str:
     """``int``, ``int or None``, ``one of 'a', 'b'``: what a value of ``annotation`` may be, for messages."""
-    import typing
-
-    origin = typing.get_origin(annotation)
-    if origin is typing.Literal:
-        return "one of " + ", ".join(repr(a) for a in typing.get_args(annotation))
+    origin = get_origin(annotation)
+    if origin is Literal:
+        return "one of " + ", ".join(repr(a) for a in get_args(annotation))
     if origin is Union or type(annotation).__name__ == "UnionType":
-        return " or ".join(type_text(a) for a in typing.get_args(annotation))
+        return " or ".join(type_text(a) for a in get_args(annotation))
     if annotation is type(None):
         return "None"
     if origin is Annotated:
-        return type_text(typing.get_args(annotation)[0])
+        return type_text(get_args(annotation)[0])
     return getattr(annotation, "__name__", None) if origin is None and hasattr(annotation, "__name__") \
         else str(annotation).replace("typing.", "")
 
 
 def literal_choices(annotation: Any) -> list:
     """The values of the ``Literal``(s) in ``annotation`` (also inside ``Optional``/unions)."""
-    import typing
-
-    if typing.get_origin(annotation) is typing.Literal:
-        return list(typing.get_args(annotation))
-    return [c for a in typing.get_args(annotation) for c in literal_choices(a)]
+    if get_origin(annotation) is Literal:
+        return list(get_args(annotation))
+    return [c for a in get_args(annotation) for c in literal_choices(a)]
 
 
 def closest(value: Any, choices: list) -> str:
@@ -284,8 +254,6 @@ def closest(value: Any, choices: list) -> str:
 
 
 def _type_error(kind: str, label: str, named: dict, given: dict, e: Exception) -> str:
-    import re
-
     text = str(e)
     key = next((k for k in re.findall(r'[Kk]ey "([^"]+)"', text) if k.split(".")[0] in named), None)
     top = key.split(".")[0] if key else next((k for k in given if f"'{k}'" in text or f'"{k}"' in text), None)
@@ -319,9 +287,8 @@ def build(kind: str, spec: Any, where: str | None = None, **extra: Any) -> Any:
     """Build a component from ``spec``; ``extra`` are arguments the framework supplies (e.g. input_dim).
     ``where`` is the spec's config key (``model.init_args.encoder``), for messages; a ValueError or TypeError
     of the constructor (a value of the right type that the component rejects) becomes one ConfigError line."""
-    factory, kwargs, label = split_spec(kind, spec)
-    given = kwargs
-    kwargs = {**kwargs, **extra}
+    factory, given, label = split_spec(kind, spec)
+    kwargs = {**given, **extra}
     try:
         inspect.signature(factory).bind(**kwargs)
     except TypeError as e:
@@ -343,16 +310,11 @@ def construct(where: str, call: Callable[[], Any], shown: dict[str, Any] | str) 
     constructor's own message."""
     try:
         return call()
-    except (ValueError, TypeError) as e:
-        raise ConfigError(value_message(where, shown, e)) from e
-
-
-def value_message(where: str, shown: dict[str, Any] | str, error: BaseException) -> str:
-    """``model.init_args.optimizer: lr=-1.0: Invalid learning rate: -1.0`` (the error's first line)."""
-    lines = [ln.strip() for ln in str(error).splitlines() if ln.strip()]
-    reason = lines[0] if lines else type(error).__name__
-    values = ", ".join(f"{k}={_short(v)}" for k, v in shown.items()) if isinstance(shown, dict) else shown
-    return f"{where}: {values}: {reason}" if values else f"{where}: {reason}"
+    except (ValueError, TypeError) as e:  # model.init_args.optimizer: lr=-1.0: Invalid learning rate: -1.0
+        lines = [ln.strip() for ln in str(e).splitlines() if ln.strip()]
+        reason = lines[0] if lines else type(e).__name__
+        values = ", ".join(f"{k}={_short(v)}" for k, v in shown.items()) if isinstance(shown, dict) else shown
+        raise ConfigError(f"{where}: {values}: {reason}" if values else f"{where}: {reason}") from e
 
 
 def _short(value: Any) -> str:

@@ -1,7 +1,6 @@
 """Typed configuration for the Lightning commands: after jsonargparse has parsed a config, every component spec
-(annotated ``registry.Spec(kind)`` in a signature) is resolved through the registry against its component's
-own signature (names, argument names, types, defaults filled in), and jsonargparse's multi-line errors become
-one line with the closest names. Nothing here builds a component or reads data."""
+(``registry.Spec(kind)`` in a signature) is resolved through the registry, and jsonargparse's multi-line errors
+become one line with the closest names. Nothing here builds a component or reads data."""
 from __future__ import annotations
 
 import difflib
@@ -70,23 +69,23 @@ def _resolve(hint: Any, value: Any, where: str, prior=None) -> Any:
                 return _resolve(a, value, where, prior)
     class_path = value.get("class_path") if hasattr(value, "get") else None
     if isinstance(class_path, str) and value.get("init_args") is not None:  # subclass mode (model: class_path ...)
-        _resolve_init_args(class_path, value["init_args"], f"{where}.init_args", prior)
+        _resolve_params(_imported(class_path), value["init_args"], f"{where}.init_args", prior)
     return value
 
 
-def _resolve_init_args(class_path: str, init_args, where: str, prior=None) -> None:
-    module, _, name = class_path.rpartition(".")
+def _imported(path: str) -> Any:
+    """The object at ``path``, or None (jsonargparse reports an unimportable class_path itself)."""
+    module, _, name = path.rpartition(".")
     try:
-        cls = getattr(importlib.import_module(module), name)
-    except Exception:  # noqa: BLE001 - jsonargparse has already reported an unimportable class_path
-        return
-    _resolve_params(cls, init_args, where, prior)
+        return getattr(importlib.import_module(module), name)
+    except Exception:  # noqa: BLE001
+        return None
 
 
 def _resolve_params(cls: Any, init_args, where: str, prior=None) -> None:
     try:
         params = inspect.signature(cls, eval_str=True).parameters
-    except Exception:  # noqa: BLE001 - unresolvable annotations: nothing typed to resolve
+    except Exception:  # noqa: BLE001 - no class (None) or unresolvable annotations: nothing typed to resolve
         return
     for key, p in params.items():
         if key in init_args and init_args[key] is not None:
@@ -117,22 +116,15 @@ def lookup(cfg, where: str) -> Any:
     return cur
 
 
-
-def _option_keys(parser, cfg, prefix: str = "") -> list[str]:
+def _option_keys(parser, cfg) -> list[str]:
     """Every dotted key the parser accepts (with a subclass's ``init_args`` keys when its class_path is known)."""
-    keys = [a.dest for a in parser._actions if a.dest and a.dest not in ("help", "config", "print_config")]
-    out = list(keys)
+    out = [a.dest for a in parser._actions if a.dest and a.dest not in ("help", "config", "print_config")]
     for a in parser._actions:
         value = cfg.get(a.dest) if cfg is not None and a.dest in cfg else None
         class_path = value.get("class_path") if hasattr(value, "get") else None
         if isinstance(class_path, str):
-            try:
-                module, _, name = class_path.rpartition(".")
-                params = inspect.signature(getattr(importlib.import_module(module), name)).parameters
-                out += [f"{a.dest}.init_args.{p}" for p in params if p not in ("self", "args", "kwargs")]
-            except Exception:  # noqa: BLE001
-                pass
-    return [prefix + k for k in out]
+            out += [f"{a.dest}.init_args.{p}" for p in _class_params(class_path)]
+    return out
 
 
 def _suggest(key: str, known: list[str]) -> str:
@@ -146,9 +138,8 @@ def _suggest(key: str, known: list[str]) -> str:
 
 
 def _class_params(path: str) -> list[str]:
-    module, _, name = path.rpartition(".")
+    obj = _imported(path)
     try:
-        obj = getattr(importlib.import_module(module), name)
         if isinstance(obj, type) and hasattr(obj, "__annotations__") and hasattr(obj, "__total__"):  # a TypedDict
             return list(obj.__annotations__)
         return [p for p in inspect.signature(obj).parameters if p not in ("self", "args", "kwargs")]

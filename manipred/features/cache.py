@@ -1,11 +1,8 @@
 """Feature cache: tracker + crop + backbone run once per sequence, stored as T×D ``.npy`` under a content key.
 
-The folder key hashes the dataset's declaration (manifest, dataset.json), the tracker's and backbone's
-``cache_key()`` and the crop settings; each sequence's file name carries a digest of its video (size and
-head/tail bytes) and box file. Changing any of them recomputes what it affects, nothing else.
-Each sequence is written atomically, so an interrupted extraction resumes at the sequence in flight.
-Decoding/tracking/cropping run in DataLoader workers (``num_workers``) while the backbone runs here; over
-several devices or nodes, ``manipred.features.predict_loop`` runs the same steps in Lightning's predict loop.
+The folder key hashes the dataset's declaration, the tracker's and backbone's ``cache_key()`` and the crop; each
+file name carries a digest of the sequence's video and box file, so a change recomputes only what it affects.
+Files are written atomically, so an interrupted extraction resumes at the sequence in flight.
 """
 from __future__ import annotations
 
@@ -80,15 +77,8 @@ def sequence_file(folder: Path, rec: SequenceRecord) -> Path:
     return folder / f"{safe_filename(rec.seq_id)}-{h.hexdigest()[:10]}.npy"
 
 
-def feature_key(ds: Dataset, tracker, backbone, crop: CropConfig, dtype: str) -> str:
-    blob = json.dumps({"dataset": dataset_fingerprint(ds), "tracker": tracker.cache_key(),
-                       "backbone": backbone.cache_key(), "crop": asdict(crop), "dtype": dtype},
-                      sort_keys=True, default=str)
-    return hashlib.sha1(blob.encode()).hexdigest()[:16]
-
-
 class _PatchSequences:
-    """Map-style dataset: sequence i -> (i, patches T×S×S×3 uint8, boxes T×4, hand visible T bool), in workers."""
+    """Map-style dataset: sequence i -> (i, patches T×S×S×3 uint8, hand visible T bool), in workers."""
 
     def __init__(self, records: list[SequenceRecord], tracker_spec, crop: CropConfig, size: int) -> None:
         self.records, self.tracker_spec, self.crop, self.size = records, tracker_spec, crop, size
@@ -107,7 +97,7 @@ class _PatchSequences:
         tracker = self._tracker
         tracker.reset()
         hints = read_boxes(rec) if rec.boxes is not None else None
-        patches, boxes, visible = [], [], []
+        patches, visible = [], []
         t = -1
         for t, frame in enumerate(iter_frames(rec.video, fps=rec.fps)):
             if t >= rec.n_frames:
@@ -115,11 +105,10 @@ class _PatchSequences:
             box = tracker.step(frame, None if hints is None else hints[t])
             side = crop_side(box, self.crop.side, self.crop.scale, frame_shape=frame.shape)
             patches.append(crop_patch(frame, box, side, self.size))
-            boxes.append(box)
             visible.append(bool(getattr(tracker, "hand_visible", True)))
         if t + 1 < rec.n_frames:
             raise DataError(f"{rec.video}: truncated at frame {t + 1} of {rec.n_frames} (manifest row {rec.row})")
-        return i, np.stack(patches), np.asarray(boxes, dtype=np.float32), np.asarray(visible, dtype=bool)
+        return i, np.stack(patches), np.asarray(visible, dtype=bool)
 
 
 @dataclass
@@ -136,11 +125,8 @@ class Extracted:
         feature file (``hand_file``); None where there are none (precomputed features, older caches)."""
         out: dict[str, tuple[int, int] | None] = {}
         for sid, p in self.paths.items():
-            hp = hand_file(p)
-            out[sid] = None
-            if hp.is_file():
-                v = np.load(hp)
-                out[sid] = (int((~v).sum()), int(v.size))
+            v = np.load(hand_file(p)) if hand_file(p).is_file() else None
+            out[sid] = None if v is None else (int((~v).sum()), int(v.size))
         return out
 
 
@@ -174,14 +160,14 @@ def plan(ds: Dataset, tracker_spec, backbone_spec, crop: CropConfig = CropConfig
         raise DataError(f"feature cache dtype {dtype!r}: expected float32 or float16")
     tracker = registry.build("tracker", tracker_spec, where="data.tracker")
     backbone = registry.build("backbone", backbone_spec, where="data.backbone")
-    key = feature_key(ds, tracker, backbone, crop, dtype)
-    folder = Path(cache_dir) / key
+    fields = {"tracker": tracker.cache_key(), "backbone": backbone.cache_key(), "crop": asdict(crop), "dtype": dtype}
+    key = json.dumps({"dataset": dataset_fingerprint(ds), **fields}, sort_keys=True, default=str)
+    folder = Path(cache_dir) / hashlib.sha1(key.encode()).hexdigest()[:16]
     paths = {r.seq_id: (r.features or sequence_file(folder, r)) for r in ds.records}
     todo = [r for r in ds.records if r.features is None and not paths[r.seq_id].is_file()]
     try:
         folder.mkdir(parents=True, exist_ok=True)
-        write_json(folder / "key.json", {"dataset": str(ds.root), "tracker": tracker.cache_key(),
-                                         "backbone": backbone.cache_key(), "crop": asdict(crop), "dtype": dtype})
+        write_json(folder / "key.json", {"dataset": str(ds.root), **fields})
     except OSError as e:
         raise DataError(f"{folder}: cannot write the feature cache ({e.strerror})") from None
     if clean:
@@ -227,8 +213,8 @@ def extract(ds: Dataset, tracker_spec, backbone_spec, crop: CropConfig = CropCon
     from tqdm import tqdm
 
     show = sys.stderr.isatty() if progress is None else progress
-    for i, patches, _boxes, visible in tqdm(loader, total=len(todo), desc=f"extract {backbone.name}", disable=not show,
-                                   unit="seq"):
+    for i, patches, visible in tqdm(loader, total=len(todo), desc=f"extract {backbone.name}", disable=not show,
+                                    unit="seq"):
         rec = todo[int(i)]
         result.forwards += write_sequence(backbone, rec, pl.paths[rec.seq_id], patches, visible, dtype)
         result.computed += 1

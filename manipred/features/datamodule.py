@@ -8,6 +8,7 @@ from typing import Any, Literal
 import lightning as L
 import numpy as np
 import torch
+from torch.nn.utils.rnn import pad_sequence
 
 from manipred.core import registry
 from manipred.core.contract import FINGERS, Dims, split_class
@@ -17,17 +18,6 @@ from manipred.features.cache import CropArgs, CropConfig, extract
 from manipred.core.registry import BackboneSpec, DatasetSpec, TrackerSpec
 from manipred.data.manifest import Dataset, read_forces
 from manipred.core.errors import ConfigError, DataError
-
-
-class _Sequences(torch.utils.data.Dataset):
-    def __init__(self, items: list[dict]) -> None:
-        self.items = items
-
-    def __len__(self) -> int:
-        return len(self.items)
-
-    def __getitem__(self, i: int) -> dict:
-        return self.items[i]
 
 
 class EpochShuffle(torch.utils.data.Sampler):
@@ -51,20 +41,12 @@ class EpochShuffle(torch.utils.data.Sampler):
 
 def collate(items: list[dict]) -> dict[str, Any]:
     """Pad to the longest sequence; ``mask`` marks valid frames (padding sits after each sequence's end)."""
-    B, T = len(items), max(it["features"].shape[0] for it in items)
-    D = items[0]["features"].shape[1]
-    M = items[0]["forces"].shape[1]
-    feats = torch.zeros(B, T, D)
-    forces = torch.zeros(B, T, M)
-    mask = torch.zeros(B, T, dtype=torch.bool)
-    for b, it in enumerate(items):
-        n = it["features"].shape[0]
-        with warnings.catch_warnings():  # a read-only memory map is only read here: no copy needed first
-            warnings.simplefilter("ignore", UserWarning)
-            feats[b, :n] = torch.from_numpy(np.asarray(it["features"], dtype=np.float32))
-        forces[b, :n] = torch.from_numpy(it["forces"].astype(np.float32))
-        mask[b, :n] = True
-    return {"features": feats, "mask": mask, "lengths": mask.sum(1),
+    with warnings.catch_warnings():  # a read-only memory map is only read here: no copy needed first
+        warnings.simplefilter("ignore", UserWarning)
+        feats = pad_sequence([torch.from_numpy(np.asarray(it["features"], dtype=np.float32)) for it in items], True)
+    forces = pad_sequence([torch.from_numpy(it["forces"].astype(np.float32)) for it in items], batch_first=True)
+    lengths = torch.tensor([len(it["features"]) for it in items])
+    return {"features": feats, "mask": torch.arange(feats.shape[1]) < lengths[:, None], "lengths": lengths,
             "target": torch.tensor([it["target"] for it in items]),
             "class_mask": torch.stack([torch.from_numpy(it["class_mask"]) for it in items]),
             "forces": forces, "has_forces": torch.tensor([it["has_forces"] for it in items]),
@@ -101,7 +83,7 @@ class SequenceDataModule(L.LightningDataModule):
                  cache_dtype: Literal["float32", "float16"] = "float32", seed: int = 0, force_model: dict | None = None,
                  monitor_test_fold: bool = False) -> None:
         super().__init__()
-        self.save_hyperparameters()  # the checkpoint then knows tracker/backbone/crop (the streaming predictor needs them)
+        self.save_hyperparameters()  # the checkpoint keeps tracker/backbone/crop, for the streaming predictor
         if label_space not in ("object", "all"):
             raise ConfigError(f"data.label_space {label_space!r}: expected 'object' or 'all'")
         if force_norm not in ("dataset", "subject", "sequence"):
@@ -127,7 +109,6 @@ class SequenceDataModule(L.LightningDataModule):
         self.test_items: list[dict] = []
         self.fold_name = ""
 
-    # -- data preparation (runs once) -------------------------------------------------------------
     def load(self) -> Dataset:
         if self.ds is None:
             ds = registry.build("dataset", self.dataset_spec, where="data.dataset")
@@ -222,7 +203,6 @@ class SequenceDataModule(L.LightningDataModule):
             T = it["features"].shape[0]
             it["forces"] = np.clip(f / np.maximum(s, 1e-9), 0, 1) if f is not None else np.zeros((T, m))
 
-    # -- loaders ----------------------------------------------------------------------------------
     def _loader(self, items: list[dict], shuffle: bool, each_once: bool = False) -> torch.utils.data.DataLoader:
         # A generator of its own even without shuffling: a DataLoader without one draws its base seed from
         # the global RNG, so the model's training randomness would depend on how many loaders ran before.
@@ -234,8 +214,8 @@ class SequenceDataModule(L.LightningDataModule):
             # so the metrics synchronised over the ranks (val/acc_frame) count each frame once
             from lightning.pytorch.overrides.distributed import UnrepeatedDistributedSampler
 
-            sampler = UnrepeatedDistributedSampler(_Sequences(items), shuffle=False)
-        return torch.utils.data.DataLoader(_Sequences(items), batch_size=self.batch_size, sampler=sampler,
+            sampler = UnrepeatedDistributedSampler(items, shuffle=False)
+        return torch.utils.data.DataLoader(items, batch_size=self.batch_size, sampler=sampler,
                                            collate_fn=collate, generator=g)
 
     def train_dataloader(self):

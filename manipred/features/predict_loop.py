@@ -1,12 +1,7 @@
-"""Feature extraction in Lightning's predict loop, so it runs on any accelerator, device count, node count and
-strategy (``manipred extract --trainer.devices 2 --trainer.strategy ddp``).
-
-Rank 0 lists the missing sequences and broadcasts the list; rank r takes every world_size-th of them, from
-the r-th, and writes each sequence's files exactly as :func:`manipred.features.cache.extract` does (same
-steps, same code, so the files are byte-identical to one process; atomic, so a rank that dies leaves no
-partial file and a rerun does only what is missing). The cache folder must be shared by every rank (one
-machine, or a shared file system across nodes). Rank 0 shows one bar: the sequences finished by every rank,
-counted in the shared folder.
+"""Feature extraction in Lightning's predict loop, on any accelerator, device and node count and strategy
+(``manipred extract --trainer.devices 2 --trainer.strategy ddp``). Rank r takes every world_size-th of rank 0's
+list of missing sequences and writes each exactly as :func:`manipred.features.cache.extract` does, so the files
+are identical to one process's. Every rank must see the cache folder (one machine or a shared file system).
 """
 from __future__ import annotations
 
@@ -30,7 +25,7 @@ class _Extractor(pl.LightningModule):
         self.records, self.paths, self.tracker_spec, self.backbone = records, paths, tracker_spec, backbone
         self.crop, self.cache_dtype, self.num_workers, self.progress = crop, dtype, num_workers, progress
         self.mine: list = []
-        self.forwards, self.bar = 0, None
+        self.bar = None
 
     def setup(self, stage: str) -> None:
         # every rank extracts from rank 0's list: a rank starting late must not see files written meanwhile
@@ -59,9 +54,9 @@ class _Extractor(pl.LightningModule):
             self.bar.refresh()
 
     def predict_step(self, batch, batch_idx):
-        i, patches, _boxes, visible = batch
+        i, patches, visible = batch
         rec = self.mine[int(i)]
-        self.forwards += write_sequence(self.backbone, rec, self.paths[rec.seq_id], patches, visible, self.cache_dtype)
+        write_sequence(self.backbone, rec, self.paths[rec.seq_id], patches, visible, self.cache_dtype)
         self._tick()
         return None
 

@@ -1,8 +1,5 @@
-"""Causal temporal encoders: features B×T×D -> hidden B×T×H; the output at frame t depends on frames <= t.
-
-Each encoder also supports streaming: ``step(x_t, state) -> (h_t, state)`` with ``initial_state(batch)``, and may
-take values from the training data in ``fit_data`` (run once before each fit).
-"""
+"""Causal temporal encoders: features B×T×D -> hidden B×T×H, the output at frame t from frames <= t; each also
+streams (``step(x_t, state) -> (h_t, state)`` from ``initial_state(batch)``)."""
 from __future__ import annotations
 
 import math
@@ -16,19 +13,14 @@ from manipred.core.registry import register
 
 
 class Encoder(nn.Module):
-    """Base: ``forward(x, lengths)`` over a padded batch; ``step`` for one frame at a time.
-
-    Capabilities an encoder declares (the training engine and export read them, never its class):
-    ``lockstep_reason()`` (None: it trains in lockstep through ``stacked_forward``); ``export_state()`` and
-    ``export_step`` (the ONNX export's fixed-shape streaming state; the default refuses in one line).
-    """
+    """Base: ``forward(x, lengths)`` over a padded batch; ``step`` for one frame at a time. The training engine and
+    export read capabilities, never the class: ``lockstep_reason()`` (None: ``stacked_forward`` trains it in
+    lockstep) and ``export_state``/``export_step`` (a fixed-shape streaming state for ONNX)."""
 
     out_dim: int
 
     def fit_data(self, sequences: list[torch.Tensor]) -> None:
-        """Set whatever the encoder takes from the training data (buffers, so checkpoints keep them), once before
-        training; ``sequences``: the training split's inputs, each T×D as the encoder sees them. Trained
-        weights need nothing here: the base class does nothing."""
+        """Set what the encoder takes from the training inputs (each T×D, as it sees them) in buffers."""
 
     def export_state(self) -> list[tuple[str, tuple]]:
         """[(name, shape with 'B' for the batch)] of the exported step's state (zeros start a sequence)."""
@@ -49,12 +41,11 @@ class Encoder(nn.Module):
     @staticmethod
     def stacked_forward(encoders: list["Encoder"], x: torch.Tensor, off: torch.Tensor,
                         lengths: torch.Tensor, T: int, affine=None) -> list[torch.Tensor]:
-        """N encoders of one architecture on their own sequences, which lie in ``x`` (rows × D) at ``off``
-        with ``lengths`` (N×B): model n's output B×T_n×H, T_n its own longest sequence. ``affine``: (scale,
-        shift), N×D each: model n sees ``x * scale[n] + shift[n]`` (its input normalisation), folded into
-        its first layer so that the models share one copy of the rows. Each model's
-        arithmetic must be its own (never a function of the other models or of T), so that a model trained
-        in lockstep trains the same whatever it is trained with."""
+        """N encoders of one architecture on their own sequences, which lie in ``x`` (rows × D) at ``off`` with
+        ``lengths`` (N×B): model n's output B×T_n×H, T_n its longest sequence. ``affine``: (scale, shift), N×D
+        each, model n's input normalisation, folded into its first layer so the models share one copy of the
+        rows. A model's arithmetic must never depend on the other models or on T, so that it trains the same
+        whatever it is trained with."""
         raise NotImplementedError
 
     def initial_state(self, batch: int, device: torch.device | None = None) -> tuple[torch.Tensor, ...]:
@@ -78,9 +69,6 @@ class _ContiguousGrad(torch.autograd.Function):
         return g.contiguous()
 
 
-_contiguous_grad = _ContiguousGrad.apply
-
-
 def _folded(w: torch.Tensor, b: torch.Tensor, affine):
     """The first layer (w N×O×D, b N×O) on ``x * scale + shift`` as a layer on ``x``."""
     if affine is None:
@@ -100,13 +88,11 @@ class _Recurrent(Encoder):
         self.drop = nn.Dropout(dropout)
         self.rnn = self.cell(proj or input_dim, hidden, num_layers=layers, batch_first=True,
                              dropout=dropout if layers > 1 else 0.0)
-        self.out_dim = hidden
+        self.out_dim = self.hidden = hidden
         self.layers = layers
-        self.hidden = hidden
 
     def forward(self, x: torch.Tensor, lengths: torch.Tensor | None = None) -> torch.Tensor:
-        # Padding sits after each sequence's end, so frames <= t of a sequence never see padding:
-        # a plain batch_first pass is causal and equals the packed pass on every valid frame.
+        # padding sits after each sequence's end: a plain pass equals the packed one on every valid frame
         return self.rnn(self.drop(self.proj(x)))[0]
 
     def step(self, x, state):
@@ -133,14 +119,15 @@ class _Recurrent(Encoder):
         own = [max(int(ln), 1) for ln in lengths.max(1).values]
         # T rounded so that every sequence's rows start 64-byte aligned in the stacked tensors: BLAS takes
         # alignment-dependent paths, and a sequence's sums must not depend on where the stack's T puts it
-        widths = math.gcd(16, encoders[0].hidden, encoders[0].proj.out_features if isinstance(encoders[0].proj, nn.Linear) else 16)
+        linear = isinstance(encoders[0].proj, nn.Linear)
+        widths = math.gcd(16, encoders[0].hidden, encoders[0].proj.out_features if linear else 16)
         T = -(-T // (16 // widths)) * (16 // widths)
-        if isinstance(encoders[0].proj, nn.Linear):
+        if linear:
             projs = [e.proj for e in encoders]
             z = recurrence.rows_linear(*_folded(torch.stack([p.weight for p in projs]),
                                                 torch.stack([p.bias for p in projs]), affine), x, off, lengths, T)
-            gi = torch.stack([F.pad(_contiguous_grad(F.linear(z[n, :, :own[n]].contiguous(), r.weight_ih_l0,
-                                                              cls._input_bias(r))), (0, 0, 0, T - own[n]))
+            gi = torch.stack([F.pad(_ContiguousGrad.apply(F.linear(z[n, :, :own[n]].contiguous(), r.weight_ih_l0,
+                                                                   cls._input_bias(r))), (0, 0, 0, T - own[n]))
                               for n, r in enumerate(rnns)])
         else:
             gi = recurrence.rows_linear(*_folded(torch.stack([r.weight_ih_l0 for r in rnns]),
@@ -173,13 +160,9 @@ class LSTMEncoder(_Recurrent):
 
 @register("encoder", "gru")
 class GRUEncoder(_Recurrent):
-    """Linear projection D->proj then a GRU.
-
-    Training on the CPU in fp32 (one layer) runs the recurrence through the compiled kernel
-    (``recurrence.gru`` with one model: the same math as ``nn.GRU``, tested equal within float rounding), because
-    PyTorch's CPU GRU backward is several times slower than the kernel's (``benchmarks/loso_speed.md``,
-    ``python benchmarks/loso_speed.py --recurrence 20``). Inference, export,
-    other devices and dtypes use ``nn.GRU``."""
+    """Linear projection D->proj then a GRU. One-layer fp32 CPU training runs the recurrence through the compiled
+    kernel (the math of ``nn.GRU``, several times faster backward: ``benchmarks/loso_speed.md``); inference,
+    export, other devices and dtypes use ``nn.GRU``."""
 
     cell = nn.GRU
     _state_names = ("h",)
@@ -216,20 +199,19 @@ class TCNEncoder(Encoder):
         self.proj = nn.Linear(input_dim, proj) if proj else nn.Identity()
         d_in = proj or input_dim
         self.kernel, self.dilations = kernel, [2 ** i for i in range(levels)]
-        self.convs = nn.ModuleList()
-        for i, dil in enumerate(self.dilations):
-            self.convs.append(nn.Conv1d(d_in if i == 0 else hidden, hidden, kernel, dilation=dil))
+        self.convs = nn.ModuleList(nn.Conv1d(d_in if i == 0 else hidden, hidden, kernel, dilation=dil)
+                                   for i, dil in enumerate(self.dilations))
         self.res = nn.Linear(d_in, hidden) if d_in != hidden else nn.Identity()
         self.drop = nn.Dropout(dropout)
         self.out_dim = hidden
         self.receptive = 1 + sum((kernel - 1) * d for d in self.dilations)
         self._d_in = d_in
 
-    def _convs(self, z: torch.Tensor) -> torch.Tensor:  # z: B×C×T, left-padded so output t sees <= t
+    def _convs(self, z: torch.Tensor, valid: torch.Tensor | None = None) -> torch.Tensor:
+        """z: B×C×T, left-padded so output t sees <= t; ``valid`` (B×1×T): slots each layer's output keeps."""
         for i, conv in enumerate(self.convs):
-            pad = (self.kernel - 1) * self.dilations[i]
-            y = torch.relu(conv(nn.functional.pad(z, (pad, 0))))
-            z = self.drop(y) + (z if i > 0 else 0)
+            y = torch.relu(conv(nn.functional.pad(z, ((self.kernel - 1) * self.dilations[i], 0))))
+            z = self.drop(y if valid is None else y * valid) + (z if i > 0 else 0)
         return z
 
     def forward(self, x, lengths=None):
@@ -250,15 +232,10 @@ class TCNEncoder(Encoder):
         return [("buffer", ("B", self._d_in, self.receptive)), ("valid", ("B", 1, self.receptive))]
 
     def export_step(self, x, state):
-        """A fixed buffer whose empty slots every layer's output keeps at zero: what the offline pass's left
-        zero padding gives, so the outputs are the same as ``step``'s growing buffer."""
+        """A fixed buffer whose empty slots every layer keeps at zero, as the offline pass's left zero padding does:
+        the outputs of ``step``'s growing buffer."""
         buf, valid = state
         p = self.proj(x)
         buf = torch.cat([buf[:, :, 1:], p.unsqueeze(2)], dim=2)
         valid = torch.cat([valid[:, :, 1:], torch.ones_like(valid[:, :, :1])], dim=2)
-        z = buf * valid
-        for i, conv in enumerate(self.convs):
-            pad = (self.kernel - 1) * self.dilations[i]
-            y = torch.relu(conv(nn.functional.pad(z, (pad, 0)))) * valid
-            z = self.drop(y) + (z if i > 0 else 0)
-        return z[:, :, -1] + self.res(p), [buf, valid]
+        return self._convs(buf * valid, valid)[:, :, -1] + self.res(p), [buf, valid]

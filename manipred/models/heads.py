@@ -9,10 +9,8 @@ from manipred.core.registry import register
 
 
 class Head(nn.Module):
-    """``forward(h) -> B×T×out``; ``loss(out, batch) -> scalar`` over valid frames; ``target_key`` names
-    the batch entry it learns from (the DataModule provides it)."""
+    """``forward(h, class_mask) -> B×T×out``; ``loss(out, batch)`` over valid frames, weighted by ``weight``."""
 
-    target_key: str = ""
     weight: float = 1.0
 
 
@@ -28,8 +26,6 @@ class ActionHead(Head):
     weighs ``1 + early * (1 - t / (T - 1))``, so the first frame counts ``1 + early`` times the last: the short
     prefixes an early decision reads are trained harder).
     """
-
-    target_key = "target"
 
     def __init__(self, in_dim: int, n_classes: int, weight: float = 1.0, label_smoothing: float = 0.0,
                  objective: str = "frame", early: float = 1.0) -> None:
@@ -70,8 +66,6 @@ def prefix_weights(mask: torch.Tensor, early: float) -> torch.Tensor:
 @register("head", "force")
 class ForceHead(Head):
     """Linear regression per frame to the M finger forces (normalised [0,1]); squared error on valid frames."""
-
-    target_key = "forces"
 
     def __init__(self, in_dim: int, n_forces: int = 4, weight: float = 1.0) -> None:
         super().__init__()

@@ -1,11 +1,6 @@
-"""The compiled stacked LSTM and GRU recurrences and first layer (``lstm_kernel.cpp``), built once per machine at
-first use.
-
-``kernel()`` returns the module, or None when it cannot be built (no C++ compiler, a build error), torch
-exports no BLAS ``sgemm_`` for it to call, or ``MANIPRED_LSTM_KERNEL=0`` is set; then no model trains in
-lockstep and the encoders train through ``nn.LSTM``/``nn.GRU`` (``why()`` says which case). The build (~1 min: torch's headers) goes to torch's
-extension folder (``TORCH_EXTENSIONS_DIR``, default ``~/.cache/torch_extensions``), keyed by the source, the
-torch version and this CPU's instruction set (``-march=native``), and is reused from then on.
+"""The compiled stacked LSTM and GRU recurrences and first layer (``lstm_kernel.cpp``), built once per machine
+(~1 min) into torch's extension folder, keyed by the source, torch version and CPU flags (``-march=native``).
+Without it (no compiler, no BLAS ``sgemm_``, ``MANIPRED_LSTM_KERNEL=0``) nothing trains in lockstep (``why()``).
 """
 from __future__ import annotations
 
@@ -32,10 +27,7 @@ def _name() -> str:
 
 
 def _source_in(build: Path) -> Path:
-    """The kernel's source copied into its build folder, and compiled from there. The folder is named by the
-    source's content (``_name``), so every checkout and install of the same source builds the same file: the
-    build is reused. Compiled from each checkout's own path, ninja rebuilt it (about 45 s) whenever a process
-    from another checkout had built it last."""
+    """The source copied into its build folder (named by its content), so every checkout reuses one build."""
     source = build / SOURCE.name
     if not source.exists():  # same folder name = same content; written whole (temp file, then rename)
         tmp = source.with_name(f"{source.name}.{os.getpid()}.tmp")
@@ -45,8 +37,7 @@ def _source_in(build: Path) -> Path:
 
 
 def kernel():
-    """The built extension (``forward``, ``backward``, ``gru_forward``, ``gru_backward``, ``rows_forward``,
-    ``rows_backward``), or None: use the Python code."""
+    """The built extension (``forward``, ``backward``, ``gru_*``, ``rows_*``), or None."""
     if "mod" in _state:
         return _state["mod"]
     _state["mod"] = None
@@ -69,7 +60,8 @@ def kernel():
         name = _name()
         build = Path(cpp_extension._get_build_directory(name, verbose=False))
         if not any(build.glob("*.so")):
-            print("lockstep: building the LSTM kernel for this machine (once, about a minute)", file=sys.stderr, flush=True)
+            print("lockstep: building the LSTM kernel for this machine (once, about a minute)", file=sys.stderr,
+                  flush=True)
         source = _source_in(build)
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")
@@ -77,14 +69,14 @@ def kernel():
                                      extra_cflags=["-O3", "-ffast-math", "-march=native", "-fopenmp"])
         if mod.has_blas():
             _state["mod"] = mod
-        else:
-            _state["why"] = "this torch exports no BLAS sgemm_ for the kernel"
-            print(f"lockstep: {_state['why']}: lockstep is off and the encoders train through nn.LSTM/nn.GRU", file=sys.stderr, flush=True)
+            return mod
+        _state["why"] = "this torch exports no BLAS sgemm_ for the kernel"
     except Exception as e:  # no compiler, no headers, a build error: the Python loop computes the same
         msg = " ".join(str(e).split())[:200]
         _state["why"] = f"the LSTM kernel could not be built ({type(e).__name__}: {msg})"
-        print(f"lockstep: {_state['why']}: lockstep is off and the encoders train through nn.LSTM/nn.GRU", file=sys.stderr, flush=True)
-    return _state["mod"]
+    print(f"lockstep: {_state['why']}: lockstep is off and the encoders train through nn.LSTM/nn.GRU", file=sys.stderr,
+          flush=True)
+    return None
 
 
 def why() -> str | None:

@@ -1,10 +1,6 @@
-"""``ManipulationModule``: the Lightning wrapper (losses, optimiser, metrics, checkpoints) around ``ManipulationNet``.
-
-The network is built in ``setup`` from the DataModule's ``dims`` (feature size, classes, fingers); the dims
-are stored in the checkpoint so ``load_from_checkpoint`` rebuilds it without data. With a ``force_stage``
-(V+F) the checkpoint also holds the force network's architecture (``manipred_force_stage``) and, in its state
-dict, its weights: the one file streams, exports and reloads even after the force checkpoint is gone.
-"""
+"""``ManipulationModule``: the Lightning wrapper (losses, optimiser, metrics, checkpoints) around ``ManipulationNet``,
+built in ``setup`` from the data's dims, which the checkpoint keeps (with a V+F force network's architecture and
+weights), so ``load_from_checkpoint`` needs no data and no force checkpoint."""
 from __future__ import annotations
 
 import sys
@@ -18,12 +14,13 @@ from manipred.core import registry
 from manipred.core.contract import Dims
 from manipred.core.registry import EncoderSpec, HeadSpec
 from manipred.core.errors import ConfigError
+from manipred.models.curve import still_rising
 from manipred.models.network import ManipulationNet
 from manipred.models.task import SequenceTask, batch_predictions, check_classes
 
 IGNORE = -100  # the target of padded frames: MulticlassAccuracy leaves them out
-# (input_dim, n_classes, n_forces) of the dry builds at parse time: two sizes, so that an error caused by the
-# stand-in size itself (a plugin needing input_dim divisible by its heads) is not taken for the spec's own
+# (input_dim, n_classes, n_forces) of the dry builds at parse time: two, so an error of a stand-in size itself
+# (a plugin needing input_dim divisible by its heads) is not taken for the spec's own
 DRY_DIMS = ((240, 6, 4), (64, 3, 2))
 
 
@@ -34,14 +31,13 @@ class ManipulationModule(SequenceTask):
         encoder: registered encoder name or spec, e.g. ``{name: lstm, hidden: 64, proj: 64}``.
         heads: head name -> spec; ``action`` (softmax, NLL every frame) and/or ``force`` (MSE), each with a
             ``weight`` (multi-task loss weights).
-        optimizer: the optimiser (default Adam, an adaptive-learning-rate method as the paper).
-        force_stage: V+F (the paper's two-stage model): ``{config: FORCE_CFG, ckpt: CKPT}``, a force model
-            (trained on a force dataset such as HAF, same tracker/backbone) whose per-frame predicted forces,
-            clamped to [0, 1], are appended to the features. Its network is rebuilt from ``ckpt`` and frozen
-            inside this one. If ``ckpt`` does not exist, ``manipred fit``/``crossval`` first run
-            ``fit --config FORCE_CFG`` with its run directory at ``ckpt``'s folder, so one config trains both.
+        optimizer: the optimiser (default Adam, adaptive learning rates as in the paper).
+        force_stage: V+F (the paper's two-stage model): ``{config: FORCE_CFG, ckpt: CKPT}``, a force model (same
+            tracker/backbone) whose clamped per-frame forces are appended to the features, frozen inside this
+            one. Without ``ckpt``, ``manipred fit``/``crossval`` first train it from ``FORCE_CFG`` into
+            ``ckpt``'s folder, so one config trains both.
         normalize: standardise each feature channel with the training split's mean and std (fitted at the
-            start of every fit, kept in the checkpoint); ``false`` feeds the raw features.
+            start of every fit); ``false`` feeds the raw features.
     """
 
     def __init__(self, encoder: EncoderSpec = "lstm", heads: dict[str, HeadSpec] | None = None,
@@ -65,17 +61,14 @@ class ManipulationModule(SequenceTask):
         self.force_stage_arch: dict | None = None  # the force network's encoder/heads/dims, once known
         self.net: ManipulationNet | None = None
         self._train_sums: dict = {}  # per-epoch sums of the training losses (see training_step)
-        # The run's seed (LightningCLI seeds before it builds the model): initialisation and each epoch's
-        # randomness are drawn from it alone, never from what data preparation left in the global RNG.
+        # the run's seed (set before the model is built): weights and each epoch's draws never depend on the global RNG
         self.init_seed = torch.initial_seed()
 
-    # -- building ---------------------------------------------------------------------------------
     @staticmethod
     def check_values(init_args: dict, where: str = "model.init_args") -> None:
-        """Build the network and the optimizer of ``init_args`` (a parsed, resolved config) once with stand-in
-        data sizes and throw them away: a value a component rejects (``hidden: 0``, ``lr: -1``) fails here in
-        one line, before any data is read. An error that differs between the two stand-in sizes depends on
-        the data's size: the real build decides. The global RNG is left as it was."""
+        """Build the network and optimizer of ``init_args`` (parsed config) with stand-in sizes and throw them away:
+        a rejected value (``hidden: 0``, ``lr: -1``) fails in one line before any data is read. An error that
+        differs between the two sizes depends on the data: the real build decides. The global RNG is kept."""
         encoder = init_args.get("encoder") or "lstm"
         heads = init_args.get("heads") or {"action": "action"}
         with torch.random.fork_rng(devices=[]):
@@ -95,8 +88,7 @@ class ManipulationModule(SequenceTask):
                 build_optimizer(init_args.get("optimizer"), net.parameters(), f"{where}.optimizer")
 
     def check_data(self, datamodule) -> None:
-        """Data this model cannot learn from fails in one line before anything is built (a force-only model
-        needs no classes)."""
+        """Data this model cannot learn from fails in one line before anything is built."""
         if "action" in self.heads_spec:
             check_classes(self, datamodule)
 
@@ -117,18 +109,16 @@ class ManipulationModule(SequenceTask):
                                        self.heads_spec, force_stage=stage, normalize=self.normalize)
         if "action" in self.net.heads:  # a force-only model has no classes to count (and may have one)
             check_classes(self)
-            # frame accuracy pooled over every valid frame of the epoch (padding ignored), synchronised under DDP
+            # frame accuracy pooled over the epoch's valid frames, synchronised under DDP
             self.val_acc = MulticlassAccuracy(num_classes=dims.n_classes, average="micro", ignore_index=IGNORE)
 
     def setup(self, stage: str) -> None:
-        if self.net is None:
-            if stage != "fit" and self._stage_in_checkpoint_only():
-                return  # test/predict --ckpt_path: on_load_checkpoint builds the net from the checkpoint
-            self.build(self._dims_from_trainer())
-
-    def _stage_in_checkpoint_only(self) -> bool:
         spec = self.force_stage_spec
-        return spec is not None and self.force_stage_arch is None and not Path(spec["ckpt"]).is_file()
+        if self.net is not None:
+            return
+        if stage != "fit" and spec is not None and self.force_stage_arch is None and not Path(spec["ckpt"]).is_file():
+            return  # test/predict --ckpt_path: on_load_checkpoint builds the net from the checkpoint
+        self.build(self._dims_from_trainer())
 
     def on_save_checkpoint(self, checkpoint: dict) -> None:
         super().on_save_checkpoint(checkpoint)
@@ -146,19 +136,14 @@ class ManipulationModule(SequenceTask):
         if self.net is None or (self.dims.input_dim, self.dims.class_names) != (d.input_dim, d.class_names):
             self.build(d)
 
-    # -- training ---------------------------------------------------------------------------------
     def on_fit_start(self) -> None:
-        """Fit what the network takes from the data (normalisation, an encoder's ``fit_data``) on this fit's
-        training items; inner tuning fits get their own items (``InnerData``). A resumed fit keeps the
-        checkpoint's values."""
+        """``net.fit_data`` on this fit's training items; a resumed fit keeps the checkpoint's values."""
         self._curve = []
         items = getattr(getattr(self.trainer, "datamodule", None), "train_items", None)
         if self.net is not None and items and not self.trainer.ckpt_path:
             self.net.fit_data([it["features"] for it in items])
 
     def on_train_end(self) -> None:
-        from manipred.models.curve import still_rising
-
         msg = still_rising(self._curve)
         if msg and self.trainer.is_global_zero:
             print(f"warning: {msg}", file=sys.stderr)
@@ -170,8 +155,7 @@ class ManipulationModule(SequenceTask):
         return self.net(batch["features"], batch["class_mask"], batch["lengths"])
 
     def loss(self, out: dict, batch: dict) -> tuple[torch.Tensor, dict]:
-        """(the weighted sum of the head losses, each head's own loss): what training minimises, in a Lightning
-        fit and in lockstep alike."""
+        """(weighted sum of the head losses, each head's loss), in a Lightning fit and in lockstep alike."""
         losses = {name: head.loss(out[name], batch) for name, head in self.net.heads.items()}
         return sum(self.net.heads[n].weight * l for n, l in losses.items()), losses
 
@@ -182,8 +166,7 @@ class ManipulationModule(SequenceTask):
     def training_step(self, batch: dict, batch_idx: int) -> torch.Tensor:
         out = self(batch)
         loss, losses = self.loss(out, batch)
-        # Epoch means, logged once in on_train_epoch_end: a ``self.log`` per step goes through Lightning's
-        # bookkeeping, a noticeable share of a small model's CPU epoch (benchmarks/one_off_timings.md).
+        # epoch means, logged in on_train_epoch_end: a ``self.log`` per step costs a small model's CPU epoch much
         bs = batch["features"].shape[0]
         sums = self._train_sums
         for n, l in (*losses.items(), ("", loss)):
@@ -197,14 +180,14 @@ class ManipulationModule(SequenceTask):
 
     def on_train_epoch_start(self) -> None:
         self._train_sums = {}
-        # Dropout etc. draw from a state that depends on (seed, epoch) only, so a resumed fit replays the
-        # epoch it restarts exactly and earlier work in the process (other folds, extraction) cannot leak in.
+        # dropout etc. draw from (seed, epoch) only: a resumed fit replays its epoch exactly, other work can't leak in
         torch.manual_seed((self.init_seed * 1_000_003 + self.current_epoch + 1) % (1 << 63))
 
     def on_train_epoch_end(self) -> None:
         sums, logs = self._train_sums, {}
         if sums.get("_n"):
-            logs = {f"train/loss{'_' + n if n else ''}": v / sums["_n"] for n, v in sums.items() if not n.startswith("_")}
+            logs = {f"train/loss{'_' + n if n else ''}": v / sums["_n"]
+                    for n, v in sums.items() if not n.startswith("_")}
         if sums.get("_frames"):
             logs["train/acc_frame"] = sums["_ok"].float() / sums["_frames"]
         self._curve.append({k: float(v) for k, v in logs.items()})
@@ -230,14 +213,12 @@ class ManipulationModule(SequenceTask):
         return registry.construct("model.init_args.optimizer", lambda: fn(  # a force stage is frozen
             [p for p in self.parameters() if p.requires_grad]), shown or getattr(cls, "__name__", ""))
 
-    # -- inference (the per-frame output contract) --------------------------------------------------
     def predict_batch(self, batch: dict):
         out = self(batch)
         probs = torch.softmax(out["action"].float(), -1) if "action" in out else None
         return batch_predictions(batch, probs, out.get("force"), self.dims.class_names)
 
 
-# -- V+F: the force stage ---------------------------------------------------------------------------------
 def check_force_stage_spec(spec) -> None:
     if spec is not None and not (isinstance(spec, dict) and {"ckpt"} <= set(spec) <= {"config", "ckpt"}):
         got = sorted(spec) if isinstance(spec, dict) else type(spec).__name__
@@ -277,8 +258,7 @@ def stage_net(arch: dict) -> ManipulationNet:
 
 
 def build_optimizer(spec, params, where: str):
-    """The optimizer of a parsed config value (``{class_path, init_args}``, a class path, or a class) on
-    ``params``, built through ``registry.construct`` (a rejected value is one line naming ``where``)."""
+    """The optimizer of a parsed config value (``{class_path, init_args}``, a path or a class) on ``params``."""
     from manipred.core.registry import plain
 
     spec = plain(spec) if spec is not None else torch.optim.Adam

@@ -13,8 +13,7 @@ from manipred.models.encoders import Encoder
 
 
 def build_with_offers(kind: str, spec, offers: dict, where: str | None = None):
-    """Build ``spec``, passing each framework-supplied value in ``offers`` only if the factory accepts it;
-    ``where``: the spec's config key, for messages."""
+    """Build ``spec``, passing each value of ``offers`` only if the factory takes it (``where``: its config key)."""
     factory, kwargs, _ = registry.split_spec(kind, spec)
     try:
         params = inspect.signature(factory).parameters
@@ -27,13 +26,9 @@ def build_with_offers(kind: str, spec, offers: dict, where: str | None = None):
 class ManipulationNet(nn.Module):
     """features B×T×D -> {head name: B×T×out}; ``step`` runs one frame with explicit recurrent state.
 
-    force_stage: V+F (the paper's two-stage model), a trained force network (a ``ManipulationNet`` with a
-    ``force`` head) that is frozen (no gradients, always in eval mode): its clamped per-frame forces are
-    appended to the features (``inputs``), so the encoder sees D + M inputs. It is a sub-module, so its
-    weights are in this network's state dict and it steps, streams and exports with the rest.
-
-    normalize: standardise each feature channel with the training split's mean and std (``fit_data``), first
-    thing in ``inputs`` and ``step``; the statistics are buffers, so checkpoints, streaming and export carry them.
+    force_stage: V+F (the paper's two-stage model), a frozen ``ManipulationNet`` with a ``force`` head whose clamped
+    forces are appended to the features; a sub-module, so its weights stream and export with the rest.
+    normalize: standardise each channel with the training split's mean and std (``fit_data``; buffers).
     """
 
     def __init__(self, input_dim: int, n_classes: int, n_forces: int, encoder, heads: dict,
@@ -44,7 +39,8 @@ class ManipulationNet(nn.Module):
         if force_stage is not None:
             if "force" not in force_stage.heads:
                 raise ConfigError("force_stage: the network has no force head")
-            extra = stage_forces(force_stage)
+            with torch.no_grad():  # how many forces the stage appends: its force head's output size
+                extra = int(force_stage.heads["force"](torch.zeros(1, 1, force_stage.encoder.out_dim)).shape[-1])
         self.encoder = build_with_offers("encoder", encoder, {"input_dim": input_dim + extra}, f"{where}.encoder")
         offers = {"in_dim": self.encoder.out_dim, "n_classes": n_classes, "n_forces": n_forces}
         self.heads = nn.ModuleDict({name: build_with_offers("head", spec, offers, f"{where}.heads.{name}")
@@ -61,8 +57,7 @@ class ManipulationNet(nn.Module):
         return self
 
     def inputs(self, features: torch.Tensor, lengths: torch.Tensor | None = None) -> torch.Tensor:
-        """What the encoder sees: the features (normalised), with the force stage's clamped forces appended when
-        there is one (the stage reads the raw features: it has its own normalisation)."""
+        """The normalised features, and the force stage's forces (the stage reads the raw features)."""
         x = features if self.norm is None else self.norm(features)
         if self.force_stage is None:
             return x
@@ -72,8 +67,7 @@ class ManipulationNet(nn.Module):
 
     @torch.no_grad()
     def fit_data(self, sequences) -> None:
-        """Fit what comes from the training split, before training: the normalisation, then the encoder's
-        ``fit_data`` on the normalised inputs. ``sequences``: each T×D (array or tensor)."""
+        """Before training: the normalisation, then the encoder's ``fit_data`` on the inputs it will see (each T×D)."""
         seqs = list(sequences)
         if self.norm is not None:
             self.norm.fit(as_tensor(s) for s in seqs)
@@ -90,7 +84,7 @@ class ManipulationNet(nn.Module):
         return {name: head(h, class_mask) for name, head in self.heads.items()}
 
     def initial_state(self, batch: int, device: torch.device | None = None):
-        """The streaming state before a sequence's first frame: the encoder's (and the force stage's first)."""
+        """The streaming state before a sequence's first frame (the force stage's first, if any)."""
         state = self.encoder.initial_state(batch, device)
         return state if self.force_stage is None else (self.force_stage.initial_state(batch, device), state)
 
@@ -149,10 +143,3 @@ def as_tensor(seq) -> torch.Tensor:
 def append_forces(features: torch.Tensor, forces: torch.Tensor) -> torch.Tensor:
     """features ...×D and a force stage's forces ...×M -> ...×(D+M), the forces clamped to [0, 1] (their range)."""
     return torch.cat([features, forces.float().clamp(0, 1).to(features.dtype)], dim=-1)
-
-
-def stage_forces(stage: nn.Module) -> int:
-    """How many forces a force stage appends (its force head's output size)."""
-    head = stage.heads["force"]
-    with torch.no_grad():
-        return int(head(torch.zeros(1, 1, stage.encoder.out_dim)).shape[-1])

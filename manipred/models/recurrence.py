@@ -1,10 +1,6 @@
-"""The compiled recurrences of N stacked one-layer models (``lstm_kernel.cpp``, fp32 on the CPU): the LSTM's and
-the GRU's, each a hand-written forward and backward, one model per thread.
-
-``lengths`` (N×B) are the sequences' frame counts: each model's weight gradients are summed over its own
-sequences' frames only, so a model's result does not depend on the padded length of the stack it is in.
-Without the kernel (no compiler, ``MANIPRED_LSTM_KERNEL=0``) nothing here runs: encoders train through
-``nn.LSTM``/``nn.GRU`` and lockstep is not offered (``available``).
+"""The compiled recurrences (``lstm_kernel.cpp``, fp32 CPU) of N stacked one-layer LSTMs or GRUs, one model per
+thread. ``lengths`` (N×B): each model's gradients sum over its own sequences' frames only, so its result does not
+depend on the padded length of the stack it is in. Without the kernel nothing here runs (``lstm_kernel.why``).
 """
 from __future__ import annotations
 

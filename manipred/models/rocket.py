@@ -1,15 +1,7 @@
-"""A causal MiniRocket encoder: fixed random dilated convolutions pooled over each prefix, streamed in O(1).
-
-After MiniRocket (Dempster, Schmidt, Webb, KDD 2021): 84 kernels of length 9 (weight -1 everywhere, 2 at three
-of the nine positions), dilations spaced exponentially up to the training series' length, a random channel
-combination per kernel and dilation (the selected channels are summed before the convolution), and biases set
-from quantiles of the convolution outputs on random training examples. Unlike MiniRocket the convolution is
-causal (left zero padding: frame t sees frames <= t) and the proportion of positive values (PPV) is pooled over
-the prefix, so frame t's features are the PPVs of frames 0..t. The features are standardised with the training
-frames' mean/std; the trainable part is the per-frame head.
-
-Offline (``forward``) and streaming (``step``) run the same elementwise arithmetic in the same order, so every
-comparison with a bias, and hence every feature, is bit-identical in the two paths.
+"""A causal MiniRocket encoder (Dempster, Schmidt, Webb, KDD 2021), streamed in O(1) per frame: MiniRocket's 84
+kernels, dilations, channel combinations and quantile biases, but a causal convolution (left zero padding) and
+PPVs pooled over each prefix. Only the head trains. ``forward`` and ``step`` run the same elementwise arithmetic
+in the same order, so every feature is bit-identical.
 """
 from __future__ import annotations
 
@@ -32,9 +24,8 @@ WEIGHTS = torch.full((LENGTH, N_KERNELS), -1.0).scatter_(0, POSITIVE.T, 2.0)  # 
 
 
 def kernel_outputs(taps: list[torch.Tensor]) -> torch.Tensor:
-    """The 9 taps, each ...×84 (tap j of a kernel sees frame t - (8 - j) * dilation) -> the 84 convolution
-    outputs ...×84: the weighted taps summed in tap order. Multiplying by -1 or 2 is exact, so this fixed order of
-    elementwise operations gives the offline and the streaming path the same bits."""
+    """The 9 taps, each ...×84 (tap j sees frame t - (8 - j) * dilation) -> the 84 outputs, summed in tap order
+    (weights -1 and 2 multiply exactly, so this order gives both paths the same bits)."""
     w = WEIGHTS.to(taps[0])
     total = taps[0] * w[0]
     for j in range(1, LENGTH):
@@ -52,13 +43,13 @@ class MiniRocketEncoder(Encoder):
     """Causal MiniRocket features per frame: ``84 × dilations × biases`` prefix PPVs.
 
     Args:
-        dilations: how many dilations (exponentially spaced from 1 to (L-1)/8, L the longest training
-            series; repeats allowed on short series: each gets its own channels and biases).
-        biases: biases (features) per kernel and dilation, from the quantiles of its convolution output.
+        dilations: how many, spaced exponentially from 1 to (L-1)/8, L the longest training series (repeats on
+            short series each get their own channels and biases).
+        biases: features per kernel and dilation, from quantiles of its convolution output.
         max_channels: the most input channels one kernel sums (MiniRocket: 9).
         standardize: standardise each feature with the training frames' mean and std.
-        cache_mb: while training, keep each training series' features (they are fixed after ``fit_data``) up to
-            this many MB, so an epoch after the first only runs the head; 0: recompute every batch.
+        cache_mb: MB of training series' features (fixed after ``fit_data``) kept while training, so later
+            epochs only run the head; 0: recompute every batch.
     """
 
     def __init__(self, input_dim: int, dilations: int = 8, biases: int = 4, max_channels: int = 9,
@@ -73,8 +64,7 @@ class MiniRocketEncoder(Encoder):
                 raise ConfigError(f"encoder minirocket: {name} must be a positive integer, got {v!r}")
         self.input_dim, self.n_dil, self.n_bias, self.standardize = input_dim, dilations, biases, standardize
         pairs = dilations * N_KERNELS
-        # MiniRocket's channel combinations: 2^U(0, log2(c + 1)) channels each, c = min(D, max_channels); unused
-        # slots point at an appended zero channel (index input_dim)
+        # 2^U(0, log2(c + 1)) channels each, c = min(D, max_channels); unused slots read an appended zero channel
         c = min(input_dim, max_channels)
         counts = (2 ** (torch.rand(pairs) * math.log2(c + 1))).long().clamp(1, c)
         channels = torch.full((pairs, c), input_dim, dtype=torch.long)
@@ -89,7 +79,6 @@ class MiniRocketEncoder(Encoder):
         # fit_data draws its examples from this seed (set with the weights), never from the global RNG
         self.register_buffer("fit_seed", torch.randint(0, 2 ** 31 - 1, ()))
 
-    # -- the convolution ---------------------------------------------------------------------------------
     def _sums(self, x: torch.Tensor) -> torch.Tensor:
         """x ...×D -> each (dilation, kernel) pair's channel sum ...×(dilations·84), added channel by channel."""
         xp = torch.cat([x, torch.zeros_like(x[..., :1])], dim=-1)
@@ -111,8 +100,7 @@ class MiniRocketEncoder(Encoder):
         return torch.stack(out, dim=2)
 
     def _scale(self, count: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        """(a, b) with features = positive counts * a - b: the division by the frame count and the
-        standardisation in two elementwise passes (a is per frame and feature, not per batch row)."""
+        """(a, b) with features = positive counts * a - b (the mean over the prefix, standardised)."""
         if not self.standardize:
             return 1 / count, torch.zeros((), device=count.device)
         return 1 / (count * self.feature_std), self.feature_mean / self.feature_std
@@ -173,8 +161,7 @@ class MiniRocketEncoder(Encoder):
         return (LENGTH - 1) * int(self.dilation.max()) + 1
 
     def export_state(self):
-        """Its streaming state is fixed-shape already: the ring of recent convolution inputs, the running
-        counts and the frame count (``export_step`` is ``step``)."""
+        """Fixed-shape already (``export_step`` is ``step``): the ring of recent inputs, counts, frame count."""
         return [("ring", ("B", self.ring_size(), self.n_dil * N_KERNELS)), ("sums", ("B", self.out_dim)),
                 ("count", ("B", 1))]
 
@@ -203,12 +190,10 @@ class MiniRocketEncoder(Encoder):
         a, b = self._scale(count)
         return sums * a - b, (ring, sums, count)
 
-    # -- fitting from the training data ------------------------------------------------------------------
     @torch.no_grad()
     def fit_data(self, sequences: list[torch.Tensor]) -> None:
-        """Dilations from the longest training series, biases from quantiles of each (dilation, kernel)'s
-        output on a random training series (MiniRocket's rule), then the features' mean and std over all
-        training frames."""
+        """Dilations from the longest training series, biases from quantiles of each (dilation, kernel)'s output on
+        a random training series (MiniRocket's rule), then the features' mean and std over the training frames."""
         self._clear_cache()
         seqs = [s for s in sequences if len(s)]
         if not seqs:

@@ -1,11 +1,6 @@
-"""The task base both Lightning modules derive from (as torchgeo's ``BaseTask``): ``ManipulationModule``
-(networks) and ``BaselineModule`` (svm, hmm) are ``SequenceTask``s.
-
-A task learns its ``Dims`` from the data module when the trainer sets it up (or from a checkpoint), turns
-every test/predict batch into ``SequencePrediction`` objects (the one output contract), gathers them over
-DDP ranks, and stores the dims and the tuned decision rule in its checkpoints; a checkpoint used with data of
-another size or other classes fails in one line. Subclasses implement ``predict_batch``.
-"""
+"""``SequenceTask``, the base of both Lightning modules (networks and baselines): every test/predict batch becomes
+``SequencePrediction`` objects (gathered over DDP ranks); the dims and the tuned decision rule go into the
+checkpoint, and a checkpoint used with data of another size or other classes fails in one line."""
 from __future__ import annotations
 
 from dataclasses import asdict
@@ -31,7 +26,6 @@ class SequenceTask(L.LightningModule):
     def predict_batch(self, batch: dict) -> list[SequencePrediction]:
         raise NotImplementedError
 
-    # -- test / predict: the per-frame output contract ------------------------------------------------
     def test_step(self, batch: dict, batch_idx: int) -> None:
         self.test_predictions.extend(self.predict_batch(batch))
 
@@ -43,18 +37,13 @@ class SequenceTask(L.LightningModule):
     def on_test_epoch_start(self) -> None:
         self.test_predictions = []
 
-    def on_predict_epoch_start(self) -> None:
-        self.test_predictions = []
-
     def on_test_epoch_end(self) -> None:
         self.test_predictions = gather_predictions(self.test_predictions)
 
-    def on_predict_epoch_end(self) -> None:
-        self.test_predictions = gather_predictions(self.test_predictions)
+    on_predict_epoch_start, on_predict_epoch_end = on_test_epoch_start, on_test_epoch_end
 
-    # -- dims and checkpoints ----------------------------------------------------------------------------
     def _dims_from_trainer(self) -> Dims:
-        dm = getattr(self.trainer, "datamodule", None) if self._trainer is not None else None
+        dm = datamodule(self)
         if dm is None or getattr(dm, "dims", None) is None:
             raise ConfigError("the model needs a manipred DataModule (data: ...) to know its input size and classes")
         return dm.dims
@@ -65,43 +54,44 @@ class SequenceTask(L.LightningModule):
             checkpoint["manipred_decision"] = self.manipred_decision
 
     def dims_from_checkpoint(self, checkpoint: dict) -> Dims:
-        """The checkpoint's dims (checked against the data module's, when there is one); also restores the
-        decision record."""
+        """The checkpoint's dims, checked against the data's; also restores the decision record."""
         if "manipred_dims" not in checkpoint:
             raise ConfigError("checkpoint has no manipred_dims: not a manipred model checkpoint")
         self.manipred_decision = checkpoint.get("manipred_decision")
         dims = Dims(**checkpoint["manipred_dims"])
-        check_checkpoint_dims(self, dims)
+        have = getattr(datamodule(self), "dims", None)
+        if have is not None and (have.input_dim, have.class_names) != (dims.input_dim, dims.class_names):
+            raise ConfigError(f"checkpoint expects {dims.input_dim}-d features and {dims.n_classes} classes "
+                              f"({', '.join(dims.class_names[:2])}, ...), the data gives {have.input_dim}-d and "
+                              f"{have.n_classes} classes: a checkpoint from another config?")
         return dims
 
 
+def datamodule(module: L.LightningModule):
+    """The trainer's data module (None without a trainer)."""
+    return getattr(module.trainer, "datamodule", None) if module._trainer is not None else None
+
+
 def check_classes(module: L.LightningModule, dm=None) -> None:
-    """A classifier (a model with an action head, a baseline) on data it cannot classify (an object with fewer
-    than 2 actions) fails in one line, naming the dataset file, instead of deep inside the metrics. ``dm``: the
-    data module (default: the trainer's)."""
-    if dm is None:
-        dm = getattr(module.trainer, "datamodule", None) if module._trainer is not None else None
+    """A classifier on data it cannot classify (an object with fewer than 2 actions) fails in one line, naming
+    the dataset file, instead of deep inside the metrics. ``dm``: default the trainer's."""
+    dm = datamodule(module) if dm is None else dm
     if hasattr(dm, "check_classifiable"):
         dm.check_classifiable()
 
 
-def check_checkpoint_dims(module: L.LightningModule, ckpt_dims: Dims) -> None:
-    """A checkpoint must match the data it is used with (feature size and classes)."""
-    dm = getattr(module.trainer, "datamodule", None) if module._trainer is not None else None
-    have = getattr(dm, "dims", None)
-    if have is not None and (have.input_dim, have.class_names) != (ckpt_dims.input_dim, ckpt_dims.class_names):
-        raise ConfigError(f"checkpoint expects {ckpt_dims.input_dim}-d features and {ckpt_dims.n_classes} classes "
-                          f"({', '.join(ckpt_dims.class_names[:2])}, ...), the data gives {have.input_dim}-d and "
-                          f"{have.n_classes} classes: a checkpoint from another config?")
+def distributed():
+    """``torch.distributed`` when more than one process runs, else None."""
+    import torch.distributed as dist
+
+    return dist if dist.is_available() and dist.is_initialized() and dist.get_world_size() > 1 else None
 
 
 def gather_predictions(preds: list) -> list:
-    """Under DDP every process tests a share of the sequences: collect all of them on every rank (the
-    distributed sampler repeats a few sequences to even out uneven shares, so keep each seq_id once). A
-    repeated sequence must have been predicted alike by both ranks, else the ranks held different models."""
-    import torch.distributed as dist
-
-    if not (dist.is_available() and dist.is_initialized()) or dist.get_world_size() == 1:
+    """Under DDP each rank tests a share: collect all on every rank, each seq_id once (the sampler repeats a few
+    to even out the shares; a repeated sequence predicted differently means the ranks held different models)."""
+    dist = distributed()
+    if dist is None:
         return preds
     shares: list = [None] * dist.get_world_size()
     dist.all_gather_object(shares, preds)
@@ -114,14 +104,14 @@ def gather_predictions(preds: list) -> list:
     return list(kept.values())
 
 
-def batch_predictions(batch: dict, probs: torch.Tensor | np.ndarray | None, forces, class_names: list[str]
-                      ) -> list[SequencePrediction]:
-    """probs: B×T×C (or None when the model has no action head: then uniform); forces: B×T×M or None."""
+def batch_predictions(batch: dict, probs, forces, class_names: list[str]) -> list[SequencePrediction]:
+    """probs: B×T×C, or a list of each sequence's T_b×C, or None when the model has no action head (then uniform);
+    forces: B×T×M or None."""
     out = []
     lengths = batch["lengths"].tolist()
     for b, meta in enumerate(batch["meta"]):
         n = lengths[b]
-        p = _np(probs[b, :n]) if probs is not None else np.full((n, len(class_names)), 1.0 / len(class_names))
+        p = _np(probs[b][:n]) if probs is not None else np.full((n, len(class_names)), 1.0 / len(class_names))
         out.append(SequencePrediction(
             # no action head: no action prediction to score (target -1 leaves it out of the action metrics)
             seq_id=meta["seq_id"], probs=p, target=int(batch["target"][b]) if probs is not None else -1,

@@ -1,8 +1,5 @@
-"""HOG features (OpenCV ``cv2.HOGDescriptor``) on the grey patch: the fast, weight-free backbone.
-
-Default geometry (``input_size=64``): window 64×64, block 16×16, block stride 8, cell 8×8, 9 unsigned
-orientation bins, L2-Hys block normalisation (OpenCV's defaults) → 7×7 blocks × 2×2 cells × 9 bins =
-**1764-d**. In general ``D = ((S - block)/stride + 1)² × (block/cell)² × bins``.
+"""HOG features (OpenCV ``cv2.HOGDescriptor``) on the grey patch: the fast, weight-free backbone, with
+``D = ((S - block)/stride + 1)² × (block/cell)² × bins`` (1764 with the defaults, OpenCV's, at S = 64).
 """
 from __future__ import annotations
 
@@ -14,12 +11,6 @@ from manipred.features.backbones.base import Backbone
 from manipred.features.backbones.torch_common import check_patches
 from manipred.core.errors import ConfigError
 from manipred.core.registry import register
-
-
-def _positive_int(name: str, v: Any) -> int:
-    if not isinstance(v, int) or isinstance(v, bool) or v < 1:
-        raise ConfigError(f"hog: {name} must be a positive integer, got {v!r}")
-    return v
 
 
 @register("backbone", "hog")
@@ -37,7 +28,8 @@ class HOG(Backbone):
         super().__init__()
         self.name = "hog"
         for n, v in (("input_size", input_size), ("block", block), ("stride", stride), ("cell", cell), ("bins", bins)):
-            _positive_int(n, v)
+            if not isinstance(v, int) or isinstance(v, bool) or v < 1:
+                raise ConfigError(f"hog: {n} must be a positive integer, got {v!r}")
         if block > input_size or (input_size - block) % stride:
             raise ConfigError(f"hog: (input_size - block) must be a non-negative multiple of stride, got "
                               f"input_size={input_size}, block={block}, stride={stride}")

@@ -1,14 +1,6 @@
-"""Any timm model as a backbone: pooled features (``num_classes=0``), weights from disk only.
-
-Weights: ``weights_path`` (a local state dict, ``.pth``/``.bin``/``.safetensors``; timm's ``filter_fn`` converts
-original-format checkpoints and drops the classifier), else an already-populated cache: the Hugging Face hub
-cache (``<HF_HUB_CACHE>/models--timm--<name>/snapshots/*/model.safetensors`` or ``pytorch_model.bin``, looked
-up with ``huggingface_hub.try_to_load_from_cache``, which never connects) or the legacy torch hub cache
-(``torch.hub.get_dir()/checkpoints/<file name of the model's url>``). timm is always handed the resolved local
-file (``pretrained_cfg_overlay={"file": ...}``), so it never tries the network. Nothing found → ConfigError
-listing where the file may go. ``pretrained: false`` gives an explicit, seeded random init.
-
-Preprocessing follows the model's pretrained config (input size, mean/std); patches arrive already resized.
+"""Any timm model as a backbone: pooled features (``num_classes=0``), weights from disk only: ``weights_path``
+or an already populated Hugging Face / torch hub cache. timm is always handed the local file
+(``pretrained_cfg_overlay``), so it never tries the network. Preprocessing follows the pretrained config.
 """
 from __future__ import annotations
 
@@ -49,14 +41,12 @@ def check_model_name(model: str) -> None:
         raise ConfigError(f"timm backbone: unknown timm model {model!r}{hint} (see timm.list_models())")
 
 
-def cache_candidates(model: str, hf_cache_dir: str | Path | None = None,
-                     hub_dir: str | Path | None = None) -> list[tuple[str, Path | None, str]]:
-    """Places a pretrained file for ``model`` may already be cached: (description, path if present, label)."""
+def find_cached_weights(model: str, hf_cache_dir: str | Path | None = None) -> tuple[Path, str]:
+    """(path, identity label) of an already cached pretrained file for ``model``: the Hugging Face cache
+    (``try_to_load_from_cache`` never connects), then the torch hub cache; ConfigError naming both if none."""
     cfg = _pretrained_cfg(model)
-    out: list[tuple[str, Path | None, str]] = []
-    if cfg is None:
-        return out
-    if cfg.hf_hub_id:
+    looked = []
+    if cfg is not None and cfg.hf_hub_id:
         from huggingface_hub import try_to_load_from_cache
 
         for fname in ((cfg.hf_hub_filename,) if cfg.hf_hub_filename else HF_FILENAMES):
@@ -64,39 +54,25 @@ def cache_candidates(model: str, hf_cache_dir: str | Path | None = None,
                 hit = try_to_load_from_cache(cfg.hf_hub_id, fname, cache_dir=hf_cache_dir)
             except Exception:  # noqa: BLE001 - malformed cache: treat as a miss
                 hit = None
-            found = Path(hit) if isinstance(hit, str) and Path(hit).is_file() else None
-            out.append((f"Hugging Face cache: {cfg.hf_hub_id}/{fname}", found, f"{cfg.hf_hub_id}/{fname}"))
-    if cfg.url:
+            if isinstance(hit, str) and Path(hit).is_file():
+                return Path(hit), f"{cfg.hf_hub_id}/{fname}"
+            looked.append(f"Hugging Face cache: {cfg.hf_hub_id}/{fname}")
+    if cfg is not None and cfg.url:
         fname = Path(cfg.url.split("?")[0]).name
-        path = Path(hub_dir or torch.hub.get_dir()) / "checkpoints" / fname
-        out.append((f"torch hub cache: {path}", path if path.is_file() else None, fname))
-    return out
-
-
-def find_cached_weights(model: str, hf_cache_dir: str | Path | None = None,
-                        hub_dir: str | Path | None = None) -> tuple[Path, str]:
-    """(path, identity label) of an existing cached pretrained file for ``model``; ConfigError if none."""
-    cands = cache_candidates(model, hf_cache_dir, hub_dir)
-    for _desc, path, label in cands:
-        if path is not None:
-            return path, label
-    where = "; ".join(d for d, _p, _l in cands) or "this model has no pretrained config in timm"
+        path = Path(torch.hub.get_dir()) / "checkpoints" / fname
+        if path.is_file():
+            return path, fname
+        looked.append(f"torch hub cache: {path}")
+    where = "; ".join(looked) or "this model has no pretrained config in timm"
     raise ConfigError(f"timm backbone: no local weights for {model!r} (looked in: {where}); pass weights_path: "
                       "/path/to/weights (.pth/.safetensors), or use pretrained: false (no downloads are made)")
 
 
-def _one_line(e: Exception) -> str:
-    return f"{type(e).__name__}: {' '.join(str(e).split())[:300]}"
-
-
 def load_timm_weights(model: str, path: Path, has_cfg: bool = True):
-    """``model`` (pooled output, no classifier) with the weights in ``path``, loaded strictly.
-
-    First through timm's own loader (its ``filter_fn`` converts original-format checkpoints) with the
-    pretrained number of classes, so timm keeps ``strict=True`` (with ``num_classes=0`` timm drops the classifier
-    and silently switches to a non-strict load, which would accept a wrong file and leave random weights), then
-    the classifier is removed. If that fails, a headless timm-format state dict is tried strictly on the
-    ``num_classes=0`` model. Neither path touches the network."""
+    """``model`` (pooled output, no classifier) with the weights in ``path``, loaded strictly: through timm's
+    loader (its ``filter_fn`` converts original-format checkpoints) with the pretrained classifier, removed after,
+    since with ``num_classes=0`` timm loads non-strictly and would accept a wrong file; else as a headless
+    timm-format state dict."""
     import timm
 
     first: Exception | None = None
@@ -112,7 +88,9 @@ def load_timm_weights(model: str, path: Path, has_cfg: bool = True):
     try:
         net.load_state_dict(sd, strict=True)
     except Exception as e:  # noqa: BLE001
-        raise ConfigError(f"timm backbone {model!r}: cannot load weights {str(path)!r}: {_one_line(first or e)}") from None
+        why = first or e
+        raise ConfigError(f"timm backbone {model!r}: cannot load weights {str(path)!r}: "
+                          f"{type(why).__name__}: {' '.join(str(why).split())[:300]}") from None
     return net
 
 
@@ -120,9 +98,8 @@ def load_timm_weights(model: str, path: Path, has_cfg: bool = True):
 class TimmBackbone(TorchBackbone):
     """Any timm model (``model``: a timm name), pooled features; weights from weights_path or a local cache only.
 
-    pretrained: true (default) needs ``weights_path`` or an existing HF/torch-hub cache entry; false gives an
-      explicit random init from ``seed``. input_size: default from the model's pretrained config (else 224).
-    precision: "fp32" | "bf16" | "bf16-autocast" | "auto" (bf16 where native). batch_size: patches per forward. device: "cpu" or "cuda".
+    pretrained: false gives an explicit random init from ``seed``. input_size: default from the model's
+    pretrained config (else 224).
     """
 
     def __init__(self, model: str, pretrained: bool = True, weights_path: str | None = None,

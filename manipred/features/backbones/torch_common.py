@@ -1,30 +1,17 @@
 """Shared code for the torch backbones: device/precision handling, preprocessing, batched forward, weights.
 
-Every torch backbone is a :class:`TorchBackbone`: it owns an ``nn.Module`` in eval mode, in channels_last
-layout, on ``device``, and maps N×S×S×3 uint8 RGB patches to N×D float32 features in batches of
-``batch_size`` under ``torch.inference_mode()``.
-
-Precision (``precision``):
-
-* ``"fp32"``: plain float32.
-* ``"bf16"``: the model's parameters and buffers are cast to bfloat16 and the input is fed as bfloat16
-  (outputs are returned as float32). Casting the model beat autocast on median wall clock in every measured
-  run, hence this path (``benchmarks/backbone_precision.md``, ``benchmarks/one_off_timings.md``).
-* ``"bf16-autocast"``: fp32 model run under ``torch.autocast(device, dtype=torch.bfloat16)`` (convs/linears
-  in bf16, norms in fp32): slower than ``"bf16"``, kept for comparison; with all BatchNorms folded (as in
-  EfficientNet-Lite0) its features equal ``"bf16"``'s.
-* ``"auto"``: ``"bf16"`` where the device computes bf16 natively (a CPU with AMX or AVX512-BF16, a CUDA
-  device with bf16), else ``"fp32"``. Without them bf16 is emulated and an order of magnitude slower than
-  fp32 (``benchmarks/one_off_timings.md``). The
-  backbone's ``precision`` (and so its cache key) is the resolved one, so the two never share a cache.
-  Asking for a bf16 precision on a CPU without native bf16 warns.
+``precision``: "fp32"; "bf16" casts the model and its input to bfloat16 (faster than autocast in every measured
+run, benchmarks/backbone_precision.md); "bf16-autocast" runs the fp32 model under ``torch.autocast`` (kept for
+comparison); "auto" is "bf16" where the device computes bf16 natively (AMX or AVX512-BF16, CUDA with bf16), else
+"fp32" (emulated bf16 is an order of magnitude slower). A backbone's ``precision``, and so its cache key, is the
+resolved one.
 """
 from __future__ import annotations
 
 import warnings
 from contextlib import nullcontext
 from pathlib import Path
-from typing import Any, Callable, Literal, Sequence
+from typing import Any, Callable, Literal, Sequence, get_args
 
 import numpy as np
 import torch
@@ -33,19 +20,13 @@ from torch import nn
 from manipred.features.backbones.base import Backbone
 from manipred.core.errors import ConfigError
 
-PRECISIONS = ("fp32", "bf16", "bf16-autocast", "auto")
 Precision = Literal["fp32", "bf16", "bf16-autocast", "auto"]  # the type of a backbone's ``precision`` argument
+PRECISIONS = get_args(Precision)
 
 IMAGENET_MEAN = (0.485, 0.456, 0.406)
 IMAGENET_STD = (0.229, 0.224, 0.225)
 HALF_MEAN = (0.5, 0.5, 0.5)   # TF-ported weights (EfficientNet-Lite): x / 127.5 - 1
 HALF_STD = (0.5, 0.5, 0.5)
-
-
-def check_precision(precision: str) -> str:
-    if precision not in PRECISIONS:
-        raise ConfigError(f"precision must be one of {', '.join(PRECISIONS)}, got {precision!r}")
-    return precision
 
 
 def native_bf16(device: torch.device) -> bool:
@@ -57,13 +38,13 @@ def native_bf16(device: torch.device) -> bool:
 
 def resolve_precision(precision: str, device: torch.device, name: str = "backbone") -> str:
     """``precision`` checked, with ``"auto"`` resolved for ``device`` (see the module docstring)."""
-    precision = check_precision(precision)
+    if precision not in PRECISIONS:
+        raise ConfigError(f"precision must be one of {', '.join(PRECISIONS)}, got {precision!r}")
     if precision == "auto":
         return "bf16" if native_bf16(device) else "fp32"
     if precision.startswith("bf16") and device.type == "cpu" and not native_bf16(device):
         warnings.warn(f"backbone {name!r}: precision {precision} on a CPU without AMX or AVX512-BF16 is emulated and "
-                      f"many times slower than fp32; precision: auto picks fp32 here",
-                      stacklevel=3)
+                      f"many times slower than fp32; precision: auto picks fp32 here", stacklevel=3)
     return precision
 
 
@@ -86,20 +67,16 @@ def check_batch_size(batch_size: int) -> int:
     return batch_size
 
 
-def resize_patches(images: Sequence[np.ndarray] | np.ndarray, size: int,
-                   interpolation: int | None = None) -> np.ndarray:
-    """Resize (squash, no crop) each H×W×3 uint8 image to size×size; returns N×size×size×3 uint8.
-
-    Bilinear by default (cv2.INTER_LINEAR): with EfficientNet-Lite0's shipped weights this is what
-    reproduces chelsea → 285 (p 0.79) and coffee → 967 (p 0.92); see the efficientnet_lite module."""
+def resize_patches(images: Sequence[np.ndarray] | np.ndarray, size: int) -> np.ndarray:
+    """Resize (squash, no crop) each H×W×3 uint8 image to size×size; returns N×size×size×3 uint8. Bilinear by
+    default: what EfficientNet-Lite0's shipped weights were trained with (tests/test_backbones.py)."""
     import cv2
 
-    interp = cv2.INTER_LINEAR if interpolation is None else interpolation
     out = []
     for im in images:
         im = np.asarray(im)
         if im.shape[:2] != (size, size):
-            im = cv2.resize(im, (size, size), interpolation=interp)
+            im = cv2.resize(im, (size, size), interpolation=cv2.INTER_LINEAR)
         out.append(im)
     return np.stack(out) if out else np.zeros((0, size, size, 3), np.uint8)
 
@@ -153,22 +130,17 @@ def seeded_init(build: Callable[[], nn.Module], seed: int) -> nn.Module:
 
 def _replace_child(root: nn.Module, qualname: str, new: nn.Module) -> None:
     parent_name, _, child = qualname.rpartition(".")
-    parent = root.get_submodule(parent_name) if parent_name else root
-    setattr(parent, child, new)
+    setattr(root.get_submodule(parent_name), child, new)
 
 
 def fold_batchnorm(model: nn.Module, example: torch.Tensor, tol: float = 1e-4) -> tuple[nn.Module, int]:
     """Fold eval-mode BatchNorm2d layers into the Conv2d that feeds them (found by tracing one forward of
-    ``example``: a BN whose input is exactly a conv's output). Returns (model, number folded).
-
-    Works on a copy and keeps it only if its fp32 output matches the original's (relative L2 < ``tol``),
-    else returns the original untouched. Besides saving one pass over every activation, folding matters for
-    bf16: a BatchNorm cast to bfloat16 carries its per-channel scale with 8-bit precision, while folded into
-    the conv weights it costs no more than rounding those weights."""
+    ``example``: a BN whose input is exactly a conv's output). Returns (model, number folded). The folded copy is
+    kept only if its fp32 output matches (relative L2 < ``tol``). Besides saving a pass over every activation,
+    folding matters for bf16: a bf16 BatchNorm carries its per-channel scale with 8-bit precision."""
     import copy
 
-    bns = [(n, m) for n, m in model.named_modules() if isinstance(m, nn.BatchNorm2d) and m.track_running_stats]
-    if not bns:
+    if not any(isinstance(m, nn.BatchNorm2d) and m.track_running_stats for m in model.modules()):
         return model, 0
     model = model.eval()
     work = copy.deepcopy(model)
@@ -227,14 +199,8 @@ def fold_batchnorm(model: nn.Module, example: torch.Tensor, tol: float = 1e-4) -
 
 
 class TorchBackbone(Backbone):
-    """Base for torch backbones. Subclasses build ``model`` and may override :meth:`_forward`
-    (default: ``model(x)``) to pick the feature layer.
-
-    ``fold_bn`` (class attribute, default True): BatchNorm layers are folded into the preceding convs at
-    construction (verified against the unfolded model; see :func:`fold_batchnorm`)."""
-
-    fold_bn: bool = True
-    folded_bn: int = 0
+    """Base for torch backbones: subclasses build ``model`` and may override :meth:`_forward` (default
+    ``model(x)``) to pick the feature layer. BatchNorms are folded at construction (``folded_bn`` of them)."""
 
     def __init__(self, model: nn.Module, *, name: str, input_size: int, feature_dim: int,
                  mean: Sequence[float], std: Sequence[float], weights: str,
@@ -251,11 +217,8 @@ class TorchBackbone(Backbone):
         self.std = tuple(float(s) for s in std)
         self._param_dtype = torch.bfloat16 if self.precision == "bf16" else torch.float32
         model = model.eval().requires_grad_(False)
-        if self.fold_bn:
-            with torch.random.fork_rng(devices=[]):
-                torch.manual_seed(0)
-                example = torch.rand(1, 3, self.input_size, self.input_size) * 4 - 2
-            model, self.folded_bn = fold_batchnorm(model, example)
+        example = torch.rand(1, 3, self.input_size, self.input_size, generator=torch.Generator().manual_seed(0)) * 4 - 2
+        model, self.folded_bn = fold_batchnorm(model, example)
         self.model = model.to(device=self.device, dtype=self._param_dtype, memory_format=torch.channels_last)
         # per-channel affine folded into one multiply-add on the uint8 input: (x/255 - mean) / std
         scale = torch.tensor([1.0 / (255.0 * s) for s in self.std], dtype=torch.float32)
@@ -263,11 +226,9 @@ class TorchBackbone(Backbone):
         self._scale = scale.view(1, 3, 1, 1).to(self.device)
         self._shift = shift.view(1, 3, 1, 1).to(self.device)
 
-    # -- hooks -------------------------------------------------------------------------------------------
     def _forward(self, x: torch.Tensor) -> torch.Tensor:
         return self.model(x)
 
-    # -- public ------------------------------------------------------------------------------------------
     def preprocess(self, patches: np.ndarray) -> torch.Tensor:
         """uint8 N×S×S×3 RGB -> normalised N×3×S×S tensor (channels_last, model dtype, on device)."""
         x = torch.from_numpy(np.ascontiguousarray(patches)).to(self.device, non_blocking=True)

@@ -1,13 +1,5 @@
-"""VGG16 fc7 features (the paper's backbone).
-
-torchvision's ``vgg16`` (ImageNet IMAGENET1K_V1 weights, file ``vgg16-397923af.pth``). Features are fc7: the
-output of the second 4096-unit fully connected layer **after its ReLU** (``classifier[:5]``: fc6, ReLU,
-dropout, fc7, ReLU; dropout is inactive in eval), so they are non-negative. Preprocessing: RGB 224×224,
-``(x/255 - ImageNet mean) / ImageNet std``.
-
-Weights come only from disk, never from the network: ``weights_path`` (a local state dict), else the torch hub
-cache ``torch.hub.get_dir()/checkpoints/vgg16-397923af.pth``. If neither exists, a ConfigError says where to put
-the file. ``pretrained: false`` gives an explicit random init (seeded).
+"""VGG16 fc7 features (the paper's backbone): torchvision's ``vgg16`` with the ImageNet IMAGENET1K_V1 weights,
+read from disk only (``weights_path``, else the torch hub cache), never downloaded.
 """
 from __future__ import annotations
 
@@ -26,11 +18,6 @@ VGG16_URL = f"https://download.pytorch.org/models/{VGG16_FILE}"
 FEATURE_DIM = 4096
 
 
-def hub_weights_path() -> Path:
-    """Where torchvision's downloader would cache the VGG16 weights: ``torch.hub.get_dir()/checkpoints/``."""
-    return Path(torch.hub.get_dir()) / "checkpoints" / VGG16_FILE
-
-
 def resolve_vgg16_weights(weights_path: str | None) -> Path:
     if weights_path is not None:
         path = Path(weights_path).expanduser()
@@ -38,7 +25,7 @@ def resolve_vgg16_weights(weights_path: str | None) -> Path:
             raise ConfigError(f"vgg16: weights_path {str(path)!r} does not exist (expected a torchvision VGG16 "
                               f"state dict such as {VGG16_FILE}, from {VGG16_URL})")
         return path
-    path = hub_weights_path()
+    path = Path(torch.hub.get_dir()) / "checkpoints" / VGG16_FILE  # where torchvision's downloader puts it
     if not path.is_file():
         raise ConfigError(f"vgg16: no pretrained weights found; put {VGG16_FILE} (from {VGG16_URL}) at {str(path)!r} "
                           f"or pass weights_path: /path/to/{VGG16_FILE}, or use pretrained: false for random init")
@@ -46,7 +33,7 @@ def resolve_vgg16_weights(weights_path: str | None) -> Path:
 
 
 class _Fc7(nn.Module):
-    """VGG16 up to fc7 + ReLU."""
+    """VGG16 up to fc7 + ReLU (non-negative features; dropout is inactive in eval)."""
 
     def __init__(self, vgg: nn.Module) -> None:
         super().__init__()
@@ -61,9 +48,7 @@ class _Fc7(nn.Module):
 class VGG16(TorchBackbone):
     """torchvision VGG16, fc7 features (4096-d, after ReLU), as in the paper; weights from disk only.
 
-    pretrained: true (default) loads ``weights_path`` or torch.hub.get_dir()/checkpoints/vgg16-397923af.pth
-      (ConfigError naming both if absent); false gives an explicit random init from ``seed``.
-    precision: "fp32" | "bf16" | "bf16-autocast" | "auto" (bf16 where native). batch_size: patches per forward. device: "cpu" or "cuda".
+    pretrained: false gives an explicit random init from ``seed``. batch_size: patches per forward.
     """
 
     def __init__(self, pretrained: bool = True, weights_path: str | None = None, precision: Precision = "fp32",

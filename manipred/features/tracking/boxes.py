@@ -1,10 +1,5 @@
-"""The ``boxes`` tracker: the dataset's own per-frame hand boxes (manifest column ``boxes``).
-
-Frames with no hand (a NaN hint row: empty coordinates or ``visible`` 0 in the box file) are handled causally
-by **holding**: the last box is returned for up to ``hold_frames`` frames with ``hand_visible`` still true,
-then it is still returned but ``hand_visible`` turns false. Before the first box of a sequence the box is a
-centred square of a third of the frame's shorter side, with ``hand_visible`` false. No interpolation: frame t
-never depends on later rows, like every tracker.
+"""The ``boxes`` tracker: the dataset's own per-frame hand boxes (manifest column ``boxes``). Frames with no hand
+(a NaN hint row) hold the last box (``base.held_box``); no interpolation, so frame t never depends on later rows.
 """
 from __future__ import annotations
 

@@ -1,59 +1,21 @@
-"""The ``camshift`` tracker: mean-shift/CamShift on a hue–saturation back-projection, as in the paper
-(Bradski 1998; Comaniciu et al. 2000), with a skin-colour detector to start and to recover.
+"""The ``camshift`` tracker: CamShift on a hue–saturation back-projection, as in the paper (Bradski 1998), started
+and recovered by a skin-colour detector. Causal: frame t uses frames <= t only.
 
-Per frame (causal: frame t uses frames <= t only):
-
-1. The frame is shrunk to at most ``work_width`` px wide (default 320; boxes are mapped back to full
-   resolution) and converted to HSV. Pixels with S < ``s_min`` or V outside [``v_min``, ``v_max``] have
-   unreliable hue and are masked out of the back-projection.
-2. Start. On the first frame after ``reset()``, a ``hint`` box (the dataset's box) initialises the window;
-   without one the skin detector does. The colour model is the H×S histogram (``h_bins``×``s_bins``; or
-   hue only with ``channels="h"``) of the window's valid pixels -- only its skin pixels when at least
-   ``skin_frac_for_hist`` of them are skin. The histogram stays fixed afterwards.
-3. Track. ``cv2.CamShift`` on the back-projection, terminated after ``max_iter`` iterations or a shift below
-   ``eps`` px. The output centre is CamShift's centroid; the output size is an exponential moving average
-   (weight ``size_smoothing`` on the old size) of CamShift's window size, clamped to
-   [``min_size``, ``max_size``] × min(frame H, W) (widened to 0.8..1.25 × the start hint's size when
-   that falls outside) -- CamShift sizes jitter a lot from frame to frame.
-   Right after a (re)start the weight is k/(k+1) at the k-th tracked frame (a running mean) until it
-   reaches ``size_smoothing``, so a wrong initial size is corrected within a few frames. When started
-   from a hint, CamShift's sizes are scaled by (hint size / CamShift's size on the start frame), so that
-   a colour blob larger than the box (a hand with bare forearm) still gives boxes the size of the hint.
-   ``center_smoothing`` (default 0: none) does the same for the centre. The next search window is the
-   smoothed box, not CamShift's raw one, which keeps it from collapsing or exploding.
-4. Lost. The target counts as lost when CamShift's window collapses (a side < 2 work px), its centroid
-   leaves the frame, or the mean back-projection in the window falls below ``min_mass`` × its value at the
-   start. Then the skin detector runs on the frame (again every frame until it finds something; the last
-   box is held meanwhile) and the window jumps to what it finds, provided the tracked colour model agrees
-   (mean back-projection there >= ``min_mass`` × the start value). If the colour model was not learnt from
-   skin (a hint box on a non-skin target), the largest blob of back-projection > 50% is used instead.
-
-Skin detector: a pixel is skin when it passes the RGB rule of Kovac et al. (2003) (R>95, G>40, B>20,
-max-min>15, |R-G|>15, R>G, R>B; 95 is ``skin_r_min``) and its HSV hue is red-orange (H <= ``skin_h_max``
-or H >= ``skin_h_wrap``, OpenCV's 0..180 scale) with ``skin_s_min`` <= S <= ``skin_s_max`` (the upper
-bound rejects strongly saturated orange/yellow objects). The mask is opened with a 3×3 kernel and its
-largest connected blob (at least ``min_blob`` of the frame area) is taken. With ``hand_from_arm`` (default
-on) an elongated blob that touches the frame border (an arm coming into view) is reduced to a square at its
-far end, the hand.
-
-Hand box (``hand_refine``, default on): a second algorithm on the same colour model, in
-:mod:`manipred.features.tracking.hand_refine`, gives a box on the hand rather than on the hand and forearm;
-``hand_refine=False`` gives the tracker exactly as described above.
-
-Settings: every argument is a field of :class:`CamShiftSettings` (defined once: the tracker's arguments,
-attributes and cache key).
-
-Speed: a 640×480 frame is shrunk to the 320-px working width first (``work_width=0``: full resolution, about
-twice the cost); a skin detection (start / re-detection) costs more than a tracking step, and ``hand_refine``
-(motion cue, hand box) roughly doubles the tracking cost (benchmarks/tracking_iou.md,
-benchmarks/one_off_timings.md).
-
-Hints: only the first frame's hint is used (later ones are ignored), so the tracker is the same whether or
-not a dataset has box files beyond frame 0; use tracker ``boxes`` to follow the box files themselves.
+The colour model is learnt once, on the start window (the first frame's hint box, else the largest skin blob),
+from its skin pixels when there are enough of them. CamShift's window size jitters from frame to frame, so the
+box size is an EMA (a running mean right after a (re)start, so a wrong start size is soon corrected), clamped,
+and after a hint scaled by hint size / CamShift's size on the start frame (a colour blob larger than the box, a
+bare forearm, still gives boxes of the hint's size). The next search window is the smoothed box, which keeps it
+from collapsing or exploding. The target is lost when the window collapses, its centroid leaves the frame or its
+density falls below ``min_mass`` × the start value; the skin detector then runs every frame (the box is held)
+and the window jumps to a blob the colour model agrees with. Skin: the RGB rule of Kovac et al. (2003) and a
+hue/saturation band (:mod:`.skin`); an elongated blob touching the border (an arm) becomes the square at its far
+end (``hand_from_arm``). ``hand_refine`` (default) gives a box on the hand, not the forearm (:mod:`.hand_refine`).
+Only the first frame's hint is used; tracker ``boxes`` follows box files.
 """
 from __future__ import annotations
 
-from dataclasses import asdict, dataclass, fields
+from dataclasses import dataclass, fields
 from typing import Any
 
 import cv2
@@ -61,18 +23,33 @@ import numpy as np
 
 from manipred.core.registry import register
 from manipred.features.tracking.base import Tracker
-from manipred.features.tracking.hand_refine import HandRefine, downscaled_hsv
+from manipred.features.tracking.hand_refine import HandRefine
 from manipred.features.tracking.skin import hand_end, skin_mask
 
 _TYPES = {"int": int, "float": float, "bool": bool, "str": str}
 
 
-@dataclass
-class CamShiftSettings:
-    """Every setting of the ``camshift`` tracker, defined once: they are the tracker's arguments (with these
-    defaults), its attributes and its cache key. What each does: the module docstrings of
-    :mod:`manipred.features.tracking.camshift` and :mod:`manipred.features.tracking.hand_refine`."""
+def downscaled_hsv(frame: np.ndarray, work_width: int, s_min: int, v_min: int, v_max: int):
+    """(scale, the frame shrunk to ``work_width`` (never enlarged), its HSV, the mask of pixels bright and
+    saturated enough to hold hue)."""
+    H, W = frame.shape[:2]
+    scale = min(1.0, work_width / float(W)) if work_width > 0 else 1.0
+    small = frame if scale == 1.0 else cv2.resize(frame, (max(1, round(W * scale)), max(1, round(H * scale))),
+                                                  interpolation=cv2.INTER_AREA)
+    hsv = cv2.cvtColor(small, cv2.COLOR_BGR2HSV)
+    return scale, small, hsv, cv2.inRange(hsv, (0, s_min, v_min), (180, 255, v_max))
 
+
+@register("tracker", "camshift")
+@dataclass(eq=False, repr=False)
+class CamShiftTracker(HandRefine, Tracker):
+    """Mean-shift/CamShift hand tracker on a hue-saturation back-projection, skin-colour (re)initialised.
+
+    Its fields are its arguments, attributes and cache key; ``lost`` and ``redetections`` report the state after
+    the last ``step``.
+    """
+
+    name = "camshift"
     channels: str = "hs"            # "hs": hue × saturation histogram; "h": hue only
     h_bins: int = 16                # histogram bins
     s_bins: int = 16
@@ -109,7 +86,7 @@ class CamShiftSettings:
     blob_max: float = 0.4           # hand_refine: CamShift window's largest side, × min(H, W)
 
     def __post_init__(self) -> None:
-        for f in fields(CamShiftSettings):  # YAML/CLI values arrive as int for float etc.: normalise them
+        for f in fields(self):  # YAML/CLI values arrive as int for float etc.: normalise them
             setattr(self, f.name, _TYPES[f.type](getattr(self, f.name)))
         if self.channels not in ("hs", "h"):
             raise ValueError(f"camshift channels must be 'hs' or 'h', got {self.channels!r}")
@@ -117,26 +94,9 @@ class CamShiftSettings:
             raise ValueError("camshift size_smoothing and center_smoothing must be in [0, 1)")
         if not (0.0 < self.min_size <= self.max_size <= 1.0):
             raise ValueError(f"camshift needs 0 < min_size <= max_size <= 1, got {self.min_size}, {self.max_size}")
-
-
-@register("tracker", "camshift")
-@dataclass(eq=False, repr=False)
-class CamShiftTracker(CamShiftSettings, HandRefine, Tracker):
-    """Mean-shift/CamShift hand tracker on a hue-saturation back-projection, skin-colour (re)initialised.
-
-    Its arguments are the fields of :class:`CamShiftSettings`. ``hand_refine`` (default) runs the hand-box
-    algorithm of :class:`~manipred.features.tracking.hand_refine.HandRefine`, else the paper's CamShift box. ``lost``
-    and ``redetections`` report the state after the last ``step``.
-    """
-
-    name = "camshift"
-
-    def __post_init__(self) -> None:
-        super().__post_init__()
         self._criteria = (cv2.TERM_CRITERIA_EPS | cv2.TERM_CRITERIA_COUNT, self.max_iter, self.eps)
         self.reset()
 
-    # ----------------------------------------------------------------------------------------- state
     def reset(self) -> None:
         self._hist: np.ndarray | None = None
         self._ref_density = 0.0
@@ -147,18 +107,13 @@ class CamShiftTracker(CamShiftSettings, HandRefine, Tracker):
         self._hint_size: np.ndarray | None = None  # (w, h) of the start hint, work coords
         self._size_ratio = np.ones(2)  # hint size / CamShift's size on the start frame (1 without a hint)
         self._since_place = 0  # tracked frames since the window was last (re)placed by a hint or detection
-        self.lost = False  # whether the last step found no target (the box was held)
-        self.redetections = 0  # how many times the skin detector re-placed the window since reset()
+        self.lost = False
+        self.redetections = 0
         self._reset_hand()
 
     def cache_key(self) -> dict[str, Any]:
-        return {"name": self.name, **asdict(self.settings())}
+        return {"name": self.name, **{f.name: getattr(self, f.name) for f in fields(self)}}
 
-    def settings(self) -> CamShiftSettings:
-        """This tracker's settings alone (no tracking state)."""
-        return CamShiftSettings(**{f.name: getattr(self, f.name) for f in fields(CamShiftSettings)})
-
-    # ----------------------------------------------------------------------------------------- helpers
     def _skin(self, small: np.ndarray) -> np.ndarray:
         return skin_mask(small, self.skin_h_max, self.skin_h_wrap, self.skin_s_min, self.skin_s_max,
                          self.skin_r_min)
@@ -170,27 +125,43 @@ class CamShiftTracker(CamShiftSettings, HandRefine, Tracker):
             lo, hi = min(lo, 0.8 * float(self._hint_size.min())), max(hi, 1.25 * float(self._hint_size.max()))
         return max(2.0, lo), hi
 
-    def _detect(self, small: np.ndarray, skin: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray] | None:
-        """Largest blob of ``skin`` (default: the skin mask of ``small``) -> (centre, size) in work coords."""
-        if skin is None:
-            skin = self._skin(small)
+    def _detect(self, small: np.ndarray, skin: np.ndarray, weight: np.ndarray | None = None):
+        """The opened ``skin`` mask's blob with the most (``weight``-ed) area, at least ``min_blob`` of the frame,
+        as (centre, size) in work coords, or None: its hand end for an arm (``hand_from_arm``), else for
+        ``hand_refine`` its box (hand and forearm), else its centroid and size within the size bounds."""
         skin = cv2.morphologyEx(skin, cv2.MORPH_OPEN, np.ones((3, 3), np.uint8))
         n, labels, stats, cents = cv2.connectedComponentsWithStats(skin, connectivity=8)
-        if n <= 1:
+        area = stats[1:, cv2.CC_STAT_AREA].astype(np.float64)
+        H, W = skin.shape[:2]
+        ok = area >= self.min_blob * H * W
+        if not ok.any():
             return None
-        i = 1 + int(np.argmax(stats[1:, cv2.CC_STAT_AREA]))
-        area = stats[i, cv2.CC_STAT_AREA]
-        H, W = small.shape[:2]
-        if area < self.min_blob * H * W:
-            return None
-        x, y, w, h = (int(v) for v in stats[i, :4])
+        score = area if weight is None else np.bincount(labels.ravel(), weights=weight.ravel(), minlength=n)[1:]
+        i = 1 + int(np.argmax(np.where(ok, score, -1.0)))
+        x, y, w, h, a = (int(v) for v in stats[i, :5])
+        hand = hand_end(labels == i, x, y, w, h, W, H, a) if self.hand_from_arm else None
+        if self.hand_refine:
+            return hand or (np.array([x + w / 2.0, y + h / 2.0]), np.array([max(w, 2.0), max(h, 2.0)]))
         lo, hi = self._size_bounds(small.shape)
-        if self.hand_from_arm:
-            hand = hand_end(labels == i, x, y, w, h, W, H, area)
-            if hand is not None:
-                c, s = hand
-                return c, np.clip(s, lo, hi)
+        if hand is not None:
+            return hand[0], np.clip(hand[1], lo, hi)
         return np.array(cents[i], dtype=np.float64), np.clip(np.array([w, h], dtype=np.float64), lo, hi)
+
+    def _redetect(self, small: np.ndarray, bp: np.ndarray, weight: np.ndarray | None):
+        """After a loss: a blob of skin (of strong back-projection for a colour model not learnt from skin) that
+        the tracked colour model agrees with (density >= ``min_mass`` × start), where the window jumps; or None."""
+        mask = self._skin(small) if self._from_skin else cv2.threshold(bp, 127, 255, cv2.THRESH_BINARY)[1]
+        found = self._detect(small, mask, weight)
+        if found is None or self._density(bp, self._window(*found, small.shape)) < self.min_mass * self._ref_density:
+            return None
+        self.redetections += 1
+        self._place(*found)
+        return found
+
+    def _start_from_hint(self, hint: np.ndarray, scale: float) -> tuple[np.ndarray, np.ndarray]:
+        hb = np.asarray(hint, dtype=np.float64).reshape(-1)[:4] * scale
+        self._hint_size = np.array([max(hb[2] - hb[0], 2.0), max(hb[3] - hb[1], 2.0)])
+        return np.array([(hb[0] + hb[2]) / 2, (hb[1] + hb[3]) / 2]), self._hint_size.copy()
 
     def _backproject(self, hsv: np.ndarray, valid: np.ndarray) -> np.ndarray:
         if self.channels == "hs":
@@ -219,9 +190,7 @@ class CamShiftTracker(CamShiftSettings, HandRefine, Tracker):
         x, y, w, h = self._window(center, size, hsv.shape)
         mask = np.zeros(valid.shape, np.uint8)
         mask[y:y + h, x:x + w] = valid[y:y + h, x:x + w]
-        if skin is None:
-            skin = self._skin(small)
-        skin_in = cv2.bitwise_and(mask, skin)
+        skin_in = cv2.bitwise_and(mask, self._skin(small) if skin is None else skin)
         n_valid = cv2.countNonZero(mask)
         self._from_skin = bool(n_valid and cv2.countNonZero(skin_in) >= self.skin_frac_for_hist * n_valid)
         if self._from_skin:
@@ -236,11 +205,10 @@ class CamShiftTracker(CamShiftSettings, HandRefine, Tracker):
             bg = self._calc_hist(hsv, outside)
             nf, nb = float(hist.sum()), float(bg.sum())
             if nf > 0 and nb > 0:
-                fg = hist
-                r = fg / (fg + self.ratio_bg * bg * (nf / nb) ** self.ratio_prior + 1.0)
+                r = hist / (hist + self.ratio_bg * bg * (nf / nb) ** self.ratio_prior + 1.0)
                 # scale so that the target's median pixel maps to 255 (not its rarest, least shared colour)
                 order = np.argsort(r, axis=None)
-                cum = np.cumsum(fg.ravel()[order])
+                cum = np.cumsum(hist.ravel()[order])
                 rq = float(r.ravel()[order][min(np.searchsorted(cum, self.ratio_q * cum[-1]), len(order) - 1)])
                 hist = (np.minimum(r / max(rq, 1e-6), 1.0) * 255.0).astype(np.float32)
         else:
@@ -259,76 +227,78 @@ class CamShiftTracker(CamShiftSettings, HandRefine, Tracker):
         self._size = np.asarray(size, dtype=np.float64)
         self._since_place = 0 if fresh else self._since_place + 1
 
-    def _output(self, scale: float, full_shape) -> np.ndarray:
-        c, s = self._center, self._size
+    @staticmethod
+    def _box(c: np.ndarray, s: np.ndarray, scale: float, full_shape) -> np.ndarray:
+        """The box of centre ``c`` and size ``s`` (work coords) in full-frame pixels, clipped to the frame."""
         box = np.array([c[0] - s[0] / 2, c[1] - s[1] / 2, c[0] + s[0] / 2, c[1] + s[1] / 2]) / scale
         H, W = full_shape[:2]
         return np.clip(box, [0, 0, 0, 0], [W, H, W, H]).astype(np.float64)
 
-    # ----------------------------------------------------------------------------------------- step
     def step(self, frame: np.ndarray, hint: np.ndarray | None = None) -> np.ndarray:
         if hint is not None and not np.isfinite(np.asarray(hint, dtype=np.float64)).all():
             hint = None  # a box-file row with no hand: start from the skin detector instead
-        if self.hand_refine:
-            return self._step_hand(frame, hint)
         scale, small, hsv, valid = downscaled_hsv(frame, self.work_width, self.s_min, self.v_min, self.v_max)
-        lo, hi = self._size_bounds(small.shape)
+        Hs, Ws = self._small_shape = small.shape[:2]
+        weight = self._motion_weight(small) if self.hand_refine else None
         first = self._t == 0
         self._t += 1
 
+        def out(hand=None, fresh: bool = False) -> np.ndarray:
+            if self.hand_refine:
+                return self._hand_out(hand, scale, frame.shape, fresh)
+            return self._box(self._center, self._size, scale, frame.shape)
+
         if self._hist is None:
-            skin = None
+            skin = start = None
             if first and hint is not None:
-                hb = np.asarray(hint, dtype=np.float64).reshape(-1)[:4] * scale
-                center = np.array([(hb[0] + hb[2]) / 2, (hb[1] + hb[3]) / 2])
-                size = np.array([max(hb[2] - hb[0], 2.0), max(hb[3] - hb[1], 2.0)])
-                self._hint_size = size.copy()
+                center, size = start = self._start_from_hint(hint, scale)
             else:
                 skin = self._skin(small)
-                found = self._detect(small, skin)
+                found = self._detect(small, skin, weight)
                 if found is None:  # nothing yet: a centred box of the largest size, retry next frame
                     self.lost = True
-                    self._place(np.array([small.shape[1] / 2, small.shape[0] / 2]), np.array([hi, hi]))
-                    return self._output(scale, frame.shape)
+                    hi = self._size_bounds(small.shape)[1]
+                    self._place(np.array([Ws / 2, Hs / 2]), np.array([hi, hi]))
+                    return out()
                 center, size = found
             self._learn(hsv, valid, small, center, size, skin)
             self._place(center, size)
+            self.lost = False
+            if self.hand_refine:
+                self._set_entry(center, size, small.shape)
+                if start is None:  # the hand inside the detected blob (a hint box is the hand box already)
+                    start = self._extract_hand(self._backproject(hsv, valid), self._window(center, size, small.shape))
+                return out(start, fresh=True)
             if self._hint_size is not None:  # calibrate: CamShift's own size for this target vs the hint's
                 bp = self._backproject(hsv, valid)
                 _, (_, _, cw, ch) = cv2.CamShift(bp, self._window(center, size, small.shape), self._criteria)
                 if cw >= 2 and ch >= 2:
                     self._size_ratio = np.clip(size / np.array([cw, ch], dtype=np.float64), 0.25, 4.0)
-            self.lost = False
-            return self._output(scale, frame.shape)
+            return out()
 
-        bp = self._backproject(hsv, valid)
-        win = self._window(self._center, self._size, small.shape)
-        rot, new = cv2.CamShift(bp, win, self._criteria)
+        bp0 = self._backproject(hsv, valid)  # the lost test and re-detection use the un-weighted one
+        bp = bp0 if weight is None else cv2.multiply(bp0, weight, scale=1.0 / 255.0)
+        rot, (nx, ny, nw, nh) = cv2.CamShift(bp, self._window(self._center, self._size, small.shape), self._criteria)
         (cx, cy), _, _ = rot
-        nx, ny, nw, nh = new
-        Hs, Ws = small.shape[:2]
-        lost = (nw < 2 or nh < 2 or not (0 <= cx < Ws and 0 <= cy < Hs)
-                or self._density(bp, (nx, ny, nw, nh)) < self.min_mass * self._ref_density)
-        if lost:
-            if self._from_skin:
-                found = self._detect(small)
-            else:  # a non-skin target (hint-initialised): its own colour model's strong responses
-                found = self._detect(small, cv2.threshold(bp, 127, 255, cv2.THRESH_BINARY)[1])
-            if found is not None and (self._density(bp, self._window(*found, small.shape))
-                                      < self.min_mass * self._ref_density):
-                found = None  # skin, but not the colours of the target we were following
-            if found is None:
-                self.lost = True
-                return self._output(scale, frame.shape)
-            self.redetections += 1
-            self._place(*found)
-            self.lost = False
-            return self._output(scale, frame.shape)
+        if (nw < 2 or nh < 2 or not (0 <= cx < Ws and 0 <= cy < Hs)
+                or self._density(bp0, (nx, ny, nw, nh)) < self.min_mass * self._ref_density):
+            found = self._redetect(small, bp0, weight)
+            self.lost = found is None
+            if found is None or not self.hand_refine:
+                return out()
+            return out(self._extract_hand(bp, self._window(*found, small.shape), bp0), fresh=True)
         self.lost = False
         k = self._since_place + 1  # warm-up: a running mean over the frames since the (re)start
-        a, b = min(self.size_smoothing, k / (k + 1.0)), min(self.center_smoothing, k / (k + 1.0))
+        a = min(self.size_smoothing, k / (k + 1.0))
+        if self.hand_refine:  # CamShift's own window, not the hand box, is tracked
+            blob_hi = self.blob_max * min(Hs, Ws)
+            if self._hint_size is not None:
+                blob_hi = max(blob_hi, 1.5 * self._size_bounds(small.shape)[1])
+            size = np.clip(a * self._size + (1 - a) * np.array([nw, nh], dtype=np.float64), 2.0, blob_hi)
+            self._place(np.array([cx, cy]), size, fresh=False)
+            return out(self._extract_hand(bp, (nx, ny, nw, nh), bp0))
+        b = min(self.center_smoothing, k / (k + 1.0))
         raw = np.array([nw, nh], dtype=np.float64) * self._size_ratio
-        size = np.clip(a * self._size + (1 - a) * raw, lo, hi)
-        center = b * self._center + (1 - b) * np.array([cx, cy])
-        self._place(center, size, fresh=False)
-        return self._output(scale, frame.shape)
+        size = np.clip(a * self._size + (1 - a) * raw, *self._size_bounds(small.shape))
+        self._place(b * self._center + (1 - b) * np.array([cx, cy]), size, fresh=False)
+        return out()

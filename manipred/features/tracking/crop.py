@@ -1,14 +1,6 @@
-"""The square patch around the hand box that the backbone sees.
-
-``crop_patch`` cuts a ``side``×``side`` square of source pixels centred on the box centre and resizes it to
-``out_size`` (cv2.INTER_AREA when shrinking, INTER_LINEAR when growing), returning RGB uint8.
-Where the square runs off the frame it is padded by **replicating the border pixels** (``border="replicate"``,
-the default: no artificial black edge for a CNN to respond to); ``border="constant"`` pads with ``value``
-(default 0, black) instead. Only the part inside the frame is copied, so a patch costs well under 1 ms.
-
-A box that is not finite (a NaN row: a frame with no hand in a box file) is replaced by the frame's centred
-square of a third of its shorter side (``tracking.base.centre_box``), the same box the trackers report before
-they have seen a hand; trackers never return one (they hold the last box), so this only guards direct callers.
+"""The square patch around the hand box that the backbone sees: off-frame parts are padded by replicating the
+border pixels by default (no artificial black edge for a CNN to respond to). A non-finite box (a box file's
+no-hand row; trackers never return one) becomes the trackers' centred start box (``base.centre_box``).
 """
 from __future__ import annotations
 
@@ -18,11 +10,6 @@ import numpy as np
 from manipred.features.tracking.base import centre_box
 
 _BORDERS = {"replicate": cv2.BORDER_REPLICATE, "constant": cv2.BORDER_CONSTANT}
-
-
-def box_center(box) -> tuple[float, float]:
-    x0, y0, x1, y1 = (float(v) for v in box[:4])
-    return (x0 + x1) / 2.0, (y0 + y1) / 2.0
 
 
 def finite_box(box, frame_shape) -> np.ndarray:
@@ -51,9 +38,9 @@ def crop_window(frame_shape, box, side: int) -> tuple[int, int, int, int]:
     """Integer (x0, y0, x1, y1) of the side×side square centred on the box centre (may extend off-frame).
     The centre is clamped into the frame so the square always overlaps it."""
     h, w = frame_shape[:2]
-    cx, cy = box_center(finite_box(box, frame_shape))
-    cx = min(max(cx, 0.0), w - 1.0)
-    cy = min(max(cy, 0.0), h - 1.0)
+    bx0, by0, bx1, by1 = finite_box(box, frame_shape)
+    cx = min(max((bx0 + bx1) / 2.0, 0.0), w - 1.0)
+    cy = min(max((by0 + by1) / 2.0, 0.0), h - 1.0)
     x0 = int(np.floor(cx - side / 2.0 + 0.5))
     y0 = int(np.floor(cy - side / 2.0 + 0.5))
     return x0, y0, x0 + int(side), y0 + int(side)
@@ -61,8 +48,8 @@ def crop_window(frame_shape, box, side: int) -> tuple[int, int, int, int]:
 
 def crop_patch(frame_bgr: np.ndarray, box, side: int, out_size: int, border: str = "replicate",
                value: int = 0) -> np.ndarray:
-    """RGB uint8 out_size×out_size×3 patch: a ``side`` px square centred on ``box`` (x0, y0, x1, y1),
-    padded at the frame borders (see module docstring), resized to ``out_size``."""
+    """RGB uint8 out_size×out_size×3 patch: a ``side`` px square centred on ``box`` (x0, y0, x1, y1), padded
+    (``border``: "replicate" or "constant" ``value``), resized (INTER_AREA shrinking, INTER_LINEAR growing)."""
     if frame_bgr.ndim != 3 or frame_bgr.shape[2] != 3:
         raise ValueError(f"expected an H×W×3 BGR frame, got shape {frame_bgr.shape}")
     side, out_size = int(side), int(out_size)

@@ -1,13 +1,6 @@
 """MediaPipe hand landmarks in numpy/OpenCV: ``hand_landmark_full.tflite`` (LiteRT) on a rotated 224×224 crop,
-as MediaPipe's ``hand_landmark_cpu`` graph does.
-
-* Crop: the square, rotated ``Roi`` warped to 224×224 RGB float [0, 1] (borders replicated).
-* The model gives 21 landmarks (x, y in crop pixels, z relative depth), a hand-presence logit and a handedness
-  logit (both through a sigmoid). Landmarks are mapped back through the crop's rotation into frame pixels.
-* ``landmarks_roi`` is the next frame's region (MediaPipe's ``hand_landmark_landmarks_to_roi``): rotation
-  from the wrist (0) toward the mean of the middle finger's base (9) and the midpoint of the index (5) and
-  ring (13) bases, made vertical; the rotated bounding rectangle of the wrist and the bases/first joints of
-  the fingers (0-3, 5, 6, 9, 10, 13, 14, 17, 18), shifted 0.1 of its height toward the fingers, square, 2×.
+as MediaPipe's ``hand_landmark_cpu`` graph does: 21 landmarks (x, y crop pixels, z), a hand-presence and a
+handedness score, mapped back through the crop's rotation into frame pixels.
 """
 from __future__ import annotations
 
@@ -20,7 +13,7 @@ from manipred.features.tracking.palm import Roi, normalize_angle, transform_roi
 from manipred.features.tracking.tflite import load_interpreter
 
 INPUT = 224
-ROI_JOINTS = np.array([0, 1, 2, 3, 5, 6, 9, 10, 13, 14, 17, 18])
+ROI_JOINTS = np.array([0, 1, 2, 3, 5, 6, 9, 10, 13, 14, 17, 18])  # the wrist, the fingers' bases and first joints
 
 
 def roi_matrix(roi: Roi, size: int = INPUT) -> np.ndarray:
@@ -65,7 +58,9 @@ class HandLandmarker:
 
 
 def landmarks_roi(landmarks: np.ndarray, scale: float = 2.0, shift_y: float = -0.1) -> Roi:
-    """The next frame's region from this frame's landmarks (see the module docstring)."""
+    """The next frame's region (MediaPipe's ``hand_landmark_landmarks_to_roi``): rotated so that wrist (0) -> the
+    mean of the middle finger's base (9) and the index/ring bases' midpoint (5, 13) is vertical; the rotated
+    bounding rectangle of ``ROI_JOINTS``, shifted 0.1 of its height toward the fingers, square, 2×."""
     p = landmarks[:, :2]
     x0, y0 = p[0]
     mid = (p[5] + p[13]) / 2

@@ -1,35 +1,15 @@
 """The ``mediapipe`` tracker: MediaPipe Hands' palm detector + 21-landmark model (the models shipped with
 MediaPipe 0.10.21, Apache-2.0), run by LiteRT, with MediaPipe's tracking logic written out in numpy.
+Causal; hints (dataset boxes) are not used, so the tracker is the same with or without box files.
 
-Per frame (causal: frame t uses frames <= t only):
-
-1. Region. While a hand is tracked, the region is the one predicted from the previous frame's landmarks
-   (``landmarks.landmarks_roi``), as MediaPipe does. Otherwise -- the first frame, after a loss, or every
-   ``detect_every`` frames when that is > 0 -- the palm detector runs on the whole frame (letterboxed
-   192×192, ``palm.PalmDetector``) and the best palm (highest score; while tracking, the one whose region
-   overlaps the tracked one most) gives the region (``palm.palm_roi``).
-2. Landmarks. The landmark model runs on the region's rotated 224×224 crop: 21 landmarks (frame pixels) and a
-   hand-presence score. Presence >= ``min_presence`` means the hand is there; when a *tracked* region fails
-   that test, the detector runs on the same frame at once (so a lost hand costs one frame, not two). A partly
-   hidden hand (fingers behind the object) scores low presence while its landmarks still sit on it, so a
-   palm the detector has just found *vouches* for the landmarks in its region, and for the tracked
-   landmarks of the next ``vouch_frames`` frames as long as their box overlaps the last one (IoU >= 0.3);
-   then the detector runs again.
-3. Box. The hand box is the landmarks' bounding box grown by ``pad`` (0.15) × its larger side on every side,
-   clipped to the frame (the same hand box as the synthetic ground truth, which reaches to the skin's edge;
-   the crop then takes ``data.crop.scale`` × its larger side around its centre, like every tracker's box).
-4. No hand. The last box is held for ``hold_frames`` frames (``hand_visible`` stays true), then
-   ``hand_visible`` turns false and the box stays where the hand was last seen; before any hand was ever
-   found the box is a centred square of a third of the frame's shorter side (``hand_visible`` false). The box
-   never jumps to (0, 0).
-
-After each ``step`` the tracker exposes ``landmarks`` (21×3: x, y pixels, z relative depth; None when no
-hand was found on this frame), ``hand_present`` (found on this frame), ``hand_visible`` (found, or held),
-``presence`` (the landmark model's score, 0 when it did not run) and ``detected`` (the detector ran).
-Hints (dataset boxes) are not used: the tracker is the same with or without box files.
-
-Cost: a detection costs more than a tracked frame (the landmark model alone), which is why the detector runs
-only when the hand is lost; figures in benchmarks/tracking_iou.md and benchmarks/one_off_timings.md.
+While a hand is tracked, the landmark model's region comes from the previous frame's landmarks, as in
+MediaPipe; the palm detector (which costs more) runs only on the first frame, after a loss, or every
+``detect_every`` frames. When a tracked region fails the presence test the detector runs on the same frame,
+so a lost hand costs one frame, not two. A partly hidden hand scores low presence while its landmarks still
+sit on it, so a palm just detected vouches for the landmarks in its region and, for ``vouch_frames`` frames,
+for tracked landmarks that stay on the last box. The box is the landmarks' bounding box grown by ``pad`` × its
+larger side (the synthetic ground truth reaches to the skin's edge too). With no hand the last box is held
+(``base.held_box``); it never jumps to (0, 0).
 """
 from __future__ import annotations
 
@@ -40,6 +20,7 @@ import numpy as np
 from manipred.core.errors import ConfigError
 from manipred.core.registry import register
 from manipred.features.tracking.base import Tracker, held_box
+from manipred.features.tracking.evaluate import box_iou
 from manipred.features.tracking.landmarks import HandLandmarker, landmark_box, landmarks_roi
 from manipred.features.tracking.palm import PalmDetector, Roi, palm_roi
 from manipred.features.tracking.tflite import LANDMARK_MODEL, PALM_MODEL
@@ -56,7 +37,9 @@ class MediaPipeHandsTracker(Tracker):
 
     Defaults: min_detection=0.5 (palm score), min_presence=0.5 (landmark hand-presence score), detect_every=0
     (detect only when no hand is tracked), hold_frames=10, pad=0.15, vouch_frames=2, threads=1 (LiteRT threads).
-    Needs ``pip install 'manipred[hands]'`` (ai-edge-litert); the models ship inside manipred."""
+    Needs ``pip install 'manipred[hands]'`` (ai-edge-litert); the models ship inside manipred. After each step:
+    ``landmarks`` (21×3 x, y pixels, z; None without a hand), ``hand_present`` (found on this frame),
+    ``hand_visible`` (found or held), ``presence`` (0 when the landmark model did not run), ``detected``."""
 
     name = "mediapipe"
 
@@ -97,8 +80,6 @@ class MediaPipeHandsTracker(Tracker):
         rois = [palm_roi(p) for p in palms]
         if near is None or len(rois) == 1:
             return rois[0]
-        from manipred.features.tracking.evaluate import box_iou
-
         ious = box_iou(np.stack([_roi_box(r) for r in rois]), _roi_box(near)[None])
         return rois[int(np.argmax(ious))] if ious.max() > 0 else rois[0]
 
@@ -115,12 +96,10 @@ class MediaPipeHandsTracker(Tracker):
         if vouched:
             self.landmarks, self.credit = lm, self.vouch_frames
             return True
-        if self.credit > 0 and self.last_box is not None:
-            from manipred.features.tracking.evaluate import box_iou
-
-            if float(box_iou(landmark_box(lm, self.pad, frame.shape), self.last_box)) >= 0.3:
-                self.landmarks, self.credit = lm, self.credit - 1
-                return True
+        if self.credit > 0 and self.last_box is not None \
+                and float(box_iou(landmark_box(lm, self.pad, frame.shape), self.last_box)) >= 0.3:
+            self.landmarks, self.credit = lm, self.credit - 1
+            return True
         self.credit = 0
         return False
 

@@ -1,17 +1,8 @@
 """MediaPipe palm detection in numpy/OpenCV: the ``palm_detection_full.tflite`` model run by LiteRT, with the
-pre- and post-processing of MediaPipe's ``palm_detection_cpu`` graph written out here.
-
-1. Letterbox: the whole BGR frame, aspect kept, scaled into a 192×192 RGB float [0, 1] input, zero borders.
-2. The model gives 2016 SSD candidates (a 24×24 grid × 2 anchors at stride 8, a 12×12 grid × 6 anchors at
-   strides 16, 16, 16; fixed anchor size 1): 18 regressors each -- box centre/size and 7 palm keypoints, in
-   input pixels relative to the anchor centre -- and one logit (clipped to ±100, sigmoid).
-3. Candidates with score >= ``min_score`` go through MediaPipe's *weighted* non-maximum suppression (IoU >
-   ``nms_iou`` with the best remaining candidate: merged, boxes and keypoints averaged with score weights).
-4. Letterbox removed: boxes and keypoints in frame pixels.
-
-``palm_roi`` turns a palm into the square, rotated region the landmark model looks at (MediaPipe's
-``palm_detection_detection_to_roi``: rotation from keypoint 0, the wrist, to keypoint 2, the middle finger's
-base, made vertical; the box shifted half its height toward the fingers and grown 2.6×).
+pre- and post-processing of MediaPipe's ``palm_detection_cpu`` graph written out here: the frame letterboxed
+into 192×192 RGB [0, 1]; 2016 SSD candidates (24×24 cells × 2 anchors at stride 8, 12×12 × 6 at stride 16,
+anchor size 1), each a box and 7 keypoints relative to its anchor and one logit (clipped to ±100); MediaPipe's
+*weighted* NMS. ``palm_roi`` is MediaPipe's ``palm_detection_detection_to_roi``.
 """
 from __future__ import annotations
 
@@ -144,7 +135,8 @@ def transform_roi(roi: Roi, scale: float, shift_y: float) -> Roi:
 
 
 def palm_roi(palm: Palm, scale: float = 2.6, shift_y: float = -0.5) -> Roi:
-    """The landmark model's region for a detected palm (see the module docstring)."""
+    """The landmark model's region for a palm: rotated so that wrist (keypoint 0) -> middle finger base (2) is
+    vertical, shifted half its height toward the fingers, square, grown 2.6×."""
     (x0, y0), (x1, y1) = palm.keypoints[0], palm.keypoints[2]
     angle = normalize_angle(math.pi / 2 - math.atan2(-(y1 - y0), x1 - x0))
     b = palm.box

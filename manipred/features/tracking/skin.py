@@ -22,28 +22,22 @@ def skin_mask(frame_bgr: np.ndarray, h_max: int = 25, h_wrap: int = 175, s_min: 
 def hand_end(blob: np.ndarray, x: int, y: int, w: int, h: int, W: int, H: int,
              area: int) -> tuple[np.ndarray, np.ndarray] | None:
     """For an elongated blob touching the frame border (an arm), a square at the end away from it."""
-    long_horiz = w >= h
-    length, width = (w, h) if long_horiz else (h, w)
-    thick = area / max(length, 1)  # mean thickness of the blob across its long axis
-    if length < 2.0 * max(thick, 1.0):
+    if w >= h:
+        return _hand_end_along_x(blob, x, y, w, h, W, area)
+    found = _hand_end_along_x(blob.T, y, x, h, w, H, area)  # a vertical arm: the same on the transposed blob
+    return None if found is None else (found[0][::-1], found[1])
+
+
+def _hand_end_along_x(blob: np.ndarray, x: int, y: int, w: int, h: int, W: int, area: int):
+    thick = area / max(w, 1)  # mean thickness of the blob across its long axis
+    if w < 2.0 * max(thick, 1.0):
         return None
-    touches = {"left": x <= 1, "right": x + w >= W - 1, "top": y <= 1, "bottom": y + h >= H - 1}
-    if long_horiz:
-        if touches["left"] == touches["right"]:
-            return None
-        side = min(2.0 * thick, length)
-        x0 = (x + w - side) if touches["left"] else x
-        sl = blob[y:y + h, int(x0):int(x0 + side)]
-        if not sl.any():
-            return None
-        cy = y + float(np.mean(np.nonzero(sl)[0]))
-        return np.array([x0 + side / 2.0, cy]), np.array([side, side])
-    if touches["top"] == touches["bottom"]:
+    left, right = x <= 1, x + w >= W - 1
+    if left == right:
         return None
-    side = min(2.0 * thick, length)
-    y0 = (y + h - side) if touches["top"] else y
-    sl = blob[int(y0):int(y0 + side), x:x + w]
+    side = min(2.0 * thick, w)
+    x0 = (x + w - side) if left else x
+    sl = blob[y:y + h, int(x0):int(x0 + side)]
     if not sl.any():
         return None
-    cx = x + float(np.mean(np.nonzero(sl)[1]))
-    return np.array([cx, y0 + side / 2.0]), np.array([side, side])
+    return np.array([x0 + side / 2.0, y + float(np.mean(np.nonzero(sl)[0]))]), np.array([side, side])

@@ -1,27 +1,9 @@
-"""The interface both classical baselines implement, plus the PCA step and (de)serialisation they share.
+"""The interface both classical baselines implement, and the PCA step and plain-data state they share.
 
-A baseline is fitted on *training* sequences only and returns per-frame causal class probabilities
-(T×C, row t depends on frames 0..t only), which the caller wraps in ``SequencePrediction``.
-
-PCA step (``PCAStep``, used by both baselines, as in the paper: "a dimension reduction step ... to 128
-dimensions using PCA"):
-
-* fitted on training frames only, pooled over all training sequences; if there are more than
-  ``max_frames`` training frames, a uniform random subsample of ``max_frames`` frames (seeded by
-  ``random_state``, drawn without replacement) is used for the fit -- the transform is then applied to
-  every frame. ``max_frames=None`` uses all frames.
-* the number of components is ``min(n_components, n_fit_frames, D)`` (``n_fit_frames`` = frames the PCA
-  is actually fitted on); this is always a valid ``PCA(n_components=int)`` and never warns. The value
-  used is ``PCAStep.n_components_``.
-* after projecting, features are divided by ONE global scalar, ``scale_ = sqrt(mean(explained_variance_))``
-  (so the average component variance on the training frames is 1, relative variances are kept). This
-  keeps the HMM's absolute ``min_covar`` floor meaningful whatever the raw feature scale is; it is a
-  no-op in effect for the SVM, which standardises its window features anyway.
-* ``svd_solver="auto"`` with a fixed ``random_state``, so the fit is deterministic.
-
-``state_dict()`` returns plain data only: nested dicts/lists/tuples of numpy arrays, python/numpy scalars,
-strings and None (no sklearn/hmmlearn objects), built from each fitted estimator's constructor params and
-its fitted attributes. ``load_state_dict`` rebuilds the estimators from it without refitting.
+``PCAStep`` (the paper: "a dimension reduction step ... to 128 dimensions using PCA") fits on the pooled
+training frames (a seeded subsample of ``max_frames`` when there are more) and divides by one global scalar,
+so the average component variance is 1: the HMM's absolute ``min_covar`` then means the same at any feature
+scale. ``state_dict()`` is plain data (no sklearn or hmmlearn objects), rebuilt without refitting.
 """
 from __future__ import annotations
 
@@ -40,8 +22,7 @@ log = logging.getLogger("manipred.models.baselines")
 
 
 class DegenerateFitError(ManipredError):
-    """A fitted baseline is degenerate (NaN/inf parameters, collapsed variances, no separable features) even
-    after the regularisation the library allows: its predictions would be a wrong result that looks like one."""
+    """A baseline still degenerate after the regularisation allowed: its predictions would only look like a result."""
 
     def __init__(self, baseline: str, reason: str, class_index: int | None = None,
                  class_names: list[str] | None = None) -> None:
@@ -49,7 +30,7 @@ class DegenerateFitError(ManipredError):
         what = "the fit"
         if class_index is not None:
             name = class_names[class_index] if class_names and class_index < len(class_names) else class_index
-            what = f"the model of class {name!r}" if isinstance(name, str) else f"the model of class {name}"
+            what = f"the model of class {name!r}"
         super().__init__(f"baseline {baseline!r}: {what} is degenerate ({reason})")
 
     def __reduce__(self):  # picklable, so it crosses from a worker process (the HMM's parallel class fits)
@@ -61,24 +42,19 @@ class DegenerateFitError(ManipredError):
 
 
 class SequenceBaseline:
-    """Fit on training sequences only; return per-frame causal class probabilities.
-
-    ``fit(sequences, targets, n_classes, allowed=None)``: ``sequences`` are T_i×D float features,
-    ``targets`` the class index of each sequence, ``allowed[i]`` an optional bool C-vector of the classes
-    sequence i may take (the per-object 5-way restriction; each target must be allowed).
-    ``predict_frames(seq, allowed=None)``: T×C probabilities, row t a function of frames 0..t only;
-    classes outside ``allowed`` get probability 0, rows sum to 1.
-    ``predict_sequence(seq, allowed=None)``: the whole-sequence decision, a C-vector.
-    ``state_dict()`` / ``load_state_dict(d)``: plain picklable data, round-trips to identical predictions.
-    """
+    """Fitted on training sequences only (T_i×D features, a class index each, optionally ``allowed``: a bool
+    C-vector per sequence, the per-object restriction, each target allowed); ``predict_frames(seq, allowed)``
+    gives T×C causal probabilities (row t from frames 0..t, 0 outside ``allowed``, rows summing to 1).
+    Subclasses implement ``fit``, ``predict_frames``, ``get_params`` (the constructor arguments) and
+    ``_fitted_state``/``_load_fitted`` (their part of the state)."""
 
     name: str = "baseline"
 
     def __init__(self) -> None:
         self.n_classes_: int | None = None
         self.feature_dim_: int | None = None
+        self.pca_: PCAStep | None = None
 
-    # ---------------------------------------------------------------- API
     def fit(self, sequences: list[np.ndarray], targets: list[int], n_classes: int,
             allowed: list[np.ndarray] | None = None) -> "SequenceBaseline":
         raise NotImplementedError
@@ -90,18 +66,24 @@ class SequenceBaseline:
         """Whole-sequence decision: the causal output at the last frame (it has seen every frame)."""
         return self.predict_frames(seq, allowed)[-1]
 
-    def get_params(self) -> dict[str, Any]:
-        """Constructor arguments (what the registry was given)."""
-        raise NotImplementedError
-
     def state_dict(self) -> dict:
-        raise NotImplementedError
+        """Plain data; ``load_state_dict`` round-trips it to identical predictions."""
+        self._check_fitted()
+        return {"baseline": self.name, "version": STATE_VERSION, "params": self.get_params(),
+                "n_classes": self.n_classes_, "feature_dim": self.feature_dim_, "pca": self.pca_.state_dict(),
+                **self._fitted_state()}
 
     def load_state_dict(self, d: dict) -> None:
-        raise NotImplementedError
+        if d.get("baseline") != self.name:
+            raise ValueError(f"state is for baseline {d.get('baseline')!r}, not {self.name!r}")
+        self.__init__(**d["params"])
+        self.pca_ = PCAStep.from_state_dict(d["pca"])
+        self.n_classes_, self.feature_dim_ = int(d["n_classes"]), int(d["feature_dim"])
+        self._load_fitted(d)
 
-    # ---------------------------------------------------------------- shared checks
     def _check_fit_inputs(self, sequences, targets, n_classes, allowed):
+        """(sequences, targets, n_classes, the PCA step fitted on the sequences), checked."""
+        self.feature_dim_ = None  # a refit may change the feature size
         if int(n_classes) < 2:
             raise ValueError(f"{self.name}: n_classes must be >= 2, got {n_classes}")
         n_classes = int(n_classes)
@@ -128,7 +110,8 @@ class SequenceBaseline:
                 a = self._as_mask(a, n_classes)
                 if not a[y[i]]:
                     raise ValueError(f"{self.name}: sequence {i} has target {y[i]} outside its allowed classes")
-        return seqs, y, n_classes
+        pca = PCAStep(self.pca_components, self.pca_max_frames, self.random_state).fit(seqs, self.name)
+        return seqs, y, n_classes, pca
 
     def _as_seq(self, s, i: int | str = "") -> np.ndarray:
         s = np.asarray(s)
@@ -157,7 +140,6 @@ class SequenceBaseline:
             raise RuntimeError(f"{self.name}: not fitted (call fit or load_state_dict first)")
 
 
-# -------------------------------------------------------------------- PCA step
 class PCAStep:
     """PCA fitted on (a subsample of) training frames, then a global rescale; see the module docstring."""
 
@@ -200,8 +182,7 @@ class PCAStep:
         if n < min(self.n_components, X.shape[1]):
             log.warning(f"{owner}: PCA keeps {n} of {min(self.n_components, X.shape[1])} components, "
                         f"there are only {X.shape[0]} training frames")
-        mean_var = float(ev.mean()) if ev.size else 0.0
-        self.scale_ = float(np.sqrt(mean_var)) if mean_var > 0 and np.isfinite(mean_var) else 1.0
+        self.scale_ = float(np.sqrt(float(ev.mean())))  # > 0: the variances are finite, >= 0, not all 0
         self.n_fit_frames_ = int(X.shape[0])
         return self
 
@@ -223,7 +204,6 @@ class PCAStep:
         return step
 
 
-# -------------------------------------------------------------------- plain-data (de)serialisation
 def _is_plain(v: Any) -> bool:
     if v is None or isinstance(v, (str, bool, numbers.Number, np.generic)):
         return True
@@ -293,3 +273,9 @@ def check_positive_int(label: str, name: str, v: Any, minimum: int = 1) -> int:
     if isinstance(v, bool) or not isinstance(v, numbers.Integral) or int(v) < minimum:
         raise ConfigError(f"baseline {label!r}: {name} must be an integer >= {minimum}, got {v!r}")
     return int(v)
+
+
+def check_choice(label: str, name: str, v: Any, choices: tuple) -> Any:
+    if v not in choices:
+        raise ConfigError(f"baseline {label!r}: {name} must be one of {choices}, got {v!r}")
+    return v

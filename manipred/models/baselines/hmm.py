@@ -1,49 +1,22 @@
-"""GMM-HMM baseline: PCA-128 -> one ``hmmlearn.hmm.GMMHMM`` per class (5 hidden states, Gaussian mixtures).
+"""GMM-HMM baseline: PCA-128 -> one ``hmmlearn.hmm.GMMHMM`` per class (the paper: "the mixture of Gaussian
+assumption and ... the number of hidden states as five").
 
-Paper: "For the HMM model, we used the mixture of Gaussian assumption and we chose the number of hidden
-states as five." with a PCA step to 128 dimensions before it.
+The class models are fitted in ``n_jobs`` worker processes, each seeded alone (so they do not depend on
+``n_jobs``), with OpenMP at one thread (hmmlearn's k-means was slower with 2 on a loaded 2-core machine, and
+results then do not depend on the thread count). ``GMMHMM`` uses ``min_covar`` only to initialise, so EM can let
+a variance fall to 0 and the model silently becomes NaN: each fit is checked (``_degenerate``) and redone with
+MAP priors, then with one mixture component, else ``DegenerateFitError``; warnings during EM are captured.
 
-Fit: the shared PCA step (``manipred.models.baselines.base``), then for every class c with training sequences a
-``GMMHMM(n_components=n_states, n_mix, covariance_type, n_iter, tol, min_covar, random_state)`` fitted by EM
-on that class's training sequences (ergodic topology, hmmlearn's k-means initialisation; fixed
-``random_state`` -> deterministic). The fit runs with OpenMP limited to one thread: hmmlearn's k-means
-initialisation (scikit-learn KMeans, OpenMP) was *slower* with 2 threads on a loaded 2-core machine
-(``benchmarks/one_off_timings.md``), and with the limit always on, results do not depend on the machine's thread count. The class models are
-independent, so they are fitted side by side in ``n_jobs`` worker processes (joblib; default -1: one per core,
-at most one per class; 1: in this process); each is seeded alone, so the models do not depend on ``n_jobs``
-(``tests/test_baselines.py`` checks it). Classes without training sequences have no model and get probability 0.
-
-Degenerate fits. hmmlearn's ``GMMHMM`` uses ``min_covar`` only to initialise: plain maximum-likelihood EM
-lets a variance fall to 0 (a state whose frames all hold one value, common in quantised sensor data) or a
-mixture weight to 0/0, and the model silently becomes NaN (every class then ties, and every sequence is
-"predicted" as class 0). So each class's fit is checked (``_degenerate``: finite parameters, variances >=
-min_covar/100, finite log-likelihood that does not fall during EM); a class with fewer distinct frames than
-states x mixtures gets fewer of them; a failed fit is redone with hmmlearn's MAP priors
-(``_regularising_priors``: variance floor min_covar, pseudo-counts for weights/transitions), then with one
-mixture component. One logged line lists what was adapted; a class still degenerate raises
-``DegenerateFitError`` (one line naming the class). Library warnings during EM are captured, never printed.
-Class models may then have different numbers of states; the forward pass pads them.
-
-Whole-sequence decision: the class of maximum log-likelihood ``log p(x_1..T | c)`` (= ``GMMHMM.score``).
-
-Per-frame causal posterior: the forward algorithm gives, in ONE pass per sequence for all classes at once,
-the prefix log-likelihoods L[t, c] = log p(x_1..t | c) for every t (log-space forward recursion on the
-emission log-densities from ``GMMHMM._compute_log_likelihood``; L[t] = logsumexp of the forward lattice
-at t). The output is a softmax over the allowed classes with a uniform class prior:
-
-* ``normalize="none"`` (default): p_t(c) ∝ exp(L[t, c] / temperature) -- the plain Bayes posterior for
-  ``temperature=1`` (default). With 128-d features it saturates to nearly one-hot after a few frames.
-* ``normalize="length"``: p_t(c) ∝ exp(L[t, c] / ((t + 1) · temperature)) -- per-frame average
-  log-likelihood, softer probabilities; same argmax as "none" at every frame.
-
-Both options leave the argmax unchanged, so the whole-sequence decision is always the maximum likelihood.
-``fit(..., allowed=...)`` masks are validated; the models are per class, so the restriction only matters
-at prediction time.
+Per frame: one forward pass gives L[t, c] = log p(x_1..t | c) for all classes; p_t is a softmax over the allowed
+classes of L / temperature (``normalize="none"``, Bayes at temperature 1) or L / ((t + 1)·temperature)
+(``"length"``, softer). Both keep the argmax, so the whole-sequence decision is the maximum likelihood.
 """
 from __future__ import annotations
 
 import logging
+import logging.handlers
 import re
+import sys
 import warnings
 from typing import Literal
 
@@ -53,9 +26,9 @@ from hmmlearn.hmm import GMMHMM
 from scipy.special import logsumexp
 from threadpoolctl import threadpool_limits
 
-from manipred.models.baselines.base import (STATE_VERSION, DegenerateFitError, PCAStep, SequenceBaseline, canonicalize,
-                                     check_positive_int, estimator_from_state, estimator_state,
-                                     restricted_softmax)
+from manipred.models.baselines.base import (DegenerateFitError, SequenceBaseline, canonicalize, check_choice,
+                                            check_positive_int, estimator_from_state, estimator_state,
+                                            restricted_softmax)
 from manipred.core.errors import ConfigError
 from manipred.core.registry import register
 
@@ -73,11 +46,8 @@ def _logsumexp(a: np.ndarray, axis: int) -> np.ndarray:
 
 
 def forward_prefix_loglik(log_start: np.ndarray, log_trans: np.ndarray, log_b: np.ndarray) -> np.ndarray:
-    """Prefix log-likelihoods of K HMMs in one forward pass.
-
-    log_start K×S, log_trans K×S×S (row = from-state), log_b T×K×S emission log-densities.
-    Returns T×K with [t, k] = log p(x_1..t | model k).
-    """
+    """Prefix log-likelihoods T×K, [t, k] = log p(x_1..t | model k), of K HMMs in one forward pass: log_start
+    K×S, log_trans K×S×S (row = from-state), log_b T×K×S emission log-densities."""
     T = log_b.shape[0]
     out = np.empty((T, log_b.shape[1]))
     alpha = log_start + log_b[0]  # K×S
@@ -92,14 +62,10 @@ _CHUNK_MB = 64
 
 
 def emission_loglik(models: list[GMMHMM], Z: np.ndarray) -> np.ndarray:
-    """T×K×S emission log-densities of K class models (S = the most states; -inf pads smaller models):
-    ``[t, k, s] = log p(z_t | state s of model k)``, what each model's ``_compute_log_likelihood(Z)`` gives.
-
-    Diagonal and spherical models of one shape are computed together, over every state and mixture component
-    at once and in chunks of frames, with hmmlearn's own elementwise arithmetic
-    (``_log_multivariate_normal_density_diag``, then scipy's ``logsumexp`` over the components), so the values
-    are the same; one call per model and state dominated a SynthMAD fold's predictions. Full and
-    tied covariances are left to hmmlearn."""
+    """T×K×S emission log-densities of K class models (-inf pads models with fewer states), the values of each
+    model's ``_compute_log_likelihood(Z)``. Diagonal and spherical models of one shape are computed together, in
+    chunks of frames, with hmmlearn's own elementwise arithmetic (one call per model and state dominated a
+    fold's predictions); full and tied covariances are left to hmmlearn."""
     T, F = Z.shape
     out = np.full((T, len(models), max(m.n_components for m in models)), -np.inf)
     groups: dict[tuple[int, int], list[int]] = {}
@@ -127,11 +93,9 @@ def emission_loglik(models: list[GMMHMM], Z: np.ndarray) -> np.ndarray:
 
 
 def _regularising_priors(covariance_type: str, min_covar: float, n_frames: int, n_mix: int, n_features: int) -> dict:
-    """MAP priors of ``GMMHMM`` that keep EM away from the degenerate corners, for features of unit average
-    variance (the PCA step's scaling): kappa pseudo-frames of variance v0 at the origin for every mixture
-    component, chosen so that no variance can fall below ``min_covar`` (a component whose frames are all
-    identical gets kappa*v0/(N + kappa) >= min_covar); Dirichlet pseudo-counts of 0.01 keep every mixture
-    weight, start and transition probability > 0, so unvisited states stay defined."""
+    """MAP priors of ``GMMHMM`` for features of unit average variance (the PCA step's scaling): kappa pseudo-frames
+    of variance v0 at the origin per component, so that no variance falls below ``min_covar`` (identical frames
+    give kappa*v0/(N + kappa) >= min_covar); Dirichlet pseudo-counts of 0.01 keep unvisited states defined."""
     v0 = max(1.0, 2.0 * min_covar)
     kappa = max(1.0, min_covar * n_frames / (v0 - min_covar))
     eye = kappa * v0 * np.eye(n_features)
@@ -144,21 +108,12 @@ def _regularising_priors(covariance_type: str, min_covar: float, n_frames: int, 
             "means_prior": 0.0, "means_weight": 1.0, **cov}
 
 
-class _Records(logging.Handler):
-    def __init__(self) -> None:
-        super().__init__(logging.WARNING)
-        self.messages: list[str] = []
-
-    def emit(self, record: logging.LogRecord) -> None:
-        self.messages.append(record.getMessage())
-
-
 def _fit_recording(m: GMMHMM, X: np.ndarray, lengths: list[int]) -> dict:
-    """``m.fit`` with every library warning and hmmlearn log line captured (none reach the terminal);
-    returns them, and the exception if EM broke down, for ``_degenerate`` to judge."""
-    hmm_log, handler = logging.getLogger("hmmlearn"), _Records()
+    """``m.fit`` with library warnings and hmmlearn log lines captured, returned with EM's error for ``_degenerate``."""
+    hmm_log, handler = logging.getLogger("hmmlearn"), logging.handlers.BufferingHandler(sys.maxsize)
     saved = hmm_log.level, hmm_log.propagate
     hmm_log.setLevel(logging.WARNING)
+    handler.setLevel(logging.WARNING)
     hmm_log.propagate = False
     hmm_log.addHandler(handler)
     error = None
@@ -174,30 +129,23 @@ def _fit_recording(m: GMMHMM, X: np.ndarray, lengths: list[int]) -> dict:
         hmm_log.setLevel(saved[0])
         hmm_log.propagate = saved[1]
     numeric = [str(w.message) for w in caught if issubclass(w.category, RuntimeWarning)]
-    return {"error": error, "numeric": numeric, "log": handler.messages}
+    return {"error": error, "numeric": numeric, "log": [r.getMessage() for r in handler.buffer]}
 
 
 _DROP = re.compile(r"Current: (\S+) is not greater than (\S+)")
 
 
-def _variances(m: GMMHMM) -> np.ndarray:
-    c = np.asarray(m.covars_, dtype=np.float64)
-    if m.covariance_type in ("full", "tied"):
-        return np.linalg.eigvalsh(c).ravel() if np.isfinite(c).all() else c.ravel()
-    return c.ravel()
-
-
 def _degenerate(m: GMMHMM, events: dict, min_covar: float, strict: bool) -> str:
-    """Why the fitted ``m`` is unusable ('' if it is not): EM failed, a parameter is NaN/inf, a variance
-    collapsed below min_covar/100, the log-likelihood is not finite, or (``strict``, plain maximum likelihood,
-    which never decreases in exact arithmetic) it fell by more than 0.1 % during EM."""
+    """Why the fitted ``m`` is unusable ('' if it is not); ``strict`` (plain maximum likelihood, which never
+    decreases in exact arithmetic) also rejects a log-likelihood that fell by more than 0.1 % during EM."""
     numeric = f" (numpy: {events['numeric'][0]})" if events["numeric"] else ""
     if events["error"]:
         return f"EM failed: {events['error']}{numeric}"
     for name in ("startprob_", "transmat_", "weights_", "means_", "covars_"):
         if not np.isfinite(np.asarray(getattr(m, name), dtype=np.float64)).all():
             return f"NaN or inf in {name.rstrip('_')}{numeric}"
-    v = _variances(m)
+    v = np.asarray(m.covars_, dtype=np.float64)  # finite here
+    v = np.linalg.eigvalsh(v).ravel() if m.covariance_type in ("full", "tied") else v.ravel()
     if v.min() < min_covar / 100:
         return f"a variance collapsed to {v.min():.2g} (floor {min_covar / 100:.2g}): frames of one value"
     history = [float(h) for h in m.monitor_.history]
@@ -219,10 +167,11 @@ class HMMBaseline(SequenceBaseline):
 
     name = "hmm"
 
-    def __init__(self, n_states: int = 5, n_mix: int = 2, covariance_type: Literal["diag", "spherical", "full", "tied"] = "diag", n_iter: int = 20,
-                 tol: float = 1e-2, min_covar: float = 1e-3, normalize: Literal["none", "length"] = "none", temperature: float = 1.0,
-                 pca_components: int = 128, pca_max_frames: int | None = 20000, n_jobs: int = -1,
-                 random_state: int = 0):
+    def __init__(self, n_states: int = 5, n_mix: int = 2,
+                 covariance_type: Literal["diag", "spherical", "full", "tied"] = "diag", n_iter: int = 20,
+                 tol: float = 1e-2, min_covar: float = 1e-3, normalize: Literal["none", "length"] = "none",
+                 temperature: float = 1.0, pca_components: int = 128, pca_max_frames: int | None = 20000,
+                 n_jobs: int = -1, random_state: int = 0):
         super().__init__()
         lab = self.name
         self.n_states = check_positive_int(lab, "n_states", n_states)
@@ -231,24 +180,19 @@ class HMMBaseline(SequenceBaseline):
         self.pca_components = check_positive_int(lab, "pca_components", pca_components)
         self.pca_max_frames = None if pca_max_frames is None else check_positive_int(lab, "pca_max_frames",
                                                                                      pca_max_frames)
-        if covariance_type not in _COV:
-            raise ConfigError(f"baseline 'hmm': covariance_type must be one of {_COV}, got {covariance_type!r}")
-        if normalize not in _NORM:
-            raise ConfigError(f"baseline 'hmm': normalize must be one of {_NORM}, got {normalize!r}")
+        self.covariance_type = check_choice(lab, "covariance_type", covariance_type, _COV)
+        self.normalize = check_choice(lab, "normalize", normalize, _NORM)
         if not float(temperature) > 0:
             raise ConfigError(f"baseline 'hmm': temperature must be > 0, got {temperature!r}")
         if not float(min_covar) > 0:
             raise ConfigError(f"baseline 'hmm': min_covar must be > 0, got {min_covar!r}")
-        self.covariance_type = covariance_type
         self.tol = float(tol)
         self.min_covar = float(min_covar)
-        self.normalize = normalize
         self.temperature = float(temperature)
         if isinstance(n_jobs, bool) or not isinstance(n_jobs, int) or n_jobs == 0 or n_jobs < -1:
             raise ConfigError(f"baseline 'hmm': n_jobs must be a positive integer or -1 (every core), got {n_jobs!r}")
         self.n_jobs = n_jobs
         self.random_state = int(random_state)
-        self.pca_: PCAStep | None = None
         self.models_: dict[int, GMMHMM] = {}
 
     def get_params(self) -> dict:
@@ -256,30 +200,22 @@ class HMMBaseline(SequenceBaseline):
             "n_states", "n_mix", "covariance_type", "n_iter", "tol", "min_covar", "normalize", "temperature",
             "pca_components", "pca_max_frames", "n_jobs", "random_state")}
 
-    def _new_model(self, n_states: int | None = None, n_mix: int | None = None, X: np.ndarray | None = None,
-                   regularise: bool = False) -> GMMHMM:
-        """The class model; ``regularise``: with the MAP priors of ``_regularising_priors`` for the frames X."""
-        S, M = n_states or self.n_states, n_mix or self.n_mix
+    def _new_model(self, S: int, M: int, X: np.ndarray, regularise: bool = False) -> GMMHMM:
+        """A class model of S states and M mixtures; ``regularise``: with the MAP priors for the frames X."""
         prior = _regularising_priors(self.covariance_type, self.min_covar, len(X), M, X.shape[1]) if regularise else {}
         return GMMHMM(n_components=S, n_mix=M, covariance_type=self.covariance_type, n_iter=self.n_iter,
                       tol=self.tol, min_covar=self.min_covar, random_state=self.random_state, **prior)
 
-    # ---------------------------------------------------------------- fit
     def fit(self, sequences, targets, n_classes, allowed=None) -> "HMMBaseline":
-        self.feature_dim_ = None
-        seqs, y, n_classes = self._check_fit_inputs(sequences, targets, n_classes, allowed)
-        pca = PCAStep(self.pca_components, self.pca_max_frames, self.random_state).fit(seqs, self.name)
+        seqs, y, n_classes, pca = self._check_fit_inputs(sequences, targets, n_classes, allowed)
         Z = [pca.transform(s) for s in seqs]
         self.pca_, self.models_ = None, {}  # a refit ships no earlier fit to the worker processes
         classes = [int(c) for c in np.unique(y)]
         workers = min(len(classes), joblib.cpu_count() if self.n_jobs == -1 else self.n_jobs)
         fitted = joblib.Parallel(n_jobs=workers)(
             joblib.delayed(self._fit_class)([Z[i] for i in np.flatnonzero(y == c)], c) for c in classes)
-        models, notes = {}, []
-        for c, (model, note) in zip(classes, fitted):
-            models[c] = model
-            if note:
-                notes.append(f"class {c}: {note}")
+        models = {c: model for c, (model, _) in zip(classes, fitted)}
+        notes = [f"class {c}: {note}" for c, (_, note) in zip(classes, fitted) if note]
         if notes:
             more = f"; and {len(notes) - 3} more" if len(notes) > 3 else ""
             log.warning(f"hmm: {len(notes)} of {len(models)} class models adapted to the data: "
@@ -290,8 +226,7 @@ class HMMBaseline(SequenceBaseline):
         return self
 
     def _fit_class(self, Zc: list[np.ndarray], c: int) -> tuple[GMMHMM, str]:
-        """Fit class c's GMM-HMM; if EM degenerates, refit with the library's priors, then with one mixture
-        component. Returns the model and a notice ('' if the plain fit was healthy)."""
+        """Class c's GMM-HMM and a notice of what was adapted ('' if the plain fit was healthy)."""
         X, lengths = np.concatenate(Zc), [len(z) for z in Zc]
         distinct = len(np.unique(X, axis=0))
         S = min(self.n_states, distinct)
@@ -312,7 +247,6 @@ class HMMBaseline(SequenceBaseline):
         raise DegenerateFitError(self.name, f"{reason}, also with priors and 1 mixture component; "
                                             f"{len(Zc)} sequences, {len(X)} frames, {distinct} distinct", c)
 
-    # ---------------------------------------------------------------- predict
     def features(self, seq: np.ndarray) -> np.ndarray:
         """The PCA features the HMMs see (T×k)."""
         self._check_fitted()
@@ -348,18 +282,8 @@ class HMMBaseline(SequenceBaseline):
             div = div * np.arange(1, len(L) + 1, dtype=np.float64)[:, None]
         return restricted_softmax(L / div, mask)
 
-    # ---------------------------------------------------------------- state
-    def state_dict(self) -> dict:
-        self._check_fitted()
-        return {"baseline": self.name, "version": STATE_VERSION, "params": self.get_params(),
-                "n_classes": self.n_classes_, "feature_dim": self.feature_dim_, "pca": self.pca_.state_dict(),
-                "models": {str(c): estimator_state(m, skip=("monitor_",)) for c, m in self.models_.items()}}
+    def _fitted_state(self) -> dict:
+        return {"models": {str(c): estimator_state(m, skip=("monitor_",)) for c, m in self.models_.items()}}
 
-    def load_state_dict(self, d: dict) -> None:
-        if d.get("baseline") != self.name:
-            raise ValueError(f"state is for baseline {d.get('baseline')!r}, not {self.name!r}")
-        self.__init__(**d["params"])
-        self.pca_ = PCAStep.from_state_dict(d["pca"])
+    def _load_fitted(self, d: dict) -> None:
         self.models_ = {int(c): estimator_from_state(GMMHMM, s) for c, s in d["models"].items()}
-        self.n_classes_ = int(d["n_classes"])
-        self.feature_dim_ = int(d["feature_dim"])

@@ -1,23 +1,13 @@
-"""``sklearn.svm.SVC`` fitted and evaluated on kernel matrices that BLAS computes: the same model, faster.
-
-libsvm evaluates its kernel one pair of vectors at a time in scalar code. At the SVM baseline's sizes (10–20 k
-training windows of 256 values, most of them support vectors) that was most of a SynthMAD fold's time, while
-BLAS computes the same kernel values as whole matrix products (timings: ``benchmarks/baseline_speed.md``).
-
-* ``fit``: when the training Gram matrix takes at most ``gram_max_mb``, the SVC is fitted on it
-  (``kernel="precomputed"``). libsvm then solves the same dual problem on the same kernel values, so it finds
-  the same support vectors, and the same dual coefficients and intercepts: identical for rbf, equal to about
-  1e-14 for the other kernels, whose kernel values BLAS rounds differently (``tests/test_kernel_svc.py``). The result is turned back into an ordinary SVC of the configured kernel, with its support vectors
-  filled in: it predicts, saves and loads like one. A larger problem, or an unknown kernel, uses libsvm's fit.
-* ``decision_function``: ``SVC.decision_function`` for dense input, computed from the kernel between the inputs
-  and the support vectors and the one-vs-one dual coefficients, in row chunks of bounded memory. The ovr shape is
-  scikit-learn's own ``_ovr_decision_function``. It agrees with libsvm's to about 1e-13.
+"""``sklearn.svm.SVC`` fitted and evaluated on kernel matrices that BLAS computes: the same model, faster than
+libsvm's one pair at a time (``benchmarks/baseline_speed.md``). ``fit`` solves the same dual problem on the
+precomputed Gram matrix (up to ``gram_max_mb``; identical for rbf, ~1e-14 otherwise) and returns an ordinary
+SVC of the configured kernel; ``decision_function`` agrees with libsvm's to ~1e-13, in row chunks.
 """
 from __future__ import annotations
 
 import numpy as np
 from sklearn.base import clone
-from sklearn.metrics.pairwise import linear_kernel, polynomial_kernel, rbf_kernel, sigmoid_kernel
+from sklearn.metrics.pairwise import pairwise_kernels
 from sklearn.svm import SVC
 from sklearn.utils.multiclass import _ovr_decision_function
 
@@ -37,16 +27,8 @@ def _gamma(svc: SVC, X: np.ndarray) -> float:
 
 def kernel(svc: SVC, X: np.ndarray, Y: np.ndarray, gamma: float | None = None) -> np.ndarray:
     """len(X)×len(Y) kernel matrix of ``svc``'s kernel (fitted ``_gamma`` unless ``gamma`` is given)."""
-    g = svc._gamma if gamma is None else gamma
-    if svc.kernel == "linear":
-        return linear_kernel(X, Y)
-    if svc.kernel == "rbf":
-        return rbf_kernel(X, Y, gamma=g)
-    if svc.kernel == "poly":
-        return polynomial_kernel(X, Y, degree=svc.degree, gamma=g, coef0=svc.coef0)
-    if svc.kernel == "sigmoid":
-        return sigmoid_kernel(X, Y, gamma=g, coef0=svc.coef0)
-    raise ValueError(f"kernel_svc: no BLAS kernel for {svc.kernel!r}")
+    return pairwise_kernels(X, Y, metric=svc.kernel, filter_params=True, gamma=svc._gamma if gamma is None else gamma,
+                            degree=svc.degree, coef0=svc.coef0)
 
 
 def fit(svc: SVC, X: np.ndarray, y: np.ndarray, gram_max_mb: float) -> SVC:

@@ -1,13 +1,6 @@
-"""``BaselineModule``: runs a non-gradient baseline (svm, hmm) inside the same Lightning loop as the networks.
-
-Training batches are collected during the epoch and the baseline is fitted once at the epoch's end (no
-optimiser); test/predict produce the same ``SequencePrediction`` outputs as ``ManipulationModule``.
-
-The fit sees each training sequence once, in ``seq_id`` order, whatever the loader's shuffling and however many
-processes ran: under DDP every rank collects only its sampler's share (which repeats a few sequences to even
-out uneven shares), so the shares are gathered on rank 0, duplicates dropped, the baseline fitted there, and
-its state broadcast to every rank, so all ranks test the same model. A fit that fails on rank 0 (e.g. a
-degenerate HMM) fails on every rank with the same one-line error instead of leaving the others waiting.
+"""``BaselineModule``: a non-gradient baseline (svm, hmm) in the Lightning loop of the networks, fitted at the end
+of the first epoch on each training sequence once, in ``seq_id`` order, whatever the shuffling: under DDP rank 0
+fits on the gathered shares and broadcasts the state (or its one-line error), so all ranks test one model.
 """
 from __future__ import annotations
 
@@ -18,7 +11,7 @@ from manipred.core import registry
 from manipred.core.registry import BaselineSpec
 from manipred.models.baselines.base import DegenerateFitError
 from manipred.core.errors import DataError, ManipredError
-from manipred.models.task import SequenceTask, batch_predictions, check_classes
+from manipred.models.task import SequenceTask, batch_predictions, check_classes, distributed
 
 
 def to_checkpoint(obj):
@@ -55,16 +48,10 @@ def _unpad(batch: dict):
         yield feats[b, :n], int(batch["target"][b]), allowed[b]
 
 
-def _distributed():
-    import torch.distributed as dist
-
-    return dist if dist.is_available() and dist.is_initialized() and dist.get_world_size() > 1 else None
-
-
 def gather_training_set(share: list[tuple]) -> list[tuple] | None:
     """(seq_id, features, target, allowed) of every rank's share, each seq_id once, in seq_id order, on rank 0
     (None on the other ranks). Without DDP: the share itself, deduplicated and sorted the same way."""
-    dist = _distributed()
+    dist = distributed()
     if dist is not None:
         shares = [None] * dist.get_world_size() if dist.get_rank() == 0 else None
         dist.gather_object(share, shares, dst=0)
@@ -90,8 +77,7 @@ class BaselineModule(SequenceTask):
 
     @staticmethod
     def check_values(init_args: dict, where: str = "model.init_args") -> None:
-        """Build the baseline of ``init_args`` once and throw it away: a value it rejects fails in one line at
-        parse time, before any data is read."""
+        """Build the baseline of ``init_args`` once: a rejected value fails in one line at parse time."""
         registry.build("baseline", init_args.get("baseline") or "svm", where=f"{where}.baseline")
 
     def check_data(self, datamodule) -> None:
@@ -117,7 +103,7 @@ class BaselineModule(SequenceTask):
         if self.fitted:
             return
         train, self._train = gather_training_set(self._train), []
-        dist, failure, outcome = _distributed(), None, None
+        dist, failure, outcome = distributed(), None, None
         if train is not None:  # rank 0, or the only process, fits
             try:
                 self._fit(train)
@@ -153,15 +139,12 @@ class BaselineModule(SequenceTask):
 
     def predict_batch(self, batch: dict):
         probs = [self.model.predict_frames(x, allowed) for x, _, allowed in _unpad(batch)]
-        T = batch["features"].shape[1]
-        padded = np.zeros((len(probs), T, self.dims.n_classes))
-        for b, p in enumerate(probs):
-            padded[b, : p.shape[0]] = p
-        return batch_predictions(batch, padded, None, self.dims.class_names)
+        return batch_predictions(batch, probs, None, self.dims.class_names)
 
     def on_save_checkpoint(self, checkpoint: dict) -> None:
         super().on_save_checkpoint(checkpoint)
-        checkpoint["manipred_baseline"] = {"fitted": self.fitted, "state": to_checkpoint(self.model.state_dict()) if self.fitted else None}
+        state = to_checkpoint(self.model.state_dict()) if self.fitted else None
+        checkpoint["manipred_baseline"] = {"fitted": self.fitted, "state": state}
 
     def on_load_checkpoint(self, checkpoint: dict) -> None:
         self.dims = self.dims_from_checkpoint(checkpoint)

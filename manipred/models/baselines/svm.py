@@ -1,57 +1,17 @@
-"""SVM baseline: PCA-128 -> sliding-window features -> ``sklearn.svm.SVC``, combined by majority voting.
+"""SVM baseline: PCA-128 -> sliding-window features -> ``sklearn.svm.SVC``, combined by majority voting (the
+paper: "we used a sliding window (size=36) mechanism ... and then combined the results using majority voting").
 
-Paper: "Since the SVM model doesn't accept input samples of different length, we used a sliding window
-(size=36) mechanism. We performed the classification over each window, and then combined the results
-using majority voting." with a PCA step to 128 dimensions before it.
+A window ending at frame e covers frames e-W+1..e, frame 0 repeated before the start, described by
+per-component mean and std (``meanstd``) or ``concat_frames`` evenly picked frames (``concat``), standardised.
+The SVC (``break_ties=True``, ovr) is fitted on its Gram matrix and evaluated through BLAS (``kernel_svc``: the
+same model, several times faster). ``calibrate=True`` (``SVC(probability=True)`` is deprecated) keeps the final
+SVC and sigmoids of ``CalibratedClassifierCV(method="sigmoid", ensemble=False)``, folds split by sequence.
+Training windows end at T-1, T-1-stride, ...; ``partial_windows`` adds the early ones asked about online.
 
-Windows. The window *ending at* frame e covers frames e-W+1..e (W = ``window``, default 36). For e < W-1
-(before the first full window) it is a *partial* window: the missing frames before frame 0 are filled by
-repeating frame 0 (edge replication), so every window has W frames and one feature layout.
-
-Window feature (``window_feature``):
-
-* ``"meanstd"`` (default): per-component mean and standard deviation over the W frames of the PCA
-  features -> 2·k values (k = PCA components, 128).
-* ``"concat"``: ``concat_frames`` frames picked evenly over the window (``round(linspace(0, W-1, n))``)
-  concatenated -> n·k values (keeps temporal order; bigger and slower).
-
-The window features are standardised (``StandardScaler`` fitted on the training windows), then
-classified by ``SVC(kernel, C, gamma, break_ties=True, decision_function_shape="ovr")``.
-(``SVC(probability=True)`` is deprecated in scikit-learn 1.9, so it is not used.) The SVC is fitted on
-its Gram matrix and evaluated from kernel matrices that BLAS computes (``manipred.models.baselines.kernel_svc``):
-the same model and decision values as libsvm's own kernel evaluation, several times faster.
-``gram_max_mb`` (default 4096) caps the Gram matrix's size; a larger training set, or ``calibrate=True``,
-fits through libsvm's kernel. With ``calibrate=True`` the SVC is wrapped in
-``CalibratedClassifierCV(method="sigmoid", ensemble=False)`` whose folds are split by *sequence*
-(``StratifiedGroupKFold``, up to 3 folds; windows of one sequence never straddle a fold); its final SVC
-(fitted on all windows) and its per-class sigmoids (a, b) are kept, and probabilities are computed from them
-exactly as ``CalibratedClassifierCV.predict_proba`` does.
-
-Training windows: from every training sequence (length T), the windows ending at T-1, T-1-s, T-1-2s, ...
-(s = ``stride``), labelled with the sequence's class. With ``partial_windows=True`` (default) windows
-ending before W-1 are included too, so the classifier has seen the early-frame (partial) windows it is
-asked about online; with ``False`` only full windows are used (plus the one ending at T-1 if T < W).
-
-Per-frame causal output at frame t (``predict_frames``), computed for every frame in one SVC call:
-
-* the *window set* of t is {the partial window ending at t} if t < W-1, else all full windows ending
-  at W-1, W, ..., t (stride 1); all of them use frames <= t only.
-* each window votes for ``argmax`` of its ovr decision function over the allowed classes (unrestricted,
-  this is exactly ``SVC.predict``, because ``break_ties=True``), and has a probability vector m over the
-  allowed classes: by default (``calibrate=False``) a softmax of the allowed ovr decision values (these
-  are roughly one-vs-one vote counts, so one extra vote = a factor e); with ``calibrate=True`` the
-  calibrated probabilities renormalised over the allowed classes.
-* ``voting="majority"`` (default, the paper's rule): p_t(c) = (votes_c + mean_m_c) / (n + 1), n = windows
-  in the set. The mean probability acts as one extra, fractional vote: argmax p_t is the majority vote,
-  ties broken by the mean SVM probability, and p_t sums to 1. ``voting="soft"``: p_t = mean m.
-* classes outside ``allowed`` get 0; classes that had no training sequence get 0 (uniform over the
-  allowed classes if none of them was trained).
-
-The whole-sequence decision (``predict_sequence``) is the output at the last frame: the majority vote of
-all full windows of the sequence (the single partial window if the sequence is shorter than W).
-
-``fit(..., allowed=...)``: masks are validated (each target must be allowed) but one SVC is trained on
-all classes; the restriction is applied at prediction time.
+At frame t the window set is the partial window ending at t (t < W-1), else the full windows ending at W-1..t.
+Each votes for its allowed ovr argmax (``SVC.predict``) with probabilities m (softmax of the allowed decision
+values, or the calibrated ones). ``majority`` (the paper's): p_t = (votes + mean m) / (n + 1), the majority
+vote with ties broken by the mean probability; ``soft``: p_t = mean m. Classes not allowed or not trained get 0.
 """
 from __future__ import annotations
 
@@ -62,15 +22,14 @@ from sklearn.preprocessing import StandardScaler
 from sklearn.svm import SVC
 
 from manipred.models.baselines import kernel_svc
-from manipred.models.baselines.base import (STATE_VERSION, DegenerateFitError, PCAStep, SequenceBaseline, canonicalize,
-                                     check_positive_int, estimator_from_state, estimator_state,
-                                     restricted_softmax)
+from manipred.models.baselines.base import (DegenerateFitError, SequenceBaseline, canonicalize, check_choice,
+                                            check_positive_int, estimator_from_state, estimator_state,
+                                            restricted_softmax)
 from manipred.core.errors import ConfigError
 from manipred.core.registry import register
 
 _FEATURES = ("meanstd", "concat")
 _VOTING = ("majority", "soft")
-_KERNELS = ("linear", "poly", "rbf", "sigmoid")
 
 
 @register("baseline", "svm")
@@ -80,8 +39,9 @@ class SVMBaseline(SequenceBaseline):
     name = "svm"
 
     def __init__(self, window: int = 36, stride: int = 4, window_feature: Literal["meanstd", "concat"] = "meanstd",
-                 concat_frames: int = 6, kernel: Literal["linear", "poly", "rbf", "sigmoid"] = "rbf", C: float = 1.0, gamma: Literal["scale", "auto"] | float = "scale",
-                 calibrate: bool = False, voting: Literal["majority", "soft"] = "majority", partial_windows: bool = True,
+                 concat_frames: int = 6, kernel: Literal["linear", "poly", "rbf", "sigmoid"] = "rbf", C: float = 1.0,
+                 gamma: Literal["scale", "auto"] | float = "scale", calibrate: bool = False,
+                 voting: Literal["majority", "soft"] = "majority", partial_windows: bool = True,
                  pca_components: int = 128, pca_max_frames: int | None = 20000, cache_size: float = 500.0,
                  gram_max_mb: float = 4096.0, random_state: int = 0):
         super().__init__()
@@ -92,30 +52,23 @@ class SVMBaseline(SequenceBaseline):
         self.pca_components = check_positive_int(lab, "pca_components", pca_components)
         self.pca_max_frames = None if pca_max_frames is None else check_positive_int(lab, "pca_max_frames",
                                                                                      pca_max_frames)
-        if window_feature not in _FEATURES:
-            raise ConfigError(f"baseline 'svm': window_feature must be one of {_FEATURES}, got {window_feature!r}")
-        if voting not in _VOTING:
-            raise ConfigError(f"baseline 'svm': voting must be one of {_VOTING}, got {voting!r}")
-        if kernel not in _KERNELS:
-            raise ConfigError(f"baseline 'svm': kernel must be one of {_KERNELS}, got {kernel!r}")
+        self.window_feature = check_choice(lab, "window_feature", window_feature, _FEATURES)
+        self.voting = check_choice(lab, "voting", voting, _VOTING)
+        self.kernel = check_choice(lab, "kernel", kernel, kernel_svc.KERNELS)
         if not float(C) > 0:
             raise ConfigError(f"baseline 'svm': C must be > 0, got {C!r}")
         if (isinstance(gamma, str) and gamma not in ("scale", "auto")) or (
                 not isinstance(gamma, str) and not float(gamma) > 0):
             raise ConfigError(f"baseline 'svm': gamma must be 'scale', 'auto' or a positive float, got {gamma!r}")
-        self.window_feature = window_feature
-        self.kernel = kernel
         self.C = float(C)
         self.gamma = gamma if isinstance(gamma, str) else float(gamma)
         self.calibrate = bool(calibrate)
-        self.voting = voting
         self.partial_windows = bool(partial_windows)
         self.cache_size = float(cache_size)
         if not float(gram_max_mb) >= 0:
             raise ConfigError(f"baseline 'svm': gram_max_mb must be >= 0, got {gram_max_mb!r}")
         self.gram_max_mb = float(gram_max_mb)
         self.random_state = int(random_state)
-        self.pca_: PCAStep | None = None
         self.scaler_: StandardScaler | None = None
         self.svc_: SVC | None = None
         self.sigmoid_a_: np.ndarray | None = None  # calibrate=True: per decision column
@@ -125,17 +78,12 @@ class SVMBaseline(SequenceBaseline):
     def get_params(self) -> dict:
         return {k: getattr(self, k) for k in (
             "window", "stride", "window_feature", "concat_frames", "kernel", "C", "gamma", "calibrate",
-            "voting", "partial_windows", "pca_components", "pca_max_frames", "cache_size", "gram_max_mb", "random_state")}
-
-    # ---------------------------------------------------------------- features
-    def window_indices(self, ends: np.ndarray) -> np.ndarray:
-        """len(ends)×W frame indices of the windows ending at ``ends`` (edge-replicated at frame 0)."""
-        ends = np.asarray(ends, dtype=np.int64)
-        return np.maximum(ends[:, None] + np.arange(-self.window + 1, 1)[None, :], 0)
+            "voting", "partial_windows", "pca_components", "pca_max_frames", "cache_size", "gram_max_mb",
+            "random_state")}
 
     def window_features_from_pca(self, Z: np.ndarray, ends: np.ndarray) -> np.ndarray:
-        """Unscaled window features of the windows ending at ``ends``, from PCA features Z (T×k)."""
-        idx = self.window_indices(ends)
+        """Unscaled features of the windows ending at ``ends`` (frame 0 repeated before it), from PCA features Z."""
+        idx = np.maximum(np.asarray(ends, dtype=np.int64)[:, None] + np.arange(-self.window + 1, 1)[None, :], 0)
         if self.window_feature == "meanstd":
             G = Z[idx]  # n×W×k
             return np.concatenate([G.mean(axis=1), G.std(axis=1)], axis=1)
@@ -143,13 +91,11 @@ class SVMBaseline(SequenceBaseline):
         G = Z[idx[:, pos]]  # n×frames×k
         return G.reshape(len(idx), -1)
 
-    def window_features(self, seq: np.ndarray, ends: np.ndarray | None = None) -> np.ndarray:
-        """Standardised features (what the SVC sees) of the windows ending at ``ends`` (default: every frame)."""
+    def window_features(self, seq: np.ndarray) -> np.ndarray:
+        """Standardised features (what the SVC sees) of the windows ending at every frame."""
         self._check_fitted()
         seq = self._as_seq(seq)
-        Z = self.pca_.transform(seq)
-        ends = np.arange(len(seq)) if ends is None else np.asarray(ends)
-        return self.scaler_.transform(self.window_features_from_pca(Z, ends))
+        return self.scaler_.transform(self.window_features_from_pca(self.pca_.transform(seq), np.arange(len(seq))))
 
     def training_ends(self, T: int) -> np.ndarray:
         """Frames at which the training windows of a length-T sequence end (see the module docstring)."""
@@ -159,11 +105,8 @@ class SVMBaseline(SequenceBaseline):
             ends = full if len(full) else np.array([T - 1])
         return ends
 
-    # ---------------------------------------------------------------- fit
     def fit(self, sequences, targets, n_classes, allowed=None) -> "SVMBaseline":
-        self.feature_dim_ = None
-        seqs, y, n_classes = self._check_fit_inputs(sequences, targets, n_classes, allowed)
-        pca = PCAStep(self.pca_components, self.pca_max_frames, self.random_state).fit(seqs, self.name)
+        seqs, y, n_classes, pca = self._check_fit_inputs(sequences, targets, n_classes, allowed)
         feats, labels = [], []
         for s, c in zip(seqs, y):
             ends = self.training_ends(len(s))
@@ -214,23 +157,15 @@ class SVMBaseline(SequenceBaseline):
         s = q.sum(axis=1, keepdims=True)
         return np.divide(q, s, out=np.full_like(q, 1.0 / q.shape[1]), where=s != 0)
 
-    # ---------------------------------------------------------------- predict
-    def _decision_full(self, F: np.ndarray) -> np.ndarray:
-        """n×C ovr decision values in global class columns (-inf for classes the SVC never saw)."""
-        d = kernel_svc.decision_function(self.svc_, F)
-        cls = self.svc_.classes_
-        if d.ndim == 1:  # binary: decision > 0 means classes_[1]
-            d = np.stack([-d, d], axis=1)
-        out = np.full((len(F), self.n_classes_), -np.inf)
-        out[:, cls] = d
-        return out
-
     def window_outputs(self, F: np.ndarray, allowed: np.ndarray | None = None):
         """Per-window (vote class index, probability n×C over allowed) for standardised features F."""
         mask = self._as_mask(allowed, self.n_classes_)
-        dec = self._decision_full(F)
-        rdec = np.where(mask[None, :], dec, -np.inf)
-        votes = rdec.argmax(axis=1)
+        d = kernel_svc.decision_function(self.svc_, F)
+        if d.ndim == 1:  # binary: decision > 0 means classes_[1]
+            d = np.stack([-d, d], axis=1)
+        dec = np.full((len(F), self.n_classes_), -np.inf)  # ovr decision values; -inf: classes never trained
+        dec[:, self.svc_.classes_] = d
+        votes = np.where(mask[None, :], dec, -np.inf).argmax(axis=1)
         if self.calibrate:
             P = np.zeros((len(F), self.n_classes_))
             P[:, self.svc_.classes_] = self._calibrated_proba(F)
@@ -262,28 +197,15 @@ class SVMBaseline(SequenceBaseline):
             P[k:] = np.cumsum(P[k:], axis=0)
             n[k:] = np.arange(1, T - k + 1)
         if self.voting == "majority":
-            out = (V + P / n[:, None]) / (n[:, None] + 1.0)
-        else:
-            out = P / n[:, None]
-        return out
+            return (V + P / n[:, None]) / (n[:, None] + 1.0)
+        return P / n[:, None]
 
-    # ---------------------------------------------------------------- state
-    def state_dict(self) -> dict:
-        self._check_fitted()
-        return {"baseline": self.name, "version": STATE_VERSION, "params": self.get_params(),
-                "n_classes": self.n_classes_, "feature_dim": self.feature_dim_,
-                "n_train_windows": self.n_train_windows_, "pca": self.pca_.state_dict(),
-                "scaler": estimator_state(self.scaler_), "svc": estimator_state(self.svc_),
-                "sigmoid_a": self.sigmoid_a_, "sigmoid_b": self.sigmoid_b_}
+    def _fitted_state(self) -> dict:
+        return {"n_train_windows": self.n_train_windows_, "scaler": estimator_state(self.scaler_),
+                "svc": estimator_state(self.svc_), "sigmoid_a": self.sigmoid_a_, "sigmoid_b": self.sigmoid_b_}
 
-    def load_state_dict(self, d: dict) -> None:
-        if d.get("baseline") != self.name:
-            raise ValueError(f"state is for baseline {d.get('baseline')!r}, not {self.name!r}")
-        self.__init__(**d["params"])
-        self.pca_ = PCAStep.from_state_dict(d["pca"])
+    def _load_fitted(self, d: dict) -> None:
         self.scaler_ = estimator_from_state(StandardScaler, d["scaler"])
         self.svc_ = estimator_from_state(SVC, d["svc"])
         self.sigmoid_a_, self.sigmoid_b_ = d["sigmoid_a"], d["sigmoid_b"]
-        self.n_classes_ = int(d["n_classes"])
-        self.feature_dim_ = int(d["feature_dim"])
         self.n_train_windows_ = int(d["n_train_windows"])
