@@ -11,7 +11,7 @@ the loop. The first ``--warmup`` frames (skin detection, oneDNN primitive creati
 Baselines measured in the same run, so every figure has a ratio: a bare ``cv2.VideoCapture`` decode loop
 over the whole video, and the bare backbone ``__call__`` on one fixed patch (median of repeated calls).
 An ablation row runs the hog path with the model step on the process's 2 threads with oneDNN (what the
-predictor avoids, see ``predictor._ModelThreads``). The load average is recorded at start and end: the
+predictor avoids, see ``predictor._model_threads``). The load average is recorded at start and end: the
 dev box's 2 cores are shared with other jobs, so wall-clock figures are noisy.
 """
 from __future__ import annotations

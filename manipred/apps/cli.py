@@ -41,22 +41,11 @@ common options: --plugins PATH (plugin .py file or folder, repeatable), --debug 
 """
 
 
-def _pop_flag(argv: list[str], flag: str) -> bool:
-    if flag in argv:
-        argv.remove(flag)
-        return True
-    return False
-
-
-
-
-
-
-
-
 def main(argv: list[str] | None = None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
-    debug = _pop_flag(argv, "--debug") or os.environ.get("MANIPRED_DEBUG") == "1"
+    debug = "--debug" in argv or os.environ.get("MANIPRED_DEBUG") == "1"
+    if "--debug" in argv:
+        argv.remove("--debug")
     try:
         return _dispatch(argv)
     except Exception as e:  # noqa: BLE001 - user errors may arrive wrapped by jsonargparse/Lightning
@@ -68,10 +57,6 @@ def main(argv: list[str] | None = None) -> int:
     except KeyboardInterrupt:
         print("manipred: interrupted", file=sys.stderr)
         return 130
-
-
-
-
 
 
 def _dispatch(argv: list[str]) -> int:

@@ -1,5 +1,5 @@
-"""Non-Lightning subcommands (list, validate ROOT, synth, extract). Each parses with jsonargparse, like
-LightningCLI does, so options and ``--config`` files behave the same everywhere."""
+"""The non-Lightning subcommands (``COMMANDS``). Each parses with jsonargparse, like LightningCLI does, so options
+and ``--config`` files behave the same everywhere."""
 from __future__ import annotations
 
 import sys
@@ -60,10 +60,10 @@ def _box_coverage(ds) -> None:
     for r in with_boxes:
         b = read_boxes(r)
         c = coverage(b)
-        have, total = have + int(round(c * len(b))), total + len(b)
+        n = int(round(c * len(b)))
+        have, total = have + n, total + len(b)
         if c < 1:
-            print(f"{r.boxes}: box file covers {100 * c:.0f} % of frames ({len(b) - int(round(c * len(b)))} of "
-                  f"{len(b)} without a box)")
+            print(f"{r.boxes}: box file covers {100 * c:.0f} % of frames ({len(b) - n} of {len(b)} without a box)")
     print(f"box files for {len(with_boxes)} of {len(ds.records)} sequences; they cover "
           f"{100 * have / max(total, 1):.0f} % of their frames")
 
@@ -109,8 +109,7 @@ def extract(argv: list[str]) -> int:
         return 0
     print(f"{len(ex.paths)} feature sequences in {ex.folder} ({ex.computed} computed now, "
           f"{ex.forwards} backbone forwards)")
-    counts = ex.frames_without_hand()
-    known = {k: v for k, v in counts.items() if v is not None}
+    known = {k: v for k, v in ex.frames_without_hand().items() if v is not None}
     if known:
         missing = {k: v for k, v in known.items() if v[0] > 0}
         print(f"frames without a hand: {sum(v[0] for v in known.values())} of {sum(v[1] for v in known.values())} "
@@ -118,10 +117,6 @@ def extract(argv: list[str]) -> int:
         for sid, (n, total) in sorted(missing.items()):
             print(f"  {sid}: {n}/{total}")
     return 0
-
-
-
-
 
 
 def report(argv: list[str]) -> int:
@@ -142,7 +137,7 @@ def report(argv: list[str]) -> int:
     a = p.parse_args(argv)
     runs = []
     for spec in a.runs:
-        name, _, path = spec.rpartition("=") if "=" in spec else ("", "", spec)
+        name, _, path = spec.rpartition("=")  # no "=": ("", "", spec)
         mfile = Path(path) / "metrics.json"
         if not mfile.is_file():
             raise ManipredError(f"{mfile}: missing (not a finished run directory)")
@@ -176,8 +171,10 @@ def _lazy(module: str, attr: str):
     return run
 
 
-COMMANDS = {"stream": _lazy("manipred.apps.online.cli", "stream"), "export": _lazy("manipred.apps.online.cli", "export"),
-            "humanstudy": _lazy("manipred.apps.humanstudy.cli", "main"), "sweep": _lazy("manipred.training.sweep", "main"),
+COMMANDS = {"stream": _lazy("manipred.apps.online.cli", "stream"),
+            "export": _lazy("manipred.apps.online.cli", "export"),
+            "humanstudy": _lazy("manipred.apps.humanstudy.cli", "main"),
+            "sweep": _lazy("manipred.training.sweep", "main"),
             "import": _lazy("manipred.data.importers", "main"),
             "boxes": _lazy("manipred.apps.export_boxes", "main"),
             "annotate": _lazy("manipred.apps.annotate.cli", "main"),

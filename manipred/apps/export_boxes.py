@@ -1,12 +1,8 @@
-"""``manipred boxes --config CFG``: run the config's tracker (``data.tracker``) over its dataset once and write
-one box file per sequence, so that a slow tracker (``mediapipe``) runs once and ``tracker: boxes`` reuses it.
-
-Each file ``OUT/<seq_id>.csv`` has the header ``x0,y0,x1,y1,visible`` and one row per frame (pixels); a frame
-where the tracker reports no hand (``hand_visible`` false) has empty coordinates and ``visible`` 0, which the
-manifest's box reader returns as a NaN row and the ``boxes`` tracker holds over. Files are written atomically;
-existing ones are kept (rerun resumes) unless ``--overwrite``. ``--update-manifest`` points the manifest's
-``boxes`` column at the new files (manifest.csv rewritten atomically); otherwise the command prints how to.
-OUT defaults to ``<dataset root>/boxes-<tracker name>``.
+"""``manipred boxes --config CFG``: run the config's tracker over its dataset once and write one box file per
+sequence (``OUT/<seq_id>.csv``, default OUT ``<root>/boxes-<tracker>``), so that a slow tracker runs once and
+``tracker: boxes`` reuses it. Rows are pixels ``x0,y0,x1,y1,visible``; a frame where the tracker has no hand
+(``hand_visible`` false) has empty coordinates and ``visible`` 0. Existing files are kept (a rerun resumes)
+unless ``--overwrite``; ``--update-manifest`` points the manifest's ``boxes`` column at them.
 """
 from __future__ import annotations
 
@@ -54,8 +50,7 @@ def _update_manifest(root: Path, files: dict[str, Path]) -> None:
     buf = io.StringIO()
     w = csv.DictWriter(buf, fieldnames=cols, lineterminator="\n")
     w.writeheader()
-    for r in rows:
-        w.writerow({c: r.get(c) or "" for c in cols})
+    w.writerows({c: r.get(c) or "" for c in cols} for r in rows)
     write_text(path, buf.getvalue())
 
 

@@ -1,19 +1,10 @@
 """Hand-box files: the manifest's format, its tolerant reader, and conversion from other tools' formats.
 
-The manifest's format (column ``boxes``) is a CSV with header ``x0,y0,x1,y1`` in pixels (corners), one
-row per frame, and optionally
-
-* ``visible``: 1/0 (or true/false); a row with 0 is a frame with no hand box,
-* ``frame``: the 0-based frame index of each row; frames not listed have no box (rows then need not be
-  one per frame),
-
-and any other columns, which are ignored. A missing box is a row whose four coordinates are empty or
-``nan`` (or ``visible`` 0). The reader returns T × 4 float64 with NaN rows for frames without a box.
-
-Other tools' boxes (``manipred import videos --boxes DIR --box-format ...``): ``xyxy`` (corners),
-``xywh`` (top-left corner, width, height) or ``cxcywh`` (centre, width, height), in pixels or, with
-``normalised``, as fractions of the frame's width and height. The box is the first four columns other
-than ``frame``/``visible``; a header row is optional (needed to name ``frame``/``visible``).
+The manifest's format: CSV with header ``x0,y0,x1,y1`` (pixel corners), one row per frame; optional columns
+``visible`` (1/0, true/false; 0 is a frame without a box) and ``frame`` (0-based index of each row; frames not
+listed have no box); other columns are ignored. A row with its four coordinates empty or ``nan`` has no box.
+Other tools' files (``manipred import videos --boxes``) are ``xyxy``, ``xywh`` or ``cxcywh``, in pixels or
+``normalised``: the box is the first four columns other than ``frame``/``visible``, the header is optional.
 """
 from __future__ import annotations
 
@@ -23,6 +14,7 @@ from pathlib import Path
 import numpy as np
 
 from manipred.core.errors import DataError
+from manipred.core.io import write_text
 
 COLS = ("x0", "y0", "x1", "y1")
 BOX_FORMATS = ("xyxy", "xywh", "cxcywh")
@@ -30,13 +22,17 @@ _TRUE, _FALSE = {"1", "true", "yes", "1.0"}, {"0", "false", "no", "0.0"}
 
 
 def _rows(path: Path) -> list[tuple[int, list[str]]]:
+    """(line number, stripped cells) of the non-empty rows; an empty file is a ``DataError``."""
     try:
         with open(path, newline="") as f:
-            return [(i, [c.strip() for c in r]) for i, r in enumerate(csv.reader(f), start=1) if r]
+            rows = [(i, [c.strip() for c in r]) for i, r in enumerate(csv.reader(f), start=1) if r]
     except FileNotFoundError:
         raise DataError(f"{path}: box file does not exist") from None
     except (OSError, UnicodeDecodeError) as e:
         raise DataError(f"{path}: cannot read ({e})") from None
+    if not rows:
+        raise DataError(f"{path}: empty file")
+    return rows
 
 
 def _num(text: str, path: Path, line: int) -> float:
@@ -60,9 +56,11 @@ def _visible(text: str, path: Path, line: int) -> bool | None:
     raise DataError(f"{path} line {line}: visible is {text!r}, expected 1/0 or true/false")
 
 
-def _assemble(path: Path, body: list[tuple[int, list[str]]], box_idx: list[int], frame_idx: int | None,
-              vis_idx: int | None, n_frames: int) -> np.ndarray:
+def _assemble(path: Path, header: list[str], body: list[tuple[int, list[str]]], box_idx: list[int],
+              n_frames: int) -> np.ndarray:
     """Rows -> T × 4 raw box values (NaN = no box); checks counts, frame indices, partial rows."""
+    frame_idx = header.index("frame") if "frame" in header else None
+    vis_idx = header.index("visible") if "visible" in header else None
     need = max([*box_idx, frame_idx or 0, vis_idx or 0]) + 1
     out = np.full((n_frames, 4), np.nan)
     if frame_idx is None and len(body) != n_frames:
@@ -100,18 +98,12 @@ def read_boxes_file(path: str | Path, n_frames: int) -> np.ndarray:
     """The manifest's box file (see the module docstring) as T × 4 float64, NaN rows = no box."""
     path = Path(path)
     rows = _rows(path)
-    if not rows:
-        raise DataError(f"{path}: empty file")
     header = [h.lower() for h in rows[0][1]]
-    missing = [c for c in COLS if c not in header]
-    if missing:
+    if any(c not in header for c in COLS):
         raise DataError(f"{path}: header {rows[0][1]}, expected x0,y0,x1,y1 (pixels; optional visible, frame)")
-    body = rows[1:]
-    if not body:
+    if len(rows) == 1:
         raise DataError(f"{path}: no data rows")
-    boxes = _assemble(path, body, [header.index(c) for c in COLS],
-                      header.index("frame") if "frame" in header else None,
-                      header.index("visible") if "visible" in header else None, n_frames)
+    boxes = _assemble(path, header, rows[1:], [header.index(c) for c in COLS], n_frames)
     return _check_corners(path, boxes, "corners x0,y0,x1,y1")
 
 
@@ -146,12 +138,8 @@ def to_xyxy(raw: np.ndarray, fmt: str, normalised: bool, width: int, height: int
 def convert_box_file(src: str | Path, dst: str | Path, n_frames: int, fmt: str = "xyxy", normalised: bool = False,
                      width: int = 0, height: int = 0) -> float:
     """Read another tool's box file, write it in the manifest's format at ``dst``; returns the coverage."""
-    from manipred.core.io import write_text
-
     src = Path(src)
     rows = _rows(src)
-    if not rows:
-        raise DataError(f"{src}: empty file")
     first = rows[0][1]
     has_header = any(c and c.lower() != "nan" and not _is_num(c) for c in first)
     header = [h.lower() for h in first] if has_header else []
@@ -163,8 +151,7 @@ def convert_box_file(src: str | Path, dst: str | Path, n_frames: int, fmt: str =
     box_idx = [j for j in range(max(width_row, len(header))) if j not in special][:4]
     if len(box_idx) < 4:
         raise DataError(f"{src}: needs 4 box columns ({fmt}), found {len(box_idx)}")
-    raw = _assemble(src, body, box_idx, header.index("frame") if "frame" in header else None,
-                    header.index("visible") if "visible" in header else None, n_frames)
+    raw = _assemble(src, header, body, box_idx, n_frames)
     if normalised and np.nanmax(np.abs(raw), initial=0.0) > 1.5:
         raise DataError(f"{src}: --box-normalised but coordinates go up to {np.nanmax(np.abs(raw)):.1f} "
                         f"(fractions of the frame expected; drop --box-normalised for pixels)")

@@ -35,12 +35,8 @@ def notch(x: np.ndarray, fs: float, mains_hz: float = 50.0, quality: float = 30.
 
 def resample_to_frames(times: np.ndarray, values: np.ndarray, n_frames: int, fps: float,
                        offset: float = 0.0) -> np.ndarray:
-    """Linear interpolation of a timestamped log onto frame times ``offset + i / fps``.
-
-    Clock alignment: ``times`` are seconds on the sensor's clock; frame ``i`` is at sensor time
-    ``offset + i / fps`` (``offset`` = sensor time of the first video frame). Frames outside the log
-    take the nearest sample.
-    """
+    """Linear interpolation of a log (``times``: seconds, sensor clock) onto frame times ``offset + i / fps``
+    (``offset``: sensor time of frame 0); frames outside the log take the nearest sample."""
     t_frames = offset + np.arange(n_frames) / float(fps)
     return np.stack([np.interp(t_frames, times, values[:, j]) for j in range(values.shape[1])], axis=1)
 

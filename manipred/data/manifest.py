@@ -8,6 +8,7 @@ root/manifest.csv   one row per sequence (columns in ``COLUMNS``; paths relative
 from __future__ import annotations
 
 import csv
+import io
 import json
 import math
 from dataclasses import dataclass, field
@@ -16,8 +17,11 @@ from pathlib import Path
 import numpy as np
 
 from manipred.core.contract import FINGERS, class_name
-from manipred.data.reads import once
 from manipred.core.errors import DataError
+from manipred.core.io import write_json, write_text
+from manipred.data import glove
+from manipred.data.boxes import read_boxes_file
+from manipred.data.reads import once
 
 SCHEMA = 1
 REQUIRED = ("seq_id", "subject", "object", "action", "n_frames")
@@ -91,11 +95,11 @@ class Dataset:
         return None
 
 
+@dataclass
 class Problems:
     """Collects every problem found, each a one-line message naming file, row and field."""
 
-    def __init__(self) -> None:
-        self.items: list[str] = []
+    items: list[str] = field(default_factory=list)
 
     def add(self, msg: str) -> None:
         self.items.append(msg)
@@ -128,9 +132,9 @@ def read_info(root: Path, problems: Problems) -> dict | None:
     if unit not in ("newton", "volt"):
         problems.add(f"{path}: field 'forces.unit' is {unit!r}, expected 'newton' or 'volt'")
     if unit == "volt":
-        glove = forces.get("glove") or {}
+        constants = forces.get("glove") or {}
         for k in ("v_in", "c1", "c2"):
-            if not isinstance(glove.get(k), (int, float)):
+            if not isinstance(constants.get(k), (int, float)):
                 problems.add(f"{path}: field 'forces.glove.{k}' must be a number when forces.unit is 'volt'")
     return info
 
@@ -153,13 +157,12 @@ def load_dataset(root: str | Path, check_files: bool = True, problems: Problems 
     root = Path(root)
     own = problems is None
     problems = problems or Problems()
+    info, records = None, []
     if not root.is_dir():
         problems.add(f"{root}: dataset root is not a directory")
-        if own:
-            problems.raise_if_any()
-        return Dataset(root, {"actions": {}})
-    info = read_info(root, problems)
-    records = read_manifest(root, info, problems, check_files)
+    else:
+        info = read_info(root, problems)
+        records = read_manifest(root, info, problems, check_files)
     if own:
         problems.raise_if_any()
     return Dataset(root, info or {"actions": {}}, records)
@@ -252,16 +255,12 @@ def _check_files(rec: SequenceRecord, where: str, info: dict | None, problems: P
         bad = once("features", rec.features, rec.n_frames, lambda: _features_problem(rec))
         if bad:
             problems.add(bad)
-    if rec.forces is not None:
-        try:
-            read_forces(rec, info or {})
-        except DataError as e:
-            problems.add(str(e))
-    if rec.boxes is not None:
-        try:
-            read_boxes(rec)
-        except DataError as e:
-            problems.add(str(e))
+    for path, read in ((rec.forces, lambda: read_forces(rec, info or {})), (rec.boxes, lambda: read_boxes(rec))):
+        if path is not None:
+            try:
+                read()
+            except DataError as e:
+                problems.add(str(e))
 
 
 def _features_problem(rec: SequenceRecord) -> str | None:
@@ -308,8 +307,6 @@ def read_forces(rec: SequenceRecord, info: dict) -> np.ndarray:
 
 
 def _read_forces(rec: SequenceRecord, info: dict) -> np.ndarray:
-    from manipred.data import glove
-
     header, data = _read_table(rec.forces)
     missing = [c for c in FINGERS if c not in header]
     if missing:
@@ -327,19 +324,18 @@ def _read_forces(rec: SequenceRecord, info: dict) -> np.ndarray:
         raise DataError(f"{rec.forces}: {values.shape[0]} force rows but n_frames={rec.n_frames} "
                         f"(add a 'time' column for a log at the sensor's own rate)")
     rate = (1.0 / np.median(np.diff(times))) if times is not None else rec.fps
-    if finfo.get("unit", "newton") == "volt":
+    volt = finfo.get("unit", "newton") == "volt"
+    if np.any(values < 0):
+        r = int(np.argwhere(values < 0)[0, 0]) + 2
+        want = f"0 <= Vout < Vin={finfo['glove']['v_in']}" if volt else "newtons >= 0"
+        raise DataError(f"{rec.forces} line {r}: negative {'voltage' if volt else 'force'} (expected {want})")
+    if volt:
         g = finfo["glove"]
-        if np.any(values < 0):
-            r = int(np.argwhere(values < 0)[0, 0]) + 2
-            raise DataError(f"{rec.forces} line {r}: negative voltage (expected 0 <= Vout < Vin={g['v_in']})")
         values = glove.notch(values, rate, float(g.get("mains_hz", 50.0)))
         try:
             values = glove.volts_to_newtons(np.clip(values, 0.0, None), g["v_in"], g["c1"], g["c2"])
         except ValueError as e:
             raise DataError(f"{rec.forces}: {e}") from None
-    elif np.any(values < 0):
-        r = int(np.argwhere(values < 0)[0, 0]) + 2
-        raise DataError(f"{rec.forces} line {r}: negative force (expected newtons >= 0)")
     if times is not None:
         values = glove.resample_to_frames(times, values, rec.n_frames, rec.fps, rec.force_offset)
     return values
@@ -348,24 +344,16 @@ def _read_forces(rec: SequenceRecord, info: dict) -> np.ndarray:
 def read_boxes(rec: SequenceRecord) -> np.ndarray:
     """Hand boxes ``x0, y0, x1, y1`` in pixels, T × 4 with NaN rows for frames without a box
     (format and tolerance of missing rows: ``manipred.data.boxes``)."""
-    from manipred.data.boxes import read_boxes_file
-
     return once("boxes", rec.boxes, rec.n_frames, lambda: read_boxes_file(rec.boxes, rec.n_frames))
 
 
 def write_dataset(root: str | Path, info: dict, rows: list[dict]) -> None:
-    """Write dataset.json and manifest.csv atomically (used by ``synth`` and tests)."""
-    import io as _io
-
-    from manipred.core.io import write_json, write_text
-
+    """Write dataset.json and manifest.csv atomically (used by ``synth``, the importers and tests)."""
     root = Path(root)
-    info = {"schema": SCHEMA, **info}
-    write_json(root / "dataset.json", info)
+    write_json(root / "dataset.json", {"schema": SCHEMA, **info})
     cols = [c for c in COLUMNS if any(c in r for r in rows)] or [*REQUIRED, "video"]
-    buf = _io.StringIO()
+    buf = io.StringIO()
     w = csv.DictWriter(buf, fieldnames=cols, lineterminator="\n")
     w.writeheader()
-    for r in rows:
-        w.writerow({c: r.get(c, "") for c in cols})
+    w.writerows({c: r.get(c, "") for c in cols} for r in rows)
     write_text(root / "manifest.csv", buf.getvalue())

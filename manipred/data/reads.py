@@ -1,10 +1,6 @@
-"""What was read from a file, kept per process while the file is unchanged.
-
-crossval's folds and a sweep's runs load the same dataset again and again in one process; validating every
-box and force file and fingerprinting every video costs seconds a load on SynthMAD's 625 sequences, and a
-lockstep crossval loads it 10 times (``benchmarks/one_off_timings.md``). A file is known by its path, inode, size and modification time: one that changes is
-read again. A read that raises is not kept (the next load reads and fails again); a value it returns,
-such as a problem message, is.
+"""What was read from a file, kept per process while the file (path, inode, size, mtime) is unchanged: crossval
+folds and sweep runs load the same dataset again and again, and validating every box and force file costs seconds
+a load. A read that raises is not kept (the next load fails again); a value it returns, such as a problem, is.
 """
 from __future__ import annotations
 

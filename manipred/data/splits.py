@@ -2,6 +2,7 @@
 grouped by subject (stratified by class as far as the subjects allow), or k-fold over sequences."""
 from __future__ import annotations
 
+import warnings
 from dataclasses import dataclass
 from typing import Literal
 
@@ -43,8 +44,6 @@ def folds(records: list[SequenceRecord], scheme: Scheme = "loso", k: int = 5, se
             raise ConfigError("split 'predefined' needs rows with split=train and split=test in the manifest")
         return [Fold("predefined", train, test)]
     if scheme in ("kfold", "kfold_sequences"):
-        import warnings
-
         from sklearn.model_selection import StratifiedGroupKFold, StratifiedKFold
 
         if k < 2:

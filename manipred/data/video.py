@@ -1,25 +1,18 @@
-"""Reading videos (mp4/avi/... via OpenCV) and frame folders (sorted png/jpg files), and live sources.
+"""Reading videos (mp4/avi/... via OpenCV), frame folders and cameras. Frames are BGR uint8 H×W×3 (OpenCV's
+order) everywhere in this module.
 
-Frames are BGR uint8 H×W×3 (OpenCV's order) everywhere in this module.
-
-Frame counts. ``CAP_PROP_FRAME_COUNT`` comes from the container and lies for some files (``box.mp4`` in
-shared/data reports 456 frames but decodes 455; a file cut short keeps its full index). ``probe`` therefore
-*trusts but verifies*: it seeks to the reported last frame and grabs it, then checks that one more grab fails
-(and tries the reported count minus one the same way, a common off-by-one). That costs about one GOP of
-decoding. If the checks fail (or the container reports nothing) it counts
-frames by grabbing the whole file from the start (one decode pass, no colour conversion).
-``probe(..., exact=True)`` always counts. ``read_frames`` verifies the count again as it decodes: with
-``expected_frames`` a short file raises ``DataError("<path>: truncated at frame N of M")``.
-
-Frame folders: files ending in .png/.jpg/.jpeg (any case), in natural order (``2.png`` before ``10.png``;
-the same as plain sorting for zero-padded names). Every frame must have the first frame's size.
+``CAP_PROP_FRAME_COUNT`` comes from the container and lies for some files (``box.mp4`` in shared/data reports
+456 frames but decodes 455; a file cut short keeps its full index), so ``probe`` verifies it by seeking to the
+last frame (about one GOP of decoding) and counts every frame when that fails; ``read_frames`` checks the count
+again as it decodes. Frame folders: .png/.jpg/.jpeg files (any case) in natural order (``2.png`` before
+``10.png``), every frame the first frame's size.
 """
 from __future__ import annotations
 
 import re
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Iterator
+from typing import Generator, Iterator
 
 import cv2
 import numpy as np
@@ -38,19 +31,9 @@ class VideoInfo:
     height: int
     reported_frames: int | None = None  # what the container claimed (None for folders / when absent)
 
-    @property
-    def duration_s(self) -> float:
-        return self.n_frames / self.fps if self.fps > 0 else 0.0
-
 
 def _natural_key(p: Path) -> list:
     return [int(t) if t.isdigit() else t.lower() for t in re.split(r"(\d+)", p.name)]
-
-
-def list_frame_files(folder: str | Path) -> list[Path]:
-    """The image files of a frame folder, in natural order."""
-    folder = Path(folder)
-    return sorted((p for p in folder.iterdir() if p.is_file() and p.suffix.lower() in IMAGE_EXTS), key=_natural_key)
 
 
 def _open_capture(path: Path) -> cv2.VideoCapture:
@@ -77,12 +60,21 @@ def _read_image(path: Path) -> np.ndarray:
 
 def _folder_files(folder: Path) -> list[Path]:
     try:
-        files = list_frame_files(folder)
+        files = sorted((p for p in folder.iterdir() if p.is_file() and p.suffix.lower() in IMAGE_EXTS),
+                       key=_natural_key)
     except OSError as e:
         raise DataError(f"{folder}: cannot open video (cannot list frame folder: {e})") from None
     if not files:
         raise DataError(f"{folder}: no frames (frame folder has no .png/.jpg/.jpeg files)")
     return files
+
+
+def _read(cap: cv2.VideoCapture) -> np.ndarray | None:
+    """The next frame (a grey one as BGR), or None at the end."""
+    ok, frame = cap.read()
+    if not ok or frame is None:
+        return None
+    return cv2.cvtColor(frame, cv2.COLOR_GRAY2BGR) if frame.ndim == 2 else frame
 
 
 def _fps_of(cap: cv2.VideoCapture, default: float) -> float:
@@ -119,7 +111,7 @@ def _verified_count(cap: cv2.VideoCapture, reported: int) -> int | None:
 
 def probe(path: str | Path, fps: float = 30.0, exact: bool = False) -> VideoInfo:
     """Frame count, fps and size of a video file or a frame folder (``fps`` is used for folders, and for
-    files whose container gives no usable rate). See the module docstring for how the count is verified."""
+    files whose container gives no usable rate); ``exact`` counts the frames without trusting the container."""
     path = Path(path)
     if path.is_dir():
         files = _folder_files(path)
@@ -146,19 +138,16 @@ def probe(path: str | Path, fps: float = 30.0, exact: bool = False) -> VideoInfo
 
 
 def iter_frames(path: str | Path, fps: float = 30.0) -> Iterator[np.ndarray]:
-    """Yield the frames (BGR uint8 H×W×3) of a video file or frame folder, in order.
-
-    Raises ``DataError`` for an unopenable source, a source with no frames, or (folders) an unreadable image
-    or one whose size differs from the first frame's. ``fps`` is accepted for symmetry with ``probe``."""
+    """The frames of a video file or frame folder, in order (``fps`` is accepted for symmetry with ``probe``).
+    ``DataError`` for a source that cannot open, has no frames, or (folders) a frame of another size."""
     path = Path(path)
     if path.is_dir():
         files = _folder_files(path)
         first = None
         for i, f in enumerate(files):
             img = _read_image(f)
-            if first is None:
-                first = img.shape
-            elif img.shape != first:
+            first = first or img.shape
+            if img.shape != first:
                 raise DataError(f"{f}: frame {i} is {img.shape[1]}×{img.shape[0]}, but the first frame "
                                 f"({files[0].name}) is {first[1]}×{first[0]}")
             yield img
@@ -166,12 +155,7 @@ def iter_frames(path: str | Path, fps: float = 30.0) -> Iterator[np.ndarray]:
     cap = _open_capture(path)
     try:
         n = 0
-        while True:
-            ok, frame = cap.read()
-            if not ok or frame is None:
-                break
-            if frame.ndim == 2:
-                frame = cv2.cvtColor(frame, cv2.COLOR_GRAY2BGR)
+        while (frame := _read(cap)) is not None:
             n += 1
             yield frame
         if n == 0:
@@ -181,10 +165,8 @@ def iter_frames(path: str | Path, fps: float = 30.0) -> Iterator[np.ndarray]:
 
 
 def read_frames(path: str | Path, expected_frames: int | None = None, fps: float = 30.0) -> np.ndarray:
-    """All frames as a T×H×W×3 BGR uint8 array.
-
-    With ``expected_frames`` (e.g. the manifest's n_frames) the count is checked: fewer decodable frames →
-    ``DataError("<path>: truncated at frame N of M")``; more → ``DataError`` too (decoding stops at M+1)."""
+    """All frames as a T×H×W×3 array; with ``expected_frames`` (the manifest's n_frames) fewer or more frames
+    than that are a ``DataError`` (decoding stops at the first extra one)."""
     path = Path(path)
     frames: list[np.ndarray] = []
     for frame in iter_frames(path, fps):
@@ -202,7 +184,7 @@ class FrameSource:
     ``release()``; also an iterator and a context manager."""
 
     def __init__(self, name: str, fps: float, cap: cv2.VideoCapture | None = None,
-                 frames: Iterator[np.ndarray] | None = None) -> None:
+                 frames: Generator[np.ndarray, None, None] | None = None) -> None:
         self.name = name
         self.fps = float(fps)
         self._cap = cap
@@ -210,22 +192,15 @@ class FrameSource:
 
     def read(self) -> np.ndarray | None:
         if self._cap is not None:
-            ok, frame = self._cap.read()
-            if not ok or frame is None:
-                return None
-            return cv2.cvtColor(frame, cv2.COLOR_GRAY2BGR) if frame.ndim == 2 else frame
-        if self._frames is not None:
-            return next(self._frames, None)
-        return None
+            return _read(self._cap)
+        return next(self._frames, None) if self._frames is not None else None
 
     def release(self) -> None:
         if self._cap is not None:
             self._cap.release()
             self._cap = None
         if self._frames is not None:
-            close = getattr(self._frames, "close", None)
-            if close:
-                close()
+            self._frames.close()
             self._frames = None
 
     def __iter__(self) -> Iterator[np.ndarray]:

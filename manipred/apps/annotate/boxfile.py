@@ -1,10 +1,9 @@
 """Box files as the annotation page reads and writes them (the manifest's ``boxes`` column).
 
-Read: header naming ``x0,y0,x1,y1`` (pixels, corners; any column order, any case), optionally ``visible``
-(1/0, true/false) and ``frame`` (0-based index per row; frames not listed have no box); any other columns
-are kept. A frame has no box when its coordinates are empty or ``nan`` or ``visible`` is 0.
-Written: ``x0,y0,x1,y1,visible[,other columns]``, one row per frame, empty coordinates and ``visible`` 0 for
-a frame without a box (the layout the dataset loader reads; a ``frame`` column is not needed then).
+Read: a header naming ``x0,y0,x1,y1`` (pixel corners, any order and case), optionally ``visible`` (1/0,
+true/false) and ``frame`` (0-based; frames not listed have no box); other columns are kept. A frame has no box
+when a coordinate is empty or ``nan`` or ``visible`` is 0. Written: ``x0,y0,x1,y1,visible[,others]``, one row
+per frame, empty coordinates and ``visible`` 0 without a box (the layout the dataset loader reads).
 """
 from __future__ import annotations
 

@@ -1,9 +1,7 @@
-"""Frames for the annotation page: each clip is decoded once, in order, with the same reader the feature
-cache uses (``manipred.data.video.iter_frames``, so frame t here is frame t everywhere), into JPEG files under
-``ROOT/.annotate/frames/<seq>/``. Stepping is then a file read. A clip is decoded in a background thread when
-the page first asks for it; a request for frame t waits only until frame t is written. ``meta.json`` (written
-last) records the source's size and modification time: a changed video is decoded again.
-"""
+"""Frames for the annotation page: each clip is decoded once, in a background thread and with the feature cache's
+reader (so frame t here is frame t everywhere), into JPEGs under ``ROOT/.annotate/frames/<seq>/``; stepping is
+then a file read. ``meta.json``, written last, records the source's size and mtime: a changed video is decoded
+again."""
 from __future__ import annotations
 
 import json
@@ -125,6 +123,14 @@ class ClipFrames:
         self.path(0, timeout)
         return self.size
 
+    def halt(self) -> None:
+        """Stop decoding (frames already written stay; an unfinished clip decodes again later)."""
+        self.stop.set()
+        with self.cond:
+            self.cond.notify_all()
+        if self.thread is not None:
+            self.thread.join(timeout=10)
+
 
 class FrameCache:
     """The ``ClipFrames`` of every clip opened so far (one decoding thread per clip)."""
@@ -139,17 +145,11 @@ class FrameCache:
         with self.lock:
             c = self.clips.get(key)
             if c is None or (recheck and c.stamp != (_stamp(source) if source.exists() else {})):
-                if c is not None and c.thread is not None:
-                    c.stop.set()
-                    c.thread.join(timeout=10)
+                if c is not None:
+                    c.halt()
                 c = self.clips[key] = ClipFrames(source, self.folder / key, self.quality)
             return c
 
     def close(self) -> None:
-        """Stop every decoding thread (frames already written stay; an unfinished clip decodes again later)."""
         for c in list(self.clips.values()):
-            c.stop.set()
-            with c.cond:
-                c.cond.notify_all()
-            if c.thread is not None:
-                c.thread.join(timeout=10)
+            c.halt()

@@ -26,7 +26,6 @@ class AnnotateApi:
         self.store = Store(root)
         self.frames = FrameCache(self.store.root / ".annotate" / "frames", quality)
 
-    # ------------------------------------------------------------------------------------------ helpers
     def _clip(self, query: dict, status: int = 404) -> Clip:
         return self.store.clip(query.get("seq", ""), status)
 
@@ -39,7 +38,6 @@ class AnnotateApi:
     def frame_size(self, clip: Clip) -> tuple[int, int]:
         return self._frames(clip).frame_size()
 
-    # ------------------------------------------------------------------------------------------ routes
     def handle(self, method: str, path: str, query: dict, body: bytes | None) -> Reply:
         route = {("GET", "/api/dataset"): self.dataset, ("GET", "/api/clip"): self.clip,
                  ("GET", "/api/frame"): self.frame, ("POST", "/api/save"): self.save,

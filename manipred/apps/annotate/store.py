@@ -1,13 +1,9 @@
-"""What the annotation page reads and writes: ``manifest.csv`` (touch frame and action per sequence), the
-sequences' box files, and ``ROOT/.annotate/state.json`` (where the annotator stopped).
+"""What the annotation page reads and writes: ``manifest.csv`` (touch frame and action per sequence), the box
+files (``boxfile``) and ``ROOT/.annotate/state.json`` (where the annotator stopped).
 
-The manifest is read with the ``csv`` module, not the strict loader: an empty ``touch_frame`` or ``action``
-is a label still missing, not an error. A save rewrites the whole file atomically (temp file + rename) from
-a fresh read, changing only the saved row's ``touch_frame`` and ``action`` (and ``boxes`` when a box file is
-created): every other column, row and value stays as it was.
-
-Box files (``boxfile``) are written ``x0,y0,x1,y1,visible`` in pixels, one row per frame, empty coordinates
-and ``visible`` 0 for a frame without a box; extra columns are kept. Files in other layouts are not edited.
+The manifest is read with the ``csv`` module, not the strict loader: an empty ``touch_frame`` or ``action`` is a
+label still missing, not an error. A save rewrites it atomically from a fresh read, changing only the saved
+row's ``touch_frame``, ``action`` and ``boxes``: every other column, row and value stays as it was.
 """
 from __future__ import annotations
 
@@ -76,6 +72,15 @@ def read_manifest(path: Path) -> tuple[list[str], list[list[str]], str]:
     return header, body, _newline(text)
 
 
+def _column(header: list[str], rows: list[list[str]], name: str) -> int:
+    """The index of column ``name``, added (empty in every row: unknown so far) if the manifest has none."""
+    if name not in header:
+        header.append(name)
+        for r in rows:
+            r.append("")
+    return header.index(name)
+
+
 def write_manifest(path: Path, header: list[str], rows: list[list[str]], newline: str = "\n") -> None:
     buf = io.StringIO()
     w = csv.writer(buf, lineterminator=newline)
@@ -121,7 +126,6 @@ class Store:
             raise DataError(f"{path}: field 'actions' must map each object to a list of actions")
         return info
 
-    # ------------------------------------------------------------------------------------------ reading
     def clips(self) -> dict[str, Clip]:
         header, rows, _ = read_manifest(self.manifest)
         out: dict[str, Clip] = {}
@@ -169,7 +173,6 @@ class Store:
                 "missing": clip.missing(), "video": (r.get("video") or "").strip(),
                 "boxes": (r.get("boxes") or "").strip()}
 
-    # ------------------------------------------------------------------------------------------ resume
     def state(self) -> dict:
         try:
             s = json.loads(self.state_path.read_text())
@@ -204,7 +207,6 @@ class Store:
             write_text(self.state_path, json.dumps({"schema": 1, **st}, indent=1) + "\n")
         return {"ok": True}
 
-    # ------------------------------------------------------------------------------------------ saving
     def save(self, payload, frame_size) -> dict:
         """Validate a save from the page and write it; ``frame_size(clip) -> (width, height)`` (for boxes).
         Raises ``ApiError(400, one line)`` for a bad payload, before anything is written."""
@@ -223,14 +225,10 @@ class Store:
             touch = self._touch(payload.get("touch_frame"), clip)
             action = self._action(payload.get("action"), clip)
             edits = self._boxes(payload.get("boxes"), clip, frame_size)
-            for col in ("action", "touch_frame"):
-                if col not in header:  # no column: every row's value unknown so far
-                    header.append(col)
-                    for r in rows:
-                        r.append("")
             row = rows[idx[0]]
-            row[header.index("touch_frame")] = "" if touch is None else str(touch)
-            row[header.index("action")] = action
+            action_col, touch_col = _column(header, rows, "action"), _column(header, rows, "touch_frame")
+            row[touch_col] = "" if touch is None else str(touch)
+            row[action_col] = action
             box_path, before = None, None
             try:  # the box file first (a manifest naming a box file that is not there would be worse)
                 if edits:
@@ -315,11 +313,7 @@ class Store:
                 if path.exists():
                     raise ApiError(400, f"{path}: exists but row {clip.seq_id}'s boxes column does not name it "
                                         f"(name it there, or move the file)")
-                if "boxes" not in header:
-                    header.append("boxes")
-                    for r in rows:
-                        r.append("")
-                row[header.index("boxes")] = rel
+                row[_column(header, rows, "boxes")] = rel
             boxes = BoxFile(clip.n_frames)
         for t, b in edits.items():
             boxes.boxes[t] = b

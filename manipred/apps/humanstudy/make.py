@@ -2,29 +2,19 @@
 
 Design (``study.json``, mirrored for the page in ``study.js``):
 
-* For each chosen object (default: the paper's cup, sponge and spoon when the dataset has all three, else every
-  object), ``train_per_action`` full-length **training demonstrations** per action, labelled. They are picked
-  once for the whole study (same for every participant) and are never used as test segments.
-* ``participants`` designs P01..PNN (default: the paper's 18 without feedback, 5 with feedback).
-* Per participant and object, ``sets`` sets (1 without feedback; the paper's second study: 4 with feedback) of
-  ``segments_per_participant`` **test segments**. Every (action, offset) cell gets the same number ``k`` of
-  segments in each set, from ``k`` *distinct* sequences (``segments_per_participant`` must be a multiple of
-  actions × offsets). Across sets a participant gets the least-used sequences of the cell first, so a segment
-  is repeated only when the data has too few sequences (``repeats`` in study.json counts them).
-* A segment of sequence ``s`` at offset ``o`` ends at its **cut frame** ``touch_frame + o`` (inclusive) and
-  starts at frame 0 (or ``cut - max_frames + 1`` with ``max_frames``). A sequence is eligible for an offset when
-  ``0 <= cut < n_frames``. Too few eligible sequences for a cell → ``DataError`` naming the cell.
-* Order per participant (random from ``(seed, participant)``): the objects are shown in random order; for each
-  object the training demonstrations, then set 1..S, each set shuffled.
+* Per object, ``train_per_action`` labelled full-length **training demonstrations** per action, the same for
+  every participant and never used as test segments.
+* Per participant (``P01``..) and object, ``sets`` sets (several only with feedback, the paper's second study)
+  of ``segments_per_participant`` **test segments**: every (action, offset) cell gets the same number of
+  segments from *distinct* sequences, the least-used first across sets (``repeats`` counts the repeats).
+* A segment at offset ``o`` ends at its **cut frame** ``touch_frame + o`` (inclusive) and starts at frame 0 (or
+  ``cut - max_frames + 1``). Objects are shown in random order per participant; per object the demos, then
+  each set shuffled.
 
-Frames are the hand patches the models see: the tracker (``camshift`` as in the feature cache, ``mediapipe``
-the learned hand tracker, or ``boxes``)
-steps over the video with the manifest's boxes as hints, exactly as ``manipred.features.cache`` does, and
-``crop_side`` / ``crop_patch`` cut the patch (``CropConfig`` geometry), resized to ``size`` px for display.
-Each segment is one ``segments/<id>.js`` file holding **only** its frames ``start..cut`` as JPEG data-URIs
-(``HS_SEGMENT(id, {...})``); the page draws them on a canvas at ``fps``. Segment ids are opaque hashes so the
-page never shows a sequence name (which may contain the action). Everything is written atomically and
-``study.json`` last: a folder with ``study.json`` is a complete study.
+Frames are the hand patches the models see (tracker and crop as in ``manipred.features.cache``), resized to
+``size`` px. Each clip is one ``segments/<id>.js`` (or ``training/``) file holding only its frames as JPEG
+data-URIs; ids are opaque hashes so the page never shows a sequence name (which may contain the action).
+``study.json`` is written last: a folder with it is a complete study.
 """
 from __future__ import annotations
 
@@ -60,7 +50,6 @@ def demo_id(seq_id: str) -> str:
     return "d" + hashlib.sha1(f"demo|{seq_id}".encode()).hexdigest()[:12]
 
 
-# ------------------------------------------------------------------------------------------------ design
 def _choose_objects(ds, objects: Sequence[str] | None) -> list[str]:
     if objects:
         bad = [o for o in objects if o not in ds.objects]
@@ -172,10 +161,9 @@ def plan_study(ds, objects: Sequence[str] | None = None, participants: int | Non
                 for act in ds.info["actions"][obj]:
                     for off in offsets:
                         cell_used = used.setdefault((act, off), {})
-                        before = sum(1 for v in cell_used.values() if v > 0)
-                        for r in _pick_least_used(prng, pools[(obj, act, off)], k_of[obj], cell_used):
-                            batch.append((r, off))
-                        repeats += k_of[obj] - (sum(1 for v in cell_used.values() if v > 0) - before)
+                        chosen = _pick_least_used(prng, pools[(obj, act, off)], k_of[obj], cell_used)
+                        repeats += sum(cell_used[r.seq_id] > 1 for r in chosen)  # shown in an earlier set
+                        batch += [(r, off) for r in chosen]
                 for i in prng.permutation(len(batch)):
                     r, off = batch[i]
                     sid = seg_for(r, off)
@@ -188,7 +176,6 @@ def plan_study(ds, objects: Sequence[str] | None = None, participants: int | Non
             "repeats": repeats, "sets": sets}
 
 
-# ------------------------------------------------------------------------------------------------ frames
 def sequence_patches(rec: SequenceRecord, tracker, crop: CropConfig, size: int, last: int) -> list[np.ndarray]:
     """RGB ``size``×``size`` hand patches of frames ``0..last`` of ``rec``, made as the feature cache makes them
     (``tracker.reset()``, ``tracker.step(frame, box hint)``, ``crop_side`` + ``crop_patch``). The tracker is
@@ -222,8 +209,7 @@ def _clip_js(kind: str, cid: str, payload: dict) -> str:
 
 def read_clip(path: str | Path) -> dict:
     """The payload of a ``segments/*.js`` or ``training/*.js`` file (``frames``: JPEG data-URIs, ...)."""
-    text = Path(path).read_text()
-    head, _, rest = text.partition(", ")
+    rest = Path(path).read_text().partition(", ")[2]
     return json.loads(rest.rstrip().removesuffix(");"))
 
 
@@ -233,7 +219,6 @@ def decode_frame(uri: str) -> np.ndarray:
     return cv2.cvtColor(cv2.imdecode(np.frombuffer(raw, np.uint8), cv2.IMREAD_COLOR), cv2.COLOR_BGR2RGB)
 
 
-# ------------------------------------------------------------------------------------------------ make
 def make_study(data: str | Path, out: str | Path, objects: Sequence[str] | None = None,
                participants: int | None = None,
                segments_per_participant: int = 40, offsets: Sequence[int] = (-10, 0, 10, 25),
@@ -262,26 +247,23 @@ def make_study(data: str | Path, out: str | Path, objects: Sequence[str] | None 
             raise DataError(f"{ds.root / 'manifest.csv'} row {nob[0].row}: --tracker boxes needs a boxes file for "
                             f"{nob[0].seq_id!r}")
     by_id = {r.seq_id: r for r in ds.records}
-    need: dict[str, list] = {}  # seq_id -> [("demo"|"segment", id, start, end)]
-    for obj in design["objects"]:
-        for d in design["training"][obj]:
-            need.setdefault(d["seq_id"], []).append(("demo", d["id"], 0, d["n_frames"] - 1))
+    demos = [d for o in design["objects"] for d in design["training"][o]]
+    need: dict[str, list] = {}  # seq_id -> [(folder, JS kind, clip id, start, end)]
+    for d in demos:
+        need.setdefault(d["seq_id"], []).append(("training", "DEMO", d["id"], 0, d["n_frames"] - 1))
     for sid, s in design["segments"].items():
-        need.setdefault(s["seq_id"], []).append(("segment", sid, s["start_frame"], s["cut_frame"]))
-    wanted = {"segments": set(design["segments"]), "training": {d["id"] for o in design["objects"]
-                                                                  for d in design["training"][o]}}
+        need.setdefault(s["seq_id"], []).append(("segments", "SEGMENT", sid, s["start_frame"], s["cut_frame"]))
+    wanted = {"segments": set(design["segments"]), "training": {d["id"] for d in demos}}
     show = sys.stderr.isatty() if progress is None else progress
     from tqdm import tqdm
 
     for seq_id in tqdm(sorted(need), desc="humanstudy patches", disable=not show, unit="seq"):
-        rec = by_id[seq_id]
-        last = max(e for _, _, _, e in need[seq_id])
-        uris = [_jpeg_uri(p, int(quality)) for p in sequence_patches(rec, trk, crop, int(size), last)]
-        for kind, cid, start, end in need[seq_id]:
-            folder = "training" if kind == "demo" else "segments"
+        last = max(clip[-1] for clip in need[seq_id])
+        uris = [_jpeg_uri(p, int(quality)) for p in sequence_patches(by_id[seq_id], trk, crop, int(size), last)]
+        for folder, kind, cid, start, end in need[seq_id]:
             payload = {"fps": float(fps), "first_frame": start, "last_frame": end, "size": int(size),
                        "frames": uris[start:end + 1]}
-            write_text(out / folder / f"{cid}.js", _clip_js("SEGMENT" if kind == "segment" else "DEMO", cid, payload))
+            write_text(out / folder / f"{cid}.js", _clip_js(kind, cid, payload))
     for folder, ids in wanted.items():  # a re-made study: drop clips the new design does not use
         for f in (out / folder).glob("*.js") if (out / folder).is_dir() else []:
             if f.stem not in ids:
@@ -319,7 +301,3 @@ def load_study(folder: str | Path) -> dict:
     if study.get("kind") != "manipred-humanstudy" or study.get("schema") != SCHEMA:
         raise DataError(f"{path}: not a manipred human study (schema {SCHEMA})")
     return study
-
-
-__all__ = ["make_study", "plan_study", "load_study", "sequence_patches", "read_clip", "decode_frame",
-           "PAPER_OBJECTS"]

@@ -1,19 +1,11 @@
 """Score a human study: humans (H) per object / action / offset / set with Wilson 95% intervals, and a model run
 (C) on the same segments, side by side (Markdown + the paper's C-vs-H bar plot).
 
-Humans. Every answered trial of every responses file counts once. The truth comes from ``study.json`` (a
-responses file whose ``correct_answer`` disagrees with the design is rejected); files of another study
-(``study_id``), trials naming unknown segments, and two files for the same design participant are errors.
-Incomplete files (a participant who stopped early) count with the trials they have.
-
-Model. ``--model RUN`` reads ``RUN/predictions.npz`` (or an ``.npz`` path). For each *distinct* segment the
-humans answered, the model's answer is the argmax of its per-frame probabilities **at the segment's cut frame**,
-restricted to the object's actions (the humans' 5-way choice; the run's causal per-frame output at frame ``cut``
-has seen exactly the frames the segment shows, when the segment starts at frame 0). Segments whose sequence is
-not in the run (e.g. another fold's test set, or a run on a subset) or whose cut frame is masked out there are
-**left out of C** and counted (``coverage``); when coverage is incomplete the table also gives the humans'
-accuracy on just the covered segments (``H on C's segments``), so the comparison stays on the same segments.
-A sequence whose prediction length differs from the manifest's ``n_frames`` is an error (another dataset).
+The truth comes from ``study.json``; every answered trial counts once (incomplete files count with what they
+have). The model's answer to a segment is the argmax over the object's actions of its per-frame probabilities
+at the segment's cut frame: the causal output there has seen exactly the frames the segment shows. Segments
+whose sequence is not in the run or whose cut frame is masked are left out of C and counted (``coverage``);
+then the humans on the covered segments only (``H∩C``) keep the comparison on the same segments.
 """
 from __future__ import annotations
 
@@ -59,7 +51,6 @@ def newcombe_diff(a: dict, b: dict) -> dict:
     return {"diff": d, "ci_low": lo, "ci_high": hi}
 
 
-# ------------------------------------------------------------------------------------------------ loading
 def load_responses(study: dict, paths: Sequence[str | Path]) -> list[dict]:
     """All answered trials, checked against the design; each row gets ``participant`` and ``design``."""
     if not paths:
@@ -133,8 +124,8 @@ def model_answers(study: dict, run: str | Path, segments: Sequence[str]) -> tupl
             missing.append(seg["seq_id"])
             continue
         cut = int(seg["cut_frame"])
-        n_seq = _n_frames(study, seg)
-        if n_seq is not None and p.n_frames != n_seq:
+        n_seq = seg.get("seq_n_frames")
+        if n_seq is not None and p.n_frames != int(n_seq):
             raise DataError(f"{path}: {seg['seq_id']!r} has {p.n_frames} predicted frames but the study's "
                             f"dataset has {n_seq} (a run on another dataset?)")
         if cut >= p.n_frames:
@@ -156,24 +147,20 @@ def model_answers(study: dict, run: str | Path, segments: Sequence[str]) -> tupl
     return out, cov
 
 
-def _n_frames(study: dict, seg: dict) -> int | None:
-    n = seg.get("seq_n_frames")
-    return int(n) if n is not None else None
-
-
-# ------------------------------------------------------------------------------------------------ scoring
 def score_study(folder: str | Path, responses: Sequence[str | Path], model: str | Path | None = None) -> dict:
     """Every table of the report as plain JSON (see the module docstring)."""
     study = load_study(folder)
     rows = load_responses(study, responses)
-    objects = [o for o in study["settings"]["objects"]]
+    objects = list(study["settings"]["objects"])
     offsets = [int(o) for o in study["settings"]["offsets"]]
     sets = int(study["settings"]["sets"])
 
     def tally(pred) -> dict:
-        k = sum(1 for r in rows if pred(r) and r["correct"])
-        n = sum(1 for r in rows if pred(r))
-        return _cell(k, n)
+        hits = [r["correct"] for r in rows if pred(r)]
+        return _cell(sum(hits), len(hits))
+
+    def per_offset(pred) -> dict:  # the rows where pred holds: all, and at each offset
+        return {"all": tally(pred), **{str(f): tally(lambda r, f=f: pred(r) and r["offset"] == f) for f in offsets}}
 
     res: dict = {"study_id": study["study_id"], "name": study.get("name"), "objects": objects,
                  "offsets": offsets, "sets": sets, "feedback": bool(study["settings"]["feedback"]),
@@ -181,19 +168,13 @@ def score_study(folder: str | Path, responses: Sequence[str | Path], model: str 
                  "chance": {o: 1.0 / len(study["actions"][o]) for o in objects}}
     res["overall"] = tally(lambda r: True)
     res["by_offset"] = {str(f): tally(lambda r, f=f: r["offset"] == f) for f in offsets}
-    res["by_object"] = {o: {"all": tally(lambda r, o=o: r["object"] == o),
-                            **{str(f): tally(lambda r, o=o, f=f: r["object"] == o and r["offset"] == f)
-                               for f in offsets}} for o in objects}
-    res["by_action"] = {o: {a: {"all": tally(lambda r, o=o, a=a: r["object"] == o and r["action"] == a),
-                                **{str(f): tally(lambda r, o=o, a=a, f=f: r["object"] == o and r["action"] == a
-                                                 and r["offset"] == f) for f in offsets}}
+    res["by_object"] = {o: per_offset(lambda r, o=o: r["object"] == o) for o in objects}
+    res["by_action"] = {o: {a: per_offset(lambda r, o=o, a=a: r["object"] == o and r["action"] == a)
                             for a in study["actions"][o]} for o in objects}
     rts = [r["rt_ms"] for r in rows if r["rt_ms"] is not None]
     res["rt_ms_median"] = float(np.median(rts)) if rts else None
     if sets > 1:
-        res["by_set"] = {o: {str(s): {"all": tally(lambda r, o=o, s=s: r["object"] == o and r["set"] == s),
-                                      **{str(f): tally(lambda r, o=o, s=s, f=f: r["object"] == o and r["set"] == s
-                                                       and r["offset"] == f) for f in offsets}}
+        res["by_set"] = {o: {str(s): per_offset(lambda r, o=o, s=s: r["object"] == o and r["set"] == s)
                              for s in range(1, sets + 1)} for o in objects}
         res["learning"] = {o: {key: newcombe_diff(res["by_set"][o]["1"][key], res["by_set"][o][str(sets)][key])
                                for key in ["all", *map(str, offsets)]} for o in objects}
@@ -202,20 +183,18 @@ def score_study(folder: str | Path, responses: Sequence[str | Path], model: str 
         answers, cov = model_answers(study, model, shown)
         res["model"] = {"coverage": cov, "by_object": {}, "humans_on_covered": {}}
         for o in objects:
-            m, h = {}, {}
+            m = {}
             for key in ["all", *map(str, offsets)]:
                 segs = [s for s in shown if study["segments"][s]["object"] == o
                         and (key == "all" or study["segments"][s]["offset"] == int(key))]
                 cs = [answers[s] for s in segs if s in answers]
                 m[key] = _cell(sum(cs), len(cs))
-                h[key] = tally(lambda r, o=o, key=key: r["object"] == o and r["segment"] in answers
-                               and (key == "all" or r["offset"] == int(key)))
             res["model"]["by_object"][o] = m
-            res["model"]["humans_on_covered"][o] = h
+            res["model"]["humans_on_covered"][o] = per_offset(lambda r, o=o: r["object"] == o
+                                                             and r["segment"] in answers)
     return res
 
 
-# ------------------------------------------------------------------------------------------------ report
 def _fmt(c: dict) -> str:
     if not c or not c["n"]:
         return "—"
@@ -224,6 +203,10 @@ def _fmt(c: dict) -> str:
 
 def _off(f) -> str:
     return f"{int(f):+d}" if int(f) else "0"
+
+
+def _row(label: str, cells: dict, offs, fmt=_fmt) -> str:
+    return f"| {label} | " + " | ".join(fmt(cells[str(f)]) for f in offs) + f" | {fmt(cells['all'])} |"
 
 
 def markdown(res: dict) -> str:
@@ -238,22 +221,18 @@ def markdown(res: dict) -> str:
          "ends there). Chance: " + ", ".join(f"{o} {100 * c:.0f}%" for o, c in res["chance"].items()) + ".", "",
          "## Humans (H) per object and offset", "", "| object " + head, "|---" + sep]
     for o in res["objects"]:
-        c = res["by_object"][o]
-        L.append(f"| {o} | " + " | ".join(_fmt(c[str(f)]) for f in offs) + f" | {_fmt(c['all'])} |")
-    L.append("| **all** | " + " | ".join(_fmt(res["by_offset"][str(f)]) for f in offs)
-             + f" | {_fmt(res['overall'])} |")
+        L.append(_row(o, res["by_object"][o], offs))
+    L.append(_row("**all**", {**res["by_offset"], "all": res["overall"]}, offs))
     L += ["", "## Humans per action", "", "| object | action " + head, "|---|---" + sep]
     for o in res["objects"]:
         for a, c in res["by_action"][o].items():
-            L.append(f"| {o} | {a} | " + " | ".join(_fmt(c[str(f)]) for f in offs) + f" | {_fmt(c['all'])} |")
+            L.append(_row(f"{o} | {a}", c, offs))
     if "by_set" in res:
         L += ["", "## Learning across sets (feedback)", "", "| object | set " + head, "|---|---" + sep]
         for o in res["objects"]:
             for s, c in res["by_set"][o].items():
-                L.append(f"| {o} | {s} | " + " | ".join(_fmt(c[str(f)]) for f in offs) + f" | {_fmt(c['all'])} |")
-            d = res["learning"][o]
-            L.append(f"| {o} | {res['sets']} − 1 | " + " | ".join(_fmt_diff(d[str(f)]) for f in offs)
-                     + f" | {_fmt_diff(d['all'])} |")
+                L.append(_row(f"{o} | {s}", c, offs))
+            L.append(_row(f"{o} | {res['sets']} − 1", res["learning"][o], offs, _fmt_diff))
         L += ["", "Last row per object: accuracy of the last set minus the first, Newcombe 95% interval "
                   "(an interval above 0 means learning)."]
     if "model" in res:
@@ -277,7 +256,7 @@ def markdown(res: dict) -> str:
             if not full:
                 rows.insert(1, ("H∩C", m["humans_on_covered"][o]))
             for who, c in rows:
-                L.append(f"| {o} | {who} | " + " | ".join(_fmt(c[str(f)]) for f in offs) + f" | {_fmt(c['all'])} |")
+                L.append(_row(f"{o} | {who}", c, offs))
     return "\n".join(L) + "\n"
 
 

@@ -1,5 +1,5 @@
-"""Serve a study folder on 127.0.0.1 (read-only, no uploads: the participant downloads the responses file from
-the page and hands it back). The server itself is ``manipred.apps.webpage.serve``, shared with ``manipred annotate``."""
+"""Serve a study folder on 127.0.0.1, read-only: the participant downloads the responses file from the page
+and hands it back."""
 from __future__ import annotations
 
 from pathlib import Path
@@ -17,10 +17,7 @@ def make_server(folder: str | Path, port: int = 8000, quiet: bool = False):
     return page.make_server(folder, port, host="127.0.0.1", quiet=quiet)
 
 
-def serve(folder: str | Path, port: int = 8000, background: bool = False):
-    """Serve until interrupted (or, with ``background``, in a daemon thread: returns the server)."""
-    srv = make_server(folder, port, quiet=background)
-    if background:
-        return page.background(srv)
+def serve(folder: str | Path, port: int = 8000) -> None:
+    """Serve until interrupted."""
+    srv = make_server(folder, port)
     page.run(srv, f"serving {folder} at {page.url_of(srv)} (Ctrl-C to stop)")
-    return srv

@@ -1,5 +1,2 @@
-"""Online (streaming) prediction: ``OnlinePredictor`` (frame -> actions, forces, decision rule),
-``manipred stream`` / ``manipred export`` (see ``manipred.apps.online.cli``), ONNX export and the overlay video."""
-from manipred.apps.online.predictor import FramePrediction, OnlinePredictor
-
-__all__ = ["FramePrediction", "OnlinePredictor"]
+"""Online (streaming) prediction: ``predictor.OnlinePredictor`` (frame -> actions, forces, decision), the
+``manipred stream`` / ``manipred export`` commands (``cli``), the ONNX export and the overlay video."""

@@ -1,59 +1,47 @@
 """``manipred stream`` (live/file streaming prediction) and ``manipred export`` (ONNX of the streaming step).
 
-stream: one JSON line per processed frame, to ``--jsonl FILE`` or stdout::
+stream writes one JSON line per processed frame, to ``--jsonl FILE`` or stdout::
 
     {"frame": 12, "time": 0.4, "label": "cup/drink", "probabilities": {...}, "entropy": 0.93,
      "forces": {"ring": 0.1, ...} | null, "converged": true, "decision_frame": 11, "decision_label": "cup/drink",
-     "confidence": 0.91, "threshold": 0.87,
-     "box": [x0, y0, x1, y1], "hand_visible": true,
+     "confidence": 0.91, "threshold": 0.87, "box": [x0, y0, x1, y1], "hand_visible": true,
      "latency_ms": {"decode", "track", "crop", "backbone", "model", "total"}, "dropped": 0}
 
-The decision (``converged``, ``decision_*``) comes from the decision rule stored in the checkpoint (tuned on
-the training fold by ``manipred fit``; ``--decision`` replaces it); ``confidence`` is the rule's confidence at
-the frame and ``threshold`` what it must reach for k frames in a row. ``frame`` and ``decision_frame`` are indices in the *source* (they differ from the processed-frame count only
-when frames are dropped); ``time`` is the frame's time in seconds (frame / fps for files, wall clock since the
-start for cameras); ``hand_visible`` is false when the tracker has had no hand for longer than its hold
-(the box then stays where the hand was last seen); ``latency_ms.total`` is track..model for this frame, ``decode`` the source read.
+``frame`` and ``decision_frame`` index the *source*; ``time`` is frame / fps for files, wall clock since the start
+for cameras; ``latency_ms.total`` is track..model, ``decode`` the source read; ``dropped`` the running total.
 
-Frame dropping. A file is read frame by frame, every frame processed, as fast as possible (the outputs equal
-offline ones). A live source (``camera:N``), and a file with ``--realtime`` (played at its own fps as if it were
-a camera), never queue up: a reader always hands the predictor the *newest* frame that has arrived; frames that
-arrived meanwhile are skipped and counted (``dropped`` in each line: the running total; the summary on stderr
-gives the total). The camera is read by a background thread into a one-frame slot so the driver's buffer
-never fills with stale frames. Dropped frames are not shown to the recurrent model, which then sees a lower
-frame rate than it was trained on: keep processing faster than the source to avoid that.
-
-Outputs (``--jsonl``, ``--video``) are written to temp files renamed at the end: a crash leaves no half file.
-Ctrl-C (or ``--max-frames``) ends a stream normally, and the files are kept.
+A file is read frame by frame, every frame processed (outputs equal offline ones). A camera, or a file with
+``--realtime``, never queues up: the predictor always gets the *newest* frame, the others are dropped, so the
+recurrent model then sees a lower frame rate than it was trained on. Outputs are written to temp files renamed
+at the end (a crash leaves no half file); Ctrl-C or ``--max-frames`` ends a stream normally.
 """
 from __future__ import annotations
 
+import contextlib
 import json
 import math
-import os
 import sys
-import tempfile
 import threading
 import time
-from pathlib import Path
-from typing import Iterator, Optional, Union
+from typing import Iterator, NamedTuple, Optional, Union
 
 import numpy as np
 from jsonargparse import ArgumentParser
 
 from manipred.core.errors import ConfigError, DataError
+from manipred.core.io import atomic_path
 
 
 def _parser(prog: str, description: str) -> ArgumentParser:
     return ArgumentParser(prog=f"manipred {prog}", description=description, exit_on_error=True)
 
 
-# ------------------------------------------------------------------------------------------------ readers
-class _Frame:
-    __slots__ = ("index", "image", "time", "dropped", "decode_ms")
-
-    def __init__(self, index, image, time_s, dropped, decode_ms) -> None:
-        self.index, self.image, self.time, self.dropped, self.decode_ms = index, image, time_s, dropped, decode_ms
+class _Frame(NamedTuple):
+    index: int
+    image: np.ndarray
+    time: float
+    dropped: int
+    decode_ms: float
 
 
 def read_all(src) -> Iterator[_Frame]:
@@ -73,12 +61,9 @@ def read_paced(src) -> Iterator[_Frame]:
     """A file played in real time at its fps: frame i arrives at i/fps after the start; each request gets the
     newest frame that has arrived (waiting if none is new), skipping and counting the others."""
     fps = src.fps or 30.0
-    nxt, dropped, start = 0, 0, None
+    nxt, dropped, start = 0, 0, time.perf_counter()
     while True:
-        now = time.perf_counter()
-        if start is None:
-            start = now
-        arrived = int(math.floor((now - start) * fps))  # newest frame index that exists by now
+        arrived = int(math.floor((time.perf_counter() - start) * fps))  # newest frame index that exists by now
         target = max(nxt, arrived)
         while nxt < target:  # skip the frames we were too slow for
             if src.read() is None:
@@ -147,44 +132,6 @@ class LatestFrameReader:
         self.thread.join(timeout=2.0)
 
 
-# ------------------------------------------------------------------------------------------------ outputs
-class _AtomicLines:
-    """Text lines to a temp file beside ``path``, renamed onto it by ``commit()``; ``abort()`` removes it."""
-
-    def __init__(self, path: str | Path) -> None:
-        self.path = Path(path)
-        self.path.parent.mkdir(parents=True, exist_ok=True)
-        fd, tmp = tempfile.mkstemp(dir=self.path.parent, prefix=f".{self.path.name}.", suffix=".tmp")
-        self.tmp = Path(tmp)
-        self.f = os.fdopen(fd, "w")
-
-    def write(self, line: str) -> None:
-        self.f.write(line + "\n")
-
-    def commit(self) -> None:
-        from manipred.apps.online.overlay import publish
-
-        self.f.close()
-        publish(self.tmp, self.path)
-
-    def abort(self) -> None:
-        if not self.f.closed:
-            self.f.close()
-        self.tmp.unlink(missing_ok=True)
-
-
-class _Stdout:
-    def write(self, line: str) -> None:
-        sys.stdout.write(line + "\n")
-        sys.stdout.flush()
-
-    def commit(self) -> None:
-        pass
-
-    def abort(self) -> None:
-        pass
-
-
 def _open_source(source: str, fps: float):
     """``open_source`` without OpenCV's own warnings on stderr (the DataError says what went wrong)."""
     import cv2
@@ -215,7 +162,6 @@ def _load_boxes(path: str) -> np.ndarray:
     return boxes
 
 
-# ------------------------------------------------------------------------------------------------ commands
 def stream(argv: list[str]) -> int:
     p = _parser("stream", "Predict actions and finger forces frame by frame from a video file or a camera.")
     p.add_argument("--ckpt", required=True, help="a manipred fit checkpoint (model.ckpt)")
@@ -229,7 +175,8 @@ def stream(argv: list[str]) -> int:
     p.add_argument("--max-frames", "--max_frames", type=Optional[int], default=None, help="stop after N frames")
     p.add_argument("--boxes", default=None, help="hint boxes CSV (x0,y0,x1,y1 per frame) for the tracker")
     p.add_argument("--device", default="cpu", help="cpu or cuda[:N] for the backbone and model")
-    p.add_argument("--precision", default=None, help="backbone precision: fp32, bf16, bf16-autocast, auto (bf16 where the device computes it natively)")
+    p.add_argument("--precision", default=None, help="backbone precision: fp32, bf16, bf16-autocast, auto (bf16 "
+                                                     "where the device computes it natively)")
     p.add_argument("--decision", type=Optional[Union[str, dict]], default=None,
                    help="a decision rule with every parameter given, e.g. '{name: stable, k: 5, threshold: 0.5}' "
                         "(default: the rule tuned by fit and stored in the checkpoint)")
@@ -251,26 +198,26 @@ def stream(argv: list[str]) -> int:
 
     hints = _load_boxes(a.boxes) if a.boxes else None
     live = str(a.source).strip().startswith("camera:")
-    src = _open_source(a.source, a.fps)  # first: a source that cannot open fails before the model loads
-    try:
-        pred = OnlinePredictor.from_checkpoint(a.ckpt, device=a.device, precision=a.precision,
-                                               decision=a.decision)
-    except BaseException:
-        src.release()
-        raise
-    pred.fps = src.fps or a.fps
-    pred.reset(a.object)
-    reader = LatestFrameReader(src) if live else None
-    frames = iter(reader) if live else (read_paced(src) if a.realtime else read_all(src))
-    out = _AtomicLines(a.jsonl) if a.jsonl else _Stdout()
-    video = OverlayWriter(a.video, src.fps) if a.video else None
-    renderer = OverlayRenderer(pred.class_names, pred.fingers) if a.video else None
     source_index: list[int] = []
     totals: list[float] = []
     n = dropped = 0
     interrupted = False
-    t_start = time.perf_counter()
-    try:
+    with contextlib.ExitStack() as stack:  # on an error every output's temp file is removed
+        src = _open_source(a.source, a.fps)  # first: a source that cannot open fails before the model loads
+        stack.callback(src.release)
+        pred = OnlinePredictor.from_checkpoint(a.ckpt, device=a.device, precision=a.precision,
+                                               decision=a.decision)
+        pred.fps = src.fps or a.fps
+        pred.reset(a.object)
+        if live:
+            frames = LatestFrameReader(src)
+            stack.callback(frames.close)
+        else:
+            frames = read_paced(src) if a.realtime else read_all(src)
+        out = stack.enter_context(open(stack.enter_context(atomic_path(a.jsonl)), "w")) if a.jsonl else sys.stdout
+        video = stack.enter_context(OverlayWriter(a.video, src.fps)) if a.video else None
+        renderer = OverlayRenderer(pred.class_names, pred.fingers) if a.video else None
+        t_start = time.perf_counter()
         try:
             for fr in frames:
                 hint = hints[fr.index] if hints is not None and fr.index < len(hints) else None
@@ -282,7 +229,7 @@ def stream(argv: list[str]) -> int:
                     rec["decision_frame"] = source_index[fp.decision_frame]
                 rec["latency_ms"] = {"decode": round(fr.decode_ms, 3), **rec["latency_ms"]}
                 rec["dropped"] = fr.dropped
-                out.write(json.dumps(rec, separators=(",", ":")))
+                print(json.dumps(rec, separators=(",", ":")), file=out, flush=out is sys.stdout)
                 if video is not None:
                     fp.frame, fp.decision_frame = fr.index, rec["decision_frame"]
                     video.write(renderer.render(fr.image, fp, fr.dropped))
@@ -292,23 +239,8 @@ def stream(argv: list[str]) -> int:
                     break
         except KeyboardInterrupt:
             interrupted = True  # the normal way to end a camera stream: keep what was written
-    except BaseException:
-        out.abort()
-        if video is not None:
-            video.abort()
-        raise
-    finally:
-        if reader is not None:
-            reader.close()
-        src.release()
-    if n == 0:
-        out.abort()
-        if video is not None:
-            video.abort()
-        raise DataError(f"{a.source}: no frames could be read")
-    out.commit()
-    if video is not None:
-        video.close()
+        if n == 0:
+            raise DataError(f"{a.source}: no frames could be read")
     wall = time.perf_counter() - t_start
     lat = np.asarray(totals)
     dec = pred.decision

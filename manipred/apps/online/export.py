@@ -1,31 +1,13 @@
 """ONNX export of the streaming model: the per-frame step with explicit recurrent state.
 
-Graph (batch B is dynamic; D features, C classes, M fingers):
-
-* inputs:  ``x`` B×D float32 (the backbone features of frame t, exactly what the tracker + crop + backbone give;
-  see ``OnlinePredictor.features``), ``class_mask`` B×C bool (True = allowed class; all True for every class),
-  then the state tensors ``<name>_in``.
-* outputs: ``probs`` B×C (softmax; masked classes get 0) when the model has an action head, ``forces`` B×M
-  when it has a force head, then the new state ``<name>_out`` (feed it back as ``<name>_in`` at t+1).
-
-State per encoder (zeros start a sequence, see :func:`initial_state`):
-
-* ``lstm``: ``h``, ``c`` layers×B×hidden.  ``gru``: ``h`` layers×B×hidden.
-* ``minirocket``: ``ring`` B×R×K (the last R frames' channel sums, frame t at slot t mod R), ``sums`` B×F (the
-  positive counts so far) and ``count`` B×1 (frames seen).
-* ``tcn``: ``buffer`` B×C_proj×R (the last R projected frames, R = receptive field, oldest first) and ``valid``
-  B×1×R (1 where the buffer slot holds a real frame). The torch step keeps a growing buffer; the exported one
-  uses a fixed one and zeroes every layer's output at the empty slots, which is what the left zero padding of
-  the offline pass gives, so the outputs are the same.
-* The input normalisation (``model.init_args.normalize``, the training split's per-channel mean/std) is part of
-  the graph: ``x`` is the raw backbone features.
-* A network with a force stage (V+F: a frozen force network whose clamped forces are appended to the features
-  inside the model): the stage's state comes first, prefixed ``force_stage.``; ``x`` is the backbone features.
-
-Metadata (``metadata_props``): ``manipred`` holds JSON with the class names, fingers, feature dim, the state
-names/shapes, the tracker/backbone/crop specs and the decision rule (``decision``: name and tuned parameters, as
-stored in the checkpoint), so a runtime can rebuild the feature path and the decision.
-Baseline checkpoints (svm, hmm) cannot be exported (not networks).
+Graph (batch B dynamic; D features, C classes, M fingers): inputs ``x`` B×D float32 (raw backbone features,
+as ``OnlinePredictor.features`` gives them: the input normalisation is in the graph), ``class_mask`` B×C bool
+(True = allowed), then the state ``<name>_in``; outputs ``probs`` B×C (softmax, masked classes 0) with an action
+head, ``forces`` B×M with a force head, then the new state ``<name>_out`` (fed back at t+1). Each encoder
+declares its fixed-shape state (``export_state``; zeros start a sequence); a V+F model's force stage's state
+comes first, prefixed ``force_stage.``. The ``manipred`` metadata entry holds JSON with the class names,
+fingers, state names/shapes, the tracker/backbone/crop specs and the tuned decision rule, so a runtime can
+rebuild the feature path and the decision. Baselines (svm, hmm) are not networks and cannot be exported.
 """
 from __future__ import annotations
 
@@ -54,18 +36,6 @@ def initial_state(encoder: nn.Module, batch: int = 1) -> list[np.ndarray]:
     return [np.zeros([batch if d == "B" else d for d in shape], np.float32) for _, shape in state_spec(encoder)]
 
 
-class _EncoderStep(nn.Module):
-    """The encoder's declared fixed-shape step (``export_step``)."""
-
-    def __init__(self, encoder: nn.Module) -> None:
-        super().__init__()
-        self.encoder = encoder
-        self.n_state = len(state_spec(encoder))
-
-    def forward(self, x: torch.Tensor, state: list[torch.Tensor]) -> tuple[torch.Tensor, list[torch.Tensor]]:
-        return self.encoder.export_step(x, state)
-
-
 class _NetStep(nn.Module):
     """``ManipulationNet.step`` with fixed-shape, flat state: (x, class_mask, state list) -> (outputs, new state).
     Mirrors the net's own composition: its force stage (if any) first, ``net.inputs`` appending the forces."""
@@ -74,7 +44,6 @@ class _NetStep(nn.Module):
         super().__init__()
         self.net = net
         self.stage = _NetStep(net.force_stage) if getattr(net, "force_stage", None) is not None else None
-        self.step_enc = _EncoderStep(net.encoder)
 
     def state_names(self) -> list[tuple[str, tuple]]:
         pre = [(f"force_stage.{n}", s) for n, s in self.stage.state_names()] if self.stage is not None else []
@@ -89,30 +58,25 @@ class _NetStep(nn.Module):
             x = append_forces(x if getattr(self.net, "norm", None) is None else self.net.norm(x), stage_out["force"])
         elif getattr(self.net, "norm", None) is not None:
             x = self.net.norm(x)
-        h, enc_state = self.step_enc(x, state)
+        h, enc_state = self.net.encoder.export_step(x, state)
         out = {name: head(h[:, None], class_mask)[:, 0] for name, head in self.net.heads.items()}
         return out, new_state + enc_state
 
 
-class StreamingStep(nn.Module):
+class StreamingStep(_NetStep):
     """(x, class_mask, *state) -> (probs?, forces?, *new_state): the exported graph's module."""
 
     def __init__(self, net: nn.Module) -> None:
-        super().__init__()
-        self.net = net.eval()
-        self.step_net = _NetStep(self.net)
+        super().__init__(net.eval())
         self.has_action, self.has_force = "action" in net.heads, "force" in net.heads
         if not (self.has_action or self.has_force):
             raise ConfigError("ONNX export: the model has neither an action nor a force head")
-
-    def state_names(self) -> list[tuple[str, tuple]]:
-        return self.step_net.state_names()
 
     def output_names(self) -> list[str]:
         return (["probs"] if self.has_action else []) + (["forces"] if self.has_force else [])
 
     def forward(self, x: torch.Tensor, class_mask: torch.Tensor, *state: torch.Tensor):
-        out, new_state = self.step_net(x, class_mask, list(state))
+        out, new_state = super().forward(x, class_mask, list(state))
         outs = []
         if self.has_action:
             outs.append(torch.softmax(out["action"], -1))

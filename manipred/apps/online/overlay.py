@@ -1,13 +1,7 @@
-"""The overlay video of ``manipred stream --video``: each frame with the hand box (thin grey with "NO HAND"
-when the tracker reports ``hand_visible: false``), and a side panel with the top
-actions as bars, one force bar per finger, the decision and a history strip of the decision rule's confidence
-(coloured by label) against its threshold (a yellow line).
-
-Layout: the frame is scaled up to at least ``MIN_HEIGHT`` px high (small synthetic clips stay readable), the
-panel (``PANEL_W`` px) sits to its right. From the frame where the decision rule commits, the video gets a green
-border for ``FLASH_FRAMES`` frames and the panel shows "DECIDED <label> @ frame N" for the rest of the clip; the
-history strip marks that frame with a white line. Written as mp4 (``mp4v``) to a temp file renamed at the end.
-"""
+"""The overlay video of ``manipred stream --video``: each frame (scaled up to at least ``MIN_HEIGHT`` px so small
+clips stay readable) with the hand box, and a side panel with the top actions, a force bar per finger, the
+decision and a strip of the decision rule's confidence against its threshold. The video flashes a green border
+for ``FLASH_FRAMES`` frames from the decision."""
 from __future__ import annotations
 
 import os
@@ -26,14 +20,6 @@ FLASH_FRAMES = 12
 HISTORY = 120
 FONT = cv2.FONT_HERSHEY_SIMPLEX
 GREEN, WHITE, GREY, YELLOW, BLUE = (80, 220, 80), (255, 255, 255), (140, 140, 140), (0, 215, 255), (230, 160, 60)
-
-
-def publish(tmp: Path, path: Path) -> None:
-    """Rename a finished temp file onto ``path`` with the usual permissions (mkstemp makes it 0600)."""
-    umask = os.umask(0)
-    os.umask(umask)
-    os.chmod(tmp, 0o666 & ~umask)
-    os.replace(tmp, path)
 
 
 def _palette(n: int) -> list[tuple[int, int, int]]:
@@ -58,8 +44,9 @@ class OverlayRenderer:
     def render(self, frame_bgr: np.ndarray, pred, dropped: int = 0) -> np.ndarray:
         h, w = frame_bgr.shape[:2]
         s = max(1.0, MIN_HEIGHT / h)
-        vid = cv2.resize(frame_bgr, (int(round(w * s)), int(round(h * s))),
-                         interpolation=cv2.INTER_NEAREST if s >= 2 else cv2.INTER_LINEAR) if s != 1 else frame_bgr.copy()
+        vid = frame_bgr.copy() if s == 1 else cv2.resize(
+            frame_bgr, (int(round(w * s)), int(round(h * s))),
+            interpolation=cv2.INTER_NEAREST if s >= 2 else cv2.INTER_LINEAR)
         H, W = vid.shape[:2]
         x0, y0, x1, y1 = (int(round(v * s)) for v in pred.box[:4])
         lab = int(np.argmax(pred.probs))
@@ -141,14 +128,16 @@ class OverlayRenderer:
 
 
 class OverlayWriter:
-    """mp4 writer opened on the first frame; ``close()`` renames the finished temp file onto ``path``,
-    ``abort()`` removes it (so a crash leaves no half video)."""
+    """mp4 writer opened on the first frame, into a temp file that the ``with`` block renames onto ``path`` when
+    it ends normally and removes when it raises. The temp name ends in .mp4: OpenCV picks the container by it."""
 
     def __init__(self, path: str | Path, fps: float) -> None:
         self.path, self.fps = Path(path), float(fps) if fps and fps > 0 else 30.0
         self.tmp: Path | None = None
         self.writer: cv2.VideoWriter | None = None
-        self.frames = 0
+
+    def __enter__(self) -> "OverlayWriter":
+        return self
 
     def write(self, img: np.ndarray) -> None:
         if self.writer is None:
@@ -159,22 +148,18 @@ class OverlayWriter:
             h, w = img.shape[:2]
             self.writer = cv2.VideoWriter(str(self.tmp), cv2.VideoWriter_fourcc(*"mp4v"), self.fps, (w, h))
             if not self.writer.isOpened():
-                self.abort()
                 raise DataError(f"{self.path}: cannot write the overlay video (OpenCV has no mp4v encoder)")
         self.writer.write(img)
-        self.frames += 1
 
-    def close(self) -> None:
+    def __exit__(self, exc_type, *exc) -> None:
         if self.writer is not None:
             self.writer.release()
-            self.writer = None
-            publish(self.tmp, self.path)
-            self.tmp = None
-
-    def abort(self) -> None:
-        if self.writer is not None:
-            self.writer.release()
-            self.writer = None
-        if self.tmp is not None and self.tmp.exists():
-            self.tmp.unlink()
-        self.tmp = None
+        if self.tmp is None:
+            return
+        if exc_type is not None:
+            self.tmp.unlink(missing_ok=True)
+            return
+        umask = os.umask(0)
+        os.umask(umask)
+        os.chmod(self.tmp, 0o666 & ~umask)  # mkstemp makes 0600 files
+        os.replace(self.tmp, self.path)

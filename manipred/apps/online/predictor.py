@@ -1,24 +1,15 @@
 """``OnlinePredictor``: frame in -> action probabilities, finger forces and an early decision out, causally.
 
-One frame at a time it runs exactly the offline feature path of ``manipred.features.cache`` (``tracker.step(frame,
-hint)`` -> ``crop_side``/``crop_patch`` -> backbone, rounded to the cache dtype) and then the trained network's
-``step`` with explicit recurrent state, so its per-frame outputs equal the offline ones of the same checkpoint
-(``tests/test_online.py`` checks this to 1e-5). Everything it needs comes from the checkpoint: the network from
-``manipred_dims`` + the module's hyperparameters (a V+F model's force network is part of it), the
-tracker/backbone/crop/label space from ``datamodule_hyper_parameters``, and the decision rule with its tuned parameters from
-``manipred_decision`` (the same ``manipred.decision`` rule object the evaluator used, run incrementally, so the
-streaming decision equals the offline one; checkpoints from before decision rules get the stable k=5/τ=0.5 rule).
-
-Label space. With ``label_space: object`` (the paper's 5-way per object) the sequence's object restricts the
-classes: pass ``object=`` to ``step``/``reset``/``predict_video``; without it every class is allowed. With
-``label_space: all`` the object is ignored, as offline.
-
-Baselines (``BaselineModule``: svm, hmm) stream too: their ``predict_frames`` is causal, so the last row of the
-prediction over the growing prefix is the frame's output. That costs O(t) per frame (O(T²) per sequence), fine
-for short clips but not real time on long ones.
+Per frame it runs the offline feature path of ``manipred.features.cache`` (tracker, crop, backbone, rounded to
+the cache dtype) and the network's ``step`` with explicit recurrent state, so its outputs equal the offline ones
+of the same checkpoint (``tests/test_online.py``, to 1e-5). The checkpoint holds everything: network, feature
+path, label space and the tuned decision rule (run incrementally, so the decision equals the offline one).
+With ``label_space: object`` the sequence's ``object`` restricts the classes (without it all are allowed).
+Baselines (svm, hmm) stream by predicting the growing prefix: O(t) per frame, not real time on long clips.
 """
 from __future__ import annotations
 
+import contextlib
 import copy
 import time
 from dataclasses import dataclass, field
@@ -33,26 +24,20 @@ from manipred.core.contract import FINGERS, SequencePrediction, split_class
 from manipred.features.cache import CropConfig
 from manipred.decision import UNTUNED_FALLBACK, DecisionRule, DecisionStream
 from manipred.decision import build as build_decision
-from manipred.core.errors import ConfigError, DataError
+from manipred.core.errors import ConfigError, DataError, ManipredError
 from manipred.evaluation.scores import entropy
 from manipred.features.tracking.crop import crop_patch, crop_side
 
-STAGES = ("track", "crop", "backbone", "model", "total")
 
-
-# ------------------------------------------------------------------------------------------------ outputs
 @dataclass
 class FramePrediction:
     """The streaming output for one frame.
 
-    frame: index in the sequence (since ``reset``); time: seconds (frame / fps unless the caller gave one).
-    probs: C probabilities over ``class_names``; label: the argmax class name; entropy: nats.
-    forces: the M finger forces (normalised [0,1] as trained; ``fingers`` names them) or None without a force
-    head. box: the tracked hand box (x0, y0, x1, y1). converged / decision_frame / decision_label: the
-    decision rule (sticky once reached); confidence / threshold: the rule's confidence at this frame and the
-    threshold it must reach (k frames in a row). latency_ms: per-stage wall time (track, crop, backbone, model,
-    total). hand_visible: the tracker's ``hand_visible`` (False once a learned tracker or a box file has had no
-    hand for longer than its hold; the box then stays where the hand was last seen).
+    frame: index since ``reset``; time: seconds; entropy: nats; forces: the M finger forces (normalised [0,1]
+    as trained) or None without a force head. The decision is sticky once reached; confidence / threshold:
+    the rule's confidence at this frame and what it must reach. latency_ms: per-stage wall time.
+    hand_visible: False once the tracker has had no hand for longer than its hold (the box then stays where
+    the hand was last seen).
     """
 
     frame: int
@@ -95,48 +80,41 @@ class FramePrediction:
                 "latency_ms": {k: round(float(v), 3) for k, v in self.latency_ms.items()}}
 
 
-# ----------------------------------------------------------------------------------- per-frame model steppers
-class _ModelThreads:
-    """Run the per-frame network step with ``threads`` intra-op threads and without oneDNN (CPU only).
-
-    One frame through the recurrent model is a few small matrix products: splitting them over threads costs
-    more than it saves, and on a loaded machine every parallel region waits for the other core (timings in
-    ``benchmarks/one_off_timings.md``). The backbone keeps the process's thread count."""
-
-    def __init__(self, threads: int | None, device: torch.device) -> None:
-        self.threads = threads if device.type == "cpu" else None
-
-    def __enter__(self):
-        self.prev = torch.get_num_threads()
-        if self.threads and self.threads != self.prev:
-            torch.set_num_threads(self.threads)
-        self.mkldnn = getattr(torch._C, "_get_mkldnn_enabled", lambda: None)()
-        if self.threads and self.mkldnn:
-            torch._C._set_mkldnn_enabled(False)
-        return self
-
-    def __exit__(self, *exc) -> None:
-        if self.threads and self.mkldnn:
+@contextlib.contextmanager
+def _model_threads(threads: int | None):
+    """Run the per-frame network step with ``threads`` intra-op threads and without oneDNN (CPU only): one frame
+    is a few small matrix products, and splitting them over threads costs more than it saves, most on a loaded
+    machine (``benchmarks/one_off_timings.md``). The backbone keeps the process's thread count."""
+    prev = torch.get_num_threads()
+    if threads and threads != prev:
+        torch.set_num_threads(threads)
+    mkldnn = getattr(torch._C, "_get_mkldnn_enabled", lambda: None)()
+    if threads and mkldnn:
+        torch._C._set_mkldnn_enabled(False)
+    try:
+        yield
+    finally:
+        if threads and mkldnn:
             torch._C._set_mkldnn_enabled(True)
-        if torch.get_num_threads() != self.prev:
-            torch.set_num_threads(self.prev)
+        if torch.get_num_threads() != prev:
+            torch.set_num_threads(prev)
 
 
 class NetStepper:
     """A ``ManipulationNet`` run frame by frame with explicit recurrent state (``net.initial_state``/``net.step``).
-    ``threads``: intra-op threads for the step (default 1, see ``_ModelThreads``; None: leave torch's)."""
+    ``threads``: intra-op threads for the step (default 1, see ``_model_threads``; None: leave torch's)."""
 
     def __init__(self, net: torch.nn.Module, device: torch.device, threads: int | None = 1) -> None:
         self.net, self.device = net.eval(), device
         self.has_action, self.has_force = "action" in net.heads, "force" in net.heads
-        self.threads = _ModelThreads(threads, device)
+        self.threads = threads if device.type == "cpu" else None
         self.reset()
 
     def reset(self) -> None:
         self.state = self.net.initial_state(1, self.device)
 
     def step(self, feats: np.ndarray, class_mask: np.ndarray, n_classes: int) -> tuple[np.ndarray, np.ndarray | None]:
-        with torch.inference_mode(), self.threads:
+        with torch.inference_mode(), _model_threads(self.threads):
             x = torch.from_numpy(np.asarray(feats, np.float32).reshape(1, -1)).to(self.device)
             mask = torch.from_numpy(class_mask[None]).to(self.device)
             out, self.state = self.net.step(x, self.state, mask)
@@ -166,13 +144,9 @@ class BaselineStepper:
         return np.asarray(probs, dtype=np.float64), None
 
 
-# ---------------------------------------------------------------------------------------------- predictor
 class OnlinePredictor:
     """Causal per-frame predictor: ``step(frame_bgr)`` -> ``FramePrediction``; ``reset()`` between sequences.
-
-    Build it with :meth:`from_checkpoint`; the constructor takes the parts directly (used by the latency
-    benchmark with an untrained network).
-    """
+    Build it with :meth:`from_checkpoint`; the latency benchmark gives the parts directly."""
 
     def __init__(self, stepper, tracker, backbone, class_names: list[str], *, crop: CropConfig = CropConfig(),
                  fingers: list[str] | None = None, label_space: str = "all", feature_dtype: str = "float32",
@@ -193,22 +167,14 @@ class OnlinePredictor:
         self.object: str | None = None
         self.reset()
 
-    # -- building ----------------------------------------------------------------------------------------
     @classmethod
     def from_checkpoint(cls, ckpt: str | Path, device: str = "cpu", precision: str | None = None,
                         tracker=None, backbone=None, decision=None, fps: float = 30.0) -> "OnlinePredictor":
-        """Load a ``manipred fit`` checkpoint (``ManipulationModule`` or ``BaselineModule``).
-
-        tracker / backbone: a registered spec (name or ``{name: ..., **args}``) or a built object, instead of
-        the checkpoint's (the backbone must give the feature size the model was trained on).
-        precision: the backbone's precision ("fp32", "bf16", "bf16-autocast", "auto"; torch backbones only).
-        device: where the backbone (torch backbones) and the network run.
-        decision: a decision rule spec (``{name: stable, k: 3, threshold: 0.4}``; every parameter given) or a
-        built rule, instead of the checkpoint's tuned one.
-        """
-        from manipred.features.backbones.torch_common import resolve_device
-
+        """Load a ``manipred fit`` checkpoint (``ManipulationModule`` or ``BaselineModule``). tracker, backbone,
+        decision: a spec or a built object instead of the checkpoint's (the backbone must give the trained
+        feature size; a decision spec gives every parameter). precision: the backbone's (torch backbones)."""
         from manipred.core.io import read_checkpoint
+        from manipred.features.backbones.torch_common import resolve_device
 
         ckpt = Path(ckpt)
         raw = read_checkpoint(ckpt)
@@ -219,7 +185,8 @@ class OnlinePredictor:
         dims = raw["manipred_dims"]
         module = load_module(ckpt, raw)
 
-        tracker_obj = tracker if _is_built(tracker) else registry.build("tracker", tracker or dm.get("tracker", "camshift"))
+        tracker_obj = (tracker if _is_built(tracker)
+                       else registry.build("tracker", tracker or dm.get("tracker", "camshift")))
         if _is_built(backbone):
             if precision is not None:
                 raise ConfigError("precision given together with a built backbone object; set it on the backbone")
@@ -242,7 +209,6 @@ class OnlinePredictor:
                    label_space=dm.get("label_space", "object"), feature_dtype=dm.get("cache_dtype", "float32"),
                    decision=checkpoint_decision(ckpt, raw, decision), fps=fps, input_dim=int(dims["input_dim"]))
 
-    # -- streaming ---------------------------------------------------------------------------------------
     def reset(self, object: str | None = None) -> None:
         """Start a new sequence (tracker, recurrent state, decision rule, frame counter)."""
         self.tracker.reset()
@@ -255,9 +221,8 @@ class OnlinePredictor:
         if object is not None and self.objects and object not in self.objects:
             raise ConfigError(f"object {object!r} is not one of the model's objects ({', '.join(self.objects)})")
         self.object = object
-        n = len(self.class_names)
         if object is None or self.label_space != "object":
-            self.class_mask = np.ones(n, bool)
+            self.class_mask = np.ones(len(self.class_names), bool)
         else:
             self.class_mask = np.array([split_class(c)[0] == object for c in self.class_names])
 
@@ -333,7 +298,6 @@ class OnlinePredictor:
                   "boxes": np.stack(boxes_out).tolist()})
 
 
-# ------------------------------------------------------------------------------------------------ helpers
 def _is_built(x) -> bool:
     return x is not None and not isinstance(x, (str, dict))
 
@@ -380,14 +344,12 @@ def load_module(ckpt: Path, raw: dict):
         warnings.simplefilter("ignore")
         try:
             module = cls.load_from_checkpoint(str(ckpt), map_location="cpu", weights_only=False)
-        except Exception as e:  # noqa: BLE001
-            from manipred.core.errors import ManipredError
-
-            if isinstance(e, ManipredError) and str(e).startswith("unknown "):  # a component from a plugin
+        except ManipredError as e:
+            if str(e).startswith("unknown "):  # a component from a plugin
                 raise ConfigError(f"{ckpt}: the model needs a component that is not registered: {e}; "
                                   "load the plugin that registers it with --plugins PATH") from None
-            if isinstance(e, ManipredError):
-                raise
+            raise
+        except Exception as e:  # noqa: BLE001
             raise ConfigError(f"{ckpt}: cannot rebuild the model ({type(e).__name__}: {e})") from None
     return module.eval()
 

@@ -1,14 +1,8 @@
-"""The local page server shared by the human-study page and the annotation page: the standard library's
-``http.server`` serving one folder of plain files, bound to 127.0.0.1 by default, nothing fetched from outside.
-
-A server without an ``api`` is read-only (the study page: POST is refused). With an ``api`` object, requests
-under ``/api/`` go to ``api.handle(method, path, query, body) -> Reply``; ``ApiError(status, message)`` raised
-there becomes that status with ``{"error": message}`` (one line) as the body.
-
-Writes (POST) are accepted only from a loopback client, as ``application/json``, from a page of this server
-(``Origin``, when sent, must be this server) and with a ``Host`` header naming this machine: a web page
-elsewhere cannot post into a dataset, even by rebinding its name to 127.0.0.1.
-"""
+"""The local page server of the human study and the annotation page: ``http.server`` serving one folder of plain
+files, on 127.0.0.1 by default. With an ``api``, requests under ``/api/`` go to ``api.handle``; an ``ApiError``
+there becomes its status with ``{"error": message}``. Writes (POST) are accepted only from a loopback client, as
+JSON, from a page of this server (``Origin``) and with a ``Host`` naming this machine, so that a web page
+elsewhere cannot post into a dataset, even by rebinding its name to 127.0.0.1."""
 from __future__ import annotations
 
 import functools
@@ -20,7 +14,7 @@ import threading
 import urllib.parse
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Callable, Protocol
+from typing import Callable
 
 from manipred.core.errors import DataError
 
@@ -44,10 +38,6 @@ class ApiError(Exception):
     def __init__(self, status: int, message: str) -> None:
         super().__init__(message)
         self.status, self.message = int(status), " ".join(str(message).split())
-
-
-class Api(Protocol):
-    def handle(self, method: str, path: str, query: dict[str, str], body: bytes | None) -> Reply: ...
 
 
 def _is_loopback(addr: str) -> bool:
@@ -78,7 +68,6 @@ class PageHandler(http.server.SimpleHTTPRequestHandler):
         if failed or getattr(self.server, "log_ok", True):
             super().log_request(code, size)
 
-    # ------------------------------------------------------------------------------------------ dispatch
     def _api_path(self) -> tuple[str, dict[str, str]] | None:
         if getattr(self.server, "api", None) is None:
             return None
@@ -148,9 +137,10 @@ class PageHandler(http.server.SimpleHTTPRequestHandler):
 
 
 def make_server(folder: str | Path, port: int = 8000, host: str = "127.0.0.1", quiet: bool = False,
-                api: Api | None = None, log_ok: bool = True) -> http.server.ThreadingHTTPServer:
-    """A server for the files in ``folder`` (``port=0``: any free port; see ``server_port``). ``quiet``: log
-    nothing; ``log_ok=False``: log only failed requests."""
+                api=None, log_ok: bool = True) -> http.server.ThreadingHTTPServer:
+    """A server for the files in ``folder`` (``port=0``: any free port; see ``server_port``). ``api``: an object
+    with ``handle(method, path, query, body) -> Reply`` (None: read-only, POST refused). ``quiet``: log nothing;
+    ``log_ok=False``: log only failed requests."""
     handler = functools.partial(PageHandler, directory=str(Path(folder).resolve()))
     try:
         srv = http.server.ThreadingHTTPServer((host, int(port)), handler)

@@ -3,6 +3,8 @@
 folder, validates it with the normal loader and renames it into place (``importers.common``)."""
 from __future__ import annotations
 
+import importlib
+
 from manipred.core.errors import ConfigError
 
 KINDS = {"videos": "manipred.data.importers.videos", "features": "manipred.data.importers.features",
@@ -22,8 +24,6 @@ Each writes the dataset into a temp folder, checks it with the loader and rename
 
 
 def main(argv: list[str]) -> int:
-    import importlib
-
     if not argv or argv[0] in ("-h", "--help", "help"):
         print(USAGE)
         return 0

@@ -1,8 +1,8 @@
-"""What every importer shares: the output dataset is built in a temp folder beside ``--out``, validated
-with the normal loader, and only then renamed into place (never half-written; an existing dataset is
-replaced only with ``--force``), plus the per-file problem list and the import summary."""
+"""What every importer shares: the dataset built in a temp folder beside ``--out``, validated with the normal
+loader and only then renamed into place (never half-written), the labels CSV, the refused-input report."""
 from __future__ import annotations
 
+import csv
 import os
 import re
 import shutil
@@ -30,22 +30,30 @@ def safe_name(text: str) -> str:
     return _NAME.sub("-", str(text).strip()).strip("-") or "x"
 
 
-def check_out(out: Path, force: bool) -> None:
-    """Refuse an existing, non-empty ``out`` unless ``force`` (one line naming it)."""
-    if out.exists() and not out.is_dir():
-        raise DataError(f"{out}: exists and is not a folder (choose another --out)")
-    if out.is_dir() and any(out.iterdir()) and not force:
-        what = "a dataset" if (out / "manifest.csv").exists() or (out / "dataset.json").exists() else "not empty"
-        raise DataError(f"{out}: {'already holds a dataset' if what == 'a dataset' else 'exists and is not empty'}"
-                        f" (pass --force to replace it)")
+def read_labels(labels: Path) -> tuple[list[str], list[dict]]:
+    """A labels CSV: its header and its rows, names and cells stripped ("" where a row is short)."""
+    try:
+        with open(labels, newline="") as f:
+            reader = csv.DictReader(f)
+            header = [h.strip() for h in reader.fieldnames or []]
+            return header, [{k.strip(): (v or "").strip() for k, v in row.items() if k} for row in reader]
+    except FileNotFoundError:
+        raise DataError(f"{labels}: labels file does not exist") from None
+    except (OSError, UnicodeDecodeError) as e:
+        raise DataError(f"{labels}: cannot read ({e})") from None
 
 
 @contextmanager
 def staged(out: str | Path, force: bool) -> Iterator[Path]:
     """Yield a temp folder beside ``out``; on success it replaces ``out`` (only then is the old one
-    removed), on any error it is deleted and ``out`` is left as it was."""
+    removed), on any error it is deleted and ``out`` is left as it was. A non-empty ``out`` needs ``force``."""
     out = Path(out)
-    check_out(out, force)
+    if out.exists() and not out.is_dir():
+        raise DataError(f"{out}: exists and is not a folder (choose another --out)")
+    if out.is_dir() and any(out.iterdir()) and not force:
+        held = (out / "manifest.csv").exists() or (out / "dataset.json").exists()
+        raise DataError(f"{out}: {'already holds a dataset' if held else 'exists and is not empty'} (pass --force "
+                        f"to replace it)")
     out.parent.mkdir(parents=True, exist_ok=True)
     tmp = Path(tempfile.mkdtemp(dir=out.parent, prefix=f".{out.name}.", suffix=".tmp"))
     try:
@@ -87,29 +95,24 @@ def finish(tmp: Path, info: dict, rows: list[dict], out: str | Path | None = Non
 
 
 def refuse_or_report(bad: list[tuple[str, str]], kinds: dict[str, str], n_good: int, skip_bad: bool) -> str:
-    """Every refused input gets one line naming it. Without ``skip_bad`` any refusal stops the import
-    (nothing written): a single one is the error line itself, several are printed and counted in the
+    """Every refused input (kind, line) gets one line naming it. Without ``skip_bad`` any refusal stops the
+    import (nothing written): a single one is the error line itself, several are printed and counted in the
     error line. With ``skip_bad`` they are printed and the import goes on. Returns the counts as text."""
     counts = {k: sum(1 for kind, _ in bad if kind == k) for k in kinds}
     summary = ", ".join(f"{n} {kinds[k]}" for k, n in counts.items() if n)
-    if bad and not skip_bad:
-        if len(bad) == 1:
-            raise DataError(f"{bad[0][1]} (nothing written; --skip-bad imports the other {n_good})")
-        for _, line in bad:
-            print(line, file=sys.stderr)
-        raise DataError(f"{len(bad)} inputs refused ({summary}); nothing written; --skip-bad imports the "
-                        f"other {n_good}")
+    if len(bad) == 1 and not skip_bad:
+        raise DataError(f"{bad[0][1]} (nothing written; --skip-bad imports the other {n_good})")
     for _, line in bad:
         print(line, file=sys.stderr)
+    if bad and not skip_bad:
+        raise DataError(f"{len(bad)} inputs refused ({summary}); nothing written; --skip-bad imports the "
+                        f"other {n_good}")
     return summary
 
 
-def declared_actions(rows: list[dict], order: dict[str, list[str]] | None = None) -> dict[str, list[str]]:
-    """objects -> actions found in ``rows``, sorted (stable whatever the file order), or ``order`` first."""
+def declared_actions(rows: list[dict]) -> dict[str, list[str]]:
+    """objects -> actions found in ``rows``, sorted (stable whatever the file order)."""
     found: dict[str, set[str]] = {}
     for r in rows:
         found.setdefault(r["object"], set()).add(r["action"])
-    if order:
-        return {o: [a for a in order[o] if a in found.get(o, ())] + sorted(found.get(o, set()) - set(order[o]))
-                for o in order if o in found}
     return {o: sorted(found[o]) for o in sorted(found)}

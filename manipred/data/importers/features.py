@@ -1,29 +1,19 @@
-"""``manipred import features DIR --labels labels.csv --out ROOT``: precomputed per-frame features.
-
-``labels.csv`` has one row per sequence: ``file`` (relative to DIR: ``.npy``, ``.npz`` or ``.mat``),
-optionally ``index`` (which sequence of a file that holds several), and any manifest column (``seq_id``,
-``subject``, ``object``, ``action``, ``touch_frame``, ``split``, ``fps``, ``n_frames`` to be checked).
-
-* ``.npy``: one T × D array. ``.npz``: ``index`` is the key (may be left empty if the file has one array).
-* ``.mat`` (MATLAB v5 through scipy, v7.3/HDF5 through h5py): the variable ``--variable`` (default: the
-  only one in the file) is a T × D matrix, a cell array of T × D matrices (``index`` = 0-based position in
-  MATLAB's column-major order), a struct array whose field ``--field`` holds the matrix (``index`` =
-  position), or a scalar struct whose fields are the matrices (``index`` = field name).
-
-Every array must be 2-D (T ≥ 2 frames × D), real numeric, finite, with the same D for all sequences;
-each problem is one line naming the file, index and what was expected. Features are written as float32
-``.npy`` files under ``ROOT/features/``; ``dataset.json`` declares the objects and actions found, sorted.
+"""``manipred import features DIR --labels labels.csv --out ROOT``: precomputed T × D features from ``.npy``,
+``.npz`` (``index``: the key) or ``.mat`` files (v5 via scipy, v7.3 via h5py; ``index``: the position in a cell
+or struct array, in MATLAB's column-major order, or a field of a scalar struct). Each array is checked (2-D,
+T ≥ 2, real, finite, one D for all) and written as float32 ``.npy`` under ``ROOT/features/`` (docs/DATA.md).
 """
 from __future__ import annotations
 
-import csv
 from pathlib import Path
 
+import h5py
 import numpy as np
 
 from manipred.data.manifest import COLUMNS
 from manipred.core.errors import ConfigError, DataError
-from manipred.data.importers.common import declared_actions, finish, refuse_or_report, safe_name, staged
+from manipred.data.importers.common import (declared_actions, finish, parser, read_labels, refuse_or_report,
+                                            safe_name, staged)
 from manipred.core.io import save_npy
 
 KINDS = {"file": "unreadable file", "array": "bad array", "labels": "bad labels row", "duplicate": "duplicate id"}
@@ -34,8 +24,6 @@ class MatFile:
 
     def __init__(self, path: Path, variable: str | None, field: str | None) -> None:
         self.path, self.field = path, field
-        import h5py
-
         self.h5 = h5py.is_hdf5(str(path))
         self.items = self._load_h5(variable) if self.h5 else self._load_v5(variable)
 
@@ -72,8 +60,6 @@ class MatFile:
         return {0: v}
 
     def _load_h5(self, variable: str | None) -> dict:
-        import h5py
-
         try:
             f = h5py.File(str(self.path), "r")
         except OSError as e:
@@ -242,15 +228,7 @@ def import_features(folder: str | Path, labels: str | Path, out: str | Path, var
 
 
 def _read_labels(labels: Path) -> list[dict]:
-    try:
-        with open(labels, newline="") as f:
-            reader = csv.DictReader(f)
-            header = [h.strip() for h in reader.fieldnames or []]
-            table = [{k.strip(): (v or "").strip() for k, v in row.items() if k} for row in reader]
-    except FileNotFoundError:
-        raise DataError(f"{labels}: labels file does not exist") from None
-    except (OSError, UnicodeDecodeError) as e:
-        raise DataError(f"{labels}: cannot read ({e})") from None
+    header, table = read_labels(labels)
     if "file" not in header:
         raise DataError(f"{labels}: needs a 'file' column (feature file relative to the folder)")
     unknown = [h for h in header if h not in (*COLUMNS, "file", "index")]
@@ -263,8 +241,6 @@ def _read_labels(labels: Path) -> list[dict]:
 
 
 def main(argv: list[str]) -> int:
-    from manipred.data.importers.common import parser
-
     p = parser("features", "Import precomputed T×D features (.npy, .npz, .mat v5/v7.3) with a labels CSV.")
     p.add_argument("folder", help="folder holding the feature files")
     p.add_argument("--labels", required=True, help="CSV: file, [index], manifest columns (object, action, ...)")

@@ -1,12 +1,7 @@
-"""``manipred import ts TRAIN.ts TEST.ts --out ROOT``: a UCR/UEA time-series classification pair (the
-``.ts`` format of sktime and aeon) as a features-only dataset with ``split: predefined``.
-
-Each case becomes one sequence whose per-frame features are its dimensions (T × D float32 ``.npy``);
-its class label becomes the action of one object (``--object``, default the ``@problemName``), declared in
-``@classLabel`` order. The format has no subjects and no touching point: ``subject`` is ``--subject``
-(default ``unknown``) and ``touch_frame`` is empty, so touch-aligned metrics are left out and say so.
-Supported: univariate and multivariate, equal or unequal length (all dimensions of one case the same
-length), no timestamps, no missing values (each refused with the line it is on).
+"""``manipred import ts TRAIN.ts TEST.ts --out ROOT``: a UCR/UEA classification pair (the ``.ts`` format of
+sktime and aeon) as a features-only dataset with ``split: predefined``: one T × D sequence per case, its class
+the action of one object (``--object``, default the ``@problemName``). The format has no subjects and no touching
+point. Timestamps and missing values are refused with the line they are on.
 """
 from __future__ import annotations
 
@@ -16,7 +11,7 @@ from pathlib import Path
 import numpy as np
 
 from manipred.core.errors import DataError
-from manipred.data.importers.common import finish, safe_name, staged
+from manipred.data.importers.common import finish, parser, safe_name, staged
 from manipred.core.io import save_npy
 
 
@@ -27,9 +22,6 @@ class TsFile:
     labels: list[str] = field(default_factory=list)
     series: list[np.ndarray] = field(default_factory=list)  # T × D each
     targets: list[str] = field(default_factory=list)
-
-
-_BOOL = {"true": True, "false": False}
 
 
 def read_ts(path: str | Path) -> TsFile:
@@ -59,11 +51,11 @@ def read_ts(path: str | Path) -> TsFile:
                 _check_header(path, tags)
                 continue
             if key == "classlabel":
-                parts = value.split()
-                if not parts or parts[0].lower() not in _BOOL:
+                flag, *labels = value.split() or [""]
+                if flag.lower() not in ("true", "false"):
                     raise DataError(f"{where}: @classLabel must be 'true LABEL ...' or 'false'")
-                if _BOOL[parts[0].lower()]:
-                    ts.labels = parts[1:]
+                if flag.lower() == "true":
+                    ts.labels = labels
                     if not ts.labels:
                         raise DataError(f"{where}: @classLabel true but no labels listed")
                     if len(set(ts.labels)) != len(ts.labels):
@@ -89,13 +81,13 @@ def read_ts(path: str | Path) -> TsFile:
 
 
 def _check_header(path: Path, tags: dict[str, str]) -> None:
-    if _BOOL.get(tags.get("timestamps", "false").lower()):
+    if tags.get("timestamps", "").lower() == "true":
         raise DataError(f"{path}: @timeStamps true is not supported (give values only, one per frame)")
-    if "targetlabel" in tags and _BOOL.get(tags["targetlabel"].split()[0].lower() if tags["targetlabel"] else ""):
+    if tags.get("targetlabel", "").lower().split()[:1] == ["true"]:
         raise DataError(f"{path}: @targetLabel (regression) is not supported; needs @classLabel true LABEL ...")
-    cl = tags.get("classlabel", "").split()
-    if not cl or cl[0].lower() != "true":
-        raise DataError(f"{path}: needs '@classLabel true LABEL ...' before @data (unlabelled data cannot be trained on)")
+    if tags.get("classlabel", "").lower().split()[:1] != ["true"]:
+        raise DataError(f"{path}: needs '@classLabel true LABEL ...' before @data (unlabelled data cannot be "
+                        f"trained on)")
 
 
 def _parse_case(line: str, where: str) -> tuple[list[np.ndarray], str]:
@@ -108,9 +100,9 @@ def _parse_case(line: str, where: str) -> tuple[list[np.ndarray], str]:
         try:
             v = np.array([float(x) for x in f.split(",")], dtype=np.float64)
         except ValueError:
-            bad = next(x for x in f.split(",") if not _is_float(x))
-            raise DataError(f"{where}: dimension {d + 1}: {bad.strip()!r} is not a number"
-                            f"{' (missing values are not supported: fill them first)' if bad.strip() == '?' else ''}") from None
+            bad = next(x for x in f.split(",") if not _is_float(x)).strip()
+            hint = " (missing values are not supported: fill them first)" if bad == "?" else ""
+            raise DataError(f"{where}: dimension {d + 1}: {bad!r} is not a number{hint}") from None
         if not np.isfinite(v).all():
             raise DataError(f"{where}: dimension {d + 1}: NaN or inf value (missing values are not supported: "
                             f"fill them first)")
@@ -154,13 +146,12 @@ def import_ts(train: str | Path, test: str | Path, out: str | Path, object_name:
                              "features": f"features/{sid}.npy", "split": split})
         finish(tmp, {"name": a.problem or obj, "source": {"format": "ts", "train": str(train), "test": str(test)},
                      "actions": {obj: actions}}, rows, out)
+    lengths = [len(x) for x in a.series + b.series]
     return {"train": len(a.series), "test": len(b.series), "classes": len(actions), "dims": d_a,
-            "object": obj, "lengths": (min(len(x) for x in a.series + b.series), max(len(x) for x in a.series + b.series))}
+            "object": obj, "lengths": (min(lengths), max(lengths))}
 
 
 def main(argv: list[str]) -> int:
-    from manipred.data.importers.common import parser
-
     p = parser("ts", "Import a UCR/UEA .ts train/test pair as a features-only dataset (split: predefined).")
     p.add_argument("train", help="the training .ts file")
     p.add_argument("test", help="the test .ts file")

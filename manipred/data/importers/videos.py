@@ -1,22 +1,10 @@
-"""``manipred import videos DIR --out ROOT``: a folder of clips as a dataset.
-
-Labels come from the file names (``--pattern "{subject}_{object}_{action}_{rep}.mp4"``; fields
-``subject object action rep split touch_frame seq_id``, ``{*}`` matches anything; ``/`` in the pattern
-matches sub-folders) or from a CSV (``--labels labels.csv``: a ``video`` column with the path relative to
-DIR plus any manifest column). Every video is probed by decoding it once: the frame count is the number
-of frames that decode, the rate is the container's, and the frame timestamps are checked for a variable
-frame rate (reported; the rate written is then the mean one). ``dataset.json`` declares the objects and
-actions found, sorted. Videos are linked (absolute symbolic links) or copied (``--copy``) into
-``ROOT/videos/``; box files (``--boxes DIR``, one CSV per video named like it) are converted to the
-manifest's box format (``manipred.data.boxes``).
-
-Bad files -- unreadable videos, names that do not match the pattern, duplicate ids, labels rows naming no
-file -- each give one line naming the file. Then nothing is written and the exit status is 2, unless
-``--skip-bad`` imports the others; the summary counts them either way.
+"""``manipred import videos DIR --out ROOT``: a folder of clips as a dataset, labelled from the file names
+(``--pattern``) or a CSV (``--labels``). Each video is decoded once (``n_frames`` is what decodes; a variable
+frame rate is reported and its mean written), then linked or copied into ``ROOT/videos/``; box files from other
+tools are converted (``manipred.data.boxes``). Options and refusals: docs/DATA.md.
 """
 from __future__ import annotations
 
-import csv
 import re
 import shutil
 import sys
@@ -30,7 +18,8 @@ from manipred.data.boxes import BOX_FORMATS, convert_box_file
 from manipred.data.manifest import COLUMNS
 from manipred.data.video import _open_capture
 from manipred.core.errors import ConfigError, DataError
-from manipred.data.importers.common import declared_actions, finish, refuse_or_report, safe_name, staged
+from manipred.data.importers.common import (declared_actions, finish, parser, read_labels, refuse_or_report,
+                                            safe_name, staged)
 
 VIDEO_EXTS = (".mp4", ".avi", ".mov", ".mkv", ".webm", ".m4v", ".mpg", ".mpeg", ".wmv")
 FIELDS = ("subject", "object", "action", "rep", "split", "touch_frame", "seq_id")
@@ -70,11 +59,9 @@ def rate_of(times_ms: list[float], container_fps: float, tol: float = 0.2) -> tu
     """(frames per second, variable-frame-rate description or "") from per-frame timestamps."""
     t = np.sort(np.asarray(times_ms, dtype=np.float64))
     ok = np.isfinite(container_fps) and 0.1 < container_fps < 1000
-    if t.size < 3 or not np.isfinite(t).all() or t[-1] <= t[0]:
-        return (float(container_fps) if ok else 30.0), ""
     d = np.diff(t)
-    med = float(np.median(d))
-    if med <= 0:
+    med = float(np.median(d)) if t.size >= 3 else 0.0
+    if med <= 0 or not np.isfinite(t).all() or t[-1] <= t[0]:
         return (float(container_fps) if ok else 30.0), ""
     off = np.abs(d - med) > tol * med
     mean_rate = 1000.0 * (t.size - 1) / (t[-1] - t[0])
@@ -132,13 +119,7 @@ def _from_pattern(folder: Path, pattern: str, bad: list[tuple[str, str]]) -> lis
 
 
 def _from_labels(folder: Path, labels: Path, bad: list[tuple[str, str]]) -> list[dict]:
-    try:
-        with open(labels, newline="") as f:
-            reader = csv.DictReader(f)
-            header = [h.strip() for h in reader.fieldnames or []]
-            table = list(reader)
-    except (OSError, UnicodeDecodeError) as e:
-        raise DataError(f"{labels}: cannot read ({e})") from None
+    header, table = read_labels(labels)
     col = "video" if "video" in header else "file" if "file" in header else None
     if col is None:
         raise DataError(f"{labels}: needs a 'video' column (file paths relative to {folder})")
@@ -146,8 +127,7 @@ def _from_labels(folder: Path, labels: Path, bad: list[tuple[str, str]]) -> list
     if unknown:
         raise DataError(f"{labels}: unknown column(s) {', '.join(unknown)} (known: video, {', '.join(COLUMNS)})")
     rows = []
-    for i, raw in enumerate(table, start=1):
-        r = {k.strip(): (v or "").strip() for k, v in raw.items() if k}
+    for i, r in enumerate(table, start=1):
         rel = r.pop(col)
         r.pop("video", None)
         missing = [k for k in ("object", "action") if not r.get(k)]
@@ -207,22 +187,12 @@ def import_videos(folder: str | Path, out: str | Path, pattern: str | None = Non
     with staged(out, force) as tmp:
         for r in rows:
             src, rel, pr = r.pop("_src"), r.pop("_rel"), r.pop("_probe")
-            dst = tmp / "videos" / rel
-            dst.parent.mkdir(parents=True, exist_ok=True)
-            if copy:
-                shutil.copy2(src, dst)
-            else:
-                dst.symlink_to(src.resolve())
+            _bring(src, tmp / "videos" / rel, copy)
             r["video"] = f"videos/{rel}"
             if r.get("forces"):  # a labels column, relative to the folder: brought along like the video
-                fdst = tmp / "forces" / Path(r["forces"]).name
-                fdst.parent.mkdir(parents=True, exist_ok=True)
-                if copy:
-                    shutil.copy2(folder / r["forces"], fdst)
-                else:
-                    fdst.symlink_to((folder / r["forces"]).resolve())
-                r["forces"] = f"forces/{fdst.name}"
-            bsrc = _box_source(r, folder, boxes, src, rel)
+                _bring(folder / r["forces"], tmp / "forces" / Path(r["forces"]).name, copy)
+                r["forces"] = f"forces/{Path(r['forces']).name}"
+            bsrc = _box_source(r, folder, boxes, rel)
             if bsrc is not None:
                 rb = f"boxes/{Path(rel).with_suffix('.csv').as_posix()}"
                 convert_box_file(bsrc, tmp / rb, pr.n_frames, box_format, box_normalised, pr.width, pr.height)
@@ -239,26 +209,29 @@ def import_videos(folder: str | Path, out: str | Path, pattern: str | None = Non
     return s
 
 
-def _box_source(r: dict, folder: Path, boxes: str | None, src: Path, rel: str) -> Path | None:
+def _bring(src: Path, dst: Path, copy: bool) -> None:
+    """Copy ``src`` to ``dst``, or link it there (absolute link)."""
+    dst.parent.mkdir(parents=True, exist_ok=True)
+    if copy:
+        shutil.copy2(src, dst)
+    else:
+        dst.symlink_to(src.resolve())
+
+
+def _box_source(r: dict, folder: Path, boxes: str | None, rel: str) -> Path | None:
+    """The labels row's box file, else the one named like the video in ``--boxes`` (.csv or .txt), if any."""
     if r.get("boxes"):
         return folder / r.pop("boxes")
-    if boxes is None:
-        return None
-    for ext in (".csv", ".txt"):
-        p = Path(boxes) / Path(rel).with_suffix(ext)
-        if p.is_file():
-            return p
-    return None
+    found = [Path(boxes) / Path(rel).with_suffix(ext) for ext in (".csv", ".txt")] if boxes is not None else []
+    return next((p for p in found if p.is_file()), None)
 
 
 def main(argv: list[str]) -> int:
-    from manipred.data.importers.common import parser
-
     p = parser("videos", "Import a folder of clips: probe each, write dataset.json + manifest.csv, link or copy.")
     p.add_argument("folder", help="folder of video files (searched recursively)")
     p.add_argument("--out", required=True, help="dataset root to write")
     p.add_argument("--pattern", default=None, help='file names, e.g. "{subject}_{object}_{action}_{rep}.mp4"')
-    p.add_argument("--labels", default=None, help="CSV: a video column (path relative to the folder) + manifest columns")
+    p.add_argument("--labels", default=None, help="CSV: a video column (path relative to the folder), manifest columns")
     p.add_argument("--copy", action="store_true", help="copy the videos (default: symbolic links)")
     p.add_argument("--boxes", default=None, help="folder of box files, one per video with its name (.csv/.txt)")
     p.add_argument("--box-format", default="xyxy", help=f"box columns: {', '.join(BOX_FORMATS)}")

@@ -151,16 +151,12 @@ class Motion:
         self.stream = np.zeros(n, bool)
 
 
-def _strokes(m, tau, u, p, f0, amp, w, base=0.3, spike_gain=0.7, lift=0.0):
+def _strokes(m, tau, u, p, f0, amp, w, base=0.3, spike_gain=0.7):
     f = f0 * p["tempo"]
     act = window(u, 0.04, 0.96, 0.08)
     h, spike = impacts(tau, f, 0.025 + 0.01 * p["jit"])
-    m.d[:, 1] += -amp * p["A"] * h * act - lift * window(u, 0.0, 1.0, 0.1)
+    m.d[:, 1] += -amp * p["A"] * h * act
     m.force[:] = np.outer(base + 0.12 * h * act + spike_gain * spike * act, w)
-
-
-def _lift_return(u, a=0.05, b=0.95, r=0.25):
-    return window(u, a, b, r)
 
 
 def motion(obj: str, action: str, tau: np.ndarray, T: float, p: dict) -> Motion:
@@ -185,7 +181,7 @@ def motion(obj: str, action: str, tau: np.ndarray, T: float, p: dict) -> Motion:
         carry = None
 
     if key == ("cup", "drink"):
-        E = _lift_return(u, 0.03, 0.97, 0.3)
+        E = window(u, 0.03, 0.97, 0.3)
         tilt = window(u, 0.25, 0.8, 0.2)
         m.d += np.c_[0.8 * A * E, -2.4 * A * E]
         m.rot += 58 * tilt
@@ -209,7 +205,7 @@ def motion(obj: str, action: str, tau: np.ndarray, T: float, p: dict) -> Motion:
         m.d += np.c_[dx * A * s, -0.8 * A * arc]
         m.force[:] = np.outer(0.26 + 0.14 * arc, W4(0.7, 0.85, 0.9, 1.0))
     elif key == ("cup", "pour"):
-        E = _lift_return(u, 0.03, 0.97, 0.25)
+        E = window(u, 0.03, 0.97, 0.25)
         tilt = window(u, 0.18, 0.86, 0.22)
         m.d += np.c_[-0.35 * A * E, -1.0 * A * E]
         m.rot += -95 * tilt
@@ -267,10 +263,7 @@ def motion(obj: str, action: str, tau: np.ndarray, T: float, p: dict) -> Motion:
         m.rot += 4 * s * E
         m.force[:] = np.outer(0.15 + 0.55 * ((0.5 + 0.5 * s) ** 2) * E, W4(0.5, 0.7, 1.0, 0.35))
     elif action == "eat":
-        if obj == "spoon":
-            dip = window(u, 0.0, 0.3, 0.12)
-        else:
-            dip = window(u, 0.0, 0.22, 0.08)
+        dip = window(u, 0.0, 0.3, 0.12) if obj == "spoon" else window(u, 0.0, 0.22, 0.08)
         rise = minjerk((u - 0.3) / 0.45)
         m.d += np.c_[0.0 * u, 0.35 * A * dip] + np.outer(rise, p["mouth"] - p["target"])
         m.rot += -25 * smoothstep((u - 0.2) / 0.2) * (1 - 0.5 * rise)

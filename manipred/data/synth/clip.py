@@ -3,6 +3,7 @@ forces, and the rendered frames with their ground-truth hand boxes."""
 from __future__ import annotations
 
 import math
+from dataclasses import replace
 
 import numpy as np
 
@@ -65,7 +66,7 @@ class Clip:
         W, H = cfg["width"], cfg["height"]
         self.S = S = min(W / 320.0, H / 240.0)
         sub = self.sub = subject_style(seed, spec.subject)
-        rng = self.rng = seeded_rng(seed, spec.seq_id, 1)
+        rng = seeded_rng(seed, spec.seq_id, 1)
         habit = seeded_rng(seed, f"habit:{spec.subject}:{spec.object}:{spec.action}", 0)  # the subject's way
         obj, action = spec.object, spec.action
         d = A.ACTION_DEFS[(obj, action)]
@@ -89,7 +90,6 @@ class Clip:
         # contact pose: wrist so that the grip lands on the anchor
         yaw_x = d.yaw + habit.uniform(-9, 9) + rng.uniform(-5, 5)
         roll_x = habit.uniform(-10, 10) + rng.uniform(-5, 5)
-        self.grasp = g
         contact = _pose(g, sub, yaw_x, roll_x, 0.0, (0.0, 0.0))
         gp = _grip_point(R.hand_geometry(contact, P, sub.palm_w, sub.finger_l), g.grip)
         anchor = self.obj_pos0 + _rot(np.array(d.anchor, float) * So, self.obj_angle0)
@@ -172,11 +172,9 @@ class Clip:
             else:
                 grip = self.anchor + m.d[i] * P
                 rot = float(m.rot[i])
-                c = self.contact
-                pose = R.HandPose(wrist=grip + _rot(rel_w, rot), yaw=c.yaw + rot, roll=c.roll, pitch=c.pitch,
-                                  flex=np.clip(c.flex + grip_add[i], 0, 1), thumb_flex=min(1.0, c.thumb_flex +
-                                                                                            grip_add[i]),
-                                  thumb_abd=c.thumb_abd, thumb_opp=c.thumb_opp, spread=c.spread)
+                c, add = self.contact, grip_add[i]
+                pose = replace(c, wrist=grip + _rot(rel_w, rot), yaw=c.yaw + rot, flex=np.clip(c.flex + add, 0, 1),
+                               thumb_flex=min(1.0, c.thumb_flex + add))
                 sy = (1 - float(m.squeeze[i])) * math.cos(math.pi * float(m.flip[i]))
                 if self.attached:
                     opose = R.ObjPose(grip + _rot(rel_o, rot), self.obj_angle0 + rot, 1 + 0.1 * float(m.squeeze[i]),

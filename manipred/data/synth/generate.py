@@ -1,6 +1,5 @@
-"""Render and write a synthetic dataset: the clips' files, the manifest and dataset.json (resumable, atomic).
-
-See :mod:`manipred.data.synth` for the layout written."""
+"""Render and write a synthetic dataset: the clips' files, the manifest and dataset.json (resumable, atomic;
+the layout is in docs/SYNTH.md)."""
 from __future__ import annotations
 
 import json
@@ -21,25 +20,13 @@ from manipred.core.errors import ConfigError
 from manipred.core.io import write_json, write_text
 from manipred.data.synth.clip import Clip
 from manipred.data.synth.plan import ClipSpec, plan_clips, seeded_rng
-from manipred.data.synth.presets import DEFAULTS, OVERRIDES_DOC, VERSION, resolve
+from manipred.data.synth.presets import DEFAULTS, VERSION, resolve
 
 
 def _csv(header: list[str], data: np.ndarray, fmt: str) -> str:
     lines = [",".join(header)]
     lines += [",".join(fmt % v for v in row) for row in data]
     return "\n".join(lines) + "\n"
-
-
-def chmod_default(path: Path) -> None:
-    """Give ``path`` the mode a plain new file gets (0o666 less the umask): temp files are created 0o600."""
-    m = os.umask(0)
-    os.umask(m)
-    os.chmod(path, 0o666 & ~m)
-
-
-def _write(path: Path, text: str) -> None:
-    write_text(path, text)
-    chmod_default(path)
 
 
 def clip_files(spec: ClipSpec, cfg: dict) -> dict[str, str]:
@@ -76,11 +63,10 @@ def render_clip(root: Path, spec: ClipSpec, cfg: dict, seed: int) -> str:
     root = Path(root)
     files = clip_files(spec, cfg)
     clip = Clip(spec, cfg, seed)
-    W, H = cfg["width"], cfg["height"]
     vpath = root / files["video"]
     vpath.parent.mkdir(parents=True, exist_ok=True)
     tmp = vpath.parent / f".{spec.seq_id}.{os.getpid()}.tmp.mp4"
-    writer = cv2.VideoWriter(str(tmp), cv2.VideoWriter_fourcc(*"mp4v"), cfg["fps"], (W, H))
+    writer = cv2.VideoWriter(str(tmp), cv2.VideoWriter_fourcc(*"mp4v"), cfg["fps"], (cfg["width"], cfg["height"]))
     if not writer.isOpened():
         raise RuntimeError(f"{tmp}: cv2.VideoWriter (mp4v) could not be opened")
     boxes = []
@@ -94,13 +80,13 @@ def render_clip(root: Path, spec: ClipSpec, cfg: dict, seed: int) -> str:
         cap.release()
         if count != spec.n_frames:
             raise RuntimeError(f"{tmp}: wrote {spec.n_frames} frames but reads back {count}")
-        _write(root / files["boxes"], _csv(["x0", "y0", "x1", "y1"], np.array(boxes), "%.1f"))
+        write_text(root / files["boxes"], _csv(["x0", "y0", "x1", "y1"], np.array(boxes), "%.1f"))
         if cfg["unit"] == "volt":
             times, volts = glove_log(clip, cfg)
-            _write(root / files["forces"], _csv(["time", *FINGERS], np.c_[times, volts], "%.6g"))
-            _write(root / files["forces_true"], _csv(list(FINGERS), clip.forces, "%.4f"))
+            write_text(root / files["forces"], _csv(["time", *FINGERS], np.c_[times, volts], "%.6g"))
+            write_text(root / files["forces_true"], _csv(list(FINGERS), clip.forces, "%.4f"))
         else:
-            _write(root / files["forces"], _csv(list(FINGERS), clip.forces, "%.4f"))
+            write_text(root / files["forces"], _csv(list(FINGERS), clip.forces, "%.4f"))
         os.replace(tmp, vpath)
     finally:
         if tmp.exists():
@@ -145,13 +131,12 @@ class SynthRun:
 
 def generate(preset: str = "quickstart", out: str | Path | None = None, seed: int = 0, progress: bool = True,
              **overrides) -> Path:
-    """Render a synthetic dataset under ``out`` (default ``data/synth-<preset>``) and return ``out``
-    (:func:`run` also says what was rendered and what was skipped).
+    """Render a synthetic dataset under ``out`` (default ``data/synth-<preset>``) and return ``out``.
 
     Resumable: clips whose files are all present are not re-rendered; ``dataset.json`` and ``manifest.csv``
     are written last (atomically). Reusing an ``out`` generated with other settings raises ``ConfigError``.
     Deterministic: the same preset, overrides and seed give byte-identical manifest, forces and boxes.
-
+    ``overrides`` are the keys of ``presets.DEFAULTS`` and ``PRESETS`` (docs/SYNTH.md says what each does).
     """
     return run(preset, out, seed, progress, **overrides).root
 
@@ -200,11 +185,6 @@ def run(preset: str = "quickstart", out: str | Path | None = None, seed: int = 0
             bar.update(1)
     bar.close()
     write_dataset(root, dataset_info(cfg, seed), [_row(s, cfg) for s in specs])
-    for name in ("synth.json", "dataset.json", "manifest.csv"):
-        chmod_default(root / name)
     done = set(rendered)
     return SynthRun(root=root, rendered=sorted(rendered), skipped=len(specs) - len(todo),
                     frames=sum(s.n_frames for s in specs if s.seq_id in done))
-
-
-generate.__doc__ += "\n    " + OVERRIDES_DOC.replace("\n", "\n    ")

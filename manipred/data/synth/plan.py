@@ -9,7 +9,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from manipred.data.synth import render as R
-from manipred.data.synth.presets import OVERRIDES_DOC, resolve
+from manipred.data.synth.presets import resolve
 
 # table tops (BGR): grey, blue-grey, dark wood, green felt, white, light wood, slate
 TABLES = [(165, 168, 170), (150, 128, 105), (45, 65, 95), (70, 120, 70), (212, 214, 210), (120, 160, 190),
@@ -76,7 +76,7 @@ def subject_style(seed: int, subject: str) -> Subject:
 
 
 def plan(preset: str = "quickstart", seed: int = 0, **overrides) -> list[ClipSpec]:
-    """The clips a preset defines (cheap: nothing is rendered)."""
+    """The clips a preset with ``overrides`` (as for ``generate``) defines (cheap: nothing is rendered)."""
     return plan_clips(resolve(preset, **overrides), seed)
 
 
@@ -96,7 +96,3 @@ def plan_clips(cfg: dict, seed: int) -> list[ClipSpec]:
                     off = round(float(r.uniform(0.2, 0.6)), 4) if cfg["unit"] == "volt" else 0.0
                     out.append(ClipSpec(sid, subject, obj, action, rep, n, touch, off))
     return out
-
-
-
-plan.__doc__ += "\n    " + OVERRIDES_DOC.replace("\n", "\n    ")

@@ -21,23 +21,6 @@ PRESETS: dict[str, dict] = {
 }
 DEFAULTS = dict(actions=None, rate_hz=240.0, mains_hz=50.0, v_in=5.0, c1=1.6, c2=0.05, volt_noise=0.004,
                 hum=0.06, workers=2)
-OVERRIDES_DOC = """overrides (keyword arguments of generate / plan):
-    name         dataset name in dataset.json
-    vocabulary   "mad" or "haf": the object -> actions table
-    objects      list of objects to keep (None: all of the vocabulary)
-    actions      {object: [actions]} explicit table (overrides vocabulary/objects)
-    subjects     number of subjects (s01, s02, ...) or a list of subject names
-    reps         repetitions per subject × action
-    width,height frame size in px (content scales with min(width/320, height/240))
-    fps          video frame rate
-    frames       (lo, hi) inclusive range of clip lengths in frames (touch point at ~30-50% of the clip)
-    unit         "newton" (per-frame forces) or "volt" (raw glove log at rate_hz)
-    rate_hz      glove sample rate for unit="volt" (default 240)
-    mains_hz     mains hum frequency on the raw volts (50 or 60)
-    v_in,c1,c2   glove constants (F = 4.448 (c1 V/(v_in - V) - c2))
-    volt_noise   sensor noise std in volts;  hum: mains hum amplitude in volts
-    workers      processes rendering clips (default 2; 1 = in-process)"""
-
 
 
 def resolve(preset: str = "quickstart", **overrides) -> dict:
@@ -91,4 +74,3 @@ def resolve(preset: str = "quickstart", **overrides) -> dict:
         raise ConfigError("fps must be > 0 and rate_hz > 2 × fps")
     cfg.pop("objects", None)
     return cfg
-

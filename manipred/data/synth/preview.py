@@ -9,21 +9,6 @@ import numpy as np
 from manipred.data.manifest import load_dataset, read_boxes
 from manipred.core.errors import ConfigError
 from manipred.core.io import atomic_path
-from manipred.data.synth.generate import chmod_default
-
-
-def _read_frames(path: Path, want: list[int]) -> dict[int, np.ndarray]:
-    cap = cv2.VideoCapture(str(path))
-    out, i, last = {}, 0, max(want)
-    while i <= last:
-        ok, fr = cap.read()
-        if not ok:
-            break
-        if i in want:
-            out[i] = fr
-        i += 1
-    cap.release()
-    return out
 
 
 def preview(root: str | Path, out_png: str | Path, per_row: int = 5, cell_width: int = 160,
@@ -50,10 +35,12 @@ def preview(root: str | Path, out_png: str | Path, per_row: int = 5, cell_width:
         idx = [int(round(t * (j + 1) / (k_pre + 1) * 0.92)) for j in range(k_pre)] + [t]
         k_post = per_row - len(idx)
         idx += [int(round(t + (n - 1 - t) * (j + 1) / k_post)) for j in range(k_post)]
-        frames = _read_frames(rec.video, idx)
-        bx = None
-        if boxes and rec.boxes is not None:
-            bx = read_boxes(rec)
+        cap = cv2.VideoCapture(str(rec.video))  # a missing or damaged video shows as black cells
+        frames: dict[int, np.ndarray] = {}
+        while len(frames) <= max(idx) and (fr := cap.read()[1]) is not None:
+            frames[len(frames)] = fr
+        cap.release()
+        bx = read_boxes(rec) if boxes and rec.boxes is not None else None
         cells = []
         for j in idx:
             fr = frames.get(j)
@@ -87,5 +74,4 @@ def preview(root: str | Path, out_png: str | Path, per_row: int = 5, cell_width:
     with atomic_path(out_png, suffix=".png") as tmp:
         ok, buf = cv2.imencode(".png", sheet, [cv2.IMWRITE_PNG_COMPRESSION, 9])
         tmp.write_bytes(buf.tobytes())
-    chmod_default(out_png)
     return out_png

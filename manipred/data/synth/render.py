@@ -9,6 +9,7 @@ z the palm normal (the side fingers curl to).
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import cache
 
 import cv2
 import numpy as np
@@ -67,9 +68,6 @@ def hand_geometry(pose: HandPose, P: float, palm_w: float = 1.0, finger_l: float
     """Projected parts: list of (depth, name, points px (k,2), radii px (k,)); palm is a polygon."""
     R = rotation(pose.yaw, pose.roll, pose.pitch)
     parts = []
-    palm3 = np.zeros((len(PALM), 3))
-    palm3[:, 0] = PALM[:, 0]
-    palm3[:, 1] = PALM[:, 1] * palm_w
     for i in range(4):
         s = np.radians(FINGER_SPLAY[i] * pose.spread)
         d = np.array([np.cos(s), np.sin(s), 0.0])
@@ -86,9 +84,8 @@ def hand_geometry(pose: HandPose, P: float, palm_w: float = 1.0, finger_l: float
     tb = np.array([0.16, 0.36 * palm_w, 0.04])
     tpts = _chain(tb, d, b, THUMB_SEG * finger_l, pose.thumb_flex * THUMB_MAX)
     parts.append(("thumb", tpts, np.array([0.15, 0.13, 0.12, 0.115])))
-    out = []
-    pal = palm3 @ R.T
-    out.append((float(pal[:, 2].mean()), "palm", pose.wrist + P * pal[:, :2], None))
+    pal = np.c_[PALM[:, 0], PALM[:, 1] * palm_w, np.zeros(len(PALM))] @ R.T
+    out = [(float(pal[:, 2].mean()), "palm", pose.wrist + P * pal[:, :2], None)]
     for name, pts, rad in parts:
         q = pts @ R.T
         out.append((float(q[1:, 2].mean()), name, pose.wrist + P * q[:, :2], P * rad))
@@ -96,15 +93,11 @@ def hand_geometry(pose: HandPose, P: float, palm_w: float = 1.0, finger_l: float
 
 
 def hand_box(geom, W: int, H: int) -> np.ndarray:
-    pts, rads = [], []
-    for _, name, p, r in geom:
-        pts.append(p)
-        rads.append(np.zeros(len(p)) if r is None else r)
-    p = np.concatenate(pts)
-    r = np.concatenate(rads)[:, None]
-    lo = (p - r).min(0)
-    hi = (p + r).max(0)
-    return np.minimum(np.maximum(np.r_[lo, hi], 0.0), np.array([W - 1, H - 1, W - 1, H - 1], float))
+    """The box around every part's points and radii, clipped to the image."""
+    p = np.concatenate([pts for _, _, pts, _ in geom])
+    r = np.concatenate([np.zeros(len(pts)) if rad is None else rad for _, _, pts, rad in geom])[:, None]
+    box = np.r_[(p - r).min(0), (p + r).max(0)]
+    return np.minimum(np.maximum(box, 0.0), np.array([W - 1, H - 1, W - 1, H - 1], float))
 
 
 def _ip(p: np.ndarray) -> np.ndarray:
@@ -151,21 +144,15 @@ def draw_hand(img, geom, skin, P):
         # knuckle creases and a fingernail hint
         for j in range(1, len(pts) - 1):
             cv2.circle(img, tuple(ip[j]), max(1, int(rad[j] * 0.35)) << SHIFT, _shade(skin, 0.8), -1, AA, SHIFT)
-        tip = pts[-1]
-        cv2.circle(img, tuple(_ip(tip)), max(1, int(rad[-1] * 0.55)) << SHIFT, _shade(skin, 1.12), -1, AA, SHIFT)
+        cv2.circle(img, tuple(_ip(pts[-1])), max(1, int(rad[-1] * 0.55)) << SHIFT, _shade(skin, 1.12), -1, AA, SHIFT)
 
 
 # ------------------------------------------------------------------------------------------------ objects
-_ELL: dict = {}
-
-
+@cache
 def _ellipse(cx, cy, ax, ay, n=20, a0=0.0, a1=2 * np.pi):
-    key = (cx, cy, ax, ay, n, a0, a1)
-    e = _ELL.get(key)
-    if e is None:
-        t = np.linspace(a0, a1, n)
-        e = _ELL[key] = np.column_stack([cx + ax * np.cos(t), cy + ay * np.sin(t)])
-    return e
+    """Points on an ellipse arc (kept: the same few shapes are drawn on every frame; callers do not modify them)."""
+    t = np.linspace(a0, a1, n)
+    return np.column_stack([cx + ax * np.cos(t), cy + ay * np.sin(t)])
 
 
 @dataclass
@@ -308,15 +295,13 @@ def make_background(rng: np.random.Generator, W: int, H: int, table_tone: tuple,
     """Wall + textured table + clutter (and now and then a skin-coloured distractor)."""
     horizon = int(H * rng.uniform(0.26, 0.38))
     img = np.empty((H, W, 3), np.float32)
-    wall = np.array([rng.uniform(120, 220), rng.uniform(120, 220), rng.uniform(120, 220)])
-    img[:horizon] = wall
+    img[:horizon] = np.array([rng.uniform(120, 220), rng.uniform(120, 220), rng.uniform(120, 220)])
     img[horizon:] = np.array(table_tone) * rng.uniform(0.9, 1.1, 3)
     yy, xx = np.mgrid[0:H, 0:W].astype(np.float32)
     blot = cv2.resize(rng.normal(0, 1, (max(2, H // 20), max(2, W // 20))).astype(np.float32), (W, H),
                       interpolation=cv2.INTER_CUBIC)
     grain = np.sin(yy * (0.6 / S) + 1.5 * blot + xx * rng.uniform(-0.02, 0.02)) * rng.uniform(2, 6)
-    tex = blot * rng.uniform(4, 10)
-    img += tex[..., None]
+    img += (blot * rng.uniform(4, 10))[..., None]
     img[horizon:] += grain[horizon:, :, None]
     img[horizon - max(1, int(2 * S)):horizon + max(1, int(S))] *= 0.7
     img = np.clip(img, 0, 255).astype(np.uint8)
@@ -357,9 +342,8 @@ class Lighting:
 
     def __init__(self, rng: np.random.Generator, W: int, H: int, n_frames: int):
         self.n = max(1, n_frames - 1)
-        X = (np.arange(W, dtype=np.float32) / W - 0.5)[None, :]
-        Y = (np.arange(H, dtype=np.float32) / H - 0.5)[:, None]
-        self.X, self.Y = X, Y
+        self.X = (np.arange(W, dtype=np.float32) / W - 0.5)[None, :]
+        self.Y = (np.arange(H, dtype=np.float32) / H - 0.5)[:, None]
         self.g = rng.uniform(0.85, 1.1), rng.uniform(0.85, 1.15)
         self.ax = rng.uniform(-0.35, 0.35, 2)
         self.ay = rng.uniform(-0.25, 0.25, 2)
