@@ -21,6 +21,7 @@ from manipred.core.contract import load_predictions
 from manipred.features.datamodule import SequenceDataModule
 from manipred.training import lockstep
 from manipred.models.module import ManipulationModule
+from tests.conftest import make_feature_dataset
 
 HEADS = {"action": "action", "force": {"name": "force", "weight": 0.5}}
 
@@ -106,14 +107,17 @@ def test_lockstep_equals_separate_fits(feature_dataset, enc, opt):
             np.testing.assert_allclose(y.forces, x.forces, atol=1e-5)
 
 
-@pytest.mark.parametrize("enc,size", [("lstm", (8, 6)), ("gru", (8, 6)), ("lstm", (16, 16))])
-def test_a_model_trains_the_same_whatever_it_is_trained_with(feature_dataset, enc, size, threads):
+@pytest.mark.parametrize("enc,size,dim", [("lstm", (8, 6), 12), ("gru", (8, 6), 12), ("lstm", (16, 16), 12),
+                                          ("lstm", (64, 64), 300)])
+def test_a_model_trains_the_same_whatever_it_is_trained_with(tmp_path, enc, size, dim, threads):
     """A model's weights after lockstep training are bit for bit the same alone, twice over, and beside models
     with other items, seeds, lengths and epoch counts, first or last in the stack. Broken once each: (1) the
     heads on a strided view of the stack's output (another matmul path whose sums depend on the stack's T):
     failed; (2) T not rounded for 64-byte-aligned sequences (hidden 8, proj 6): failed; (3) the recurrent
-    weight gradient as one product over every padded frame (the earlier kernel): failed."""
-    dms = _folds(feature_dataset)
+    weight gradient as one product over every padded frame (the earlier kernel): failed; (4) a model alone
+    outside a parallel region of every thread (its BLAS calls then run multi-threaded) and the normalisation
+    folded by one batched product over the models (hidden 64, 300-d, 2 threads): failed."""
+    dms = _folds(make_feature_dataset(tmp_path / "feats", dim=dim))
     hidden, proj = size
 
     def job(i, epochs):
@@ -208,7 +212,6 @@ def test_crossval_lockstep_equals_round_by_round_and_resumes(tmp_path, monkeypat
     once by writing no optimiser state into model.ckpt: failed)."""
     from manipred.training import pipeline
     from manipred.apps.cli import main
-    from tests.conftest import make_feature_dataset
 
     cfg = _cfg(tmp_path, make_feature_dataset(tmp_path / "d", subjects=2), "cv")  # 2 folds: one done, one left
     assert main(["crossval", "--config", str(cfg), "--out", str(tmp_path / "old"), "--lockstep", "false"]) == 0
@@ -393,6 +396,40 @@ def test_compiled_recurrence_equals_torch(cell, scale, threads):
         torch.testing.assert_close(w.grad[n], rnn2.weight_hh_l0.grad, rtol=1e-4, atol=1e-4)
         if cell == "gru":
             torch.testing.assert_close(bh.grad[n], rnn2.bias_hh_l0.grad, rtol=1e-4, atol=1e-4)
+
+
+@pytest.mark.parametrize("cell", ["lstm", "gru"])
+def test_a_model_alone_computes_as_in_a_stack(cell):
+    """The compiled recurrences and first layer at the paper's sizes (hidden 64, batch 10, 2 threads): model 0
+    alone and stacked with another give bit-identical outputs and gradients. Broken once: the kernel's
+    per-model loop as a plain ``at::parallel_for`` (one model alone ran outside a parallel region, so its BLAS
+    calls were multi-threaded and summed in another order): failed."""
+    from manipred.models import recurrence
+
+    _kernel_or_skip()
+    old = torch.get_num_threads()
+    torch.set_num_threads(2)
+    try:
+        torch.manual_seed(0)
+        N, B, T, H, D = 2, 10, 48, 64, 300
+        G = (4 if cell == "lstm" else 3) * H
+        gi, w, bh = torch.randn(N, B, T, G), 0.1 * torch.randn(N, G, H), torch.randn(N, G)
+        x, wx, bx = torch.randn(N * B * T + 1, D), 0.05 * torch.randn(N, G, D), torch.randn(N, G)
+        lengths = torch.randint(T // 2, T + 1, (N, B))
+        off = 1 + torch.arange(N * B).reshape(N, B) * T
+        dout = torch.randn(N, B, T, H)
+        runs = []
+        for n in (1, 2):
+            leaves = [t[:n].clone().requires_grad_(True) for t in (gi, w, bh, wx, bx)]
+            g, ww, b, a, c = leaves
+            h = recurrence.lstm(g, ww, lengths[:n]) if cell == "lstm" else recurrence.gru(g, ww, b, lengths[:n])
+            z = recurrence.rows_linear(a, c, x, off[:n], lengths[:n], T)
+            ((h * dout[:n]).sum() + z.square().sum()).backward()
+            runs.append([h[0], z[0], *(t.grad[0] for t in leaves if t.grad is not None)])
+        for alone, stacked in zip(*runs):
+            assert torch.equal(alone, stacked)
+    finally:
+        torch.set_num_threads(old)
 
 
 def test_gru_encoder_trains_through_the_kernel_as_nn_gru(monkeypatch):

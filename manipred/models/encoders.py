@@ -74,7 +74,8 @@ def _folded(w: torch.Tensor, b: torch.Tensor, affine):
     if affine is None:
         return w, b
     scale, shift = affine
-    return w * scale[:, None, :], b + torch.bmm(w, shift[:, :, None])[..., 0]
+    # one product per model: a batched product over the N models sums in an order that depends on N
+    return w * scale[:, None, :], b + torch.stack([wn @ sn for wn, sn in zip(w, shift)])
 
 
 class _Recurrent(Encoder):

@@ -1,12 +1,12 @@
-// The stacked LSTM and GRU recurrences (manipred.models.recurrence) and first layer (manipred.models.stacked) of N
-// models x B rows each, PyTorch's gate orders, forward and backward, compiled. The models are independent, so
-// each thread owns whole models: the recurrence runs every time step of its models with no synchronisation between threads
-// (one parallel region per call instead of two per time step), the small h_{t-1} W_hh^T products are written
-// out here (kept in cache, no dispatcher), and the first layer's per-sequence matmuls run single-threaded,
-// one model per thread, which on small blocks beats one multi-threaded matmul after another. Inputs and
-// outputs keep the stacked net's N x B x T x . layout; what only the backward reads is kept time-major.
-// Built at first use by manipred/models/lstm_kernel.py (torch.utils.cpp_extension); the Python code in
-// recurrence.py and stacked.py are the fallback and the reference the tests compare against.
+// The stacked LSTM and GRU recurrences and first layer (manipred.models.recurrence) of N models x B rows each,
+// PyTorch's gate orders, forward and backward, compiled. The models are independent, so each thread owns whole
+// models: the recurrence runs every time step of its models with no synchronisation between threads (one
+// parallel region per call instead of two per time step), the small h_{t-1} W_hh^T products are written out
+// here (kept in cache, no dispatcher), and the first layer's per-sequence matmuls run single-threaded, which on
+// small blocks beats one multi-threaded matmul after another. Inputs and outputs keep the stacked net's
+// N x B x T x . layout; what only the backward reads is kept time-major. Built at first use by
+// manipred/models/lstm_kernel.py (torch.utils.cpp_extension); tests/test_lockstep.py compares it with nn.LSTM
+// and nn.GRU.
 #include <torch/extension.h>
 #include <ATen/Parallel.h>
 #include <algorithm>
@@ -35,6 +35,17 @@ inline void mm(int64_t m, int64_t n, int64_t k, const float* a, int64_t lda, con
   const int M = n, Nn = m, K = k, la = ldb, lb = lda, lc = ldc;
   const float one = 1.f;
   sgemm_("N", ta ? "T" : "N", &M, &Nn, &K, &one, b, &la, a, &lb, &beta, c, &lc);
+}
+
+// at::parallel_for over [0, n) in a parallel region of every thread, also when n is below the thread count (one
+// model alone): BLAS called outside a parallel region runs multi-threaded and sums in another order, so a model
+// alone would compute otherwise than the same model stacked with others.
+template <class F>
+inline void on_threads(int64_t n, const F& f) {
+  const int64_t p = std::max<int64_t>(n, at::get_num_threads());
+  at::parallel_for(0, p, 1, [&](int64_t i0, int64_t i1) {
+    if (i0 < n) f(i0, std::min(i1, n));
+  });
 }
 
 // rows_backward's work in parts that split evenly over the threads: model n's weight columns [b0, b1) of D,
@@ -79,7 +90,7 @@ std::vector<at::Tensor> forward(at::Tensor gi, at::Tensor w) {
   float *hp = h.data_ptr<float>(), *hpp = hprev.data_ptr<float>(), *hcp = hcur.data_ptr<float>();
   const float *gip = gi.data_ptr<float>(), *wtp = wt.data_ptr<float>();
   float* gbp = gbuf.data_ptr<float>();
-  at::parallel_for(0, N, 1, [&](int64_t n0, int64_t n1) {
+  on_threads(N, [&](int64_t n0, int64_t n1) {
     for (int64_t n = n0; n < n1; ++n) {
       const float* W = wtp + n * H * G;
       float* xb = gbp + n * B * G;
@@ -134,7 +145,7 @@ std::vector<at::Tensor> backward(at::Tensor dH, at::Tensor w, at::Tensor A, at::
   const float *ap = A.data_ptr<float>(), *cp = C.data_ptr<float>(), *tcp = TC.data_ptr<float>();
   const float *dhp = dH.data_ptr<float>(), *wp = w.data_ptr<float>();
   float *dgp = dG.data_ptr<float>(), *dnp = dh_next.data_ptr<float>(), *dcp = dc.data_ptr<float>();
-  at::parallel_for(0, N, 1, [&](int64_t n0, int64_t n1) {
+  on_threads(N, [&](int64_t n0, int64_t n1) {
     for (int64_t n = n0; n < n1; ++n) {
       const float* W = wp + n * G * H;
       for (int64_t t = T - 1; t >= 0; --t) {
@@ -186,7 +197,7 @@ std::vector<at::Tensor> gru_forward(at::Tensor gi, at::Tensor w, at::Tensor bh) 
   float *sp = S.data_ptr<float>(), *hp = h.data_ptr<float>(), *hpp = hprev.data_ptr<float>();
   float *hcp = hcur.data_ptr<float>(), *gbp = gbuf.data_ptr<float>();
   const float *gip = gi.data_ptr<float>(), *wtp = wt.data_ptr<float>(), *bp = bh.data_ptr<float>();
-  at::parallel_for(0, N, 1, [&](int64_t n0, int64_t n1) {
+  on_threads(N, [&](int64_t n0, int64_t n1) {
     for (int64_t n = n0; n < n1; ++n) {
       const float* W = wtp + n * H * G;
       float* gb = gbp + n * B * G;
@@ -233,7 +244,7 @@ std::vector<at::Tensor> gru_backward(at::Tensor dH, at::Tensor w, at::Tensor S, 
   const float *sp = S.data_ptr<float>(), *hpp = hprev.data_ptr<float>(), *dhp = dH.data_ptr<float>();
   const float* wp = w.data_ptr<float>();
   float *dip = dGI.data_ptr<float>(), *dgp = dGH.data_ptr<float>(), *dnp = dh_next.data_ptr<float>();
-  at::parallel_for(0, N, 1, [&](int64_t n0, int64_t n1) {
+  on_threads(N, [&](int64_t n0, int64_t n1) {
     for (int64_t n = n0; n < n1; ++n) {
       const float* W = wp + n * G * H;
       for (int64_t t = T - 1; t >= 0; --t) {
@@ -284,7 +295,7 @@ at::Tensor rows_forward(at::Tensor x, at::Tensor off, at::Tensor len, at::Tensor
   const float *xp = x.data_ptr<float>(), *wp = wt.data_ptr<float>();
   const float* bp = bd.defined() ? bd.data_ptr<float>() : nullptr;
   float* op = out.data_ptr<float>();
-  at::parallel_for(0, N * B, 1, [&](int64_t s0, int64_t s1) {  // per sequence: even over the threads for any N
+  on_threads(N * B, [&](int64_t s0, int64_t s1) {  // per sequence: even over the threads for any N
     for (int64_t q = s0; q < s1; ++q) {
       const int64_t n = q / B, k = q % B, o = offa[n][k], ln = lena[n][k];
       float* dst = op + q * T * O;
@@ -311,7 +322,7 @@ std::vector<at::Tensor> rows_backward(at::Tensor dout, at::Tensor x, at::Tensor 
   float* wp = dw.data_ptr<float>();
   float* bp = bias ? db.data_ptr<float>() : nullptr;
   const auto U = units(N, D);  // model n's columns [b0, b1) of dW: no two threads write the same weight
-  at::parallel_for(0, (int64_t)U.size(), 1, [&](int64_t u0, int64_t u1) {
+  on_threads((int64_t)U.size(), [&](int64_t u0, int64_t u1) {
     for (int64_t u = u0; u < u1; ++u) {
       const int64_t n = U[u].n, d0 = U[u].b0, d1 = U[u].b1;
       for (int64_t k = 0; k < B; ++k) {

@@ -311,9 +311,10 @@ def run(argv: list[str], folds: list[tuple[str | None, int | None, Path]], cfg, 
         n = sum(1 + len(f.inner) for f in plan)
         n_folds, n_seeds = len({f.name for f in plan}), len({f.seed for f in plan})
         where = f"{n_folds} fold{'s' * (n_folds != 1)}" + (f" × {n_seeds} seeds" if n_seeds > 1 else "")
-        where += ": final + inner tuning models" if any(f.inner for f in plan) else ": final models"
-        print(f"training: {n} models in lockstep ({where})" if kind == "lockstep" else
-              f"training: {n} models, one Lightning fit each ({where}; not in lockstep: {why})", flush=True)
+        where += ": final + inner tuning models" if any(f.inner for f in plan) else f": final model{'s' * (n != 1)}"
+        models = f"{n} model{'s' * (n != 1)}"
+        print(f"training: {models} in lockstep ({where})" if kind == "lockstep" else
+              f"training: {models}, one Lightning fit each ({where}; not in lockstep: {why})", flush=True)
         batches = [plan] if kind == "lockstep" else [[f] for f in plan]
         for group_of_folds in batches:
             train(group_of_folds, kind)
