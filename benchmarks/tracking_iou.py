@@ -48,17 +48,19 @@ VARIANTS = {
     "current (defaults)": {},
     "current, ratio_hist=False": dict(ratio_hist=False),
     "current, motion=0": dict(motion=0.0),
+    "current, v_bins=1 (hue × saturation only)": dict(v_bins=1),
 }
 
 NOTES = """Notes (written with the script, from the runs that tuned it):
 
-* The remaining failures are mostly one subject (s04 here): dark skin on a dark wooden table, whose colours
-  overlap the hand's in hue-saturation; the tracker loses the hand early. Adding V to the histogram was tried
-  and dropped (3-D cv2.calcBackProject returned all zeros with OpenCV 4.14 for these histograms).
+* Subject s04 (dark skin on a dark wooden table) shares the table's hue and saturation: with a hue ×
+  saturation histogram (``v_bins=1``) the back-projection covers the table and the box stays where the hand
+  was. The value channel (``v_bins``, default 12, neighbouring value bins smoothed) tells them apart by
+  brightness. 12 bins were chosen over 4-16 on this set and checked on SynthMAD (`--preset mad`, 5 subjects).
 * ``ratio_hist`` is neutral on this set but keeps the real clip shared/data/box.mp4 on the hand (without it
   the box drifts onto the skin-coloured cardboard box the hand holds; tests/test_tracking.py checks that).
-* Defaults were picked on this quickstart set (hand_len, hand_thr, motion); the regression test in
-  tests/test_tracking.py uses the tiny preset (0.61 vs 0.45 with a first-frame hint)."""
+* Defaults were picked on this quickstart set (hand_len, hand_thr, motion, v_bins); the regression test in
+  tests/test_tracking.py uses the tiny preset."""
 
 
 def load_clips(root: Path):
@@ -152,7 +154,8 @@ def main(argv=None) -> int:
     subs = sorted({sid.split("_")[0] for sid, _, _ in clips})
     lines += ["", "Per subject (mean of per-clip IoU; subjects differ in skin tone, table, sleeve):", "",
               "| variant | hints | " + " | ".join(subs) + " |", "|---|---|" + "---|" * len(subs)]
-    for name in dict.fromkeys((base, "current (defaults)")):
+    shown = (base, "current, v_bins=1 (hue × saturation only)", "current (defaults)")
+    for name in dict.fromkeys(n for n in shown if (n, "none") in res):
         for hints in ("none", "first"):
             ci = res[name, hints]["clip_ious"]
             per_sub = [np.mean([v for (sid, _, _), v in zip(clips, ci) if sid.startswith(s + "_")]) for s in subs]

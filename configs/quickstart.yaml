@@ -10,7 +10,7 @@ data:
   dataset: {name: synth, preset: quickstart, root: data/synth-quickstart}
   tracker: camshift
   backbone: hog
-  crop: {scale: 1.6}
+  crop: {scale: 2.0}   # the patch: 2x the tracked box (chosen by LOSO over s01-s03, docs/TRACKING.md)
   split: loso
   fold: -1            # test on the last subject, train on the others
   label_space: object

@@ -1,5 +1,6 @@
-"""The ``camshift`` tracker: CamShift on a hue–saturation back-projection, as in the paper (Bradski 1998), started
-and recovered by a skin-colour detector. Causal: frame t uses frames <= t only.
+"""The ``camshift`` tracker: CamShift on a colour back-projection, as in the paper (Bradski 1998), started and
+recovered by a skin-colour detector. The colour histogram is hue × saturation × value: hue and saturation alone
+do not tell a hand from a wooden table of its hue, its brightness does. Causal: frame t uses frames <= t only.
 
 The colour model is learnt once, on the start window (the first frame's hint box, else the largest skin blob),
 from its skin pixels when there are enough of them. CamShift's window size jitters from frame to frame, so the
@@ -43,7 +44,7 @@ def downscaled_hsv(frame: np.ndarray, work_width: int, s_min: int, v_min: int, v
 @register("tracker", "camshift")
 @dataclass(eq=False, repr=False)
 class CamShiftTracker(HandRefine, Tracker):
-    """Mean-shift/CamShift hand tracker on a hue-saturation back-projection, skin-colour (re)initialised.
+    """Mean-shift/CamShift hand tracker on a hue-saturation-value back-projection, skin-colour (re)initialised.
 
     Its fields are its arguments, attributes and cache key; ``lost`` and ``redetections`` report the state after
     the last ``step``.
@@ -53,6 +54,7 @@ class CamShiftTracker(HandRefine, Tracker):
     channels: str = "hs"            # "hs": hue × saturation histogram; "h": hue only
     h_bins: int = 16                # histogram bins
     s_bins: int = 16
+    v_bins: int = 12                # value (brightness) bins: a hand and a table of one hue differ in brightness
     s_min: int = 20                 # back-projection mask: S >= s_min, v_min <= V <= v_max
     v_min: int = 40
     v_max: int = 255
@@ -88,6 +90,9 @@ class CamShiftTracker(HandRefine, Tracker):
     def __post_init__(self) -> None:
         for f in fields(self):  # YAML/CLI values arrive as int for float etc.: normalise them
             setattr(self, f.name, _TYPES[f.type](getattr(self, f.name)))
+        if min(self.h_bins, self.s_bins, self.v_bins) < 1 or self.s_bins * self.v_bins > 256:
+            raise ValueError("camshift needs h_bins, s_bins, v_bins >= 1 and s_bins × v_bins <= 256 (v_bins 1: no "
+                             f"value channel), got {self.h_bins}, {self.s_bins}, {self.v_bins}")
         if self.channels not in ("hs", "h"):
             raise ValueError(f"camshift channels must be 'hs' or 'h', got {self.channels!r}")
         if not (0.0 <= self.size_smoothing < 1.0 and 0.0 <= self.center_smoothing < 1.0):
@@ -95,6 +100,9 @@ class CamShiftTracker(HandRefine, Tracker):
         if not (0.0 < self.min_size <= self.max_size <= 1.0):
             raise ValueError(f"camshift needs 0 < min_size <= max_size <= 1, got {self.min_size}, {self.max_size}")
         self._criteria = (cv2.TERM_CRITERIA_EPS | cv2.TERM_CRITERIA_COUNT, self.max_iter, self.eps)
+        v = np.arange(256)
+        s_bin = v * self.s_bins // 256 * self.v_bins if self.channels == "hs" else 0 * v
+        self._sv_luts = (s_bin.astype(np.uint8), (v * self.v_bins // 256).astype(np.uint8))
         self.reset()
 
     def reset(self) -> None:
@@ -163,11 +171,18 @@ class CamShiftTracker(HandRefine, Tracker):
         self._hint_size = np.array([max(hb[2] - hb[0], 2.0), max(hb[3] - hb[1], 2.0)])
         return np.array([(hb[0] + hb[2]) / 2, (hb[1] + hb[3]) / 2]), self._hint_size.copy()
 
+    def _planes(self, hsv: np.ndarray) -> list[np.ndarray]:
+        """[hsv, one channel of (saturation bin) × v_bins + (value bin)]: OpenCV's 2-D histogram of hue and that
+        channel is the 3-D one (OpenCV back-projects 3-D histograms wrongly)."""
+        s_lut, v_lut = self._sv_luts
+        return [hsv, cv2.add(cv2.LUT(hsv[..., 1], s_lut), cv2.LUT(hsv[..., 2], v_lut))]
+
+    def _ranges(self) -> tuple[list[int], list[int]]:
+        n = (self.s_bins if self.channels == "hs" else 1) * self.v_bins
+        return [self.h_bins, n], [0, 180, 0, n]
+
     def _backproject(self, hsv: np.ndarray, valid: np.ndarray) -> np.ndarray:
-        if self.channels == "hs":
-            bp = cv2.calcBackProject([hsv], [0, 1], self._hist, [0, 180, 0, 256], 1)
-        else:
-            bp = cv2.calcBackProject([hsv], [0], self._hist, [0, 180], 1)
+        bp = cv2.calcBackProject(self._planes(hsv), [0, 3], self._hist, self._ranges()[1], 1)
         return cv2.bitwise_and(bp, valid)
 
     @staticmethod
@@ -218,9 +233,13 @@ class CamShiftTracker(HandRefine, Tracker):
         self._ref_density = max(self._density(bp, (x, y, w, h)), 1e-3)
 
     def _calc_hist(self, hsv: np.ndarray, mask: np.ndarray) -> np.ndarray:
-        if self.channels == "hs":
-            return cv2.calcHist([hsv], [0, 1], mask, [self.h_bins, self.s_bins], [0, 180, 0, 256])
-        return cv2.calcHist([hsv], [0], mask, [self.h_bins], [0, 180])
+        bins, ranges = self._ranges()
+        hist = cv2.calcHist(self._planes(hsv), [0, 3], mask, bins, ranges)
+        if self.v_bins > 1:  # neighbouring value bins share counts, so a bin edge does not split one shading
+            h = hist.reshape(-1, self.v_bins)
+            p = np.pad(h, ((0, 0), (1, 1)), mode="edge")
+            hist = (0.25 * p[:, :-2] + 0.5 * p[:, 1:-1] + 0.25 * p[:, 2:]).reshape(bins).astype(np.float32)
+        return hist
 
     def _place(self, center: np.ndarray, size: np.ndarray, fresh: bool = True) -> None:
         self._center = np.asarray(center, dtype=np.float64)
