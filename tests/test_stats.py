@@ -154,6 +154,28 @@ def test_load_run_units_of_a_crossval_layout(tmp_path):
     assert load_run_units(tmp_path / "nowhere") is None
 
 
+def test_load_run_units_of_a_crossval_with_seeds_scores_each_seed_with_its_own_rule(tmp_path):
+    """crossval --seeds: folds/F/seeds/seed_K/ each with its own tuned rule; the fold and run levels hold means,
+    whose averaged rule (k = 2.5) is no rule. Broken once: units read from the run level (the layout has no
+    fold-level predictions) -> "decision 'threshold' argument 'k': expected int or None, got 2.5"."""
+    preds = make_preds()
+    rules = {0: RULE, 1: {"rule": {"name": "threshold", "k": 3, "threshold": 0.7}, "tuning": None}}
+    for s in ("s0", "s1"):
+        for seed, rule in rules.items():
+            d = tmp_path / "folds" / f"subject_{s}" / "seeds" / f"seed_{seed}"
+            mine = [SequencePrediction(**{**p.__dict__, "meta": {**p.meta, "fold": f"subject={s}", "seed": seed}})
+                    for p in preds if p.meta["subject"] == s]
+            write_results(mine, d, decision=rule, plots=False)
+            (d / "fold.done").write_text(json.dumps({"fold": f"subject={s}", "seconds": 1.0}))
+    top = json.loads((tmp_path / "folds" / "subject_s0" / "seeds" / "seed_0" / "metrics.json").read_text())
+    top["decision"]["rule"] = {"name": "threshold", "k": 2.5, "threshold": 0.65}  # as the mean over units
+    (tmp_path / "metrics.json").write_text(json.dumps(top))
+    write_results(preds, tmp_path / "whole", plots=False)
+    (tmp_path / "predictions.npz").write_bytes((tmp_path / "whole" / "predictions.npz").read_bytes())
+    units = load_run_units(tmp_path)
+    assert sorted(units) == [(f"subject={s}", k) for s in ("s0", "s1") for k in (0, 1)]
+
+
 def test_seed_summary_means_over_folds_then_seeds():
     um = {("a", 0): {"acc_video": 0.2, "hm": 0.5}, ("b", 0): {"acc_video": 0.4, "hm": None},
           ("a", 1): {"acc_video": 0.6, "hm": 0.1}, ("b", 1): {"acc_video": 1.0, "hm": 0.3},

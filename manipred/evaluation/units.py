@@ -142,21 +142,30 @@ def _read_json(path: Path) -> dict:
         raise DataError(f"{path}: not readable JSON ({e})") from None
 
 
+def _unit_dirs(run_dir: Path) -> list[tuple[str, Path]]:
+    """(fold name, directory) of every run that holds its own decision rule: the seeds of ``--seeds`` (of each
+    crossval fold, or of a fit), else each crossval fold, else the run itself. The levels above hold means
+    over them, whose averaged rule decided nothing."""
+    def finished(d: Path) -> bool:
+        return (d / "predictions.npz").is_file() and (d / "metrics.json").is_file()
+
+    def runs(d: Path, name: str) -> list[tuple[str, Path]]:
+        seeds = [s for s in sorted((d / "seeds").glob("seed_*")) if finished(s)]
+        return [(name, s) for s in seeds] or ([(name, d)] if finished(d) else [])
+
+    folds = sorted(d for d in (run_dir / "folds").glob("*") if d.is_dir()) if (run_dir / "folds").is_dir() else []
+    out = []
+    for d in folds:
+        done = next((f for f in (d / "fold.done", *sorted(d.glob("seeds/seed_*/fold.done"))) if f.is_file()), None)
+        out += runs(d, str(_read_json(done).get("fold", d.name)) if done else d.name)
+    return out or runs(run_dir, "")
+
+
 def load_run_units(run_dir: str | Path) -> dict[Unit, UnitScores] | None:
-    """The (fold, seed) units of a finished run directory: a crossval's ``folds/*/`` (each fold with its own
-    decision rule), else the run's own ``predictions.npz``. None when it has no predictions."""
-    run_dir = Path(run_dir)
-    fold_dirs = sorted(d for d in (run_dir / "folds").glob("*") if (d / "predictions.npz").is_file()
-                       and (d / "metrics.json").is_file()) if (run_dir / "folds").is_dir() else []
-    sources = []
-    if fold_dirs:
-        for d in fold_dirs:
-            done = d / "fold.done"
-            name = _read_json(done).get("fold", d.name) if done.is_file() else d.name
-            sources.append((str(name), d))
-    elif (run_dir / "predictions.npz").is_file() and (run_dir / "metrics.json").is_file():
-        sources.append(("", run_dir))
-    else:
+    """The (fold, seed) units of a finished run directory, each scored with its own decision rule (see
+    ``_unit_dirs``). None when it has no predictions."""
+    sources = _unit_dirs(Path(run_dir))
+    if not sources:
         return None
     units: dict[Unit, UnitScores] = {}
     for name, d in sources:
@@ -167,6 +176,6 @@ def load_run_units(run_dir: str | Path) -> dict[Unit, UnitScores] | None:
             raise DataError(f"{d / 'predictions.npz'}: not a manipred predictions file ({e})") from None
         for key, group in split_units(preds, name).items():
             if key in units:
-                raise DataError(f"{run_dir}: unit (fold {key[0]!r}, seed {key[1]}) appears in two fold folders")
+                raise DataError(f"{Path(run_dir)}: unit (fold {key[0]!r}, seed {key[1]}) appears in two fold folders")
             units[key] = unit_scores(group, cfg, rule)
     return units
