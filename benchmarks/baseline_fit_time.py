@@ -124,7 +124,7 @@ def main(argv=None) -> int:
     cmd = "python benchmarks/baseline_fit_time.py" + "".join(f" {a}" for a in (argv or sys.argv[1:]))
     lines = [
         "# Baseline fit / prediction time (MAD-sized synthetic features)", "",
-        f"Command: `{cmd}`", "",
+        f"Command: `{cmd}`  ", f"Date: {time.strftime('%Y-%m-%d %H:%M')}", "",
         f"Machine: {_cpu_model()}, {os.cpu_count()} CPU cores visible, shared with other jobs (load average "
         f"at the end {os.getloadavg()[0]:.1f}: times are upper bounds); Python {platform.python_version()}, numpy {np.__version__}, "
         f"scikit-learn {sklearn.__version__}, hmmlearn {hmmlearn.__version__}.", "",

@@ -15,3 +15,4 @@ step extract_cup_spoon_effnet extract --config configs/mad_effnet_lstm.yaml "${s
 step lstm_effnet_cup_spoon crossval --config configs/mad_effnet_lstm.yaml "${sub[@]}" --out runs/loso_cnn/effnet
 step lstm_hog_cup_spoon crossval --config configs/mad_hog_lstm.yaml "${sub[@]}" --out runs/loso_cnn/hog
 manipred report LSTM-HOG=runs/loso_cnn/hog LSTM-EffNet=runs/loso_cnn/effnet --out benchmarks/paper_study_cnn.md >> "$log" 2>&1
+stamp benchmarks/paper_study_cnn.md "LSTM on EfficientNet-Lite0 against LSTM on HOG, SynthMAD cup + spoon" "bash benchmarks/paper_study_cnn.sh"

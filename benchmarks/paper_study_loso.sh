@@ -43,6 +43,9 @@ manipred report SVM="$out"/svm_hog HMM="$out"/hmm_hog LSTM-HOG="$out"/lstm_hog \
   --out "${docs}_mad.md" --plot "$fig" >> "$log" 2>&1
 manipred report force-LSTM="$out"/force_lstm joint-V+F="$out"/joint_vf \
   --out "${docs}_haf.md" >> "$log" 2>&1
+how="${SEEDS:+SEEDS=$SEEDS }${DECISION:+DECISION='$DECISION' }bash benchmarks/paper_study_loso.sh $*"
+stamp "${docs}_mad.md" "The paper's study on SynthMAD: actions, leave-one-subject-out" "$how"
+stamp "${docs}_haf.md" "The paper's study on SynthHAF: forces, leave-one-subject-out" "$how"
 python benchmarks/summarise_study.py --folds SVM="$out"/svm_hog HMM="$out"/hmm_hog LSTM-HOG="$out"/lstm_hog \
   LSTM-EffNet="$out"/lstm_effnet V+F="$out"/vf_hog | tee -a "$log"
 python benchmarks/summarise_study.py --force --folds force-LSTM="$out"/force_lstm joint-V+F="$out"/joint_vf | tee -a "$log"

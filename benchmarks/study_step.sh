@@ -6,3 +6,12 @@ step() {
   manipred "$@" >> "$log" 2>&1
   echo "$name $(( $(date +%s) - t0 ))" >> "$times"
 }
+# `stamp FILE TITLE COMMAND`: heads a report written by `manipred report` with what made it, where and when.
+stamp() {
+  local file=$1 title=$2 cmd=$3 body
+  body=$(cat "$file")
+  { echo "# $title"; echo
+    echo "Command: \`$cmd\`  "
+    echo "Machine: $(lscpu 2>/dev/null | sed -n 's/^Model name: *//p' | head -1), $(nproc) cores; $(date -u '+%Y-%m-%d %H:%M') UTC, commit $(git rev-parse --short HEAD 2>/dev/null || echo unknown)"
+    echo; echo "$body"; } > "$file.tmp" && mv "$file.tmp" "$file"
+}
