@@ -9,12 +9,14 @@ Other tools' files (``manipred import videos --boxes``) are ``xyxy``, ``xywh`` o
 from __future__ import annotations
 
 import csv
+import io
 from pathlib import Path
 
 import numpy as np
 
 from manipred.core.errors import DataError
 from manipred.core.io import write_text
+from manipred.data.reads import is_number, read_text
 
 COLS = ("x0", "y0", "x1", "y1")
 BOX_FORMATS = ("xyxy", "xywh", "cxcywh")
@@ -23,13 +25,8 @@ _TRUE, _FALSE = {"1", "true", "yes", "1.0"}, {"0", "false", "no", "0.0"}
 
 def _rows(path: Path) -> list[tuple[int, list[str]]]:
     """(line number, stripped cells) of the non-empty rows; an empty file is a ``DataError``."""
-    try:
-        with open(path, newline="") as f:
-            rows = [(i, [c.strip() for c in r]) for i, r in enumerate(csv.reader(f), start=1) if r]
-    except FileNotFoundError:
-        raise DataError(f"{path}: box file does not exist") from None
-    except (OSError, UnicodeDecodeError) as e:
-        raise DataError(f"{path}: cannot read ({e})") from None
+    f = io.StringIO(read_text(path, "box file does not exist"), newline="")
+    rows = [(i, [c.strip() for c in r]) for i, r in enumerate(csv.reader(f), start=1) if r]
     if not rows:
         raise DataError(f"{path}: empty file")
     return rows
@@ -49,11 +46,9 @@ def _num(text: str, path: Path, line: int) -> float:
 
 def _visible(text: str, path: Path, line: int) -> bool | None:
     t = text.lower()
-    if t == "":
-        return None
-    if t in _TRUE or t in _FALSE:
-        return t in _TRUE
-    raise DataError(f"{path} line {line}: visible is {text!r}, expected 1/0 or true/false")
+    if t and t not in _TRUE | _FALSE:
+        raise DataError(f"{path} line {line}: visible is {text!r}, expected 1/0 or true/false")
+    return t in _TRUE if t else None
 
 
 def _assemble(path: Path, header: list[str], body: list[tuple[int, list[str]]], box_idx: list[int],
@@ -141,7 +136,7 @@ def convert_box_file(src: str | Path, dst: str | Path, n_frames: int, fmt: str =
     src = Path(src)
     rows = _rows(src)
     first = rows[0][1]
-    has_header = any(c and c.lower() != "nan" and not _is_num(c) for c in first)
+    has_header = any(c and c.lower() != "nan" and not is_number(c) for c in first)
     header = [h.lower() for h in first] if has_header else []
     body = rows[1:] if has_header else rows
     if not body:
@@ -156,16 +151,6 @@ def convert_box_file(src: str | Path, dst: str | Path, n_frames: int, fmt: str =
         raise DataError(f"{src}: --box-normalised but coordinates go up to {np.nanmax(np.abs(raw)):.1f} "
                         f"(fractions of the frame expected; drop --box-normalised for pixels)")
     boxes = _check_corners(src, to_xyxy(raw, fmt, normalised, width, height), f"--box-format {fmt}")
-    lines = ["x0,y0,x1,y1,visible"]
-    for b in boxes:
-        lines.append(",,,,0" if np.isnan(b).any() else ",".join(f"{v:.2f}" for v in b) + ",1")
-    write_text(dst, "\n".join(lines) + "\n")
+    lines = [",,,,0" if np.isnan(b).any() else ",".join(f"{v:.2f}" for v in b) + ",1" for b in boxes]
+    write_text(dst, "\n".join(["x0,y0,x1,y1,visible", *lines]) + "\n")
     return coverage(boxes)
-
-
-def _is_num(text: str) -> bool:
-    try:
-        float(text)
-    except ValueError:
-        return False
-    return True

@@ -1,5 +1,5 @@
 """Force-glove signal processing: volts -> newtons (the paper's formula), mains notch filter, resampling
-to video frame times, and normalisation to [0, 1]."""
+to video frame times."""
 from __future__ import annotations
 
 import numpy as np
@@ -40,7 +40,3 @@ def resample_to_frames(times: np.ndarray, values: np.ndarray, n_frames: int, fps
     t_frames = offset + np.arange(n_frames) / float(fps)
     return np.stack([np.interp(t_frames, times, values[:, j]) for j in range(values.shape[1])], axis=1)
 
-
-def normalise(forces: np.ndarray, scale: float | np.ndarray) -> np.ndarray:
-    """Divide by ``scale`` (per finger or overall) and clip to [0, 1]."""
-    return np.clip(np.asarray(forces, dtype=np.float64) / np.maximum(scale, 1e-9), 0.0, 1.0)

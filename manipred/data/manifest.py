@@ -21,7 +21,7 @@ from manipred.core.errors import DataError
 from manipred.core.io import write_json, write_text
 from manipred.data import glove
 from manipred.data.boxes import read_boxes_file
-from manipred.data.reads import once
+from manipred.data.reads import once, read_text
 
 SCHEMA = 1
 REQUIRED = ("seq_id", "subject", "object", "action", "n_frames")
@@ -216,11 +216,9 @@ def _parse_row(root: Path, row: dict, i: int, where: str, declared: dict | None,
     for k in ("seq_id", "subject", "object", "action"):
         if not vals[k]:
             problems.add(f"{where} field {k}: empty")
-    n = _num(vals["n_frames"], int, f"{where} field n_frames", problems)
-    touch = _num(vals["touch_frame"], int, f"{where} field touch_frame", problems) \
-        if vals["touch_frame"] else UNKNOWN_TOUCH
-    fps = _num(vals["fps"], float, f"{where} field fps", problems) if vals["fps"] else 30.0
-    offset = _num(vals["force_offset"], float, f"{where} field force_offset", problems) if vals["force_offset"] else 0.0
+    n, touch, fps, offset = (_num(vals[k], kind, f"{where} field {k}", problems) if vals[k] or empty is None else empty
+                             for k, kind, empty in (("n_frames", int, None), ("touch_frame", int, UNKNOWN_TOUCH),
+                                                    ("fps", float, 30.0), ("force_offset", float, 0.0)))
     if n is not None and n <= 0:
         problems.add(f"{where} field n_frames: {n} (must be > 0)")
     if n is not None and touch is not None and vals["touch_frame"] and not (0 <= touch < n):
@@ -276,11 +274,7 @@ def _features_problem(rec: SequenceRecord) -> str | None:
 
 
 def _read_table(path: Path) -> tuple[list[str], np.ndarray]:
-    try:
-        with open(path, newline="") as f:
-            rows = list(csv.reader(f))
-    except (OSError, UnicodeDecodeError) as e:
-        raise DataError(f"{path}: cannot read ({e})") from None
+    rows = list(csv.reader(io.StringIO(read_text(path), newline="")))
     if not rows:
         raise DataError(f"{path}: empty file")
     header = [h.strip() for h in rows[0]]

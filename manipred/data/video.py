@@ -1,11 +1,10 @@
 """Reading videos (mp4/avi/... via OpenCV), frame folders and cameras. Frames are BGR uint8 H×W×3 (OpenCV's
 order) everywhere in this module.
 
-``CAP_PROP_FRAME_COUNT`` comes from the container and lies for some files (``box.mp4`` in shared/data reports
-456 frames but decodes 455; a file cut short keeps its full index), so ``probe`` verifies it by seeking to the
-last frame (about one GOP of decoding) and counts every frame when that fails; ``read_frames`` checks the count
-again as it decodes. Frame folders: .png/.jpg/.jpeg files (any case) in natural order (``2.png`` before
-``10.png``), every frame the first frame's size.
+``CAP_PROP_FRAME_COUNT`` comes from the container and lies for some files (one frame too many; a file cut short
+keeps its full index), so ``probe`` verifies it by seeking to the last frame and counts every frame when that
+fails; ``read_frames`` checks the count again as it decodes. Frame folders: .png/.jpg/.jpeg files (any case) in
+natural order (``2.png`` before ``10.png``), every frame the first frame's size.
 """
 from __future__ import annotations
 
@@ -30,6 +29,7 @@ class VideoInfo:
     width: int
     height: int
     reported_frames: int | None = None  # what the container claimed (None for folders / when absent)
+    vfr: str = ""  # how the frame rate varies, where it does (``importers.videos.probe_video``)
 
 
 def _natural_key(p: Path) -> list:
@@ -84,29 +84,20 @@ def _fps_of(cap: cv2.VideoCapture, default: float) -> float:
 
 def count_frames(path: str | Path) -> int:
     """Decodable frames of a video file, counted by grabbing every frame (one full decode pass)."""
-    path = Path(path)
-    cap = _open_capture(path)
+    cap = _open_capture(Path(path))
     try:
-        n = 0
-        while cap.grab():
-            n += 1
-        return n
+        return sum(1 for _ in iter(cap.grab, False))
     finally:
         cap.release()
 
 
 def _verified_count(cap: cv2.VideoCapture, reported: int) -> int | None:
     """``reported`` if the frame at reported-1 decodes and the one after does not, else None."""
-    if reported <= 0:
-        return None
-    if reported > 1 and not cap.set(cv2.CAP_PROP_POS_FRAMES, reported - 1):
-        return None
-    if not cap.grab():
+    if reported <= 0 or (reported > 1 and not cap.set(cv2.CAP_PROP_POS_FRAMES, reported - 1)) or not cap.grab():
         return None
     pos = cap.get(cv2.CAP_PROP_POS_FRAMES)
-    if pos and int(round(pos)) != reported:  # the seek landed elsewhere: do not trust it
-        return None
-    return reported if not cap.grab() else None
+    landed = not pos or int(round(pos)) == reported  # a seek that landed elsewhere is not trusted
+    return reported if landed and not cap.grab() else None
 
 
 def probe(path: str | Path, fps: float = 30.0, exact: bool = False) -> VideoInfo:
@@ -123,13 +114,11 @@ def probe(path: str | Path, fps: float = 30.0, exact: bool = False) -> VideoInfo
         w, h = int(cap.get(cv2.CAP_PROP_FRAME_WIDTH)), int(cap.get(cv2.CAP_PROP_FRAME_HEIGHT))
         raw = cap.get(cv2.CAP_PROP_FRAME_COUNT)
         reported = int(raw) if raw and np.isfinite(raw) and raw > 0 else None
-        n = None
-        if not exact and reported is not None:  # the container's count, or one less (a common off-by-one)
-            n = _verified_count(cap, reported) or _verified_count(cap, reported - 1)
+        # the container's count, or one less (a common off-by-one)
+        n = None if exact or reported is None else _verified_count(cap, reported) or _verified_count(cap, reported - 1)
     finally:
         cap.release()
-    if n is None:
-        n = count_frames(path)
+    n = n or count_frames(path)
     if n == 0:
         raise DataError(f"{path}: no decodable frames (the video is empty or damaged)")
     if w <= 0 or h <= 0:
@@ -185,10 +174,7 @@ class FrameSource:
 
     def __init__(self, name: str, fps: float, cap: cv2.VideoCapture | None = None,
                  frames: Generator[np.ndarray, None, None] | None = None) -> None:
-        self.name = name
-        self.fps = float(fps)
-        self._cap = cap
-        self._frames = frames
+        self.name, self.fps, self._cap, self._frames = name, float(fps), cap, frames
 
     def read(self) -> np.ndarray | None:
         if self._cap is not None:
@@ -198,10 +184,9 @@ class FrameSource:
     def release(self) -> None:
         if self._cap is not None:
             self._cap.release()
-            self._cap = None
         if self._frames is not None:
             self._frames.close()
-            self._frames = None
+        self._cap = self._frames = None
 
     def __iter__(self) -> Iterator[np.ndarray]:
         while (frame := self.read()) is not None:

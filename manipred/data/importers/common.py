@@ -3,6 +3,7 @@ loader and only then renamed into place (never half-written), the labels CSV, th
 from __future__ import annotations
 
 import csv
+import io
 import os
 import re
 import shutil
@@ -16,13 +17,21 @@ from jsonargparse import ArgumentParser
 
 from manipred.data.manifest import Problems, load_dataset, write_dataset
 from manipred.core.errors import DataError
+from manipred.data.reads import read_text
 
 _NAME = re.compile(r"[^A-Za-z0-9_.-]+")
 
 
-def parser(kind: str, description: str) -> ArgumentParser:
-    """The parser of ``manipred import <kind>``."""
-    return ArgumentParser(prog=f"manipred import {kind}", description=description, exit_on_error=False)
+def parser(kind: str, description: str, inputs: str = "") -> ArgumentParser:
+    """The parser of ``manipred import <kind>``, with the options every importer has; an importer of a folder
+    of ``inputs`` can skip the bad ones and name the dataset."""
+    p = ArgumentParser(prog=f"manipred import {kind}", description=description, exit_on_error=False)
+    p.add_argument("--out", required=True, help="dataset root to write")
+    p.add_argument("--force", action="store_true", help="replace an existing dataset at --out")
+    if inputs:
+        p.add_argument("--skip-bad", action="store_true", help=f"import the good {inputs} even if some are refused")
+        p.add_argument("--name", default=None, help="dataset name (default: the folder's name)")
+    return p
 
 
 def safe_name(text: str) -> str:
@@ -32,15 +41,9 @@ def safe_name(text: str) -> str:
 
 def read_labels(labels: Path) -> tuple[list[str], list[dict]]:
     """A labels CSV: its header and its rows, names and cells stripped ("" where a row is short)."""
-    try:
-        with open(labels, newline="") as f:
-            reader = csv.DictReader(f)
-            header = [h.strip() for h in reader.fieldnames or []]
-            return header, [{k.strip(): (v or "").strip() for k, v in row.items() if k} for row in reader]
-    except FileNotFoundError:
-        raise DataError(f"{labels}: labels file does not exist") from None
-    except (OSError, UnicodeDecodeError) as e:
-        raise DataError(f"{labels}: cannot read ({e})") from None
+    reader = csv.DictReader(io.StringIO(read_text(labels, "labels file does not exist"), newline=""))
+    header = [h.strip() for h in reader.fieldnames or []]
+    return header, [{k.strip(): (v or "").strip() for k, v in row.items() if k} for row in reader]
 
 
 @contextmanager
@@ -112,7 +115,4 @@ def refuse_or_report(bad: list[tuple[str, str]], kinds: dict[str, str], n_good: 
 
 def declared_actions(rows: list[dict]) -> dict[str, list[str]]:
     """objects -> actions found in ``rows``, sorted (stable whatever the file order)."""
-    found: dict[str, set[str]] = {}
-    for r in rows:
-        found.setdefault(r["object"], set()).add(r["action"])
-    return {o: sorted(found[o]) for o in sorted(found)}
+    return {o: sorted({r["action"] for r in rows if r["object"] == o}) for o in sorted({r["object"] for r in rows})}

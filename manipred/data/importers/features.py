@@ -241,15 +241,11 @@ def _read_labels(labels: Path) -> list[dict]:
 
 
 def main(argv: list[str]) -> int:
-    p = parser("features", "Import precomputed T×D features (.npy, .npz, .mat v5/v7.3) with a labels CSV.")
+    p = parser("features", "Import precomputed T×D features (.npy, .npz, .mat v5/v7.3) with a labels CSV.", "rows")
     p.add_argument("folder", help="folder holding the feature files")
     p.add_argument("--labels", required=True, help="CSV: file, [index], manifest columns (object, action, ...)")
-    p.add_argument("--out", required=True, help="dataset root to write")
     p.add_argument("--variable", default=None, help=".mat: the variable holding the sequences")
     p.add_argument("--field", default=None, help=".mat: the struct-array field holding each sequence's matrix")
-    p.add_argument("--skip-bad", action="store_true", help="import the good rows even if some are refused")
-    p.add_argument("--name", default=None, help="dataset name (default: the folder's name)")
-    p.add_argument("--force", action="store_true", help="replace an existing dataset at --out")
     a = p.parse_args(argv)
     if a.field is not None and not a.field:
         raise ConfigError("--field: empty")

@@ -13,6 +13,7 @@ import numpy as np
 from manipred.core.errors import DataError
 from manipred.data.importers.common import finish, parser, safe_name, staged
 from manipred.core.io import save_npy
+from manipred.data.reads import is_number, read_text
 
 
 @dataclass
@@ -27,12 +28,7 @@ class TsFile:
 def read_ts(path: str | Path) -> TsFile:
     """Parse one ``.ts`` file; every problem is a ``DataError`` naming the file and line."""
     path = Path(path)
-    try:
-        text = path.read_text(encoding="utf-8")
-    except FileNotFoundError:
-        raise DataError(f"{path}: does not exist") from None
-    except (OSError, UnicodeDecodeError) as e:
-        raise DataError(f"{path}: cannot read ({e})") from None
+    text = read_text(path, "does not exist", encoding="utf-8")
     ts = TsFile(path)
     tags: dict[str, str] = {}
     in_data, dims = False, None
@@ -60,14 +56,11 @@ def read_ts(path: str | Path) -> TsFile:
                         raise DataError(f"{where}: @classLabel true but no labels listed")
                     if len(set(ts.labels)) != len(ts.labels):
                         raise DataError(f"{where}: @classLabel lists a label twice")
-            if key == "problemname":
-                ts.problem = value
             tags[key] = value
             continue
         values, target = _parse_case(line, where)
-        if dims is None:
-            dims = len(values)
-        elif len(values) != dims:
+        dims = dims or len(values)
+        if len(values) != dims:
             raise DataError(f"{where}: {len(values)} dimensions, earlier cases have {dims}")
         if target not in ts.labels:
             raise DataError(f"{where}: class {target!r} not declared in @classLabel ({' '.join(ts.labels)})")
@@ -77,6 +70,7 @@ def read_ts(path: str | Path) -> TsFile:
         raise DataError(f"{path}: no @data line (not a .ts file?)")
     if not ts.series:
         raise DataError(f"{path}: no cases after @data")
+    ts.problem = tags.get("problemname", "")
     return ts
 
 
@@ -100,7 +94,7 @@ def _parse_case(line: str, where: str) -> tuple[list[np.ndarray], str]:
         try:
             v = np.array([float(x) for x in f.split(",")], dtype=np.float64)
         except ValueError:
-            bad = next(x for x in f.split(",") if not _is_float(x)).strip()
+            bad = next(x for x in f.split(",") if not is_number(x)).strip()
             hint = " (missing values are not supported: fill them first)" if bad == "?" else ""
             raise DataError(f"{where}: dimension {d + 1}: {bad!r} is not a number{hint}") from None
         if not np.isfinite(v).all():
@@ -111,14 +105,6 @@ def _parse_case(line: str, where: str) -> tuple[list[np.ndarray], str]:
     if len(lengths) != 1:
         raise DataError(f"{where}: dimensions of one case differ in length ({sorted(lengths)})")
     return values, target
-
-
-def _is_float(x: str) -> bool:
-    try:
-        float(x)
-    except ValueError:
-        return False
-    return True
 
 
 def import_ts(train: str | Path, test: str | Path, out: str | Path, object_name: str | None = None,
@@ -155,11 +141,9 @@ def main(argv: list[str]) -> int:
     p = parser("ts", "Import a UCR/UEA .ts train/test pair as a features-only dataset (split: predefined).")
     p.add_argument("train", help="the training .ts file")
     p.add_argument("test", help="the test .ts file")
-    p.add_argument("--out", required=True, help="dataset root to write")
     p.add_argument("--object", default=None, help="object name for the classes (default: @problemName)")
     p.add_argument("--subject", default="unknown", help="subject of every sequence (the format has none)")
     p.add_argument("--fps", type=float, default=30.0, help="sample rate, written as the manifest's fps")
-    p.add_argument("--force", action="store_true", help="replace an existing dataset at --out")
     a = p.parse_args(argv)
     s = import_ts(a.train, a.test, a.out, a.object, a.subject, a.fps, a.force)
     print(f"wrote {a.out}: {s['train']} train + {s['test']} test sequences, {s['classes']} classes of object "

@@ -8,7 +8,6 @@ from __future__ import annotations
 import re
 import shutil
 import sys
-from dataclasses import dataclass
 from pathlib import Path
 
 import cv2
@@ -16,7 +15,7 @@ import numpy as np
 
 from manipred.data.boxes import BOX_FORMATS, convert_box_file
 from manipred.data.manifest import COLUMNS
-from manipred.data.video import _open_capture
+from manipred.data.video import VideoInfo, _open_capture
 from manipred.core.errors import ConfigError, DataError
 from manipred.data.importers.common import (declared_actions, finish, parser, read_labels, refuse_or_report,
                                             safe_name, staged)
@@ -27,16 +26,7 @@ KINDS = {"unreadable": "unreadable", "pattern": "not matching the pattern", "dup
          "labels": "bad labels row"}
 
 
-@dataclass
-class Probe:
-    n_frames: int
-    fps: float
-    width: int
-    height: int
-    vfr: str = ""  # a description when the frame rate varies, else ""
-
-
-def probe_video(path: Path, vfr_tolerance: float = 0.2) -> Probe:
+def probe_video(path: Path, vfr_tolerance: float = 0.2) -> VideoInfo:
     """Decode every frame once (grab only): the decodable frame count, the container's rate, and whether
     the frame intervals (``CAP_PROP_POS_MSEC``, sorted: decoders may report them out of order) vary: more
     than 1 % of them more than ``vfr_tolerance`` off the median is a variable frame rate."""
@@ -52,7 +42,7 @@ def probe_video(path: Path, vfr_tolerance: float = 0.2) -> Probe:
     if not times:
         raise DataError(f"{path}: no decodable frames (the video is empty or damaged)")
     rate, vfr = rate_of(times, fps, vfr_tolerance)
-    return Probe(len(times), rate, w, h, vfr)
+    return VideoInfo(path, len(times), rate, w, h, vfr=vfr)
 
 
 def rate_of(times_ms: list[float], container_fps: float, tol: float = 0.2) -> tuple[float, str]:
@@ -111,10 +101,8 @@ def _from_pattern(folder: Path, pattern: str, bad: list[tuple[str, str]]) -> lis
         m = rx.match(rel)
         if m is None:
             bad.append(("pattern", f"{p}: name does not match --pattern {pattern!r}"))
-            continue
-        row = {k: v for k, v in m.groupdict().items() if v is not None}
-        row.pop("rep", None)
-        rows.append({"_src": p, "_rel": rel, **row})
+        else:
+            rows.append({"_src": p, "_rel": rel, **{k: v for k, v in m.groupdict().items() if k != "rep" and v}})
     return rows
 
 
@@ -131,18 +119,15 @@ def _from_labels(folder: Path, labels: Path, bad: list[tuple[str, str]]) -> list
         rel = r.pop(col)
         r.pop("video", None)
         missing = [k for k in ("object", "action") if not r.get(k)]
+        gone = [k for k in ("forces", "boxes") if r.get(k) and not (folder / r[k]).is_file()]
         if not rel or missing:
             bad.append(("labels", f"{labels} row {i}: empty {'video' if not rel else ', '.join(missing)}"))
-            continue
-        src = folder / rel
-        if not src.is_file():
-            bad.append(("unreadable", f"{labels} row {i}: {src}: file does not exist"))
-            continue
-        gone = [k for k in ("forces", "boxes") if r.get(k) and not (folder / r[k]).is_file()]
-        if gone:
+        elif not (folder / rel).is_file():
+            bad.append(("unreadable", f"{labels} row {i}: {folder / rel}: file does not exist"))
+        elif gone:
             bad.append(("labels", f"{labels} row {i}: {folder / r[gone[0]]}: {gone[0]} file does not exist"))
-            continue
-        rows.append({"_src": src, "_rel": Path(rel).as_posix(), **{k: v for k, v in r.items() if v}})
+        else:
+            rows.append({"_src": folder / rel, "_rel": Path(rel).as_posix(), **{k: v for k, v in r.items() if v}})
     return rows
 
 
@@ -227,18 +212,15 @@ def _box_source(r: dict, folder: Path, boxes: str | None, rel: str) -> Path | No
 
 
 def main(argv: list[str]) -> int:
-    p = parser("videos", "Import a folder of clips: probe each, write dataset.json + manifest.csv, link or copy.")
+    p = parser("videos", "Import a folder of clips: probe each, write dataset.json + manifest.csv, link or copy.",
+               "files")
     p.add_argument("folder", help="folder of video files (searched recursively)")
-    p.add_argument("--out", required=True, help="dataset root to write")
     p.add_argument("--pattern", default=None, help='file names, e.g. "{subject}_{object}_{action}_{rep}.mp4"')
     p.add_argument("--labels", default=None, help="CSV: a video column (path relative to the folder), manifest columns")
     p.add_argument("--copy", action="store_true", help="copy the videos (default: symbolic links)")
     p.add_argument("--boxes", default=None, help="folder of box files, one per video with its name (.csv/.txt)")
     p.add_argument("--box-format", default="xyxy", help=f"box columns: {', '.join(BOX_FORMATS)}")
     p.add_argument("--box-normalised", action="store_true", help="box coordinates are fractions of width/height")
-    p.add_argument("--skip-bad", action="store_true", help="import the good files even if some are refused")
-    p.add_argument("--name", default=None, help="dataset name (default: the folder's name)")
-    p.add_argument("--force", action="store_true", help="replace an existing dataset at --out")
     a = p.parse_args(argv)
     import_videos(a.folder, a.out, a.pattern, a.labels, a.copy, a.boxes, a.box_format, a.box_normalised,
                   a.skip_bad, a.force, a.name)

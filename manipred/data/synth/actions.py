@@ -1,5 +1,5 @@
 """What happens in a synthetic clip: grasps (visible before contact), per-action kinematics after contact and
-the finger forces that go with them (see /work/shared/SYNTH_NOTES.md and the README's synthetic-data section).
+the finger forces that go with them (docs/SYNTH.md and the README's synthetic-data section).
 
 Every motion function is vectorised over ``tau`` (seconds since the touching point, < 0 before it) so the
 same function gives the per-frame kinematics and forces and the force log at the glove's own rate.
@@ -170,6 +170,7 @@ def motion(obj: str, action: str, tau: np.ndarray, T: float, p: dict) -> Motion:
     A, tempo, ph = p["A"], p["tempo"], p["phase"]
     key = (obj, action)
     frac = ACTION_DEFS[key].to_target
+    carry = None
     if frac > 0:  # carry to the prop first (the same for every action of the object)
         c = minjerk(u / frac)
         m.d += np.outer(c, p["target"])
@@ -177,8 +178,6 @@ def motion(obj: str, action: str, tau: np.ndarray, T: float, p: dict) -> Motion:
         t = np.maximum(t - frac * T, 0.0)
         T = T * (1 - frac)
         carry = 0.22 + 0.05 * np.sin(np.pi * c)
-    else:
-        carry = None
 
     if key == ("cup", "drink"):
         E = window(u, 0.03, 0.97, 0.3)
@@ -187,8 +186,7 @@ def motion(obj: str, action: str, tau: np.ndarray, T: float, p: dict) -> Motion:
         m.rot += 58 * tilt
         m.force[:] = np.outer(0.35 + 0.25 * E + 0.15 * tilt, W4(0.55, 0.75, 0.85, 1.0))
     elif action == "pound":
-        _strokes(m, t, u, p, 1.8 if obj == "cup" else 2.2, 1.1 if obj == "cup" else 0.95,
-                 W4(0.8, 0.9, 0.85, 1.0), base=0.3, spike_gain=0.7)
+        _strokes(m, t, u, p, 1.8 if obj == "cup" else 2.2, 1.1 if obj == "cup" else 0.95, W4(0.8, 0.9, 0.85, 1.0))
     elif key == ("cup", "shake"):
         f = 4.6 * tempo
         E = window(u, 0.1, 0.95, 0.12)
@@ -295,7 +293,7 @@ def motion(obj: str, action: str, tau: np.ndarray, T: float, p: dict) -> Motion:
         m.d += np.c_[0.55 * A * s * E, 0.3 * u]
         m.force[:] = np.outer(0.3 + 0.35 * (0.5 + 0.5 * np.sin(4 * np.pi * f * t + 2 * ph)) * E, W4(0.3, 0.5, 1.0, 0.6))
     elif key == ("knife", "chop"):
-        _strokes(m, t, u, p, 2.0, 0.9, W4(0.85, 0.95, 0.8, 1.0), base=0.3, spike_gain=0.7)
+        _strokes(m, t, u, p, 2.0, 0.9, W4(0.85, 0.95, 0.8, 1.0))
         m.rot += -8 * m.d[:, 1] / max(1e-6, 0.9 * A)
     elif action == "poke a hole":
         cs = (0.4,) if p["n2"] == 1 else (0.3, 0.66)

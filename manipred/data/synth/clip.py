@@ -3,7 +3,7 @@ forces, and the rendered frames with their ground-truth hand boxes."""
 from __future__ import annotations
 
 import math
-from dataclasses import replace
+from dataclasses import fields, replace
 
 import numpy as np
 
@@ -43,13 +43,9 @@ def _pose(g: A.Grasp, sub: Subject, extra_yaw: float, extra_roll: float, open_k:
 
 
 def _blend(a: R.HandPose, b: R.HandPose, w: float) -> R.HandPose:
-    def ang(x, y):  # shortest way round
-        d = (y - x + 180) % 360 - 180
-        return x + d * w
-    return R.HandPose(wrist=_lerp(a.wrist, b.wrist, w), yaw=ang(a.yaw, b.yaw), roll=_lerp(a.roll, b.roll, w),
-                      pitch=_lerp(a.pitch, b.pitch, w), flex=_lerp(a.flex, b.flex, w),
-                      thumb_flex=_lerp(a.thumb_flex, b.thumb_flex, w), thumb_abd=_lerp(a.thumb_abd, b.thumb_abd, w),
-                      thumb_opp=_lerp(a.thumb_opp, b.thumb_opp, w), spread=_lerp(a.spread, b.spread, w))
+    out = {f.name: _lerp(getattr(a, f.name), getattr(b, f.name), w) for f in fields(R.HandPose)}
+    out["yaw"] = a.yaw + ((b.yaw - a.yaw + 180) % 360 - 180) * w  # the shortest way round
+    return R.HandPose(**out)
 
 
 def _rot(v: np.ndarray, deg: float) -> np.ndarray:
@@ -95,7 +91,7 @@ class Clip:
         anchor = self.obj_pos0 + _rot(np.array(d.anchor, float) * So, self.obj_angle0)
         contact.wrist = anchor - gp
         self.contact, self.anchor = contact, anchor
-        pre = _pose(g, sub, yaw_x, roll_x, 1.0, contact.wrist)
+        self.pre = _pose(g, sub, yaw_x, roll_x, 1.0, contact.wrist)
         # approach path: entry -> waypoint (curved) -> contact
         start = np.array([W * (sub.entry[0] + rng.uniform(-0.02, 0.02)), H * (sub.entry[1] + rng.uniform(-0.06, 0.06))])
         way_off = np.array([1.1, -0.15]) if g.approach == "side" else np.array([0.5, -1.25])
@@ -108,7 +104,6 @@ class Clip:
         self.neutral = R.HandPose(wrist=start, yaw=heading + sub.yaw_bias * 0.5, roll=25 + sub.roll_bias * 0.5,
                                   pitch=0.0, flex=np.full(4, 0.22), thumb_flex=0.2, thumb_abd=35.0, thumb_opp=0.2,
                                   spread=6.0)
-        self.pre = pre
         self.lo = np.array([0.1 * W, 0.1 * H])
         self.hi = np.array([W - 0.3 * P, H - 0.2 * P])
         self.onset = float(np.clip(sub.onset + rng.uniform(-0.08, 0.08), 0.15, 0.85))
@@ -131,7 +126,6 @@ class Clip:
         self.ramp_s = sub.ramp_frames * rng.uniform(0.85, 1.15) / fps
         self.attached = d.attached
 
-    # forces ------------------------------------------------------------------------------------------------
     def forces_at(self, tau: np.ndarray, m: A.Motion | None = None) -> np.ndarray:
         """Newtons (len(tau) × 4, FINGERS order) at times tau (s) relative to the touching point."""
         tau = np.asarray(tau, float)
@@ -140,7 +134,6 @@ class Clip:
         ramp = A.smoothstep(tau / self.ramp_s) * (tau >= 0)
         return np.clip(m.force * ramp[:, None] * self.level * self.fw, 0.0, F_MAX)
 
-    # per-frame ---------------------------------------------------------------------------------------------
     def frames(self):
         """Yield (image, box) per frame; sets self.forces (n_frames × 4 newtons)."""
         spec, cfg, S, P, sub = self.spec, self.cfg, self.S, self.P, self.sub

@@ -2,6 +2,7 @@
 the layout is in docs/SYNTH.md)."""
 from __future__ import annotations
 
+import contextlib
 import json
 import math
 import multiprocessing as mp
@@ -35,10 +36,6 @@ def clip_files(spec: ClipSpec, cfg: dict) -> dict[str, str]:
     if cfg["unit"] == "volt":
         f["forces_true"] = f"forces_true/{spec.seq_id}.csv"
     return f
-
-
-def _complete(root: Path, spec: ClipSpec, cfg: dict) -> bool:
-    return all((root / p).is_file() for p in clip_files(spec, cfg).values())
 
 
 def glove_log(clip: Clip, cfg: dict) -> tuple[np.ndarray, np.ndarray]:
@@ -81,12 +78,10 @@ def render_clip(root: Path, spec: ClipSpec, cfg: dict, seed: int) -> str:
         if count != spec.n_frames:
             raise RuntimeError(f"{tmp}: wrote {spec.n_frames} frames but reads back {count}")
         write_text(root / files["boxes"], _csv(["x0", "y0", "x1", "y1"], np.array(boxes), "%.1f"))
+        write_text(root / files.get("forces_true", files["forces"]), _csv(list(FINGERS), clip.forces, "%.4f"))
         if cfg["unit"] == "volt":
             times, volts = glove_log(clip, cfg)
             write_text(root / files["forces"], _csv(["time", *FINGERS], np.c_[times, volts], "%.6g"))
-            write_text(root / files["forces_true"], _csv(list(FINGERS), clip.forces, "%.4f"))
-        else:
-            write_text(root / files["forces"], _csv(list(FINGERS), clip.forces, "%.4f"))
         os.replace(tmp, vpath)
     finally:
         if tmp.exists():
@@ -162,7 +157,7 @@ def run(preset: str = "quickstart", out: str | Path | None = None, seed: int = 0
     else:
         write_json(sj, settings)
     specs = plan_clips(cfg, seed)
-    todo = [s for s in specs if not _complete(root, s, cfg)]
+    todo = [s for s in specs if not all((root / p).is_file() for p in clip_files(s, cfg).values())]
     from tqdm import tqdm
 
     bar = tqdm(total=len(todo), desc=f"synth {preset}", unit="clip",
@@ -170,18 +165,15 @@ def run(preset: str = "quickstart", out: str | Path | None = None, seed: int = 0
     rendered = []
     jobs = [(root, s, cfg, seed) for s in todo]
     workers = max(1, min(workers, len(todo), os.cpu_count() or 1))
+    ctx = None
     if workers > 1:
         # forkserver: a fork of a process that already runs torch/OpenCV thread pools can deadlock in the child
         ctx = mp.get_context("forkserver" if "forkserver" in mp.get_all_start_methods() else "spawn")
         if ctx.get_start_method() == "forkserver":  # the server imports the renderer once; its children inherit it
             ctx.set_forkserver_preload(["manipred.data.synth.generate"])
-        with ctx.Pool(workers) as pool:
-            for sid in pool.imap_unordered(_job, jobs, chunksize=1):
-                rendered.append(sid)
-                bar.update(1)
-    else:
-        for j in jobs:
-            rendered.append(_job(j))
+    with ctx.Pool(workers) if ctx else contextlib.nullcontext() as pool:
+        for sid in pool.imap_unordered(_job, jobs, chunksize=1) if pool else map(_job, jobs):
+            rendered.append(sid)
             bar.update(1)
     bar.close()
     write_dataset(root, dataset_info(cfg, seed), [_row(s, cfg) for s in specs])

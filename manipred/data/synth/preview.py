@@ -18,18 +18,15 @@ def preview(root: str | Path, out_png: str | Path, per_row: int = 5, cell_width:
     draws the ground-truth hand box; ``quantize`` (e.g. 16) coarsens colours for a smaller PNG.
     Returns ``out_png``."""
     ds = load_dataset(root, check_files=False)
-    by_class: dict[str, list] = {}
-    for r in ds.records:
-        by_class.setdefault(r.label, []).append(r)
     subjects = sorted({r.subject for r in ds.records})
+    size = ds.info.get("synth", {})
     rows = []
     per_row = max(2, int(per_row))
     for ci, name in enumerate(ds.class_names):
-        recs = by_class.get(name)
+        recs = [r for r in ds.records if r.label == name]
         if not recs:
             continue
-        want_sub = subjects[ci % len(subjects)]
-        rec = next((r for r in recs if r.subject == want_sub), recs[0])
+        rec = next((r for r in recs if r.subject == subjects[ci % len(subjects)]), recs[0])
         n, t = rec.n_frames, rec.touch_frame
         k_pre = (per_row - 1) // 2
         idx = [int(round(t * (j + 1) / (k_pre + 1) * 0.92)) for j in range(k_pre)] + [t]
@@ -44,9 +41,7 @@ def preview(root: str | Path, out_png: str | Path, per_row: int = 5, cell_width:
         cells = []
         for j in idx:
             fr = frames.get(j)
-            if fr is None:
-                fr = np.zeros((ds.info.get("synth", {}).get("height", 120), ds.info.get("synth", {}).get("width", 160),
-                               3), np.uint8)
+            fr = np.zeros((size.get("height", 120), size.get("width", 160), 3), np.uint8) if fr is None else fr
             if bx is not None:
                 x0, y0, x1, y1 = (int(v) for v in bx[j])
                 cv2.rectangle(fr, (x0, y0), (x1, y1), (0, 255, 0), 1)

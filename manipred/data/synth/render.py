@@ -118,9 +118,8 @@ def draw_arm(img, wrist, shoulder, P, skin, sleeve, palm_w=1.0):
     wc = w0 + (w1 - w0) * 0.25
     fore = np.array([wrist + n * w0, cuff + n * wc, cuff - n * wc, wrist - n * w0])
     sl = np.array([cuff + n * wc * 1.15, shoulder + n * w1 * 1.2, shoulder - n * w1 * 1.2, cuff - n * wc * 1.15])
-    cv2.fillPoly(img, [_ip(fore)], _shade(skin, 0.92), AA, SHIFT)
-    cv2.fillPoly(img, [_ip(sl)], sleeve, AA, SHIFT)
-    cv2.polylines(img, [_ip(sl)], True, _shade(sleeve, 0.6), max(1, int(P * 0.04)), AA, SHIFT)
+    _poly(img, fore, _shade(skin, 0.92))
+    _poly(img, sl, sleeve, _shade(sleeve, 0.6), max(1, int(P * 0.04)))
 
 
 def draw_hand(img, geom, skin, P):
@@ -135,12 +134,9 @@ def draw_hand(img, geom, skin, P):
             cv2.polylines(img, [hull], True, outline, lw, AA, SHIFT)
             continue
         ip = _ip(pts)
-        for j in range(len(pts) - 1):
-            t = max(2, int(round(2 * rad[j] + 2 * lw)))
-            cv2.line(img, tuple(ip[j]), tuple(ip[j + 1]), outline, t, AA, SHIFT)
-        for j in range(len(pts) - 1):
-            t = max(1, int(round(2 * rad[j])))
-            cv2.line(img, tuple(ip[j]), tuple(ip[j + 1]), col, t, AA, SHIFT)
+        for c, least, extra in ((outline, 2, 2 * lw), (col, 1, 0)):  # the outline first, then the finger over it
+            for j in range(len(pts) - 1):
+                cv2.line(img, tuple(ip[j]), tuple(ip[j + 1]), c, max(least, int(round(2 * rad[j] + extra))), AA, SHIFT)
         # knuckle creases and a fingernail hint
         for j in range(1, len(pts) - 1):
             cv2.circle(img, tuple(ip[j]), max(1, int(rad[j] * 0.35)) << SHIFT, _shade(skin, 0.8), -1, AA, SHIFT)
@@ -205,8 +201,9 @@ def object_style(kind: str, rng: np.random.Generator) -> dict:
 
 def draw_object(img, kind: str, pose: ObjPose, st: dict, S: float, stream: bool = False):
     lw = max(1, int(round(S)))
+    col, dark = st["col"], _shade(st["col"], 0.5)
     if kind == "cup":
-        col, dark = st["col"], _shade(st["col"], 0.6)
+        dark = _shade(col, 0.6)
         handle = _ellipse(-21, 0, 9, 12, 16, np.pi * 0.5, np.pi * 1.5)
         cv2.polylines(img, [_ip(_tf(pose, S, handle))], False, dark, max(2, int(6.5 * S)), AA, SHIFT)
         cv2.polylines(img, [_ip(_tf(pose, S, handle))], False, col, max(1, int(4 * S)), AA, SHIFT)
@@ -222,7 +219,6 @@ def draw_object(img, kind: str, pose: ObjPose, st: dict, S: float, stream: bool 
                             a + [2 * S, 0]])
             _poly(img, pts, st["fill"])
     elif kind == "stone":
-        col = st["col"]
         _poly(img, _tf(pose, S, st["pts"]), col, _shade(col, 0.55), lw)
         _poly(img, _tf(pose, S, _ellipse(-5, -5, 7, 3.5, 10)), _shade(col, 1.3))
         for p in _tf(pose, S, st["specks"]):
@@ -231,18 +227,16 @@ def draw_object(img, kind: str, pose: ObjPose, st: dict, S: float, stream: bool 
         # bottom (soft) layer at local y in [-2, 13], scrub layer at y in [-13, -2]; a flip (sy < 0) swaps them
         soft = np.array([[-26, -2], [26, -2], [26, 13], [-26, 13]], float)
         scrub = np.array([[-26, -13], [26, -13], [26, -2], [-26, -2]], float)
-        _poly(img, _tf(pose, S, soft), st["col"], _shade(st["col"], 0.6), lw)
+        _poly(img, _tf(pose, S, soft), col, _shade(col, 0.6), lw)
         _poly(img, _tf(pose, S, scrub), st["top"], _shade(st["top"], 0.6), lw)
         for p in _tf(pose, S, st["pores"]):
             cv2.circle(img, tuple(_ip(p)), max(1, int(1.3 * S * min(1, abs(pose.sy) + 0.3))) << SHIFT,
-                       _shade(st["col"], 0.72), -1, AA, SHIFT)
+                       _shade(col, 0.72), -1, AA, SHIFT)
     elif kind == "spoon":
-        col, dark = st["col"], _shade(st["col"], 0.5)
         _poly(img, _tf(pose, S, np.array([[-3, -1.5], [36, -3], [37, 0], [36, 3], [-3, 1.5]])), st["handle"], dark, lw)
         _poly(img, _tf(pose, S, _ellipse(-13, 0, 12, 8, 20)), col, dark, lw)
         _poly(img, _tf(pose, S, _ellipse(-13.5, 0.8, 8, 5, 14)), _shade(col, 0.8))
     elif kind == "fork":
-        col, dark = st["col"], _shade(st["col"], 0.5)
         _poly(img, _tf(pose, S, np.array([[0, -1.5], [36, -3], [37, 0], [36, 3], [0, 1.5]])), st["handle"], dark, lw)
         _poly(img, _tf(pose, S, np.array([[-12, -6], [0, -2], [0, 2], [-12, 6]])), col, dark, lw)
         for y in (-5, -1.7, 1.7, 5):
@@ -250,8 +244,7 @@ def draw_object(img, kind: str, pose: ObjPose, st: dict, S: float, stream: bool 
             cv2.line(img, tuple(_ip(a)), tuple(_ip(b)), dark, max(1, int(2.4 * S)), AA, SHIFT)
             cv2.line(img, tuple(_ip(a)), tuple(_ip(b)), col, max(1, int(1.4 * S)), AA, SHIFT)
     elif kind == "knife":
-        col, dark = st["col"], _shade(st["col"], 0.5)
-        h = st["handle"] if st["handle"] != st["col"] else (35, 55, 95)
+        h = st["handle"] if st["handle"] != col else (35, 55, 95)
         _poly(img, _tf(pose, S, np.array([[8, -4], [36, -4.5], [38, 0], [36, 4.5], [8, 4]])), h, _shade(h, 0.5), lw)
         _poly(img, _tf(pose, S, np.array([[8, -4.5], [-30, -5], [-40, 1], [8, 4.5]])), col, dark, lw)
         a, b = _tf(pose, S, np.array([[8, 3.3], [-38, 0.9]]))
@@ -265,26 +258,24 @@ def draw_prop(img, kind: str, pos: np.ndarray, S: float, st: dict):
     """Static props that set the scene per object type (the same for all of an object's actions)."""
     lw = max(1, int(round(S)))
     p = ObjPose(np.asarray(pos, float))
+    col, food = st["col"], st["food"]
     if kind == "bowl":
-        _poly(img, _tf(p, S, _ellipse(0, 0, 30, 18, 16, 0, np.pi)), _shade(st["col"], 0.85), _shade(st["col"], 0.5), lw)
-        _poly(img, _tf(p, S, _ellipse(0, 0, 30, 8, 24)), st["col"], _shade(st["col"], 0.55), lw)
-        _poly(img, _tf(p, S, _ellipse(0, 0.5, 25, 5.5, 20)), st["food"])
+        _poly(img, _tf(p, S, _ellipse(0, 0, 30, 18, 16, 0, np.pi)), _shade(col, 0.85), _shade(col, 0.5), lw)
+        _poly(img, _tf(p, S, _ellipse(0, 0, 30, 8, 24)), col, _shade(col, 0.55), lw)
+        _poly(img, _tf(p, S, _ellipse(0, 0.5, 25, 5.5, 20)), food)
     elif kind == "board":
-        _poly(img, _tf(p, S, np.array([[-62, -16], [62, -16], [66, 16], [-66, 16]])), st["col"],
-              _shade(st["col"], 0.6), lw)
-        _poly(img, _tf(p, S, _ellipse(-30, -1, 16, 7, 18)), st["food"], _shade(st["food"], 0.6), lw)
+        _poly(img, _tf(p, S, np.array([[-62, -16], [62, -16], [66, 16], [-66, 16]])), col, _shade(col, 0.6), lw)
+        _poly(img, _tf(p, S, _ellipse(-30, -1, 16, 7, 18)), food, _shade(food, 0.6), lw)
     elif kind == "plate":
-        _poly(img, _tf(p, S, _ellipse(0, 0, 34, 12, 24)), st["col"], _shade(st["col"], 0.7), lw)
-        _poly(img, _tf(p, S, _ellipse(0, 0, 24, 8, 20)), _shade(st["col"], 0.93))
-        _poly(img, _tf(p, S, _ellipse(-3, -1, 11, 4.5, 14)), st["food"], _shade(st["food"], 0.6), lw)
+        _poly(img, _tf(p, S, _ellipse(0, 0, 34, 12, 24)), col, _shade(col, 0.7), lw)
+        _poly(img, _tf(p, S, _ellipse(0, 0, 24, 8, 20)), _shade(col, 0.93))
+        _poly(img, _tf(p, S, _ellipse(-3, -1, 11, 4.5, 14)), food, _shade(food, 0.6), lw)
     elif kind == "slab":
-        _poly(img, _tf(p, S, np.array([[-44, -9], [44, -9], [48, 10], [-48, 10]])), st["col"],
-              _shade(st["col"], 0.6), lw)
+        _poly(img, _tf(p, S, np.array([[-44, -9], [44, -9], [48, 10], [-48, 10]])), col, _shade(col, 0.6), lw)
     elif kind == "coaster":
-        _poly(img, _tf(p, S, _ellipse(0, 0, 26, 6, 20)), st["col"], _shade(st["col"], 0.6), lw)
+        _poly(img, _tf(p, S, _ellipse(0, 0, 26, 6, 20)), col, _shade(col, 0.6), lw)
     elif kind == "tray":
-        _poly(img, _tf(p, S, np.array([[-50, -11], [50, -11], [54, 12], [-54, 12]])), st["col"],
-              _shade(st["col"], 0.6), lw)
+        _poly(img, _tf(p, S, np.array([[-50, -11], [50, -11], [54, 12], [-54, 12]])), col, _shade(col, 0.6), lw)
 
 
 # ------------------------------------------------------------------------------------------------ background
@@ -317,8 +308,7 @@ def make_background(rng: np.random.Generator, W: int, H: int, table_tone: tuple,
         w, h = rng.uniform(8, 30) * S, rng.uniform(8, 34) * S
         if shape == 0:
             pts = np.array([[cx - w, cy - h], [cx + w, cy - h], [cx + w, cy + h], [cx - w, cy + h]])
-            cv2.fillPoly(img, [_ip(pts)], col, AA, SHIFT)
-            cv2.polylines(img, [_ip(pts)], True, _shade(col, 0.6), max(1, int(S)), AA, SHIFT)
+            _poly(img, pts, col, _shade(col, 0.6), max(1, int(S)))
         elif shape == 1:
             cv2.ellipse(img, (int(cx), int(cy)), (int(w), int(h * 0.6)), float(rng.uniform(0, 180)), 0, 360, col,
                         -1, AA)
