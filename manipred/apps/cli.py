@@ -5,11 +5,10 @@ from __future__ import annotations
 import os
 import sys
 
-# OpenMP's default busy-waiting makes 2-thread torch runs several times slower when anything else shares the
-# cores (benchmarks/one_off_timings.md); it must be set before torch is imported.
+# OpenMP's busy-waiting slows torch down when anything else shares the cores; set before torch is imported.
 os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
-# FFmpeg (inside OpenCV) prints decoder chatter such as "A non-intra slice in an IDR NAL unit" for clips that decode
-# fine; manipred reports unreadable videos itself, in one line. Set either variable to see FFmpeg/OpenCV logs again.
+# FFmpeg (inside OpenCV) chatters about clips that decode fine; manipred reports unreadable videos itself.
+# Set either variable to see FFmpeg/OpenCV logs again.
 os.environ.setdefault("OPENCV_FFMPEG_LOGLEVEL", "-8")
 os.environ.setdefault("OPENCV_LOG_LEVEL", "ERROR")
 

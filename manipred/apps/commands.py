@@ -2,10 +2,13 @@
 and ``--config`` files behave the same everywhere."""
 from __future__ import annotations
 
+import importlib
+import json
 import sys
 from pathlib import Path
 
 from manipred.core import registry
+from manipred.core.errors import ManipredError
 from manipred.training.parsing import parser as _parser
 
 
@@ -14,8 +17,7 @@ def list_components(argv: list[str]) -> int:
     p.add_argument("kind", nargs="?", default=None, help=f"one of {', '.join(registry.KINDS)} (default: all)")
     p.add_argument("--pattern", default="*", help="glob on the names, e.g. 'timm*'")
     a = p.parse_args(argv)
-    kinds = [a.kind] if a.kind else registry.kinds()
-    for kind in kinds:
+    for kind in [a.kind] if a.kind else registry.kinds():
         names = registry.names(kind, a.pattern)
         print(f"{kind}:")
         for n in names:
@@ -86,10 +88,9 @@ def synth(argv: list[str]) -> int:
 
 
 def extract(argv: list[str]) -> int:
-    from manipred.features.datamodule import SequenceDataModule
-
-    from manipred.training.lightning_cli import parse_config
     from manipred.core.registry import plain
+    from manipred.features.datamodule import SequenceDataModule
+    from manipred.training.lightning_cli import parse_config
 
     if any(a in ("-h", "--help") for a in argv):
         print("usage: manipred extract --config CFG [fit's options]\n\nTrack, crop and cache backbone features for "
@@ -121,11 +122,9 @@ def extract(argv: list[str]) -> int:
 
 def report(argv: list[str]) -> int:
     """Several runs side by side, as the paper's tables (e.g. SVM vs HMM vs LSTM-HOG vs V+F)."""
-    import json
-
-    from manipred.core.errors import ManipredError
-    from manipred.evaluation.report import compare_runs
     from manipred.core.io import write_text
+    from manipred.evaluation.report import compare_runs
+    from manipred.evaluation.units import load_run_units
 
     p = _parser("report", "Put the metrics of several runs (fit or crossval directories) side by side; with two "
                 "or more, a Differences table compares each with the first (paired over shared folds, seeds and "
@@ -145,11 +144,7 @@ def report(argv: list[str]) -> int:
             runs.append((name or Path(path).name, json.loads(mfile.read_text())))
         except json.JSONDecodeError as e:
             raise ManipredError(f"{mfile}: not valid JSON ({e})") from None
-    units = None
-    if len(runs) > 1:
-        from manipred.evaluation.units import load_run_units
-
-        units = [load_run_units(spec.rpartition("=")[2]) for spec in a.runs]
+    units = [load_run_units(spec.rpartition("=")[2]) for spec in a.runs] if len(runs) > 1 else None
     text = compare_runs(runs, units)
     print(text)
     if a.out:
@@ -165,8 +160,6 @@ def report(argv: list[str]) -> int:
 def _lazy(module: str, attr: str):
     """A subcommand implemented elsewhere, imported only when it runs."""
     def run(argv: list[str]) -> int:
-        import importlib
-
         return getattr(importlib.import_module(module), attr)(argv)
     return run
 

@@ -6,52 +6,41 @@ unless ``--overwrite``; ``--update-manifest`` points the manifest's ``boxes`` co
 """
 from __future__ import annotations
 
-import csv
-import io
+import itertools
 import sys
 from pathlib import Path
 
 import numpy as np
 
+from manipred.apps.annotate.store import ensure_column, read_manifest, write_manifest
 from manipred.core import registry
+from manipred.core.errors import ConfigError, DataError
 from manipred.core.io import safe_filename, write_text
 
 
 def box_rows(boxes: np.ndarray, visible: np.ndarray) -> str:
     """The CSV text of a box file (see the module docstring)."""
-    lines = ["x0,y0,x1,y1,visible"]
-    for b, v in zip(boxes, visible):
-        lines.append(",".join(f"{x:.2f}" for x in b) + ",1" if v else ",,,,0")
-    return "\n".join(lines) + "\n"
+    rows = (",".join(f"{x:.2f}" for x in b) + ",1" if v else ",,,,0" for b, v in zip(boxes, visible))
+    return "\n".join(["x0,y0,x1,y1,visible", *rows]) + "\n"
 
 
 def track_sequence(tracker, frames, n_frames: int, hints=None) -> tuple[np.ndarray, np.ndarray]:
     """(boxes n×4, hand visible n) of ``tracker`` over the first ``n_frames`` of ``frames``."""
     tracker.reset()
     boxes, visible = [], []
-    for t, frame in enumerate(frames):
-        if t >= n_frames:
-            break
+    for t, frame in enumerate(itertools.islice(frames, n_frames)):
         boxes.append(np.asarray(tracker.step(frame, None if hints is None else hints[t]), np.float64))
         visible.append(bool(getattr(tracker, "hand_visible", True)))
     return np.asarray(boxes).reshape(-1, 4), np.asarray(visible, bool)
 
 
 def _update_manifest(root: Path, files: dict[str, Path]) -> None:
-    path = root / "manifest.csv"
-    with open(path, newline="") as f:
-        rows = list(csv.DictReader(f))
-    cols = list(rows[0].keys()) if rows else []
-    if "boxes" not in cols:
-        cols.append("boxes")
+    header, rows, _ = read_manifest(root / "manifest.csv")
+    sid, col = header.index("seq_id"), ensure_column(header, rows, "boxes")
     for r in rows:
-        if r.get("seq_id") in files:
-            r["boxes"] = files[r["seq_id"]].resolve().relative_to(root.resolve()).as_posix()
-    buf = io.StringIO()
-    w = csv.DictWriter(buf, fieldnames=cols, lineterminator="\n")
-    w.writeheader()
-    w.writerows({c: r.get(c) or "" for c in cols} for r in rows)
-    write_text(path, buf.getvalue())
+        if r[sid] in files:
+            r[col] = files[r[sid]].resolve().relative_to(root.resolve()).as_posix()
+    write_manifest(root / "manifest.csv", header, rows)
 
 
 def main(argv: list[str]) -> int:
@@ -59,7 +48,6 @@ def main(argv: list[str]) -> int:
     from manipred.features.datamodule import SequenceDataModule
     from manipred.data.manifest import read_boxes
     from manipred.data.video import iter_frames
-    from manipred.core.errors import DataError
 
     p = config_parser("boxes", "Run the config's tracker over its dataset once and write one box file per "
                        "sequence, <root>/boxes-<tracker>/<seq_id>.csv.")
@@ -87,14 +75,12 @@ def main(argv: list[str]) -> int:
             raise DataError(f"{rec.video}: truncated at frame {len(boxes)} of {rec.n_frames} "
                             f"(manifest row {rec.row})")
         write_text(path, box_rows(boxes, visible))
-        done += 1
-        hidden += int((~visible).sum())
-        print(f"  {rec.seq_id}: {len(boxes)} frames, {int((~visible).sum())} without a hand", file=sys.stderr)
+        n_hidden = int((~visible).sum())
+        done, hidden = done + 1, hidden + n_hidden
+        print(f"  {rec.seq_id}: {len(boxes)} frames, {n_hidden} without a hand", file=sys.stderr)
     print(f"wrote {done} box files to {out} ({len(files) - done} kept); frames without a hand: {hidden}")
     if a.update_manifest:
         if not out.resolve().is_relative_to(ds.root.resolve()):
-            from manipred.core.errors import ConfigError
-
             raise ConfigError(f"--update-manifest: {out} is not inside the dataset root {ds.root}")
         _update_manifest(ds.root, files)
         print(f"updated {ds.root / 'manifest.csv'}: boxes column -> {out}")

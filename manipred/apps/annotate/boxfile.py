@@ -19,6 +19,10 @@ COLS = ("x0", "y0", "x1", "y1")
 _FALSE = {"0", "0.0", "false", "no"}
 
 
+def fmt_coord(x: float) -> str:
+    return f"{round(float(x), 2):g}"
+
+
 def _coord(text: str) -> float | None:
     try:
         v = float(text)
@@ -58,13 +62,12 @@ class BoxFile:
         if frame_col is None and len(body) > n_frames:
             raise DataError(f"{path}: {len(body)} box rows but the sequence has {n_frames} frames")
         seen = set()
-        for k, r in enumerate(body):
+        for t, r in enumerate(body):
             r = r + [""] * (len(header) - len(r))
-            t = k
             if frame_col is not None:
                 v = r[frame_col]
                 if not v.isdigit() or int(v) >= n_frames or int(v) in seen:
-                    raise DataError(f"{path} row {k + 1}: frame {v!r} is not a new frame index in [0, {n_frames})")
+                    raise DataError(f"{path} row {t + 1}: frame {v!r} is not a new frame index in [0, {n_frames})")
                 t = int(v)
                 seen.add(t)
             coords = [_coord(r[at[c]]) for c in COLS]
@@ -78,6 +81,5 @@ class BoxFile:
         w = csv.writer(buf, lineterminator="\n")
         w.writerow([*COLS, "visible", *self.extra])
         for b, rest in zip(self.boxes, self.extra_values):
-            coords = [f"{round(float(v), 2):g}" for v in b] if b is not None else ["", "", "", ""]
-            w.writerow([*coords, "1" if b is not None else "0", *rest])
+            w.writerow([*map(fmt_coord, b), "1", *rest] if b is not None else ["", "", "", "", "0", *rest])
         write_text(path, buf.getvalue())

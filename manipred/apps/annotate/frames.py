@@ -19,6 +19,8 @@ CACHE_VERSION = 1
 
 def _stamp(source: Path) -> dict:
     """What identifies a source's content: size and mtime of the file (of every frame file for a folder)."""
+    if not source.exists():
+        return {}
     if source.is_dir():
         files = sorted(p for p in source.iterdir() if p.is_file())
         return {"files": len(files), "size": sum(p.stat().st_size for p in files),
@@ -32,14 +34,12 @@ class ClipFrames:
 
     def __init__(self, source: Path, folder: Path, quality: int = 90) -> None:
         self.source, self.folder, self.quality = Path(source), Path(folder), int(quality)
-        self.stop = threading.Event()
-        self.cond = threading.Condition()
-        self.written = 0  # frames 0..written-1 are on disk
-        self.finished = False
+        self.stop, self.cond = threading.Event(), threading.Condition()
+        self.written, self.finished = 0, False  # frames 0..written-1 are on disk
         self.error: str | None = None
         self.size: tuple[int, int] | None = None  # (width, height)
         self.thread: threading.Thread | None = None
-        self.stamp = _stamp(self.source) if self.source.exists() else {}
+        self.stamp = _stamp(self.source)
         meta = self._read_meta()
         if meta is not None:
             self.written, self.finished, self.size = meta["n_frames"], True, (meta["width"], meta["height"])
@@ -144,7 +144,7 @@ class FrameCache:
         """The clip's frames; ``recheck``: decode again if the source changed since (when a clip is opened)."""
         with self.lock:
             c = self.clips.get(key)
-            if c is None or (recheck and c.stamp != (_stamp(source) if source.exists() else {})):
+            if c is None or (recheck and c.stamp != _stamp(source)):
                 if c is not None:
                     c.halt()
                 c = self.clips[key] = ClipFrames(source, self.folder / key, self.quality)

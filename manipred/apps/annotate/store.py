@@ -16,16 +16,12 @@ import threading
 from dataclasses import dataclass
 from pathlib import Path
 
-from manipred.apps.annotate.boxfile import BoxFile
+from manipred.apps.annotate.boxfile import BoxFile, fmt_coord
 from manipred.core.errors import DataError
 from manipred.core.io import atomic_path, write_text
 from manipred.apps.webpage.serve import ApiError
 
 PAYLOAD = ("seq_id", "touch_frame", "action", "boxes")
-
-
-def _fmt(x: float) -> str:
-    return f"{round(float(x), 2):g}"
 
 
 @dataclass
@@ -34,18 +30,17 @@ class Clip:
     row: dict
     n_frames: int
 
+    def value(self, column: str) -> str:
+        return (self.row.get(column) or "").strip()
+
     def touch(self) -> int | None:
         """The touching frame, or None: empty (unknown), or not a frame of the clip (shown as missing)."""
-        v = (self.row.get("touch_frame") or "").strip()
+        v = self.value("touch_frame")
         return int(v) if v.isdigit() and int(v) < self.n_frames else None
 
     def missing(self) -> list[str]:
-        out = [] if self.touch() is not None else ["touch_frame"]
-        return out + ([] if (self.row.get("action") or "").strip() else ["action"])
-
-
-def _newline(text: str) -> str:
-    return "\r\n" if "\r\n" in text.split("\n", 1)[0] + "\n" else "\n"
+        return [c for c, known in (("touch_frame", self.touch() is not None), ("action", self.value("action")))
+                if not known]
 
 
 def read_manifest(path: Path) -> tuple[list[str], list[list[str]], str]:
@@ -69,10 +64,10 @@ def read_manifest(path: Path) -> tuple[list[str], list[list[str]], str]:
         if len(r) > len(header):
             raise DataError(f"{path} row {i}: {len(r)} values but the header has {len(header)} columns")
         body.append(r + [""] * (len(header) - len(r)))
-    return header, body, _newline(text)
+    return header, body, "\r\n" if "\r\n" in text.split("\n", 1)[0] + "\n" else "\n"
 
 
-def _column(header: list[str], rows: list[list[str]], name: str) -> int:
+def ensure_column(header: list[str], rows: list[list[str]], name: str) -> int:
     """The index of column ``name``, added (empty in every row: unknown so far) if the manifest has none."""
     if name not in header:
         header.append(name)
@@ -147,14 +142,13 @@ class Store:
         return out
 
     def clip(self, seq_id: str, status: int = 400) -> Clip:
-        c = self.clips().get(seq_id)
+        c = self.clips().get(seq_id) if isinstance(seq_id, str) else None
         if c is None:
             raise ApiError(status, f"seq_id {seq_id!r}: not in {self.manifest.name}")
         return c
 
     def path_of(self, clip: Clip, column: str) -> Path | None:
-        v = (clip.row.get(column) or "").strip()
-        return (self.root / v) if v else None
+        return self.root / clip.value(column) if clip.value(column) else None
 
     def boxes(self, clip: Clip) -> tuple[list | None, str | None]:
         """The clip's per-frame boxes (None per frame without one) and, if they cannot be edited, why."""
@@ -167,11 +161,9 @@ class Store:
             return None, str(e)
 
     def summary(self, clip: Clip) -> dict:
-        r = clip.row
-        return {"seq_id": clip.seq_id, "subject": r.get("subject", ""), "object": r.get("object", ""),
-                "action": (r.get("action") or "").strip(), "n_frames": clip.n_frames, "touch_frame": clip.touch(),
-                "missing": clip.missing(), "video": (r.get("video") or "").strip(),
-                "boxes": (r.get("boxes") or "").strip()}
+        return {"seq_id": clip.seq_id, "subject": clip.row.get("subject", ""), "object": clip.row.get("object", ""),
+                "action": clip.value("action"), "n_frames": clip.n_frames, "touch_frame": clip.touch(),
+                "missing": clip.missing(), "video": clip.value("video"), "boxes": clip.value("boxes")}
 
     def state(self) -> dict:
         try:
@@ -217,18 +209,13 @@ class Store:
             raise ApiError(400, f"payload: unknown field {unknown[0]!r} (known: {', '.join(PAYLOAD)})")
         with self.lock:  # one save at a time, each from a fresh read of the files
             header, rows, newline = read_manifest(self.manifest)
-            sid = payload.get("seq_id")
-            idx = [i for i, r in enumerate(rows) if r[header.index("seq_id")].strip() == sid] if sid else []
-            if not isinstance(sid, str) or not idx:
-                raise ApiError(400, f"seq_id {sid!r}: not in {self.manifest.name}")
-            clip = self.clips()[sid]
+            clip = self.clip(payload.get("seq_id"))
             touch = self._touch(payload.get("touch_frame"), clip)
             action = self._action(payload.get("action"), clip)
             edits = self._boxes(payload.get("boxes"), clip, frame_size)
-            row = rows[idx[0]]
-            action_col, touch_col = _column(header, rows, "action"), _column(header, rows, "touch_frame")
-            row[touch_col] = "" if touch is None else str(touch)
-            row[action_col] = action
+            row = rows[[r[header.index("seq_id")].strip() for r in rows].index(clip.seq_id)]
+            row[ensure_column(header, rows, "action")] = action
+            row[ensure_column(header, rows, "touch_frame")] = "" if touch is None else str(touch)
             box_path, before = None, None
             try:  # the box file first (a manifest naming a box file that is not there would be worse)
                 if edits:
@@ -243,7 +230,7 @@ class Store:
                             tmp.write_bytes(before)
                 raise ApiError(500, f"{e.filename or self.manifest}: cannot write ({e.strerror or e}); "
                                     f"nothing was changed") from None
-        return self.summary(self.clips()[sid])
+        return self.summary(self.clips()[clip.seq_id])
 
     @staticmethod
     def _touch(v, clip: Clip) -> int | None:
@@ -256,13 +243,12 @@ class Store:
         return v
 
     def _action(self, v, clip: Clip) -> str:
-        obj = (clip.row.get("object") or "").strip()
+        obj = clip.value("object")
         declared = self.info["actions"].get(obj)
         if declared is None:
             raise ApiError(400, f"object {obj!r} of {clip.seq_id}: not declared in dataset.json "
                                 f"(objects: {', '.join(self.info['actions'])})")
-        current = (clip.row.get("action") or "").strip()
-        if v in (None, "") and not current:
+        if v in (None, "") and not clip.value("action"):
             return ""  # still unknown: the rest of the save goes through
         if not isinstance(v, str) or v not in declared:
             raise ApiError(400, f"action {v!r}: not among {obj}'s declared actions ({', '.join(declared)})")
@@ -290,7 +276,7 @@ class Store:
                 w, h = frame_size(clip)
             x0, y0, x1, y1 = (float(x) for x in b)
             if not (0 <= x0 < x1 <= w and 0 <= y0 < y1 <= h):
-                raise ApiError(400, f"boxes frame {t}: [{_fmt(x0)}, {_fmt(y0)}, {_fmt(x1)}, {_fmt(y1)}] not inside "
+                raise ApiError(400, f"boxes frame {t}: [{', '.join(map(fmt_coord, (x0, y0, x1, y1)))}] not inside "
                                     f"the {w}x{h} frame (need 0 <= x0 < x1 <= {w}, 0 <= y0 < y1 <= {h})")
             edits[t] = [x0, y0, x1, y1]
         return edits
@@ -313,7 +299,7 @@ class Store:
                 if path.exists():
                     raise ApiError(400, f"{path}: exists but row {clip.seq_id}'s boxes column does not name it "
                                         f"(name it there, or move the file)")
-                row[_column(header, rows, "boxes")] = rel
+                row[ensure_column(header, rows, "boxes")] = rel
             boxes = BoxFile(clip.n_frames)
         for t, b in edits.items():
             boxes.boxes[t] = b

@@ -1,6 +1,7 @@
 """``manipred humanstudy make | serve | score`` (see ``manipred.apps.humanstudy``)."""
 from __future__ import annotations
 
+import json
 from pathlib import Path
 from typing import Optional
 
@@ -61,8 +62,6 @@ def make(argv: list[str]) -> int:
                       sets=a.sets, seed=a.seed, tracker=a.tracker, fps=a.fps, size=a.size, quality=a.quality,
                       crop={"side": a.crop_side, "scale": a.crop_scale}, replay=a.replay,
                       train_per_action=a.train_per_action, max_frames=a.max_frames, name=a.name)
-    import json
-
     study = json.loads(path.read_text())
     n_trials = sum(len(p["trials"]) for p in study["participants"])
     print(f"wrote {path.parent}: {len(study['participants'])} participant(s), {n_trials} trials, "
@@ -96,7 +95,7 @@ def score(argv: list[str]) -> int:
     a = p.parse_args(argv)
     res = score_study(a.dir, a.responses, a.model)
     text = markdown(res)
-    out = Path(a.out) if a.out else Path(a.dir) / "score.md"
+    out = Path(a.out or Path(a.dir) / "score.md")
     write_text(out, text)
     write_json(out.with_suffix(".json"), res)
     png = plot(res, out.with_suffix(".png"))

@@ -42,10 +42,6 @@ PAGE_FILES = ("index.html", "app.js", "study.css")
 SCHEMA = 1
 
 
-def segment_id(seq_id: str, cut: int, start: int) -> str:
-    return "g" + hashlib.sha1(f"{seq_id}|{start}|{cut}".encode()).hexdigest()[:12]
-
-
 def demo_id(seq_id: str) -> str:
     return "d" + hashlib.sha1(f"demo|{seq_id}".encode()).hexdigest()[:12]
 
@@ -59,16 +55,13 @@ def _choose_objects(ds, objects: Sequence[str] | None) -> list[str]:
         if len(set(objects)) != len(objects):
             raise ConfigError(f"--objects lists an object twice: {list(objects)}")
         return list(objects)
-    if all(o in ds.objects for o in PAPER_OBJECTS):
-        return list(PAPER_OBJECTS)
-    return list(ds.objects)
+    return list(PAPER_OBJECTS if all(o in ds.objects for o in PAPER_OBJECTS) else ds.objects)
 
 
 def _pick_least_used(rng: np.random.Generator, pool: list[SequenceRecord], k: int,
                      used: dict[str, int]) -> list[SequenceRecord]:
     order = [pool[i] for i in rng.permutation(len(pool))]
-    order.sort(key=lambda r: used.get(r.seq_id, 0))  # stable: random among equally used
-    chosen = order[:k]
+    chosen = sorted(order, key=lambda r: used.get(r.seq_id, 0))[:k]  # stable: random among equally used
     for r in chosen:
         used[r.seq_id] = used.get(r.seq_id, 0) + 1
     return chosen
@@ -140,7 +133,7 @@ def plan_study(ds, objects: Sequence[str] | None = None, participants: int | Non
     def seg_for(r: SequenceRecord, off: int) -> str:
         cut = r.touch_frame + off
         start = 0 if max_frames is None else max(0, cut - max_frames + 1)
-        sid = segment_id(r.seq_id, cut, start)
+        sid = "g" + hashlib.sha1(f"{r.seq_id}|{start}|{cut}".encode()).hexdigest()[:12]
         if sid not in segments:
             segments[sid] = {"id": sid, "seq_id": r.seq_id, "subject": r.subject, "object": r.object,
                              "action": r.action, "offset": off, "touch_frame": r.touch_frame,
@@ -276,12 +269,12 @@ def make_study(data: str | Path, out: str | Path, objects: Sequence[str] | None 
                 "replay": bool(replay), "train_per_action": int(train_per_action), "max_frames": max_frames}
     body = {"settings": settings, "actions": design["actions"], "training": design["training"],
             "segments": design["segments"], "participants": design["participants"]}
-    study_id = hashlib.sha1(json.dumps({**body, "dataset": dataset_fingerprint(ds)}, sort_keys=True,
+    fingerprint, ds_name = dataset_fingerprint(ds), ds.info.get("name", ds.root.name)
+    study_id = hashlib.sha1(json.dumps({**body, "dataset": fingerprint}, sort_keys=True,
                                        default=str).encode()).hexdigest()[:16]
     study = {"schema": SCHEMA, "kind": "manipred-humanstudy", "study_id": study_id,
-             "name": name or f"{ds.info.get('name', ds.root.name)} human study",
-             "dataset": {"root": str(ds.root), "name": ds.info.get("name", ds.root.name),
-                         "fingerprint": dataset_fingerprint(ds)},
+             "name": name or f"{ds_name} human study",
+             "dataset": {"root": str(ds.root), "name": ds_name, "fingerprint": fingerprint},
              "repeats": design["repeats"], **body}
     for f in PAGE_FILES:
         write_text(out / f, (PAGE_DIR / f).read_text())

@@ -155,12 +155,13 @@ def score_study(folder: str | Path, responses: Sequence[str | Path], model: str 
     offsets = [int(o) for o in study["settings"]["offsets"]]
     sets = int(study["settings"]["sets"])
 
-    def tally(pred) -> dict:
-        hits = [r["correct"] for r in rows if pred(r)]
+    def tally(pred, items=rows) -> dict:
+        hits = [r["correct"] for r in items if pred(r)]
         return _cell(sum(hits), len(hits))
 
-    def per_offset(pred) -> dict:  # the rows where pred holds: all, and at each offset
-        return {"all": tally(pred), **{str(f): tally(lambda r, f=f: pred(r) and r["offset"] == f) for f in offsets}}
+    def per_offset(pred, items=rows) -> dict:  # the items where pred holds: all, and at each offset
+        return {"all": tally(pred, items),
+                **{str(f): tally(lambda r, f=f: pred(r) and r["offset"] == f, items) for f in offsets}}
 
     res: dict = {"study_id": study["study_id"], "name": study.get("name"), "objects": objects,
                  "offsets": offsets, "sets": sets, "feedback": bool(study["settings"]["feedback"]),
@@ -179,19 +180,12 @@ def score_study(folder: str | Path, responses: Sequence[str | Path], model: str 
         res["learning"] = {o: {key: newcombe_diff(res["by_set"][o]["1"][key], res["by_set"][o][str(sets)][key])
                                for key in ["all", *map(str, offsets)]} for o in objects}
     if model is not None:
-        shown = sorted({r["segment"] for r in rows})
-        answers, cov = model_answers(study, model, shown)
-        res["model"] = {"coverage": cov, "by_object": {}, "humans_on_covered": {}}
-        for o in objects:
-            m = {}
-            for key in ["all", *map(str, offsets)]:
-                segs = [s for s in shown if study["segments"][s]["object"] == o
-                        and (key == "all" or study["segments"][s]["offset"] == int(key))]
-                cs = [answers[s] for s in segs if s in answers]
-                m[key] = _cell(sum(cs), len(cs))
-            res["model"]["by_object"][o] = m
-            res["model"]["humans_on_covered"][o] = per_offset(lambda r, o=o: r["object"] == o
-                                                             and r["segment"] in answers)
+        answers, cov = model_answers(study, model, sorted({r["segment"] for r in rows}))
+        segs = [{**study["segments"][s], "correct": c} for s, c in answers.items()]  # each shown segment once
+        res["model"] = {"coverage": cov, "by_object": {o: per_offset(lambda g, o=o: g["object"] == o, segs)
+                                                       for o in objects},
+                        "humans_on_covered": {o: per_offset(lambda r, o=o: r["object"] == o and r["segment"] in answers)
+                                              for o in objects}}
     return res
 
 

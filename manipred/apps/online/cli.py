@@ -18,8 +18,8 @@ at the end (a crash leaves no half file); Ctrl-C or ``--max-frames`` ends a stre
 from __future__ import annotations
 
 import contextlib
+import itertools
 import json
-import math
 import sys
 import threading
 import time
@@ -44,17 +44,21 @@ class _Frame(NamedTuple):
     decode_ms: float
 
 
+def _timed_read(src) -> tuple[np.ndarray | None, float]:
+    """The next frame (None at the end) and how long reading it took, in ms."""
+    t0 = time.perf_counter()
+    img = src.read()
+    return img, (time.perf_counter() - t0) * 1e3
+
+
 def read_all(src) -> Iterator[_Frame]:
     """Every frame in order (files without --realtime)."""
-    i, fps = 0, src.fps or 30.0
-    while True:
-        t0 = time.perf_counter()
-        img = src.read()
-        ms = (time.perf_counter() - t0) * 1e3
+    fps = src.fps or 30.0
+    for i in itertools.count():
+        img, ms = _timed_read(src)
         if img is None:
             return
         yield _Frame(i, img, i / fps, 0, ms)
-        i += 1
 
 
 def read_paced(src) -> Iterator[_Frame]:
@@ -63,19 +67,14 @@ def read_paced(src) -> Iterator[_Frame]:
     fps = src.fps or 30.0
     nxt, dropped, start = 0, 0, time.perf_counter()
     while True:
-        arrived = int(math.floor((time.perf_counter() - start) * fps))  # newest frame index that exists by now
-        target = max(nxt, arrived)
-        while nxt < target:  # skip the frames we were too slow for
+        arrived = int((time.perf_counter() - start) * fps)  # newest frame index that exists by now
+        while nxt < arrived:  # skip the frames we were too slow for
             if src.read() is None:
                 return
             nxt += 1
             dropped += 1
-        due = start + nxt / fps
-        if due > time.perf_counter():
-            time.sleep(due - time.perf_counter())
-        t0 = time.perf_counter()
-        img = src.read()
-        ms = (time.perf_counter() - t0) * 1e3
+        time.sleep(max(0.0, start + nxt / fps - time.perf_counter()))
+        img, ms = _timed_read(src)
         if img is None:
             return
         yield _Frame(nxt, img, nxt / fps, dropped, ms)
@@ -100,13 +99,11 @@ class LatestFrameReader:
     def _run(self) -> None:
         try:
             while not self.stop.is_set():
-                t0 = time.perf_counter()
-                img = self.src.read()
-                t1 = time.perf_counter()
+                img, ms = _timed_read(self.src)
                 if img is None:
                     break
                 with self.cond:
-                    self.slot = (self.seen, img, t1 - self.start, (t1 - t0) * 1e3)
+                    self.slot = (self.seen, img, time.perf_counter() - self.start, ms)
                     self.seen += 1
                     self.cond.notify()
         finally:
@@ -197,11 +194,9 @@ def stream(argv: list[str]) -> int:
     from manipred.apps.online.predictor import OnlinePredictor
 
     hints = _load_boxes(a.boxes) if a.boxes else None
-    live = str(a.source).strip().startswith("camera:")
-    source_index: list[int] = []
+    source_index: list[int] = []  # per processed frame, its index in the source
     totals: list[float] = []
-    n = dropped = 0
-    interrupted = False
+    dropped, interrupted = 0, False
     with contextlib.ExitStack() as stack:  # on an error every output's temp file is removed
         src = _open_source(a.source, a.fps)  # first: a source that cannot open fails before the model loads
         stack.callback(src.release)
@@ -209,7 +204,7 @@ def stream(argv: list[str]) -> int:
                                                decision=a.decision)
         pred.fps = src.fps or a.fps
         pred.reset(a.object)
-        if live:
+        if str(a.source).strip().startswith("camera:"):
             frames = LatestFrameReader(src)
             stack.callback(frames.close)
         else:
@@ -234,22 +229,22 @@ def stream(argv: list[str]) -> int:
                     fp.frame, fp.decision_frame = fr.index, rec["decision_frame"]
                     video.write(renderer.render(fr.image, fp, fr.dropped))
                 totals.append(fp.latency_ms["total"])
-                n, dropped = n + 1, fr.dropped
-                if a.max_frames is not None and n >= a.max_frames:
+                dropped = fr.dropped
+                if a.max_frames is not None and len(totals) >= a.max_frames:
                     break
         except KeyboardInterrupt:
             interrupted = True  # the normal way to end a camera stream: keep what was written
-        if n == 0:
+        if not totals:
             raise DataError(f"{a.source}: no frames could be read")
-    wall = time.perf_counter() - t_start
-    lat = np.asarray(totals)
+    wall, n = time.perf_counter() - t_start, len(totals)
     dec = pred.decision
     decision = (f"decided {pred.class_names[dec.decision_label]} at frame {source_index[dec.frame]} "
                 f"({pred.rule.name} rule)" if dec.converged else f"no decision ({pred.rule.name} rule)")
-    wrote = [x for x in (a.jsonl, a.video) if x]
+    wrote = ", ".join(x for x in (a.jsonl, a.video) if x)
+    p50, p95 = np.percentile(totals, [50, 95])
     print(f"streamed {n} frames{' (interrupted)' if interrupted else ''}, dropped {dropped}, "
-          f"{n / wall:.1f} frames/s, latency p50 {np.percentile(lat, 50):.1f} ms p95 {np.percentile(lat, 95):.1f} ms; "
-          f"{decision}" + (f" -> {', '.join(wrote)}" if wrote else ""), file=sys.stderr)
+          f"{n / wall:.1f} frames/s, latency p50 {p50:.1f} ms p95 {p95:.1f} ms; {decision}"
+          + (f" -> {wrote}" if wrote else ""), file=sys.stderr)
     return 0
 
 

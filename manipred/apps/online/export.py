@@ -11,6 +11,7 @@ rebuild the feature path and the decision. Baselines (svm, hmm) are not networks
 """
 from __future__ import annotations
 
+import copy
 import json
 import warnings
 from pathlib import Path
@@ -51,14 +52,13 @@ class _NetStep(nn.Module):
 
     def forward(self, x: torch.Tensor, class_mask: torch.Tensor | None, state: list[torch.Tensor]):
         new_state: list[torch.Tensor] = []
+        norm = getattr(self.net, "norm", None)
+        h_in = x if norm is None else norm(x)
         if self.stage is not None:
             n = len(self.stage.state_names())
-            stage_out, stage_state = self.stage(x, None, state[:n])
-            state, new_state = state[n:], list(stage_state)
-            x = append_forces(x if getattr(self.net, "norm", None) is None else self.net.norm(x), stage_out["force"])
-        elif getattr(self.net, "norm", None) is not None:
-            x = self.net.norm(x)
-        h, enc_state = self.net.encoder.export_step(x, state)
+            stage_out, new_state = self.stage(x, None, state[:n])
+            state, h_in = state[n:], append_forces(h_in, stage_out["force"])
+        h, enc_state = self.net.encoder.export_step(h_in, state)
         out = {name: head(h[:, None], class_mask)[:, 0] for name, head in self.net.heads.items()}
         return out, new_state + enc_state
 
@@ -77,12 +77,8 @@ class StreamingStep(_NetStep):
 
     def forward(self, x: torch.Tensor, class_mask: torch.Tensor, *state: torch.Tensor):
         out, new_state = super().forward(x, class_mask, list(state))
-        outs = []
-        if self.has_action:
-            outs.append(torch.softmax(out["action"], -1))
-        if self.has_force:
-            outs.append(out["force"])
-        return (*outs, *new_state)
+        probs = [torch.softmax(out["action"], -1)] if self.has_action else []
+        return (*probs, *([out["force"]] if self.has_force else []), *new_state)
 
 
 def require_onnx() -> None:
@@ -119,8 +115,6 @@ def export_step(net: nn.Module, out: str | Path, feature_dim: int, n_classes: in
     require_onnx()
     import onnx
 
-    import copy
-
     net = copy.deepcopy(net).float().cpu()  # the caller's module is left where it is
     model = StreamingStep(net)
     D, C = int(feature_dim), int(n_classes)
@@ -130,10 +124,8 @@ def export_step(net: nn.Module, out: str | Path, feature_dim: int, n_classes: in
     st = [torch.zeros([1 if d == "B" else d for d in shape]) for _, shape in states]
     in_names = ["x", "class_mask"] + [f"{n}_in" for n, _ in states]
     out_names = model.output_names() + [f"{n}_out" for n, _ in states]
-    dyn = {"x": {0: "B"}, "class_mask": {0: "B"}, **{o: {0: "B"} for o in model.output_names()}}
-    for n, shape in states:
-        dyn[f"{n}_in"] = {shape.index("B"): "B"}
-        dyn[f"{n}_out"] = {shape.index("B"): "B"}
+    dyn = {**{name: {0: "B"} for name in ["x", "class_mask", *model.output_names()]},
+           **{f"{n}_{io}": {shape.index("B"): "B"} for n, shape in states for io in ("in", "out")}}
     meta = {"format": "manipred-streaming-step/1", "feature_dim": D, "n_classes": C, "inputs": in_names,
             "outputs": out_names, "state": [{"name": n, "shape": list(s)} for n, s in states],
             "encoder": type(net.encoder).__name__, **(meta or {})}

@@ -23,8 +23,8 @@ GREEN, WHITE, GREY, YELLOW, BLUE = (80, 220, 80), (255, 255, 255), (140, 140, 14
 
 
 def _palette(n: int) -> list[tuple[int, int, int]]:
-    hsv = np.stack([np.linspace(0, 179, max(n, 1), endpoint=False), np.full(max(n, 1), 200),
-                    np.full(max(n, 1), 235)], 1).astype(np.uint8)[None]
+    n = max(n, 1)
+    hsv = np.stack([np.linspace(0, 179, n, endpoint=False), np.full(n, 200), np.full(n, 235)], 1).astype(np.uint8)[None]
     return [tuple(int(v) for v in c) for c in cv2.cvtColor(hsv, cv2.COLOR_HSV2BGR)[0]]
 
 
@@ -49,13 +49,10 @@ class OverlayRenderer:
             interpolation=cv2.INTER_NEAREST if s >= 2 else cv2.INTER_LINEAR)
         H, W = vid.shape[:2]
         x0, y0, x1, y1 = (int(round(v * s)) for v in pred.box[:4])
-        lab = int(np.argmax(pred.probs))
-        if getattr(pred, "hand_visible", True):
-            cv2.rectangle(vid, (x0, y0), (x1, y1), self.colors[lab], 2)
-            _text(vid, pred.label, (max(x0, 2), max(y0 - 6, 14)), 0.5, self.colors[lab])
-        else:  # the tracker has lost the hand: a grey dashed-looking box where it was last seen
-            cv2.rectangle(vid, (x0, y0), (x1, y1), GREY, 1)
-            _text(vid, "NO HAND", (max(x0, 2), max(y0 - 6, 14)), 0.5, YELLOW)
+        colour = self.colors[int(np.argmax(pred.probs))]
+        seen = getattr(pred, "hand_visible", True)  # if not, a thin grey box where the hand was last seen
+        cv2.rectangle(vid, (x0, y0), (x1, y1), colour if seen else GREY, 2 if seen else 1)
+        _text(vid, pred.label if seen else "NO HAND", (max(x0, 2), max(y0 - 6, 14)), 0.5, colour if seen else YELLOW)
         if pred.converged and pred.frame - pred.decision_frame < FLASH_FRAMES:
             cv2.rectangle(vid, (0, 0), (W - 1, H - 1), GREEN, 8)
             _text(vid, "CONVERGED", (12, 32), 0.9, GREEN, 2)
@@ -82,16 +79,14 @@ class OverlayRenderer:
                   GREEN if pred.confidence >= pred.threshold else YELLOW)
         y += 26
         if pred.converged:
-            _text(panel, f"DECIDED {split_class(pred.decision_label)[1]} @ {pred.decision_frame}", (10, y), 0.55,
-                  GREEN, 1)
+            _text(panel, f"DECIDED {split_class(pred.decision_label)[1]} @ {pred.decision_frame}", (10, y), 0.55, GREEN)
         else:
             _text(panel, "deciding...", (10, y), 0.55, YELLOW)
         y += 16
         if pred.forces is not None:
             _text(panel, "forces", (10, y + 14), 0.5, GREY)
             top, bottom = y + 30, min(H - 80, y + 30 + 90)
-            n = len(self.fingers)
-            slot = (PANEL_W - 20) // max(n, 1)
+            slot = (PANEL_W - 20) // max(len(self.fingers), 1)
             for j, (f, v) in enumerate(zip(self.fingers, pred.forces)):
                 v = float(np.clip(v, 0, 1))
                 bx = 10 + j * slot + 8
@@ -109,8 +104,7 @@ class OverlayRenderer:
         conf = float(np.max(pred.probs)) if pred.confidence is None else float(pred.confidence)
         self.history.append((pred.frame, int(np.argmax(pred.probs)), float(np.clip(conf, 0.0, 1.0))))
         self.history = self.history[-HISTORY:]
-        top, bottom, left = H - 40, H - 8, 10
-        width = PANEL_W - 20
+        top, bottom, left, width = H - 40, H - 8, 10, PANEL_W - 20
         cv2.rectangle(panel, (left, top), (left + width, bottom), (50, 50, 50), -1)
         px = width / HISTORY
         first = self.history[0][0]

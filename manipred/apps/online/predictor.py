@@ -2,8 +2,7 @@
 
 Per frame it runs the offline feature path of ``manipred.features.cache`` (tracker, crop, backbone, rounded to
 the cache dtype) and the network's ``step`` with explicit recurrent state, so its outputs equal the offline ones
-of the same checkpoint (``tests/test_online.py``, to 1e-5). The checkpoint holds everything: network, feature
-path, label space and the tuned decision rule (run incrementally, so the decision equals the offline one).
+of the same checkpoint. The checkpoint holds the network, feature path, label space and tuned decision rule.
 With ``label_space: object`` the sequence's ``object`` restricts the classes (without it all are allowed).
 Baselines (svm, hmm) stream by predicting the growing prefix: O(t) per frame, not real time on long clips.
 """
@@ -11,7 +10,11 @@ from __future__ import annotations
 
 import contextlib
 import copy
+import importlib
+import inspect
+import itertools
 import time
+import warnings
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -27,6 +30,10 @@ from manipred.decision import build as build_decision
 from manipred.core.errors import ConfigError, DataError, ManipredError
 from manipred.evaluation.scores import entropy
 from manipred.features.tracking.crop import crop_patch, crop_side
+
+
+def _round(v, digits: int = 7) -> float | None:
+    return None if v is None else round(float(v), digits)
 
 
 @dataclass
@@ -67,34 +74,32 @@ class FramePrediction:
 
     def to_json(self) -> dict[str, Any]:
         """Plain-JSON record (the ``manipred stream`` line)."""
-        return {"frame": int(self.frame), "time": round(float(self.time), 6), "label": self.label,
-                "probabilities": {n: round(float(p), 7) for n, p in zip(self.class_names, self.probs)},
-                "entropy": round(float(self.entropy), 7),
-                "forces": None if self.forces is None else
-                {f: round(float(v), 7) for f, v in zip(self.fingers, self.forces)},
+        return {"frame": int(self.frame), "time": _round(self.time, 6), "label": self.label,
+                "probabilities": {n: _round(p) for n, p in zip(self.class_names, self.probs)},
+                "entropy": _round(self.entropy),
+                "forces": None if self.forces is None else {f: _round(v) for f, v in zip(self.fingers, self.forces)},
                 "converged": bool(self.converged), "decision_frame": self.decision_frame,
-                "decision_label": self.decision_label,
-                "confidence": None if self.confidence is None else round(float(self.confidence), 7),
-                "threshold": None if self.threshold is None else round(float(self.threshold), 7),
-                "box": [round(float(v), 3) for v in self.box], "hand_visible": bool(self.hand_visible),
-                "latency_ms": {k: round(float(v), 3) for k, v in self.latency_ms.items()}}
+                "decision_label": self.decision_label, "confidence": _round(self.confidence),
+                "threshold": _round(self.threshold), "box": [_round(v, 3) for v in self.box],
+                "hand_visible": bool(self.hand_visible),
+                "latency_ms": {k: _round(v, 3) for k, v in self.latency_ms.items()}}
 
 
 @contextlib.contextmanager
 def _model_threads(threads: int | None):
     """Run the per-frame network step with ``threads`` intra-op threads and without oneDNN (CPU only): one frame
     is a few small matrix products, and splitting them over threads costs more than it saves, most on a loaded
-    machine (``benchmarks/one_off_timings.md``). The backbone keeps the process's thread count."""
+    machine. The backbone keeps the process's thread count."""
     prev = torch.get_num_threads()
+    mkldnn = bool(threads) and getattr(torch._C, "_get_mkldnn_enabled", lambda: False)()
     if threads and threads != prev:
         torch.set_num_threads(threads)
-    mkldnn = getattr(torch._C, "_get_mkldnn_enabled", lambda: None)()
-    if threads and mkldnn:
+    if mkldnn:
         torch._C._set_mkldnn_enabled(False)
     try:
         yield
     finally:
-        if threads and mkldnn:
+        if mkldnn:
             torch._C._set_mkldnn_enabled(True)
         if torch.get_num_threads() != prev:
             torch.set_num_threads(prev)
@@ -118,10 +123,8 @@ class NetStepper:
             x = torch.from_numpy(np.asarray(feats, np.float32).reshape(1, -1)).to(self.device)
             mask = torch.from_numpy(class_mask[None]).to(self.device)
             out, self.state = self.net.step(x, self.state, mask)
-            if self.has_action:
-                probs = torch.softmax(out["action"].float(), -1)[0].cpu().numpy().astype(np.float64)
-            else:
-                probs = np.full(n_classes, 1.0 / n_classes)
+            probs = (torch.softmax(out["action"].float(), -1)[0].cpu().numpy().astype(np.float64) if self.has_action
+                     else np.full(n_classes, 1.0 / n_classes))
             forces = out["force"][0].float().cpu().numpy().astype(np.float64) if self.has_force else None
         return probs, forces
 
@@ -154,16 +157,12 @@ class OnlinePredictor:
         if label_space not in ("object", "all"):
             raise ConfigError(f"label_space {label_space!r}: expected 'object' or 'all'")
         self.stepper, self.tracker, self.backbone = stepper, tracker, backbone
-        self.class_names = list(class_names)
-        self.crop = crop
-        self.fingers = list(fingers or FINGERS)
-        self.label_space = label_space
-        self.feature_dtype = np.dtype(feature_dtype)
+        self.class_names, self.fingers = list(class_names), list(fingers or FINGERS)
+        self.crop, self.label_space, self.feature_dtype = crop, label_space, np.dtype(feature_dtype)
         self.rule = decision if decision is not None else build_decision(UNTUNED_FALLBACK)
         self.decision: DecisionStream = self.rule.stream()
-        self.fps = float(fps)
+        self.fps, self.input_dim = float(fps), input_dim
         self.objects = sorted({split_class(n)[0] for n in self.class_names} - {""})
-        self.input_dim = input_dim
         self.object: str | None = None
         self.reset()
 
@@ -184,23 +183,18 @@ class OnlinePredictor:
             raise ConfigError(f"{ckpt}: has no datamodule hyperparameters (tracker/backbone/crop unknown)")
         dims = raw["manipred_dims"]
         module = load_module(ckpt, raw)
-
         tracker_obj = (tracker if _is_built(tracker)
                        else registry.build("tracker", tracker or dm.get("tracker", "camshift")))
-        if _is_built(backbone):
-            if precision is not None:
-                raise ConfigError("precision given together with a built backbone object; set it on the backbone")
-            backbone_obj = backbone
-        else:
-            backbone_obj = registry.build("backbone", _backbone_spec(backbone or dm.get("backbone", "hog"),
-                                                                     precision, device))
+        if _is_built(backbone) and precision is not None:
+            raise ConfigError("precision given together with a built backbone object; set it on the backbone")
+        backbone_obj = backbone if _is_built(backbone) else registry.build(
+            "backbone", _backbone_spec(backbone or dm.get("backbone", "hog"), precision, device))
         if hasattr(module, "net"):
             stepper = NetStepper(module.net.to(dev), dev)
         elif getattr(module, "fitted", False):
             stepper = BaselineStepper(module.model)
         else:
             raise ConfigError(f"{ckpt}: neither a network nor a fitted baseline")
-
         if int(backbone_obj.feature_dim) != int(dims["input_dim"]):
             raise ConfigError(f"{ckpt}: the model expects {dims['input_dim']}-d features, backbone "
                               f"{getattr(backbone_obj, 'name', '?')!r} gives {backbone_obj.feature_dim}-d")
@@ -221,10 +215,8 @@ class OnlinePredictor:
         if object is not None and self.objects and object not in self.objects:
             raise ConfigError(f"object {object!r} is not one of the model's objects ({', '.join(self.objects)})")
         self.object = object
-        if object is None or self.label_space != "object":
-            self.class_mask = np.ones(len(self.class_names), bool)
-        else:
-            self.class_mask = np.array([split_class(c)[0] == object for c in self.class_names])
+        restrict = object is not None and self.label_space == "object"
+        self.class_mask = np.array([not restrict or split_class(c)[0] == object for c in self.class_names], bool)
 
     def features(self, frame_bgr: np.ndarray, hint=None) -> tuple[np.ndarray, np.ndarray, dict[str, float]]:
         """Track + crop + backbone for one frame (the offline cache's path): (features D, box, stage ms)."""
@@ -260,10 +252,9 @@ class OnlinePredictor:
         self.t += 1
         t3 = time.perf_counter()
         probs, forces = self.stepper.step(feats, self.class_mask, len(self.class_names))
-        t4 = time.perf_counter()
+        lat["model"] = (time.perf_counter() - t3) * 1e3
         dec = self.decision
         dec.update(probs)
-        lat["model"] = (t4 - t3) * 1e3
         lat["total"] = (time.perf_counter() - t_start) * 1e3
         dl = dec.decision_label
         return FramePrediction(
@@ -283,9 +274,7 @@ class OnlinePredictor:
         self.reset(object)
         probs, forces, boxes_out = [], [], []
         hints = None if boxes is None else np.asarray(boxes, np.float64)
-        for t, frame in enumerate(iter_frames(path, fps=fps or self.fps)):
-            if max_frames is not None and t >= max_frames:
-                break
+        for t, frame in enumerate(itertools.islice(iter_frames(path, fps=fps or self.fps), max_frames)):
             p = self.step(frame, None if hints is None or t >= len(hints) else hints[t])
             probs.append(p.probs)
             boxes_out.append(p.box)
@@ -306,8 +295,6 @@ def _backbone_spec(spec, precision: str | None, device: str):
     """The checkpoint's backbone spec with ``precision``/``device`` set where the backbone accepts them."""
     spec = {"name": spec} if isinstance(spec, str) else copy.deepcopy(dict(spec))
     factory, kwargs, label = registry.split_spec("backbone", spec)
-    import inspect
-
     try:
         params = inspect.signature(factory).parameters
     except (TypeError, ValueError):
@@ -324,13 +311,9 @@ def _backbone_spec(spec, precision: str | None, device: str):
 
 def load_module(ckpt: Path, raw: dict):
     """The Lightning module of a manipred checkpoint (ManipulationModule or BaselineModule), in eval mode."""
-    import warnings
-
     hp = raw.get("hyper_parameters") or {}
     path = hp.get("_class_path")
     if path:
-        import importlib
-
         mod, _, attr = str(path).rpartition(".")
         try:
             cls = getattr(importlib.import_module(mod), attr)

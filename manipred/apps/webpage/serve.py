@@ -61,20 +61,14 @@ class PageHandler(http.server.SimpleHTTPRequestHandler):
             super().log_message(fmt, *args)
 
     def log_request(self, code="-", size="-") -> None:
-        try:
-            failed = int(code) >= 400
-        except (TypeError, ValueError):
-            failed = True
-        if failed or getattr(self.server, "log_ok", True):
+        if not isinstance(code, int) or code >= 400 or getattr(self.server, "log_ok", True):
             super().log_request(code, size)
 
     def _api_path(self) -> tuple[str, dict[str, str]] | None:
         if getattr(self.server, "api", None) is None:
             return None
         url = urllib.parse.urlsplit(self.path)
-        if not url.path.startswith("/api/"):
-            return None
-        return url.path, dict(urllib.parse.parse_qsl(url.query))
+        return (url.path, dict(urllib.parse.parse_qsl(url.query))) if url.path.startswith("/api/") else None
 
     def do_GET(self) -> None:
         api = self._api_path()
