@@ -107,9 +107,7 @@ class MatFile:
 
 
 def _keys_text(keys: list) -> str:
-    if keys and isinstance(keys[0], int):
-        return f"indices 0..{len(keys) - 1}"
-    return "fields " + ", ".join(map(str, keys))
+    return f"indices 0..{len(keys) - 1}" if keys and isinstance(keys[0], int) else "fields " + ", ".join(map(str, keys))
 
 
 def check_array(a, where: str, dim: int | None) -> np.ndarray:
