@@ -40,11 +40,9 @@ class CropArgs(TypedDict, total=False):
 
 
 def _file_digest(path: Path, chunk: int = 1 << 20) -> str:
-    h = hashlib.sha1()
     if path.is_dir():
-        for p in sorted(path.iterdir()):
-            h.update(f"{p.name}:{p.stat().st_size};".encode())
-        return h.hexdigest()
+        listing = "".join(f"{p.name}:{p.stat().st_size};" for p in sorted(path.iterdir()))
+        return hashlib.sha1(listing.encode()).hexdigest()
     return once("digest", path, chunk, lambda: _digest(path, chunk))
 
 
@@ -62,8 +60,7 @@ def _digest(path: Path, chunk: int) -> str:
 
 def dataset_fingerprint(ds: Dataset) -> str:
     """The dataset's declaration (dataset.json + manifest.csv). Each sequence's own files are fingerprinted in
-    its file name (``sequence_file``), so any subset of the dataset (e.g. one object per GPU) fills the same
-    cache folder and a changed video is recomputed."""
+    its file name (``sequence_file``), so any subset of the dataset fills the same cache folder."""
     h = hashlib.sha1()
     for name in ("dataset.json", "manifest.csv"):
         h.update((ds.root / name).read_bytes())
@@ -123,15 +120,12 @@ class Extracted:
     def frames_without_hand(self) -> dict[str, tuple[int, int] | None]:
         """Per sequence (frames where the tracker reported no hand, frames), from the flags saved with each
         feature file (``hand_file``); None where there are none (precomputed features, older caches)."""
-        out: dict[str, tuple[int, int] | None] = {}
-        for sid, p in self.paths.items():
-            v = np.load(hand_file(p)) if hand_file(p).is_file() else None
-            out[sid] = None if v is None else (int((~v).sum()), int(v.size))
-        return out
+        flags = {sid: np.load(hand_file(p)) if hand_file(p).is_file() else None for sid, p in self.paths.items()}
+        return {sid: None if v is None else (int((~v).sum()), int(v.size)) for sid, v in flags.items()}
 
 
 def hand_file(features: Path) -> Path:
-    """The tracker's per-frame hand-visible flags (T bool) for a cached feature file, in ``hand_visible/``."""
+    """The tracker's per-frame hand-visible flags (T bool) of a cached feature file."""
     return features.parent / "hand_visible" / features.name
 
 
@@ -202,8 +196,7 @@ def write_sequence(backbone, rec: SequenceRecord, path: Path, patches, visible, 
 def extract(ds: Dataset, tracker_spec, backbone_spec, crop: CropConfig = CropConfig(),
             cache_dir: str | Path = ".cache/manipred", dtype: str = "float32", num_workers: int = 0,
             progress: bool | None = None) -> Extracted:
-    """Features for every sequence of ``ds`` (from the manifest's own ``features`` column when present).
-    A warm cache runs no backbone forward; temp files left by a killed run are removed."""
+    """Features for every sequence of ``ds`` (from the manifest's own ``features`` column when present)."""
     pl = plan(ds, tracker_spec, backbone_spec, crop, cache_dir, dtype)
     result = Extracted(pl.folder, pl.paths)
     if not pl.todo:

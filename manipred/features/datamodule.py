@@ -125,7 +125,7 @@ class SequenceDataModule(L.LightningDataModule):
 
     def check_classifiable(self) -> None:
         """One line (DataError) if the data cannot train or score an action classifier (an object with fewer
-        than 2 actions): models with an action head call it before building anything that counts classes."""
+        than 2 actions)."""
         problem = self.load().unclassifiable(self.label_space)
         if problem is not None:
             raise DataError(problem)
@@ -191,11 +191,9 @@ class SequenceDataModule(L.LightningDataModule):
             s = scale_of([items[i] for i in train_idx])
             scales = [s] * len(items)
         elif self.force_norm == "subject":
-            by_subj = {}
-            for it in items:
-                by_subj.setdefault(it["meta"]["subject"], []).append(it)
-            per = {k: scale_of(v) for k, v in by_subj.items()}
-            scales = [per[it["meta"]["subject"]] for it in items]
+            subject = [it["meta"]["subject"] for it in items]
+            per = {s: scale_of([it for it, s2 in zip(items, subject) if s2 == s]) for s in set(subject)}
+            scales = [per[s] for s in subject]
         else:
             scales = [scale_of([it]) for it in items]
         for it, s in zip(items, scales):
@@ -231,8 +229,7 @@ class SequenceDataModule(L.LightningDataModule):
     def test_dataloader(self):
         return self._loader(self.test_items, shuffle=False)
 
-    def predict_dataloader(self):
-        return self._loader(self.test_items, shuffle=False)
+    predict_dataloader = test_dataloader
 
     def sequences(self, which: str = "train") -> list[dict]:
         return self.train_items if which == "train" else self.test_items

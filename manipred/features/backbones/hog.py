@@ -5,6 +5,7 @@ from __future__ import annotations
 
 from typing import Any
 
+import cv2
 import numpy as np
 
 from manipred.features.backbones.base import Backbone
@@ -17,14 +18,11 @@ from manipred.core.registry import register
 class HOG(Backbone):
     """OpenCV HOG on the grey patch (default 64×64 window, 16/8/8 block/stride/cell, 9 bins = 1764-d).
 
-    input_size: patch side = HOG window. block, stride, cell: block size, block stride, cell size (pixels).
-    bins: orientation bins. signed: signed gradients (0-360°) instead of unsigned (0-180°).
+    input_size: patch side = HOG window. signed: signed gradients (0-360°) instead of unsigned (0-180°).
     """
 
     def __init__(self, input_size: int = 64, block: int = 16, stride: int = 8, cell: int = 8, bins: int = 9,
                  signed: bool = False) -> None:
-        import cv2
-
         super().__init__()
         self.name = "hog"
         for n, v in (("input_size", input_size), ("block", block), ("stride", stride), ("cell", cell), ("bins", bins)):
@@ -41,14 +39,12 @@ class HOG(Backbone):
                                       bins, 1, -1.0, cv2.HOGDESCRIPTOR_L2HYS, 0.2, False,
                                       cv2.HOGDESCRIPTOR_DEFAULT_NLEVELS, self.signed)
         self.feature_dim = int(self._hog.getDescriptorSize())
-        self._cv2 = cv2
 
     def __call__(self, patches: np.ndarray) -> np.ndarray:
         patches = check_patches(patches, self.input_size, self.name)
         out = np.empty((len(patches), self.feature_dim), np.float32)
-        cvt, code = self._cv2.cvtColor, self._cv2.COLOR_RGB2GRAY
         for i, p in enumerate(patches):
-            out[i] = self._hog.compute(cvt(p, code)).reshape(-1)
+            out[i] = self._hog.compute(cv2.cvtColor(p, cv2.COLOR_RGB2GRAY)).reshape(-1)
         self.forwards += len(patches)
         return out
 

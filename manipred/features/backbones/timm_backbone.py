@@ -42,8 +42,8 @@ def check_model_name(model: str) -> None:
 
 
 def find_cached_weights(model: str, hf_cache_dir: str | Path | None = None) -> tuple[Path, str]:
-    """(path, identity label) of an already cached pretrained file for ``model``: the Hugging Face cache
-    (``try_to_load_from_cache`` never connects), then the torch hub cache; ConfigError naming both if none."""
+    """(path, identity label) of a cached pretrained file for ``model``: the Hugging Face cache
+    (``try_to_load_from_cache`` never connects), then the torch hub cache."""
     cfg = _pretrained_cfg(model)
     looked = []
     if cfg is not None and cfg.hf_hub_id:
@@ -69,10 +69,9 @@ def find_cached_weights(model: str, hf_cache_dir: str | Path | None = None) -> t
 
 
 def load_timm_weights(model: str, path: Path, has_cfg: bool = True):
-    """``model`` (pooled output, no classifier) with the weights in ``path``, loaded strictly: through timm's
-    loader (its ``filter_fn`` converts original-format checkpoints) with the pretrained classifier, removed after,
-    since with ``num_classes=0`` timm loads non-strictly and would accept a wrong file; else as a headless
-    timm-format state dict."""
+    """``model`` without classifier, the weights in ``path`` loaded strictly: through timm's loader (whose
+    ``filter_fn`` converts original checkpoints) with the classifier, removed after, since with ``num_classes=0``
+    timm loads non-strictly and would accept a wrong file; else as a headless timm state dict."""
     import timm
 
     first: Exception | None = None
@@ -98,8 +97,7 @@ def load_timm_weights(model: str, path: Path, has_cfg: bool = True):
 class TimmBackbone(TorchBackbone):
     """Any timm model (``model``: a timm name), pooled features; weights from weights_path or a local cache only.
 
-    pretrained: false gives an explicit random init from ``seed``. input_size: default from the model's
-    pretrained config (else 224).
+    input_size: default from the model's pretrained config (else 224).
     """
 
     def __init__(self, model: str, pretrained: bool = True, weights_path: str | None = None,
@@ -119,7 +117,6 @@ class TimmBackbone(TorchBackbone):
         std = tuple(cfg.std) if cfg is not None and cfg.std else IMAGENET_STD
         if len(mean) != 3 or len(std) != 3:
             raise ConfigError(f"timm backbone {model!r}: only 3-channel (RGB) models are supported")
-
         if pretrained:
             if weights_path is not None:
                 path = Path(weights_path).expanduser()

@@ -1,10 +1,8 @@
 """Shared code for the torch backbones: device/precision handling, preprocessing, batched forward, weights.
 
-``precision``: "fp32"; "bf16" casts the model and its input to bfloat16 (faster than autocast in every measured
-run, benchmarks/backbone_precision.md); "bf16-autocast" runs the fp32 model under ``torch.autocast`` (kept for
-comparison); "auto" is "bf16" where the device computes bf16 natively (AMX or AVX512-BF16, CUDA with bf16), else
-"fp32" (emulated bf16 is an order of magnitude slower). A backbone's ``precision``, and so its cache key, is the
-resolved one.
+``precision``: "fp32"; "bf16" casts the model and its input to bfloat16; "bf16-autocast" runs the fp32 model under
+``torch.autocast``; "auto" is "bf16" where the device computes bf16 natively, else "fp32" (emulated bf16 is much
+slower). A backbone's ``precision``, and so its cache key, is the resolved one.
 """
 from __future__ import annotations
 
@@ -30,14 +28,12 @@ HALF_STD = (0.5, 0.5, 0.5)
 
 
 def native_bf16(device: torch.device) -> bool:
-    """Whether ``device`` computes bf16 natively: AMX or AVX512-BF16 on a CPU, bf16 support on CUDA."""
     if device.type == "cuda":
         return bool(torch.cuda.is_bf16_supported())
     return any(getattr(torch.cpu, f, lambda: False)() for f in ("_is_amx_tile_supported", "_is_avx512_bf16_supported"))
 
 
 def resolve_precision(precision: str, device: torch.device, name: str = "backbone") -> str:
-    """``precision`` checked, with ``"auto"`` resolved for ``device`` (see the module docstring)."""
     if precision not in PRECISIONS:
         raise ConfigError(f"precision must be one of {', '.join(PRECISIONS)}, got {precision!r}")
     if precision == "auto":
@@ -68,16 +64,12 @@ def check_batch_size(batch_size: int) -> int:
 
 
 def resize_patches(images: Sequence[np.ndarray] | np.ndarray, size: int) -> np.ndarray:
-    """Resize (squash, no crop) each H×W×3 uint8 image to size×size; returns N×size×size×3 uint8. Bilinear by
-    default: what EfficientNet-Lite0's shipped weights were trained with (tests/test_backbones.py)."""
+    """Resize (squash, no crop, bilinear: what EfficientNet-Lite0's weights were trained with) each H×W×3 uint8
+    image to size×size; returns N×size×size×3 uint8."""
     import cv2
 
-    out = []
-    for im in images:
-        im = np.asarray(im)
-        if im.shape[:2] != (size, size):
-            im = cv2.resize(im, (size, size), interpolation=cv2.INTER_LINEAR)
-        out.append(im)
+    out = [im if im.shape[:2] == (size, size) else cv2.resize(im, (size, size), interpolation=cv2.INTER_LINEAR)
+           for im in map(np.asarray, images)]
     return np.stack(out) if out else np.zeros((0, size, size, 3), np.uint8)
 
 
@@ -94,13 +86,12 @@ def check_patches(patches: np.ndarray, size: int, name: str) -> np.ndarray:
 
 
 def file_identity(path: Path, label: str | None = None) -> str:
-    """Cheap weights identity for cache keys: ``<label or file name>:<size in bytes>``."""
+    """Weights identity for cache keys: ``<label or file name>:<size in bytes>``."""
     return f"{label or path.name}:{path.stat().st_size}"
 
 
 def load_state_dict_file(path: str | Path) -> dict[str, torch.Tensor]:
-    """Load a local ``.pth``/``.pt``/``.bin`` (torch) or ``.safetensors`` state dict; unwraps
-    ``{"state_dict": ...}`` / ``{"model": ...}`` checkpoints. Never touches the network."""
+    """A local torch or ``.safetensors`` state dict, unwrapping ``{"state_dict": ...}`` / ``{"model": ...}``."""
     path = Path(path)
     if not path.is_file():
         raise ConfigError(f"weights file {str(path)!r} does not exist")
@@ -122,7 +113,7 @@ def load_state_dict_file(path: str | Path) -> dict[str, torch.Tensor]:
 
 
 def seeded_init(build: Callable[[], nn.Module], seed: int) -> nn.Module:
-    """Build a randomly initialised module reproducibly from ``seed`` without touching the global RNG."""
+    """``build()`` seeded from ``seed``, the global RNG untouched."""
     with torch.random.fork_rng(devices=[]):
         torch.manual_seed(seed)
         return build()
@@ -135,9 +126,9 @@ def _replace_child(root: nn.Module, qualname: str, new: nn.Module) -> None:
 
 def fold_batchnorm(model: nn.Module, example: torch.Tensor, tol: float = 1e-4) -> tuple[nn.Module, int]:
     """Fold eval-mode BatchNorm2d layers into the Conv2d that feeds them (found by tracing one forward of
-    ``example``: a BN whose input is exactly a conv's output). Returns (model, number folded). The folded copy is
-    kept only if its fp32 output matches (relative L2 < ``tol``). Besides saving a pass over every activation,
-    folding matters for bf16: a bf16 BatchNorm carries its per-channel scale with 8-bit precision."""
+    ``example``: a BN whose input is exactly a conv's output). Returns (model, number folded); the folded copy is
+    kept only if its fp32 output matches (relative L2 < ``tol``). It matters for bf16 too: a bf16 BatchNorm
+    carries its per-channel scale with 8-bit precision."""
     import copy
 
     if not any(isinstance(m, nn.BatchNorm2d) and m.track_running_stats for m in model.modules()):
@@ -221,16 +212,14 @@ class TorchBackbone(Backbone):
         model, self.folded_bn = fold_batchnorm(model, example)
         self.model = model.to(device=self.device, dtype=self._param_dtype, memory_format=torch.channels_last)
         # per-channel affine folded into one multiply-add on the uint8 input: (x/255 - mean) / std
-        scale = torch.tensor([1.0 / (255.0 * s) for s in self.std], dtype=torch.float32)
-        shift = torch.tensor([-m / s for m, s in zip(self.mean, self.std)], dtype=torch.float32)
-        self._scale = scale.view(1, 3, 1, 1).to(self.device)
-        self._shift = shift.view(1, 3, 1, 1).to(self.device)
+        affine = ([1.0 / (255.0 * s) for s in self.std], [-m / s for m, s in zip(self.mean, self.std)])
+        self._scale, self._shift = (torch.tensor(v, dtype=torch.float32).view(1, 3, 1, 1).to(self.device)
+                                    for v in affine)
 
     def _forward(self, x: torch.Tensor) -> torch.Tensor:
         return self.model(x)
 
     def preprocess(self, patches: np.ndarray) -> torch.Tensor:
-        """uint8 N×S×S×3 RGB -> normalised N×3×S×S tensor (channels_last, model dtype, on device)."""
         x = torch.from_numpy(np.ascontiguousarray(patches)).to(self.device, non_blocking=True)
         x = x.permute(0, 3, 1, 2).float()          # NHWC memory viewed as NCHW = channels_last already
         x = x * self._scale + self._shift
@@ -242,8 +231,7 @@ class TorchBackbone(Backbone):
         return nullcontext()
 
     def run(self, patches: np.ndarray, forward: Callable[[torch.Tensor], torch.Tensor] | None = None) -> np.ndarray:
-        """Batched forward of ``forward`` (default the feature forward) over ``patches``; float32 numpy out.
-        Does not touch ``forwards``."""
+        """Batched ``forward`` (default the features) over ``patches``, float32; does not count ``forwards``."""
         patches = check_patches(patches, self.input_size, self.name)
         fwd = forward or self._forward
         outs = []

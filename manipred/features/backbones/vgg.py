@@ -46,10 +46,7 @@ class _Fc7(nn.Module):
 
 @register("backbone", "vgg16")
 class VGG16(TorchBackbone):
-    """torchvision VGG16, fc7 features (4096-d, after ReLU), as in the paper; weights from disk only.
-
-    pretrained: false gives an explicit random init from ``seed``. batch_size: patches per forward.
-    """
+    """torchvision VGG16, fc7 features (4096-d, after ReLU), as in the paper; weights from disk only."""
 
     def __init__(self, pretrained: bool = True, weights_path: str | None = None, precision: Precision = "fp32",
                  batch_size: int = 32, device: str = "cpu", seed: int = 0) -> None:

@@ -24,12 +24,10 @@ def held_box(last: np.ndarray | None, missing: int, hold_frames: int, frame_shap
 class Tracker:
     """Follows the hand through a sequence, one frame at a time (causal: uses frames <= t only).
 
-    ``reset()`` starts a new sequence. ``step(frame, hint=None)`` takes a BGR uint8 frame (H×W×3) and
-    optionally a ground-truth/initial box ``hint`` (x0, y0, x1, y1; given for every frame by the dataset
-    when it has box files, else None; a row of NaN where the box file has no hand on that frame) and returns
-    the hand box as a float array (x0, y0, x1, y1), always finite.
-    After each step ``hand_visible`` says whether the box is on a hand (trackers that cannot tell leave it
-    True); ``landmarks`` is a 21×3 array (x, y pixels, z) for trackers that find hand landmarks, else None.
+    ``reset()`` starts a new sequence. ``step(frame, hint=None)`` takes a BGR uint8 frame (H×W×3) and the
+    dataset's box ``hint`` (x0, y0, x1, y1; None without box files, a NaN row where the box file has no hand)
+    and returns the hand box (x0, y0, x1, y1), always finite. After each step ``hand_visible`` says whether the
+    box is on a hand; ``landmarks`` is 21×3 (x, y pixels, z) for trackers that find landmarks, else None.
     ``cache_key()`` returns everything that changes the boxes.
     """
 

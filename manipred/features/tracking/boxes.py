@@ -14,8 +14,7 @@ from manipred.features.tracking.base import Tracker, held_box
 
 @register("tracker", "boxes")
 class BoxesTracker(Tracker):
-    """Returns the box file's box for each frame (the hint); holds the last box over frames with no hand
-    (hold_frames=10, then hand_visible=False); needs a manifest 'boxes' column."""
+    """Returns the box file's box for each frame (the hint), holding the last over frames with no hand."""
 
     name = "boxes"
 

@@ -1,18 +1,15 @@
 """The ``camshift`` tracker: CamShift on a colour back-projection, as in the paper (Bradski 1998), started and
-recovered by a skin-colour detector. The colour histogram is hue × saturation × value: hue and saturation alone
-do not tell a hand from a wooden table of its hue, its brightness does. Causal: frame t uses frames <= t only.
+recovered by a skin-colour detector (:mod:`.skin`). The histogram is hue × saturation × value: hue and saturation
+alone do not tell a hand from a wooden table of its hue, its brightness does. Causal; only the first frame's hint
+is used.
 
-The colour model is learnt once, on the start window (the first frame's hint box, else the largest skin blob),
-from its skin pixels when there are enough of them. CamShift's window size jitters from frame to frame, so the
-box size is an EMA (a running mean right after a (re)start, so a wrong start size is soon corrected), clamped,
-and after a hint scaled by hint size / CamShift's size on the start frame (a colour blob larger than the box, a
-bare forearm, still gives boxes of the hint's size). The next search window is the smoothed box, which keeps it
-from collapsing or exploding. The target is lost when the window collapses, its centroid leaves the frame or its
-density falls below ``min_mass`` × the start value; the skin detector then runs every frame (the box is held)
-and the window jumps to a blob the colour model agrees with. Skin: the RGB rule of Kovac et al. (2003) and a
-hue/saturation band (:mod:`.skin`); an elongated blob touching the border (an arm) becomes the square at its far
-end (``hand_from_arm``). ``hand_refine`` (default) gives a box on the hand, not the forearm (:mod:`.hand_refine`).
-Only the first frame's hint is used; tracker ``boxes`` follows box files.
+The colour model is learnt once, on the start window (the hint box, else the largest skin blob). CamShift's
+window size jitters, so the box size is an EMA (a running mean right after a (re)start, so a wrong start size is
+soon corrected), clamped, and after a hint scaled by hint size / CamShift's size on the start frame (a bare
+forearm still gives boxes of the hint's size); the smoothed box is the next search window, so it neither
+collapses nor explodes. The target is lost when the window collapses, leaves the frame or its density falls below
+``min_mass`` × the start value; the window then jumps to a skin blob the colour model agrees with.
+``hand_refine`` (default) gives a box on the hand, not the forearm (:mod:`.hand_refine`).
 """
 from __future__ import annotations
 
@@ -46,8 +43,7 @@ def downscaled_hsv(frame: np.ndarray, work_width: int, s_min: int, v_min: int, v
 class CamShiftTracker(HandRefine, Tracker):
     """Mean-shift/CamShift hand tracker on a hue-saturation-value back-projection, skin-colour (re)initialised.
 
-    Its fields are its arguments, attributes and cache key; ``lost`` and ``redetections`` report the state after
-    the last ``step``.
+    Its fields are its arguments, attributes and cache key; ``lost`` and ``redetections`` report the last step.
     """
 
     name = "camshift"
@@ -157,7 +153,7 @@ class CamShiftTracker(HandRefine, Tracker):
 
     def _redetect(self, small: np.ndarray, bp: np.ndarray, weight: np.ndarray | None):
         """After a loss: a blob of skin (of strong back-projection for a colour model not learnt from skin) that
-        the tracked colour model agrees with (density >= ``min_mass`` × start), where the window jumps; or None."""
+        the colour model agrees with, where the window jumps; or None."""
         mask = self._skin(small) if self._from_skin else cv2.threshold(bp, 127, 255, cv2.THRESH_BINARY)[1]
         found = self._detect(small, mask, weight)
         if found is None or self._density(bp, self._window(*found, small.shape)) < self.min_mass * self._ref_density:

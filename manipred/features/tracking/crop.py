@@ -1,6 +1,6 @@
-"""The square patch around the hand box that the backbone sees: off-frame parts are padded by replicating the
-border pixels by default (no artificial black edge for a CNN to respond to). A non-finite box (a box file's
-no-hand row; trackers never return one) becomes the trackers' centred start box (``base.centre_box``).
+"""The square patch around the hand box that the backbone sees: off-frame parts replicate the border pixels by
+default (no artificial black edge for a CNN to respond to); a non-finite box (a box file's no-hand row) becomes
+the trackers' centred start box (``base.centre_box``).
 """
 from __future__ import annotations
 
@@ -13,15 +13,13 @@ _BORDERS = {"replicate": cv2.BORDER_REPLICATE, "constant": cv2.BORDER_CONSTANT}
 
 
 def finite_box(box, frame_shape) -> np.ndarray:
-    """``box`` as 4 floats, or the centred default box when any coordinate is NaN/inf (module docstring)."""
     b = np.asarray(box, dtype=np.float64).reshape(-1)[:4]
     return b if np.isfinite(b).all() else centre_box(frame_shape)
 
 
 def crop_side(box, fixed: int | None = None, scale: float = 1.5, min_side: int = 16, frame_shape=None) -> int:
-    """Side of the square crop in source pixels: ``fixed`` if given (the paper: 224 px on 640×480 video),
-    else ``scale × max(box width, box height)``, at least ``min_side``. A non-finite box needs
-    ``frame_shape`` (then the centred default box is used)."""
+    """Side of the square crop in source pixels: ``fixed`` if given, else ``scale × max(box width, box height)``,
+    at least ``min_side``. A non-finite box needs ``frame_shape``."""
     if fixed is not None:
         if int(fixed) < 1:
             raise ValueError(f"crop side must be >= 1, got {fixed}")
@@ -35,8 +33,8 @@ def crop_side(box, fixed: int | None = None, scale: float = 1.5, min_side: int =
 
 
 def crop_window(frame_shape, box, side: int) -> tuple[int, int, int, int]:
-    """Integer (x0, y0, x1, y1) of the side×side square centred on the box centre (may extend off-frame).
-    The centre is clamped into the frame so the square always overlaps it."""
+    """Integer (x0, y0, x1, y1) of the side×side square centred on the box centre, clamped into the frame (the
+    square may extend off-frame, but always overlaps it)."""
     h, w = frame_shape[:2]
     bx0, by0, bx1, by1 = finite_box(box, frame_shape)
     cx = min(max((bx0 + bx1) / 2.0, 0.0), w - 1.0)
@@ -49,7 +47,7 @@ def crop_window(frame_shape, box, side: int) -> tuple[int, int, int, int]:
 def crop_patch(frame_bgr: np.ndarray, box, side: int, out_size: int, border: str = "replicate",
                value: int = 0) -> np.ndarray:
     """RGB uint8 out_size×out_size×3 patch: a ``side`` px square centred on ``box`` (x0, y0, x1, y1), padded
-    (``border``: "replicate" or "constant" ``value``), resized (INTER_AREA shrinking, INTER_LINEAR growing)."""
+    (``border``: "replicate" or "constant" ``value``) and resized."""
     if frame_bgr.ndim != 3 or frame_bgr.shape[2] != 3:
         raise ValueError(f"expected an H×W×3 BGR frame, got shape {frame_bgr.shape}")
     side, out_size = int(side), int(out_size)

@@ -22,10 +22,8 @@ def box_iou(a: np.ndarray, b: np.ndarray) -> np.ndarray:
 
 def evaluate_iou(tracker: Tracker, frames: Sequence[np.ndarray] | np.ndarray, gt_boxes: np.ndarray,
                  hints: str = "none") -> tuple[float, np.ndarray]:
-    """Run ``tracker`` over ``frames`` (after ``reset()``) and compare its boxes with ``gt_boxes`` (T×4,
-    x0, y0, x1, y1). ``hints``: ``"none"`` (no hint: the tracker starts itself, e.g. from skin colour),
-    ``"first"`` (the ground-truth box of frame 0 only), or ``"all"`` (every frame's, as the dataset gives
-    them). Returns (mean IoU, per-frame IoU array)."""
+    """(mean IoU, per-frame IoU) of ``tracker``'s boxes over ``frames`` against ``gt_boxes`` (T×4). ``hints``:
+    ``"none"``, ``"first"`` (the ground-truth box of frame 0 only) or ``"all"`` (every frame's)."""
     if hints not in ("none", "first", "all"):
         raise ValueError(f"hints must be 'none', 'first' or 'all', got {hints!r}")
     gt = np.asarray(gt_boxes, dtype=np.float64).reshape(-1, 4)

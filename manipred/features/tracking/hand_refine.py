@@ -1,15 +1,12 @@
 """The ``hand_refine`` algorithm of the ``camshift`` tracker (its default): a box on the hand, not on the hand and
 forearm that the skin colour covers (the blob's centroid box is too big and centred toward the wrist).
 
-* Colour model (``ratio_hist``): the start window's histogram becomes P(target | colour) against the rest of
-  the frame, so colours shared with a large background (a wooden table) fade.
-* Motion (``motion`` > 0): a running grey background (not updated inside the tracked window, so a hand that
-  stops stays foreground) weights the back-projection CamShift sees: static skin-coloured distractors fade.
+* ``ratio_hist``: the histogram becomes P(target | colour) against the rest of the frame, so colours shared with
+  a large background (a wooden table) fade.
+* ``motion``: a running grey background weights the back-projection, so static skin-coloured distractors fade.
 * Hand box: the strong back-projection pixels around CamShift's window, along their major axis oriented away
-  from the border the arm enters from; of a blob longer than ``hand_len`` × its width only the far end (the
-  hand) is kept. Where the colour runs off the entry border beside the window (a bare arm, where a
-  skin-coloured object held at its end would look like the hand), CamShift's own window is the box.
-* The lost test and re-detection are the tracker's, on the un-weighted back-projection.
+  from the border the arm enters from; of a blob longer than ``hand_len`` × its width only the far end is kept,
+  unless the colour runs off the entry border (a bare arm), where CamShift's own window is the box.
 """
 from __future__ import annotations
 
@@ -27,9 +24,9 @@ class HandRefine:
         self._hand_s: np.ndarray | None = None
 
     def _motion_weight(self, small: np.ndarray) -> np.ndarray | None:
-        """uint8 weight map (255 = moving, (1 - motion) * 255 = static) from a running background; None
-        without a background yet (first frame) or with ``motion=0``. The background is updated afterwards,
-        except inside the tracked window (so a hand that stops stays foreground)."""
+        """uint8 weight map (255 = moving, (1 - motion) * 255 = static) from a running background (None before
+        it has one, or with ``motion=0``), not updated inside the tracked window, so a hand that stops stays
+        foreground."""
         if self.motion <= 0:
             return None
         g = cv2.cvtColor(small, cv2.COLOR_BGR2GRAY)
@@ -51,8 +48,7 @@ class HandRefine:
         H, W = shape[:2]
         x0, y0 = center - size / 2
         x1, y1 = center + size / 2
-        d = [x0, W - x1, y0, H - y1]
-        k = int(np.argmin(d))
+        k = int(np.argmin([x0, W - x1, y0, H - y1]))
         self._entry = np.array([[0.0, center[1]], [W, center[1]], [center[0], 0.0], [center[0], H]][k])
 
     def _extract_hand(self, bp: np.ndarray, win: tuple[int, int, int, int],

@@ -40,8 +40,7 @@ class HandLandmarker:
     def __init__(self, model_path, threads: int = 1) -> None:
         self.interp = load_interpreter(model_path, threads)
         self.inp = self.interp.get_input_details()[0]["index"]
-        outs = self.interp.get_output_details()
-        by_name = {d["name"]: d["index"] for d in outs}
+        by_name = {d["name"]: d["index"] for d in self.interp.get_output_details()}
         # outputs: Identity (screen landmarks 63), Identity_1 (presence), Identity_2 (handedness), Identity_3 (world)
         self.out_lm, self.out_pres, self.out_hand = by_name["Identity"], by_name["Identity_1"], by_name["Identity_2"]
 

@@ -1,15 +1,11 @@
 """The ``mediapipe`` tracker: MediaPipe Hands' palm detector + 21-landmark model (the models shipped with
 MediaPipe 0.10.21, Apache-2.0), run by LiteRT, with MediaPipe's tracking logic written out in numpy.
-Causal; hints (dataset boxes) are not used, so the tracker is the same with or without box files.
+Causal; hints are not used.
 
-While a hand is tracked, the landmark model's region comes from the previous frame's landmarks, as in
-MediaPipe; the palm detector (which costs more) runs only on the first frame, after a loss, or every
-``detect_every`` frames. When a tracked region fails the presence test the detector runs on the same frame,
-so a lost hand costs one frame, not two. A partly hidden hand scores low presence while its landmarks still
-sit on it, so a palm just detected vouches for the landmarks in its region and, for ``vouch_frames`` frames,
-for tracked landmarks that stay on the last box. The box is the landmarks' bounding box grown by ``pad`` × its
-larger side (the synthetic ground truth reaches to the skin's edge too). With no hand the last box is held
-(``base.held_box``); it never jumps to (0, 0).
+While a hand is tracked, the landmark model's region comes from the previous frame's landmarks, as in MediaPipe;
+the costlier palm detector runs on the first frame, after a loss (on the same frame), or every ``detect_every``
+frames. A partly hidden hand scores low presence while its landmarks still sit on it, so a palm just detected
+vouches for the landmarks in its region (see ``_landmarks``). With no hand the last box is held (``held_box``).
 """
 from __future__ import annotations
 
@@ -35,10 +31,7 @@ def _roi_box(r: Roi) -> np.ndarray:
 class MediaPipeHandsTracker(Tracker):
     """MediaPipe Hands (palm detection + 21 landmarks, LiteRT); exposes landmarks and hand_visible.
 
-    Defaults: min_detection=0.5 (palm score), min_presence=0.5 (landmark hand-presence score), detect_every=0
-    (detect only when no hand is tracked), hold_frames=10, pad=0.15, vouch_frames=2, threads=1 (LiteRT threads).
-    Needs ``pip install 'manipred[hands]'`` (ai-edge-litert); the models ship inside manipred. After each step:
-    ``landmarks`` (21×3 x, y pixels, z; None without a hand), ``hand_present`` (found on this frame),
+    detect_every=0: detect only when no hand is tracked. After each step: ``hand_present`` (found on this frame),
     ``hand_visible`` (found or held), ``presence`` (0 when the landmark model did not run), ``detected``."""
 
     name = "mediapipe"
@@ -91,17 +84,17 @@ class MediaPipeHandsTracker(Tracker):
         lm, pres, _ = self.landmarker(frame, roi)
         self.presence = pres
         if pres >= self.min_presence:
-            self.landmarks, self.credit = lm, 0
-            return True
-        if vouched:
-            self.landmarks, self.credit = lm, self.vouch_frames
-            return True
-        if self.credit > 0 and self.last_box is not None \
+            credit = 0
+        elif vouched:
+            credit = self.vouch_frames
+        elif self.credit > 0 and self.last_box is not None \
                 and float(box_iou(landmark_box(lm, self.pad, frame.shape), self.last_box)) >= 0.3:
-            self.landmarks, self.credit = lm, self.credit - 1
-            return True
-        self.credit = 0
-        return False
+            credit = self.credit - 1
+        else:
+            self.credit = 0
+            return False
+        self.landmarks, self.credit = lm, credit
+        return True
 
     def step(self, frame: np.ndarray, hint: np.ndarray | None = None) -> np.ndarray:
         self.t += 1
@@ -118,8 +111,7 @@ class MediaPipeHandsTracker(Tracker):
         if found:
             self.roi = landmarks_roi(self.landmarks)
             self.last_box = landmark_box(self.landmarks, self.pad, frame.shape)
-            self.missing = 0
-            self.hand_visible = True
+            self.missing, self.hand_visible = 0, True
             return self.last_box.copy()
         self.roi = None
         self.missing += 1

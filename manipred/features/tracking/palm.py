@@ -67,8 +67,7 @@ def weighted_nms(scores: np.ndarray, boxes: np.ndarray, kps: np.ndarray, iou: fl
         if not alive[i]:
             continue
         idx = np.flatnonzero(alive)
-        member = idx[_iou(boxes[i], boxes[idx]) > iou]
-        member = np.union1d(member, [i])
+        member = np.union1d(idx[_iou(boxes[i], boxes[idx]) > iou], [i])
         w = scores[member][:, None]
         out.append((float(scores[i]), (boxes[member] * w).sum(0) / w.sum(),
                     (kps[member] * w[:, :, None]).sum(0) / w.sum()))
