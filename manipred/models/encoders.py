@@ -8,8 +8,9 @@ import torch
 from torch import nn
 from torch.nn import functional as F
 
-from manipred.models import recurrence
+from manipred.core.errors import ConfigError
 from manipred.core.registry import register
+from manipred.models import lstm_kernel, recurrence
 
 
 class Encoder(nn.Module):
@@ -24,8 +25,6 @@ class Encoder(nn.Module):
 
     def export_state(self) -> list[tuple[str, tuple]]:
         """[(name, shape with 'B' for the batch)] of the exported step's state (zeros start a sequence)."""
-        from manipred.core.errors import ConfigError
-
         raise ConfigError(f"ONNX export: encoder {type(self).__name__} declares no fixed-shape streaming state "
                           f"(export_state/export_step); lstm, gru and tcn do")
 
@@ -107,9 +106,7 @@ class _Recurrent(Encoder):
         if self.layers != 1 or self.drop.p != 0:
             return f"encoder {type(self).__name__} with several layers or dropout"
         if recurrence.compiled() is None:
-            from manipred.models.lstm_kernel import why
-
-            return f"the compiled recurrence is not available ({why()})"
+            return f"the compiled recurrence is not available ({lstm_kernel.why()})"
         return None
 
     @classmethod
@@ -161,9 +158,8 @@ class LSTMEncoder(_Recurrent):
 
 @register("encoder", "gru")
 class GRUEncoder(_Recurrent):
-    """Linear projection D->proj then a GRU. One-layer fp32 CPU training runs the recurrence through the compiled
-    kernel (the math of ``nn.GRU``, several times faster backward: ``benchmarks/loso_speed.md``); inference,
-    export, other devices and dtypes use ``nn.GRU``."""
+    """Linear projection D->proj then a GRU. One-layer fp32 CPU training runs the recurrence (the math of
+    ``nn.GRU``) through the compiled kernel; everything else uses ``nn.GRU``."""
 
     cell = nn.GRU
     _state_names = ("h",)

@@ -1,5 +1,5 @@
 """The compiled stacked LSTM and GRU recurrences and first layer (``lstm_kernel.cpp``), built once per machine
-(~1 min) into torch's extension folder, keyed by the source, torch version and CPU flags (``-march=native``).
+into torch's extension folder, keyed by the source, torch version and CPU flags (``-march=native``).
 Without it (no compiler, no BLAS ``sgemm_``, ``MANIPRED_LSTM_KERNEL=0``) nothing trains in lockstep (``why()``).
 """
 from __future__ import annotations
@@ -17,11 +17,10 @@ _state: dict = {}
 def _name() -> str:
     import torch
 
-    flags = ""
     try:
         flags = next((ln for ln in Path("/proc/cpuinfo").read_text().splitlines() if ln.startswith("flags")), "")
     except OSError:
-        pass
+        flags = ""
     key = "|".join([SOURCE.read_text(), torch.__version__, platform.machine(), flags])
     return "manipred_lstm_" + hashlib.sha1(key.encode()).hexdigest()[:12]
 

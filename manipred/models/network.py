@@ -80,7 +80,6 @@ class ManipulationNet(nn.Module):
         return self.head_outputs(self.encoder(self.inputs(x, lengths), lengths), class_mask)
 
     def head_outputs(self, h: torch.Tensor, class_mask: torch.Tensor | None = None) -> dict[str, torch.Tensor]:
-        """The heads on the encoder's output B×T×H."""
         return {name: head(h, class_mask) for name, head in self.heads.items()}
 
     def initial_state(self, batch: int, device: torch.device | None = None):

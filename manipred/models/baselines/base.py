@@ -7,6 +7,7 @@ scale. ``state_dict()`` is plain data (no sklearn or hmmlearn objects), rebuilt 
 """
 from __future__ import annotations
 
+import inspect
 import logging
 import numbers
 import warnings
@@ -45,15 +46,23 @@ class SequenceBaseline:
     """Fitted on training sequences only (T_i×D features, a class index each, optionally ``allowed``: a bool
     C-vector per sequence, the per-object restriction, each target allowed); ``predict_frames(seq, allowed)``
     gives T×C causal probabilities (row t from frames 0..t, 0 outside ``allowed``, rows summing to 1).
-    Subclasses implement ``fit``, ``predict_frames``, ``get_params`` (the constructor arguments) and
-    ``_fitted_state``/``_load_fitted`` (their part of the state)."""
+    Subclasses implement ``fit``, ``predict_frames`` and ``_fitted_state``/``_load_fitted`` (their part of the
+    state), and keep each constructor argument as an attribute of its name (``get_params``)."""
 
     name: str = "baseline"
 
-    def __init__(self) -> None:
+    def __init__(self, pca_components: int = 128, pca_max_frames: int | None = 20000, random_state: int = 0) -> None:
         self.n_classes_: int | None = None
         self.feature_dim_: int | None = None
         self.pca_: PCAStep | None = None
+        self.pca_components = check_positive_int(self.name, "pca_components", pca_components)
+        self.pca_max_frames = None if pca_max_frames is None else check_positive_int(self.name, "pca_max_frames",
+                                                                                     pca_max_frames)
+        self.random_state = int(random_state)
+
+    def get_params(self) -> dict:
+        """The constructor arguments."""
+        return {k: getattr(self, k) for k in inspect.signature(type(self).__init__).parameters if k != "self"}
 
     def fit(self, sequences: list[np.ndarray], targets: list[int], n_classes: int,
             allowed: list[np.ndarray] | None = None) -> "SequenceBaseline":
@@ -141,7 +150,7 @@ class SequenceBaseline:
 
 
 class PCAStep:
-    """PCA fitted on (a subsample of) training frames, then a global rescale; see the module docstring."""
+    """PCA fitted on (a subsample of) training frames, then a global rescale (module docstring)."""
 
     def __init__(self, n_components: int = 128, max_frames: int | None = 20000, random_state: int = 0):
         self.n_components = int(n_components)
@@ -187,7 +196,6 @@ class PCAStep:
         return self
 
     def transform(self, seq: np.ndarray) -> np.ndarray:
-        """T×D -> T×n_components_ (float64)."""
         return np.asarray(self.pca_.transform(seq), dtype=np.float64) / self.scale_
 
     def state_dict(self) -> dict:

@@ -1,11 +1,10 @@
 """GMM-HMM baseline: PCA-128 -> one ``hmmlearn.hmm.GMMHMM`` per class (the paper: "the mixture of Gaussian
 assumption and ... the number of hidden states as five").
 
-The class models are fitted in ``n_jobs`` worker processes, each seeded alone (so they do not depend on
-``n_jobs``), with OpenMP at one thread (hmmlearn's k-means was slower with 2 on a loaded 2-core machine, and
-results then do not depend on the thread count). ``GMMHMM`` uses ``min_covar`` only to initialise, so EM can let
-a variance fall to 0 and the model silently becomes NaN: each fit is checked (``_degenerate``) and redone with
-MAP priors, then with one mixture component, else ``DegenerateFitError``; warnings during EM are captured.
+The class models are fitted in ``n_jobs`` worker processes, each seeded alone and with OpenMP at one thread, so
+results depend on neither. ``GMMHMM`` uses ``min_covar`` only to initialise, so EM can let a variance fall to 0
+and the model silently becomes NaN: each fit is checked (``_degenerate``) and redone with MAP priors, then with
+one mixture component, else ``DegenerateFitError``.
 
 Per frame: one forward pass gives L[t, c] = log p(x_1..t | c) for all classes; p_t is a softmax over the allowed
 classes of L / temperature (``normalize="none"``, Bayes at temperature 1) or L / ((t + 1)·temperature)
@@ -64,8 +63,7 @@ _CHUNK_MB = 64
 def emission_loglik(models: list[GMMHMM], Z: np.ndarray) -> np.ndarray:
     """T×K×S emission log-densities of K class models (-inf pads models with fewer states), the values of each
     model's ``_compute_log_likelihood(Z)``. Diagonal and spherical models of one shape are computed together, in
-    chunks of frames, with hmmlearn's own elementwise arithmetic (one call per model and state dominated a
-    fold's predictions); full and tied covariances are left to hmmlearn."""
+    chunks of frames, with hmmlearn's own elementwise arithmetic; full and tied covariances are left to hmmlearn."""
     T, F = Z.shape
     out = np.full((T, len(models), max(m.n_components for m in models)), -np.inf)
     groups: dict[tuple[int, int], list[int]] = {}
@@ -172,14 +170,11 @@ class HMMBaseline(SequenceBaseline):
                  tol: float = 1e-2, min_covar: float = 1e-3, normalize: Literal["none", "length"] = "none",
                  temperature: float = 1.0, pca_components: int = 128, pca_max_frames: int | None = 20000,
                  n_jobs: int = -1, random_state: int = 0):
-        super().__init__()
+        super().__init__(pca_components, pca_max_frames, random_state)
         lab = self.name
         self.n_states = check_positive_int(lab, "n_states", n_states)
         self.n_mix = check_positive_int(lab, "n_mix", n_mix)
         self.n_iter = check_positive_int(lab, "n_iter", n_iter)
-        self.pca_components = check_positive_int(lab, "pca_components", pca_components)
-        self.pca_max_frames = None if pca_max_frames is None else check_positive_int(lab, "pca_max_frames",
-                                                                                     pca_max_frames)
         self.covariance_type = check_choice(lab, "covariance_type", covariance_type, _COV)
         self.normalize = check_choice(lab, "normalize", normalize, _NORM)
         if not float(temperature) > 0:
@@ -192,13 +187,7 @@ class HMMBaseline(SequenceBaseline):
         if isinstance(n_jobs, bool) or not isinstance(n_jobs, int) or n_jobs == 0 or n_jobs < -1:
             raise ConfigError(f"baseline 'hmm': n_jobs must be a positive integer or -1 (every core), got {n_jobs!r}")
         self.n_jobs = n_jobs
-        self.random_state = int(random_state)
         self.models_: dict[int, GMMHMM] = {}
-
-    def get_params(self) -> dict:
-        return {k: getattr(self, k) for k in (
-            "n_states", "n_mix", "covariance_type", "n_iter", "tol", "min_covar", "normalize", "temperature",
-            "pca_components", "pca_max_frames", "n_jobs", "random_state")}
 
     def _new_model(self, S: int, M: int, X: np.ndarray, regularise: bool = False) -> GMMHMM:
         """A class model of S states and M mixtures; ``regularise``: with the MAP priors for the frames X."""
@@ -248,7 +237,6 @@ class HMMBaseline(SequenceBaseline):
                                             f"{len(Zc)} sequences, {len(X)} frames, {distinct} distinct", c)
 
     def features(self, seq: np.ndarray) -> np.ndarray:
-        """The PCA features the HMMs see (T×k)."""
         self._check_fitted()
         return self.pca_.transform(self._as_seq(seq))
 

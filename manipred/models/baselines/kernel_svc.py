@@ -1,7 +1,6 @@
-"""``sklearn.svm.SVC`` fitted and evaluated on kernel matrices that BLAS computes: the same model, faster than
-libsvm's one pair at a time (``benchmarks/baseline_speed.md``). ``fit`` solves the same dual problem on the
-precomputed Gram matrix (up to ``gram_max_mb``; identical for rbf, ~1e-14 otherwise) and returns an ordinary
-SVC of the configured kernel; ``decision_function`` agrees with libsvm's to ~1e-13, in row chunks.
+"""``sklearn.svm.SVC`` fitted and evaluated on kernel matrices that BLAS computes, rather than libsvm's one pair at
+a time: ``fit`` solves the same dual problem on the precomputed Gram matrix (up to ``gram_max_mb``) and returns an
+ordinary SVC of the configured kernel; ``decision_function`` agrees with libsvm's to rounding.
 """
 from __future__ import annotations
 

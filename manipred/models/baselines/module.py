@@ -81,7 +81,6 @@ class BaselineModule(SequenceTask):
         registry.build("baseline", init_args.get("baseline") or "svm", where=f"{where}.baseline")
 
     def check_data(self, datamodule) -> None:
-        """A baseline classifies: data with fewer than 2 classes fails in one line."""
         check_classes(self, datamodule)
 
     def setup(self, stage: str) -> None:

@@ -3,10 +3,10 @@ paper: "we used a sliding window (size=36) mechanism ... and then combined the r
 
 A window ending at frame e covers frames e-W+1..e, frame 0 repeated before the start, described by
 per-component mean and std (``meanstd``) or ``concat_frames`` evenly picked frames (``concat``), standardised.
-The SVC (``break_ties=True``, ovr) is fitted on its Gram matrix and evaluated through BLAS (``kernel_svc``: the
-same model, several times faster). ``calibrate=True`` (``SVC(probability=True)`` is deprecated) keeps the final
-SVC and sigmoids of ``CalibratedClassifierCV(method="sigmoid", ensemble=False)``, folds split by sequence.
-Training windows end at T-1, T-1-stride, ...; ``partial_windows`` adds the early ones asked about online.
+The SVC (``break_ties=True``, ovr) is fitted and evaluated through BLAS (``kernel_svc``). ``calibrate=True``
+(``SVC(probability=True)`` is deprecated) keeps the final SVC and sigmoids of
+``CalibratedClassifierCV(method="sigmoid", ensemble=False)``, folds split by sequence. Training windows end at
+T-1, T-1-stride, ...; ``partial_windows`` keeps the early ones asked about online.
 
 At frame t the window set is the partial window ending at t (t < W-1), else the full windows ending at W-1..t.
 Each votes for its allowed ovr argmax (``SVC.predict``) with probabilities m (softmax of the allowed decision
@@ -44,14 +44,11 @@ class SVMBaseline(SequenceBaseline):
                  voting: Literal["majority", "soft"] = "majority", partial_windows: bool = True,
                  pca_components: int = 128, pca_max_frames: int | None = 20000, cache_size: float = 500.0,
                  gram_max_mb: float = 4096.0, random_state: int = 0):
-        super().__init__()
+        super().__init__(pca_components, pca_max_frames, random_state)
         lab = self.name
         self.window = check_positive_int(lab, "window", window)
         self.stride = check_positive_int(lab, "stride", stride)
         self.concat_frames = check_positive_int(lab, "concat_frames", concat_frames)
-        self.pca_components = check_positive_int(lab, "pca_components", pca_components)
-        self.pca_max_frames = None if pca_max_frames is None else check_positive_int(lab, "pca_max_frames",
-                                                                                     pca_max_frames)
         self.window_feature = check_choice(lab, "window_feature", window_feature, _FEATURES)
         self.voting = check_choice(lab, "voting", voting, _VOTING)
         self.kernel = check_choice(lab, "kernel", kernel, kernel_svc.KERNELS)
@@ -68,21 +65,14 @@ class SVMBaseline(SequenceBaseline):
         if not float(gram_max_mb) >= 0:
             raise ConfigError(f"baseline 'svm': gram_max_mb must be >= 0, got {gram_max_mb!r}")
         self.gram_max_mb = float(gram_max_mb)
-        self.random_state = int(random_state)
         self.scaler_: StandardScaler | None = None
         self.svc_: SVC | None = None
         self.sigmoid_a_: np.ndarray | None = None  # calibrate=True: per decision column
         self.sigmoid_b_: np.ndarray | None = None
         self.calibrated_ = None  # calibrate=True: the fitted CalibratedClassifierCV (not in the state)
 
-    def get_params(self) -> dict:
-        return {k: getattr(self, k) for k in (
-            "window", "stride", "window_feature", "concat_frames", "kernel", "C", "gamma", "calibrate",
-            "voting", "partial_windows", "pca_components", "pca_max_frames", "cache_size", "gram_max_mb",
-            "random_state")}
-
     def window_features_from_pca(self, Z: np.ndarray, ends: np.ndarray) -> np.ndarray:
-        """Unscaled features of the windows ending at ``ends`` (frame 0 repeated before it), from PCA features Z."""
+        """Unscaled features of the windows ending at ``ends``, from PCA features Z."""
         idx = np.maximum(np.asarray(ends, dtype=np.int64)[:, None] + np.arange(-self.window + 1, 1)[None, :], 0)
         if self.window_feature == "meanstd":
             G = Z[idx]  # n×W×k
@@ -92,13 +82,12 @@ class SVMBaseline(SequenceBaseline):
         return G.reshape(len(idx), -1)
 
     def window_features(self, seq: np.ndarray) -> np.ndarray:
-        """Standardised features (what the SVC sees) of the windows ending at every frame."""
+        """What the SVC sees of the windows ending at every frame."""
         self._check_fitted()
         seq = self._as_seq(seq)
         return self.scaler_.transform(self.window_features_from_pca(self.pca_.transform(seq), np.arange(len(seq))))
 
     def training_ends(self, T: int) -> np.ndarray:
-        """Frames at which the training windows of a length-T sequence end (see the module docstring)."""
         ends = np.arange(T - 1, -1, -self.stride)[::-1]
         if not self.partial_windows:
             full = ends[ends >= self.window - 1]
@@ -141,7 +130,7 @@ class SVMBaseline(SequenceBaseline):
         cv = list(StratifiedGroupKFold(n_splits=n_splits, shuffle=True, random_state=self.random_state)
                   .split(Xs, Y, groups))
         cal = CalibratedClassifierCV(svc, method="sigmoid", cv=cv, ensemble=False).fit(Xs, Y)
-        self.calibrated_ = cal  # kept for inspection/tests only; not part of the state
+        self.calibrated_ = cal  # for inspection only; not part of the state
         cc = cal.calibrated_classifiers_[0]
         a = np.array([float(c.a_) for c in cc.calibrators])
         b = np.array([float(c.b_) for c in cc.calibrators])
