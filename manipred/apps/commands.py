@@ -121,7 +121,6 @@ def extract(argv: list[str]) -> int:
 
 
 def report(argv: list[str]) -> int:
-    """Several runs side by side, as the paper's tables (e.g. SVM vs HMM vs LSTM-HOG vs V+F)."""
     from manipred.core.io import write_text
     from manipred.evaluation.report import compare_runs
     from manipred.evaluation.units import load_run_units

@@ -1,7 +1,11 @@
 """``manipred annotate ROOT [--port 8000] [--host 127.0.0.1] [--no-browser]``."""
 from __future__ import annotations
 
+import webbrowser
+
 from jsonargparse import ArgumentParser
+
+from manipred.core.errors import ConfigError
 
 
 def main(argv: list[str]) -> int:
@@ -19,17 +23,13 @@ def main(argv: list[str]) -> int:
     p.add_argument("--quality", type=int, default=90, help="JPEG quality of the cached frames")
     a = p.parse_args(argv)
     if not 1 <= a.quality <= 100:
-        from manipred.core.errors import ConfigError
-
         raise ConfigError(f"--quality {a.quality}: expected a JPEG quality in 1..100")
     srv = make_server(a.root, a.port, host=a.host, quality=a.quality)
     url = page.url_of(srv, "index.html")
     if not a.no_browser:
-        import webbrowser
-
         webbrowser.open(url)
     clips = srv.api.store.clips()
-    todo = sum(1 for c in clips.values() if c.missing())
+    todo = sum(bool(c.missing()) for c in clips.values())
     page.run(srv, f"annotating {a.root} ({len(clips)} clips, {todo} still missing labels) at {url} "
                   f"(Ctrl-C to stop)", on_stop=srv.api.close)
     return 0

@@ -1,7 +1,6 @@
-"""Frames for the annotation page: each clip is decoded once, in a background thread and with the feature cache's
-reader (so frame t here is frame t everywhere), into JPEGs under ``ROOT/.annotate/frames/<seq>/``; stepping is
-then a file read. ``meta.json``, written last, records the source's size and mtime: a changed video is decoded
-again."""
+"""Frames for the annotation page: each clip is decoded once, in a thread and with the feature cache's reader (so
+frame t here is frame t everywhere), into ``ROOT/.annotate/frames/<seq>/`` JPEGs. ``meta.json``, written last,
+records the source's size and mtime: a changed video is decoded again."""
 from __future__ import annotations
 
 import json

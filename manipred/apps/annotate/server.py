@@ -1,5 +1,4 @@
-"""The annotation page's server: the page's plain files (``page/``) and a small JSON API over one dataset root,
-on the shared local server (``manipred.apps.webpage.serve``).
+"""The annotation page's server: the files of ``page/`` and a small JSON API over one dataset root.
 
 GET  /api/dataset            name, declared actions, every clip's labels and what is missing, where to resume
 GET  /api/clip?seq=ID        frame size, the clip's boxes per frame, and why frames or boxes cannot be shown
@@ -26,9 +25,6 @@ class AnnotateApi:
         self.store = Store(root)
         self.frames = FrameCache(self.store.root / ".annotate" / "frames", quality)
 
-    def _clip(self, query: dict, status: int = 404) -> Clip:
-        return self.store.clip(query.get("seq", ""), status)
-
     def _frames(self, clip: Clip, recheck: bool = False):
         video = self.store.path_of(clip, "video")
         if video is None:
@@ -40,8 +36,9 @@ class AnnotateApi:
 
     def handle(self, method: str, path: str, query: dict, body: bytes | None) -> Reply:
         route = {("GET", "/api/dataset"): self.dataset, ("GET", "/api/clip"): self.clip,
-                 ("GET", "/api/frame"): self.frame, ("POST", "/api/save"): self.save,
-                 ("POST", "/api/state"): self.state}.get((method, path))
+                 ("GET", "/api/frame"): self.frame,
+                 ("POST", "/api/save"): lambda payload: Reply.json(self.store.save(payload, self.frame_size)),
+                 ("POST", "/api/state"): lambda payload: Reply.json(self.store.save_state(payload))}.get((method, path))
         if route is None:
             raise ApiError(404, f"{method} {path}: no such endpoint")
         try:
@@ -63,7 +60,7 @@ class AnnotateApi:
                            "resume": self.store.resume(clips)})
 
     def clip(self, query: dict) -> Reply:
-        clip = self._clip(query)
+        clip = self.store.clip(query.get("seq", ""), 404)
         boxes, box_error = self.store.boxes(clip)
         out = {"seq_id": clip.seq_id, "n_frames": clip.n_frames, "boxes": boxes, "box_error": box_error,
                "width": None, "height": None, "frames_version": None, "video_error": None}
@@ -76,7 +73,7 @@ class AnnotateApi:
         return Reply.json(out)
 
     def frame(self, query: dict) -> Reply:
-        clip = self._clip(query)
+        clip = self.store.clip(query.get("seq", ""), 404)
         try:
             t = int(query.get("t", ""))
         except ValueError:
@@ -86,12 +83,6 @@ class AnnotateApi:
         path = self._frames(clip).path(t)
         # the URL carries the source's version (&v=), so a frame may stay in the browser's cache
         return Reply(path.read_bytes(), "image/jpeg", headers={"Cache-Control": "private, max-age=86400"})
-
-    def save(self, payload) -> Reply:
-        return Reply.json(self.store.save(payload, self.frame_size))
-
-    def state(self, payload) -> Reply:
-        return Reply.json(self.store.save_state(payload))
 
     def close(self) -> None:
         self.frames.close()

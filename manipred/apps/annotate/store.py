@@ -8,6 +8,7 @@ row's ``touch_frame``, ``action`` and ``boxes``: every other column, row and val
 from __future__ import annotations
 
 import csv
+import hashlib
 import io
 import json
 import math
@@ -88,8 +89,6 @@ def safe_name(seq_id: str) -> str:
     """A file name for a sequence id (ids may hold characters a file name cannot)."""
     name = re.sub(r"[^A-Za-z0-9._-]+", "_", seq_id).strip("._") or "seq"
     if name != seq_id:
-        import hashlib
-
         name += "-" + hashlib.sha1(seq_id.encode()).hexdigest()[:8]
     return name
 

@@ -1,2 +1,1 @@
-"""The paper's psychophysics protocol ("An experimental study with humans") and the C-vs-H comparison:
-``make`` builds a study folder from a dataset, ``serve`` serves it, ``score`` scores the responses."""
+"""The paper's human study and its C-vs-H comparison: ``make`` a study folder, ``serve`` it, ``score`` it."""

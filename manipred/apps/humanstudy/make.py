@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import base64
 import hashlib
+import itertools
 import json
 import sys
 from dataclasses import asdict
@@ -141,8 +142,7 @@ def plan_study(ds, objects: Sequence[str] | None = None, participants: int | Non
                              "cut_frame": cut, "n_frames": cut - start + 1, "file": f"segments/{sid}.js"}
         return sid
 
-    people = []
-    repeats = 0
+    people, repeats = [], 0
     for p in range(participants):
         prng = np.random.default_rng([int(seed), 1 + p])
         order = [objects[i] for i in prng.permutation(len(objects))]
@@ -170,18 +170,15 @@ def plan_study(ds, objects: Sequence[str] | None = None, participants: int | Non
 
 
 def sequence_patches(rec: SequenceRecord, tracker, crop: CropConfig, size: int, last: int) -> list[np.ndarray]:
-    """RGB ``size``×``size`` hand patches of frames ``0..last`` of ``rec``, made as the feature cache makes them
-    (``tracker.reset()``, ``tracker.step(frame, box hint)``, ``crop_side`` + ``crop_patch``). The tracker is
-    causal, so stopping at ``last`` gives the same patches as tracking the whole sequence."""
+    """RGB ``size``×``size`` hand patches of frames ``0..last`` of ``rec``, made as the feature cache makes them.
+    The tracker is causal, so stopping at ``last`` gives the same patches as tracking the whole sequence."""
     from manipred.data.video import iter_frames
     from manipred.features.tracking.crop import crop_patch, crop_side
 
     tracker.reset()
     hints = read_boxes(rec) if rec.boxes is not None else None
     out: list[np.ndarray] = []
-    for t, frame in enumerate(iter_frames(rec.video, fps=rec.fps)):
-        if t > last:
-            break
+    for t, frame in enumerate(itertools.islice(iter_frames(rec.video, fps=rec.fps), last + 1)):
         box = tracker.step(frame, None if hints is None else hints[t])
         out.append(crop_patch(frame, box, crop_side(box, crop.side, crop.scale, frame_shape=frame.shape), size))
     if len(out) < last + 1:
@@ -207,7 +204,6 @@ def read_clip(path: str | Path) -> dict:
 
 
 def decode_frame(uri: str) -> np.ndarray:
-    """RGB frame of a JPEG data-URI."""
     raw = base64.b64decode(uri.split(",", 1)[1])
     return cv2.cvtColor(cv2.imdecode(np.frombuffer(raw, np.uint8), cv2.IMREAD_COLOR), cv2.COLOR_BGR2RGB)
 
@@ -247,9 +243,9 @@ def make_study(data: str | Path, out: str | Path, objects: Sequence[str] | None 
     for sid, s in design["segments"].items():
         need.setdefault(s["seq_id"], []).append(("segments", "SEGMENT", sid, s["start_frame"], s["cut_frame"]))
     wanted = {"segments": set(design["segments"]), "training": {d["id"] for d in demos}}
-    show = sys.stderr.isatty() if progress is None else progress
     from tqdm import tqdm
 
+    show = sys.stderr.isatty() if progress is None else progress
     for seq_id in tqdm(sorted(need), desc="humanstudy patches", disable=not show, unit="seq"):
         last = max(clip[-1] for clip in need[seq_id])
         uris = [_jpeg_uri(p, int(quality)) for p in sequence_patches(by_id[seq_id], trk, crop, int(size), last)]
@@ -258,7 +254,7 @@ def make_study(data: str | Path, out: str | Path, objects: Sequence[str] | None 
                        "frames": uris[start:end + 1]}
             write_text(out / folder / f"{cid}.js", _clip_js(kind, cid, payload))
     for folder, ids in wanted.items():  # a re-made study: drop clips the new design does not use
-        for f in (out / folder).glob("*.js") if (out / folder).is_dir() else []:
+        for f in (out / folder).glob("*.js"):
             if f.stem not in ids:
                 f.unlink()
 

@@ -1,11 +1,10 @@
 """Score a human study: humans (H) per object / action / offset / set with Wilson 95% intervals, and a model run
-(C) on the same segments, side by side (Markdown + the paper's C-vs-H bar plot).
+(C) on the same segments (Markdown + the paper's C-vs-H bar plot). Every answered trial counts once.
 
-The truth comes from ``study.json``; every answered trial counts once (incomplete files count with what they
-have). The model's answer to a segment is the argmax over the object's actions of its per-frame probabilities
-at the segment's cut frame: the causal output there has seen exactly the frames the segment shows. Segments
-whose sequence is not in the run or whose cut frame is masked are left out of C and counted (``coverage``);
-then the humans on the covered segments only (``H∩C``) keep the comparison on the same segments.
+The model's answer to a segment is the argmax over the object's actions of its probabilities at the segment's
+cut frame: the causal output there has seen exactly the frames the segment shows. Segments whose sequence is not
+in the run or whose cut frame is masked are left out of C (``coverage``), and ``H∩C`` (the humans on the covered
+segments only) keeps the comparison on the same segments.
 """
 from __future__ import annotations
 
@@ -16,8 +15,9 @@ from typing import Sequence
 
 import numpy as np
 
-from manipred.core.contract import class_name, split_class
+from manipred.core.contract import class_name, load_predictions, split_class
 from manipred.core.errors import DataError
+from manipred.core.io import atomic_path
 from manipred.apps.humanstudy.make import load_study
 
 Z95 = 1.959963984540054
@@ -105,8 +105,6 @@ def load_responses(study: dict, paths: Sequence[str | Path]) -> list[dict]:
 
 def model_answers(study: dict, run: str | Path, segments: Sequence[str]) -> tuple[dict[str, bool], dict]:
     """``{segment id: model correct}`` for the segments covered by the run, and a coverage summary."""
-    from manipred.core.contract import load_predictions
-
     run = Path(run)
     path = run / "predictions.npz" if run.is_dir() else run
     if not path.is_file():
@@ -214,24 +212,19 @@ def markdown(res: dict) -> str:
          "Accuracy with Wilson 95% intervals; columns are frame offsets from the touching point (the segment "
          "ends there). Chance: " + ", ".join(f"{o} {100 * c:.0f}%" for o, c in res["chance"].items()) + ".", "",
          "## Humans (H) per object and offset", "", "| object " + head, "|---" + sep]
-    for o in res["objects"]:
-        L.append(_row(o, res["by_object"][o], offs))
+    L += [_row(o, res["by_object"][o], offs) for o in res["objects"]]
     L.append(_row("**all**", {**res["by_offset"], "all": res["overall"]}, offs))
     L += ["", "## Humans per action", "", "| object | action " + head, "|---|---" + sep]
-    for o in res["objects"]:
-        for a, c in res["by_action"][o].items():
-            L.append(_row(f"{o} | {a}", c, offs))
+    L += [_row(f"{o} | {a}", c, offs) for o in res["objects"] for a, c in res["by_action"][o].items()]
     if "by_set" in res:
         L += ["", "## Learning across sets (feedback)", "", "| object | set " + head, "|---|---" + sep]
         for o in res["objects"]:
-            for s, c in res["by_set"][o].items():
-                L.append(_row(f"{o} | {s}", c, offs))
+            L += [_row(f"{o} | {s}", c, offs) for s, c in res["by_set"][o].items()]
             L.append(_row(f"{o} | {res['sets']} − 1", res["learning"][o], offs, _fmt_diff))
         L += ["", "Last row per object: accuracy of the last set minus the first, Newcombe 95% interval "
                   "(an interval above 0 means learning)."]
     if "model" in res:
-        m = res["model"]
-        cov = m["coverage"]
+        m, cov = res["model"], res["model"]["coverage"]
         full = cov["covered"] == cov["segments"]
         L += ["", "## Model (C) vs humans (H) on the same segments", "",
               f"Model: `{cov['run']}` — the per-frame prediction at each segment's cut frame (argmax over the "
@@ -246,11 +239,9 @@ def markdown(res: dict) -> str:
                      f"sequence(s).")
         L += ["", "| object | who " + head, "|---|---" + sep]
         for o in res["objects"]:
-            rows = [("H", res["by_object"][o]), ("C", m["by_object"][o])]
-            if not full:
-                rows.insert(1, ("H∩C", m["humans_on_covered"][o]))
-            for who, c in rows:
-                L.append(_row(f"{o} | {who}", c, offs))
+            rows = [("H", res["by_object"][o]), *([] if full else [("H∩C", m["humans_on_covered"][o])]),
+                    ("C", m["by_object"][o])]
+            L += [_row(f"{o} | {who}", c, offs) for who, c in rows]
     return "\n".join(L) + "\n"
 
 
@@ -267,22 +258,19 @@ def plot(res: dict, path: str | Path) -> Path:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    from manipred.core.io import atomic_path
-
     objs, offs = res["objects"], res["offsets"]
-    series = [("H", res["by_object"], "#d9822b")]
-    if "model" in res:
-        series.insert(0, ("C", res["model"]["by_object"], "#2f6fd6"))
+    series = [*([("C", res["model"]["by_object"], "#2f6fd6")] if "model" in res else []),
+              ("H", res["by_object"], "#d9822b")]
     fig, axes = plt.subplots(1, len(objs), figsize=(3.4 * len(objs) + 0.6, 3.4), squeeze=False, sharey=True)
     width = 0.8 / len(series)
     x = np.arange(len(offs))
     for ax, o in zip(axes[0], objs):
         for j, (name, table, colour) in enumerate(series):
             cells = [table[o][str(f)] for f in offs]
-            acc = np.array([c["acc"] if c["n"] else np.nan for c in cells], dtype=float)
-            lo = np.array([max(0.0, c["acc"] - c["ci_low"]) if c["n"] else 0 for c in cells], dtype=float)
-            hi = np.array([max(0.0, c["ci_high"] - c["acc"]) if c["n"] else 0 for c in cells], dtype=float)
-            ax.bar(x + (j - (len(series) - 1) / 2) * width, np.nan_to_num(acc), width, yerr=[lo, hi],
+            acc = [c["acc"] if c["n"] else 0.0 for c in cells]
+            lo = [max(0.0, c["acc"] - c["ci_low"]) if c["n"] else 0.0 for c in cells]
+            hi = [max(0.0, c["ci_high"] - c["acc"]) if c["n"] else 0.0 for c in cells]
+            ax.bar(x + (j - (len(series) - 1) / 2) * width, acc, width, yerr=[lo, hi],
                    color=colour, label=name, capsize=2, error_kw={"elinewidth": 0.8})
         ax.axhline(res["chance"][o], color="0.4", ls="--", lw=0.8)
         ax.set_title(o)

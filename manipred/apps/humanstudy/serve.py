@@ -18,6 +18,5 @@ def make_server(folder: str | Path, port: int = 8000, quiet: bool = False):
 
 
 def serve(folder: str | Path, port: int = 8000) -> None:
-    """Serve until interrupted."""
     srv = make_server(folder, port)
     page.run(srv, f"serving {folder} at {page.url_of(srv)} (Ctrl-C to stop)")

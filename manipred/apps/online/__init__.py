@@ -1,2 +1,1 @@
-"""Online (streaming) prediction: ``predictor.OnlinePredictor`` (frame -> actions, forces, decision), the
-``manipred stream`` / ``manipred export`` commands (``cli``), the ONNX export and the overlay video."""
+"""Online prediction: ``predictor``, the ``stream``/``export`` commands (``cli``), ONNX ``export``, ``overlay``."""

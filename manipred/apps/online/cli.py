@@ -10,10 +10,9 @@ stream writes one JSON line per processed frame, to ``--jsonl FILE`` or stdout::
 ``frame`` and ``decision_frame`` index the *source*; ``time`` is frame / fps for files, wall clock since the start
 for cameras; ``latency_ms.total`` is track..model, ``decode`` the source read; ``dropped`` the running total.
 
-A file is read frame by frame, every frame processed (outputs equal offline ones). A camera, or a file with
-``--realtime``, never queues up: the predictor always gets the *newest* frame, the others are dropped, so the
-recurrent model then sees a lower frame rate than it was trained on. Outputs are written to temp files renamed
-at the end (a crash leaves no half file); Ctrl-C or ``--max-frames`` ends a stream normally.
+A file is processed frame by frame (outputs equal offline ones). A camera, or a file with ``--realtime``, never
+queues up: the predictor gets the *newest* frame and the others are dropped, so the recurrent model sees a lower
+frame rate than it was trained on. Outputs go to temp files renamed at the end (a crash leaves no half file).
 """
 from __future__ import annotations
 
@@ -219,11 +218,10 @@ def stream(argv: list[str]) -> int:
                 fp = pred.step(fr.image, hint, time_s=fr.time)
                 source_index.append(fr.index)
                 rec = fp.to_json()
-                rec["frame"] = fr.index
+                rec.update(frame=fr.index, latency_ms={"decode": round(fr.decode_ms, 3), **rec["latency_ms"]},
+                           dropped=fr.dropped)
                 if fp.decision_frame is not None:
                     rec["decision_frame"] = source_index[fp.decision_frame]
-                rec["latency_ms"] = {"decode": round(fr.decode_ms, 3), **rec["latency_ms"]}
-                rec["dropped"] = fr.dropped
                 print(json.dumps(rec, separators=(",", ":")), file=out, flush=out is sys.stdout)
                 if video is not None:
                     fp.frame, fp.decision_frame = fr.index, rec["decision_frame"]

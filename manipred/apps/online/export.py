@@ -1,13 +1,12 @@
 """ONNX export of the streaming model: the per-frame step with explicit recurrent state.
 
-Graph (batch B dynamic; D features, C classes, M fingers): inputs ``x`` B×D float32 (raw backbone features,
-as ``OnlinePredictor.features`` gives them: the input normalisation is in the graph), ``class_mask`` B×C bool
-(True = allowed), then the state ``<name>_in``; outputs ``probs`` B×C (softmax, masked classes 0) with an action
-head, ``forces`` B×M with a force head, then the new state ``<name>_out`` (fed back at t+1). Each encoder
-declares its fixed-shape state (``export_state``; zeros start a sequence); a V+F model's force stage's state
-comes first, prefixed ``force_stage.``. The ``manipred`` metadata entry holds JSON with the class names,
-fingers, state names/shapes, the tracker/backbone/crop specs and the tuned decision rule, so a runtime can
-rebuild the feature path and the decision. Baselines (svm, hmm) are not networks and cannot be exported.
+Graph (batch B dynamic; D features, C classes, M fingers): inputs ``x`` B×D float32 (raw backbone features: the
+input normalisation is in the graph), ``class_mask`` B×C bool (True = allowed), then the state ``<name>_in``;
+outputs ``probs`` B×C (softmax, masked classes 0) with an action head, ``forces`` B×M with a force head, then the
+new state ``<name>_out`` (fed back at t+1). Each encoder declares its fixed-shape state (``export_state``; zeros
+start a sequence); a V+F model's force stage's state comes first, prefixed ``force_stage.``. The ``manipred``
+metadata entry is JSON with the class names, fingers, state, tracker/backbone/crop specs and the tuned decision
+rule, so a runtime can rebuild the feature path and the decision. Baselines (svm, hmm) cannot be exported.
 """
 from __future__ import annotations
 
@@ -33,7 +32,6 @@ def state_spec(encoder: nn.Module) -> list[tuple[str, tuple]]:
 
 
 def initial_state(encoder: nn.Module, batch: int = 1) -> list[np.ndarray]:
-    """Zero state arrays for the exported step (one per ``state_spec`` entry)."""
     return [np.zeros([batch if d == "B" else d for d in shape], np.float32) for _, shape in state_spec(encoder)]
 
 
@@ -90,8 +88,7 @@ def require_onnx() -> None:
 
 
 def export_onnx(ckpt: str | Path, out: str | Path, opset: int = 17) -> dict:
-    """Export the streaming step of a ``ManipulationModule`` checkpoint to ``out`` (atomically). Returns the
-    metadata dict that is also stored in the model."""
+    """Export the streaming step of a ``ManipulationModule`` checkpoint to ``out``; returns the stored metadata."""
     require_onnx()
     from manipred.core.io import read_checkpoint
     from manipred.apps.online.predictor import checkpoint_decision, load_module

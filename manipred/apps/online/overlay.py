@@ -1,7 +1,6 @@
 """The overlay video of ``manipred stream --video``: each frame (scaled up to at least ``MIN_HEIGHT`` px so small
-clips stay readable) with the hand box, and a side panel with the top actions, a force bar per finger, the
-decision and a strip of the decision rule's confidence against its threshold. The video flashes a green border
-for ``FLASH_FRAMES`` frames from the decision."""
+clips stay readable) with the hand box, a side panel (top actions, finger forces, decision, the rule's confidence
+against its threshold) and a green border for ``FLASH_FRAMES`` frames from the decision."""
 from __future__ import annotations
 
 import os
@@ -34,7 +33,7 @@ def _text(img, s, org, scale=0.5, color=WHITE, thick=1) -> None:
 
 
 class OverlayRenderer:
-    """Draws one overlay frame per ``FramePrediction`` (keeps a short history for the strip)."""
+    """Draws one overlay frame per ``FramePrediction``, keeping a short history for the confidence strip."""
 
     def __init__(self, class_names: list[str], fingers: list[str]) -> None:
         self.class_names, self.fingers = list(class_names), list(fingers)
@@ -66,10 +65,9 @@ class OverlayRenderer:
         _text(panel, "actions", (10, y), 0.5, GREY)
         for name, p in pred.top(3):
             y += 26
-            i = self.class_names.index(name)
             bw = int(round(p * (PANEL_W - 20)))
             cv2.rectangle(panel, (10, y - 14), (PANEL_W - 10, y + 4), (60, 60, 60), -1)
-            cv2.rectangle(panel, (10, y - 14), (10 + bw, y + 4), self.colors[i], -1)
+            cv2.rectangle(panel, (10, y - 14), (10 + bw, y + 4), self.colors[self.class_names.index(name)], -1)
             _text(panel, f"{split_class(name)[1]} {p:.2f}", (14, y), 0.5)
         y += 28
         _text(panel, f"entropy {pred.entropy:.2f} nats", (10, y), 0.45, GREY)
@@ -78,10 +76,8 @@ class OverlayRenderer:
             _text(panel, f"confidence {pred.confidence:.2f} / threshold {pred.threshold:.2f}", (10, y), 0.45,
                   GREEN if pred.confidence >= pred.threshold else YELLOW)
         y += 26
-        if pred.converged:
-            _text(panel, f"DECIDED {split_class(pred.decision_label)[1]} @ {pred.decision_frame}", (10, y), 0.55, GREEN)
-        else:
-            _text(panel, "deciding...", (10, y), 0.55, YELLOW)
+        decided = f"DECIDED {split_class(pred.decision_label)[1]} @ {pred.decision_frame}" if pred.converged else ""
+        _text(panel, decided or "deciding...", (10, y), 0.55, GREEN if pred.converged else YELLOW)
         y += 16
         if pred.forces is not None:
             _text(panel, "forces", (10, y + 14), 0.5, GREY)
@@ -98,9 +94,8 @@ class OverlayRenderer:
         return np.concatenate([vid, panel], axis=1)
 
     def _strip(self, panel, pred, H) -> None:
-        """The decision rule's confidence over the last HISTORY frames (bars coloured by label; the top
-        probability when the frame has no confidence), its threshold as a yellow line, the decision frame as a
-        white line."""
+        """The rule's confidence over the last HISTORY frames (bars coloured by label; the top probability where
+        a frame has none), its threshold as a yellow line, the decision frame as a white line."""
         conf = float(np.max(pred.probs)) if pred.confidence is None else float(pred.confidence)
         self.history.append((pred.frame, int(np.argmax(pred.probs)), float(np.clip(conf, 0.0, 1.0))))
         self.history = self.history[-HISTORY:]

@@ -38,14 +38,10 @@ def _round(v, digits: int = 7) -> float | None:
 
 @dataclass
 class FramePrediction:
-    """The streaming output for one frame.
-
-    frame: index since ``reset``; time: seconds; entropy: nats; forces: the M finger forces (normalised [0,1]
-    as trained) or None without a force head. The decision is sticky once reached; confidence / threshold:
-    the rule's confidence at this frame and what it must reach. latency_ms: per-stage wall time.
-    hand_visible: False once the tracker has had no hand for longer than its hold (the box then stays where
-    the hand was last seen).
-    """
+    """The streaming output for one frame. frame: index since ``reset``; time: seconds; entropy: nats; forces:
+    the M finger forces (normalised [0,1] as trained) or None. The decision is sticky once reached; confidence /
+    threshold: the rule's confidence at this frame and what it must reach. hand_visible: False once the tracker
+    has had no hand for longer than its hold (the box then stays where the hand was last seen)."""
 
     frame: int
     time: float
@@ -87,9 +83,8 @@ class FramePrediction:
 
 @contextlib.contextmanager
 def _model_threads(threads: int | None):
-    """Run the per-frame network step with ``threads`` intra-op threads and without oneDNN (CPU only): one frame
-    is a few small matrix products, and splitting them over threads costs more than it saves, most on a loaded
-    machine. The backbone keeps the process's thread count."""
+    """The per-frame network step with ``threads`` intra-op threads and without oneDNN (CPU only): one frame is a
+    few small matrix products, which cost more split over threads than not. The backbone keeps torch's count."""
     prev = torch.get_num_threads()
     mkldnn = bool(threads) and getattr(torch._C, "_get_mkldnn_enabled", lambda: False)()
     if threads and threads != prev:
@@ -204,7 +199,6 @@ class OnlinePredictor:
                    decision=checkpoint_decision(ckpt, raw, decision), fps=fps, input_dim=int(dims["input_dim"]))
 
     def reset(self, object: str | None = None) -> None:
-        """Start a new sequence (tracker, recurrent state, decision rule, frame counter)."""
         self.tracker.reset()
         self.stepper.reset()
         self.decision.reset()
@@ -272,19 +266,15 @@ class OnlinePredictor:
         from manipred.data.video import iter_frames
 
         self.reset(object)
-        probs, forces, boxes_out = [], [], []
         hints = None if boxes is None else np.asarray(boxes, np.float64)
-        for t, frame in enumerate(itertools.islice(iter_frames(path, fps=fps or self.fps), max_frames)):
-            p = self.step(frame, None if hints is None or t >= len(hints) else hints[t])
-            probs.append(p.probs)
-            boxes_out.append(p.box)
-            if p.forces is not None:
-                forces.append(p.forces)
+        steps = [self.step(frame, None if hints is None or t >= len(hints) else hints[t])
+                 for t, frame in enumerate(itertools.islice(iter_frames(path, fps=fps or self.fps), max_frames))]
+        forces = [p.forces for p in steps if p.forces is not None]
         return SequencePrediction(
-            seq_id=seq_id or Path(path).stem, probs=np.stack(probs), target=-1, class_names=self.class_names,
-            forces=np.stack(forces) if forces else None,
+            seq_id=seq_id or Path(path).stem, probs=np.stack([p.probs for p in steps]), target=-1,
+            class_names=self.class_names, forces=np.stack(forces) if forces else None,
             meta={"source": str(path), "object": object, "decision_frame": self.decision.frame,
-                  "boxes": np.stack(boxes_out).tolist()})
+                  "boxes": np.stack([p.box for p in steps]).tolist()})
 
 
 def _is_built(x) -> bool:
@@ -338,9 +328,8 @@ def load_module(ckpt: Path, raw: dict):
 
 
 def checkpoint_decision(ckpt: Path, raw: dict, override=None) -> DecisionRule:
-    """The decision rule to stream with: ``override`` (a spec or a built rule, every parameter given), else the
-    rule ``manipred fit`` tuned and stored in the checkpoint (``manipred_decision``), else -- a checkpoint from
-    before decision rules -- the stable k=5/τ=0.5 rule."""
+    """``override`` (a spec or a built rule, every parameter given), else the rule ``manipred fit`` tuned and stored
+    in the checkpoint (``manipred_decision``), else (a checkpoint from before decision rules) the untuned rule."""
     if isinstance(override, DecisionRule):
         rule = override
     elif override is not None:

@@ -1,8 +1,8 @@
-"""The local page server of the human study and the annotation page: ``http.server`` serving one folder of plain
-files, on 127.0.0.1 by default. With an ``api``, requests under ``/api/`` go to ``api.handle``; an ``ApiError``
-there becomes its status with ``{"error": message}``. Writes (POST) are accepted only from a loopback client, as
-JSON, from a page of this server (``Origin``) and with a ``Host`` naming this machine, so that a web page
-elsewhere cannot post into a dataset, even by rebinding its name to 127.0.0.1."""
+"""The local page server of the human study and the annotation page: ``http.server`` serving one folder, on
+127.0.0.1 by default. With an ``api``, requests under ``/api/`` go to ``api.handle`` (an ``ApiError`` becomes its
+status with ``{"error": message}``). Writes (POST) are accepted only from a loopback client, as JSON, from a page
+of this server (``Origin``) with a ``Host`` naming this machine, so that a web page elsewhere cannot post into a
+dataset, even by rebinding its name to 127.0.0.1."""
 from __future__ import annotations
 
 import functools
@@ -146,8 +146,7 @@ def make_server(folder: str | Path, port: int = 8000, host: str = "127.0.0.1", q
 
 
 def url_of(srv: http.server.HTTPServer, page: str = "") -> str:
-    host = srv.server_address[0]
-    host = "127.0.0.1" if host in ("0.0.0.0", "") else ("[::1]" if host == "::" else host)
+    host = {"0.0.0.0": "127.0.0.1", "": "127.0.0.1", "::": "[::1]"}.get(srv.server_address[0], srv.server_address[0])
     return f"http://{host}:{srv.server_port}/{page}"
 
 
@@ -156,9 +155,8 @@ def run(srv: http.server.HTTPServer, message: str, on_stop: Callable[[], None] |
 
     Ctrl-C works even when the process started with SIGINT ignored (any command started with ``&`` from a
     script inherits that, and Python then never raises ``KeyboardInterrupt``): the handler is set while serving."""
-    old = None
-    if threading.current_thread() is threading.main_thread():
-        old = signal.signal(signal.SIGINT, signal.default_int_handler)
+    main = threading.current_thread() is threading.main_thread()
+    old = signal.signal(signal.SIGINT, signal.default_int_handler) if main else None
     print(message, flush=True)
     try:
         srv.serve_forever()
