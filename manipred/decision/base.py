@@ -30,8 +30,7 @@ def scale_temperature(probs: np.ndarray, temperature: float) -> np.ndarray:
     probs = np.asarray(probs, dtype=np.float64)
     if temperature == 1.0:
         return probs
-    with np.errstate(divide="ignore"):
-        logp = np.where(probs > 0, np.log(np.where(probs > 0, probs, 1.0)), -np.inf) / temperature
+    logp = np.where(probs > 0, np.log(np.where(probs > 0, probs, 1.0)), -np.inf) / temperature
     m = logp.max(-1, keepdims=True)
     m = np.where(np.isfinite(m), m, 0.0)
     e = np.where(np.isfinite(logp), np.exp(logp - m), 0.0)
@@ -50,7 +49,7 @@ def _check_float(name: str, v: Any, low: float = -math.inf, high: float = math.i
         f = float(v)
     except (TypeError, ValueError):
         raise ConfigError(f"decision rule: {name} must be a number, got {v!r}") from None
-    if not (low <= f <= high) or math.isnan(f):
+    if not low <= f <= high:  # NaN fails it too
         raise ConfigError(f"decision rule: {name} must be in [{low}, {high}], got {v!r}")
     return f
 
@@ -83,6 +82,8 @@ class DecisionRule:
         probs = np.asarray(probs, dtype=np.float64)
         if probs.ndim != 2:
             raise ConfigError(f"decision rule {self.name}: probabilities must be T×C, got shape {probs.shape}")
+        if not len(probs):
+            return np.zeros(0, int), np.zeros(0)
         return probs.argmax(1), self.confidence(scale_temperature(probs, self.temperature), t0)
 
     def stream(self) -> "DecisionStream":
@@ -92,12 +93,10 @@ class DecisionRule:
     def decide(self, probs: np.ndarray, mask: np.ndarray | None = None) -> Decision:
         """The decision for one whole sequence: every row fed to a fresh ``stream()``."""
         s = self.stream()
-        probs = np.asarray(probs, dtype=np.float64)
-        valid = np.ones(len(probs), bool) if mask is None else np.asarray(mask, bool)
-        labels, conf = self.scores(probs) if len(probs) else (np.zeros(0, int), np.zeros(0))
-        for t in range(len(probs)):
-            s.advance(int(labels[t]), float(conf[t]), bool(valid[t]))
-            if s.frame is not None:
+        labels, conf = self.scores(probs)
+        valid = np.ones(len(labels), bool) if mask is None else np.asarray(mask, bool)
+        for t in range(len(labels)):
+            if s.advance(int(labels[t]), float(conf[t]), bool(valid[t])):
                 break
         return s.result()
 
@@ -117,8 +116,8 @@ class DecisionRule:
         return any(getattr(self, p) is None for p in self.tunable)
 
     def check_ready(self) -> None:
-        if self.needs_tuning:
-            missing = [p for p in self.tunable if getattr(self, p) is None]
+        missing = [p for p in self.tunable if getattr(self, p) is None]
+        if missing:
             raise ConfigError(f"decision rule {self.name!r}: {', '.join(missing)} not set and not tuned yet "
                               f"(give them, or let `manipred fit` tune them on the training fold)")
 
@@ -150,12 +149,8 @@ class DecisionStream:
 
     def reset(self) -> None:
         """Back to before the first frame (a new sequence)."""
-        self.t = -1
-        self.run, self.last = 0, -1
-        self.frame: int | None = None
-        self.decision_label: int | None = None
-        self.last_valid_label: int | None = None
-        self.conf: float | None = None
+        self.t, self.run, self.last = -1, 0, -1
+        self.frame = self.decision_label = self.last_valid_label = self.conf = None
 
     @property
     def converged(self) -> bool:

@@ -26,8 +26,6 @@ def fit_temperature(preds: list) -> float:
     losses = [nll(P, y, t) for t in grid]
     i = int(np.argmin(losses))
     lo, hi = grid[max(i - 1, 0)], grid[min(i + 1, len(grid) - 1)]
-    if hi <= lo:
-        return float(grid[i])
     r = minimize_scalar(lambda lt: nll(P, y, float(np.exp(lt))), bounds=(np.log(lo), np.log(hi)), method="bounded",
                         options={"xatol": 1e-4})
     best = float(np.exp(r.x))

@@ -31,8 +31,7 @@ def outcome(p, frame: int | None, label: int | None) -> Outcome:
 
 
 def outcomes(rule: DecisionRule, preds: list) -> list[Outcome]:
-    decisions = [rule.decide(p.probs, p.mask) for p in preds]
-    return [outcome(p, d.frame, d.label) for p, d in zip(preds, decisions)]
+    return [outcome(p, d.frame, d.label) for p in preds for d in [rule.decide(p.probs, p.mask)]]
 
 
 def hm(acc: float | None, earliness: float | None) -> float | None:
@@ -59,26 +58,22 @@ def summary_of(correct: np.ndarray, earliness: np.ndarray, decided: np.ndarray) 
 class Precomputed:
     """Labels and confidences of many sequences under one rule, computed once, so that trying many (k, threshold,
     min_frames) settings is cheap: ``DecisionStream.advance``'s streak for all sequences at once (valid frames
-    packed left, padding never accepted); ``tests/test_decision.py`` checks it against ``rule.decide``."""
+    packed left, padding never accepted)."""
 
     def __init__(self, rule: DecisionRule, preds: list) -> None:
         self.preds = list(preds)
         n = len(self.preds)
-        packed = []
-        for p in self.preds:
-            labels, conf = rule.scores(p.probs) if len(p.probs) else (np.zeros(0, int), np.zeros(0))
-            v = np.flatnonzero(np.asarray(p.mask, bool))
-            packed.append((labels[v], conf[v], v))
-        m = max([len(v) for _, _, v in packed] + [1])
+        valid = [np.flatnonzero(p.mask) for p in self.preds]
+        self.n_valid = np.array([len(v) for v in valid], int)
+        m = max([*self.n_valid, 1])
         self.labels = np.zeros((n, m), int)
         self.conf = np.full((n, m), -np.inf)
         self.frames = np.full((n, m), np.iinfo(np.int64).max // 2, dtype=np.int64)
-        self.n_valid = np.array([len(v) for _, _, v in packed], int)
-        for i, (lab, c, v) in enumerate(packed):
-            self.labels[i, :len(v)], self.conf[i, :len(v)], self.frames[i, :len(v)] = lab, c, v
         self.n_frames = np.array([p.n_frames for p in self.preds], float)
         self.right = np.zeros((n, max([len(p.class_names) for p in self.preds] + [1])), bool)  # label j right?
-        for i, p in enumerate(self.preds):
+        for i, (p, v) in enumerate(zip(self.preds, valid)):
+            labels, conf = rule.scores(p.probs)
+            self.labels[i, :len(v)], self.conf[i, :len(v)], self.frames[i, :len(v)] = labels[v], conf[v], v
             if 0 <= p.target < len(p.class_names):
                 self.right[i, :len(p.class_names)] = [c == p.class_names[p.target] for c in p.class_names]
         self._runs: dict[float, np.ndarray] = {}

@@ -16,6 +16,13 @@ QUANTILES = np.linspace(0.0, 0.995, 40)
 GATE_FRACTIONS = (0.0, 0.05, 0.1, 0.15, 0.2, 0.3, 0.4, 0.5)  # of the median training length (tuned in frames)
 
 
+def entropy(probs: np.ndarray) -> np.ndarray:
+    """Per-row Shannon entropy in nats, with ``0 log 0 = 0`` (exact zeros from baselines are fine)."""
+    p = np.clip(np.asarray(probs, dtype=np.float64), 0.0, None)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        return np.where(p > 0, -p * np.log(np.where(p > 0, p, 1.0)), 0.0).sum(-1)
+
+
 def confidence_of(probs: np.ndarray, kind: str) -> np.ndarray:
     """Per-row confidence of probabilities ``probs`` (n×C): ``top`` = max p; ``margin`` = p(1) − p(2) (top
     minus runner-up); ``entropy`` = 1 − H(p) / log(m), m = classes with p > 0 in the row (at least 2), so
@@ -28,11 +35,7 @@ def confidence_of(probs: np.ndarray, kind: str) -> np.ndarray:
             return np.ones(len(probs))
         two = np.sort(probs, axis=1)[:, -2:]
         return two[:, 1] - two[:, 0]
-    p = np.clip(probs, 0.0, None)
-    with np.errstate(divide="ignore", invalid="ignore"):
-        h = np.where(p > 0, -p * np.log(np.where(p > 0, p, 1.0)), 0.0).sum(1)
-    m = np.maximum((p > 0).sum(1), 2)
-    return 1.0 - h / np.log(m)
+    return 1.0 - entropy(probs) / np.log(np.maximum((probs > 0).sum(1), 2))
 
 
 def grid(rule, preds: list, ks: tuple[int, ...]) -> list[dict[str, Any]]:

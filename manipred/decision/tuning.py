@@ -43,16 +43,14 @@ class TuningConfig:
     def __post_init__(self) -> None:
         if isinstance(self.k_inner, bool) or not isinstance(self.k_inner, int) or self.k_inner < 2:
             raise ConfigError(f"tuning.k_inner must be an integer >= 2, got {self.k_inner!r}")
-        if self.objective not in ("hm", "cost"):
-            raise ConfigError(f"tuning.objective {self.objective!r}: expected 'hm' or 'cost'")
+        for name, choices in (("objective", ("hm", "cost")), ("calibration", ("none", "temperature")),
+                              ("select", ("conservative", "best"))):
+            if getattr(self, name) not in choices:
+                raise ConfigError(f"tuning.{name} {getattr(self, name)!r}: expected {choices[0]!r} or {choices[1]!r}")
         if not 0.0 <= float(self.alpha) <= 1.0:
             raise ConfigError(f"tuning.alpha must be in [0, 1], got {self.alpha!r}")
-        if self.calibration not in ("none", "temperature"):
-            raise ConfigError(f"tuning.calibration {self.calibration!r}: expected 'none' or 'temperature'")
         if self.max_epochs is not None and (not isinstance(self.max_epochs, int) or self.max_epochs < 1):
             raise ConfigError(f"tuning.max_epochs must be an integer >= 1, got {self.max_epochs!r}")
-        if self.select not in ("conservative", "best"):
-            raise ConfigError(f"tuning.select {self.select!r}: expected 'conservative' or 'best'")
         if not float(self.tolerance) >= 0.0:
             raise ConfigError(f"tuning.tolerance must be a number >= 0, got {self.tolerance!r}")
 
