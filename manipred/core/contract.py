@@ -12,6 +12,7 @@ from manipred.core.errors import ManipredError
 from manipred.core.io import atomic_path
 
 FINGERS = ("ring", "middle", "pointer", "thumb")  # the glove's finger order: force columns everywhere
+_OPTIONAL = ("forces", "forces_true")  # per-frame arrays a prediction may lack
 
 
 def class_name(obj: str, action: str) -> str:
@@ -72,7 +73,7 @@ class SequencePrediction:
         self.mask = np.ones(T, bool) if self.mask is None else np.asarray(self.mask, bool)
         if self.mask.shape != (T,):
             raise ValueError(f"{self.seq_id}: mask must have {T} entries, got {self.mask.shape}")
-        for name in ("forces", "forces_true"):
+        for name in _OPTIONAL:
             v = getattr(self, name)
             if v is not None:
                 v = np.asarray(v, dtype=np.float64)
@@ -109,10 +110,9 @@ def save_predictions(preds: list[SequencePrediction], path: str | Path) -> None:
     for i, p in enumerate(preds):
         arrays[f"{i}_probs"] = p.probs.astype(np.float32)
         arrays[f"{i}_mask"] = p.mask
-        if p.forces is not None:
-            arrays[f"{i}_forces"] = p.forces.astype(np.float32)
-        if p.forces_true is not None:
-            arrays[f"{i}_forces_true"] = p.forces_true.astype(np.float32)
+        for name in _OPTIONAL:
+            if getattr(p, name) is not None:
+                arrays[f"{i}_{name}"] = getattr(p, name).astype(np.float32)
         index.append({"seq_id": p.seq_id, "target": int(p.target), "class_names": list(p.class_names),
                       "touch_frame": int(p.touch_frame), "meta": p.meta})
     arrays["index"] = np.array(json.dumps(index))
@@ -125,7 +125,6 @@ def load_predictions(path: str | Path) -> list[SequencePrediction]:
     with np.load(path, allow_pickle=False) as z:
         return [SequencePrediction(
             seq_id=rec["seq_id"], probs=z[f"{i}_probs"], target=rec["target"], class_names=rec["class_names"],
-            touch_frame=rec["touch_frame"], mask=z[f"{i}_mask"],
-            forces=z[f"{i}_forces"] if f"{i}_forces" in z else None,
-            forces_true=z[f"{i}_forces_true"] if f"{i}_forces_true" in z else None,
-            meta=rec["meta"]) for i, rec in enumerate(json.loads(str(z["index"])))]
+            touch_frame=rec["touch_frame"], mask=z[f"{i}_mask"], meta=rec["meta"],
+            **{name: z[f"{i}_{name}"] if f"{i}_{name}" in z else None for name in _OPTIONAL})
+            for i, rec in enumerate(json.loads(str(z["index"])))]

@@ -25,8 +25,6 @@ def one_line(text: str) -> str:
 
 def user_error(e: BaseException) -> ManipredError | None:
     """The ManipredError behind ``e`` (itself, or its cause/context chain), if any."""
-    import argparse
-
     seen, chain = set(), []
     while e is not None and id(e) not in seen:
         if isinstance(e, ManipredError):
@@ -35,7 +33,7 @@ def user_error(e: BaseException) -> ManipredError | None:
         chain.append(e)
         e = e.__cause__ or e.__context__
     top = chain[0]
-    if isinstance(top, argparse.ArgumentError) or type(top).__name__ == "ArgumentError":
+    if any(c.__name__ == "ArgumentError" for c in type(top).__mro__):  # argparse's or jsonargparse's
         return ManipredError(one_line(str(top)) + "; see --help")
     if isinstance(top, OSError) and top.filename:
         return ManipredError(f"{top.filename}: {top.strerror or top}")

@@ -67,18 +67,14 @@ def load(paths: list[str] | None = None) -> list[str]:
 
 def paths_in_argv(argv: list[str]) -> list[str]:
     """``--plugins X`` / ``--plugins=X`` on the command line, plus ``plugins:`` in any ``--config`` YAML."""
-    paths, i = [], 0
-    while i < len(argv):
-        a = argv[i]
-        if a == "--plugins" and i + 1 < len(argv):
-            paths.append(argv[i + 1])
-            i += 2
-            continue
-        if a.startswith("--plugins="):
+    paths, it = [], iter(argv)
+    for a in it:
+        if a in ("--plugins", "--config"):
+            value = next(it, None)
+            if value is not None:
+                paths += [value] if a == "--plugins" else _config_plugins(value)
+        elif a.startswith("--plugins="):
             paths.append(a.split("=", 1)[1])
-        if a == "--config" and i + 1 < len(argv):
-            paths += _config_plugins(argv[i + 1])
-        i += 1
     return paths
 
 

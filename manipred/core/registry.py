@@ -32,8 +32,7 @@ _BUILTINS_LOADED = False
 
 def register(kind: str, name: str, description: str | None = None) -> Callable:
     """Decorator: make ``factory`` buildable as ``name`` of ``kind``. Re-registering a name replaces it."""
-    if kind not in _REGISTRY:
-        _REGISTRY[kind] = {}
+    _REGISTRY.setdefault(kind, {})
 
     def deco(factory: Callable) -> Callable:
         first_line = (inspect.getdoc(factory) or "").strip().partition("\n")[0]
@@ -92,10 +91,9 @@ class SpecOf:
 
 
 def Spec(kind: str):  # noqa: N802 - used as a type: ``encoder: Spec("encoder")``
-    """The type of a ``kind`` spec in a signature: a name or a mapping (``{name: ..., **args}`` or
-    ``{class_path: ..., init_args: {...}}``). jsonargparse parses it as ``str | dict`` (so dotted overrides such as
-    ``--model.init_args.encoder.hidden 32`` merge into it); ``resolve`` then checks it against the component's own
-    signature and fills in every default (the CLI does this right after parsing, before anything is built)."""
+    """The type of a ``kind`` spec in a signature: a name or a mapping (``{name: ..., **args}`` or ``{class_path:
+    ..., init_args: {...}}``), parsed by jsonargparse as ``str | dict`` (so dotted overrides such as
+    ``--model.init_args.encoder.hidden 32`` merge into it); the CLI then ``resolve``s it before anything is built."""
     return Annotated[Union[str, dict], SpecOf(kind)]
 
 
@@ -187,9 +185,8 @@ def _checked(kind: str, label: str, factory: Callable, kwargs: dict[str, Any], d
     sig = _signature(factory)
     if sig is None:
         return dict(kwargs)
-    params = sig.parameters
     skip = SUPPLIED.get(kind, frozenset())
-    named = {n: p for n, p in params.items() if p.kind in (p.POSITIONAL_OR_KEYWORD, p.KEYWORD_ONLY)
+    named = {n: p for n, p in sig.parameters.items() if p.kind in (p.POSITIONAL_OR_KEYWORD, p.KEYWORD_ONLY)
              and n not in skip and n != "self"}
     missing = [n for n, p in named.items() if p.default is p.empty and n not in kwargs]
     if missing:
@@ -247,9 +244,9 @@ def literal_choices(annotation: Any) -> list:
     return [c for a in get_args(annotation) for c in literal_choices(a)]
 
 
-def closest(value: Any, choices: list) -> str:
+def closest(value: Any, choices: list, cutoff: float = 0.5) -> str:
     """``; did you mean 'x'?`` for the choice closest to ``value`` (difflib), or ''."""
-    close = difflib.get_close_matches(str(value), [str(c) for c in choices], n=1, cutoff=0.5)
+    close = difflib.get_close_matches(str(value), [str(c) for c in choices], n=1, cutoff=cutoff)
     return f"; did you mean {close[0]!r}?" if close else ""
 
 
@@ -269,18 +266,16 @@ def _type_error(kind: str, label: str, named: dict, given: dict, e: Exception) -
 
 def check_kwargs(kind: str, label: str, factory: Callable, kwargs: dict[str, Any]) -> None:
     try:
-        sig = inspect.signature(factory)
+        params = inspect.signature(factory).parameters
     except (TypeError, ValueError):
         return
-    params = sig.parameters
     if any(p.kind is p.VAR_KEYWORD for p in params.values()):
         return
     accepted = [n for n, p in params.items() if p.kind in (p.POSITIONAL_OR_KEYWORD, p.KEYWORD_ONLY)]
     for key in kwargs:
         if key not in accepted:
-            close = difflib.get_close_matches(key, accepted, n=1)
-            hint = f"; did you mean {close[0]!r}?" if close else ""
-            raise ConfigError(f"{kind} {label!r} has no argument {key!r}{hint} (accepts: {', '.join(accepted) or 'none'})")
+            raise ConfigError(f"{kind} {label!r} has no argument {key!r}{closest(key, accepted, 0.6)} "
+                              f"(accepts: {', '.join(accepted) or 'none'})")
 
 
 def build(kind: str, spec: Any, where: str | None = None, **extra: Any) -> Any:
@@ -304,10 +299,9 @@ def build(kind: str, spec: Any, where: str | None = None, **extra: Any) -> Any:
 
 
 def construct(where: str, call: Callable[[], Any], shown: dict[str, Any] | str) -> Any:
-    """``call()``, a component's constructor (every registry build and the optimizer go through here). Its
-    ValueError/TypeError (a value it rejects: ``lr=-1``, ``hidden=0``) becomes a ConfigError of one line:
-    ``where`` (the config key), the values ``shown`` (those the user set, or the component's name) and the
-    constructor's own message."""
+    """``call()``, a component's constructor (every registry build and the optimizer go through here), whose
+    ValueError/TypeError (a rejected value: ``lr=-1``) becomes one ConfigError line: ``where`` (the config key),
+    the values ``shown`` (those the user set, or the component's name) and the constructor's own message."""
     try:
         return call()
     except (ValueError, TypeError) as e:  # model.init_args.optimizer: lr=-1.0: Invalid learning rate: -1.0
@@ -325,18 +319,15 @@ def _short(value: Any) -> str:
 def non_default(factory: Callable, kwargs: dict[str, Any]) -> dict[str, Any]:
     """The arguments of ``kwargs`` that differ from ``factory``'s defaults (those a user set on purpose, which
     the messages name; a resolved spec holds every default too)."""
-    sig = _signature(factory)
-    params = sig.parameters if sig is not None else {}
-    out = {}
-    for k, v in kwargs.items():
-        p = params.get(k)
-        try:
-            same = p is not None and p.default is not p.empty and bool(p.default == v)
-        except Exception:  # noqa: BLE001 - values without a plain equality (arrays): shown
-            same = False
-        if not same:
-            out[k] = v
-    return out
+    params = getattr(_signature(factory), "parameters", {})
+    return {k: v for k, v in kwargs.items() if not _is_default(params.get(k), v)}
+
+
+def _is_default(p: inspect.Parameter | None, v: Any) -> bool:
+    try:
+        return p is not None and p.default is not p.empty and bool(p.default == v)
+    except Exception:  # noqa: BLE001 - values without a plain equality (arrays): shown
+        return False
 
 
 def describe(kind: str, name: str) -> str:

@@ -4,7 +4,6 @@ become one line with the closest names. Nothing here builds a component or reads
 from __future__ import annotations
 
 import difflib
-import importlib
 import inspect
 import re
 from typing import Any, Union
@@ -33,11 +32,8 @@ def resolve_specs(parser, cfg, prior=None) -> None:
             _resolve_params(cls, cfg[dest], dest, prior)
     for action in parser._actions:
         hint = getattr(action, "_typehint", None)
-        if hint is None or not action.dest or action.dest not in cfg:
-            continue
-        value = cfg.get(action.dest)
-        if value is not None:
-            cfg[action.dest] = _resolve(hint, value, action.dest, prior)
+        if hint is not None and action.dest and action.dest in cfg and cfg.get(action.dest) is not None:
+            cfg[action.dest] = _resolve(hint, cfg.get(action.dest), action.dest, prior)
 
 
 def _resolve(hint: Any, value: Any, where: str, prior=None) -> Any:
@@ -75,9 +71,8 @@ def _resolve(hint: Any, value: Any, where: str, prior=None) -> Any:
 
 def _imported(path: str) -> Any:
     """The object at ``path``, or None (jsonargparse reports an unimportable class_path itself)."""
-    module, _, name = path.rpartition(".")
     try:
-        return getattr(importlib.import_module(module), name)
+        return registry.import_path(path)
     except Exception:  # noqa: BLE001
         return None
 
@@ -94,14 +89,12 @@ def _resolve_params(cls: Any, init_args, where: str, prior=None) -> None:
 
 def without_options(args: list[str], prefix: str) -> list[str]:
     """``args`` without the options that start with ``prefix`` (``--data.tracker.``) and their values."""
-    out, i = [], 0
-    while i < len(args):
-        a = args[i]
-        if a.startswith(prefix):
-            i += 1 if "=" in a else 2
-            continue
-        out.append(a)
-        i += 1
+    out, it = [], iter(args)
+    for a in it:
+        if not a.startswith(prefix):
+            out.append(a)
+        elif "=" not in a:
+            next(it, None)  # its value
     return out
 
 
