@@ -47,21 +47,18 @@ def curves(seqs: list[Seq], nb: int, na: int) -> tuple[dict, dict]:
         ent = np.where(ok, s.ent[safe], np.nan)
         rows[id(s)] = (acc, ent, ent / s.log_k)
 
-    def block(i: int) -> tuple[list, list, dict, dict]:
+    def block(i: int, suffix: str = "") -> dict:
+        """mean, count, per_object, per_action of the curves ``i``; ``suffix`` names all but the count (the
+        normalised entropy has the entropy's count)."""
         mean, cnt = nanmean_rows([rows[id(s)][i] for s in used])
-        po = {o: nanmean_rows([rows[id(s)][i] for s in g])[0] for o, g in group_by(used, "obj").items()}
-        pa = {a: nanmean_rows([rows[id(s)][i] for s in g])[0] for a, g in group_by(used, "cls").items()}
-        return mean, cnt, po, pa
+        return {"mean" + suffix: mean, "count": cnt, **{
+            f"per_{name}{suffix}": {k: nanmean_rows([rows[id(s)][i] for s in g])[0]
+                                    for k, g in group_by(used, by).items()}
+            for name, by in (("object", "obj"), ("action", "cls"))}}
 
     head = {"x": x.tolist(), "touch_index": nb, "points_before": nb, "points_after": na,
             "n_sequences": len(used), "n_excluded_no_touch": len(seqs) - len(used)}
-    m, c, po, pa = block(0)
-    acc = {**head, "mean": m, "count": c, "per_object": po, "per_action": pa}
-    m, c, po, pa = block(1)
-    mn, _, pon, pan = block(2)
-    ent = {**head, "unit": "nats", "mean": m, "count": c, "per_object": po, "per_action": pa,
-           "mean_norm": mn, "per_object_norm": pon, "per_action_norm": pan}
-    return acc, ent
+    return {**head, **block(0)}, {**head, "unit": "nats", **block(1), **block(2, "_norm")}
 
 
 def acc_at_touch(seqs: list[Seq], offsets: Sequence[int]) -> dict:
@@ -69,20 +66,13 @@ def acc_at_touch(seqs: list[Seq], offsets: Sequence[int]) -> dict:
     keys = [str(o) for o in offsets]
     used = [s for s in seqs if s.touch is not None]
     vals: dict[int, dict[str, float]] = {}
-    n_clamped, n_masked = dict.fromkeys(keys, 0), dict.fromkeys(keys, 0)
+    n_clamped, n_masked = np.zeros(len(keys), int), np.zeros(len(keys), int)
     for s in used:
-        v = {}
-        for o, k in zip(offsets, keys):
-            f = s.touch + o
-            if f < 0 or f >= s.T:
-                n_clamped[k] += 1
-                f = min(max(f, 0), s.T - 1)
-            if s.valid[f]:
-                v[k] = float(s.correct[f])
-            else:
-                n_masked[k] += 1
-                v[k] = np.nan
-        vals[id(s)] = v
+        f = s.touch + np.asarray(offsets, int)
+        n_clamped += (f < 0) | (f >= s.T)
+        f = np.clip(f, 0, s.T - 1)
+        n_masked += ~s.valid[f]
+        vals[id(s)] = dict(zip(keys, np.where(s.valid[f], s.correct[f], np.nan).tolist()))
 
     def summary(g: list[Seq]) -> dict:
         return {k: mean_of(vals[id(s)][k] for s in g) for k in keys}
@@ -91,7 +81,8 @@ def acc_at_touch(seqs: list[Seq], offsets: Sequence[int]) -> dict:
         return {k: int(sum(not np.isnan(vals[id(s)][k]) for s in g)) for k in keys}
 
     return {"offsets": list(offsets), "all": summary(used), "n": counts(used),
-            "n_clamped": n_clamped, "n_masked": n_masked, "n_excluded_no_touch": len(seqs) - len(used),
+            "n_clamped": dict(zip(keys, n_clamped.tolist())), "n_masked": dict(zip(keys, n_masked.tolist())),
+            "n_excluded_no_touch": len(seqs) - len(used),
             "per_object": {o: summary(g) for o, g in group_by(used, "obj").items()},
             "per_object_n": {o: counts(g) for o, g in group_by(used, "obj").items()},
             "per_action": {a: summary(g) for a, g in group_by(used, "cls").items()}}
@@ -109,12 +100,8 @@ def observed(seqs: list[Seq], P: int) -> tuple[dict, dict]:
     rows = {id(s): observed_row(s, P) for s in seqs}
     mean, cnt = nanmean_rows([rows[id(s)] for s in seqs])
     po = {o: nanmean_rows([rows[id(s)] for s in g])[0] for o, g in group_by(seqs, "obj").items()}
-
-    def auc(curve: list) -> float | None:
-        return mean_of(np.nan if v is None else v for v in curve)
-
     curve = {"x": q.tolist(), "mean": mean, "count": cnt, "per_object": po}
-    return curve, {"all": auc(mean), "per_object": {o: auc(c) for o, c in po.items()}}
+    return curve, {"all": mean_of(mean), "per_object": {o: mean_of(c) for o, c in po.items()}}  # None: NaN
 
 
 def confusion(seqs: list[Seq]) -> dict:
@@ -130,9 +117,8 @@ def confusion(seqs: list[Seq]) -> dict:
                 cm[t, index[p]] += 1
             else:
                 other[t] += 1
-        rows = cm.sum(1) + other
-        with np.errstate(invalid="ignore", divide="ignore"):
-            norm = np.where(rows[:, None] > 0, cm / np.maximum(rows[:, None], 1), np.nan)
-        out[o] = {"classes": classes, "matrix": cm.astype(int).tolist(), "other": other.tolist(),
+        rows = (cm.sum(1) + other)[:, None]
+        norm = np.where(rows > 0, cm / np.maximum(rows, 1), np.nan)
+        out[o] = {"classes": classes, "matrix": cm.tolist(), "other": other.tolist(),
                   "normalized": plain(norm)}
     return out

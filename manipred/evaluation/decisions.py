@@ -3,8 +3,6 @@ curve (on the test predictions, for display only: the operating point is the one
 area, and the expected calibration error."""
 from __future__ import annotations
 
-from typing import Any
-
 import numpy as np
 
 from manipred.decision import DecisionRule
@@ -20,11 +18,11 @@ def curve_auc(earliness: list[float], acc: list[float]) -> float | None:
             pts.setdefault(float(e), []).append(float(a))
     if not pts:
         return None
+    from scipy.integrate import trapezoid
+
     xs = sorted(pts)
     ys = [float(np.mean(pts[x])) for x in xs]
-    x = np.concatenate([[0.0], xs, [1.0]])
-    y = np.concatenate([[ys[0]], ys, [ys[-1]]])
-    return float(np.sum((x[1:] - x[:-1]) * (y[1:] + y[:-1]) / 2))
+    return float(trapezoid([ys[0], *ys, ys[-1]], [0.0, *xs, 1.0]))
 
 
 def _curve_of(rule: DecisionRule, pre: Precomputed, values: list[float]) -> dict:
@@ -36,12 +34,10 @@ def _curve_of(rule: DecisionRule, pre: Precomputed, values: list[float]) -> dict
 def curve(rule: DecisionRule, preds: list, groups: dict[str, list]) -> dict:
     """The accuracy–earliness curve over ``rule.curve_values()``, all sequences and per object (``groups``:
     object -> predictions)."""
-    values = rule.curve_values()
-    pre = Precomputed(rule, preds)
-    out: dict[str, Any] = {"param": rule.curve_param, "values": values, **_curve_of(rule, pre, values),
-                           "tuned_value": getattr(rule, rule.curve_param)}
-    out["per_object"] = {o: _curve_of(rule, pre.subset(g), values) for o, g in groups.items()}
-    return out
+    values, pre = rule.curve_values(), Precomputed(rule, preds)
+    return {"param": rule.curve_param, "values": values, **_curve_of(rule, pre, values),
+            "tuned_value": getattr(rule, rule.curve_param),
+            "per_object": {o: _curve_of(rule, pre.subset(g), values) for o, g in groups.items()}}
 
 
 def decisions(preds: list, groups: dict[str, list], rule: DecisionRule) -> tuple[dict, dict[int, Outcome]]:

@@ -17,22 +17,16 @@ _NOT_AVERAGED = ("ci95", "ci95_method")
 
 
 def aggregate(fold_metrics: list[dict]) -> dict:
-    """Per-fold ``evaluate`` dicts combined into one of the same structure (so reports and plots take it):
-    every number, list element and matrix cell the mean over the folds that have it (``None`` and missing keys
-    skipped), and ``std`` the same tree with the population std. Lists of different shapes give ``None``;
-    other leaves are kept when equal across folds. ``totals``: the sums of the top-level counts. A mean of
-    ratios (``acc_video`` is the mean of the folds' accuracies), as the paper averages its five rounds.
-    """
+    """Per-fold ``evaluate`` dicts combined into one of the same structure (so reports and plots take it): every
+    number, list element and matrix cell the mean over the folds that have it (``None``, missing keys skipped),
+    ``std`` the same tree with the population std; lists of different shapes give ``None``, other leaves are kept
+    when equal. ``totals``: sums of the top-level counts. A mean of ratios, as the paper averages its rounds."""
     if not fold_metrics:
         raise DataError("aggregate: no fold metrics given")
     fold_metrics = [{k: v for k, v in m.items() if k not in _NOT_AVERAGED} for m in fold_metrics]
-    mean = _agg(fold_metrics, np.mean)
-    std = _agg(fold_metrics, np.std)
-    mean = mean if isinstance(mean, dict) else {}
-    mean["std"] = std
-    mean["n_folds"] = len(fold_metrics)
-    mean["totals"] = {k: int(sum(m.get(k) or 0 for m in fold_metrics)) for k in _SUMMED}
-    return plain(mean)
+    totals = {k: int(sum(m.get(k) or 0 for m in fold_metrics)) for k in _SUMMED}
+    return plain({**_agg(fold_metrics, np.mean), "std": _agg(fold_metrics, np.std), "n_folds": len(fold_metrics),
+                  "totals": totals})
 
 
 def _is_num(v: Any) -> bool:

@@ -33,15 +33,14 @@ def force_metrics(preds: list[Seq]) -> dict:
 
     per_action = {a: mae(np.vstack([s.p.forces[s.valid] for s in g]), np.vstack([s.p.forces_true[s.valid] for s in g]))
                   for a, g in group_by(fs, "cls").items()}
+    cols = [(n, P[ok[:, i], i], Y[ok[:, i], i]) for i, n in enumerate(names)]  # a finger's frames without NaN
     return {
         "force_mae": float(mean_absolute_error(pt, yt)) if pt.numel() else None,
         "force_rmse": float(mean_squared_error(pt, yt, squared=False)) if pt.numel() else None,
         "force_r": pearson(pt.numpy().ravel(), yt.numpy().ravel()),
-        "force_mae_per_finger": {n: mae(P[:, i], Y[:, i]) for i, n in enumerate(names)},
-        "force_rmse_per_finger": {n: (None if not ok[:, i].any() else
-                                      float(np.sqrt(np.mean((P[ok[:, i], i] - Y[ok[:, i], i]) ** 2))))
-                                  for i, n in enumerate(names)},
-        "force_r_per_finger": {n: pearson(P[ok[:, i], i], Y[ok[:, i], i]) for i, n in enumerate(names)},
+        "force_mae_per_finger": {n: mae(a, b) for n, a, b in cols},
+        "force_rmse_per_finger": {n: float(np.sqrt(np.mean((a - b) ** 2))) if a.size else None for n, a, b in cols},
+        "force_r_per_finger": {n: pearson(a, b) for n, a, b in cols},
         "force_mae_per_action": per_action,
         "force_n_sequences": len(fs), "force_n_frames": int(P.shape[0]),
     }

@@ -55,22 +55,6 @@ class EvalConfig:
         return rule if rule is not None else StableRule(self.stable_frames, self.stable_prob)
 
 
-def _decisions(seqs: list[Seq], rule) -> tuple[dict, dict[int, int | None]]:
-    """The ``decision`` block and the decision frame per sequence."""
-    groups = {o: [s.p for s in g] for o, g in group_by(seqs, "obj").items()}
-    block, outs = decisions([s.p for s in seqs], groups, rule)
-    return block, {id(s): outs[id(s.p)].frame for s in seqs}
-
-
-def _decision_extras(seqs: list[Seq], rule) -> dict:
-    preds = [s.p for s in seqs]
-    out = {"decision_curve": curve(rule, preds, {o: [s.p for s in g] for o, g in group_by(seqs, "obj").items()}),
-           "ece": ece(preds)}
-    if rule.temperature != 1.0:
-        out["ece_calibrated"] = ece(preds, rule.temperature)
-    return out
-
-
 _TTR_QUANTILES = {"median": 0.5, "q10": 0.1, "q25": 0.25, "q75": 0.75, "q90": 0.9}
 
 
@@ -135,19 +119,20 @@ def evaluate(preds: list[SequencePrediction], cfg: EvalConfig = EvalConfig(), ru
         out["confusion"] = confusion(seqs)
         out["acc_observed_curve"], auc = observed(seqs, cfg.observed_points)
         out["auc_observed"], out["auc_observed_per_object"] = auc["all"], auc["per_object"]
-        rule = cfg.rule(rule)
-        decision, dec = _decisions(seqs, rule)
+        rule, preds = cfg.rule(rule), [s.p for s in seqs]
+        groups = {o: [s.p for s in g] for o, g in group_by(seqs, "obj").items()}
+        decision, outs = decisions(preds, groups, rule)
         out["earliness"], out["hm"], out["decision"] = decision["earliness"], decision["hm"], decision
-        out.update(_decision_extras(seqs, rule))
-        out["time_to_reliable"] = _ttr(seqs, dec, cfg)
+        out["decision_curve"], out["ece"] = curve(rule, preds, groups), ece(preds)
+        if rule.temperature != 1.0:
+            out["ece_calibrated"] = ece(preds, rule.temperature)
+        out["time_to_reliable"] = _ttr(seqs, {id(s): outs[id(s.p)].frame for s in seqs}, cfg)
     else:
-        for k in ("acc_frame", "acc_frame_pooled", "acc_video", "acc_video_macro", "chance",
-                  "chance_all_classes", "auc_observed", "earliness", "hm", "ece"):
-            out[k] = None
-        for k in ("per_object", "per_action", "acc_curve", "entropy_curve", "acc_at_touch", "confusion",
-                  "acc_observed_curve", "auc_observed_per_object", "decision", "time_to_reliable",
-                  "decision_curve"):
-            out[k] = {}
+        out.update(dict.fromkeys(("acc_frame", "acc_frame_pooled", "acc_video", "acc_video_macro", "chance",
+                                  "chance_all_classes", "auc_observed", "earliness", "hm", "ece")))
+        out.update({k: {} for k in ("per_object", "per_action", "acc_curve", "entropy_curve", "acc_at_touch",
+                                    "confusion", "acc_observed_curve", "auc_observed_per_object", "decision",
+                                    "time_to_reliable", "decision_curve")})
     out.update(force_metrics(seqs_nonempty))
     out["config"] = {k: list(v) if isinstance(v, tuple) else v for k, v in asdict(cfg).items()}
     return plain(out)

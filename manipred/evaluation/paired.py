@@ -44,9 +44,7 @@ def _swapped(metric: str, pa: tuple, pb: tuple, flips: np.ndarray) -> np.ndarray
     def mix(x, y):
         f = flips.reshape(flips.shape + (1,) * (x.ndim - 1))
         return np.where(f, y[None], x[None])
-    a2 = tuple(mix(x, y) for x, y in zip(pa, pb))
-    b2 = tuple(mix(y, x) for x, y in zip(pa, pb))
-    return _diff(metric, a2, b2)
+    return _diff(metric, tuple(mix(x, y) for x, y in zip(pa, pb)), tuple(mix(y, x) for x, y in zip(pa, pb)))
 
 
 def permutation_p(metric: str, pairs: list, observed: float, permutations: int = PERMUTATIONS,
@@ -77,13 +75,12 @@ def compare(a: dict[Unit, UnitScores], b: dict[Unit, UnitScores], replicates: in
         pairs = shared(a, b, m)
         if not pairs:
             continue
-        va = np.array([float(reduce(m, pa)) for pa, _ in pairs])
-        vb = np.array([float(reduce(m, pb)) for _, pb in pairs])
+        va, vb = (np.array([float(reduce(m, pair[j])) for pair in pairs]) for j in (0, 1))
         delta = float(nan_mean(vb - va, -1))
         if np.isnan(delta):
             continue
         reps = resampled(len(pairs), [len(pa[0]) for pa, _ in pairs],
-                         lambda i, idx: _diff(m, tuple(x[idx] for x in pairs[i][0]), tuple(x[idx] for x in pairs[i][1])),
+                         lambda i, idx: _diff(m, *(tuple(x[idx] for x in side) for side in pairs[i])),
                          replicates, seed)
         p, how = permutation_p(m, pairs, delta, seed=seed)
         out[m] = {"a": float(nan_mean(va, -1)), "b": float(nan_mean(vb, -1)), "delta": delta,

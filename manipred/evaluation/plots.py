@@ -11,6 +11,7 @@ from matplotlib.figure import Figure
 
 from manipred.core.contract import FINGERS, SequencePrediction, class_name, split_class
 from manipred.core.io import atomic_path
+from manipred.evaluation.report import offset_label
 
 FINGER_COLORS = ("tab:purple", "tab:green", "tab:blue", "tab:red")
 
@@ -35,7 +36,6 @@ def _arr(v: list) -> np.ndarray:
 
 
 def _time_axis(ax, x: np.ndarray, title: str, ylabel: str = "accuracy", ylim: tuple = (-0.03, 1.03)) -> None:
-    """Touch-aligned time axis: the touching point as a black bar at 0, the curve's x range, a grid."""
     ax.axvline(0.0, color="k", lw=2)
     ax.set(xlim=(x[0], x[-1]), ylim=ylim, title=title, xlabel="aligned time (touch = 0)", ylabel=ylabel)
     ax.grid(alpha=0.3)
@@ -77,8 +77,7 @@ def plot_entropy_curves(metrics: dict, path: str | Path) -> Path:
     if not per_obj:
         return _empty(path, "no sequence with a touching point")
     x = np.asarray(c["x"])
-    fig = Figure(figsize=(5.5, 3.5), layout="constrained")
-    ax = fig.add_subplot(1, 1, 1)
+    fig, (ax,) = _grid(1, 5.5, 3.5)
     for o, v in per_obj.items():
         ax.plot(x, _arr(v), label=o, lw=1.6)
     _time_axis(ax, x, "Prediction uncertainty", "entropy / log(#actions)", (0, None))
@@ -98,11 +97,9 @@ def plot_confusions(metrics: dict, path: str | Path) -> Path:
         mat = np.asarray(c["matrix"], dtype=float)
         labels = [split_class(n)[1] for n in c["classes"]]
         ax.imshow(np.nan_to_num(norm), vmin=0, vmax=1, cmap="Blues")
-        for i in range(norm.shape[0]):
-            for j in range(norm.shape[1]):
-                if not np.isnan(norm[i, j]):
-                    ax.text(j, i, f"{norm[i, j]:.2f}", ha="center", va="center", fontsize=7,
-                            color="white" if norm[i, j] > 0.6 else "black")
+        for i, j in zip(*np.nonzero(~np.isnan(norm))):
+            ax.text(j, i, f"{norm[i, j]:.2f}", ha="center", va="center", fontsize=7,
+                    color="white" if norm[i, j] > 0.6 else "black")
         ax.set_xticks(range(len(labels)), labels, rotation=45, ha="right", fontsize=8)
         ax.set_yticks(range(len(labels)), labels, fontsize=8)
         total = int(mat.sum() + sum(v or 0 for v in c.get("other", [])))
@@ -118,14 +115,13 @@ def plot_acc_at_touch(metrics: dict, path: str | Path) -> Path:
     if not per_obj:
         return _empty(path, "no sequence with a touching point")
     keys = [str(int(o)) for o in at["offsets"]]
-    fig = Figure(figsize=(6.5, 3.5), layout="constrained")
-    ax = fig.add_subplot(1, 1, 1)
+    fig, (ax,) = _grid(1, 6.5, 3.5)
     n = len(keys)
     width = 0.8 / n
     xs = np.arange(len(per_obj))
     for i, k in enumerate(keys):
-        lab = f"{int(k):+d}" if int(k) else "0"
-        ax.bar(xs + (i - (n - 1) / 2) * width, _arr([v.get(k) for v in per_obj.values()]), width, label=f"{lab} frames")
+        ax.bar(xs + (i - (n - 1) / 2) * width, _arr([v.get(k) for v in per_obj.values()]), width,
+               label=f"{offset_label(k)} frames")
     ax.set_xticks(xs, list(per_obj))
     ax.set(ylim=(0, 1), ylabel="accuracy", title="Accuracy around the touching point")
     ax.legend(fontsize=8)

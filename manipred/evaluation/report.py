@@ -8,18 +8,15 @@ from manipred.core.contract import FINGERS, split_class
 DASH = "–"
 
 
+def _num(v: Any, digits: int = 3, std: Any = None, scale: int = 1, unit: str = "") -> str:
+    if v is None:
+        return DASH
+    s = f"{scale * v:.{digits}f}{unit}"
+    return s + f" ± {scale * std:.{digits}f}" if isinstance(std, (int, float)) else s
+
+
 def _pct(v: Any, std: Any = None) -> str:
-    if v is None:
-        return DASH
-    s = f"{100 * v:.1f}%"
-    return s + f" ± {100 * std:.1f}" if isinstance(std, (int, float)) else s
-
-
-def _num(v: Any, digits: int = 3, std: Any = None) -> str:
-    if v is None:
-        return DASH
-    s = f"{v:.{digits}f}"
-    return s + f" ± {std:.{digits}f}" if isinstance(std, (int, float)) else s
+    return _num(v, 1, std, 100, "%")
 
 
 def _int(v: Any) -> str:
@@ -58,7 +55,7 @@ def _grouped(names: list[str], row, width: int) -> list[list[str]]:
     return rows
 
 
-def _offset_label(o: Any) -> str:
+def offset_label(o: Any) -> str:
     o = int(o)
     return f"{o:+d}" if o else "0"
 
@@ -164,13 +161,13 @@ def render_report(metrics: dict, title: str, config_text: str | None = None, plo
     at = m.get("acc_at_touch") or {}
     if at.get("offsets"):
         keys = [str(int(o)) for o in at["offsets"]]
-        hdr = ["Object"] + [f"{_offset_label(k)} frames" for k in keys]
+        hdr = ["Object"] + [f"{offset_label(k)} frames" for k in keys]
         rows = [[o] + [_pct(v.get(k), _get(sd, "acc_at_touch", "per_object", o, k)) for k in keys]
                 for o, v in (at.get("per_object") or {}).items()]
         rows.append(["**All**"] + [_pct(_get(at, "all", k), _get(sd, "acc_at_touch", "all", k)) for k in keys])
         rows.append(["n"] + [_int(_get(at, "n", k)) for k in keys])
-        clamped = ", ".join(f"{_offset_label(k)}: {_int(_get(at, 'n_clamped', k))}" for k in keys)
-        offs = ", ".join(_offset_label(k) for k in keys)
+        clamped = ", ".join(f"{offset_label(k)}: {_int(_get(at, 'n_clamped', k))}" for k in keys)
+        offs = ", ".join(offset_label(k) for k in keys)
         out += ["## Accuracy at the touching point", "",
                 f"Per-frame prediction at {offs} frames from the touching point (sequences whose offset "
                 f"falls outside the video are clamped to its first/last frame: {clamped}; sequences without "
@@ -296,7 +293,7 @@ def compare_runs(runs: list[tuple[str, dict]], units: list | None = None) -> str
 
     offsets = [int(o) for o in _union(ms, "acc_at_touch", "offsets")]
     if offsets:
-        rows = [[f"{_offset_label(o)} frames"] + [_pct(_get(m, "acc_at_touch", "all", str(o))) for m in ms]
+        rows = [[f"{offset_label(o)} frames"] + [_pct(_get(m, "acc_at_touch", "all", str(o))) for m in ms]
                 for o in offsets]
         blocks += ["## Accuracy at the touching point", "", _table(["Offset"] + names, rows), ""]
 

@@ -6,6 +6,7 @@ import numpy as np
 
 from manipred.core.errors import ConfigError, DataError
 from manipred.decision.stable import StableRule
+from manipred.decision.threshold import entropy  # noqa: F401 - the evaluation's entropy is the rules' one
 
 
 def decision_frame(probs: np.ndarray, k: int, tau: float, mask: np.ndarray | None = None) -> int | None:
@@ -28,21 +29,10 @@ def video_scores(probs: np.ndarray, mask: np.ndarray | None = None) -> np.ndarra
     return (w[:, None] * probs).sum(0) / w.sum()
 
 
-def entropy(probs: np.ndarray) -> np.ndarray:
-    """Per-row Shannon entropy in nats, with ``0 log 0 = 0`` (exact zeros from baselines are fine)."""
-    p = np.clip(np.asarray(probs, dtype=np.float64), 0.0, None)
-    with np.errstate(divide="ignore", invalid="ignore"):
-        terms = np.where(p > 0, -p * np.log(np.where(p > 0, p, 1.0)), 0.0)
-    return terms.sum(-1)
-
-
 def aligned_indices(n_frames: int, touch: int, n_before: int, n_after: int) -> np.ndarray:
     """Frame index at each point of the touch-aligned time axis (nearest frame; -1: none, when ``touch == 0``):
     point ``n_before`` is exactly the touch frame and the last point the last frame."""
-    if touch > 0:
-        before = np.floor(np.arange(n_before) * touch / n_before).astype(int)
-    else:
-        before = np.full(n_before, -1, int)
+    before = np.floor(np.arange(n_before) * touch / n_before).astype(int) if touch > 0 else np.full(n_before, -1)
     after = touch + np.floor(np.arange(n_after) * (n_frames - 1 - touch) / (n_after - 1) + 0.5).astype(int)
     return np.concatenate([before, after])
 
