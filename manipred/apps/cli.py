@@ -2,6 +2,7 @@
 (list, validate ROOT, synth, extract, ...) as small jsonargparse commands. Errors print one line, exit 2."""
 from __future__ import annotations
 
+import difflib
 import os
 import sys
 
@@ -82,8 +83,6 @@ def _dispatch(argv: list[str]) -> int:
 
     fn = commands.COMMANDS.get(cmd)
     if fn is None:
-        import difflib
-
         known = sorted([*LIGHTNING, *commands.COMMANDS])
         close = difflib.get_close_matches(cmd, known, n=1)
         hint = f"; did you mean {close[0]!r}?" if close else ""

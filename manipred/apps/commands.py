@@ -36,8 +36,7 @@ def validate_dataset(argv: list[str]) -> int:
     problems = Problems()
     ds = load_dataset(a.root, problems=problems)
     if problems.items:
-        for msg in problems.items:
-            print(msg, file=sys.stderr)
+        print(*problems.items, sep="\n", file=sys.stderr)
         print(f"{a.root}: {len(problems.items)} problem(s) found", file=sys.stderr)
         return 1
     known = sum(r.has_touch for r in ds.records)

@@ -35,7 +35,6 @@ class BoxFile:
     """Per-frame boxes (``None``: no box) and the extra columns' values per frame."""
 
     def __init__(self, n_frames: int, extra: list[str] | None = None) -> None:
-        self.n_frames = n_frames
         self.boxes: list[list[float] | None] = [None] * n_frames
         self.extra = list(extra or [])
         self.extra_values: list[list[str]] = [[""] * len(self.extra) for _ in range(n_frames)]

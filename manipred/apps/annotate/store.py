@@ -1,9 +1,9 @@
-"""What the annotation page reads and writes: ``manifest.csv`` (touch frame and action per sequence), the box
-files (``boxfile``) and ``ROOT/.annotate/state.json`` (where the annotator stopped).
+"""What the annotation page reads and writes: ``manifest.csv``, the box files (``boxfile``) and
+``ROOT/.annotate/state.json`` (where the annotator stopped).
 
 The manifest is read with the ``csv`` module, not the strict loader: an empty ``touch_frame`` or ``action`` is a
 label still missing, not an error. A save rewrites it atomically from a fresh read, changing only the saved
-row's ``touch_frame``, ``action`` and ``boxes``: every other column, row and value stays as it was.
+row's ``touch_frame``, ``action`` and ``boxes``.
 """
 from __future__ import annotations
 
@@ -168,10 +168,10 @@ class Store:
         try:
             s = json.loads(self.state_path.read_text())
         except (OSError, ValueError):
-            return {"last_seq_id": None, "frames": {}}
-        frames = s.get("frames") if isinstance(s, dict) else None
-        return {"last_seq_id": s.get("last_seq_id") if isinstance(s, dict) else None,
-                "frames": {k: v for k, v in (frames or {}).items() if isinstance(v, int)}}
+            s = None
+        s = s if isinstance(s, dict) else {}
+        return {"last_seq_id": s.get("last_seq_id"),
+                "frames": {k: v for k, v in (s.get("frames") or {}).items() if isinstance(v, int)}}
 
     def resume(self, clips: dict[str, Clip]) -> dict:
         """Where to start: the last clip viewed if it still misses labels, else the first clip that does

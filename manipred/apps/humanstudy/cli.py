@@ -56,12 +56,9 @@ def make(argv: list[str]) -> int:
     p.add_argument("--max-frames", type=Optional[int], default=None,
                    help="segments show at most this many frames before their cut (default: from frame 0)")
     p.add_argument("--name", default=None, help="study title shown on the page")
-    a = p.parse_args(argv)
-    path = make_study(a.data, a.out, objects=a.objects, participants=a.participants,
-                      segments_per_participant=a.segments_per_participant, offsets=a.offsets, feedback=a.feedback,
-                      sets=a.sets, seed=a.seed, tracker=a.tracker, fps=a.fps, size=a.size, quality=a.quality,
-                      crop={"side": a.crop_side, "scale": a.crop_scale}, replay=a.replay,
-                      train_per_action=a.train_per_action, max_frames=a.max_frames, name=a.name)
+    kw = p.parse_args(argv).as_dict()  # the options are make_study's arguments, but for the crop
+    crop = {"side": kw.pop("crop_side"), "scale": kw.pop("crop_scale")}
+    path = make_study(kw.pop("data"), kw.pop("out"), crop=crop, **kw)
     study = json.loads(path.read_text())
     n_trials = sum(len(p["trials"]) for p in study["participants"])
     print(f"wrote {path.parent}: {len(study['participants'])} participant(s), {n_trials} trials, "
@@ -72,13 +69,15 @@ def make(argv: list[str]) -> int:
 
 
 def serve(argv: list[str]) -> int:
-    from manipred.apps.humanstudy.serve import serve as run
+    from manipred.apps.humanstudy.serve import make_server
+    from manipred.apps.webpage import serve as page
 
     p = _parser("serve", "Serve a study folder on 127.0.0.1 with http.server.")
     p.add_argument("dir", help="study folder")
     p.add_argument("--port", type=int, default=8000, help="port (0: any free port)")
     a = p.parse_args(argv)
-    run(a.dir, a.port)
+    srv = make_server(a.dir, a.port)
+    page.run(srv, f"serving {a.dir} at {page.url_of(srv)} (Ctrl-C to stop)")
     return 0
 
 

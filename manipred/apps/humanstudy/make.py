@@ -2,19 +2,18 @@
 
 Design (``study.json``, mirrored for the page in ``study.js``):
 
-* Per object, ``train_per_action`` labelled full-length **training demonstrations** per action, the same for
-  every participant and never used as test segments.
+* Per object, ``train_per_action`` full-length **training demonstrations** per action, the same for every
+  participant and never used as test segments.
 * Per participant (``P01``..) and object, ``sets`` sets (several only with feedback, the paper's second study)
-  of ``segments_per_participant`` **test segments**: every (action, offset) cell gets the same number of
-  segments from *distinct* sequences, the least-used first across sets (``repeats`` counts the repeats).
+  of ``segments_per_participant`` **test segments**: every (action, offset) cell gets as many segments, from
+  *distinct* sequences, the least-used first across sets (``repeats`` counts the repeats).
 * A segment at offset ``o`` ends at its **cut frame** ``touch_frame + o`` (inclusive) and starts at frame 0 (or
-  ``cut - max_frames + 1``). Objects are shown in random order per participant; per object the demos, then
-  each set shuffled.
+  ``cut - max_frames + 1``). Objects come in random order per participant; per object the demos, then each set
+  shuffled.
 
-Frames are the hand patches the models see (tracker and crop as in ``manipred.features.cache``), resized to
-``size`` px. Each clip is one ``segments/<id>.js`` (or ``training/``) file holding only its frames as JPEG
-data-URIs; ids are opaque hashes so the page never shows a sequence name (which may contain the action).
-``study.json`` is written last: a folder with it is a complete study.
+Frames are the models' hand patches (tracker and crop as in ``manipred.features.cache``) at ``size`` px. Each
+clip is one ``segments/<id>.js`` (or ``training/``) file of JPEG data-URIs; ids are opaque hashes so the page
+never shows a sequence name (which may contain the action). ``study.json``, written last, marks a complete study.
 """
 from __future__ import annotations
 

@@ -15,8 +15,3 @@ def make_server(folder: str | Path, port: int = 8000, quiet: bool = False):
         raise DataError(f"{folder}: not a study folder (needs index.html and study.json; "
                         f"make one with 'manipred humanstudy make')")
     return page.make_server(folder, port, host="127.0.0.1", quiet=quiet)
-
-
-def serve(folder: str | Path, port: int = 8000) -> None:
-    srv = make_server(folder, port)
-    page.run(srv, f"serving {folder} at {page.url_of(srv)} (Ctrl-C to stop)")

@@ -1,6 +1,5 @@
-"""``manipred stream`` (live/file streaming prediction) and ``manipred export`` (ONNX of the streaming step).
-
-stream writes one JSON line per processed frame, to ``--jsonl FILE`` or stdout::
+"""``manipred stream`` (streaming prediction) and ``manipred export`` (ONNX). stream writes one JSON line per
+processed frame, to ``--jsonl FILE`` or stdout::
 
     {"frame": 12, "time": 0.4, "label": "cup/drink", "probabilities": {...}, "entropy": 0.93,
      "forces": {"ring": 0.1, ...} | null, "converged": true, "decision_frame": 11, "decision_label": "cup/drink",

@@ -127,8 +127,6 @@ class NetStepper:
 class BaselineStepper:
     """A fitted svm/hmm baseline: its causal ``predict_frames`` over the growing prefix, last row (O(t)/frame)."""
 
-    has_force = False
-
     def __init__(self, model) -> None:
         self.model = model
         self.reset()
@@ -218,8 +216,7 @@ class OnlinePredictor:
         box = self.tracker.step(frame_bgr, None if hint is None else np.asarray(hint, np.float64))
         self.hand_visible = bool(getattr(self.tracker, "hand_visible", True))
         t1 = time.perf_counter()  # the crop uses the tracker's own box (a float32 copy could round differently)
-        side = crop_side(box, self.crop.side, self.crop.scale)
-        patch = crop_patch(frame_bgr, box, side, self.backbone.input_size)
+        patch = crop_patch(frame_bgr, box, crop_side(box, self.crop.side, self.crop.scale), self.backbone.input_size)
         t2 = time.perf_counter()
         feats = np.asarray(self.backbone(patch[None]), dtype=np.float32)[0]
         if self.feature_dtype != np.float32:
