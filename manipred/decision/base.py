@@ -167,8 +167,7 @@ class DecisionStream:
         self.t += 1
         if not valid:
             return self.converged
-        self.conf = conf
-        self.last_valid_label = label
+        self.conf, self.last_valid_label = conf, label
         if self.frame is not None:
             return True
         if conf >= self.threshold:

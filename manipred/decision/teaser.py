@@ -22,8 +22,7 @@ FEATURES = ("top", "margin", "entropy", "elapsed")
 
 def features(probs: np.ndarray, t0: int, t_ref: float) -> np.ndarray:
     """n×4 second-tier features of rows ``probs`` (frames ``t0 ..``)."""
-    n = len(probs)
-    elapsed = np.minimum((t0 + np.arange(n) + 1) / max(t_ref, 1.0), 1.0)
+    elapsed = np.minimum((t0 + np.arange(len(probs)) + 1) / max(t_ref, 1.0), 1.0)
     return np.stack([confidence_of(probs, "top"), confidence_of(probs, "margin"),
                      confidence_of(probs, "entropy"), elapsed], 1)
 
