@@ -89,7 +89,6 @@ class SequencePrediction:
 
     @property
     def labels(self) -> np.ndarray:
-        """Predicted class index per frame."""
         return self.probs.argmax(1)
 
 

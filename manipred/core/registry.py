@@ -62,7 +62,6 @@ def _entries(kind: str) -> dict[str, Entry]:
 
 
 def names(kind: str, pattern: str = "*") -> list[str]:
-    """Registered names of ``kind`` matching the glob ``pattern``, sorted."""
     return sorted(n for n in _entries(kind) if fnmatch.fnmatch(n, pattern))
 
 
