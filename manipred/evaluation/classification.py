@@ -40,9 +40,8 @@ def curves(seqs: list[Seq], nb: int, na: int) -> tuple[dict, dict]:
     rows: dict[int, tuple[np.ndarray, np.ndarray, np.ndarray]] = {}
     for s in used:
         idx = aligned_indices(s.T, s.touch, nb, na)
-        ok = idx >= 0
-        safe = np.where(ok, idx, 0)
-        ok &= s.valid[safe]
+        safe = np.maximum(idx, 0)
+        ok = (idx >= 0) & s.valid[safe]
         acc = np.where(ok, s.correct[safe].astype(float), np.nan)
         ent = np.where(ok, s.ent[safe], np.nan)
         rows[id(s)] = (acc, ent, ent / s.log_k)

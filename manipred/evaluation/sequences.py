@@ -13,8 +13,6 @@ from manipred.evaluation.scores import entropy
 
 
 class Seq:
-    """Per-sequence quantities derived once."""
-
     def __init__(self, p: SequencePrediction) -> None:
         self.p = p
         self.T = p.n_frames

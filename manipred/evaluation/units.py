@@ -37,7 +37,6 @@ class UnitScores:
         return len(self.ids.get(metric, ()))
 
     def take(self, metric: str, ids: list[str]) -> tuple[np.ndarray, ...]:
-        """The parts of ``metric`` for these sequence ids, in this order."""
         where = {s: i for i, s in enumerate(self.ids[metric])}
         rows = np.array([where[s] for s in ids], int)
         return tuple(p[rows] for p in self.parts[metric])
@@ -153,9 +152,8 @@ def _unit_dirs(run_dir: Path) -> list[tuple[str, Path]]:
         seeds = [s for s in sorted((d / "seeds").glob("seed_*")) if finished(s)]
         return [(name, s) for s in seeds] or ([(name, d)] if finished(d) else [])
 
-    folds = sorted(d for d in (run_dir / "folds").glob("*") if d.is_dir()) if (run_dir / "folds").is_dir() else []
     out = []
-    for d in folds:
+    for d in sorted(d for d in (run_dir / "folds").glob("*") if d.is_dir()):
         done = next((f for f in (d / "fold.done", *sorted(d.glob("seeds/seed_*/fold.done"))) if f.is_file()), None)
         out += runs(d, str(_read_json(done).get("fold", d.name)) if done else d.name)
     return out or runs(run_dir, "")
