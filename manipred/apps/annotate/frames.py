@@ -102,16 +102,13 @@ class ClipFrames:
                 self.finished, self.error = True, err
                 self.cond.notify_all()
 
-    def wait(self, t: int, timeout: float = 60.0) -> bool:
-        """True once frame t is on disk; False when the video ended (or failed) before it."""
+    def path(self, t: int, timeout: float = 60.0) -> Path:
+        """Frame t's file, once it is on disk; ApiError when the video ends (or fails) before it."""
         self.start()
         with self.cond:
             self.cond.wait_for(lambda: self.written > t or self.finished or self.stop.is_set(), timeout)
-            return self.written > t
-
-    def path(self, t: int, timeout: float = 60.0) -> Path:
-        if self.wait(t, timeout):
-            return self.frame_file(t)
+            if self.written > t:
+                return self.frame_file(t)
         if self.error:
             raise ApiError(404, self.error)
         if not self.finished:

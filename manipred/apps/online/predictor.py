@@ -222,11 +222,11 @@ class OnlinePredictor:
         if self.feature_dtype != np.float32:
             feats = feats.astype(self.feature_dtype).astype(np.float32)  # what the cache stores
         t3 = time.perf_counter()
-        box = np.asarray(box, dtype=np.float32)
         if not np.isfinite(feats).all():
             raise DataError(f"backbone {getattr(self.backbone, 'name', '?')!r} produced NaN/inf features at "
                             f"frame {self.t + 1}")
-        return feats, box, {"track": (t1 - t0) * 1e3, "crop": (t2 - t1) * 1e3, "backbone": (t3 - t2) * 1e3}
+        lat = {"track": (t1 - t0) * 1e3, "crop": (t2 - t1) * 1e3, "backbone": (t3 - t2) * 1e3}
+        return feats, np.asarray(box, dtype=np.float32), lat
 
     def step(self, frame_bgr: np.ndarray, hint=None, object: str | None = None,
              time_s: float | None = None) -> FramePrediction:
