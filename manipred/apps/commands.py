@@ -18,12 +18,9 @@ def list_components(argv: list[str]) -> int:
     p.add_argument("--pattern", default="*", help="glob on the names, e.g. 'timm*'")
     a = p.parse_args(argv)
     for kind in [a.kind] if a.kind else registry.kinds():
-        names = registry.names(kind, a.pattern)
         print(f"{kind}:")
-        for n in names:
-            print(f"  {n:<20} {registry.describe(kind, n)}")
-        if not names:
-            print("  (none)")
+        print("\n".join(f"  {n:<20} {registry.describe(kind, n)}" for n in registry.names(kind, a.pattern))
+              or "  (none)")
     return 0
 
 

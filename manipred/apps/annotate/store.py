@@ -203,8 +203,7 @@ class Store:
         Raises ``ApiError(400, one line)`` for a bad payload, before anything is written."""
         if not isinstance(payload, dict):
             raise ApiError(400, "payload: not a JSON object")
-        unknown = [k for k in payload if k not in PAYLOAD]
-        if unknown:
+        if unknown := [k for k in payload if k not in PAYLOAD]:
             raise ApiError(400, f"payload: unknown field {unknown[0]!r} (known: {', '.join(PAYLOAD)})")
         with self.lock:  # one save at a time, each from a fresh read of the files
             header, rows, newline = read_manifest(self.manifest)

@@ -48,8 +48,7 @@ def demo_id(seq_id: str) -> str:
 
 def _choose_objects(ds, objects: Sequence[str] | None) -> list[str]:
     if objects:
-        bad = [o for o in objects if o not in ds.objects]
-        if bad:
+        if bad := [o for o in objects if o not in ds.objects]:
             raise DataError(f"{ds.root}: object(s) {', '.join(bad)} not in the dataset "
                             f"(it has: {', '.join(ds.objects)})")
         if len(set(objects)) != len(objects):
@@ -89,8 +88,7 @@ def plan_study(ds, objects: Sequence[str] | None = None, participants: int | Non
     if max_frames is not None and max_frames < 1:
         raise ConfigError(f"--max-frames must be >= 1, got {max_frames}")
     objects = _choose_objects(ds, objects)
-    novideo = [r for r in ds.records if r.object in objects and r.video is None]
-    if novideo:
+    if novideo := [r for r in ds.records if r.object in objects and r.video is None]:
         raise DataError(f"{ds.root / 'manifest.csv'} row {novideo[0].row}: {novideo[0].seq_id!r} has no video "
                         f"(a human study needs the videos, not only features)")
     rng = np.random.default_rng([int(seed), 0])
@@ -230,8 +228,7 @@ def make_study(data: str | Path, out: str | Path, objects: Sequence[str] | None 
                         train_per_action, max_frames)
     trk = registry.build("tracker", tracker)
     if tracker == "boxes" or (isinstance(tracker, dict) and tracker.get("name") == "boxes"):
-        nob = [r for r in ds.records if r.object in design["objects"] and r.boxes is None]
-        if nob:
+        if nob := [r for r in ds.records if r.object in design["objects"] and r.boxes is None]:
             raise DataError(f"{ds.root / 'manifest.csv'} row {nob[0].row}: --tracker boxes needs a boxes file for "
                             f"{nob[0].seq_id!r}")
     by_id = {r.seq_id: r for r in ds.records}
