@@ -100,8 +100,7 @@ class Store:
         self.root = Path(root)
         if not self.root.is_dir():
             raise DataError(f"{self.root}: dataset root is not a directory")
-        self.manifest = self.root / "manifest.csv"
-        self.state_path = self.root / ".annotate" / "state.json"
+        self.manifest, self.state_path = self.root / "manifest.csv", self.root / ".annotate" / "state.json"
         self.lock = threading.Lock()
         read_manifest(self.manifest)
         self.info = self._read_info()

@@ -69,8 +69,7 @@ def read_paced(src) -> Iterator[_Frame]:
         while nxt < arrived:  # skip the frames we were too slow for
             if src.read() is None:
                 return
-            nxt += 1
-            dropped += 1
+            nxt, dropped = nxt + 1, dropped + 1
         time.sleep(max(0.0, start + nxt / fps - time.perf_counter()))
         img, ms = _timed_read(src)
         if img is None:
@@ -84,13 +83,10 @@ class LatestFrameReader:
     the newest (blocking until a new one arrives). Frames overwritten before being taken are dropped."""
 
     def __init__(self, src) -> None:
-        self.src = src
-        self.cond = threading.Condition()
+        self.src, self.cond, self.stop = src, threading.Condition(), threading.Event()
         self.slot: tuple[int, np.ndarray, float, float] | None = None
         self.seen = self.taken = 0
-        self.ended = False
-        self.stop = threading.Event()
-        self.start = time.perf_counter()
+        self.ended, self.start = False, time.perf_counter()
         self.thread = threading.Thread(target=self._run, name="manipred-camera", daemon=True)
         self.thread.start()
 

@@ -116,8 +116,7 @@ def export_step(net: nn.Module, out: str | Path, feature_dim: int, n_classes: in
     model = StreamingStep(net)
     D, C = int(feature_dim), int(n_classes)
     states = model.state_names()
-    x = torch.zeros(1, D)
-    mask = torch.ones(1, C, dtype=torch.bool)
+    x, mask = torch.zeros(1, D), torch.ones(1, C, dtype=torch.bool)
     st = [torch.zeros([1 if d == "B" else d for d in shape]) for _, shape in states]
     in_names = ["x", "class_mask"] + [f"{n}_in" for n, _ in states]
     out_names = model.output_names() + [f"{n}_out" for n, _ in states]

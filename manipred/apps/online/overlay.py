@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import os
 import tempfile
+from collections import deque
 from pathlib import Path
 
 import cv2
@@ -38,7 +39,7 @@ class OverlayRenderer:
     def __init__(self, class_names: list[str], fingers: list[str]) -> None:
         self.class_names, self.fingers = list(class_names), list(fingers)
         self.colors = _palette(len(self.class_names))
-        self.history: list[tuple[int, int, float]] = []  # (frame, label index, top prob)
+        self.history: deque[tuple[int, int, float]] = deque(maxlen=HISTORY)  # (frame, label index, confidence)
 
     def render(self, frame_bgr: np.ndarray, pred, dropped: int = 0) -> np.ndarray:
         h, w = frame_bgr.shape[:2]
@@ -98,7 +99,6 @@ class OverlayRenderer:
         a frame has none), its threshold as a yellow line, the decision frame as a white line."""
         conf = float(np.max(pred.probs)) if pred.confidence is None else float(pred.confidence)
         self.history.append((pred.frame, int(np.argmax(pred.probs)), float(np.clip(conf, 0.0, 1.0))))
-        self.history = self.history[-HISTORY:]
         top, bottom, left, width = H - 40, H - 8, 10, PANEL_W - 20
         cv2.rectangle(panel, (left, top), (left + width, bottom), (50, 50, 50), -1)
         px = width / HISTORY
