@@ -1,7 +1,8 @@
 """``manipred boxes --config CFG``: run the config's tracker over its dataset once, one box file per sequence
 (``OUT/<seq_id>.csv``, default OUT ``<root>/boxes-<tracker>``), so that ``tracker: boxes`` reuses a slow tracker.
 Rows are pixels ``x0,y0,x1,y1,visible``; a frame where the tracker has no hand has empty coordinates and
-``visible`` 0. Existing files are kept (a rerun resumes) unless ``--overwrite``.
+``visible`` 0. Existing files are kept (a rerun resumes) unless ``--overwrite``; ``--update-manifest`` points the
+manifest's ``boxes`` column at them.
 """
 from __future__ import annotations
 
