@@ -124,16 +124,17 @@ class _Recurrent(Encoder):
             projs = [e.proj for e in encoders]
             z = recurrence.rows_linear(*_folded(torch.stack([p.weight for p in projs]),
                                                 torch.stack([p.bias for p in projs]), affine), x, off, lengths, T)
-            gi = torch.stack([F.pad(_ContiguousGrad.apply(F.linear(z[n, :, :own[n]].contiguous(), r.weight_ih_l0,
+            # unbind, not z[n]: each indexing's backward would add a zero gradient of the whole stack (N² work)
+            gi = torch.stack([F.pad(_ContiguousGrad.apply(F.linear(zn[:, :own[n]].contiguous(), r.weight_ih_l0,
                                                                    cls._input_bias(r))), (0, 0, 0, T - own[n]))
-                              for n, r in enumerate(rnns)])
+                              for n, (zn, r) in enumerate(zip(z.unbind(0), rnns))])
         else:
             gi = recurrence.rows_linear(*_folded(torch.stack([r.weight_ih_l0 for r in rnns]),
                                                  torch.stack([cls._input_bias(r) for r in rnns]), affine),
                                         x, off, lengths, T)
         h = cls._recurrence(gi, rnns, lengths)
         # contiguous copies: a strided view would take another matmul path, whose sums depend on the stack's T
-        return [h[n, :, :own[n]].contiguous() for n in range(len(encoders))]
+        return [hn[:, :own[n]].contiguous() for n, hn in enumerate(h.unbind(0))]
 
 
 @register("encoder", "lstm")

@@ -32,17 +32,18 @@ FINISHED = ("done", "pruned")
 TrialState = optuna.trial.TrialState
 
 
-def _counts(ft) -> bool:
-    return ft.user_attrs.get("status") != "surplus"
+def _counting(study) -> list:
+    """The study's trials that count towards ``n_trials``: not a retried failure, not a draw past ``n_trials``."""
+    frozen = study.get_trials(deepcopy=False)
+    retried = {t.user_attrs.get("retry_of") for t in frozen}
+    return [t for t in frozen if t.user_attrs.get("status") != "surplus" and t.number not in retried]
 
 
 def study_trials(study) -> list[Trial]:
-    """Every trial of the study that counts (not a retried failure, not a draw past ``n_trials``), by number."""
-    frozen = study.get_trials(deepcopy=False)
-    retried = {t.user_attrs.get("retry_of") for t in frozen}
+    """Every trial of the study that counts, by number."""
     out = []
-    for ft in frozen:
-        if _counts(ft) and ft.number not in retried and isinstance(ft.user_attrs.get("record"), dict):
+    for ft in _counting(study):
+        if isinstance(ft.user_attrs.get("record"), dict):
             t = Trial.from_record(ft.user_attrs["record"])
             if ft.state.name == "RUNNING":
                 t.status = "running"
@@ -86,10 +87,7 @@ class Sweep:
                       "overrides": overrides}
 
     def counted(self, upto: float = float("inf"), waiting: bool = True) -> int:
-        frozen = self.study.get_trials(deepcopy=False)
-        retried = {t.user_attrs.get("retry_of") for t in frozen}
-        return sum(1 for t in frozen if t.number <= upto and t.number not in retried and _counts(t)
-                   and (waiting or t.state.name != "WAITING"))
+        return sum(1 for t in _counting(self.study) if t.number <= upto and (waiting or t.state.name != "WAITING"))
 
     def retry_failed(self) -> int:
         """Enqueue each failed or interrupted trial's values again, once; the retry takes its place in the
@@ -98,9 +96,7 @@ class Sweep:
             worker = ft.user_attrs.get("worker")
             if ft.state.name == "RUNNING" and worker and worker[0] == socket.gethostname() and not _alive(worker[1]):
                 self.study.tell(ft.number, state=TrialState.FAIL)
-        frozen = self.study.get_trials(deepcopy=False)
-        retried = {t.user_attrs.get("retry_of") for t in frozen}
-        failed = [ft for ft in frozen if ft.state.name == "FAIL" and _counts(ft) and ft.number not in retried]
+        failed = [ft for ft in _counting(self.study) if ft.state.name == "FAIL"]
         for ft in failed:
             self.study.enqueue_trial(ft.params, user_attrs={"retry_of": ft.number})
         return len(failed)
