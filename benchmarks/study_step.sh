@@ -9,6 +9,7 @@ step() {
 # `stamp FILE TITLE COMMAND`: heads a report written by `manipred report` with what made it, where and when.
 stamp() {
   local file=$1 title=$2 cmd=$3 body
+  [[ -f $file ]] || return 0  # no report: `manipred report` has already said why
   body=$(cat "$file")
   { echo "# $title"; echo
     echo "Command: \`$cmd\`  "

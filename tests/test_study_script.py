@@ -24,7 +24,11 @@ def _study(tmp_path: Path, *args: str, decision: str | None = None, seeds: str |
     shim.mkdir(exist_ok=True)
     calls = tmp_path / "calls.txt"
     calls.write_text("")
-    (shim / "manipred").write_text(f'#!/bin/sh\nprintf "%s\\0" "$@" >> {calls}\nprintf "\\n" >> {calls}\n')
+    # a report call writes a table body into its --out, as `manipred report` does
+    (shim / "manipred").write_text(
+        f'#!/bin/sh\nprintf "%s\\0" "$@" >> {calls}\nprintf "\\n" >> {calls}\n'
+        'if [ "$1" = report ]; then prev=; for a in "$@"; do\n'
+        '  [ "$prev" = --out ] && printf "## Classification accuracy\\n" > "$a"; prev=$a; done; fi\n')
     (shim / "manipred").chmod(0o755)
     (shim / "python").symlink_to(sys.executable)
     env = {**os.environ, "PATH": f"{shim}{os.pathsep}{os.environ['PATH']}"}
@@ -51,6 +55,10 @@ def test_default_study_writes_the_shipped_tables(tmp_path):
                                                          "benchmarks/paper_study_loso_haf.md"]
     assert "docs/paper_study_acc_over_time.png" in reports[0]
     assert (tmp_path / "benchmarks" / "paper_study_loso.times").read_text().splitlines()[0].startswith("extract_mad_hog ")
+    head = (tmp_path / "benchmarks" / "paper_study_loso_mad.md").read_text().splitlines()
+    assert head[0] == "# The paper's study on SynthMAD: actions, leave-one-subject-out"
+    assert head[2].startswith("Command: `bash benchmarks/paper_study_loso.sh") and head[3].startswith("Machine: ")
+    assert head[-1] == "## Classification accuracy"  # the report itself, below its header
 
 
 @pytest.mark.skipif(shutil.which("bash") is None, reason="needs bash")
@@ -82,3 +90,5 @@ def test_seeds_give_every_crossval_the_seeds_and_vf_seed_0s_force_stage(tmp_path
     assert len(crossvals) == 7 and all(c[c.index("--seeds") + 1] == "3" for c in crossvals)
     vf = next(c for c in crossvals if "configs/mad_vf.yaml" in c)
     assert "runs/seeds/force_lstm/folds/subject_s05/seeds/seed_0/model.ckpt" in vf[-1]
+    head = (tmp_path / "runs/seeds/paper_study_loso_haf.md").read_text().splitlines()
+    assert head[2] == "Command: `SEEDS=3 bash benchmarks/paper_study_loso.sh runs/seeds`  "
