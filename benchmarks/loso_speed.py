@@ -17,6 +17,7 @@ against the first path.
         --paths before=src:/tmp/before lockstep
     python benchmarks/loso_speed.py --paths lockstep lightning --epochs 30
     python benchmarks/loso_speed.py --recurrence 20   # one model's recurrence: the kernel vs nn.LSTM / nn.GRU
+    python benchmarks/loso_speed.py --step 20         # one lockstep step of 20 models (PYTHONPATH=PATH: a checkout's)
 """
 from __future__ import annotations
 
@@ -125,6 +126,32 @@ def recurrence_times(repeats: int, B: int = 10, T: int = 100, H: int = 64) -> No
         print(f"| {cell} | {a:.2f} | {k:.2f} | {a / k:.2f} |")
 
 
+def step_times(n_models: int, repeats: int = 10, B: int = 10, D: int = 1764) -> None:
+    """One lockstep step (stacked forward + backward, input normalisation folded in) of ``n_models`` LSTM
+    encoders (proj 64, hidden 64) on random rows shaped like SynthMAD's HOG batches; run it from two checkouts
+    (``PYTHONPATH=PATH``) to compare their engines."""
+    from manipred.models.encoders import LSTMEncoder
+
+    torch.manual_seed(0)
+    encs = [LSTMEncoder(D, hidden=64, proj=64) for _ in range(n_models)]
+    lengths = torch.randint(70, 121, (n_models, B))
+    x = torch.randn(int(lengths.sum()), D)
+    off = (torch.cumsum(lengths.flatten(), 0) - lengths.flatten()).reshape(n_models, B)
+    affine = (torch.rand(n_models, D) + 0.5, torch.randn(n_models, D))
+
+    def step():
+        hs = LSTMEncoder.stacked_forward(encs, x, off, lengths, int(lengths.max()), affine)
+        sum(h.sum() for h in hs).backward()
+
+    times = []
+    for i in range(repeats + 2):
+        t = time.perf_counter()
+        step()
+        if i >= 2:  # the first two warm the allocator and the kernel up
+            times.append(time.perf_counter() - t)
+    print(f"{n_models} models, batch {B}, {D}-d rows: {np.median(times) * 1e3:.1f} ms per step (median of {repeats})")
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--config", default="configs/mad_hog_lstm.yaml")
@@ -134,8 +161,11 @@ def main() -> None:
     ap.add_argument("--out", default="runs/loso_speed")
     ap.add_argument("--recurrence", type=int, default=0, metavar="N", help="time the recurrence alone, N repeats")
     ap.add_argument("extra", nargs="*", help="after --: more crossval arguments for every path")
+    ap.add_argument("--step", type=int, default=0, metavar="N", help="time one lockstep step of N models")
     a = ap.parse_args()
-    if a.recurrence:
+    if a.step:
+        step_times(a.step)
+    elif a.recurrence:
         recurrence_times(a.recurrence)
     else:
         crossval_times(a)
