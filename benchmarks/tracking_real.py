@@ -112,8 +112,9 @@ def learned_section(clips=None, cs_none=None, cs_first=None) -> list[str]:
         print(f"stream {label}: {r['fps']:.1f} fps p95 {r['p95']:.1f} ms", flush=True)
         lines.append(f"| {label} | {r['frames']} | {r['fps']:.1f} | {r['p50']:.1f} | {r['p95']:.1f} | "
                      f"{r['cpu_ms']:.1f} |")
-    flags = Path("/proc/cpuinfo").read_text() if Path("/proc/cpuinfo").exists() else ""
-    if "avx512_bf16" not in flags and "amx_bf16" not in flags:
+    from manipred.features.backbones.torch_common import native_bf16
+
+    if not native_bf16(torch.device("cpu")):
         lines += ["", "This CPU has neither AVX-512 BF16 nor AMX: bf16 matrix products are emulated, so the bf16 "
                   "row measures the emulation, not the backbone."]
     return lines

@@ -20,6 +20,7 @@ from pathlib import Path
 from manipred.apps.annotate.boxfile import BoxFile, fmt_coord
 from manipred.core.errors import DataError
 from manipred.core.io import atomic_path, write_text
+from manipred.data.reads import read_text
 from manipred.apps.webpage.serve import ApiError
 
 PAYLOAD = ("seq_id", "touch_frame", "action", "boxes")
@@ -46,13 +47,7 @@ class Clip:
 
 def read_manifest(path: Path) -> tuple[list[str], list[list[str]], str]:
     """Header, rows (lists of strings, padded to the header) and line ending of a manifest.csv."""
-    try:
-        with open(path, newline="") as f:
-            text = f.read()
-    except FileNotFoundError:
-        raise DataError(f"{path}: missing (the annotation page edits a dataset's manifest.csv)") from None
-    except (OSError, UnicodeDecodeError) as e:
-        raise DataError(f"{path}: cannot read ({e})") from None
+    text = read_text(path, missing="missing (the annotation page edits a dataset's manifest.csv)")
     rows = [r for r in csv.reader(io.StringIO(text, newline="")) if r]
     if not rows:
         raise DataError(f"{path}: empty file (expected a header and one row per sequence)")
@@ -109,10 +104,8 @@ class Store:
     def _read_info(self) -> dict:
         path = self.root / "dataset.json"
         try:
-            info = json.loads(path.read_text())
-        except FileNotFoundError:
-            raise DataError(f"{path}: missing (it declares the actions the page offers)") from None
-        except (OSError, UnicodeDecodeError, json.JSONDecodeError) as e:
+            info = json.loads(read_text(path, missing="missing (it declares the actions the page offers)"))
+        except json.JSONDecodeError as e:
             raise DataError(f"{path}: cannot read ({e})") from None
         acts = info.get("actions") if isinstance(info, dict) else None
         if not isinstance(acts, dict) or not all(isinstance(v, list) for v in acts.values()):

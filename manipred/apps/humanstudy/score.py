@@ -18,6 +18,7 @@ import numpy as np
 from manipred.core.contract import class_name, load_predictions, split_class
 from manipred.core.errors import DataError
 from manipred.core.io import atomic_path
+from manipred.data.reads import read_text
 from manipred.apps.humanstudy.make import load_study
 
 Z95 = 1.959963984540054
@@ -61,10 +62,8 @@ def load_responses(study: dict, paths: Sequence[str | Path]) -> list[dict]:
     for path in paths:
         path = Path(path)
         try:
-            doc = json.loads(path.read_text())
-        except FileNotFoundError:
-            raise DataError(f"{path}: responses file does not exist") from None
-        except (json.JSONDecodeError, UnicodeDecodeError) as e:
+            doc = json.loads(read_text(path, missing="responses file does not exist"))
+        except json.JSONDecodeError as e:
             raise DataError(f"{path}: not valid JSON ({e})") from None
         if not isinstance(doc, dict) or doc.get("kind") != "manipred-humanstudy-responses":
             raise DataError(f"{path}: not a responses file of the study page")
