@@ -18,24 +18,16 @@ def _storage_error(url: str, e: Exception) -> ConfigError:
     return ConfigError(f"--storage {url}: {str(e).splitlines()[0] if str(e) else type(e).__name__}")
 
 
-def _check_url(url: str) -> None:
-    if "://" not in url and not url.startswith("journal:"):
-        raise ConfigError(f"--storage {url}: expected an Optuna storage URL such as sqlite:///study.db, "
-                          f"postgresql://... or journal:FILE")
-
-
 def open_storage(url: str):
-    """Any Optuna storage URL (``sqlite:///F``, ``postgresql://...``), or ``journal:F`` for a journal file on a
-    shared file system (clusters without a database)."""
-    _check_url(url)
+    """Any Optuna storage URL, or ``journal:F`` for a journal file on a shared file system (no database)."""
     try:
         if url.startswith("journal:"):
             from optuna.storages.journal import JournalFileBackend
 
             return optuna.storages.JournalStorage(JournalFileBackend(url[len("journal:"):]))
         # SQLite: concurrent workers wait for the file's lock rather than fail at once
-        sqlite = {"connect_args": {"timeout": 60}} if url.startswith("sqlite") else {}
-        return optuna.storages.RDBStorage(url, engine_kwargs=sqlite)
+        return optuna.storages.RDBStorage(url, engine_kwargs={"connect_args": {"timeout": 60}}
+                                          if url.startswith("sqlite") else {})
     except Exception as e:  # noqa: BLE001 - sqlalchemy/optuna raise many kinds; the user needs the URL and why
         raise _storage_error(url, e) from None
 
@@ -67,9 +59,6 @@ class PerTrialSeed(optuna.samplers.BaseSampler):
     def after_trial(self, study, trial, state, values) -> None:
         self.by_number.pop(trial.number, self._of(trial)).after_trial(study, trial, state, values)
 
-    def reseed_rng(self) -> None:
-        pass
-
 
 class _Grid(optuna.samplers.GridSampler):
     def after_trial(self, study, trial, state, values) -> None:
@@ -84,8 +73,7 @@ def _choices(p: Param) -> list:
 
 
 def make_sampler(spec: SweepSpec):
-    if spec.method == "grid":
-        # trial n < grid size takes grid point n (Optuna's rule), so concurrent workers never collide
+    if spec.method == "grid":  # trial n < grid size takes grid point n, so concurrent workers never collide
         return _Grid({p.key: _choices(p) for p in spec.params if p.kind == "values"}, seed=spec.seed)
     return PerTrialSeed(optuna.samplers.TPESampler if spec.method == "tpe" else optuna.samplers.RandomSampler,
                         spec.seed)
@@ -94,13 +82,15 @@ def make_sampler(spec: SweepSpec):
 def open_study(spec: SweepSpec, name: str, url: str):
     pruner = optuna.pruners.NopPruner() if spec.pruner is None else optuna.pruners.MedianPruner(
         n_startup_trials=spec.pruner["n_startup_trials"], n_warmup_steps=spec.pruner["n_warmup_steps"])
-    _check_url(url)  # a malformed URL is not worth the retries below
+    if "://" not in url and not url.startswith("journal:"):  # not worth the retries below
+        raise ConfigError(f"--storage {url}: expected an Optuna storage URL such as sqlite:///study.db, "
+                          f"postgresql://... or journal:FILE")
     for attempt in range(5):
         try:
             study = optuna.create_study(study_name=name, storage=open_storage(url), sampler=make_sampler(spec),
                                         pruner=pruner, direction=spec.goal, load_if_exists=True)
             break
-        except ValueError as e:  # e.g. a study of this name exists with other directions
+        except ValueError as e:
             raise ConfigError(f"--storage {url}: study {name!r}: {e}") from None
         except Exception as e:  # noqa: BLE001 - workers started together race to create the tables and the study
             if attempt == 4:
