@@ -3,6 +3,8 @@ subprocess. Any number of processes share the study through its storage; trials.
 the whole study."""
 from __future__ import annotations
 
+import csv
+import io
 import json
 import os
 import shlex
@@ -20,102 +22,82 @@ import yaml
 
 from manipred.core.errors import ConfigError
 from manipred.core.io import write_json, write_text
-from manipred.training.sweep.check import check_trials
-from manipred.training.sweep.leaderboard import write_leaderboard
 from manipred.training.sweep.pruning import ENV, PRUNED_FILE
 from manipred.training.sweep.spec import MAIN_METRICS, default_goal, load_spec
 from manipred.training.sweep.study import open_study, suggest
-from manipred.training.sweep.trial import (Trial, check_overrides, load_config, now, short_names, trial_command,
-                                           trial_id, write_params)
+from manipred.training.sweep.trial import (Trial, check_overrides, check_trials, fmt_value, load_config, now,
+                                           short_names, trial_command, trial_id, write_params)
 
 FINISHED = ("done", "pruned")
-TrialState = optuna.trial.TrialState
-
-
-def _counting(study) -> list:
-    """The study's trials that count towards ``n_trials``: not a retried failure, not a draw past ``n_trials``."""
-    frozen = study.get_trials(deepcopy=False)
-    retried = {t.user_attrs.get("retry_of") for t in frozen}
-    return [t for t in frozen if t.user_attrs.get("status") != "surplus" and t.number not in retried]
-
-
-def study_trials(study) -> list[Trial]:
-    """Every trial of the study that counts, by number."""
-    out = []
-    for ft in _counting(study):
-        if isinstance(ft.user_attrs.get("record"), dict):
-            t = Trial.from_record(ft.user_attrs["record"])
-            if ft.state.name == "RUNNING":
-                t.status = "running"
-            elif ft.state.name == "FAIL" and t.status in ("pending", "running"):
-                t.status = "failed"  # its worker died before recording why
-            out.append(t)
-    return out
+State = optuna.trial.TrialState
 
 
 def _alive(pid: int) -> bool:
     try:
-        os.kill(int(pid), 0)
+        os.kill(pid, 0)
     except ProcessLookupError:
         return False
-    except (OSError, ValueError, TypeError):
+    except OSError:  # someone else's process
         pass
     return True
-
-
-def _error_line(log: Path, start: int) -> str:
-    with open(log, "rb") as f:
-        f.seek(start)
-        lines = [ln.strip() for ln in f.read().decode(errors="replace").splitlines() if ln.strip()]
-    errs = [ln[len("manipred: error:"):].strip() for ln in lines if ln.startswith("manipred: error:")]
-    return errs[-1] if errs else lines[-1] if lines else "exited without output"
 
 
 class Sweep:
     """One process's share of a study: asks for trials, runs them, tells their outcome, keeps DIR current."""
 
-    def __init__(self, study, spec, name: str, url: str, out: Path, base: Path, base_cfg: dict, crossval: bool,
-                 overrides: list[str], metric: str, workers: int) -> None:
-        self.study, self.spec, self.name, self.url, self.out = study, spec, name, url, out
-        self.base, self.base_cfg, self.crossval, self.overrides = base, base_cfg, crossval, overrides
-        self.metric, self.workers = metric, workers
+    def __init__(self, study, spec, out: Path, base: Path, base_cfg: dict, state: dict, workers: int) -> None:
+        self.study, self.spec, self.out, self.base, self.base_cfg = study, spec, out, base, base_cfg
+        self.state, self.metric, self.workers = state, state["metric"], workers  # state: trials.json's "sweep"
         self.keys = [p.key for p in spec.params if p.varies]
-        self.shown = short_names(self.keys)
-        self.lock, self.procs, self.stopping = threading.RLock(), set(), False  # re-entered by interrupt() on a signal
-        self.state = {"name": name, "method": spec.method, "n_trials": spec.n_trials, "metric": metric,
-                      "goal": spec.goal, "storage": url, "base": str(base), "crossval": crossval,
-                      "overrides": overrides}
+        self.lock, self.procs, self.stopping = threading.RLock(), set(), False  # re-entered by stop() on a signal
 
-    def counted(self, upto: float = float("inf"), waiting: bool = True) -> int:
-        return sum(1 for t in _counting(self.study) if t.number <= upto and (waiting or t.state.name != "WAITING"))
+    def counting(self) -> list:
+        """The study's trials that count towards ``n_trials``: not a retried failure, not a draw past ``n_trials``."""
+        trials = self.study.get_trials(deepcopy=False)
+        retried = {t.user_attrs.get("retry_of") for t in trials}
+        return [t for t in trials if t.user_attrs.get("status") != "surplus" and t.number not in retried]
+
+    def trials(self) -> list[Trial]:
+        """Every trial of the study that counts, by number, from the record it keeps in the study."""
+        out = []
+        for ft in self.counting():
+            if isinstance(record := ft.user_attrs.get("record"), dict):
+                t = Trial.from_record(record)
+                if ft.state == State.RUNNING:
+                    t.status = "running"
+                elif ft.state == State.FAIL and t.status in ("pending", "running"):
+                    t.status = "failed"  # its worker died before recording why
+                out.append(t)
+        return out
 
     def retry_failed(self) -> int:
         """Enqueue each failed or interrupted trial's values again, once; the retry takes its place in the
         ``n_trials`` count. A running trial whose worker on this machine is gone was killed: it failed."""
-        for ft in self.study.get_trials(deepcopy=False):
-            worker = ft.user_attrs.get("worker")
-            if ft.state.name == "RUNNING" and worker and worker[0] == socket.gethostname() and not _alive(worker[1]):
-                self.study.tell(ft.number, state=TrialState.FAIL)
-        failed = [ft for ft in _counting(self.study) if ft.state.name == "FAIL"]
+        for ft in self.study.get_trials(deepcopy=False, states=(State.RUNNING,)):
+            if (w := ft.user_attrs.get("worker")) and w[0] == socket.gethostname() and not _alive(w[1]):
+                self.study.tell(ft.number, state=State.FAIL)
+        failed = [ft for ft in self.counting() if ft.state == State.FAIL]
         for ft in failed:
             self.study.enqueue_trial(ft.params, user_attrs={"retry_of": ft.number})
         return len(failed)
 
     def next_trial(self):
         """The next Optuna trial and its :class:`Trial`, or None once ``n_trials`` are taken by all workers."""
+        n = self.spec.n_trials
         with self.lock:  # asks in turn: two threads must not pop the same enqueued retry
-            if self.stopping or self.counted(waiting=False) >= self.spec.n_trials:
+            if self.stopping or sum(t.state != State.WAITING for t in self.counting()) >= n:
                 return None  # an enqueued retry is still asked for: it takes a failed trial's place
             trial = self.study.ask()
-            if self.counted(trial.number) > self.spec.n_trials:  # numbers are unique: the first n_trials run
+            if sum(t.number <= trial.number for t in self.counting()) > n:  # numbers are unique: the first n run
                 trial.set_user_attr("status", "surplus")
-                self.study.tell(trial, state=TrialState.FAIL)
+                self.study.tell(trial, state=State.FAIL)
                 return None
             trial.set_user_attr("worker", [socket.gethostname(), os.getpid()])
             params = suggest(trial, self.spec)
-        tid = trial_id(params, self.shown, trial.number)
-        t = Trial(tid, params, self.out / "trials" / tid, number=trial.number)
-        t.command = trial_command(self.base, t.dir / "sweep_params.yaml", t.dir, self.crossval, self.overrides)
+        tid = trial_id(params, short_names(self.keys), trial.number)
+        t = Trial(tid, trial.number, params=params, dir=self.out / "trials" / tid)
+        t.command = trial_command(self.base, t.dir / "sweep_params.yaml", t.dir, self.state["crossval"],
+                                  self.state["overrides"])
         trial.set_user_attr("record", t.record())
         return trial, t
 
@@ -128,12 +110,11 @@ class Sweep:
             if t.status == "done":
                 self.study.tell(trial, t.metric)
             else:
-                self.study.tell(trial, state=TrialState.PRUNED if t.status == "pruned" else TrialState.FAIL)
+                self.study.tell(trial, state=State.PRUNED if t.status == "pruned" else State.FAIL)
             self.report(t)
 
     def pruning(self, trial_dir: Path) -> dict | None:
-        pr = self.spec.pruner
-        if pr is None:
+        if (pr := self.spec.pruner) is None:
             return None
         # the pruner compares intermediate values the study's way: a value that goes the other way is negated
         return {"class_path": "manipred.training.sweep.pruning.OptunaPruning",
@@ -142,20 +123,19 @@ class Sweep:
                               "trial_dir": str(trial_dir)}}
 
     def env(self, t: Trial) -> dict:
-        env = dict(os.environ)
-        for k, v in (("WANDB_MODE", "offline"), ("WANDB_RUN_GROUP", self.name), ("WANDB_NAME", t.id),
+        name, env = self.state["name"], dict(os.environ)
+        for k, v in (("WANDB_MODE", "offline"), ("WANDB_RUN_GROUP", name), ("WANDB_NAME", t.id),
                      ("PYTHONUNBUFFERED", "1")):
             env.setdefault(k, v)
         if self.workers > 1:
             env.setdefault("OMP_NUM_THREADS", str(max(1, (os.cpu_count() or 1) // self.workers)))
-        env.update(dict(zip(ENV, (self.url, self.name, str(t.number)))))  # for the pruning callback
-        env.update(MANIPRED_SWEEP=self.name, MANIPRED_TRIAL_ID=t.id, MANIPRED_TRIAL_DIR=str(t.dir))
+        env.update(zip(ENV, (self.state["storage"], name, str(t.number))))  # for the pruning callback
+        env.update(MANIPRED_SWEEP=name, MANIPRED_TRIAL_ID=t.id, MANIPRED_TRIAL_DIR=str(t.dir))
         return env
 
     def run(self, t: Trial) -> None:
-        log = t.dir / "log.txt"
         t.started, t0 = now(), time.monotonic()
-        with open(log, "ab") as f:
+        with open(t.dir / "log.txt", "ab+") as f:
             start = f.tell()
             f.write(f"=== {t.started} {shlex.join(t.command)}\n".encode())
             f.flush()
@@ -171,6 +151,8 @@ class Sweep:
             finally:
                 with self.lock:
                     self.procs.discard(p)
+            f.seek(start)
+            lines = [ln.strip() for ln in f.read().decode(errors="replace").splitlines() if ln.strip()]
         t.finished, t.seconds = now(), round(time.monotonic() - t0, 1)
         if t.returncode == 0 and t.read_metrics(self.metric):
             t.status, t.error = ("pruned" if (t.dir / PRUNED_FILE).is_file() else "done"), None
@@ -178,17 +160,15 @@ class Sweep:
                 t.status, t.error = "failed", f"{self.metric} not in metrics.json"
         elif self.stopping:
             t.status, t.error = "interrupted", "interrupted"
+        elif t.returncode != 0:
+            errors = [ln[len("manipred: error:"):].strip() for ln in lines if ln.startswith("manipred: error:")]
+            t.status, t.error = "failed", (errors or lines)[-1]  # lines: at least the command's header
         else:
-            t.status = "failed"
-            t.error = _error_line(log, start) if t.returncode != 0 else "finished without metrics.json"
+            t.status, t.error = "failed", "finished without metrics.json"
 
-    def interrupt(self, *_) -> None:
-        """SIGINT/SIGTERM: stop, then interrupt the sweep."""
-        self.stop()
-        raise KeyboardInterrupt
-
-    def stop(self) -> None:
-        """Stop every trial this process runs; their trials are recorded as interrupted."""
+    def stop(self, *signal_args) -> None:
+        """Stop every trial this process runs (they are recorded as interrupted); as the SIGINT/SIGTERM handler,
+        then interrupt the sweep."""
         with self.lock:
             self.stopping, procs = True, list(self.procs)
         for p in procs:
@@ -198,22 +178,51 @@ class Sweep:
                 p.wait(timeout=20)
             except subprocess.TimeoutExpired:
                 p.kill()
+        if signal_args:
+            raise KeyboardInterrupt
 
     def save(self) -> list[Trial]:
-        trials = study_trials(self.study)
+        trials = self.trials()
         with self.lock:
             write_json(self.out / "trials.json", {"sweep": self.state, "trials": [t.record() for t in trials]})
             self.table = write_leaderboard(self.out, trials, self.keys, self.metric, self.spec.goal)
         return trials
 
     def report(self, t: Trial) -> None:
-        n = sum(x.status in FINISHED for x in self.save())
-        if t.status in FINISHED:
-            shown = [f"{k}={t.metrics[k]:.3f}" for k in dict.fromkeys([self.metric, *MAIN_METRICS]) if k in t.metrics]
-            print(f"[{n}/{self.spec.n_trials}] {t.id}: {t.status} in {t.seconds:.0f}s "
-                  + (" ".join(shown) or f"({self.metric} not in metrics.json)"), flush=True)
-        else:
-            print(f"[{n}/{self.spec.n_trials}] {t.id}: {t.status}: {t.error} (log: {t.dir / 'log.txt'})", flush=True)
+        head = f"[{sum(x.status in FINISHED for x in self.save())}/{self.spec.n_trials}] {t.id}: {t.status}"
+        if t.status not in FINISHED:
+            print(f"{head}: {t.error} (log: {t.dir / 'log.txt'})", flush=True)
+            return
+        shown = [f"{k}={t.metrics[k]:.3f}" for k in dict.fromkeys([self.metric, *MAIN_METRICS]) if k in t.metrics]
+        print(f"{head} in {t.seconds:.0f}s " + (" ".join(shown) or f"({self.metric} not in metrics.json)"), flush=True)
+
+
+def write_leaderboard(out: Path, trials: list[Trial], keys: list[str], metric: str, goal: str) -> list[str]:
+    """leaderboard.csv (full dotted names) and leaderboard.md (short names): sorted by the metric, pruned trials
+    next, failed ones last; returns the markdown table's lines."""
+    sign = -1.0 if goal == "maximize" else 1.0
+    rows = sorted(trials, key=lambda t: ({"done": 0, "pruned": 1}.get(t.status, 2), t.metric is None,
+                                         sign * (t.metric or 0.0), t.number or 0))
+    cols = [k for k in MAIN_METRICS if k != "force_mae" or any("force_mae" in t.metrics for t in trials)]
+    cols = cols if metric in cols else [metric, *cols]
+    if any(f"{metric}_std" in t.metrics for t in trials):
+        cols.insert(cols.index(metric) + 1, f"{metric}_std")
+    names, buf = short_names(keys), io.StringIO()
+    w = csv.writer(buf, lineterminator="\n")
+    w.writerow(["rank", "trial", *keys, *cols, "status", "error"])
+    head = ["rank", "trial", *[names[k] for k in keys], *[f"**{c}**" if c == metric else c for c in cols], "status"]
+    table = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
+    for i, t in enumerate(rows, 1):
+        values, scores = [t.params.get(k) for k in keys], [t.metrics.get(c) for c in cols]
+        w.writerow([i, t.id, *[json.dumps(v) if isinstance(v, (list, dict)) else v for v in values],
+                    *["" if s is None else s for s in scores], t.status, t.error or ""])
+        cells = [str(i), f"`{t.id}`", *[fmt_value(v).replace("|", "\\|") for v in values],
+                 *["" if s is None else f"{s:.3f}" for s in scores],
+                 t.status if not t.error else f"{t.status}: {t.error}".replace("|", "\\|")]
+        table.append("| " + " | ".join(cells) + " |")
+    write_text(out / "leaderboard.csv", buf.getvalue())
+    write_text(out / "leaderboard.md", f"# Sweep {out.name}: {metric} ({goal})\n\n" + "\n".join(table) + "\n")
+    return table
 
 
 def run_sweep(base: str | Path, sweep: str | Path, out: str | Path | None = None, workers: int = 1,
@@ -246,14 +255,15 @@ def run_sweep(base: str | Path, sweep: str | Path, out: str | Path | None = None
                                                            crossval, overrides)))
         return []
     _claim_dir(out, base, base_cfg, sweep, overrides)
-    sw = Sweep(open_study(spec, name, url), spec, name, url, out, base, base_cfg, crossval, overrides, metric,
-               workers)
+    state = {"name": name, "method": spec.method, "n_trials": spec.n_trials, "metric": metric, "goal": spec.goal,
+             "storage": url, "base": str(base), "crossval": crossval, "overrides": overrides}
+    sw = Sweep(open_study(spec, name, url), spec, out, base, base_cfg, state, workers)
     retried = sw.retry_failed()
-    before = sum(t.status in FINISHED for t in study_trials(sw.study))
+    before = sum(t.status in FINISHED for t in sw.trials())
     print(head + f"; {before} finished before" + (f", {retried} failed trial(s) to retry" if retried else ""),
           flush=True)
     main_thread = threading.current_thread() is threading.main_thread()
-    old = [(s, signal.signal(s, sw.interrupt)) for s in (signal.SIGINT, signal.SIGTERM)] if main_thread else []
+    old = [(s, signal.signal(s, sw.stop)) for s in (signal.SIGINT, signal.SIGTERM)] if main_thread else []
     try:
         if prepare if prepare is not None else workers > 1:
             _prepare(base, out)
@@ -282,9 +292,9 @@ def _claim_dir(out: Path, base: Path, base_cfg: dict, sweep: Path, overrides: li
     """DIR's trials are reused only with the same base config and fit options."""
     try:
         before_opts = json.loads((out / "trials.json").read_text())["sweep"].get("overrides", [])
-    except (OSError, json.JSONDecodeError, KeyError, TypeError, AttributeError):
-        before_opts = None
-    if before_opts is not None and before_opts != overrides:
+    except (OSError, ValueError, LookupError, TypeError, AttributeError):
+        before_opts = overrides
+    if before_opts != overrides:
         raise ConfigError(f"{out}: swept before with other fit options ({' '.join(before_opts) or 'none'}; now "
                           f"{' '.join(overrides) or 'none'}); use another --out or the same options")
     saved = out / "base.yaml"

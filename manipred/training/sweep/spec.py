@@ -1,5 +1,4 @@
-"""SWEEP.yaml (format: docs/SWEEPS.md): its keys and parameter forms, each problem one ``ConfigError`` line
-naming the file and the key."""
+"""SWEEP.yaml (format: docs/SWEEPS.md): each problem is one ``ConfigError`` line naming the file and the key."""
 from __future__ import annotations
 
 from dataclasses import dataclass, field
@@ -24,13 +23,13 @@ LOWER_IS_BETTER = ("mae", "rmse", "loss", "error", "earliness")
 class Param:
     key: str
     kind: str  # values | constant | uniform | log_uniform | int_uniform
-    values: list = field(default_factory=list)
+    values: list = field(default_factory=list)  # a constant's one value; none for a distribution
     low: float | int | None = None
     high: float | int | None = None
 
     @property
     def varies(self) -> bool:
-        return self.kind != "constant" and not (self.kind == "values" and len(self.values) == 1)
+        return len(self.values) != 1
 
 
 @dataclass
@@ -105,7 +104,6 @@ def parse_spec(raw: Any, source: str = "sweep spec") -> SweepSpec:
 
 
 def _parse_pruner(v: Any, bad) -> dict | None:
-    """``median | none`` or ``{name: median, monitor: train/loss, n_startup_trials: 5, n_warmup_steps: 0}``."""
     v = {"name": v} if isinstance(v, str) else v
     if v is None or (isinstance(v, dict) and v.get("name") == "none"):
         return None
@@ -125,47 +123,45 @@ def _parse_pruner(v: Any, bad) -> dict | None:
 
 
 def _parse_param(key: str, v: Any, method: str, bad) -> Param:
-    parts = key.split(".")
+    parts, where = key.split("."), f"parameters.{key}: "
     if not all(parts):
         raise bad(f"parameters: {key!r} is not a dotted config key such as model.init_args.encoder.hidden")
     if parts[0] not in SECTIONS:
-        raise bad(f"parameters.{key}: {parts[0]!r} is not a config section (sections: {', '.join(SECTIONS)})")
+        raise bad(f"{where}{parts[0]!r} is not a config section (sections: {', '.join(SECTIONS)})")
     if key == "trainer.default_root_dir":
-        raise bad(f"parameters.{key}: the sweep sets each trial's run directory itself")
+        raise bad(f"{where}the sweep sets each trial's run directory itself")
     if isinstance(v, list) and not v:
-        raise bad(f"parameters.{key}: empty list of values")
+        raise bad(f"{where}empty list of values")
     if not isinstance(v, dict):
         return Param(key, "values", list(v)) if isinstance(v, list) else Param(key, "constant", [v])
-    _known(v, PARAM_KEYS, f"parameters.{key}: ", bad, "; a mapping value must be wrapped: {value: {...}}")
+    _known(v, PARAM_KEYS, where, bad, "; a mapping value must be wrapped: {value: {...}}")
     dist = v.get("distribution")
     if dist is not None and dist not in DISTRIBUTIONS:
-        raise bad(f"parameters.{key}: unknown distribution {dist!r} (supported: {', '.join(DISTRIBUTIONS)})")
+        raise bad(f"{where}unknown distribution {dist!r} (supported: {', '.join(DISTRIBUTIONS)})")
     if "value" in v:
         if set(v) - {"value", "distribution"} or dist not in (None, "constant"):
-            raise bad(f"parameters.{key}: 'value' (a constant) goes alone")
+            raise bad(f"{where}'value' (a constant) goes alone")
         return Param(key, "constant", [v["value"]])
     if "values" in v:
         if set(v) - {"values", "distribution"} or dist not in (None, "categorical"):
-            raise bad(f"parameters.{key}: 'values' goes alone (or with distribution: categorical)")
+            raise bad(f"{where}'values' goes alone (or with distribution: categorical)")
         if not isinstance(v["values"], list) or not v["values"]:
-            raise bad(f"parameters.{key}: values must be a non-empty list, got {v['values']!r}")
+            raise bad(f"{where}values must be a non-empty list, got {v['values']!r}")
         return Param(key, "values", list(v["values"]))
     if dist in (None, "categorical", "constant"):
-        raise bad(f"parameters.{key}: give a list of values, {{values: [...]}}, {{value: x}} or "
+        raise bad(f"{where}give a list of values, {{values: [...]}}, {{value: x}} or "
                   f"{{distribution: uniform|log_uniform|int_uniform, min, max}}")
     if method == "grid":
-        raise bad(f"parameters.{key}: grid search needs a list of values, not a {dist} distribution "
-                  f"(use method: random or tpe)")
+        raise bad(f"{where}grid search needs a list of values, not a {dist} distribution (use method: random or tpe)")
     if set(v) != {"distribution", "min", "max"}:
-        raise bad(f"parameters.{key}: distribution {dist} needs exactly min and max")
-    lo, hi = v["min"], v["max"]
-    integer = dist == "int_uniform"
+        raise bad(f"{where}distribution {dist} needs exactly min and max")
+    lo, hi, integer = v["min"], v["max"], dist == "int_uniform"
     if not all(_is_int(x) or (not integer and isinstance(x, float)) for x in (lo, hi)):
-        raise bad(f"parameters.{key}: min and max must be {'integers' if integer else 'numbers'}, got {lo!r}, {hi!r}")
+        raise bad(f"{where}min and max must be {'integers' if integer else 'numbers'}, got {lo!r}, {hi!r}")
     if not lo <= hi:
-        raise bad(f"parameters.{key}: min ({lo}) must be <= max ({hi})")
+        raise bad(f"{where}min ({lo}) must be <= max ({hi})")
     if dist == "log_uniform" and lo <= 0:
-        raise bad(f"parameters.{key}: log_uniform needs min > 0 (min and max are the values, not their logs)")
+        raise bad(f"{where}log_uniform needs min > 0 (min and max are the values, not their logs)")
     return Param(key, dist, low=lo, high=hi)
 
 

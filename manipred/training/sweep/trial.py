@@ -1,37 +1,36 @@
-"""One trial: its id, its record (what trials.json holds and the study keeps), its config (the swept values
-set into the base config's sections), its command line and the metrics read back from its run."""
+"""One trial: its id, its record (what trials.json holds and the study keeps), its config (the swept values set
+into the base config's sections, checked with fit's parser), its command line and the metrics of its run."""
 from __future__ import annotations
 
 import hashlib
 import json
 import math
 import sys
+import tempfile
 from copy import deepcopy
-from dataclasses import dataclass, field
+from dataclasses import asdict, dataclass, field
 from datetime import datetime
 from pathlib import Path
 from typing import Any, Sequence
 
 import yaml
 
-from manipred.core.errors import ConfigError
+from manipred.core.errors import ConfigError, user_error
 from manipred.core.io import read_yaml, safe_filename, write_text
-from manipred.training.sweep.spec import MAIN_METRICS, SECTIONS
-
-FIELDS = ("id", "number", "status", "params", "metric", "metrics", "error", "dir", "command", "started",
-          "finished", "seconds", "returncode")
+from manipred.core.typed_config import lookup
+from manipred.training.sweep.spec import MAIN_METRICS, SECTIONS, SweepSpec
 
 
 @dataclass
 class Trial:
-    id: str
-    params: dict
-    dir: Path
+    id: str = ""
     number: int | None = None
     status: str = "pending"  # done | pruned | failed | interrupted | running
+    params: dict = field(default_factory=dict)
     metric: float | None = None
     metrics: dict = field(default_factory=dict)
     error: str | None = None
+    dir: Path = Path()
     command: list[str] = field(default_factory=list)
     started: str | None = None
     finished: str | None = None
@@ -39,11 +38,11 @@ class Trial:
     returncode: int | None = None
 
     def record(self) -> dict:
-        return {k: str(self.dir) if k == "dir" else getattr(self, k) for k in FIELDS}
+        return {**asdict(self), "dir": str(self.dir)}
 
     @classmethod
     def from_record(cls, r: dict) -> "Trial":
-        return cls(**{k: Path(r[k]) if k == "dir" else r[k] for k in FIELDS if k in r})
+        return cls(**{**r, "dir": Path(r["dir"])})
 
     def read_metrics(self, metric: str) -> bool:
         """The run's metrics.json: the main metrics, ``metric`` (a dotted key) and, for a crossval, its std."""
@@ -53,11 +52,10 @@ class Trial:
             return False
         m = m if isinstance(m, dict) else {}
         self.metrics = {k: m[k] for k in (*MAIN_METRICS, metric) if _number(m.get(k)) is not None}
-        self.metric = _number(_dotted(m, metric))
+        self.metric = _number(lookup(m, metric))
         if self.metric is not None:
             self.metrics[metric] = self.metric
-        std = _number(_dotted(m.get("std"), metric))
-        if std is not None:
+        if (std := _number(lookup(m.get("std"), metric))) is not None:
             self.metrics[f"{metric}_std"] = std
         return True
 
@@ -66,28 +64,17 @@ def now() -> str:
     return datetime.now().astimezone().isoformat(timespec="seconds")
 
 
-def _dotted(d: Any, dotted: str) -> Any:
-    for p in dotted.split("."):
-        if not isinstance(d, dict) or p not in d:
-            return None
-        d = d[p]
-    return d
-
-
 def _number(v: Any) -> float | None:
     return float(v) if isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v) else None
 
 
 def trial_command(base: Path, params_file: Path, trial_dir: Path, crossval: bool,
                   overrides: Sequence[str] = ()) -> list[str]:
-    """``fit`` (or ``crossval``) over the base config and the trial's values, then fit's options given to the
-    sweep, which override both."""
-    cmd = [sys.executable, "-m", "manipred.apps.cli"]
-    if crossval:
-        return [*cmd, "crossval", "--config", str(base), "--config", str(params_file), "--out", str(trial_dir),
-                *overrides]
-    return [*cmd, "fit", "--config", str(base), "--config", str(params_file),
-            f"--trainer.default_root_dir={trial_dir}", *overrides]
+    """``fit`` (or ``crossval``) over the base config and the trial's values; fit's options override both."""
+    cmd = [sys.executable, "-m", "manipred.apps.cli", "crossval" if crossval else "fit", "--config", str(base),
+           "--config", str(params_file)]
+    return [*cmd, *(["--out", str(trial_dir)] if crossval else [f"--trainer.default_root_dir={trial_dir}"]),
+            *overrides]
 
 
 def short_names(keys: list[str]) -> dict[str, str]:
@@ -173,25 +160,52 @@ def write_params(path: Path, base_cfg: dict, params: dict, pruning: dict | None 
                + yaml.safe_dump(cfg, sort_keys=False))
 
 
+def check_trials(base: Path, base_cfg: dict, spec: SweepSpec, overrides: list[str]) -> int:
+    """The first trial's config and one per other value of each parameter, parsed by fit's own parser (nothing
+    built): a ``ConfigError`` naming the parameter and value at the first problem; returns how many passed."""
+    from manipred.training.lightning_cli import parse_config
+
+    values = {p.key: p.values or list(dict.fromkeys([p.low, p.high])) for p in spec.params}  # a range: both ends
+    first = {k: v[0] for k, v in values.items()}
+    sets = [(None, first), *((k, {**first, k: x}) for k, v in values.items() for x in v[1:])]
+    with tempfile.TemporaryDirectory(prefix="manipred-sweep-check-") as tmp:
+        def problem(params: dict) -> str | None:
+            write_params(Path(tmp) / "sweep_params.yaml", base_cfg, params)
+            try:
+                parse_config(["fit", "--config", str(base), "--config", str(Path(tmp) / "sweep_params.yaml"),
+                              f"--trainer.default_root_dir={tmp}", *overrides])
+            except Exception as e:  # noqa: BLE001 - only what the CLI would print as one line is the user's
+                if (line := user_error(e)) is None:
+                    raise
+                return str(line)
+            return None
+
+        for key, params in sets:
+            if (msg := problem(params)) is None:
+                continue
+            if key is None:  # the first set: is it the base config itself, or which parameter alone breaks it?
+                if (base_msg := problem({})) is not None:
+                    raise ConfigError(base_msg if str(base) in base_msg else f"{base}: {base_msg}")
+                key = next((k for k in params if problem({k: params[k]}) is not None), None)
+            if key is None:
+                raise ConfigError(f"{spec.source}: the trial {params} does not parse as a fit config: {msg}")
+            raise ConfigError(f"{spec.source}: parameters.{key} = {params[key]!r}: {msg}")
+    return len(sets)
+
+
 def split_overrides(argv: list[str]) -> tuple[list[str], list[str]]:
     """(the sweep's own arguments, fit's config options): every option under a fit config section
     (``--trainer.max_epochs 5``, ``--data.fold=s02``) is taken out as one ``--key=value`` token, in order."""
-    own: list[str] = []
-    fit: list[str] = []
-    i = 0
-    while i < len(argv):
-        a = argv[i]
-        key = a[2:].split("=", 1)[0] if a.startswith("--") else ""
-        if key.split(".")[0] not in SECTIONS:
+    own, fit, args = [], [], iter(argv)
+    for a in args:
+        if not a.startswith("--") or a[2:].split("=", 1)[0].split(".")[0] not in SECTIONS:
             own.append(a)
         elif "=" in a:
             fit.append(a)
-        elif i + 1 < len(argv) and not argv[i + 1].startswith("--"):
-            fit.append(f"{a}={argv[i + 1]}")
-            i += 1
-        else:
+        elif (value := next(args, "--")).startswith("--"):
             raise ConfigError(f"{a}: needs a value ({a} VALUE or {a}=VALUE; passed to every trial)")
-        i += 1
+        else:
+            fit.append(f"{a}={value}")
     return own, fit
 
 
