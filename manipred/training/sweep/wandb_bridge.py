@@ -14,10 +14,8 @@ from manipred.training.sweep.trial import (check_overrides, load_config, short_n
 
 
 def _wandb_param(p: Param) -> dict:
-    if p.kind == "constant":
-        return {"value": p.values[0]}
-    if p.kind == "values":
-        return {"values": p.values}
+    if p.kind in ("constant", "values"):
+        return {"value": p.values[0]} if p.kind == "constant" else {"values": p.values}
     return {"distribution": "log_uniform_values" if p.kind == "log_uniform" else p.kind, "min": p.low, "max": p.high}
 
 
@@ -26,6 +24,7 @@ def to_wandb_spec(spec: SweepSpec | dict, base_config: str = "BASE.yaml", crossv
     """``direct``: the command is ``fit ... ${args}`` instead of ``sweep --trial ${args_json_file}`` (which
     keeps the values' YAML types)."""
     spec = parse_spec(spec) if isinstance(spec, dict) else spec
+    check_overrides(list(overrides), [p.key for p in spec.params])
     out = {k: v for k, v in (("name", spec.name), ("description", spec.description)) if v}
     out.update(program="manipred/apps/cli.py", method={"tpe": "bayes"}.get(spec.method, spec.method),
                metric={"name": spec.metric, "goal": spec.goal},
