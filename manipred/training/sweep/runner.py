@@ -34,10 +34,10 @@ State = optuna.trial.TrialState
 
 def _alive(pid: int) -> bool:
     try:
-        os.kill(pid, 0)
+        os.kill(int(pid), 0)
     except ProcessLookupError:
         return False
-    except OSError:  # someone else's process
+    except (OSError, ValueError, TypeError):  # someone else's process, or not a pid: not known to be gone
         pass
     return True
 
