@@ -116,20 +116,22 @@ def test_a_model_trains_the_same_whatever_it_is_trained_with(tmp_path, enc, size
     failed; (2) T not rounded for 64-byte-aligned sequences (hidden 8, proj 6): failed; (3) the recurrent
     weight gradient as one product over every padded frame (the earlier kernel): failed; (4) a model alone
     outside a parallel region of every thread (its BLAS calls then run multi-threaded) and the normalisation
-    folded by one batched product over the models (hidden 64, 300-d, 2 threads): failed."""
+    folded by one batched product over the models (hidden 64, 300-d, 2 threads): failed; (5) the models' shared
+    optimiser keyed by class alone, not by its settings (a neighbour with another learning rate): failed."""
     dms = _folds(make_feature_dataset(tmp_path / "feats", dim=dim))
     hidden, proj = size
 
-    def job(i, epochs):
+    def job(i, epochs, lr=0.01):
         torch.manual_seed(0)
         m = ManipulationModule(encoder={"name": enc, "hidden": hidden, "proj": proj}, heads=HEADS,
-                               optimizer=lambda p: torch.optim.Adam(p, lr=0.01))
+                               optimizer=lambda p: torch.optim.Adam(p, lr=lr))
         m.build(dms[i].dims)
         return lockstep.Job(m, dms[i].train_items, dms[i].seed, epochs, dms[i].batch_size)
 
     alone = job(0, 3)
     lockstep.train([alone])
-    for group, k in (([job(0, 3), job(0, 3)], 0), ([job(1, 2), job(0, 3), job(2, 4)], 1), ([job(2, 1), job(0, 3)], 1)):
+    for group, k in (([job(0, 3), job(0, 3)], 0), ([job(1, 2), job(0, 3), job(2, 4)], 1), ([job(2, 1), job(0, 3)], 1),
+                     ([job(1, 2, lr=0.05), job(0, 3)], 1)):
         lockstep.train(group)
         a, b = alone.module.net.state_dict(), group[k].module.net.state_dict()
         assert all(torch.equal(a[n], b[n]) for n in a), [n for n in a if not torch.equal(a[n], b[n])]

@@ -193,6 +193,36 @@ class _EpochMeans:
         self.job.history.append(logs)
 
 
+def _shared_optimizers(jobs: list[Job]) -> list[tuple[torch.optim.Optimizer, set[int]]]:
+    """(optimiser, the jobs it steps): the param groups of one optimiser class with the same settings (lr,
+    betas, ...) become one ``foreach`` optimiser of that class over all of them, so a step is a few calls instead
+    of a Python loop per model and tensor. ``foreach`` computes each tensor on its own, bit for bit as the
+    per-tensor loop does (not ``fused``, whose rounding differs), so a model trains the same beside any others.
+    Each parameter's state dict is its own optimiser's (shared, not copied): its checkpoint holds it."""
+    merged: dict[tuple, tuple[type, dict, list]] = {}
+    for j, job in enumerate(jobs):
+        opt = job.optimizer
+        for group in opt.param_groups:
+            settings = {k: v for k, v in group.items() if k != "params"}
+            key = (type(opt), repr(sorted(settings.items())))
+            merged.setdefault(key, (type(opt), settings, []))[2].extend((p, j) for p in group["params"])
+    out = []
+    for cls, settings, params in merged.values():
+        shared = None
+        if "foreach" in settings and not settings.get("fused") and not settings.get("differentiable"):
+            try:
+                shared = cls([{"params": [p for p, _ in params], **settings, "foreach": True}])
+            except TypeError:  # a class that needs more than its param groups to be built
+                pass
+        if shared is None:
+            out += [(jobs[j].optimizer, {j}) for j in dict.fromkeys(j for _, j in params)]
+            continue
+        for p, j in params:
+            shared.state[p] = jobs[j].optimizer.state[p]
+        out.append((shared, {j for _, j in params}))
+    return out
+
+
 def train(jobs: list[Job], progress=None) -> None:
     """Train every job's module in place, as its own Lightning fit would. ``progress(done, total)``: called
     after every step with the model-steps done and to do."""
@@ -219,6 +249,7 @@ def train(jobs: list[Job], progress=None) -> None:
         job.optimizer = job.module.configure_optimizers()
         if job.optimizer_state:
             job.optimizer.load_state_dict(job.optimizer_state)
+    optimizers = _shared_optimizers(jobs)
     live = [j for j in range(len(jobs)) if totals[j] > 0]
     step = 0
     while live:
@@ -237,11 +268,12 @@ def train(jobs: list[Job], progress=None) -> None:
             loss, parts = module.loss(out, batch)
             means[j].add(loss.detach(), {h: v.detach() for h, v in parts.items()}, out, batch, len(picks[k]))
             total = total + loss
-        for j in live:
-            jobs[j].optimizer.zero_grad(set_to_none=True)
+        stepping = [opt for opt, owners in optimizers if not owners.isdisjoint(live)]
+        for opt in stepping:  # a finished model's gradients are None: a shared optimiser skips it
+            opt.zero_grad(set_to_none=True)
         total.backward()
-        for j in live:
-            jobs[j].optimizer.step()
+        for opt in stepping:
+            opt.step()
         step += 1
         for j in live:
             if step % jobs[j].batches == 0:
