@@ -3,7 +3,8 @@
 # subjects, every method fitted and tested five times, results averaged over the rounds (`manipred crossval`).
 # Run from the repository root: bash benchmarks/paper_study_loso.sh [OUT]
 # Writes OUT/<method>/ (OUT default runs/loso; per fold and aggregate metrics.json, report.md, plots/), the
-# side-by-side tables benchmarks/paper_study_loso_{mad,haf}.md, the figure docs/paper_study_acc_over_time.png,
+# side-by-side tables benchmarks/paper_study_loso_{mad,haf}.md, the paper's claims with paired intervals
+# (benchmarks/paper_study_loso_findings.md, benchmarks/paper_findings.py), the figure docs/paper_study_acc_over_time.png,
 # and the wall times in benchmarks/paper_study_loso.times; with another OUT the tables, figure, log and times
 # go into OUT instead, so that a variant never overwrites the shipped ones.
 # DECISION='{name: stable, k: 5, threshold: 0.5}' gives every crossval that decision rule (--decision): nothing
@@ -46,6 +47,8 @@ manipred report force-LSTM="$out"/force_lstm joint-V+F="$out"/joint_vf \
 how="${SEEDS:+SEEDS=$SEEDS }${DECISION:+DECISION='$DECISION' }bash benchmarks/paper_study_loso.sh $*"
 stamp "${docs}_mad.md" "The paper's study on SynthMAD: actions, leave-one-subject-out" "$how"
 stamp "${docs}_haf.md" "The paper's study on SynthHAF: forces, leave-one-subject-out" "$how"
+python benchmarks/paper_findings.py "$out" > "${docs}_findings.md.tmp" && mv "${docs}_findings.md.tmp" "${docs}_findings.md"
+stamp "${docs}_findings.md" "The paper's claims on SynthMAD/SynthHAF: paired differences with 95 % intervals" "$how"
 python benchmarks/summarise_study.py --folds SVM="$out"/svm_hog HMM="$out"/hmm_hog LSTM-HOG="$out"/lstm_hog \
   LSTM-EffNet="$out"/lstm_effnet V+F="$out"/vf_hog | tee -a "$log"
 python benchmarks/summarise_study.py --force --folds force-LSTM="$out"/force_lstm joint-V+F="$out"/joint_vf | tee -a "$log"

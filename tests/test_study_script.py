@@ -20,6 +20,7 @@ def _study(tmp_path: Path, *args: str, decision: str | None = None, seeds: str |
     for name in ("paper_study_loso.sh", "study_step.sh"):
         shutil.copy(ROOT / "benchmarks" / name, bench / name)
     (bench / "summarise_study.py").write_text("")  # the tables' summary reads runs the stand-in did not write
+    (bench / "paper_findings.py").write_text('import sys; print("| claims of", sys.argv[1], "|")')
     shim = tmp_path / "bin"
     shim.mkdir(exist_ok=True)
     calls = tmp_path / "calls.txt"
@@ -59,6 +60,8 @@ def test_default_study_writes_the_shipped_tables(tmp_path):
     assert head[0] == "# The paper's study on SynthMAD: actions, leave-one-subject-out"
     assert head[2].startswith("Command: `bash benchmarks/paper_study_loso.sh") and head[3].startswith("Machine: ")
     assert head[-1] == "## Classification accuracy"  # the report itself, below its header
+    findings = (tmp_path / "benchmarks" / "paper_study_loso_findings.md").read_text().splitlines()
+    assert findings[0].startswith("# The paper's claims") and findings[-1] == "| claims of runs/loso |"
 
 
 @pytest.mark.skipif(shutil.which("bash") is None, reason="needs bash")
@@ -78,8 +81,9 @@ def test_variant_study_writes_only_into_its_folder(tmp_path):
     assert all(a.split("=", 1)[1].startswith("runs/fixed/") for r in reports for a in r if "=" in a)
     assert "runs/fixed/paper_study_acc_over_time.png" in reports[0]
     assert (tmp_path / "runs/fixed/paper_study_loso.times").exists()
+    assert (tmp_path / "runs/fixed/paper_study_loso_findings.md").read_text().splitlines()[-1] == "| claims of runs/fixed |"
     assert sorted(p.name for p in (tmp_path / "benchmarks").iterdir()) == [
-        "paper_study_loso.sh", "study_step.sh", "summarise_study.py"]  # no shipped table, log or times written
+        "paper_findings.py", "paper_study_loso.sh", "study_step.sh", "summarise_study.py"]  # no shipped table, log or times written
     assert not (tmp_path / "docs").exists()
 
 
@@ -92,3 +96,18 @@ def test_seeds_give_every_crossval_the_seeds_and_vf_seed_0s_force_stage(tmp_path
     assert "runs/seeds/force_lstm/folds/subject_s05/seeds/seed_0/model.ckpt" in vf[-1]
     head = (tmp_path / "runs/seeds/paper_study_loso_haf.md").read_text().splitlines()
     assert head[2] == "Command: `SEEDS=3 bash benchmarks/paper_study_loso.sh runs/seeds`  "
+
+
+def test_a_claim_holds_only_when_the_difference_goes_its_way_and_is_significant():
+    """benchmarks/paper_findings.py's verdict: the claim's direction (+1: B better, -1: B lower is better) at
+    p < 0.05. Broken once by ignoring the direction: the force-MAE rows failed."""
+    sys.path.insert(0, str(ROOT / "benchmarks"))
+    try:
+        from paper_findings import finding
+    finally:
+        sys.path.remove(str(ROOT / "benchmarks"))
+    assert finding({"p": 0.01, "delta": 0.1}, +1) == "holds"
+    assert finding({"p": 0.01, "delta": -0.02}, -1) == "holds"
+    assert finding({"p": 0.01, "delta": 0.02}, -1).startswith("does not hold")
+    assert finding({"p": 0.01, "delta": -0.1}, +1).startswith("does not hold")
+    assert finding({"p": 0.2, "delta": 0.3}, +1) == "no difference detectable at this size"
