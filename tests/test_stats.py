@@ -11,7 +11,7 @@ from manipred.core.errors import DataError
 from manipred.evaluation import aggregate, evaluate
 from manipred.evaluation.metrics import EvalConfig
 from manipred.evaluation.stats import ci95, crossval_ci95, seed_summary
-from manipred.evaluation.units import HEADLINE, UnitScores, load_run_units, run_value, settings_of, unit_scores
+from manipred.evaluation.units import HEADLINE, UnitScores, load_run_units, reduce, run_value, settings_of, unit_scores
 from manipred.evaluation.results import write_results
 
 CLASSES = ["cup/drink", "cup/pound", "cup/shake", "sponge/squeeze", "sponge/wash", "sponge/wipe"]
@@ -156,8 +156,9 @@ def test_load_run_units_of_a_crossval_layout(tmp_path):
 
 def test_load_run_units_of_a_crossval_with_seeds_scores_each_seed_with_its_own_rule(tmp_path):
     """crossval --seeds: folds/F/seeds/seed_K/ each with its own tuned rule; the fold and run levels hold means,
-    whose averaged rule (k = 2.5) is no rule. Broken once: units read from the run level (the layout has no
-    fold-level predictions) -> "decision 'threshold' argument 'k': expected int or None, got 2.5"."""
+    whose averaged rule (k = 2.5) is no rule. Broken once each: units read from the run level (the layout has no
+    fold-level predictions) -> "decision 'threshold' argument 'k': expected int or None, got 2.5"; every unit
+    scored with seed 0's rule -> seed 1's hm differs."""
     preds = make_preds()
     rules = {0: RULE, 1: {"rule": {"name": "threshold", "k": 3, "threshold": 0.7}, "tuning": None}}
     for s in ("s0", "s1"):
@@ -174,6 +175,10 @@ def test_load_run_units_of_a_crossval_with_seeds_scores_each_seed_with_its_own_r
     (tmp_path / "predictions.npz").write_bytes((tmp_path / "whole" / "predictions.npz").read_bytes())
     units = load_run_units(tmp_path)
     assert sorted(units) == [(f"subject={s}", k) for s in ("s0", "s1") for k in (0, 1)]
+    for (fold, seed), u in units.items():  # each unit scored as its own run was, with its own rule
+        own = json.loads((tmp_path / "folds" / fold.replace("=", "_") / "seeds" / f"seed_{seed}" / "metrics.json").read_text())
+        for m in ("hm", "earliness"):
+            assert float(reduce(m, u.parts[m])) == pytest.approx(own[m]), (fold, seed, m)
 
 
 def test_seed_summary_means_over_folds_then_seeds():

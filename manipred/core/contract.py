@@ -11,6 +11,15 @@ import numpy as np
 from manipred.core.errors import ManipredError
 from manipred.core.io import atomic_path
 
+# A run directory's layout, written by training and read by evaluation: a finished unit's directory holds DONE
+# (never trained again); each seed of ``--seeds N`` is a run directory of its own, ``seed_dir``.
+DONE = "fold.done"
+
+
+def seed_dir(run_dir: Path, seed: int | str) -> Path:
+    """The run directory of one seed of ``run_dir`` (``seed="*"``: a glob pattern for all of them)."""
+    return Path(run_dir) / "seeds" / f"seed_{seed}"
+
 FINGERS = ("ring", "middle", "pointer", "thumb")  # the glove's finger order: force columns everywhere
 _OPTIONAL = ("forces", "forces_true")  # per-frame arrays a prediction may lack
 

@@ -14,7 +14,7 @@ from pathlib import Path
 
 import numpy as np
 
-from manipred.core.contract import SequencePrediction, load_predictions
+from manipred.core.contract import DONE, SequencePrediction, load_predictions, seed_dir
 from manipred.core.errors import DataError
 from manipred.decision import build
 from manipred.decision.outcomes import outcomes
@@ -149,12 +149,12 @@ def _unit_dirs(run_dir: Path) -> list[tuple[str, Path]]:
         return (d / "predictions.npz").is_file() and (d / "metrics.json").is_file()
 
     def runs(d: Path, name: str) -> list[tuple[str, Path]]:
-        seeds = [s for s in sorted((d / "seeds").glob("seed_*")) if finished(s)]
+        seeds = [s for s in sorted(d.glob(str(seed_dir("", "*")))) if finished(s)]
         return [(name, s) for s in seeds] or ([(name, d)] if finished(d) else [])
 
     out = []
     for d in sorted(d for d in (run_dir / "folds").glob("*") if d.is_dir()):
-        done = next((f for f in (d / "fold.done", *sorted(d.glob("seeds/seed_*/fold.done"))) if f.is_file()), None)
+        done = next((f for f in (d / DONE, *sorted(d.glob(str(seed_dir("", "*") / DONE)))) if f.is_file()), None)
         out += runs(d, str(_read_json(done).get("fold", d.name)) if done else d.name)
     return out or runs(run_dir, "")
 

@@ -5,14 +5,13 @@ import json
 import shutil
 from pathlib import Path
 
-from manipred.core.contract import load_predictions
+from manipred.core.contract import DONE, load_predictions
 from manipred.evaluation.folds import aggregate
 from manipred.evaluation.results import write_outputs
 from manipred.evaluation.stats import crossval_ci95, seed_summary
 from manipred.training.lightning_cli import summary_line
 from manipred.training.loggers import log_crossval_metrics
 
-DONE = "fold.done"  # a unit's run directory is finished: never trained again
 SCALARS = ("acc_frame", "acc_video", "acc_video_macro", "auc_observed", "earliness", "hm", "force_mae", "force_rmse")
 
 

@@ -7,12 +7,13 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Optional
 
+from manipred.core.contract import DONE
 from manipred.core.errors import ConfigError
 from manipred.core.io import safe_filename
 from manipred.core.registry import plain
 from manipred.data.splits import select_fold
 from manipred.features.datamodule import SequenceDataModule
-from manipred.training.aggregate import DONE, aggregate_runs
+from manipred.training.aggregate import aggregate_runs
 from manipred.training.lightning_cli import parse_config
 from manipred.training.loggers import crossval_group_name
 from manipred.training.parsing import parser, split_options

@@ -17,7 +17,7 @@ from pathlib import Path
 import lightning as L
 import torch
 
-from manipred.core.contract import save_predictions
+from manipred.core.contract import DONE, save_predictions, seed_dir
 from manipred.core.errors import ConfigError
 from manipred.core.io import atomic_path, write_json
 from manipred.core.registry import plain
@@ -26,7 +26,7 @@ from manipred.decision import tuning as tuning_mod
 from manipred.models.curve import still_rising
 from manipred.models.module import check_force_stage_spec
 from manipred.training import inner_cv, lockstep
-from manipred.training.aggregate import DONE, aggregate_runs
+from manipred.training.aggregate import aggregate_runs
 from manipred.training.lightning_cli import (detached_copy, instantiate, parse_config, run_lightning, seed_of,
                                              summary_line, tuning_settings, write_run)
 from manipred.training.loggers import crossval_group
@@ -293,7 +293,7 @@ def units(cfg, folds: list[tuple[str | None, Path]]) -> list[tuple[str | None, i
     if n == 1:
         return [(name, None, d) for name, d in folds]
     base = seed_of(cfg)
-    return [(name, base + k, d / "seeds" / f"seed_{base + k}") for k in range(n) for name, d in folds]
+    return [(name, base + k, seed_dir(d, base + k)) for k in range(n) for name, d in folds]
 
 
 def run(argv: list[str], folds: list[tuple[str | None, int | None, Path]], cfg, resume: str | None = None,
