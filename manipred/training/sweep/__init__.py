@@ -14,6 +14,7 @@ from manipred.training.sweep.spec import load_spec
 from manipred.training.sweep.trial import split_overrides
 from manipred.training.sweep.wandb_bridge import run_trial, to_wandb_spec
 
+
 def main(argv: list[str]) -> int:
     p = parser("sweep", (
         "Run an Optuna study of fit (or crossval) trials over a base config, resumable, with a leaderboard. "
