@@ -104,3 +104,29 @@ def test_a_checkpoint_without_normalisation_loads_as_identity():
     new.load_state_dict(net.state_dict())  # strict: the missing statistics are the identity
     x = torch.randn(2, 7, 6)
     assert torch.equal(new.inputs(x), x)
+
+
+def test_a_feature_files_statistics_are_summed_once_and_never_served_stale(tmp_path):
+    """The statistics from memory-mapped feature files (kept per file, as the models of a plan share them) equal
+    those of in-memory copies bit for bit, and a file rewritten since is summed anew. Broken once by keying the
+    kept sums on the file name alone: the rewritten file's stale sums were used (failed)."""
+    from manipred.models.network import FeatureNorm
+
+    rng = np.random.default_rng(0)
+    paths = [tmp_path / f"s{i}.npy" for i in range(3)]
+    for p in paths:
+        np.save(p, rng.normal(size=(int(rng.integers(5, 30)), 7)).astype(np.float32))
+
+    def fitted(seqs):
+        norm = FeatureNorm(7)
+        norm.fit(seqs)
+        return norm.mean.clone(), norm.std.clone()
+
+    maps = [np.load(p, mmap_mode="r") for p in paths]
+    copies = [torch.from_numpy(np.array(m)) for m in maps]
+    assert all(torch.equal(a, b) for a, b in zip(fitted(maps), fitted(copies)))
+    assert all(torch.equal(a, b) for a, b in zip(fitted(maps), fitted(copies)))  # the kept sums: the same
+    np.save(paths[0], rng.normal(loc=3.0, size=(40, 7)).astype(np.float32))
+    maps = [np.load(p, mmap_mode="r") for p in paths]
+    copies = [torch.from_numpy(np.array(m)) for m in maps]
+    assert all(torch.equal(a, b) for a, b in zip(fitted(maps), fitted(copies)))

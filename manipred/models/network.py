@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import inspect
+import os
 
 import numpy as np
 import torch
@@ -70,7 +71,7 @@ class ManipulationNet(nn.Module):
         """Before training: the normalisation, then the encoder's ``fit_data`` on the inputs it will see (each T×D)."""
         seqs = list(sequences)
         if self.norm is not None:
-            self.norm.fit(as_tensor(s) for s in seqs)
+            self.norm.fit(seqs)
         if getattr(type(self.encoder), "fit_data", Encoder.fit_data) is not Encoder.fit_data:  # others take nothing
             dev = self.norm.mean.device if self.norm is not None else next(self.parameters()).device
             self.encoder.fit_data([self.inputs(as_tensor(s).to(dev)[None])[0] for s in seqs])
@@ -112,11 +113,12 @@ class FeatureNorm(nn.Module):
         return ((x - self.mean.to(x.dtype)) / self.std.to(x.dtype))
 
     def fit(self, sequences) -> None:
+        """The statistics of ``sequences`` (each T×D: array, memmap or tensor)."""
         s1 = torch.zeros(len(self.mean), dtype=torch.float64)
         s2, n = torch.zeros_like(s1), 0
         for s in sequences:
-            d = s.double().cpu().reshape(-1, len(self.mean))
-            s1, s2, n = s1 + d.sum(0), s2 + (d * d).sum(0), n + len(d)
+            m1, m2, t = _moments(s, len(self.mean))
+            s1, s2, n = s1 + m1, s2 + m2, n + t
         if n == 0:
             raise ConfigError("model normalisation: the training split has no frames")
         mean = s1 / n
@@ -132,6 +134,28 @@ class FeatureNorm(nn.Module):
         for k in ("mean", "std"):
             if prefix + k in missing_keys and prefix + k not in state_dict:
                 missing_keys.remove(prefix + k)
+
+
+def _moments(seq, dim: int) -> tuple[torch.Tensor, torch.Tensor, int]:
+    """(sum, sum of squares, frames) of one sequence in float64. A cached feature file's are kept: the models of
+    one plan share their training sequences, so each file is summed once (the same sums)."""
+    key = None
+    if isinstance(seq, np.memmap) and seq.filename:
+        st = os.stat(seq.filename)
+        key = (seq.filename, seq.offset, seq.shape, seq.strides, str(seq.dtype), st.st_mtime_ns, st.st_size, dim)
+        if key in _MOMENTS:
+            return _MOMENTS[key]
+    d = as_tensor(seq).double().cpu().reshape(-1, dim)
+    out = d.sum(0), (d * d).sum(0), len(d)
+    if key is not None:
+        if len(_MOMENTS) >= _MOMENTS_KEPT:
+            _MOMENTS.pop(next(iter(_MOMENTS)))
+        _MOMENTS[key] = out
+    return out
+
+
+_MOMENTS: dict[tuple, tuple] = {}
+_MOMENTS_KEPT = 2048  # at most 2 × 2048 × D float64 (58 MB for HOG's 1764-d)
 
 
 def as_tensor(seq) -> torch.Tensor:
