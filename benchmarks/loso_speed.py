@@ -18,6 +18,7 @@ against the first path.
     python benchmarks/loso_speed.py --paths lockstep lightning --epochs 30
     python benchmarks/loso_speed.py --recurrence 20   # one model's recurrence: the kernel vs nn.LSTM / nn.GRU
     python benchmarks/loso_speed.py --step 20         # one lockstep step of 20 models (PYTHONPATH=PATH: a checkout's)
+    python benchmarks/loso_speed.py --optimizer 20    # their optimiser step: each its own against the shared one
 """
 from __future__ import annotations
 
@@ -152,6 +153,40 @@ def step_times(n_models: int, repeats: int = 10, B: int = 10, D: int = 1764) -> 
     print(f"{n_models} models, batch {B}, {D}-d rows: {np.median(times) * 1e3:.1f} ms per step (median of {repeats})")
 
 
+def optimizer_times(n_models: int, repeats: int = 50, D: int = 1764) -> None:
+    """The optimiser step of ``n_models`` models shaped as mad_hog_lstm's (Adam): each model's own optimiser one
+    after another, against lockstep's shared ``foreach`` optimiser; CPU seconds of one thread (so that a machine
+    shared with other jobs still gives the ratio), interleaved, the same gradients."""
+    from manipred.models.module import ManipulationModule
+    from manipred.core.contract import Dims
+    from manipred.training import lockstep
+
+    torch.set_num_threads(1)
+    jobs = []
+    for i in range(n_models):
+        torch.manual_seed(i)
+        m = ManipulationModule(encoder={"name": "lstm", "proj": 64, "hidden": 64}, heads={"action": {"name": "action"}},
+                               optimizer=lambda p: torch.optim.Adam(p, lr=0.001))
+        m.build(Dims(input_dim=D, class_names=[f"o/a{k}" for k in range(5)], n_forces=4,
+                     fingers=["ring", "middle", "pointer", "thumb"]))
+        for p in m.parameters():
+            p.grad = torch.randn_like(p)
+        jobs.append(lockstep.Job(m, [], 0, 1, 10, optimizer=m.configure_optimizers()))
+    own = [j.optimizer for j in jobs]
+    shared = [o for o, _ in lockstep._shared_optimizers(jobs)]
+    times = {"own": [], "shared": []}
+    for i in range(repeats + 2):
+        for name, opts in (("own", own), ("shared", shared)):
+            t = time.process_time()
+            for o in opts:
+                o.step()
+            if i >= 2:
+                times[name].append(time.process_time() - t)
+    a, b = (np.median(times[k]) * 1e3 for k in ("own", "shared"))
+    print(f"{n_models} models: own optimisers {a:.1f} ms, shared foreach {b:.1f} ms per step (CPU, median of "
+          f"{repeats}); {a / b:.2f}x")
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--config", default="configs/mad_hog_lstm.yaml")
@@ -162,8 +197,11 @@ def main() -> None:
     ap.add_argument("--recurrence", type=int, default=0, metavar="N", help="time the recurrence alone, N repeats")
     ap.add_argument("extra", nargs="*", help="after --: more crossval arguments for every path")
     ap.add_argument("--step", type=int, default=0, metavar="N", help="time one lockstep step of N models")
+    ap.add_argument("--optimizer", type=int, default=0, metavar="N", help="time the optimiser step of N models")
     a = ap.parse_args()
-    if a.step:
+    if a.optimizer:
+        optimizer_times(a.optimizer)
+    elif a.step:
         step_times(a.step)
     elif a.recurrence:
         recurrence_times(a.recurrence)
