@@ -4,8 +4,8 @@ have, two-sided paired permutation p) and whether the claim holds at this size.
 
     python benchmarks/paper_findings.py runs/loso > benchmarks/paper_study_findings.md
 
-RUNS is the study's output folder (`bash benchmarks/paper_study_loso.sh RUNS`); a claim whose runs are missing
-fails with one line naming the folder.
+RUNS is the study's output folder (`bash benchmarks/paper_study_loso.sh RUNS`). A claim whose runs are not
+finished is a "not measured" row, named on stderr, and the exit status is 1.
 """
 from __future__ import annotations
 
@@ -13,7 +13,7 @@ import argparse
 import sys
 from pathlib import Path
 
-from manipred.evaluation.paired import ALPHA, compare
+from manipred.evaluation.paired import ALPHA, compare, significant
 from manipred.evaluation.units import load_run_units
 
 # (the paper's claim, run A, run B, metric, +1 when the claim is "B is better than A")
@@ -36,8 +36,9 @@ def _fmt(metric: str, v: float, signed: bool = False) -> str:
 
 
 def finding(row: dict, better: int) -> str:
-    """The claim in words: holds / the opposite / not detectable, by the permutation test at ``ALPHA``."""
-    if row["p"] >= ALPHA or row["delta"] == 0:
+    """The claim in words: holds / the opposite / not detectable (``manipred report``'s rule: p < ``ALPHA`` and
+    a CI without 0)."""
+    if not significant(row):
         return "no difference detectable at this size"
     return "holds" if row["delta"] * better > 0 else "does not hold (the opposite is significant)"
 
@@ -46,17 +47,18 @@ def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("runs", type=Path)
     a = ap.parse_args()
-    cache, rows, sizes = {}, [], set()
+    cache, rows, sizes, missing = {}, [], set(), []
     for claim, run_a, run_b, metric, better in CLAIMS:
         for name in (run_a, run_b):
             if name not in cache:
-                units = load_run_units(a.runs / name)
-                if units is None:
-                    sys.exit(f"{a.runs / name}: no finished run with predictions.npz (run the paper study first)")
-                cache[name] = units
-        res = compare(cache[run_a], cache[run_b]).get(metric)
+                cache[name] = load_run_units(a.runs / name) if (a.runs / name).is_dir() else None
+        gone = [str(a.runs / n) for n in (run_a, run_b) if cache[n] is None]
+        res = None if gone else compare(cache[run_a], cache[run_b]).get(metric)
         if res is None:
-            sys.exit(f"{a.runs / run_a} and {a.runs / run_b}: no shared (fold, seed) unit with {metric}")
+            why = f"{' and '.join(gone)}: no finished run" if gone else f"no shared (fold, seed) unit with {metric}"
+            missing.append(why)
+            rows.append(f"| {claim} | {metric} | {run_a} | {run_b} | – | – | – | not measured ({why}) |")
+            continue
         lo, hi = res["ci95"] or (float("nan"),) * 2
         sizes.add((res["n_units"], res["n_sequences"]))
         rows.append(f"| {claim} | {metric} | {run_a}: {_fmt(metric, res['a'])} | {run_b}: {_fmt(metric, res['b'])} | "
@@ -67,8 +69,11 @@ def main() -> int:
     print("|---|---|---|---|---|---|---|---|")
     print("\n".join(rows))
     print(f"\nPaired over {units}. 95 % CI: paired bootstrap over those units and sequences; p: two-sided paired "
-          f"permutation test; a claim holds when Δ goes its way at p < {ALPHA}. Lower force MAE is better.")
-    return 0
+          f"permutation test; a claim holds when Δ goes its way with p < {ALPHA} and a CI without 0 (`manipred report`'s "
+          f"rule). Lower force MAE is better.")
+    for why in missing:
+        print(f"paper_findings: {why}", file=sys.stderr)
+    return 1 if missing else 0
 
 
 if __name__ == "__main__":

@@ -141,3 +141,12 @@ def test_report_names_a_broken_predictions_file(two_runs, tmp_path, capsys):
     assert len(err) == 1 and f"{bad / 'predictions.npz'}: not a manipred predictions file" in err[0]
     assert main(["report", str(two_runs / "weak"), str(two_runs / "strong")]) == 0  # plain RUN: named by folder
     assert "### strong − weak" in capsys.readouterr().out
+
+
+def test_a_difference_needs_both_a_small_p_and_a_ci_without_zero():
+    """p < 0.05 with a CI across 0 (the permutation test per sequence, the bootstrap also over units) is no
+    verdict, and neither is a CI without 0 at p >= 0.05. Broken once by deciding on p alone: failed."""
+    row = {"delta": -0.029, "p": 0.0136, "ci95": [-0.058, 0.002]}
+    assert verdict("SVM", "HMM", row) == "no difference detectable at this size"
+    assert verdict("SVM", "HMM", {**row, "ci95": [-0.058, -0.001]}) == "HMM < SVM"
+    assert verdict("SVM", "HMM", {**row, "p": 0.2, "ci95": [-0.058, -0.001]}) == "no difference detectable at this size"

@@ -89,8 +89,16 @@ def compare(a: dict[Unit, UnitScores], b: dict[Unit, UnitScores], replicates: in
     return out
 
 
+def significant(row: dict, alpha: float = ALPHA) -> bool:
+    """A difference is declared only when the permutation test gives p < ``alpha`` *and* the bootstrap's 95 % CI
+    excludes 0: the permutation test swaps single sequences, the bootstrap also resamples the (fold, seed) units
+    they cluster in, so either alone can see a difference the other does not."""
+    ci = row.get("ci95")
+    return row["p"] < alpha and row["delta"] != 0 and (not ci or ci[0] > 0 or ci[1] < 0)
+
+
 def verdict(name_a: str, name_b: str, row: dict, alpha: float = ALPHA) -> str:
-    """The difference in words, by the permutation test at ``alpha``."""
-    if row["p"] >= alpha or row["delta"] == 0:
+    """The difference in words (``significant``)."""
+    if not significant(row, alpha):
         return "no difference detectable at this size"
     return f"{name_b} > {name_a}" if row["delta"] > 0 else f"{name_b} < {name_a}"
