@@ -47,7 +47,7 @@ def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("runs", type=Path)
     a = ap.parse_args()
-    cache, rows, sizes, missing = {}, [], set(), []
+    cache, rows, sizes, missing = {}, [], {}, []
     for claim, run_a, run_b, metric, better in CLAIMS:
         for name in (run_a, run_b):
             if name not in cache:
@@ -60,11 +60,12 @@ def main() -> int:
             rows.append(f"| {claim} | {metric} | {run_a} | {run_b} | – | – | – | not measured ({why}) |")
             continue
         lo, hi = res["ci95"] or (float("nan"),) * 2
-        sizes.add((res["n_units"], res["n_sequences"]))
+        sizes.setdefault(metric, set()).add((res["n_units"], res["n_sequences"]))
         rows.append(f"| {claim} | {metric} | {run_a}: {_fmt(metric, res['a'])} | {run_b}: {_fmt(metric, res['b'])} | "
                     f"{_fmt(metric, res['delta'], True)} | [{_fmt(metric, lo, True)}, {_fmt(metric, hi, True)}] | "
                     f"{res['p']:.3g} | {finding(res, better)} |")
-    units = ", ".join(f"{u} (fold, seed) units and {s} sequences" for u, s in sorted(sizes))
+    units = "; ".join(f"{metric}: " + ", ".join(f"{u} (fold, seed) units and {n} sequences" for u, n in sorted(v))
+                      for metric, v in sizes.items())
     print("| the paper's claim | metric | A | B | Δ = B − A | 95 % CI of Δ | p | on SynthMAD/SynthHAF |")
     print("|---|---|---|---|---|---|---|---|")
     print("\n".join(rows))
