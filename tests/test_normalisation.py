@@ -126,6 +126,8 @@ def test_a_feature_files_statistics_are_summed_once_and_never_served_stale(tmp_p
     copies = [torch.from_numpy(np.array(m)) for m in maps]
     assert all(torch.equal(a, b) for a, b in zip(fitted(maps), fitted(copies)))
     assert all(torch.equal(a, b) for a, b in zip(fitted(maps), fitted(copies)))  # the kept sums: the same
+    for part in (slice(0, 4), slice(1, 5)):  # slices of one file are not that file (numpy keeps their offset)
+        assert all(torch.equal(a, b) for a, b in zip(fitted([maps[0][part]]), fitted([copies[0][part]])))
     np.save(paths[0], rng.normal(loc=3.0, size=(40, 7)).astype(np.float32))
     maps = [np.load(p, mmap_mode="r") for p in paths]
     copies = [torch.from_numpy(np.array(m)) for m in maps]

@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import inspect
+import mmap
 import os
 
 import numpy as np
@@ -140,7 +141,7 @@ def _moments(seq, dim: int) -> tuple[torch.Tensor, torch.Tensor, int]:
     """(sum, sum of squares, frames) of one sequence in float64. A cached feature file's are kept: the models of
     one plan share their training sequences, so each file is summed once (the same sums)."""
     key = None
-    if isinstance(seq, np.memmap) and seq.filename:
+    if isinstance(seq, np.memmap) and isinstance(seq.base, mmap.mmap):  # a whole file (a slice keeps its offset)
         st = os.stat(seq.filename)
         key = (seq.filename, seq.offset, seq.shape, seq.strides, str(seq.dtype), st.st_mtime_ns, st.st_size, dim)
         if key in _MOMENTS:
