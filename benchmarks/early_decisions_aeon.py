@@ -8,7 +8,9 @@ aeon/datasets/data/). For every NAME: aeon's ProbabilityThresholdEarlyClassifier
 TimeSeriesForestClassifier (100 trees) as the base classifier at aeon's default 20 classification points,
 random_state 0 (``--seed S``: S, for the spread over seeds; give each seed its own OUT.json, whose entries
 are keyed by NAME and classifier only); fitted on TRAIN, scored on TEST with aeon's own
-``score`` (harmonic mean, accuracy, earliness) and timed (fit and predict wall seconds).
+``score`` (harmonic mean, accuracy, earliness) and timed (fit and predict wall seconds). Also 1-NN DTW
+(``KNeighborsTimeSeriesClassifier(distance="dtw", n_neighbors=1)``, full-length accuracy, deterministic);
+``--dtw-only`` runs that reference alone.
 """
 from __future__ import annotations
 
@@ -27,11 +29,13 @@ def parse(argv: list[str]) -> argparse.Namespace:
     p.add_argument("out", type=Path, help="results JSON (extended in place, one per seed)")
     p.add_argument("names", nargs="*", help="data sets (default: the four development sets)")
     p.add_argument("--seed", type=int, default=0, help="random_state of both classifiers and their forests")
+    p.add_argument("--dtw-only", action="store_true", help="only the 1-NN DTW reference")
     return p.parse_args(argv)
 
 
 def main(argv: list[str]) -> int:
     from aeon.classification.early_classification import TEASER, ProbabilityThresholdEarlyClassifier
+    from aeon.classification.distance_based import KNeighborsTimeSeriesClassifier
     from aeon.classification.interval_based import TimeSeriesForestClassifier
     from aeon.datasets import load_from_ts_file
 
@@ -42,7 +46,14 @@ def main(argv: list[str]) -> int:
     for name in names:
         Xtr, ytr = load_from_ts_file(str(data / name / f"{name}_TRAIN.ts"))
         Xte, yte = load_from_ts_file(str(data / name / f"{name}_TEST.ts"))
-        for label, make in (
+        t0 = time.perf_counter()
+        knn = KNeighborsTimeSeriesClassifier(distance="dtw", n_neighbors=1).fit(Xtr, ytr)
+        acc_dtw = float(np.mean(knn.predict(Xte) == yte))
+        results.setdefault(name, {})["1NN-DTW"] = {"acc_full_length": acc_dtw,
+                                                   "fit_predict_s": round(time.perf_counter() - t0, 1)}
+        print(name, "1NN-DTW", results[name]["1NN-DTW"], flush=True)
+        out.write_text(json.dumps(results, indent=1))
+        for label, make in () if a.dtw_only else (
                 ("ProbabilityThresholdEarlyClassifier",
                  lambda: ProbabilityThresholdEarlyClassifier(
                      estimator=TimeSeriesForestClassifier(n_estimators=100, random_state=seed), random_state=seed)),
