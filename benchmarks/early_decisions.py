@@ -88,7 +88,7 @@ def main() -> None:
         print(f"\n### {dset}\n")
         print("| model | rule | full-length acc. | acc_video | decision acc. | earliness | HM | curve AUC | tuned (k, threshold, min_frames, T) | HM on training OOF |")
         print("|---|---|---|---|---|---|---|---|---|---|")
-        for model in ("lstm", "gru", "tcn"):
+        for model in ("lstm", "gru", "tcn", "minirocket"):
             run = out / "runs" / dset / model
             if not (run / "tuning_predictions.npz").is_file():
                 continue

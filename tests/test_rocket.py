@@ -167,3 +167,41 @@ def test_training_cache_gives_the_computed_features_and_follows_the_fit():
     enc(*batch([0]))
     enc.load_state_dict(enc.state_dict())
     assert len(enc._cache) == 0
+
+
+@pytest.mark.slow
+def test_a_minirocket_config_crossvals_and_streams(tmp_path):
+    """A config with ``encoder: {name: minirocket}`` and nothing else changed: ``crossval`` over the tiny synthetic
+    video set, then ``manipred stream`` of a held-out clip with its fold's checkpoint gives the fold's offline
+    per-frame probabilities."""
+    import json
+
+    import yaml
+
+    from manipred.apps.cli import main
+    from manipred.core.contract import load_predictions
+    from manipred.data import synth
+    from manipred.data.manifest import load_dataset
+
+    root = synth.generate("tiny", tmp_path / "d", progress=False)
+    cfg = {"seed_everything": 0, "plots": False,
+           "trainer": {"max_epochs": 1, "default_root_dir": str(tmp_path / "run"), "accelerator": "cpu"},
+           "data": {"dataset": {"name": "manifest", "root": str(root)}, "tracker": "camshift", "backbone": "hog",
+                    "cache_dir": str(tmp_path / "cache")},
+           "decision": {"name": "stable", "k": 5, "threshold": 0.5},
+           "model": {"class_path": "manipred.models.module.ManipulationModule",
+                     "init_args": {"encoder": {"name": "minirocket", "dilations": 2, "biases": 2}}}}
+    (tmp_path / "cv.yaml").write_text(yaml.safe_dump(cfg))
+    out = tmp_path / "cv"
+    assert main(["crossval", "--config", str(tmp_path / "cv.yaml"), "--out", str(out)]) == 0
+    folds = json.loads((out / "metrics.json").read_text())["folds"]
+    assert len(folds) >= 2 and all(0 <= f["acc_video"] <= 1 for f in folds.values())
+    fold = sorted((out / "folds").iterdir())[0]
+    off = load_predictions(fold / "predictions.npz")[0]
+    rec = {r.seq_id: r for r in load_dataset(root).records}[off.seq_id]
+    jl = tmp_path / "s.jsonl"
+    assert main(["stream", "--ckpt", str(fold / "model.ckpt"), "--source", str(rec.video), "--jsonl", str(jl),
+                 "--object", rec.object, "--boxes", str(rec.boxes)]) == 0
+    lines = [json.loads(x) for x in jl.read_text().splitlines()]
+    probs = np.array([[x["probabilities"][c] for c in off.class_names] for x in lines])
+    np.testing.assert_allclose(probs, off.probs, atol=1e-5, rtol=0)
