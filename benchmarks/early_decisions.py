@@ -27,6 +27,7 @@ from manipred.decision import build
 from manipred.decision.tuning import TuningConfig, tune
 from manipred.evaluation import evaluate
 
+MODELS = ("lstm", "gru", "tcn", "minirocket")  # the encoders early_decisions.sh runs
 DEFAULT = "**default**: threshold/top, gate, conservative"
 RULES = [("stable (k=5, τ=0.5)", {"name": "stable"}, None),
          (DEFAULT, {"name": "threshold"}, TuningConfig()),
@@ -88,7 +89,7 @@ def main() -> None:
         print(f"\n### {dset}\n")
         print("| model | rule | full-length acc. | acc_video | decision acc. | earliness | HM | curve AUC | tuned (k, threshold, min_frames, T) | HM on training OOF |")
         print("|---|---|---|---|---|---|---|---|---|---|")
-        for model in ("lstm", "gru", "tcn", "minirocket"):
+        for model in MODELS:
             run = out / "runs" / dset / model
             if not (run / "tuning_predictions.npz").is_file():
                 continue
@@ -99,6 +100,9 @@ def main() -> None:
                       f"{p['min_frames']}, {p['temperature']:.3g} | {_fmt(r['train_hm'])} |")
                 summary.setdefault(dset, []).append({"model": model, **r})
         for label, v in (ref.get(dset) or ref.get(re.sub(r"p\d+$", "", dset)) or {}).items():  # NAMEpN: NAME's
+            if "hm" not in v:  # 1-NN DTW: a full-length reference only
+                print(f"| aeon {label} | – | {v['acc_full_length']:.3f} | – | – | – | – | – | – | – |")
+                continue
             print(f"| aeon {label} (TSF 100 trees) | own | {v['acc_full_length']:.3f} | – | {v['acc']:.3f} | "
                   f"{v['earliness']:.3f} | **{v['hm']:.3f}** | – | fit {v['fit_s']} s, predict {v['predict_s']} s | – |")
     (out / "summary.json").write_text(json.dumps(summary, indent=1, default=float))
@@ -106,7 +110,7 @@ def main() -> None:
         calibration_table(out)
 
 
-def _at(preds, frac: float) -> tuple[float, float]:
+def at_fraction(preds, frac: float) -> tuple[float, float]:
     rows = [p.probs[max(0, int(np.ceil(frac * p.n_frames)) - 1)] for p in preds]
     return (float(np.mean([r.argmax() == p.target for r, p in zip(rows, preds)])),
             float(np.mean([r.max() for r in rows])))
@@ -137,7 +141,7 @@ def calibration_table(out: Path) -> None:
     for run in sorted(p for p in (out / "runs").glob("*/*") if (p / "predictions.npz").is_file()):
         for name, file in (("inner, out-of-fold", "tuning_predictions.npz"), ("final, test", "predictions.npz")):
             preds = load_predictions(run / file)
-            cells = [f"{a:.2f} / {c:.2f}" for a, c in (_at(preds, f) for f in fracs)] + [f"{oracle_hm(preds):.3f}"]
+            cells = [f"{a:.2f} / {c:.2f}" for a, c in (at_fraction(preds, f) for f in fracs)] + [f"{oracle_hm(preds):.3f}"]
             print(f"| {run.parent.name} | {run.name} | {name} | " + " | ".join(cells) + " |")
 
 

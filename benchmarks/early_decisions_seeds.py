@@ -18,17 +18,15 @@ from pathlib import Path
 
 import numpy as np
 
+from early_decisions import MODELS, at_fraction, last_frame_acc
 from manipred.core.contract import load_predictions
-
-MODELS = ("lstm", "gru", "tcn", "minirocket")
 
 
 def run_figures(run: Path) -> dict:
     m = json.loads((run / "metrics.json").read_text())
     preds = load_predictions(run / "predictions.npz")
-    full = np.mean([p.probs[p.mask][-1].argmax() == p.target for p in preds])
-    at10 = np.mean([p.probs[max(0, int(np.ceil(0.1 * p.n_frames)) - 1)].argmax() == p.target for p in preds])
-    return {"full": full, "acc": m["decision"]["acc"], "earliness": m["earliness"], "hm": m["hm"], "at10": at10}
+    return {"full": last_frame_acc(preds), "acc": m["decision"]["acc"], "earliness": m["earliness"], "hm": m["hm"],
+            "at10": at_fraction(preds, 0.1)[0]}
 
 
 def fit_walls(out: Path) -> dict:

@@ -1,11 +1,17 @@
 """The causal MiniRocket encoder: pooled features against hand-computed values, the bias fitting, checkpoints."""
 import itertools
+import json
 
 import numpy as np
 import pytest
 import torch
+import yaml
 
+from manipred.apps.cli import main
+from manipred.core.contract import load_predictions
 from manipred.core.errors import ConfigError
+from manipred.data import synth
+from manipred.data.manifest import load_dataset
 from manipred.models.network import build_with_offers
 from manipred.models.rocket import MiniRocketEncoder, quantile_sequence
 
@@ -174,15 +180,6 @@ def test_a_minirocket_config_crossvals_and_streams(tmp_path):
     """A config with ``encoder: {name: minirocket}`` and nothing else changed: ``crossval`` over the tiny synthetic
     video set, then ``manipred stream`` of a held-out clip with its fold's checkpoint gives the fold's offline
     per-frame probabilities."""
-    import json
-
-    import yaml
-
-    from manipred.apps.cli import main
-    from manipred.core.contract import load_predictions
-    from manipred.data import synth
-    from manipred.data.manifest import load_dataset
-
     root = synth.generate("tiny", tmp_path / "d", progress=False)
     cfg = {"seed_everything": 0, "plots": False,
            "trainer": {"max_epochs": 1, "default_root_dir": str(tmp_path / "run"), "accelerator": "cpu"},

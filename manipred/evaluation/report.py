@@ -263,8 +263,8 @@ def differences(runs: list[tuple[str, Any]]) -> list[str]:
                 f"Paired over the {first['n_units']} (fold, seed) unit(s) and {first['n_sequences']} sequences both "
                 f"runs have. Δ = {name_b} − {name_a}; 95 % CI: paired bootstrap over those units and sequences "
                 f"({REPLICATES} replicates); p: two-sided paired permutation test swapping the two runs' results "
-                f"per sequence ({first['p_method']}); a verdict other than none needs p < {ALPHA} and a CI without 0. Lower is better for earliness and "
-                "force MAE.", "",
+                f"per sequence ({first['p_method']}); a verdict other than none needs p < {ALPHA} and a CI without 0. "
+                "Lower is better for earliness and force MAE.", "",
                 _table(["Metric", name_a, name_b, "Δ", "95 % CI of Δ", "p", "Verdict"], rows,
                        ["l", "r", "r", "r", "r", "r", "l"]), ""]
     return out
